@@ -1,0 +1,168 @@
+"""Physical constants and controller gains, one field per constant.
+
+Every default below is the thesis value, with its unit and its source. The
+dataclasses are frozen: to change a value make a new one with
+:func:`dataclasses.replace`, then rebuild the block that uses it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+__all__ = ["QuadrotorParams", "VehicleGains", "ReferenceControllerParams"]
+
+
+def _require(ok: bool, cls: str, field: str, value: float, what: str) -> None:
+    if not ok:
+        raise ValueError(f"{cls}.{field} = {value!r}: {what}")
+
+
+def _check_finite(obj) -> None:
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{type(obj).__name__}.{f.name} = {value!r}: expected a number")
+        _require(math.isfinite(value), type(obj).__name__, f.name, value, "must be finite")
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical constants of one quadrotor (Parrot AR.Drone 2.0, Table 5.2).
+
+    Raises
+    ------
+    ValueError
+        If a constant is not finite, a mass, drag or thrust is not positive,
+        a tilt limit is not in (0, pi/2), or ``ft_max`` cannot hold the
+        vehicle in hover (``ft_max <= m * g``).
+    """
+
+    m: float = 0.45
+    """Mass [kg] (Table 5.2)."""
+    g: float = 9.81
+    """Gravitational acceleration [m/s^2] (Table 5.2; unit per ERRATA E9)."""
+    k_aer_x: float = 0.1
+    """Quadratic drag constant along x [kg/m] (3.12), Table 5.2."""
+    k_aer_y: float = 0.1
+    """Quadratic drag constant along y [kg/m] (3.12), Table 5.2."""
+    k_aer_z: float = 0.2
+    """Quadratic drag constant along z [kg/m] (3.12), Table 5.2."""
+    theta_max: float = 0.05
+    """Pitch limit, theta_max = -theta_min [rad] (Table 5.2)."""
+    phi_max: float = 0.05
+    """Roll limit, phi_max = -phi_min [rad] (Table 5.2)."""
+    ft_max: float = 5.2245
+    """Largest total thrust f_t,max [N] (Table 5.2); f_t,min = 0 (Section 3.5)."""
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        name = type(self).__name__
+        for field in ("m", "g", "ft_max"):
+            value = getattr(self, field)
+            _require(value > 0, name, field, value, "must be positive")
+        for field in ("k_aer_x", "k_aer_y", "k_aer_z"):
+            value = getattr(self, field)
+            _require(value >= 0, name, field, value, "drag constants cannot be negative")
+        for field in ("theta_max", "phi_max"):
+            value = getattr(self, field)
+            _require(
+                0 < value < math.pi / 2,
+                name,
+                field,
+                value,
+                "a tilt limit must lie strictly between 0 and pi/2 rad",
+            )
+        _require(
+            self.ft_max > self.m * self.g,
+            name,
+            "ft_max",
+            self.ft_max,
+            f"must exceed the hover thrust m*g = {self.m * self.g:.4g} N, "
+            "or the vehicle cannot climb",
+        )
+
+    @property
+    def hover_thrust(self) -> float:
+        """Thrust that holds the vehicle level in hover, m g [N]."""
+        return self.m * self.g
+
+
+@dataclass(frozen=True)
+class VehicleGains:
+    """Gains of the cascaded PD controllers (Table 5.2).
+
+    ``k1*`` multiply the error and must be positive; ``k2*`` multiply the
+    velocity and must not be negative.
+    """
+
+    k1z: float = 100.0
+    """Altitude stiffness [1/s^2] (3.36)."""
+    k2z: float = 20.0
+    """Altitude damping [1/s] (3.36)."""
+    k1psi: float = 100.0
+    """Yaw stiffness [1/s^2] (3.40)."""
+    k2psi: float = 15.0
+    """Yaw damping [1/s] (3.40)."""
+    k1theta: float = 100.0
+    """Pitch stiffness [1/s^2] (3.50)."""
+    k2theta: float = 15.0
+    """Pitch damping [1/s] (3.50)."""
+    k1phi: float = 100.0
+    """Roll stiffness [1/s^2] (3.59, ERRATA E2)."""
+    k2phi: float = 15.0
+    """Roll damping [1/s] (3.59)."""
+    k1x: float = 1.2
+    """x position gain [rad/m] (3.51)."""
+    k2x: float = 1.0
+    """x velocity gain [rad s/m] (3.51)."""
+    k1y: float = 1.2
+    """y position gain [rad/m] (3.60, ERRATA E3)."""
+    k2y: float = 1.0
+    """y velocity gain [rad s/m] (3.60, ERRATA E3)."""
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        name = type(self).__name__
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name.startswith("k1"):
+                _require(value > 0, name, f.name, value, "must be positive")
+            else:
+                _require(value >= 0, name, f.name, value, "gains cannot be negative")
+
+
+@dataclass(frozen=True)
+class ReferenceControllerParams:
+    """Reference controller gains and QP weights (Table 5.3)."""
+
+    kp: float = 100.0
+    """Position gain k_p^r [1/s^2] (4.16, ERRATA E5)."""
+    kd: float = 15.0
+    """Velocity gain k_d^r [1/s] (4.16)."""
+    h1: float = 1.0
+    """QP weight on the x_c correction (4.19)."""
+    h2: float = 1.0
+    """QP weight on the y_c correction (4.19)."""
+    h3: float = 1.0
+    """QP weight on the z_c correction (4.19)."""
+    h4: float = 1.0
+    """QP weight on the alpha correction (4.19)."""
+    h5: float = 1.0
+    """QP weight on the beta correction (4.19)."""
+    h6: float = 1.0
+    """QP weight on the gamma correction (4.19)."""
+    slack_weight: float = 1.0e4
+    """Weight of the L1 penalty on limit violations when the QP is infeasible."""
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        name = type(self).__name__
+        for f in fields(self):
+            value = getattr(self, f.name)
+            _require(value > 0, name, f.name, value, "must be positive")
+
+    @property
+    def weights(self) -> tuple[float, ...]:
+        """Diagonal of H_a, (h1, ..., h6)."""
+        return (self.h1, self.h2, self.h3, self.h4, self.h5, self.h6)

@@ -1,0 +1,184 @@
+"""The quadrotor: Newton-Euler model (3.29)-(3.34) and its acceleration limits.
+
+Block ``quadrotor``
+    states   x y z phi theta psi xdot ydot zdot phidot thetadot psidot
+    inputs   u1 (total thrust f_t [N]), u2 u3 u4 (roll, pitch, yaw angular
+             accelerations [rad/s^2], (3.28))
+    outputs  the 12 states
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import control as ct
+import numpy as np
+
+from ._symbolic import casadi_nlsys, make_function
+from .params import QuadrotorParams
+
+__all__ = [
+    "QUADROTOR_STATES",
+    "QUADROTOR_INPUTS",
+    "quadrotor",
+    "drag_acceleration",
+    "acceleration_limits",
+    "acceleration_limits_function",
+    "terminal_velocities",
+]
+
+QUADROTOR_STATES = (
+    "x", "y", "z", "phi", "theta", "psi",
+    "xdot", "ydot", "zdot", "phidot", "thetadot", "psidot",
+)  # fmt: skip
+QUADROTOR_INPUTS = ("u1", "u2", "u3", "u4")
+
+
+def drag_acceleration(params: QuadrotorParams, velocity):
+    """Quadratic drag divided by mass, K_aer [v|v|] / m, (3.11)-(3.12).
+
+    Works on CasADi symbols and on numbers (returns the same kind).
+    """
+    k = (params.k_aer_x, params.k_aer_y, params.k_aer_z)
+    if isinstance(velocity, ca.SX | ca.MX | ca.DM):
+        return ca.vertcat(
+            *[k[i] * velocity[i] * ca.fabs(velocity[i]) / params.m for i in range(3)]
+        )
+    v = np.asarray(velocity, dtype=float)
+    return np.asarray(k).reshape((3,) + (1,) * (v.ndim - 1)) * v * np.abs(v) / params.m
+
+
+def _quadrotor_rhs(params: QuadrotorParams):
+    def rhs(t, x, u):
+        phi, theta, psi = x[3], x[4], x[5]
+        vel = x[6:9]
+        u1 = u[0]
+        drag = drag_acceleration(params, vel)
+        # (3.29)-(3.31) translational dynamics in the world frame, W_R_B from (3.3)
+        xddot = (
+            u1 / params.m * (ca.sin(phi) * ca.sin(psi) + ca.cos(phi) * ca.cos(psi) * ca.sin(theta))
+            - drag[0]
+        )  # noqa: E501
+        yddot = (
+            u1 / params.m * (ca.cos(phi) * ca.sin(theta) * ca.sin(psi) - ca.cos(psi) * ca.sin(phi))
+            - drag[1]
+        )  # noqa: E501
+        zddot = u1 / params.m * ca.cos(theta) * ca.cos(phi) - params.g - drag[2]
+        # (3.32)-(3.34) small-angle rotational dynamics
+        return ca.vertcat(x[6:12], xddot, yddot, zddot, u[1], u[2], u[3])
+
+    return rhs
+
+
+@lru_cache(maxsize=64)
+def _quadrotor_functions(params: QuadrotorParams):
+    update = make_function("quadrotor_update", _quadrotor_rhs(params), 12, 4)
+    output = make_function("quadrotor_output", lambda t, x, u: x, 12, 4)
+    return update, output
+
+
+def quadrotor(
+    params: QuadrotorParams | None = None, name: str = "quadrotor"
+) -> ct.NonlinearIOSystem:
+    """The quadrotor model (3.29)-(3.34) as an I/O system.
+
+    Parameters
+    ----------
+    params : QuadrotorParams, optional
+        Physical constants; Table 5.2 by default.
+    name : str, optional
+        System name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        States and outputs ``x, y, z, phi, theta, psi`` and their rates
+        ``xdot ... psidot``; inputs ``u1`` (thrust [N]) and ``u2, u3, u4``
+        (angular accelerations [rad/s^2]).
+
+    Examples
+    --------
+    >>> import formation_blocks as fb
+    >>> quad = fb.quadrotor()
+    >>> quad.input_labels
+    ['u1', 'u2', 'u3', 'u4']
+    """
+    params = params or QuadrotorParams()
+    update, output = _quadrotor_functions(params)
+    return casadi_nlsys(
+        update,
+        output,
+        inputs=QUADROTOR_INPUTS,
+        outputs=QUADROTOR_STATES,
+        states=QUADROTOR_STATES,
+        name=name,
+    )
+
+
+def _limits_expr(params: QuadrotorParams, v):
+    """(3.61)-(3.66): a_quadpos and a_quadneg at world-frame velocity ``v``."""
+    drag = drag_acceleration(params, v)
+    ax = params.g * np.tan(params.theta_max)  # (3.63)
+    ay = params.g * np.tan(params.phi_max) / np.cos(params.theta_max)  # (3.64)
+    z_max = params.ft_max / params.m - params.g  # (3.61) at f_t,max
+    z_min = -params.g  # (3.62) at f_t,min = 0
+    a_pos = ca.vertcat(ax, ay, z_max) - drag  # (3.65)
+    a_neg = ca.vertcat(-ax, -ay, z_min) - drag  # (3.66)
+    return a_pos, a_neg
+
+
+@lru_cache(maxsize=64)
+def acceleration_limits_function(params: QuadrotorParams) -> ca.Function:
+    """CasADi function ``v -> (a_quadpos, a_quadneg)``, (3.61)-(3.66)."""
+    v = ca.SX.sym("v", 3)
+    a_pos, a_neg = _limits_expr(params, v)
+    return ca.Function("acceleration_limits", [v], [a_pos, a_neg], ["v"], ["a_pos", "a_neg"])
+
+
+def acceleration_limits(params: QuadrotorParams | None = None, velocity=(0.0, 0.0, 0.0)):
+    """Acceleration corridor of a quadrotor, (3.61)-(3.66).
+
+    Parameters
+    ----------
+    params : QuadrotorParams, optional
+        Physical constants; Table 5.2 by default.
+    velocity : array_like, shape (3,) or (3, N)
+        World-frame velocity [m/s]; zero gives the constant limits of Table 5.1.
+
+    Returns
+    -------
+    a_pos, a_neg : ndarray
+        Largest and smallest achievable acceleration per axis [m/s^2], same
+        shape as ``velocity``.
+    """
+    params = params or QuadrotorParams()
+    v = np.asarray(velocity, dtype=float)
+    f = acceleration_limits_function(params)
+    flat = v.reshape(3, -1)
+    a_pos, a_neg = f.map(flat.shape[1])(flat)
+    return np.asarray(a_pos).reshape(v.shape), np.asarray(a_neg).reshape(v.shape)
+
+
+def terminal_velocities(params: QuadrotorParams | None = None) -> dict[str, float]:
+    """Speeds at which drag cancels the largest acceleration, from (3.61)-(3.64).
+
+    Returns
+    -------
+    dict
+        ``x``, ``y`` (full tilt), ``z_up`` (full thrust), ``z_down`` (no
+        thrust), in m/s, all positive.
+    """
+    params = params or QuadrotorParams()
+    a_pos, a_neg = acceleration_limits(params)
+    k = (params.k_aer_x, params.k_aer_y, params.k_aer_z)
+
+    def speed(accel, kk):
+        return float(np.sqrt(abs(accel) * params.m / kk)) if kk > 0 else float("inf")
+
+    return {
+        "x": speed(a_pos[0], k[0]),
+        "y": speed(a_pos[1], k[1]),
+        "z_up": speed(a_pos[2], k[2]),
+        "z_down": speed(a_neg[2], k[2]),
+    }

@@ -1,0 +1,231 @@
+"""Cascaded PD control of one quadrotor (Section 3.4) and the closed loop of Figure 3.4.
+
+Blocks (all static, CasADi-backed)::
+
+    altitude_yaw_controller  z_des psi_des z zdot psi psidot phi theta -> u1 u4
+    attitude_controller      phi_des theta_des phi theta phidot thetadot -> u2 u3
+    position_controller      x_des y_des x y xdot ydot -> theta_des phi_des
+
+Wiring (:func:`closed_loop_vehicle`)::
+
+    x_des,y_des --> [position_controller] --theta_des,phi_des--> [attitude_controller] --u2,u3--+
+                          ^                                                                    v
+    z_des,psi_des ----------------------> [altitude_yaw_controller] --u1,u4--------------> [quadrotor] --> 12 states
+                          |_____________________________ states ____________________________________|
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import control as ct
+
+from ._symbolic import SymbolicBlock, attach, casadi_nlsys, make_function, symbolic_block
+from .params import QuadrotorParams, VehicleGains
+from .quadrotor import QUADROTOR_STATES, quadrotor
+
+__all__ = [
+    "altitude_yaw_controller",
+    "attitude_controller",
+    "position_controller",
+    "closed_loop_vehicle",
+    "VEHICLE_INPUTS",
+]
+
+VEHICLE_INPUTS = ("x_des", "y_des", "z_des", "psi_des")
+
+
+def _clip(value, bound):
+    return ca.fmin(ca.fmax(value, -bound), bound)
+
+
+@lru_cache(maxsize=64)
+def _altitude_yaw_function(params: QuadrotorParams, gains: VehicleGains) -> ca.Function:
+    def law(t, x, u):
+        z_des, psi_des, z, zdot, psi, psidot, phi, theta = (u[i] for i in range(8))
+        u1_tilde = gains.k1z * (z_des - z) - gains.k2z * zdot  # (3.36)
+        u1 = (u1_tilde + params.m * params.g) / (ca.cos(theta) * ca.cos(phi))  # (3.35)
+        u1 = ca.fmin(ca.fmax(u1, 0.0), params.ft_max)  # ERRATA C3: 0 <= f_t <= f_t,max
+        u4 = gains.k1psi * (psi_des - psi) - gains.k2psi * psidot  # (3.40)
+        return [u1, u4]
+
+    return make_function("altitude_yaw_controller", law, 0, 8)
+
+
+def altitude_yaw_controller(
+    params: QuadrotorParams | None = None,
+    gains: VehicleGains | None = None,
+    name: str = "altitude_yaw_controller",
+) -> ct.NonlinearIOSystem:
+    """Altitude PD with feedback linearization (3.35)-(3.36) and yaw PD (3.40).
+
+    The thrust ``u1`` is clipped to [0, f_t,max] after the feedback
+    linearization (ERRATA C3).
+
+    Parameters
+    ----------
+    params : QuadrotorParams, optional
+    gains : VehicleGains, optional
+    name : str, optional
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Static block, inputs ``z_des, psi_des, z, zdot, psi, psidot, phi,
+        theta``, outputs ``u1`` [N] and ``u4`` [rad/s^2].
+    """
+    params, gains = params or QuadrotorParams(), gains or VehicleGains()
+    return casadi_nlsys(
+        None,
+        _altitude_yaw_function(params, gains),
+        inputs=["z_des", "psi_des", "z", "zdot", "psi", "psidot", "phi", "theta"],
+        outputs=["u1", "u4"],
+        name=name,
+    )
+
+
+@lru_cache(maxsize=64)
+def _attitude_function(gains: VehicleGains) -> ca.Function:
+    def law(t, x, u):
+        phi_des, theta_des, phi, theta, phidot, thetadot = (u[i] for i in range(6))
+        u2 = gains.k1phi * (phi_des - phi) - gains.k2phi * phidot  # (3.59), ERRATA E2
+        u3 = gains.k1theta * (theta_des - theta) - gains.k2theta * thetadot  # (3.50)
+        return [u2, u3]
+
+    return make_function("attitude_controller", law, 0, 6)
+
+
+def attitude_controller(
+    gains: VehicleGains | None = None, name: str = "attitude_controller"
+) -> ct.NonlinearIOSystem:
+    """Inner attitude loops: roll PD (3.59, ERRATA E2) and pitch PD (3.50).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Static block, inputs ``phi_des, theta_des, phi, theta, phidot,
+        thetadot``, outputs ``u2, u3`` [rad/s^2].
+    """
+    return casadi_nlsys(
+        None,
+        _attitude_function(gains or VehicleGains()),
+        inputs=["phi_des", "theta_des", "phi", "theta", "phidot", "thetadot"],
+        outputs=["u2", "u3"],
+        name=name,
+    )
+
+
+@lru_cache(maxsize=64)
+def _position_function(params: QuadrotorParams, gains: VehicleGains) -> ca.Function:
+    def law(t, x, u):
+        x_des, y_des, px, py, xdot, ydot = (u[i] for i in range(6))
+        theta_des = gains.k1x * (x_des - px) - gains.k2x * xdot  # (3.51)
+        phi_des = -(gains.k1y * (y_des - py) - gains.k2y * ydot)  # (3.60), ERRATA E3
+        # tilt commands limited to keep (3.43), (3.52) valid (ERRATA C3)
+        return [_clip(theta_des, params.theta_max), _clip(phi_des, params.phi_max)]
+
+    return make_function("position_controller", law, 0, 6)
+
+
+def position_controller(
+    params: QuadrotorParams | None = None,
+    gains: VehicleGains | None = None,
+    name: str = "position_controller",
+) -> ct.NonlinearIOSystem:
+    """Outer position loops (3.51) and (3.60, ERRATA E3), tilt commands clipped.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Static block, inputs ``x_des, y_des, x, y, xdot, ydot``, outputs
+        ``theta_des`` in [-theta_max, theta_max] and ``phi_des`` in
+        [-phi_max, phi_max] [rad].
+    """
+    params, gains = params or QuadrotorParams(), gains or VehicleGains()
+    return casadi_nlsys(
+        None,
+        _position_function(params, gains),
+        inputs=["x_des", "y_des", "x", "y", "xdot", "ydot"],
+        outputs=["theta_des", "phi_des"],
+        name=name,
+    )
+
+
+def _wire_vehicle(params: QuadrotorParams, gains: VehicleGains, name: str):
+    plant = quadrotor(params)
+    alt = altitude_yaw_controller(params, gains)
+    att = attitude_controller(gains)
+    pos = position_controller(params, gains)
+    state = {s: f"quadrotor.{s}" for s in QUADROTOR_STATES}
+    connections = [
+        ["quadrotor.u1", "altitude_yaw_controller.u1"],
+        ["quadrotor.u2", "attitude_controller.u2"],
+        ["quadrotor.u3", "attitude_controller.u3"],
+        ["quadrotor.u4", "altitude_yaw_controller.u4"],
+        ["attitude_controller.phi_des", "position_controller.phi_des"],
+        ["attitude_controller.theta_des", "position_controller.theta_des"],
+    ]
+    for block, signals in (
+        ("altitude_yaw_controller", ["z", "zdot", "psi", "psidot", "phi", "theta"]),
+        ("attitude_controller", ["phi", "theta", "phidot", "thetadot"]),
+        ("position_controller", ["x", "y", "xdot", "ydot"]),
+    ):
+        connections += [[f"{block}.{s}", state[s]] for s in signals]
+    return ct.interconnect(
+        [plant, alt, att, pos],
+        connections=connections,
+        inplist=[
+            "position_controller.x_des",
+            "position_controller.y_des",
+            "altitude_yaw_controller.z_des",
+            "altitude_yaw_controller.psi_des",
+        ],
+        inputs=list(VEHICLE_INPUTS),
+        outlist=[state[s] for s in QUADROTOR_STATES],
+        outputs=list(QUADROTOR_STATES),
+        name=name,
+    )
+
+
+@lru_cache(maxsize=64)
+def _vehicle_block(params: QuadrotorParams, gains: VehicleGains) -> SymbolicBlock:
+    return symbolic_block(_wire_vehicle(params, gains, "vehicle_template"))
+
+
+def closed_loop_vehicle(
+    params: QuadrotorParams | None = None,
+    gains: VehicleGains | None = None,
+    name: str = "vehicle",
+) -> ct.InterconnectedSystem:
+    """The closed-loop vehicle of Figure 3.4, wired with ``ct.interconnect``.
+
+    Parameters
+    ----------
+    params : QuadrotorParams, optional
+        Physical constants; Table 5.2 by default.
+    gains : VehicleGains, optional
+        Controller gains; Table 5.2 by default.
+    name : str, optional
+        System name.
+
+    Returns
+    -------
+    control.InterconnectedSystem
+        Inputs ``x_des, y_des, z_des, psi_des`` [m, rad]; outputs the 12
+        quadrotor states; states ``quadrotor_x`` ... ``quadrotor_psidot``.
+
+    Examples
+    --------
+    >>> import control as ct, numpy as np
+    >>> import formation_blocks as fb
+    >>> veh = fb.closed_loop_vehicle()
+    >>> x0, u0 = ct.find_eqpt(veh, np.zeros(12), np.zeros(4))
+    >>> lin = ct.linearize(veh, x0, u0)
+    >>> bool(np.all(lin.poles().real < 0))
+    True
+    """
+    params, gains = params or QuadrotorParams(), gains or VehicleGains()
+    sys = _wire_vehicle(params, gains, name)
+    attach(sys, _vehicle_block(params, gains))
+    return sys
