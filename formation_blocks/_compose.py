@@ -10,7 +10,6 @@ compiled engine use it.
 
 from __future__ import annotations
 
-from collections import defaultdict
 from collections.abc import Sequence
 
 import casadi as ca
@@ -18,7 +17,7 @@ import control as ct
 import numpy as np
 import scipy.sparse as sp
 
-from ._symbolic import SymbolicBlock, symbolic_block
+from ._symbolic import SymbolicBlock, function_name, symbolic_block
 
 __all__ = ["compose", "compose_interconnect", "sparse_dm"]
 
@@ -34,48 +33,121 @@ class AlgebraicLoopError(ValueError):
     """The wiring closes a loop through blocks with direct feedthrough."""
 
 
-def _order_levels(blocks, connect, in_off, out_off) -> list[list[int]]:
-    """Group blocks into levels: a block's outputs need only earlier levels."""
-    nblocks = len(blocks)
-    out_owner = np.empty(out_off[-1], dtype=int)
-    for k in range(nblocks):
-        out_owner[out_off[k] : out_off[k + 1]] = k
-    connect = sp.csr_matrix(connect)
-    depends: list[set[int]] = [set() for _ in range(nblocks)]
-    for k, block in enumerate(blocks):
-        through = block.feedthrough()
-        if not through.any():
-            continue
-        rows = in_off[k] + np.flatnonzero(through.any(axis=0))
-        cols = connect[rows].indices
-        depends[k] = set(out_owner[cols].tolist())
-    level = [-1] * nblocks
-    remaining = set(range(nblocks))
-    current = 0
-    levels = []
-    while remaining:
-        ready = [k for k in remaining if all(level[j] >= 0 for j in depends[k] if j != k)]
-        ready = [k for k in ready if k not in depends[k]]
-        if not ready:
-            raise AlgebraicLoopError(
-                "algebraic loop: blocks "
-                + ", ".join(sorted(str(k) for k in remaining))
-                + " feed each other through direct feedthrough; break the loop with a state"
-            )
-        for k in ready:
-            level[k] = current
-        remaining -= set(ready)
-        levels.append(sorted(ready))
-        current += 1
-    return levels
+_FEEDTHROUGH: dict[int, tuple[ca.Function, np.ndarray]] = {}
 
 
-def _group(indices: Sequence[int], blocks) -> dict:
-    groups = defaultdict(list)
-    for k in indices:
-        b = blocks[k]
-        groups[(id(b.update), id(b.output))].append(k)
-    return groups
+def _feedthrough(block: SymbolicBlock) -> np.ndarray:
+    """Boolean (noutputs x ninputs) dependence of outputs on inputs, cached per function."""
+    fcn = block.generic[1] if block.generic is not None else block.output
+    hit = _FEEDTHROUGH.get(id(fcn))
+    if hit is None or hit[0] is not fcn:
+        hit = (fcn, block.feedthrough())
+        _FEEDTHROUGH[id(fcn)] = hit
+    return hit[1]
+
+
+def _rowmax(matrix: sp.csr_matrix, values: np.ndarray, empty: float) -> np.ndarray:
+    """Per row, the max of ``values`` over the row's nonzero columns."""
+    out = np.full(matrix.shape[0], empty, dtype=float)
+    if matrix.nnz:
+        data = values[matrix.indices]
+        rows = np.flatnonzero(np.diff(matrix.indptr))
+        out[rows] = np.maximum.reduceat(data, matrix.indptr[rows])
+    return out
+
+
+def _output_depths(blocks, connect, in_off, out_off) -> np.ndarray:
+    """Depth of every output: 0 if it needs no input, else 1 + its inputs' depth.
+
+    Ordering by signal, not by block, lets a block whose state outputs feed a
+    loop that comes back into its feedthrough outputs (the reference
+    controller) be evaluated in two parts without an algebraic loop.
+    """
+    F = sp.block_diag(
+        [sp.csr_matrix(_feedthrough(b), shape=(b.noutputs, b.ninputs)) for b in blocks],
+        format="csr",
+    )
+    F = sp.csr_matrix(F, shape=(int(out_off[-1]), int(in_off[-1])))
+    C = sp.csr_matrix(connect != 0)
+    depth = np.zeros(int(out_off[-1]))
+    for _ in range(int(out_off[-1]) + 2):
+        d_in = _rowmax(C, depth, -1.0)
+        new = _rowmax(F, d_in + 1.0, 0.0)
+        if np.array_equal(new, depth):
+            return depth.astype(int)
+        depth = new
+    owner = np.searchsorted(out_off, np.flatnonzero(depth > out_off[-1]), side="right") - 1
+    raise AlgebraicLoopError(
+        "algebraic loop through blocks "
+        + ", ".join(sorted({str(int(k)) for k in owner}))
+        + ": their outputs feed back into their own inputs through direct feedthrough; "
+        "break the loop with a state or a sampled block"
+    )
+
+
+def _runs(indices: Sequence[int], blocks) -> list[tuple[int, int]]:
+    """Maximal runs ``(first, last + 1)`` of consecutive identical blocks.
+
+    Identical means the same CasADi functions (factories cache them), so a run
+    of n vehicles is evaluated by one ``Function.map`` over contiguous slices.
+    """
+    runs: list[tuple[int, int]] = []
+    for k in sorted(indices):
+        if runs and runs[-1][1] == k and _same(blocks[k], blocks[k - 1]):
+            runs[-1] = (runs[-1][0], k + 1)
+        else:
+            runs.append((k, k + 1))
+    return runs
+
+
+def _same(a: SymbolicBlock, b: SymbolicBlock) -> bool:
+    if a.generic is not None and b.generic is not None:
+        return all(f is g for f, g in zip(a.generic, b.generic))
+    return a.update is b.update and a.output is b.output and a.step is b.step
+
+
+_ROWS: dict[tuple, tuple[ca.Function, ca.Function]] = {}
+
+
+def _rows_function(fcn: ca.Function, rows: tuple[int, ...]) -> ca.Function:
+    """``fcn`` restricted to some output rows, inlined so the rest is pruned."""
+    if len(rows) == fcn.size1_out(0):
+        return fcn
+    key = (id(fcn), rows)
+    hit = _ROWS.get(key)
+    if hit is None or hit[0] is not fcn:
+        sym = ca.MX if fcn.is_a("MXFunction") or not fcn.is_a("SXFunction") else ca.SX
+        args = [sym.sym(fcn.name_in(i), fcn.sparsity_in(i)) for i in range(fcn.n_in())]
+        out = fcn.call(args, True, False)[0][list(rows)]
+        hit = (fcn, ca.Function(f"{fcn.name()}_part", args, [out], fcn.name_in(), ["y"]))
+        _ROWS[key] = hit
+    return hit[1]
+
+
+def _call(blocks, a: int, b: int, which: int, t, xs, us, rows=None):
+    """Evaluate function ``which`` (0 update, 1 output, 2 step) of run a..b."""
+    blk, count = blocks[a], b - a
+    if blk.generic is not None:
+        fcn = blk.generic[which]
+        extra = [ca.DM(np.column_stack([blocks[k].param for k in range(a, b)]))]
+    else:
+        fcn = (blk.update, blk.output, blk.step)[which]
+        extra = []
+    if rows is not None:
+        fcn = _rows_function(fcn, tuple(rows))
+    return _mapped(fcn, count)(t, xs, us, *extra)
+
+
+def _split_by(run: tuple[int, int], key) -> list[tuple[int, int]]:
+    """Split a run where ``key`` changes."""
+    a, b = run
+    pieces, start = [], a
+    for k in range(a + 1, b):
+        if key(k) != key(k - 1):
+            pieces.append((start, k))
+            start = k
+    pieces.append((start, b))
+    return pieces
 
 
 def _mapped(fcn: ca.Function, count: int) -> ca.Function:
@@ -105,80 +177,101 @@ def compose(
         Name of the composed functions.
     """
     blocks = list(blocks)
-    dts = {b.dt for b in blocks if b.nstates}
+    name = function_name(name)
+    dts = {b.dt for b in blocks if b.step is not None}
     if len(dts) > 1:
-        raise ValueError(f"{name}: blocks with different sample periods {sorted(dts)}")
+        raise ValueError(
+            f"{name}: sampled blocks with different sample periods {sorted(dts)}; "
+            "formation_blocks runs one sample rate beside continuous time"
+        )
     in_off = np.concatenate([[0], np.cumsum([b.ninputs for b in blocks])]).astype(int)
     out_off = np.concatenate([[0], np.cumsum([b.noutputs for b in blocks])]).astype(int)
     x_off = np.concatenate([[0], np.cumsum([b.nstates for b in blocks])]).astype(int)
     connect = sp.csr_matrix(connect)
     input_map = sp.csr_matrix(input_map)
     output_map = sp.csr_matrix(output_map)
-    nu_ext = input_map.shape[1]
 
     t = ca.MX.sym("t")
     x = ca.MX.sym("x", int(x_off[-1]))
-    u = ca.MX.sym("u", nu_ext)
+    u = ca.MX.sym("u", input_map.shape[1])
 
-    outputs: list[ca.MX | None] = [None] * len(blocks)
-    out_sizes = [b.noutputs for b in blocks]
+    def states(a, b):
+        return ca.reshape(x[int(x_off[a]) : int(x_off[b])], blocks[a].nstates, b - a)
 
-    def stacked(values):
-        return ca.vertcat(
-            *[v if v is not None else ca.MX(s, 1) for v, s in zip(values, out_sizes)]
-        )
-
-    def block_inputs(members, u_rows):
-        pieces, pos = [], 0
-        for k in members:
-            m = blocks[k].ninputs
-            pieces.append(u_rows[pos : pos + m])
-            pos += m
-        return pieces
-
-    def batch(members, values, size):
-        if size == 0:
-            return ca.MX(0, len(members))
-        return ca.horzcat(*values)
-
-    # outputs, level by level: a level's inputs need only earlier levels' outputs
-    for level in _order_levels(blocks, connect, in_off, out_off):
-        rows = np.concatenate([np.arange(in_off[k], in_off[k + 1]) for k in level]).astype(int)
-        u_level = ca.mtimes(sparse_dm(connect[rows]), stacked(outputs)) + ca.mtimes(
+    # outputs, depth by depth: an output of depth d needs only outputs of depth < d
+    nout = int(out_off[-1])
+    depth = _output_depths(blocks, connect, in_off, out_off)
+    y_acc = ca.MX(nout, 1)
+    for level in range(int(depth.max()) + 1 if nout else 0):
+        at_level = [
+            k for k in range(len(blocks)) if np.any(depth[out_off[k] : out_off[k + 1]] == level)
+        ]
+        pattern = {
+            k: tuple(np.flatnonzero(depth[out_off[k] : out_off[k + 1]] == level)) for k in at_level
+        }
+        runs = [
+            piece
+            for run in _runs(at_level, blocks)
+            for piece in _split_by(run, lambda k: pattern[k])
+        ]
+        rows = np.concatenate([np.arange(in_off[a], in_off[b]) for a, b in runs]).astype(int)
+        u_level = ca.mtimes(sparse_dm(connect[rows]), y_acc) + ca.mtimes(
             sparse_dm(input_map[rows]), u
         )
-        level_inputs = dict(zip(level, block_inputs(level, u_level)))
-        for members in _group(level, blocks).values():
-            b = blocks[members[0]]
-            xs = batch(members, [x[x_off[k] : x_off[k + 1]] for k in members], b.nstates)
-            us = batch(members, [level_inputs[k] for k in members], b.ninputs)
-            ys = _mapped(b.output, len(members))(t, xs, us)
-            for j, k in enumerate(members):
-                outputs[k] = ys[:, j]
+        pos = 0
+        for a, b in runs:
+            blk, count = blocks[a], b - a
+            m = blk.ninputs * count
+            us = ca.reshape(u_level[pos : pos + m], blk.ninputs, count)
+            pos += m
+            local = pattern[a]
+            ys = _call(blocks, a, b, 1, t, states(a, b), us, rows=local)
+            targets = np.concatenate(
+                [out_off[k] + np.asarray(local, dtype=int) for k in range(a, b)]
+            )
+            scatter = sp.csr_matrix(
+                (np.ones(targets.size), (targets, np.arange(targets.size))),
+                shape=(nout, targets.size),
+            )
+            y_acc = y_acc + ca.mtimes(sparse_dm(scatter), ca.reshape(ys, -1, 1))
 
-    # state derivatives, with every input now known
-    y_all = stacked(outputs)
+    # state derivatives and sampled updates, with every input now known
+    y_all = y_acc
     u_all = ca.mtimes(sparse_dm(connect), y_all) + ca.mtimes(sparse_dm(input_map), u)
-    inputs = block_inputs(range(len(blocks)), u_all)
-    derivs: list[ca.MX | None] = [None] * len(blocks)
     dynamic = [k for k in range(len(blocks)) if blocks[k].nstates]
-    for members in _group(dynamic, blocks).values():
-        b = blocks[members[0]]
-        xs = batch(members, [x[x_off[k] : x_off[k + 1]] for k in members], b.nstates)
-        us = batch(members, [inputs[k] for k in members], b.ninputs)
-        dxs = _mapped(b.update, len(members))(t, xs, us)
-        for j, k in enumerate(members):
-            derivs[k] = dxs[:, j]
-    dx = ca.vertcat(*[derivs[k] for k in dynamic]) if dynamic else ca.MX(0, 1)
+    dx_pieces, next_pieces = [], []
+    for a, b in _runs(dynamic, blocks):
+        blk, count = blocks[a], b - a
+        xs = states(a, b)
+        us = ca.reshape(u_all[int(in_off[a]) : int(in_off[b])], blk.ninputs, count)
+        if blk.update is not None:
+            dx_pieces.append(ca.reshape(_call(blocks, a, b, 0, t, xs, us), -1, 1))
+        else:
+            dx_pieces.append(ca.MX(blk.nstates * count, 1))
+        if blk.step is not None:
+            next_pieces.append(ca.reshape(_call(blocks, a, b, 2, t, xs, us), -1, 1))
+        else:
+            next_pieces.append(ca.reshape(xs, -1, 1))
+    dx = ca.vertcat(*dx_pieces) if dynamic else ca.MX(0, 1)
+    x_next = ca.vertcat(*next_pieces) if dynamic else ca.MX(0, 1)
     y_ext = ca.mtimes(sparse_dm(output_map), ca.vertcat(y_all, u_all))
 
     compiled = all(b.compiled for b in blocks)
-    update = ca.Function(f"{name}_update", [t, x, u], [dx], ["t", "x", "u"], ["y"])
-    output = ca.Function(f"{name}_output", [t, x, u], [y_ext], ["t", "x", "u"], ["y"])
+    args, names = [t, x, u], ["t", "x", "u"]
+    update = ca.Function(f"{name}_update", args, [dx], names, ["y"])
+    output = ca.Function(f"{name}_output", args, [y_ext], names, ["y"])
+    step = ca.Function(f"{name}_step", args, [x_next], names, ["y"]) if dts else None
     if compiled:
         update, output = _try_expand(update), _try_expand(output)
-    dt = dts.pop() if dts else 0.0
-    return SymbolicBlock(update if x_off[-1] else None, output, dt, compiled)
+        step = _try_expand(step) if step is not None else None
+    has_continuous = any(blocks[k].update is not None for k in dynamic)
+    return SymbolicBlock(
+        update if has_continuous else None,
+        output,
+        step=step,
+        dt=dts.pop() if dts else 0.0,
+        compiled=compiled,
+    )
 
 
 def _try_expand(fcn: ca.Function) -> ca.Function:

@@ -10,6 +10,7 @@ definitions.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+import re
 from dataclasses import dataclass
 
 import casadi as ca
@@ -28,20 +29,30 @@ class SymbolicBlock:
     Attributes
     ----------
     update : casadi.Function or None
-        ``(t, x, u) -> dx/dt`` (continuous) or ``x[k+1]`` (``dt > 0``);
-        None for a static block.
+        ``(t, x, u) -> dx/dt``; zero for sampled states. None when the block
+        has no continuous states.
     output : casadi.Function
         ``(t, x, u) -> y``.
+    step : casadi.Function or None
+        ``(t, x, u) -> x[k+1]`` for the sampled states (continuous states pass
+        through unchanged); None when nothing is sampled.
     dt : float
-        0 for continuous time, else the sample period [s].
+        Sample period of ``step`` [s]; 0 when nothing is sampled.
     compiled : bool
         False when the functions call back into Python (a user's own block).
     """
 
     update: ca.Function | None
     output: ca.Function
+    step: ca.Function | None = None
     dt: float = 0.0
     compiled: bool = True
+    generic: tuple | None = None
+    """``(update, output, step)`` taking a 4th argument ``p``, shared by every
+    block of the same kind; ``param`` is this block's value of ``p``. Blocks
+    that differ only in ``param`` (vehicles at different formation positions)
+    are evaluated together by one ``Function.map``."""
+    param: np.ndarray | None = None
 
     @property
     def nstates(self) -> int:
@@ -68,24 +79,37 @@ class SymbolicBlock:
         return dense
 
 
+def function_name(name: str) -> str:
+    """A valid CasADi function name from any system name."""
+    name = re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9_]", "_", name)).strip("_") or "block"
+    return name if name[0].isalpha() else "sys_" + name
+
+
 def make_function(
     name: str,
-    body: Callable[[ca.SX, ca.SX, ca.SX], ca.SX | Sequence[ca.SX]],
+    body: Callable[..., ca.SX | Sequence[ca.SX]],
     nstates: int,
     ninputs: int,
+    nparams: int | None = None,
 ) -> ca.Function:
     """Build ``name(t, x, u)`` from a function of CasADi symbols.
 
-    ``body`` receives scalar ``t`` and column vectors ``x``, ``u`` and returns
-    one expression, or a list of scalars that are stacked.
+    ``body`` receives scalar ``t`` and column vectors ``x``, ``u`` (and ``p``
+    of length ``nparams`` when that is given: then the function is
+    ``name(t, x, u, p)``) and returns one expression, or a list of scalars
+    that are stacked.
     """
     t = ca.SX.sym("t")
     x = ca.SX.sym("x", nstates)
     u = ca.SX.sym("u", ninputs)
-    out = body(t, x, u)
+    if nparams is None:
+        args, names = [t, x, u], ["t", "x", "u"]
+    else:
+        args, names = [t, x, u, ca.SX.sym("p", nparams)], ["t", "x", "u", "p"]
+    out = body(*args)
     if isinstance(out, list | tuple):
         out = ca.vertcat(*out)
-    return ca.Function(name, [t, x, u], [out], ["t", "x", "u"], ["y"])
+    return ca.Function(name, args, [out], names, ["y"])
 
 
 def _as_vector(value) -> np.ndarray:
@@ -101,26 +125,42 @@ def casadi_nlsys(
     states: Sequence[str] = (),
     name: str,
     dt: float = 0,
+    param=None,
 ) -> ct.NonlinearIOSystem:
     """An ``ct.nlsys`` whose update and output functions are CasADi functions.
 
     Parameters
     ----------
     update, output : casadi.Function or None
-        Functions of ``(t, x, u)``; ``update`` is None for a static block.
+        Functions of ``(t, x, u)`` (or ``(t, x, u, p)`` when ``param`` is
+        given); ``update`` is None for a static block.
     inputs, outputs, states : sequence of str
         Signal names, in the order of the function's vectors.
     name : str
         Name of the system.
     dt : float, optional
         Sample period; 0 (default) for continuous time.
+    param : array_like, optional
+        This block's constant ``p``: the functions are shared by all blocks of
+        the kind, and blocks differing only in ``p`` are batched by the engine.
 
     Returns
     -------
     control.NonlinearIOSystem
     """
     inputs, outputs, states = list(inputs), list(outputs), list(states)
-    block = SymbolicBlock(update, output, float(dt or 0))
+    generic = None
+    if param is not None:
+        param = np.asarray(param, dtype=float).reshape(-1)
+        generic = (update if not dt else None, output, update if dt else None)
+        update = _bind(update, param) if update is not None else None
+        output = _bind(output, param)
+    if dt:
+        block = SymbolicBlock(
+            None, output, step=update, dt=float(dt), generic=generic, param=param
+        )
+    else:
+        block = SymbolicBlock(update, output, generic=generic, param=param)
     if (block.nstates, block.ninputs, block.noutputs) != (
         len(states),
         len(inputs),
@@ -147,6 +187,14 @@ def casadi_nlsys(
         )
     setattr(sys, _ATTR, block)
     return sys
+
+
+def _bind(fcn: ca.Function, param: np.ndarray) -> ca.Function:
+    """``(t, x, u) -> fcn(t, x, u, param)`` as an SX function."""
+    t = ca.SX.sym("t")
+    x = ca.SX.sym("x", fcn.size1_in(1))
+    u = ca.SX.sym("u", fcn.size1_in(2))
+    return ca.Function(fcn.name(), [t, x, u], [fcn(t, x, u, ca.DM(param))], ["t", "x", "u"], ["y"])
 
 
 def attach(sys: ct.InputOutputSystem, block: SymbolicBlock) -> None:
@@ -184,13 +232,18 @@ def symbolic_block(sys: ct.InputOutputSystem) -> SymbolicBlock:
 
 def _statespace_block(sys: ct.StateSpace) -> SymbolicBlock:
     A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    base = function_name(sys.name or "statespace")
     upd = make_function(
-        f"{sys.name}_update", lambda t, x, u: ca.mtimes(A, x) + ca.mtimes(B, u), *B.shape
+        f"{base}_update", lambda t, x, u: ca.mtimes(A, x) + ca.mtimes(B, u), *B.shape
     )
     out = make_function(
-        f"{sys.name}_output", lambda t, x, u: ca.mtimes(C, x) + ca.mtimes(D, u), *B.shape
+        f"{base}_output", lambda t, x, u: ca.mtimes(C, x) + ca.mtimes(D, u), *B.shape
     )
-    return SymbolicBlock(upd if sys.nstates else None, out, float(sys.dt or 0))
+    if not sys.nstates:
+        return SymbolicBlock(None, out)
+    if sys.dt:
+        return SymbolicBlock(None, out, step=upd, dt=float(sys.dt))
+    return SymbolicBlock(upd, out)
 
 
 class _NumericCallback(ca.Callback):
@@ -225,12 +278,15 @@ def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
     n, m = sys.nstates, sys.ninputs
 
     def wrap(label, fcn, nout):
-        cb = _NumericCallback(f"{sys.name}_{label}_cb", fcn, n, m, nout, params)
+        base = function_name(f"{sys.name}_{label}")
+        cb = _NumericCallback(f"{base}_cb", fcn, n, m, nout, params)
         t, x, u = ca.MX.sym("t"), ca.MX.sym("x", n), ca.MX.sym("u", m)
-        f = ca.Function(f"{sys.name}_{label}", [t, x, u], [cb(t, x, u)], ["t", "x", "u"], ["y"])
+        f = ca.Function(base, [t, x, u], [cb(t, x, u)], ["t", "x", "u"], ["y"])
         f._callback = cb  # keep the callback object alive as long as the function
         return f
 
     update = wrap("update", sys.updfcn, n) if n else None
-    output = wrap("output", sys.outfcn, sys.noutputs)
-    return SymbolicBlock(update, output, float(sys.dt or 0), compiled=False)
+    output = wrap("output", sys.outfcn or (lambda t, x, u, p: x), sys.noutputs)
+    if sys.dt and n:
+        return SymbolicBlock(None, output, step=update, dt=float(sys.dt), compiled=False)
+    return SymbolicBlock(update, output, compiled=False)

@@ -1,0 +1,354 @@
+"""Reference consensus (Section 4.2) and maximum-distance consensus (Section 4.3).
+
+Per-vehicle block ``reference_consensus`` (one per vehicle, continuous time)::
+
+    states   xi[0..5]                  vehicle i's understanding of the reference frame (4.3)
+    inputs   xi_nbr[0..5], dxi_nbr[0..5]
+             the eta-weighted averages of what vehicle i hears: its neighbours'
+             (xi_j, dxi_j) and, if linked, the virtual leader's (xi_c, dxi_c)
+    outputs  xi[0..5], dxi[0..5]       state and its rate (4.4)
+             rd[0..2]                  desired absolute position (4.5)
+             p[0..2]                   desired offset from the frame origin in the world frame
+                                       (ERRATA C5), the input of the max-distance consensus
+
+With the weights w_ij = a_ij / eta_i and w_i,VL = b_i / eta_i (they sum to one),
+(4.4) reads  dxi_i = dxi_nbr_i - kappa (xi_i - xi_nbr_i).  How ``xi_nbr`` and
+``dxi_nbr`` are produced is the job of the *links*:
+
+``ideal_links`` (joint, static)
+    solves the algebraic loop of (4.4) exactly (ERRATA C4).
+``link`` (one per sender, sampled, period T)
+    samples the sender's (xi, dxi) every T seconds and delivers it one period
+    later, held in between (zero-order hold). The receiving vehicle integrates
+    (4.4) continuously against the held messages. Because both xi_j and dxi_j
+    arrive with the same one-period delay, the per-mode recursion has spectral
+    radius max|mu(D_eta^-1 A)| < 1 on every graph linked to the leader (tested);
+    a hold of dxi_j alone next to a fresh xi_j, integrated by Euler, is not
+    stable (ERRATA C4).
+
+Maximum-distance consensus (4.6)-(4.8): ``ideal_max_distance`` (joint, static:
+converged at once, as in the thesis) and ``max_distance_consensus`` (one per
+vehicle, sampled: one hop per communication round).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import control as ct
+import numpy as np
+import scipy.sparse as sp
+
+from ._compose import sparse_dm
+from ._symbolic import casadi_nlsys, make_function
+from .graph import CommunicationGraph
+from .rotations import rotation_matrix
+
+__all__ = [
+    "NetworkedLinks",
+    "reference_consensus",
+    "ideal_links",
+    "link",
+    "ideal_max_distance",
+    "max_distance_consensus",
+    "true_max_distance",
+    "vector_signal",
+]
+
+
+def vector_signal(name: str, size: int) -> list[str]:
+    """Signal names ``name[0]`` ... ``name[size-1]``."""
+    return [f"{name}[{k}]" for k in range(size)]
+
+
+class NetworkedLinks:
+    """Parameters of sampled communication links.
+
+    Parameters
+    ----------
+    sample_period : float
+        Communication period T [s]; messages are sampled every T and arrive
+        one period later (delay T), held in between. Default 0.01 s (100 Hz).
+    """
+
+    def __init__(self, sample_period: float = 0.01):
+        if not (np.isfinite(sample_period) and sample_period > 0):
+            raise ValueError(
+                f"NetworkedLinks.sample_period = {sample_period!r}: must be a positive time in s"
+            )
+        self.sample_period = float(sample_period)
+
+    @property
+    def delay(self) -> float:
+        """Transport delay of one message [s] (one sample period)."""
+        return self.sample_period
+
+    def as_dict(self) -> dict:
+        return {"sample_period": self.sample_period, "delay": self.delay}
+
+    def __repr__(self) -> str:
+        return f"NetworkedLinks(sample_period={self.sample_period})"
+
+
+# --------------------------------------------------------------------------
+# reference consensus, per vehicle
+
+
+@lru_cache(maxsize=64)
+def _consensus_functions(kappa: float):
+    """(t, x, u, p) functions, p = r_rel,i: shared by every vehicle."""
+
+    def rate(xi, u):
+        xi_nbr, dxi_nbr = u[0:6], u[6:12]
+        return dxi_nbr - kappa * (xi - xi_nbr)  # (4.4), weights a_ij / eta_i summing to one
+
+    def outputs(t, x, u, r_rel):
+        offset = ca.mtimes(rotation_matrix(x[3:6]), r_rel)  # W R_R(delta_i) r_rel,i
+        rd = x[0:3] + offset  # (4.5)
+        return ca.vertcat(x, rate(x, u), rd, offset)
+
+    update = make_function(
+        "reference_consensus_update", lambda t, x, u, p: rate(x, u), 6, 12, nparams=3
+    )
+    output = make_function("reference_consensus_output", outputs, 6, 12, nparams=3)
+    return update, output
+
+
+def reference_consensus(
+    r_rel, kappa: float = 100.0, name: str = "consensus"
+) -> ct.NonlinearIOSystem:
+    """Reference consensus module of one vehicle, (4.4)-(4.5).
+
+    Parameters
+    ----------
+    r_rel : array_like, shape (3,)
+        The vehicle's desired position in the reference frame [m].
+    kappa : float
+        Consensus gain kappa > 0 [1/s] (Section 5.3: 100).
+    name : str
+        System name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        States ``xi[0..5]``; inputs ``xi_nbr[0..5]``, ``dxi_nbr[0..5]``;
+        outputs ``xi``, ``dxi``, ``rd[0..2]`` (4.5), ``p[0..2]`` (ERRATA C5).
+    """
+    r_rel = np.asarray(r_rel, dtype=float).reshape(-1)
+    if r_rel.shape != (3,) or not np.all(np.isfinite(r_rel)):
+        raise ValueError(f"{name}: r_rel must be 3 finite numbers, got {r_rel!r}")
+    if not (np.isfinite(kappa) and kappa > 0):
+        raise ValueError(f"{name}: kappa = {kappa!r} must be positive")
+    update, output = _consensus_functions(float(kappa))
+    xi = vector_signal("xi", 6)
+    return casadi_nlsys(
+        update,
+        output,
+        param=r_rel,
+        inputs=vector_signal("xi_nbr", 6) + vector_signal("dxi_nbr", 6),
+        outputs=xi + vector_signal("dxi", 6) + vector_signal("rd", 3) + vector_signal("p", 3),
+        states=xi,
+        name=name,
+    )
+
+
+# --------------------------------------------------------------------------
+# ideal links: the algebraic loop of (4.4) solved exactly
+
+
+def ideal_links(
+    graph: CommunicationGraph, kappa: float = 100.0, name: str = "links"
+) -> ct.NonlinearIOSystem:
+    """Instantaneous links: (4.4) solved jointly for all vehicles (ERRATA C4).
+
+    Stacking (4.4) gives M dxi = -kappa M xi + b (dxi_c + kappa xi_c) with
+    M = diag(eta) - A. Because M 1 = b and M is invertible on a graph linked to
+    the leader, the unique solution is dxi_i = dxi_c - kappa (xi_i - xi_c) for
+    every vehicle. The block returns each vehicle's weighted averages
+    ``xi_nbr_i = (A xi + b xi_c)_i / eta_i`` and ``dxi_nbr_i = (A dxi + b dxi_c)_i / eta_i``
+    evaluated at that solution.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Static; inputs ``xi{i}[0..5]`` for i = 1..n then ``xi_c[0..5]``,
+        ``dxi_c[0..5]``; outputs ``xi_nbr{i}[0..5]``, ``dxi_nbr{i}[0..5]``.
+    """
+    n = graph.n
+    W = sp.csr_matrix(graph.adjacency / graph.eta[:, None])  # w_ij = a_ij / eta_i
+    w_vl = graph.vl_links / graph.eta
+    Wdm, wdm = sparse_dm(W), ca.DM(w_vl)
+
+    def law(t, x, u):
+        xi = ca.reshape(u[: 6 * n], 6, n).T  # n x 6
+        xi_c, dxi_c = u[6 * n : 6 * n + 6].T, u[6 * n + 6 : 6 * n + 12].T
+        ones = ca.DM.ones(n, 1)
+        dxi = ca.mtimes(ones, dxi_c) - kappa * (xi - ca.mtimes(ones, xi_c))  # solution of (4.4)
+        xi_nbr = ca.mtimes(Wdm, xi) + ca.mtimes(wdm, xi_c)
+        dxi_nbr = ca.mtimes(Wdm, dxi) + ca.mtimes(wdm, dxi_c)
+        return ca.vertcat(ca.reshape(xi_nbr.T, -1, 1), ca.reshape(dxi_nbr.T, -1, 1))
+
+    inputs = [s for i in range(1, n + 1) for s in vector_signal(f"xi{i}", 6)]
+    inputs += vector_signal("xi_c", 6) + vector_signal("dxi_c", 6)
+    outputs = [s for i in range(1, n + 1) for s in vector_signal(f"xi_nbr{i}", 6)]
+    outputs += [s for i in range(1, n + 1) for s in vector_signal(f"dxi_nbr{i}", 6)]
+    fcn = make_function("ideal_links", law, 0, 6 * n + 12)
+    # reorder: the law stacks xi_nbr of all vehicles, then dxi_nbr of all vehicles
+    return casadi_nlsys(None, fcn, inputs=inputs, outputs=outputs, name=name)
+
+
+# --------------------------------------------------------------------------
+# sampled links
+
+
+@lru_cache(maxsize=64)
+def _link_functions(size: int):
+    update = make_function("link_update", lambda t, x, u: u, size, size)  # sample and send
+    output = make_function("link_output", lambda t, x, u: x, size, size)  # delivered, held
+    return update, output
+
+
+def link(
+    links: NetworkedLinks, signals: tuple[str, ...] = ("xi", "dxi"), name: str = "link"
+) -> ct.NonlinearIOSystem:
+    """A sampled broadcast link: what the sender had at t_k arrives at t_(k+1).
+
+    Parameters
+    ----------
+    links : NetworkedLinks
+        Sample period.
+    signals : tuple of str
+        Names of the 6-vectors carried, e.g. ``("xi", "dxi")``.
+    name : str
+        System name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Discrete-time (``dt = links.sample_period``); inputs ``<sig>[k]``,
+        states and outputs ``<sig>_rx[k]`` (the held message).
+    """
+    names_in = [s for sig in signals for s in vector_signal(sig, 6)]
+    names_out = [s for sig in signals for s in vector_signal(f"{sig}_rx", 6)]
+    update, output = _link_functions(len(names_in))
+    return casadi_nlsys(
+        update,
+        output,
+        inputs=names_in,
+        outputs=names_out,
+        states=names_out,
+        name=name,
+        dt=links.sample_period,
+    )
+
+
+# --------------------------------------------------------------------------
+# maximum-distance consensus
+
+
+def true_max_distance(offsets) -> np.ndarray:
+    """zeta^r of (4.6) from offsets shaped (n, 3) (or (n, 3, N) over time)."""
+    p = np.asarray(offsets, dtype=float)
+    return np.concatenate([p.max(axis=0), p.min(axis=0)], axis=0)
+
+
+def ideal_max_distance(n: int, name: str = "max_distance") -> ct.NonlinearIOSystem:
+    """Maximum-distance consensus converged at once (Section 5.4): zeta_i = zeta^r.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Static; inputs ``p{i}[0..2]`` (each vehicle's world-frame offset,
+        ERRATA C5); outputs ``zeta[0..5]`` = [max_i p_i; min_i p_i] (4.6).
+    """
+
+    def law(t, x, u):
+        p = ca.reshape(u, 3, n)
+        return ca.vertcat(ca.mmax(p[0, :]), ca.mmax(p[1, :]), ca.mmax(p[2, :]),
+                          ca.mmin(p[0, :]), ca.mmin(p[1, :]), ca.mmin(p[2, :]))  # fmt: skip
+
+    inputs = [s for i in range(1, n + 1) for s in vector_signal(f"p{i}", 3)]
+    fcn = make_function("ideal_max_distance", law, 0, 3 * n)
+    return casadi_nlsys(None, fcn, inputs=inputs, outputs=vector_signal("zeta", 6), name=name)
+
+
+@lru_cache(maxsize=256)
+def _max_distance_functions(degree: int, hops: int):
+    """Hop-indexed synchronous max/min broadcast (4.8).
+
+    State m (6 x hops): column h-1 holds M^h, the max/min of the offsets within
+    h hops. A vehicle broadcasts [own; M^1 .. M^(hops-1)] and a round sets
+    M_i^h <- combine(M_i^(h-1), M_j^(h-1) for neighbours j): one hop per round.
+    zeta_i combines everything known, so for a fixed formation it equals (4.8)
+    initialised with zeta_i = [p_i; p_i] (ERRATA C5) and reaches zeta^r within
+    diameter rounds; a value is forgotten after ``hops`` rounds, so the estimate
+    follows a turning formation whose maxima shrink.
+    """
+    size = 6 * hops
+
+    def combine(stack):  # 6 x k: max of the maxima, min of the minima
+        return ca.vertcat(*[ca.mmax(stack[r, :]) for r in range(3)],
+                          *[ca.mmin(stack[r, :]) for r in range(3, 6)])  # fmt: skip
+
+    def message(x, u):
+        p = u[0:3]
+        return ca.horzcat(ca.vertcat(p, p), ca.reshape(x, 6, hops)[:, : hops - 1])
+
+    def update(t, x, u):
+        own = message(x, u)
+        nbr = [ca.reshape(u[3 + size * j : 3 + size * (j + 1)], 6, hops) for j in range(degree)]
+        cols = [combine(ca.horzcat(own[:, h], *[nb[:, h] for nb in nbr])) for h in range(hops)]
+        return ca.vertcat(*cols)
+
+    def output(t, x, u):
+        p = u[0:3]
+        zeta = combine(ca.horzcat(ca.vertcat(p, p), ca.reshape(x, 6, hops)))
+        return ca.vertcat(zeta, ca.reshape(message(x, u), -1, 1))
+
+    upd = make_function("max_distance_update", update, size, 3 + size * degree)
+    out = make_function("max_distance_output", output, size, 3 + size * degree)
+    return upd, out
+
+
+def max_distance_consensus(
+    degree: int, hops: int, links: NetworkedLinks, name: str = "max_distance"
+) -> ct.NonlinearIOSystem:
+    """Sampled maximum-distance consensus of one vehicle, (4.8): one hop per round.
+
+    Parameters
+    ----------
+    degree : int
+        Number of neighbours of the vehicle.
+    hops : int
+        How many rounds a value is remembered (at least the graph diameter).
+    links : NetworkedLinks
+        Communication period (one round per sample).
+    name : str
+        System name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Discrete-time; inputs ``p[0..2]`` (own offset, ERRATA C5) then the
+        neighbours' messages ``m{j}[k]`` (j = 0..degree-1, k < 6*hops);
+        states ``m[k]`` (M^1 .. M^hops); outputs ``zeta[0..5]`` then
+        ``msg[k]`` (the message it broadcasts, 6*hops values).
+    """
+    if hops < 1:
+        raise ValueError(f"{name}: hops = {hops} must be at least 1")
+    upd, out = _max_distance_functions(int(degree), int(hops))
+    size = 6 * hops
+    inputs = vector_signal("p", 3) + [
+        s for j in range(degree) for s in vector_signal(f"m{j}", size)
+    ]
+    state = vector_signal("m", size)
+    return casadi_nlsys(
+        upd,
+        out,
+        inputs=inputs,
+        outputs=vector_signal("zeta", 6) + vector_signal("msg", size),
+        states=state,
+        name=name,
+        dt=links.sample_period,
+    )

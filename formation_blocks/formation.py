@@ -1,0 +1,304 @@
+"""The formation control framework of Figure 4.3, wired in one function.
+
+::
+
+    [reference_trajectory] --xi_r,dxi_r,ddxi_r--> [reference_controller] --xi_c,dxi_c--+
+                                                        ^                              |
+                                        d_max,d_min (zeta)                             v
+                                                        |                        [links]  ideal: (4.4) solved jointly
+                                             [max_distance ...]                        |  networked: link1..n, leader_link
+                                                        ^                              v
+                                                   p1..pn                 xi_nbr_i, dxi_nbr_i
+                                                        |                              |
+                                                 [consensus1..n] <---------------------+
+                                                        | rd_i (4.5)
+                                                        v
+                                                 [vehicle1..n]  (closed loop of Figure 3.4)
+
+Every block is a python-control I/O system. :func:`formation_diagram` returns
+the blocks and wiring (a :class:`~formation_blocks.diagram.Diagram`);
+:func:`formation_system` returns ``ct.interconnect`` of it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .consensus import (
+    NetworkedLinks,
+    ideal_links,
+    ideal_max_distance,
+    link,
+    max_distance_consensus,
+    reference_consensus,
+    vector_signal,
+)
+from .diagram import Diagram
+from .graph import THESIS_TREE, CommunicationGraph
+from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
+from .quadrotor import QUADROTOR_STATES
+from .reference_controller import reference_controller
+from .shapes import as_shape, line
+from .trajectory import reference_trajectory
+from .vehicle_control import closed_loop_vehicle
+
+__all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
+
+LINK_MODES = ("ideal", "networked")
+
+_CONTROLLER_OUTPUTS = {
+    "xi_c": 6,
+    "dxi_c": 6,
+    "ddxi_c": 6,
+    "c_a": 6,
+    "a_max1": 3,
+    "a_max2": 3,
+    "a_pos1": 3,
+    "a_neg1": 3,
+    "a_pos2": 3,
+    "a_neg2": 3,
+}
+
+
+def _resolve_graph(graph, n: int | None) -> CommunicationGraph:
+    if graph is None:
+        if n is None or n == THESIS_TREE.n:
+            return THESIS_TREE
+        raise ValueError(
+            f"n = {n} vehicles but no graph was given and the thesis tree has "
+            f"{THESIS_TREE.n}: pass graph=CommunicationGraph.erdos_renyi_tree({n}, rng=seed)"
+        )
+    if not isinstance(graph, CommunicationGraph):
+        raise TypeError(f"graph must be a CommunicationGraph, got {type(graph).__name__}")
+    if n is not None and graph.n != n:
+        raise ValueError(f"n = {n} but the graph has {graph.n} vehicles; make them agree")
+    return graph
+
+
+def formation_diagram(
+    n: int | None = None,
+    shape=None,
+    graph: CommunicationGraph | None = None,
+    links: str = "ideal",
+    correction: bool = True,
+    trajectory=None,
+    quad_params: QuadrotorParams | None = None,
+    gains: VehicleGains | None = None,
+    controller: ReferenceControllerParams | None = None,
+    kappa: float = 100.0,
+    limits_velocity: str = "point",
+    solver: str = "daqp",
+    network: NetworkedLinks | None = None,
+    name: str = "formation",
+) -> Diagram:
+    """Blocks and wiring of the complete framework (Figure 4.3).
+
+    Parameters
+    ----------
+    n : int, optional
+        Number of vehicles; taken from ``graph`` or ``shape`` when omitted
+        (thesis: 6).
+    shape : array_like (n, 3), optional
+        Desired relative positions r_rel,i [m]; the line (5.1)-(5.2) by default.
+    graph : CommunicationGraph, optional
+        Follower graph and VL links; the thesis tree (ERRATA C8) by default.
+    links : {"ideal", "networked"}
+        ``ideal``: (4.4) solved exactly and zeta converged at once (thesis,
+        ERRATA C4). ``networked``: sampled links with one period of delay and
+        the maximum-distance broadcast one hop per round; such a diagram is
+        simulated with :func:`formation_blocks.simulate`.
+    correction : bool
+        Reference correction QP on (True) or off (c_a = 0).
+    trajectory : Trajectory or str, optional
+        Reference trajectory; (5.5)-(5.10) by default.
+    quad_params, gains, controller : optional
+        Tables 5.2 and 5.3 by default.
+    kappa : float
+        Consensus gain of (4.4) (Section 5.3: 100).
+    limits_velocity : {"point", "origin", "zero"}
+        Velocity at which the limits (3.61)-(3.64) are evaluated (ERRATA C6).
+    solver : str
+        CasADi QP plugin for the correction.
+    network : NetworkedLinks, optional
+        Link sample period for ``links="networked"``.
+    name : str
+        Name of the system.
+
+    Returns
+    -------
+    Diagram
+        Call ``.interconnect()`` for the python-control system (ideal links).
+    """
+    if links not in LINK_MODES:
+        raise ValueError(f"links = {links!r}: choose one of {', '.join(LINK_MODES)}")
+    if n is None and shape is not None:
+        n = len(np.asarray(shape))
+    graph = _resolve_graph(graph, n)
+    n = graph.n
+    shape = line(n) if shape is None else as_shape(shape, n=n)
+    quad_params = quad_params or QuadrotorParams()
+    gains = gains or VehicleGains()
+    controller = controller or ReferenceControllerParams()
+    network = network or NetworkedLinks()
+    vehicles = range(1, n + 1)
+
+    blocks = [
+        reference_trajectory(trajectory),
+        reference_controller(
+            quad_params,
+            controller,
+            correction=correction,
+            limits_velocity=limits_velocity,
+            solver=solver,
+        ),
+    ]
+    blocks += [closed_loop_vehicle(quad_params, gains, name=f"vehicle{i}") for i in vehicles]
+    blocks += [reference_consensus(shape[i - 1], kappa, name=f"consensus{i}") for i in vehicles]
+
+    conn: list[list] = []
+
+    def wire(dest: str, src: str, signal: str, size: int, dest_signal: str | None = None):
+        dest_signal = dest_signal or signal
+        for k in range(size):
+            conn.append([f"{dest}.{dest_signal}[{k}]", f"{src}.{signal}[{k}]"])
+
+    for sig in ("xi_r", "dxi_r", "ddxi_r"):
+        wire("reference_controller", "reference_trajectory", sig, 6)
+    for i in vehicles:
+        for k, axis in enumerate(("x_des", "y_des", "z_des")):
+            conn.append([f"vehicle{i}.{axis}", f"consensus{i}.rd[{k}]"])
+
+    ignore = [f"vehicle{i}.{s}" for i in vehicles for s in QUADROTOR_STATES[3:]]
+    leaders = graph.leaders
+    if links == "ideal":
+        blocks.append(ideal_links(graph, kappa))
+        blocks.append(ideal_max_distance(n))
+        for i in vehicles:
+            wire("links", f"consensus{i}", "xi", 6, f"xi{i}")
+            wire(f"consensus{i}", "links", f"xi_nbr{i}", 6, "xi_nbr")
+            wire(f"consensus{i}", "links", f"dxi_nbr{i}", 6, "dxi_nbr")
+            wire("max_distance", f"consensus{i}", "p", 3, f"p{i}")
+        wire("links", "reference_controller", "xi_c", 6)
+        wire("links", "reference_controller", "dxi_c", 6)
+        zeta_source = "max_distance"
+        ignore += [f"consensus{i}.dxi[{k}]" for i in vehicles for k in range(6)]
+    else:
+        hops = max(1, int(graph.diameter))
+        blocks.append(link(network, name="leader_link"))
+        blocks += [link(network, name=f"link{i}") for i in vehicles]
+        blocks += [
+            max_distance_consensus(len(graph.neighbors(i)), hops, network, f"max_distance{i}")
+            for i in vehicles
+        ]
+        wire("leader_link", "reference_controller", "xi_c", 6, "xi")
+        wire("leader_link", "reference_controller", "dxi_c", 6, "dxi")
+        A, b, eta = graph.adjacency, graph.vl_links, graph.eta
+        for i in vehicles:
+            wire(f"link{i}", f"consensus{i}", "xi", 6)
+            wire(f"link{i}", f"consensus{i}", "dxi", 6)
+            for sig in ("xi", "dxi"):
+                for k in range(6):
+                    sources = [
+                        (f"link{j}", f"{sig}_rx[{k}]", A[i - 1, j - 1] / eta[i - 1])
+                        for j in graph.neighbors(i)
+                    ]
+                    if b[i - 1] > 0:
+                        sources.append(("leader_link", f"{sig}_rx[{k}]", b[i - 1] / eta[i - 1]))
+                    conn.append([f"consensus{i}.{sig}_nbr[{k}]", *sources])
+            wire(f"max_distance{i}", f"consensus{i}", "p", 3)
+            for slot, j in enumerate(graph.neighbors(i)):
+                wire(f"max_distance{i}", f"max_distance{j}", "msg", 6 * hops, f"m{slot}")
+        zeta_source = f"max_distance{leaders[0]}"
+        ignore += [
+            f"max_distance{i}.zeta[{k}]" for i in vehicles if i != leaders[0] for k in range(6)
+        ]
+        ignore += [
+            f"max_distance{i}.msg[{k}]"
+            for i in vehicles
+            if not graph.neighbors(i)
+            for k in range(6 * hops)
+        ]
+    for k in range(3):
+        conn.append([f"reference_controller.d_max[{k}]", f"{zeta_source}.zeta[{k}]"])
+        conn.append([f"reference_controller.d_min[{k}]", f"{zeta_source}.zeta[{k + 3}]"])
+
+    outlist, outputs = [], []
+
+    def export(src: str, signal: str, size: int, as_name: str | None = None):
+        for k in range(size):
+            outlist.append(f"{src}.{signal}[{k}]")
+            outputs.append(f"{as_name or signal}[{k}]")
+
+    for sig in ("xi_r", "dxi_r", "ddxi_r"):
+        export("reference_trajectory", sig, 6)
+    for sig, size in _CONTROLLER_OUTPUTS.items():
+        export("reference_controller", sig, size)
+    outlist.append("reference_controller.qp_slack")
+    outputs.append("qp_slack")
+    export(zeta_source, "zeta", 6)
+    for i in vehicles:
+        for k, axis in enumerate(("x", "y", "z")):
+            outlist.append(f"vehicle{i}.{axis}")
+            outputs.append(f"r{i}[{k}]")
+        export(f"consensus{i}", "rd", 3, f"rd{i}")
+        export(f"consensus{i}", "xi", 6, f"xi{i}")
+
+    info = {
+        "n": n,
+        "shape": shape,
+        "graph": graph,
+        "links": links,
+        "network": network.as_dict() if links == "networked" else None,
+        "correction": bool(correction),
+        "kappa": float(kappa),
+        "limits_velocity": limits_velocity,
+        "solver": solver,
+        "quad_params": quad_params,
+        "gains": gains,
+        "controller": controller,
+    }
+    diagram = Diagram(
+        blocks=blocks,
+        connections=conn,
+        inplist=[[f"vehicle{i}.psi_des" for i in vehicles]],
+        inputs=["psi_des"],
+        outlist=outlist,
+        outputs=outputs,
+        name=name,
+        ignore_outputs=ignore,
+        info=info,
+    )
+    diagram.info["initial_state"] = formation_initial_state(diagram)
+    return diagram
+
+
+def formation_system(*args, **kwargs):
+    """The framework of Figure 4.3 as a python-control ``InterconnectedSystem``.
+
+    Takes the arguments of :func:`formation_diagram` (ideal links; a diagram
+    with sampled links cannot be one python-control system). The initial
+    state of ERRATA C1 is ``sys.initial_state``.
+
+    Examples
+    --------
+    >>> import formation_blocks as fb
+    >>> sys = fb.formation_system(correction=False)
+    >>> sys.noutputs > 0 and 'r5[2]' in sys.output_labels
+    True
+    """
+    diagram = formation_diagram(*args, **kwargs)
+    sys = diagram.interconnect()
+    sys.initial_state = diagram.info["initial_state"]
+    sys.formation_info = diagram.info
+    return sys
+
+
+def formation_initial_state(diagram: Diagram) -> np.ndarray:
+    """ERRATA C1: vehicles at rest, level, at r_rel,i; every other state zero."""
+    x0 = np.zeros(diagram.nstates)
+    shape = diagram.info["shape"]
+    index = {label: k for k, label in enumerate(diagram.state_labels)}
+    for i in range(1, diagram.info["n"] + 1):
+        for k, axis in enumerate(("x", "y", "z")):
+            x0[index[f"vehicle{i}_quadrotor_{axis}"]] = shape[i - 1, k]
+    return x0
