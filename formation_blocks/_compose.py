@@ -23,10 +23,16 @@ __all__ = ["compose", "compose_interconnect", "sparse_dm"]
 
 
 def sparse_dm(matrix) -> ca.DM:
-    """A CasADi sparse DM from any scipy sparse or dense matrix."""
-    coo = sp.coo_matrix(matrix)
-    sparsity = ca.Sparsity.triplet(coo.shape[0], coo.shape[1], coo.row.tolist(), coo.col.tolist())
-    return ca.DM(sparsity, coo.data.astype(float))
+    """A CasADi sparse DM from any scipy sparse or dense matrix.
+
+    CasADi stores nonzeros column by column (CCS), so the values are taken
+    from a canonical CSC copy in that same order.
+    """
+    csc = sp.csc_matrix(matrix)
+    csc.sum_duplicates()
+    csc.sort_indices()
+    sparsity = ca.Sparsity(csc.shape[0], csc.shape[1], csc.indptr.tolist(), csc.indices.tolist())
+    return ca.DM(sparsity, csc.data.astype(float))
 
 
 class AlgebraicLoopError(ValueError):

@@ -155,7 +155,6 @@ class CompiledModel:
         nx, nu = self.nstates, self.ninputs
         blk = self.block
         x = ca.MX.sym("x", nx)
-        pend = ca.MX.sym("pend", nx)
         t0 = ca.MX.sym("t0")
         u0 = ca.MX.sym("u0", nu)
         u1 = ca.MX.sym("u1", nu)
@@ -167,14 +166,12 @@ class CompiledModel:
         def f(t, xx):
             return blk.update(t, xx, u_at(t)) if blk.update is not None else ca.MX(nx, 1)
 
-        mask = self._cache.get("sampled_mask")
-        xs, ps = x, pend
+        sel = ca.DM(self._cache.get("sampled_mask", np.zeros(nx)))
+        xs = x
         for m in range(steps):
             tm = t0 + m * ticks * dt
             if blk.step is not None:
-                sel = ca.DM(mask)
-                xs = sel * ps + (1 - sel) * xs  # x[k] takes effect at t_k
-                ps = blk.step(tm, xs, u_at(tm))  # x[k+1] from the inputs at t_k
+                nxt = blk.step(tm, xs, u_at(tm))  # x[k+1] from the inputs at t_k ...
             for j in range(ticks):
                 t = tm + j * dt
                 if method == "rk4":
@@ -185,7 +182,9 @@ class CompiledModel:
                     xs = xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
                 else:
                     xs = xs + dt * f(t, xs)
-        fun = ca.Function("interval", [x, pend, t0, u0, u1], [xs, ps])
+            if blk.step is not None:
+                xs = sel * nxt + (1 - sel) * xs  # ... takes effect at t_k + T
+        fun = ca.Function("interval", [x, t0, u0, u1], [xs])
         if blk.compiled:
             try:
                 fun = fun.expand()
@@ -224,8 +223,8 @@ class CompiledModel:
 
         n_int = timepts.size - 1
         fun = self._integrator(dt, ticks, steps, method)
-        run = fun.mapaccum("run", n_int, [0, 1], [0, 1])
-        X, _ = run(x0, x0, timepts[:-1], U[:, :-1], U[:, 1:])
+        run = fun.mapaccum("run", n_int)
+        X = run(x0, timepts[:-1], U[:, :-1], U[:, 1:])
         X = np.hstack([x0[:, None], np.asarray(X).reshape(self.nstates, n_int)])
         Y = np.asarray(self.block.output.map(timepts.size)(timepts, X, U))
         Y = Y.reshape(self.noutputs, timepts.size)

@@ -294,11 +294,21 @@ def formation_system(*args, **kwargs):
 
 
 def formation_initial_state(diagram: Diagram) -> np.ndarray:
-    """ERRATA C1: vehicles at rest, level, at r_rel,i; every other state zero."""
+    """ERRATA C1: vehicles at rest, level, at r_rel,i; every other state zero.
+
+    A sampled maximum-distance block starts knowing only its own offset,
+    zeta_i = [p_i; p_i] with p_i = r_rel,i at xi_i = 0 (ERRATA C5); a link
+    starts holding zeros (xi_i(0) = 0).
+    """
     x0 = np.zeros(diagram.nstates)
     shape = diagram.info["shape"]
     index = {label: k for k, label in enumerate(diagram.state_labels)}
     for i in range(1, diagram.info["n"] + 1):
+        r = shape[i - 1]
         for k, axis in enumerate(("x", "y", "z")):
-            x0[index[f"vehicle{i}_quadrotor_{axis}"]] = shape[i - 1, k]
+            x0[index[f"vehicle{i}_quadrotor_{axis}"]] = r[k]
+        prefix = f"max_distance{i}_m["
+        slots = [k for label, k in index.items() if label.startswith(prefix)]
+        for j, k in enumerate(sorted(slots)):
+            x0[k] = np.concatenate([r, r])[j % 6]
     return x0

@@ -1,0 +1,108 @@
+"""One call per formation run: build, simulate with the engine, measure.
+
+>>> import formation_blocks as fb
+>>> run = fb.run_formation(correction=True, duration=1.0)
+>>> run.response.outputs.shape[1]
+101
+>>> sorted(run.metrics)[:2]
+['J_r', 'J_total']
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+
+from .diagram import Diagram
+from .engine import simulate
+from .formation import formation_diagram
+from .metrics import consensus_performance, run_metrics
+
+__all__ = ["FormationRun", "run_formation", "THESIS_DURATION", "OUTPUT_STEP"]
+
+THESIS_DURATION = 12.0
+"""t_sim of Section 5.2.3 [s]."""
+OUTPUT_STEP = 0.01
+"""Spacing of the reported samples [s] (the integrator's step is finer)."""
+
+
+@dataclass
+class FormationRun:
+    """The result of :func:`run_formation`.
+
+    Attributes
+    ----------
+    response : control.TimeResponseData
+        Every named output of the formation model over time.
+    metrics : dict
+        ``J_total``, ``J_r``, ``max_position_error``, ``max_limit_violation``,
+        ``qp_infeasible_steps`` and, for every run, ``J_alpha``.
+    diagram : Diagram
+        The model that ran (blocks, wiring, options in ``diagram.info``).
+    wall_time : float
+        Seconds spent simulating (compilation included on a first run).
+    """
+
+    response: ct.TimeResponseData
+    metrics: dict
+    diagram: Diagram
+    wall_time: float
+
+
+def run_formation(
+    duration: float = THESIS_DURATION,
+    output_step: float = OUTPUT_STEP,
+    dt: float | None = None,
+    diagram: Diagram | None = None,
+    warn: bool = True,
+    **formation_kwargs,
+) -> FormationRun:
+    """Build the Figure 4.3 model, simulate it with the engine and measure it.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s] (thesis: 12).
+    output_step : float
+        Spacing of the reported samples [s].
+    dt : float, optional
+        Integrator step (engine default when None).
+    diagram : Diagram, optional
+        A model already built; otherwise ``formation_diagram(**formation_kwargs)``.
+    warn : bool
+        Warn once if the correction QP was infeasible at some instants.
+    **formation_kwargs
+        Arguments of :func:`formation_blocks.formation_diagram` (``n``,
+        ``shape``, ``graph``, ``links``, ``correction``, ``trajectory`` ...).
+
+    Returns
+    -------
+    FormationRun
+    """
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration = {duration!r} must be a positive time in s")
+    if not (np.isfinite(output_step) and 0 < output_step <= duration):
+        raise ValueError(f"output_step = {output_step!r} must be in (0, duration]")
+    steps = int(round(duration / output_step))
+    if abs(steps * output_step - duration) > 1e-9 * duration:
+        raise ValueError(
+            f"duration {duration} s is not a whole number of output steps of {output_step} s"
+        )
+    if diagram is None:
+        diagram = formation_diagram(**formation_kwargs)
+    elif formation_kwargs:
+        raise ValueError("give either a diagram or formation arguments, not both")
+    timepts = np.linspace(0.0, duration, steps + 1)
+    start = time.perf_counter()
+    response = simulate(diagram, timepts, dt=dt)
+    wall = time.perf_counter() - start
+    with warnings.catch_warnings():
+        if not warn:
+            warnings.simplefilter("ignore", RuntimeWarning)
+        metrics = run_metrics(response, warn=warn)
+    metrics["J_alpha"] = consensus_performance(response)
+    return FormationRun(response, metrics, diagram, wall)
