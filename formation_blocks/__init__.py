@@ -1,7 +1,52 @@
-"""formation-blocks: consensus-based formation control of quadrotors as python-control blocks."""
+"""formation-blocks: consensus-based formation control of quadrotors as python-control blocks.
 
+The public API is re-exported here; the implementation modules are listed in
+``docs/`` and each one's docstring says what belongs in it.
+"""
+
+from .consensus import (
+    NetworkedLinks,
+    ideal_links,
+    ideal_max_distance,
+    link,
+    max_distance_consensus,
+    reference_consensus,
+    true_max_distance,
+)
+from .diagram import Diagram
+from .engine import (
+    CompiledModel,
+    RunStatus,
+    SimulationError,
+    compile_model,
+    linearize,
+    simulate,
+)
+from .experiment import FormationRun, run_formation
+from .formation import formation_diagram, formation_initial_state, formation_system
+from .graph import THESIS_TREE, CommunicationGraph
+from .metrics import (
+    consensus_performance,
+    formation_performance,
+    limit_violation,
+    run_metrics,
+    signal,
+)
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from .quadrotor import acceleration_limits, quadrotor, terminal_velocities
+from .reference_controller import (
+    reference_controller,
+    required_acceleration,
+    solve_correction,
+)
+from .shapes import as_shape, circle, grid, line
+from .trajectory import (
+    THESIS_TRAJECTORY,
+    TRAJECTORY_PRESETS,
+    FunctionTrajectory,
+    PiecewiseConstantTrajectory,
+    reference_trajectory,
+)
 from .vehicle_control import (
     altitude_yaw_controller,
     attitude_controller,
@@ -10,3 +55,54 @@ from .vehicle_control import (
 )
 
 __version__ = "0.1.0"
+
+__all__ = [
+    "CommunicationGraph",
+    "CompiledModel",
+    "Diagram",
+    "FormationRun",
+    "FunctionTrajectory",
+    "NetworkedLinks",
+    "PiecewiseConstantTrajectory",
+    "QuadrotorParams",
+    "ReferenceControllerParams",
+    "RunStatus",
+    "SimulationError",
+    "THESIS_TRAJECTORY",
+    "THESIS_TREE",
+    "TRAJECTORY_PRESETS",
+    "VehicleGains",
+    "acceleration_limits",
+    "altitude_yaw_controller",
+    "as_shape",
+    "attitude_controller",
+    "circle",
+    "closed_loop_vehicle",
+    "compile_model",
+    "consensus_performance",
+    "formation_diagram",
+    "formation_initial_state",
+    "formation_performance",
+    "formation_system",
+    "grid",
+    "ideal_links",
+    "ideal_max_distance",
+    "limit_violation",
+    "line",
+    "link",
+    "linearize",
+    "max_distance_consensus",
+    "position_controller",
+    "quadrotor",
+    "reference_consensus",
+    "reference_controller",
+    "reference_trajectory",
+    "required_acceleration",
+    "run_formation",
+    "run_metrics",
+    "signal",
+    "simulate",
+    "solve_correction",
+    "terminal_velocities",
+    "true_max_distance",
+]

@@ -277,6 +277,7 @@ def compose(
         step=step,
         dt=dts.pop() if dts else 0.0,
         compiled=compiled,
+        children=tuple(blocks),
     )
 
 

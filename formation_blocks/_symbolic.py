@@ -53,6 +53,8 @@ class SymbolicBlock:
     that differ only in ``param`` (vehicles at different formation positions)
     are evaluated together by one ``Function.map``."""
     param: np.ndarray | None = None
+    children: tuple = ()
+    """Blocks this one was composed from: keeps numeric callbacks alive."""
 
     @property
     def nstates(self) -> int:

@@ -131,7 +131,7 @@ def formation_diagram(
     """
     if links not in LINK_MODES:
         raise ValueError(f"links = {links!r}: choose one of {', '.join(LINK_MODES)}")
-    if n is None and shape is not None:
+    if n is None and shape is not None and graph is None:
         n = len(np.asarray(shape))
     graph = _resolve_graph(graph, n)
     n = graph.n

@@ -1,0 +1,605 @@
+"""The reference controller of Section 4.4: PD tracking (4.16) plus a QP correction (4.19)-(4.38).
+
+Block ``reference_controller`` (continuous time, ERRATA C7: the QP is solved at
+every evaluation)::
+
+    states   xi_c[0..5]   controlled reference state xi_contr = (x_c, y_c, z_c, alpha, beta, gamma)
+             dxi_c[0..5]  its rate                        (initial 0, ERRATA C1)
+    inputs   xi_r[0..5], dxi_r[0..5], ddxi_r[0..5]        desired reference trajectory
+             d_max[0..2], d_min[0..2]                     extreme offsets (4.9), world frame (C5)
+    outputs  xi_c, dxi_c, ddxi_c (= u^r + c_a), c_a,
+             a_max1[0..2], a_max2[0..2]                   (4.10)-(4.11) of the corrected motion
+             a_pos1, a_neg1, a_pos2, a_neg2 [0..2]        (3.65)-(3.66) at each point's velocity
+             qp_slack                                     largest limit violation left [m/s^2]
+
+    xi_r, dxi_r, ddxi_r --> PD (4.16) --u^r--> (+) --ddxi_c--> integrator x2 --> xi_c, dxi_c
+                                          |     ^                                  |
+    d_max, d_min ------------------> [QP (4.19)-(4.38)] <--------------------------+
+
+How the equations are written (each once):
+
+* (4.12) ``omega = W_R_E(delta) ddelta`` from
+  :func:`formation_blocks.rotations.euler_rate_matrix` (W_R_R = Rz(gamma)
+  Ry(beta) Rx(alpha), ERRATA E1); (4.13) is *not* typed: ``omega_dot`` is the
+  symbolic time derivative of (4.12) along the trajectory (``ca.jtimes``).
+* (4.10)-(4.11) ``a = ddr_c + omega_dot x d + omega x (omega x d)``, and the
+  point velocity ``v = dr_c + omega x d`` (ERRATA C6).
+* (4.23)-(4.36): ``a`` is affine in the acceleration ``ddxi``, so
+  ``a = [I3, G(d)] ddxi + b`` with ``[I3, G(d)] = da/dddxi`` (``ca.jacobian``)
+  and ``b = a(ddxi = 0)``. This gives G(d) = -[d]x W_R_E (ERRATA E6: the
+  printed (4.24) has a sign error) and collects h and the centripetal term in b.
+* (4.38) with ERRATA E7, as two-sided rows ``a_neg(v_k) <= a_k(u^r + c_a) <=
+  a_pos(v_k)`` for k in {d_max, d_min}, the limits (3.61)-(3.66) from
+  :func:`formation_blocks.quadrotor.acceleration_limits_function`.
+
+The correction QP is always solvable: each of the six rows gets a slack
+``s >= 0`` with an exact L1 penalty ``slack_weight * sum(s)``::
+
+    min  1/2 c' H_a c + w 1's   s.t.  a_neg - s <= A c + a(u^r) <= a_pos + s,  s >= 0
+
+When the limits can be met (and ``w`` exceeds the largest multiplier) the
+slack is zero and ``c`` is the solution of (4.19)-(4.38). They cannot always
+be met: the 6x6 matrix ``A = [A_dmax; A_dmin]`` has rank 5, because the
+difference ``a_1 - a_2`` along ``d_max - d_min`` is the centripetal term
+``-|omega x (d_max - d_min)|^2 / |d_max - d_min|``, which no acceleration
+changes. At a large rate ``omega`` no correction fits the corridor; the QP
+then returns the least violation and ``qp_slack > 0`` reports it.
+
+When ``c = 0`` already satisfies the limits, c_a is *exactly* zero: the QP
+(whose unique minimiser is then c = 0) is skipped by a short-circuit
+``ca.if_else`` and no solver round-off leaks into the reference. The QP
+solver (``ca.conic``) is built once per plugin and shared by every parameter
+set; it is called symbolically inside the block's CasADi function of
+``(t, x, u)``, so the composed engine and the exact linearization see it
+(CasADi differentiates through the QP solution).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import control as ct
+import numpy as np
+
+from ._symbolic import casadi_nlsys
+from .params import QuadrotorParams, ReferenceControllerParams
+from .quadrotor import acceleration_limits_function
+from .rotations import euler_rate_matrix
+
+__all__ = [
+    "LIMITS_VELOCITY_OPTIONS",
+    "QP_SOLVERS",
+    "REFERENCE_CONTROLLER_STATES",
+    "REFERENCE_CONTROLLER_INPUTS",
+    "REFERENCE_CONTROLLER_OUTPUTS",
+    "CorrectionResult",
+    "acceleration_constraint_function",
+    "correction_function",
+    "reference_controller",
+    "required_acceleration",
+    "required_acceleration_function",
+    "solve_correction",
+]
+
+LIMITS_VELOCITY_OPTIONS = ("point", "origin", "zero")
+"""Velocity at which the limits (3.61)-(3.66) are evaluated (ERRATA C6):
+each extreme point's own velocity ``dr_c + omega x d`` (default), the
+reference origin's ``dr_c``, or zero (the constant limits of Table 5.1)."""
+
+QP_SOLVERS = ("daqp", "qpoases", "osqp", "highs")
+"""CasADi ``conic`` plugins the correction QP can use; ``daqp`` by default."""
+
+# Options per plugin: quiet, never raise inside a simulation, tight tolerances.
+# DAQP needs ``eps_prox > 0`` (proximal-point iterations) because the Hessian is
+# only semidefinite in the slack variables; with a small ``eta_prox`` the
+# iterations converge to the exact minimiser (agrees with qpOASES to ~1e-9 on
+# random active and infeasible cases, analysis/benchmark_reference_qp.py).
+# OSQP is a first-order (ADMM) method: even with polishing it is only
+# approximate here (errors up to ~1e-2 m/s^2 seen on random active cases),
+# because the exact-penalty weight makes the problem badly scaled.
+_SOLVER_OPTIONS: dict[str, dict] = {
+    "daqp": {"daqp": {"eps_prox": 1e-2, "eta_prox": 1e-10}},
+    "qpoases": {"printLevel": "none"},
+    "osqp": {
+        "osqp": {
+            "verbose": False,
+            "eps_abs": 1e-7,
+            "eps_rel": 1e-7,
+            "polish": True,
+            "polish_refine_iter": 10,
+            "max_iter": 50000,
+        }
+    },
+    "highs": {"highs": {"output_flag": False}},
+}
+
+
+def _labels(name: str, n: int) -> list[str]:
+    return [f"{name}[{i}]" for i in range(n)]
+
+
+REFERENCE_CONTROLLER_STATES = tuple(_labels("xi_c", 6) + _labels("dxi_c", 6))
+REFERENCE_CONTROLLER_INPUTS = tuple(
+    _labels("xi_r", 6)
+    + _labels("dxi_r", 6)
+    + _labels("ddxi_r", 6)
+    + _labels("d_max", 3)
+    + _labels("d_min", 3)
+)
+REFERENCE_CONTROLLER_OUTPUTS = tuple(
+    _labels("xi_c", 6)
+    + _labels("dxi_c", 6)
+    + _labels("ddxi_c", 6)
+    + _labels("c_a", 6)
+    + _labels("a_max1", 3)
+    + _labels("a_max2", 3)
+    + _labels("a_pos1", 3)
+    + _labels("a_neg1", 3)
+    + _labels("a_pos2", 3)
+    + _labels("a_neg2", 3)
+    + ["qp_slack"]
+)
+
+
+# --------------------------------------------------------------------------- kinematics
+
+
+def _vector(value, n: int, what: str) -> np.ndarray:
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.size != n:
+        raise ValueError(f"{what} must have {n} entries, got {v.size}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{what} must be finite, got {v}")
+    return v
+
+
+@lru_cache(maxsize=1)
+def required_acceleration_function() -> ca.Function:
+    """CasADi function of the motion of one extreme point, (4.10)-(4.13).
+
+    ``required_acceleration(xi, dxi, ddxi, d) -> (a, v, omega, omega_dot)``
+
+    Inputs: the reference state ``xi = (r_c, delta)`` (6), its rate ``dxi``
+    (6) and acceleration ``ddxi`` (6), and the world-frame offset ``d`` (3) of
+    the point from the reference origin. Outputs: the point's acceleration
+    ``a`` (4.10)/(4.11) [m/s^2], its velocity ``v = dr_c + omega x d`` [m/s]
+    (ERRATA C6), the angular velocity ``omega`` (4.12) [rad/s] and
+    acceleration ``omega_dot`` (4.13) [rad/s^2], world frame.
+
+    Returns
+    -------
+    casadi.Function
+    """
+    xi, dxi, ddxi = ca.SX.sym("xi", 6), ca.SX.sym("dxi", 6), ca.SX.sym("ddxi", 6)
+    d = ca.SX.sym("d", 3)
+    delta, ddelta, dddelta = xi[3:6], dxi[3:6], ddxi[3:6]
+    omega = ca.mtimes(euler_rate_matrix(delta), ddelta)  # (4.12), W_R_R per ERRATA E1
+    # (4.13): d/dt of (4.12) along the trajectory, = W_R_E dddelta + (dW_R_E/dt) ddelta
+    omega_dot = ca.jtimes(omega, ca.vertcat(delta, ddelta), ca.vertcat(ddelta, dddelta))
+    a = ddxi[0:3] + ca.cross(omega_dot, d) + ca.cross(omega, ca.cross(omega, d))  # (4.10)
+    v = dxi[0:3] + ca.cross(omega, d)  # ERRATA C6: velocity of the point
+    return ca.Function(
+        "required_acceleration",
+        [xi, dxi, ddxi, d],
+        [a, v, omega, omega_dot],
+        ["xi", "dxi", "ddxi", "d"],
+        ["a", "v", "omega", "omega_dot"],
+    )
+
+
+def required_acceleration(xi, dxi, ddxi, d) -> tuple[np.ndarray, np.ndarray]:
+    """Acceleration (4.10) and velocity (ERRATA C6) of a point of the reference frame.
+
+    Parameters
+    ----------
+    xi, dxi, ddxi : array_like, shape (6,)
+        Reference state (x_c, y_c, z_c, alpha, beta, gamma), rate, acceleration.
+    d : array_like, shape (3,)
+        World-frame offset of the point from the reference origin [m].
+
+    Returns
+    -------
+    a, v : ndarray, shape (3,)
+        Acceleration [m/s^2] and velocity [m/s] of the point.
+    """
+    a, v, _, _ = required_acceleration_function()(
+        _vector(xi, 6, "xi"), _vector(dxi, 6, "dxi"), _vector(ddxi, 6, "ddxi"), _vector(d, 3, "d")
+    )
+    return np.asarray(a).reshape(-1), np.asarray(v).reshape(-1)
+
+
+@lru_cache(maxsize=1)
+def acceleration_constraint_function() -> ca.Function:
+    """The affine form of (4.10): ``a = A_d ddxi + b`` (ERRATA E6).
+
+    ``acceleration_constraint(xi, dxi, d) -> (A_d, b, v)`` with
+    ``A_d = da/dddxi = [I3, G(d)]`` (3x6) from ``ca.jacobian`` and
+    ``b = a(ddxi = 0)`` (the terms h of (4.23) and the centripetal term
+    ``omega x (omega x d)``), ``v`` the point velocity.
+
+    Returns
+    -------
+    casadi.Function
+    """
+    xi, dxi, ddxi = ca.SX.sym("xi", 6), ca.SX.sym("dxi", 6), ca.SX.sym("ddxi", 6)
+    d = ca.SX.sym("d", 3)
+    a, v, _, _ = required_acceleration_function()(xi, dxi, ddxi, d)
+    A_d = ca.jacobian(a, ddxi)  # (4.26) [I3, G], derived, not typed (ERRATA E6)
+    if ca.depends_on(A_d, ddxi):  # pragma: no cover - guards the derivation
+        raise RuntimeError("(4.10) is not affine in the acceleration: check the kinematics")
+    b = ca.substitute(a, ddxi, ca.DM.zeros(6))
+    return ca.Function(
+        "acceleration_constraint", [xi, dxi, d], [A_d, b, v], ["xi", "dxi", "d"], ["A", "b", "v"]
+    )
+
+
+# --------------------------------------------------------------------------- correction QP
+
+
+def _check_options(limits_velocity: str, solver: str) -> None:
+    if limits_velocity not in LIMITS_VELOCITY_OPTIONS:
+        raise ValueError(
+            f"limits_velocity={limits_velocity!r} is not known: choose one of "
+            + ", ".join(repr(o) for o in LIMITS_VELOCITY_OPTIONS)
+            + " (ERRATA C6)"
+        )
+    if solver not in QP_SOLVERS:
+        raise ValueError(
+            f"solver={solver!r} is not a supported QP plugin: choose one of "
+            + ", ".join(repr(o) for o in QP_SOLVERS)
+        )
+
+
+def _check_params(quad_params, params) -> tuple[QuadrotorParams, ReferenceControllerParams]:
+    quad_params = QuadrotorParams() if quad_params is None else quad_params
+    params = ReferenceControllerParams() if params is None else params
+    if not isinstance(quad_params, QuadrotorParams):
+        raise TypeError(f"quad_params must be a QuadrotorParams, got {type(quad_params).__name__}")
+    if not isinstance(params, ReferenceControllerParams):
+        raise TypeError(f"params must be a ReferenceControllerParams, got {type(params).__name__}")
+    return quad_params, params
+
+
+@lru_cache(maxsize=64)
+def _qp_solver(solver: str, a_sparsity: str, nc: int) -> ca.Function:
+    """The conic solver of the slacked QP, built once per plugin and (serialized) sparsity."""
+    a_sparsity = ca.Sparsity.deserialize(a_sparsity)
+    h_sparsity = ca.diagcat(ca.Sparsity.diag(nc), ca.Sparsity(nc, nc))  # no Hessian on s
+    options = dict(_SOLVER_OPTIONS[solver], error_on_fail=False)
+    return ca.conic(
+        f"reference_correction_{solver}", solver, {"h": h_sparsity, "a": a_sparsity}, options
+    )
+
+
+def correction_function(
+    quad_params: QuadrotorParams | None = None,
+    params: ReferenceControllerParams | None = None,
+    limits_velocity: str = "point",
+    solver: str = "daqp",
+    correction: bool = True,
+) -> ca.Function:
+    """The correction (4.19)-(4.38) as one CasADi function (MX, solver inside).
+
+    ``reference_correction(xi, dxi, u_r, d_max, d_min) -> (c_a, qp_slack, lam,
+    a_max1, a_max2, a_pos1, a_neg1, a_pos2, a_neg2, active)``
+
+    ``u_r`` is the PD output (4.16); ``a_max1, a_max2`` are the required
+    accelerations (4.10)-(4.11) of the corrected acceleration ``u_r + c_a``;
+    ``a_pos*, a_neg*`` the corridor (3.65)-(3.66) at each point's velocity per
+    ``limits_velocity``. ``lam`` (6) are the multipliers of the rows
+    ``a_neg <= A c + a(u_r) <= a_pos`` (positive at an upper, negative at a
+    lower limit, CasADi's convention), so ``H_a c_a + A' lam = 0`` when the
+    slack is zero. ``active`` is 1 when ``c = 0`` violated the limits and the
+    QP was solved, 0 when c_a = 0 was returned exactly without a solve.
+    With ``correction=False`` c_a, lam, qp_slack and active are zero.
+
+    Parameters
+    ----------
+    quad_params : QuadrotorParams, optional
+        Limits (3.61)-(3.66); Table 5.2 by default.
+    params : ReferenceControllerParams, optional
+        Weights h1..h6 and slack_weight; Table 5.3 by default.
+    limits_velocity : {"point", "origin", "zero"}
+        See :data:`LIMITS_VELOCITY_OPTIONS` (ERRATA C6).
+    solver : {"daqp", "qpoases", "osqp", "highs"}
+        CasADi conic plugin.
+    correction : bool
+        False: no QP, c_a = 0.
+
+    Returns
+    -------
+    casadi.Function
+    """
+    _check_options(limits_velocity, solver)
+    quad_params, params = _check_params(quad_params, params)
+    return _correction_function(quad_params, params, limits_velocity, solver, bool(correction))
+
+
+@lru_cache(maxsize=64)
+def _correction_function(
+    quad_params: QuadrotorParams,
+    params: ReferenceControllerParams,
+    limits_velocity: str,
+    solver: str,
+    correction: bool,
+) -> ca.Function:
+    xi, dxi, u_r = ca.MX.sym("xi", 6), ca.MX.sym("dxi", 6), ca.MX.sym("u_r", 6)
+    d_max, d_min = ca.MX.sym("d_max", 3), ca.MX.sym("d_min", 3)
+    constraint = acceleration_constraint_function()
+    limits = acceleration_limits_function(quad_params)
+
+    rows, offsets, corridor = [], [], []
+    for d in (d_max, d_min):
+        A_d, b, v_point = constraint(xi, dxi, d)  # a_k = A_d ddxi + b, (4.26)/(4.36)
+        velocity = {"point": v_point, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}
+        a_pos, a_neg = limits(velocity[limits_velocity])  # (3.65)-(3.66), ERRATA C6
+        rows.append(A_d)
+        offsets.append(b)
+        corridor.append((a_pos, a_neg))
+    A = ca.vertcat(*rows)  # [A_dmax; A_dmin], 6x6, rank 5
+    a_of = ca.vertcat(*offsets)  # a(ddxi) = A ddxi + a_of
+    upper = ca.vertcat(corridor[0][0], corridor[1][0])
+    lower = ca.vertcat(corridor[0][1], corridor[1][1])
+    a_ur = ca.mtimes(A, u_r) + a_of  # required accelerations with c_a = 0
+
+    zero6 = ca.DM.zeros(6)
+    if correction:
+        nc = 6
+        # (4.38) with ERRATA E7, slacked: A c + s >= lower - a(u), A c - s <= upper - a(u)
+        eye = ca.DM.eye(nc)
+        a_qp = ca.vertcat(ca.horzcat(A, eye), ca.horzcat(A, -eye))
+        inf = ca.DM.inf(nc)
+        qp = _qp_solver(solver, a_qp.sparsity().serialize(), nc)
+        H = ca.diagcat(ca.diag(ca.DM(params.weights)), ca.DM(nc, nc))  # (4.19) H_a
+        g = ca.vertcat(zero6, params.slack_weight * ca.DM.ones(nc))  # L1 exact penalty
+
+        def solve():
+            sol = qp(
+                h=H,
+                g=g,
+                a=a_qp,
+                lba=ca.vertcat(lower - a_ur, -inf),
+                uba=ca.vertcat(inf, upper - a_ur),
+                lbx=ca.vertcat(-ca.DM.inf(nc), ca.DM.zeros(nc)),
+                ubx=ca.DM.inf(2 * nc),
+            )
+            z, lam_a = sol["x"], sol["lam_a"]
+            slack = ca.fmax(ca.mmax(z[nc:]), 0)
+            return ca.vertcat(z[:nc], lam_a[:nc] + lam_a[nc:], slack, ca.MX(1))
+
+        # c = 0 feasible <=> it is the unique minimiser: return exact zeros, skip the QP
+        inside = ca.logic_and(ca.mmin(a_ur - lower) >= 0, ca.mmin(upper - a_ur) >= 0)
+        result = ca.if_else(inside, ca.DM.zeros(2 * nc + 2), solve(), True)
+        c_a, lam, qp_slack, active = (
+            result[:nc],
+            result[nc : 2 * nc],
+            result[2 * nc],
+            result[2 * nc + 1],
+        )
+    else:
+        c_a, lam, qp_slack, active = zero6, zero6, ca.MX(0), ca.MX(0)
+
+    a_corr = ca.mtimes(A, u_r + c_a) + a_of  # (4.10)-(4.11) of the corrected motion
+    return ca.Function(
+        "reference_correction",
+        [xi, dxi, u_r, d_max, d_min],
+        [
+            c_a,
+            qp_slack,
+            lam,
+            a_corr[0:3],
+            a_corr[3:6],
+            corridor[0][0],
+            corridor[0][1],
+            corridor[1][0],
+            corridor[1][1],
+            active,
+        ],
+        ["xi", "dxi", "u_r", "d_max", "d_min"],
+        [
+            "c_a",
+            "qp_slack",
+            "lam",
+            "a_max1",
+            "a_max2",
+            "a_pos1",
+            "a_neg1",
+            "a_pos2",
+            "a_neg2",
+            "active",
+        ],
+        # kept as one call node when a composed function is expanded to SX, so
+        # the short-circuit survives and the QP is still skipped inside the limits
+        {"never_inline": correction},
+    )
+
+
+@dataclass(frozen=True)
+class CorrectionResult:
+    """One evaluation of the correction QP (see :func:`solve_correction`)."""
+
+    c_a: np.ndarray
+    """Correction of the acceleration (4.19) [m/s^2, rad/s^2], shape (6,)."""
+    qp_slack: float
+    """Largest limit violation the QP could not remove [m/s^2]; 0 when feasible."""
+    lam: np.ndarray
+    """Multipliers of the six rows a_neg <= a <= a_pos (>0 upper, <0 lower active)."""
+    a_max1: np.ndarray
+    """Required acceleration (4.10) at d_max of the corrected motion [m/s^2]."""
+    a_max2: np.ndarray
+    """Required acceleration (4.11) at d_min of the corrected motion [m/s^2]."""
+    a_pos1: np.ndarray
+    """Upper limit (3.65) at the velocity chosen for d_max [m/s^2]."""
+    a_neg1: np.ndarray
+    """Lower limit (3.66) at the velocity chosen for d_max [m/s^2]."""
+    a_pos2: np.ndarray
+    """Upper limit (3.65) at the velocity chosen for d_min [m/s^2]."""
+    a_neg2: np.ndarray
+    """Lower limit (3.66) at the velocity chosen for d_min [m/s^2]."""
+    active: bool
+    """True when c = 0 violated the limits and the QP was solved."""
+
+
+def solve_correction(
+    xi_c,
+    dxi_c,
+    u_r,
+    d_max,
+    d_min,
+    *,
+    quad_params: QuadrotorParams | None = None,
+    params: ReferenceControllerParams | None = None,
+    limits_velocity: str = "point",
+    solver: str = "daqp",
+) -> CorrectionResult:
+    """Evaluate the block's correction QP (4.19)-(4.38) at one instant.
+
+    The same CasADi function the block uses (:func:`correction_function`);
+    for tests, notebooks and plots.
+
+    Parameters
+    ----------
+    xi_c, dxi_c : array_like, shape (6,)
+        Controlled reference state and rate.
+    u_r : array_like, shape (6,)
+        Requested acceleration, the PD output (4.16).
+    d_max, d_min : array_like, shape (3,)
+        Extreme offsets (4.9) in the world frame [m].
+    quad_params, params, limits_velocity, solver
+        As for :func:`reference_controller`.
+
+    Returns
+    -------
+    CorrectionResult
+
+    Examples
+    --------
+    >>> from formation_blocks.reference_controller import solve_correction
+    >>> res = solve_correction([0] * 6, [0] * 6, [0, 0, 5, 0, 0, 0], [1, 1, 0], [-1, -1, 0])
+    >>> res.active, round(float(res.c_a[2]), 3)
+    (True, -3.2)
+    """
+    fcn = correction_function(quad_params, params, limits_velocity, solver, True)
+    out = fcn(
+        _vector(xi_c, 6, "xi_c"),
+        _vector(dxi_c, 6, "dxi_c"),
+        _vector(u_r, 6, "u_r"),
+        _vector(d_max, 3, "d_max"),
+        _vector(d_min, 3, "d_min"),
+    )
+    arrays = [np.asarray(o, dtype=float).reshape(-1) for o in out]
+    c_a, slack, lam, a1, a2, ap1, an1, ap2, an2, active = arrays
+    return CorrectionResult(
+        c_a, float(slack[0]), lam, a1, a2, ap1, an1, ap2, an2, bool(active[0] > 0.5)
+    )
+
+
+# --------------------------------------------------------------------------- block
+
+
+@lru_cache(maxsize=64)
+def _controller_functions(
+    quad_params: QuadrotorParams,
+    params: ReferenceControllerParams,
+    limits_velocity: str,
+    solver: str,
+    correction: bool,
+) -> tuple[ca.Function, ca.Function]:
+    t, x, u = ca.MX.sym("t"), ca.MX.sym("x", 12), ca.MX.sym("u", 24)
+    xi_c, dxi_c = x[0:6], x[6:12]
+    xi_r, dxi_r, ddxi_r = u[0:6], u[6:12], u[12:18]
+    d_max, d_min = u[18:21], u[21:24]
+    u_r = ddxi_r + params.kd * (dxi_r - dxi_c) + params.kp * (xi_r - xi_c)  # (4.16), E5
+    fcn = _correction_function(quad_params, params, limits_velocity, solver, correction)
+    c_a, qp_slack, _, a1, a2, ap1, an1, ap2, an2, _ = fcn(xi_c, dxi_c, u_r, d_max, d_min)
+    ddxi_c = u_r + c_a  # controlled reference acceleration
+    update = ca.Function(
+        "reference_controller_update",
+        [t, x, u],
+        [ca.vertcat(dxi_c, ddxi_c)],
+        ["t", "x", "u"],
+        ["y"],
+    )
+    output = ca.Function(
+        "reference_controller_output",
+        [t, x, u],
+        [ca.vertcat(xi_c, dxi_c, ddxi_c, c_a, a1, a2, ap1, an1, ap2, an2, qp_slack)],
+        ["t", "x", "u"],
+        ["y"],
+    )
+    if not correction:  # no solver inside: SX evaluates faster
+        update, output = update.expand(), output.expand()
+    return update, output
+
+
+def reference_controller(
+    quad_params: QuadrotorParams | None = None,
+    params: ReferenceControllerParams | None = None,
+    correction: bool = True,
+    limits_velocity: str = "point",
+    solver: str = "daqp",
+    name: str = "reference_controller",
+) -> ct.NonlinearIOSystem:
+    """The reference controller of Figure 4.7: PD (4.16) and correction QP (4.19)-(4.38).
+
+    ``ddxi_c = u^r + c_a`` with ``u^r = ddxi_r + k_d (dxi_r - dxi_c) + k_p (xi_r
+    - xi_c)`` (ERRATA E5) and ``c_a`` the smallest correction (weights H_a)
+    that keeps the required accelerations (4.10)-(4.11) of both extreme points
+    inside the corridor (3.65)-(3.66) (ERRATA E6, E7). Where that is impossible
+    the least L1 violation is accepted and reported in ``qp_slack``. When the
+    limits hold with c_a = 0, c_a is exactly 0.
+
+    Parameters
+    ----------
+    quad_params : QuadrotorParams, optional
+        Physical limits; Table 5.2 by default.
+    params : ReferenceControllerParams, optional
+        Gains and QP weights; Table 5.3 by default.
+    correction : bool, optional
+        False: pure PD (c_a = 0); the required accelerations and the corridor
+        are still output for plotting.
+    limits_velocity : {"point", "origin", "zero"}, optional
+        Velocity for the limits (ERRATA C6): each extreme point's velocity
+        (default), the reference origin's, or zero (Table 5.1 limits).
+    solver : {"daqp", "qpoases", "osqp", "highs"}, optional
+        CasADi conic plugin for the QP (DAQP by default).
+    name : str, optional
+        System name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        12 states ``xi_c[0..5], dxi_c[0..5]`` (initial 0, ERRATA C1); 24
+        inputs ``xi_r, dxi_r, ddxi_r [0..5], d_max, d_min [0..2]``; 43 outputs
+        ``xi_c, dxi_c, ddxi_c, c_a [0..5], a_max1, a_max2, a_pos1, a_neg1,
+        a_pos2, a_neg2 [0..2], qp_slack``.
+
+    Raises
+    ------
+    ValueError
+        If ``limits_velocity`` or ``solver`` is not one of the options.
+
+    Examples
+    --------
+    >>> import control as ct, numpy as np
+    >>> import formation_blocks.reference_controller as rc
+    >>> block = rc.reference_controller(correction=False)
+    >>> lin = ct.linearize(block, np.zeros(12), np.zeros(24))
+    >>> np.round(sorted(set(np.round(lin.poles(), 3)), key=np.imag), 3)
+    array([-7.5-6.614j, -7.5+6.614j])
+    """
+    _check_options(limits_velocity, solver)
+    quad_params, params = _check_params(quad_params, params)
+    update, output = _controller_functions(
+        quad_params, params, limits_velocity, solver, bool(correction)
+    )
+    return casadi_nlsys(
+        update,
+        output,
+        inputs=REFERENCE_CONTROLLER_INPUTS,
+        outputs=REFERENCE_CONTROLLER_OUTPUTS,
+        states=REFERENCE_CONTROLLER_STATES,
+        name=name,
+    )

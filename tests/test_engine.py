@@ -1,0 +1,138 @@
+"""The compiled engine against python-control, and its own contracts."""
+
+import control as ct
+import numpy as np
+import pytest
+
+import formation_blocks as fb
+from formation_blocks.diagram import Diagram
+from formation_blocks.engine import SimulationError, compile_model, linearize, simulate
+from formation_blocks.experiment import run_formation
+
+
+def _ct_response(sys, timepts, u, x0=None):
+    return ct.input_output_response(
+        sys,
+        timepts,
+        u,
+        x0 if x0 is not None else 0.0,
+        solve_ivp_kwargs={"rtol": 1e-9, "atol": 1e-11, "max_step": 0.01},
+    )
+
+
+def test_vehicle_matches_input_output_response():
+    veh = fb.closed_loop_vehicle()
+    timepts = np.linspace(0, 6, 601)
+    u = [0.3, -0.2, 0.5, 0.1]
+    ref = _ct_response(veh, timepts, u)
+    eng = simulate(veh, timepts, inputs=u, dt=0.001)
+    assert eng.output_labels == ref.output_labels
+    assert eng.state_labels == ref.state_labels
+    assert eng.input_labels == ref.input_labels
+    # the tilt clip is a kink: fixed-step RK4 at 1 ms is first order there
+    np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-5)
+    np.testing.assert_allclose(eng.states, ref.states, atol=1e-5)
+
+
+def test_time_varying_inputs_are_interpolated_like_python_control():
+    veh = fb.closed_loop_vehicle()
+    timepts = np.linspace(0, 3, 31)
+    U = np.zeros((4, timepts.size))
+    U[2] = np.sin(timepts)
+    ref = _ct_response(veh, timepts, U)
+    eng = simulate(veh, timepts, inputs=U, dt=0.001)
+    np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-5)  # thrust clip kinks
+
+
+def test_step_halving_converges_on_the_thesis_run():
+    """The default step: halving it changes J_total by far less than the tolerance."""
+    diagram = fb.formation_diagram(correction=True)
+    J = [run_formation(diagram=diagram, dt=dt, warn=False).metrics["J_total"]
+         for dt in (0.01, 0.005, 0.0025)]  # fmt: skip
+    e1, e2 = abs(J[0] - J[2]), abs(J[1] - J[2])
+    assert e2 < 1e-4 * J[2]
+    assert e2 < e1  # the error shrinks with the step
+
+
+def test_user_block_without_casadi_is_evaluated_numerically(capsys):
+    def law(t, x, u, params):
+        z_des, z, zdot = u
+        return [np.clip(12 * (z_des - z) - 6 * zdot + 0.45 * 9.81, 0.0, 5.2245)]
+
+    mine = ct.nlsys(None, law, inputs=["z_des", "z", "zdot"], outputs=["u1"], name="my_altitude")
+    quad = fb.quadrotor()
+    sys = ct.interconnect(
+        [quad, mine],
+        connections=[
+            ["quadrotor.u1", "my_altitude.u1"],
+            ["my_altitude.z", "quadrotor.z"],
+            ["my_altitude.zdot", "quadrotor.zdot"],
+        ],
+        inplist=["my_altitude.z_des", "quadrotor.u2", "quadrotor.u3", "quadrotor.u4"],
+        inputs=["z_des", "u2", "u3", "u4"],
+        outlist=["quadrotor.z", "quadrotor.zdot"],
+        outputs=["z", "zdot"],
+        ignore_outputs=[f"quadrotor.{s}" for s in fb.quadrotor().output_labels if s not in ("z", "zdot")],
+    )
+    timepts = np.linspace(0, 4, 401)
+    eng = simulate(sys, timepts, inputs=[1, 0, 0, 0], dt=0.001)
+    assert "my_altitude" in capsys.readouterr().out
+    ref = _ct_response(sys, timepts, [1, 0, 0, 0])
+    np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-6)
+
+
+def test_sampled_block_holds_and_delays_one_period():
+    """A sampled link: what it had at t_k is seen during [t_k + T, t_k + 2T)."""
+    ramp = ct.nlsys(lambda t, x, u, p: [1.0], lambda t, x, u, p: x, states=["s"],
+                    inputs=[], outputs=["s"], name="ramp")  # fmt: skip
+    hold = fb.link(fb.NetworkedLinks(sample_period=0.1), signals=("xi",), name="hold")
+    diagram = Diagram(
+        blocks=[ramp, hold],
+        connections=[["hold.xi[0]", "ramp.s"]] + [[f"hold.xi[{k}]"] for k in range(1, 6)],
+        inplist=[],
+        outlist=["hold.xi_rx[0]", "ramp.s"],
+        inputs=[],
+        outputs=["held", "s"],
+    )
+    timepts = np.linspace(0, 1, 11)
+    resp = simulate(diagram, timepts, dt=0.01)
+    held, s = resp.outputs
+    np.testing.assert_allclose(s, timepts, atol=1e-12)
+    np.testing.assert_allclose(held[1:], timepts[:-1], atol=1e-12)
+
+
+def test_exact_linearization_matches_ct_linearize():
+    veh = fb.closed_loop_vehicle()
+    x0 = np.r_[0.1, -0.2, 1.0, 0.01, 0.02, 0.0, 0.1, 0.0, 0.2, 0.0, 0.0, 0.0]
+    u0 = [0.2, -0.1, 1.0, 0.0]
+    exact = linearize(veh, x0, u0)
+    fd = ct.linearize(veh, x0, u0, copy_names=True)
+    for M in "ABCD":
+        np.testing.assert_allclose(getattr(exact, M), getattr(fd, M), atol=1e-4)
+    assert exact.state_labels == fd.state_labels
+    # the formation: every pole of the corrected loop is stable at the hover equilibrium
+    diagram = fb.formation_diagram(trajectory="hover", correction=False)
+    lin = linearize(diagram, diagram.info["initial_state"], [0.0])
+    poles = lin.poles()
+    assert poles.real.max() < 1e-9
+    assert np.sum(np.abs(poles + 100.0) < 1e-6) >= 36  # kappa = 100: e_i' = -kappa e_i (C4)
+
+
+def test_divergence_is_reported():
+    unstable = ct.ss([[50.0]], [[0.0]], [[1.0]], [[0.0]], name="unstable")
+    with pytest.raises(SimulationError, match="diverged at t ="):
+        simulate(unstable, np.linspace(0, 20, 201), initial_state=[1.0])
+
+
+def test_bad_arguments():
+    veh = fb.closed_loop_vehicle()
+    with pytest.raises(ValueError, match="evenly spaced"):
+        simulate(veh, [0, 1, 3])
+    with pytest.raises(ValueError, match="initial_state has 3 entries"):
+        simulate(veh, np.linspace(0, 1, 11), initial_state=[0, 0, 0])
+    with pytest.raises(ValueError, match="method"):
+        simulate(veh, np.linspace(0, 1, 11), method="dopri")
+    with pytest.raises(ValueError, match="inputs must be"):
+        simulate(veh, np.linspace(0, 1, 11), inputs=[1, 2])
+    with pytest.raises(TypeError, match="cannot simulate"):
+        compile_model("not a system")
