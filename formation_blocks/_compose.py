@@ -108,7 +108,7 @@ def _runs(indices: Sequence[int], blocks) -> list[tuple[int, int]]:
 
 def _same(a: SymbolicBlock, b: SymbolicBlock) -> bool:
     if a.generic is not None and b.generic is not None:
-        return all(f is g for f, g in zip(a.generic, b.generic))
+        return all(f is g for f, g in zip(a.generic, b.generic, strict=True))
     return a.update is b.update and a.output is b.output and a.step is b.step
 
 
@@ -218,7 +218,7 @@ def compose(
         runs = [
             piece
             for run in _runs(at_level, blocks)
-            for piece in _split_by(run, lambda k: pattern[k])
+            for piece in _split_by(run, pattern.__getitem__)
         ]
         rows = np.concatenate([np.arange(in_off[a], in_off[b]) for a, b in runs]).astype(int)
         u_level = ca.mtimes(sparse_dm(connect[rows]), y_acc) + ca.mtimes(

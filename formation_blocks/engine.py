@@ -28,6 +28,8 @@ import numpy as np
 from ._compose import compose
 from ._symbolic import SymbolicBlock, symbolic_block
 from .diagram import Diagram, sparse_wiring
+from .linearize import linearize as _linearize_system
+from .linearize import linearize_block
 
 __all__ = [
     "CompiledModel",
@@ -114,37 +116,14 @@ class CompiledModel:
 
         Only continuous-time models: a sampled block has no derivative.
         """
-        if self.block.step is not None:
-            raise ValueError(
-                f"{self.name}: has sampled blocks (period {self.sample_period} s); "
-                "linearize the continuous model (links='ideal')"
-            )
-        x0 = _vector(x0, self.nstates, "x0")
-        u0 = _vector(0.0 if u0 is None else u0, self.ninputs, "u0")
-        fun = self._cache.get("jacobians")
-        if fun is None:
-            tt = ca.MX.sym("t")
-            xx = ca.MX.sym("x", self.nstates)
-            uu = ca.MX.sym("u", self.ninputs)
-            f = self.block.update(tt, xx, uu) if self.block.update else ca.MX(0, 1)
-            h = self.block.output(tt, xx, uu)
-            fun = ca.Function(
-                "jacobians",
-                [tt, xx, uu],
-                [ca.jacobian(f, xx), ca.jacobian(f, uu), ca.jacobian(h, xx), ca.jacobian(h, uu)],
-            )
-            self._cache["jacobians"] = fun
-        A, B, C, D = (np.asarray(ca.DM(m)) for m in fun(t, x0, u0))
-        return ct.ss(
-            A.reshape(self.nstates, self.nstates),
-            B.reshape(self.nstates, self.ninputs),
-            C.reshape(self.noutputs, self.nstates),
-            D.reshape(self.noutputs, self.ninputs),
-            states=self.state_labels,
-            inputs=self.input_labels,
-            outputs=self.output_labels,
-            name=name or f"{self.name}$linearized",
-        )
+        names = {
+            "name": name or f"{self.name}$linearized",
+            "inputs": self.input_labels,
+            "outputs": self.output_labels,
+        }
+        if self.nstates:
+            names["states"] = self.state_labels
+        return linearize_block(self.block, x0, u0, t, label=self.name, names=names)
 
     # ------------------------------------------------------------------
     def _integrator(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
@@ -221,11 +200,18 @@ class CompiledModel:
         )
         U = _inputs(inputs, self.ninputs, timepts.size)
 
-        n_int = timepts.size - 1
         fun = self._integrator(dt, ticks, steps, method)
-        run = fun.mapaccum("run", n_int)
-        X = run(x0, timepts[:-1], U[:, :-1], U[:, 1:])
-        X = np.hstack([x0[:, None], np.asarray(X).reshape(self.nstates, n_int)])
+        X = np.empty((self.nstates, timepts.size))
+        X[:, 0] = x0
+        diverged_at = None
+        state = ca.DM(x0)
+        for k in range(timepts.size - 1):
+            state = fun(state, timepts[k], U[:, k], U[:, k + 1])
+            X[:, k + 1] = np.asarray(state).reshape(-1)
+            if check_finite and not np.all(np.isfinite(X[:, k + 1])):
+                diverged_at = k + 1
+                X[:, k + 2 :] = np.nan
+                break
         Y = np.asarray(self.block.output.map(timepts.size)(timepts, X, U))
         Y = Y.reshape(self.noutputs, timepts.size)
 
@@ -244,22 +230,16 @@ class CompiledModel:
             success=True,
             message=f"{method} with dt = {dt:g} s",
         )
-        if check_finite:
-            bad = ~np.all(np.isfinite(X), axis=0) | ~np.all(np.isfinite(Y), axis=0)
-            if bad.any():
-                k = int(np.argmax(bad))
-                state = (
-                    self.state_labels[int(np.argmax(~np.isfinite(X[:, k])))]
-                    if (~np.isfinite(X[:, k])).any()
-                    else "an output"
-                )
-                raise SimulationError(
-                    f"{self.name}: the simulation diverged at t = {timepts[k]:.4g} s "
-                    f"({state} became non-finite); results after that time are meaningless. "
-                    f"Try a smaller dt (now {dt:g} s) or check the model.",
-                    response=response,
-                    time=float(timepts[k]),
-                )
+        if diverged_at is not None:
+            X_bad = X[:, diverged_at]
+            state_name = self.state_labels[int(np.argmax(~np.isfinite(X_bad)))]
+            raise SimulationError(
+                f"{self.name}: the simulation diverged at t = {timepts[diverged_at]:.4g} s "
+                f"({state_name} became non-finite); it stopped there and the states after "
+                f"that time are NaN. Try a smaller dt (now {dt:g} s) or check the model.",
+                response=response,
+                time=float(timepts[diverged_at]),
+            )
         return response
 
     def _grid(self, delta: float, dt: float | None) -> tuple[float, int, int]:
@@ -385,7 +365,7 @@ def _sampled_mask(sys, nstates: int) -> np.ndarray:
 
 
 def _notice_uncompiled(systems, blocks) -> None:
-    names = [s.name for s, b in zip(systems, blocks) if not b.compiled]
+    names = [s.name for s, b in zip(systems, blocks, strict=True) if not b.compiled]
     if names:
         print(
             f"formation_blocks: {', '.join(names)} not CasADi-backed; evaluated numerically "
@@ -448,6 +428,13 @@ def simulate(
     )
 
 
-def linearize(sys, x0, u0=None, t: float = 0.0, name: str | None = None) -> ct.StateSpace:
-    """Exact linearization of any compiled model at ``(x0, u0)`` (CasADi AD)."""
-    return compile_model(sys).linearize(x0, u0, t=t, name=name)
+def linearize(sys, x0, u0=None, t: float = 0.0, **kwargs) -> ct.StateSpace:
+    """Exact linearization of a python-control system or a Diagram (CasADi AD).
+
+    For python-control systems this is :func:`formation_blocks.linearize.linearize`
+    (a drop-in for ``ct.linearize(..., copy_names=True)``); a Diagram is
+    compiled first.
+    """
+    if isinstance(sys, Diagram):
+        return compile_model(sys).linearize(x0, u0, t=t, name=kwargs.get("name"))
+    return _linearize_system(sys, x0, u0, t, **kwargs)

@@ -31,7 +31,6 @@ from .consensus import (
     link,
     max_distance_consensus,
     reference_consensus,
-    vector_signal,
 )
 from .diagram import Diagram
 from .graph import THESIS_TREE, CommunicationGraph

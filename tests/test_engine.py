@@ -72,7 +72,9 @@ def test_user_block_without_casadi_is_evaluated_numerically(capsys):
         inputs=["z_des", "u2", "u3", "u4"],
         outlist=["quadrotor.z", "quadrotor.zdot"],
         outputs=["z", "zdot"],
-        ignore_outputs=[f"quadrotor.{s}" for s in fb.quadrotor().output_labels if s not in ("z", "zdot")],
+        ignore_outputs=[
+            f"quadrotor.{s}" for s in fb.quadrotor().output_labels if s not in ("z", "zdot")
+        ],
     )
     timepts = np.linspace(0, 4, 401)
     eng = simulate(sys, timepts, inputs=[1, 0, 0, 0], dt=0.001)

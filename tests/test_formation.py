@@ -34,7 +34,9 @@ def test_initial_state_is_an_equilibrium_of_the_hover_trajectory():
     x0 = diagram.info["initial_state"]
     np.testing.assert_allclose(model.rhs(0.0, x0, [0.0]), 0.0, atol=1e-12)
     y = model.output(0.0, x0, [0.0])
-    rd = np.array([y[model.output_labels.index(f"rd{i}[{k}]")] for i in range(1, 7) for k in range(3)])
+    rd = np.array(
+        [y[model.output_labels.index(f"rd{i}[{k}]")] for i in range(1, 7) for k in range(3)]
+    )
     np.testing.assert_allclose(rd.reshape(6, 3), line(6), atol=1e-12)
 
 
