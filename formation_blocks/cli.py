@@ -47,6 +47,16 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "analysis.hover",
         "one vehicle about hover: loop poles, Figures 5.1-5.3, Table 5.1 (Section 5.1)",
     ),
+    Subcommand(
+        "bench",
+        "analysis.bench",
+        "engine benchmarks: thesis run vs python-control, swarm scaling, QP plugins",
+    ),
+    Subcommand(
+        "convergence",
+        "analysis.convergence",
+        "RK4 step-size study on the thesis run (how the engine's default step was chosen)",
+    ),
 )
 
 

@@ -41,8 +41,12 @@ __all__ = [
     "DEFAULT_DT",
 ]
 
-DEFAULT_DT = 0.002
-"""Default RK4 step [s], from the convergence study in ``analysis/convergence.py``."""
+DEFAULT_DT = 0.01
+"""Default RK4 step [s], from the convergence study ``formation-blocks convergence``
+(``analysis/convergence.py``): on the thesis run, 10 ms changes J_total by
+1.2e-6 (relative) and the vehicle positions by 0.2 mm against a 0.3 ms
+reference, with and without correction. Halving it costs twice the time for
+errors far below what a figure shows."""
 
 METHODS = ("rk4", "euler")
 

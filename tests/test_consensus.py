@@ -14,10 +14,10 @@ from formation_blocks.consensus import (
     reference_consensus,
     true_max_distance,
 )
+from formation_blocks.engine import simulate
 from formation_blocks.formation import formation_diagram
 from formation_blocks.graph import THESIS_TREE, CommunicationGraph
 from formation_blocks.metrics import consensus_performance, signal
-from formation_blocks.engine import simulate
 from formation_blocks.rotations import rotation_matrix
 
 KAPPA = 100.0
