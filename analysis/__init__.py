@@ -4,6 +4,13 @@
     One closed-loop vehicle about hover: equilibrium, exact linearization,
     loop poles, the step responses of Figures 5.1-5.3 and the acceleration
     limits of Table 5.1 (``formation-blocks hover``).
+``chapter5``
+    The Chapter 5 experiment with and without correction, Figures 5.1-5.20,
+    J (``formation-blocks thesis``).
+``simulate``
+    Any scenario file (``formation-blocks simulate SCENARIO.toml``).
+``bench``, ``convergence``
+    Engine benchmarks and the step-size study behind its default step.
 
 Each study module offers ``run(out_dir, ...)`` (compute, write figures and
 ``summary.json``, return the summary) and, for the command line,

@@ -49,6 +49,8 @@ reference, with and without correction. Halving it costs twice the time for
 errors far below what a figure shows."""
 
 METHODS = ("rk4", "euler")
+CHUNK = 50
+"""Output intervals integrated per CasADi call (fewer Python round trips)."""
 
 
 class RunStatus(Enum):
@@ -209,12 +211,20 @@ class CompiledModel:
         X[:, 0] = x0
         diverged_at = None
         state = ca.DM(x0)
-        for k in range(timepts.size - 1):
-            state = fun(state, timepts[k], U[:, k], U[:, k + 1])
-            X[:, k + 1] = np.asarray(state).reshape(-1)
-            if check_finite and not np.all(np.isfinite(X[:, k + 1])):
-                diverged_at = k + 1
-                X[:, k + 2 :] = np.nan
+        n_int = timepts.size - 1
+        for k0 in range(0, n_int, CHUNK):
+            count = min(CHUNK, n_int - k0)
+            chunk = self._cache.setdefault(("chunk", fun, count), fun.mapaccum(count))
+            rows = slice(k0, k0 + count)
+            block = np.asarray(
+                chunk(state, timepts[rows], U[:, rows], U[:, k0 + 1 : k0 + count + 1])
+            ).reshape(self.nstates, count)
+            X[:, k0 + 1 : k0 + count + 1] = block
+            state = ca.DM(block[:, -1])
+            if check_finite and not np.all(np.isfinite(block)):
+                bad = int(np.argmax(~np.all(np.isfinite(block), axis=0)))
+                diverged_at = k0 + 1 + bad
+                X[:, diverged_at + 1 :] = np.nan
                 break
         Y = np.asarray(self.block.output.map(timepts.size)(timepts, X, U))
         Y = Y.reshape(self.noutputs, timepts.size)
