@@ -48,6 +48,11 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "one vehicle about hover: loop poles, Figures 5.1-5.3, Table 5.1 (Section 5.1)",
     ),
     Subcommand(
+        "thesis",
+        "analysis.chapter5",
+        "the Chapter 5 experiment with and without correction: Figures 5.1-5.20, J",
+    ),
+    Subcommand(
         "simulate",
         "analysis.simulate",
         "run a scenario file (TOML): any formation, graph, trajectory, links, correction",

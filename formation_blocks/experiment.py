@@ -18,7 +18,7 @@ import control as ct
 import numpy as np
 
 from .diagram import Diagram
-from .engine import simulate
+from .engine import RunStatus, simulate
 from .formation import formation_diagram
 from .metrics import consensus_performance, run_metrics
 
@@ -45,12 +45,18 @@ class FormationRun:
         The model that ran (blocks, wiring, options in ``diagram.info``).
     wall_time : float
         Seconds spent simulating (compilation included on a first run).
+    status : RunStatus
+        ``FINISHED``, or ``LIMITS_INFEASIBLE`` when the correction QP could
+        not keep the limits at some instants (it then applied the
+        least-violation correction). A diverged run raises
+        :class:`~formation_blocks.engine.SimulationError` instead.
     """
 
     response: ct.TimeResponseData
     metrics: dict
     diagram: Diagram
     wall_time: float
+    status: RunStatus = RunStatus.FINISHED
 
 
 def run_formation(
@@ -105,4 +111,6 @@ def run_formation(
             warnings.simplefilter("ignore", RuntimeWarning)
         metrics = run_metrics(response, warn=warn)
     metrics["J_alpha"] = consensus_performance(response)
-    return FormationRun(response, metrics, diagram, wall)
+    status = RunStatus.LIMITS_INFEASIBLE if metrics["qp_infeasible_steps"] else RunStatus.FINISHED
+    metrics["status"] = status.value
+    return FormationRun(response, metrics, diagram, wall, status)

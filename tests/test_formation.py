@@ -97,3 +97,19 @@ def test_networked_formation_runs_and_keeps_formation():
     # a 10 ms link changes the outcome little
     assert run.metrics["J_total"] == pytest.approx(ideal.metrics["J_total"], rel=0.1)
     assert run_metrics(run.response, warn=False)["qp_infeasible_steps"] == 0
+
+
+def test_infeasible_qp_does_not_stop_the_run_and_is_reported():
+    """A line spinning at 3 rad/s: its centripetal acceleration (about 36 m/s^2 at
+    4 m) cannot be changed by any c_a (the QP has rank 5), so the limits cannot be met."""
+    spin = fb.PiecewiseConstantTrajectory([], xi_dot0=[0, 0, 0, 3.0, 0, 0], duration=2.0)
+    diagram = formation_diagram(shape=line(6, -4.0, 4.0), trajectory=spin)
+    labels = diagram.state_labels
+    diagram.info["initial_state"][labels.index("reference_controller_dxi_c[3]")] = 3.0
+    with pytest.warns(RuntimeWarning, match="could not keep the limits") as record:
+        run = fb.run_formation(diagram=diagram, duration=2.0)
+    assert len([w for w in record if "could not keep" in str(w.message)]) == 1
+    assert run.status is fb.RunStatus.LIMITS_INFEASIBLE
+    assert run.metrics["qp_infeasible_steps"] > 0
+    assert np.all(np.isfinite(run.response.states))
+    assert np.all(np.isfinite(signal(run.response, "c_a", 6)))
