@@ -9,8 +9,9 @@ by a test):
    stage (the baseline shows what fusing a step into one CasADi call buys; it
    retypes no equation).
 2. Swarm scaling, n = 10, 100, 1000: grid formation, seeded Erdos-Renyi
-   spanning tree, full framework with correction, 12 s simulated. Each size
-   runs in its own process so its peak memory is its own.
+   spanning tree, full framework with correction, 12 s simulated with the
+   default step, outputs reported every 0.1 s. Each size runs in its own
+   process so its peak memory is its own.
 3. The correction QP: microseconds per solve by CasADi plugin.
 
 Writes ``bench.json`` and ``bench.md`` into DIR.
@@ -142,7 +143,7 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None) -> dict:
     start = time.perf_counter()
     compile_model(diagram)
     t_compile = time.perf_counter() - start
-    timepts = np.linspace(0.0, 12.0, 1201)
+    timepts = np.linspace(0.0, 12.0, 121)  # reported every 0.1 s; integrated every dt
     start = time.perf_counter()
     resp = fb.simulate(diagram, timepts, dt=dt)
     t_sim = time.perf_counter() - start

@@ -132,24 +132,49 @@ class CompiledModel:
         return linearize_block(self.block, x0, u0, t, label=self.name, names=names)
 
     # ------------------------------------------------------------------
+    def _tick(self, dt: float, method: str) -> ca.Function:
+        """One fixed step ``(x, t, u_t, u_mid, u_end) -> x(t + dt)``, SX when possible."""
+        key = ("tick", dt, method)
+        if key not in self._cache:
+            nx, nu, blk = self.nstates, self.ninputs, self.block
+            x, t = ca.MX.sym("x", nx), ca.MX.sym("t")
+            ua, um, ub = (ca.MX.sym(s, nu) for s in ("ua", "um", "ub"))
+
+            def f(tt, xx, uu):
+                return blk.update(tt, xx, uu) if blk.update is not None else ca.MX(nx, 1)
+
+            if method == "rk4":
+                k1 = f(t, x, ua)
+                k2 = f(t + dt / 2, x + dt / 2 * k1, um)
+                k3 = f(t + dt / 2, x + dt / 2 * k2, um)
+                k4 = f(t + dt, x + dt * k3, ub)
+                xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            else:
+                xn = x + dt * f(t, x, ua)
+            fun = ca.Function("tick", [x, t, ua, um, ub], [xn])
+            self._cache[key] = _expanded(fun) if blk.compiled else fun
+        return self._cache[key]
+
     def _integrator(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
-        """One output interval: ``steps`` macro steps of ``ticks`` RK4 ticks each."""
+        """One output interval: ``steps`` sample periods of ``ticks`` fixed steps each.
+
+        The step function is built (and expanded to SX) once; the interval
+        calls it, so its size does not grow with the number of steps.
+        """
         key = ("interval", dt, ticks, steps, method)
         if key in self._cache:
             return self._cache[key]
         nx, nu = self.nstates, self.ninputs
         blk = self.block
+        tick = self._tick(dt, method)
         x = ca.MX.sym("x", nx)
         t0 = ca.MX.sym("t0")
         u0 = ca.MX.sym("u0", nu)
         u1 = ca.MX.sym("u1", nu)
         span = dt * ticks * steps
 
-        def u_at(t):
+        def u_at(t):  # inputs interpolated linearly over the interval, as python-control does
             return u0 + (t - t0) / span * (u1 - u0) if nu else u0
-
-        def f(t, xx):
-            return blk.update(t, xx, u_at(t)) if blk.update is not None else ca.MX(nx, 1)
 
         sel = ca.DM(self._cache.get("sampled_mask", np.zeros(nx)))
         xs = x
@@ -159,22 +184,12 @@ class CompiledModel:
                 nxt = blk.step(tm, xs, u_at(tm))  # x[k+1] from the inputs at t_k ...
             for j in range(ticks):
                 t = tm + j * dt
-                if method == "rk4":
-                    k1 = f(t, xs)
-                    k2 = f(t + dt / 2, xs + dt / 2 * k1)
-                    k3 = f(t + dt / 2, xs + dt / 2 * k2)
-                    k4 = f(t + dt, xs + dt * k3)
-                    xs = xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                else:
-                    xs = xs + dt * f(t, xs)
+                xs = tick(xs, t, u_at(t), u_at(t + dt / 2), u_at(t + dt))
             if blk.step is not None:
                 xs = sel * nxt + (1 - sel) * xs  # ... takes effect at t_k + T
         fun = ca.Function("interval", [x, t0, u0, u1], [xs])
-        if blk.compiled:
-            try:
-                fun = fun.expand()
-            except RuntimeError:
-                pass
+        if blk.compiled and steps * ticks == 1:
+            fun = _expanded(fun)
         self._cache[key] = fun
         return fun
 
@@ -287,6 +302,14 @@ class CompiledModel:
                 stacklevel=3,
             )
         return step, ticks, 1
+
+
+def _expanded(fcn: ca.Function) -> ca.Function:
+    """The SX form of ``fcn`` (faster), or ``fcn`` itself if it holds a QP solver."""
+    try:
+        return fcn.expand()
+    except RuntimeError:
+        return fcn
 
 
 def _vector(value, size: int, what: str) -> np.ndarray:
