@@ -4,6 +4,7 @@ The public API is re-exported here; the implementation modules are listed in
 ``docs/`` and each one's docstring says what belongs in it.
 """
 
+from .animation import animate_formation, to_html
 from .consensus import (
     NetworkedLinks,
     ideal_links,
@@ -14,6 +15,7 @@ from .consensus import (
     true_max_distance,
 )
 from .diagram import Diagram
+from .diagram_view import block_diagram
 from .engine import (
     CompiledModel,
     RunStatus,
@@ -74,6 +76,8 @@ __all__ = [
     "VehicleGains",
     "acceleration_limits",
     "altitude_yaw_controller",
+    "animate_formation",
+    "block_diagram",
     "as_shape",
     "attitude_controller",
     "circle",
@@ -104,5 +108,6 @@ __all__ = [
     "simulate",
     "solve_correction",
     "terminal_velocities",
+    "to_html",
     "true_max_distance",
 ]

@@ -73,6 +73,9 @@ FACTORIES: dict[str, Spec] = {
     ),
     "formation_blocks.reference_controller.reference_controller": Spec(linearize=False),
     "formation_blocks.trajectory.reference_trajectory": Spec(),
+    # the example systems the documentation draws (a QP inside: no FD comparison)
+    "formation_blocks.diagram_view.reference_controller_structure": Spec(linearize=False),
+    "formation_blocks.diagram_view.plain_feedback_example": Spec(),
 }
 
 # the blocks of issue 2: these must always be found
