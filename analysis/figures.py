@@ -468,6 +468,7 @@ def controlled_reference_figure(response, rotational: bool, title: str) -> Figur
             ax.grid(alpha=0.3)
             ax.set_title(f"max |difference| {np.abs(con - ref).max():.3g} {u}", loc="right",
                          fontsize=8.5)  # fmt: skip
+            _floor_ylim(ax, ref, con, span=0.1)
     axes[0, 0].set_title("value", loc="left")
     axes[0, 1].set_title("rate", loc="left")
     for ax in axes[-1]:
@@ -480,6 +481,15 @@ def controlled_reference_figure(response, rotational: bool, title: str) -> Figur
     )  # fmt: skip
     fig.suptitle(title)
     return fig
+
+
+def _floor_ylim(ax, *curves, span: float) -> None:
+    """Keep at least ``span`` of y range, so rounding noise (1e-20) is not drawn as a signal."""
+    lo = min(float(np.min(c)) for c in curves)
+    hi = max(float(np.max(c)) for c in curves)
+    if hi - lo < span:
+        mid = 0.5 * (hi + lo)
+        ax.set_ylim(mid - span / 2, mid + span / 2)
 
 
 def correction_figure(response, title: str) -> Figure:
