@@ -35,8 +35,7 @@ from .metrics import (
     signal,
 )
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
-from .quadrotor import acceleration_limits, quadrotor, terminal_velocities
-from .reference_controller import (
+from .reference_control import (
     reference_controller,
     required_acceleration,
     solve_correction,
@@ -55,6 +54,7 @@ from .vehicle_control import (
     closed_loop_vehicle,
     position_controller,
 )
+from .vehicle_model import acceleration_limits, quadrotor, terminal_velocities
 
 __version__ = "0.1.0"
 

@@ -1477,7 +1477,7 @@ def reference_controller_structure(
     -------
     control.InterconnectedSystem
     """
-    from .reference_controller import reference_controller
+    from .reference_control import reference_controller
     from .trajectory import reference_trajectory
 
     trajectory = reference_trajectory()

@@ -28,8 +28,8 @@ import numpy as np
 from ._compose import compose
 from ._symbolic import SymbolicBlock, symbolic_block
 from .diagram import Diagram, sparse_wiring
-from .linearize import linearize as _linearize_system
-from .linearize import linearize_block
+from .linearization import linearize as _linearize_system
+from .linearization import linearize_block
 
 __all__ = [
     "CompiledModel",
@@ -468,7 +468,7 @@ def simulate(
 def linearize(sys, x0, u0=None, t: float = 0.0, **kwargs) -> ct.StateSpace:
     """Exact linearization of a python-control system or a Diagram (CasADi AD).
 
-    For python-control systems this is :func:`formation_blocks.linearize.linearize`
+    For python-control systems this is :func:`formation_blocks.linearization.linearize`
     (a drop-in for ``ct.linearize(..., copy_names=True)``); a Diagram is
     compiled first.
     """

@@ -35,11 +35,11 @@ from .consensus import (
 from .diagram import Diagram
 from .graph import THESIS_TREE, CommunicationGraph
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
-from .quadrotor import QUADROTOR_STATES
-from .reference_controller import reference_controller
+from .reference_control import reference_controller
 from .shapes import as_shape, line
 from .trajectory import reference_trajectory
 from .vehicle_control import closed_loop_vehicle
+from .vehicle_model import QUADROTOR_STATES
 
 __all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
 

@@ -97,9 +97,9 @@ class VehicleGains:
     """
 
     k1z: float = 100.0
-    """Altitude stiffness [1/s^2] (3.36)."""
+    """Altitude stiffness [N/m] (3.36): u~1 = k1z e_z - k2z zdot is a force, m zddot = u~1 (3.39)."""
     k2z: float = 20.0
-    """Altitude damping [1/s] (3.36)."""
+    """Altitude damping [N s/m] (3.36)."""
     k1psi: float = 100.0
     """Yaw stiffness [1/s^2] (3.40)."""
     k2psi: float = 15.0

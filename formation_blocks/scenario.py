@@ -125,7 +125,7 @@ from .experiment import OUTPUT_STEP, THESIS_DURATION, FormationRun, run_formatio
 from .formation import LINK_MODES
 from .graph import THESIS_TREE, CommunicationGraph
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
-from .reference_controller import LIMITS_VELOCITY_OPTIONS, QP_SOLVERS
+from .reference_control import LIMITS_VELOCITY_OPTIONS, QP_SOLVERS
 from .shapes import SHAPES, as_shape
 from .trajectory import (
     COMPONENTS,

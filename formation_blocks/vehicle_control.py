@@ -23,7 +23,7 @@ import control as ct
 
 from ._symbolic import SymbolicBlock, attach, casadi_nlsys, make_function, symbolic_block
 from .params import QuadrotorParams, VehicleGains
-from .quadrotor import QUADROTOR_STATES, quadrotor
+from .vehicle_model import QUADROTOR_STATES, quadrotor
 
 __all__ = [
     "altitude_yaw_controller",

@@ -32,7 +32,7 @@ import pytest
 
 import formation_blocks as fb
 from formation_blocks._symbolic import symbolic_block
-from formation_blocks.linearize import linearize
+from formation_blocks.linearization import linearize
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ def _links():
 
 # qualified factory name -> Spec. Add one line per new factory that needs arguments.
 FACTORIES: dict[str, Spec] = {
-    "formation_blocks.quadrotor.quadrotor": Spec(),
+    "formation_blocks.vehicle_model.quadrotor": Spec(),
     "formation_blocks.vehicle_control.altitude_yaw_controller": Spec(),
     "formation_blocks.vehicle_control.attitude_controller": Spec(),
     "formation_blocks.vehicle_control.position_controller": Spec(),
@@ -71,7 +71,7 @@ FACTORIES: dict[str, Spec] = {
     "formation_blocks.consensus.max_distance_consensus": Spec(
         lambda: {"degree": 2, "hops": 3, "links": _links()}, linearize=False
     ),
-    "formation_blocks.reference_controller.reference_controller": Spec(linearize=False),
+    "formation_blocks.reference_control.reference_controller": Spec(linearize=False),
     "formation_blocks.trajectory.reference_trajectory": Spec(),
     # the example systems the documentation draws (a QP inside: no FD comparison)
     "formation_blocks.diagram_view.reference_controller_structure": Spec(linearize=False),
@@ -80,7 +80,7 @@ FACTORIES: dict[str, Spec] = {
 
 # the blocks of issue 2: these must always be found
 REQUIRED = {
-    "formation_blocks.quadrotor.quadrotor",
+    "formation_blocks.vehicle_model.quadrotor",
     "formation_blocks.vehicle_control.altitude_yaw_controller",
     "formation_blocks.vehicle_control.attitude_controller",
     "formation_blocks.vehicle_control.position_controller",

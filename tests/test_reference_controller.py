@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import importlib
-
 import casadi as ca
 import control as ct
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+import formation_blocks.reference_control as rc
 from formation_blocks import QuadrotorParams, ReferenceControllerParams, acceleration_limits
 from formation_blocks._symbolic import symbolic_block
 from formation_blocks.rotations import rotation_matrix
-
-# the package exports the function reference_controller under the module's name
-rc = importlib.import_module("formation_blocks.reference_controller")
 
 EXACT_SOLVERS = ("daqp", "qpoases", "highs")
 D_MAX = np.array([1.5, 1.0, 0.5])

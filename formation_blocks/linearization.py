@@ -119,7 +119,7 @@ def linearize(
     --------
     >>> import control as ct, numpy as np
     >>> import formation_blocks as fb
-    >>> from formation_blocks.linearize import linearize, loop_poles
+    >>> from formation_blocks.linearization import linearize, loop_poles
     >>> veh = fb.closed_loop_vehicle()
     >>> hover = ct.find_operating_point(veh, np.zeros(12), np.zeros(4))
     >>> lin = linearize(veh, hover)

@@ -30,7 +30,7 @@ How the equations are written (each once):
   printed (4.24) has a sign error) and collects h and the centripetal term in b.
 * (4.38) with ERRATA E7, as two-sided rows ``a_neg(v_k) <= a_k(u^r + c_a) <=
   a_pos(v_k)`` for k in {d_max, d_min}, the limits (3.61)-(3.66) from
-  :func:`formation_blocks.quadrotor.acceleration_limits_function`.
+  :func:`formation_blocks.vehicle_model.acceleration_limits_function`.
 
 The correction QP is always solvable: each of the six rows gets a slack
 ``s >= 0`` with an exact L1 penalty ``slack_weight * sum(s)``::
@@ -65,8 +65,8 @@ import numpy as np
 
 from ._symbolic import casadi_nlsys
 from .params import QuadrotorParams, ReferenceControllerParams
-from .quadrotor import acceleration_limits_function
 from .rotations import euler_rate_matrix
+from .vehicle_model import acceleration_limits_function
 
 __all__ = [
     "LIMITS_VELOCITY_OPTIONS",
@@ -476,7 +476,7 @@ def solve_correction(
 
     Examples
     --------
-    >>> from formation_blocks.reference_controller import solve_correction
+    >>> from formation_blocks.reference_control import solve_correction
     >>> res = solve_correction([0] * 6, [0] * 6, [0, 0, 5, 0, 0, 0], [1, 1, 0], [-1, -1, 0])
     >>> res.active, round(float(res.c_a[2]), 3)
     (True, -3.2)
@@ -584,7 +584,7 @@ def reference_controller(
     Examples
     --------
     >>> import control as ct, numpy as np
-    >>> import formation_blocks.reference_controller as rc
+    >>> import formation_blocks.reference_control as rc
     >>> block = rc.reference_controller(correction=False)
     >>> lin = ct.linearize(block, np.zeros(12), np.zeros(24))
     >>> np.round(sorted(set(np.round(lin.poles(), 3)), key=np.imag), 3)
