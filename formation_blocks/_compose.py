@@ -282,11 +282,18 @@ def compose(
 
 
 def _try_expand(fcn: ca.Function) -> ca.Function:
-    """SX functions evaluate faster; a QP solver inside keeps the MX form."""
+    """SX functions evaluate faster; a QP solver inside keeps the MX form.
+
+    The expanded function is rebuilt with common subexpressions eliminated
+    (wiring makes several blocks compute sin/cos of the same state).
+    """
     try:
-        return fcn.expand()
+        sx = fcn.expand()
     except RuntimeError:
         return fcn
+    args = sx.sx_in()
+    outs = [ca.cse(out) for out in sx.call(args)]
+    return ca.Function(sx.name(), args, outs, sx.name_in(), sx.name_out())
 
 
 def compose_interconnect(sys: ct.InterconnectedSystem) -> SymbolicBlock:

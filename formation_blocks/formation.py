@@ -39,7 +39,6 @@ from .reference_control import reference_controller
 from .shapes import as_shape, line
 from .trajectory import reference_trajectory
 from .vehicle_control import closed_loop_vehicle
-from .vehicle_model import QUADROTOR_STATES
 
 __all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
 
@@ -88,6 +87,8 @@ def formation_diagram(
     limits_velocity: str = "point",
     solver: str = "daqp",
     network: NetworkedLinks | None = None,
+    vehicle_factory=None,
+    extra_outputs=(),
     name: str = "formation",
 ) -> Diagram:
     """Blocks and wiring of the complete framework (Figure 4.3).
@@ -120,6 +121,16 @@ def formation_diagram(
         CasADi QP plugin for the correction.
     network : NetworkedLinks, optional
         Link sample period for ``links="networked"``.
+    vehicle_factory : callable, optional
+        ``vehicle_factory(i, name)`` returns vehicle i's closed loop: any
+        python-control system with inputs ``x_des, y_des, z_des, psi_des``
+        and outputs including ``x, y, z`` (build your own controller and
+        wire it with ``ct.interconnect``). The thesis vehicle
+        :func:`closed_loop_vehicle` by default.
+    extra_outputs : sequence of str
+        More signals to export, as ``"block.signal"`` specs (e.g.
+        ``"max_distance3.zeta[0]"``); each is exported under the name
+        ``block.signal`` with the dot replaced by ``_``.
     name : str
         Name of the system.
 
@@ -151,7 +162,23 @@ def formation_diagram(
             solver=solver,
         ),
     ]
-    blocks += [closed_loop_vehicle(quad_params, gains, name=f"vehicle{i}") for i in vehicles]
+    if vehicle_factory is None:
+
+        def vehicle_factory(i, name):
+            return closed_loop_vehicle(quad_params, gains, name=name)
+
+    fleet = [vehicle_factory(i, f"vehicle{i}") for i in vehicles]
+    for i, veh in zip(vehicles, fleet, strict=True):
+        missing = {"x_des", "y_des", "z_des", "psi_des", "x", "y", "z"} - set(
+            veh.input_labels + veh.output_labels
+        )
+        if missing or veh.name != f"vehicle{i}":
+            raise ValueError(
+                f"vehicle_factory({i}, 'vehicle{i}') gave a system named {veh.name!r} "
+                f"lacking {sorted(missing)}: it must be named vehicle{i}, take inputs "
+                "x_des, y_des, z_des, psi_des and give outputs x, y, z"
+            )
+    blocks += fleet
     blocks += [reference_consensus(shape[i - 1], kappa, name=f"consensus{i}") for i in vehicles]
 
     conn: list[list] = []
@@ -167,7 +194,10 @@ def formation_diagram(
         for k, axis in enumerate(("x_des", "y_des", "z_des")):
             conn.append([f"vehicle{i}.{axis}", f"consensus{i}.rd[{k}]"])
 
-    ignore = [f"vehicle{i}.{s}" for i in vehicles for s in QUADROTOR_STATES[3:]]
+    ignore = [
+        f"vehicle{i}.{s}" for i, veh in zip(vehicles, fleet, strict=True)
+        for s in veh.output_labels if s not in ("x", "y", "z")
+    ]  # fmt: skip
     leaders = graph.leaders
     if links == "ideal":
         blocks.append(ideal_links(graph, kappa))
@@ -241,7 +271,13 @@ def formation_diagram(
             outputs.append(f"r{i}[{k}]")
         export(f"consensus{i}", "rd", 3, f"rd{i}")
         export(f"consensus{i}", "xi", 6, f"xi{i}")
+    for spec in extra_outputs:
+        if spec in outlist:
+            raise ValueError(f"extra_outputs: {spec!r} is exported already")
+        outlist.append(spec)
+        outputs.append(spec.replace(".", "_", 1))
 
+    ignore = [s for s in ignore if s not in set(extra_outputs)]
     info = {
         "n": n,
         "shape": shape,

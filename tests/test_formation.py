@@ -113,3 +113,23 @@ def test_infeasible_qp_does_not_stop_the_run_and_is_reported():
     assert run.metrics["qp_infeasible_steps"] > 0
     assert np.all(np.isfinite(run.response.states))
     assert np.all(np.isfinite(signal(run.response, "c_a", 6)))
+
+
+def test_own_vehicles_and_extra_outputs():
+    """Swap in a user's closed loop (here: the thesis vehicle with softer x/y gains)
+    and export a signal the default outputs leave out."""
+    soft = fb.VehicleGains(k1x=0.6, k2x=0.8, k1y=0.6, k2y=0.8)
+
+    def mine(i, name):
+        return fb.closed_loop_vehicle(gains=soft, name=name)
+
+    diagram = formation_diagram(
+        links="networked", vehicle_factory=mine, extra_outputs=["max_distance3.zeta[1]"]
+    )
+    resp = simulate(diagram, np.linspace(0, 1, 101))
+    zeta3 = signal(resp, "max_distance3_zeta[1]")
+    assert zeta3[-1] == pytest.approx(2.0)  # vehicle 3 has heard of vehicle 6 at y = +2 m
+    default = simulate(formation_diagram(links="networked"), np.linspace(0, 1, 101))
+    assert not np.allclose(signal(resp, "r1", 3), signal(default, "r1", 3))
+    with pytest.raises(ValueError, match="must be named vehicle1"):
+        formation_diagram(vehicle_factory=lambda i, name: fb.closed_loop_vehicle(name="car"))
