@@ -22,6 +22,8 @@ the blocks and wiring (a :class:`~formation_blocks.diagram.Diagram`);
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .consensus import (
@@ -322,6 +324,17 @@ def formation_system(*args, **kwargs):
     True
     """
     diagram = formation_diagram(*args, **kwargs)
+    if diagram.info["n"] > 200:
+        nin = sum(b.ninputs for b in diagram.blocks)
+        nout = sum(b.noutputs for b in diagram.blocks)
+        warnings.warn(
+            f"n = {diagram.info['n']}: ct.interconnect stores its connection matrix densely "
+            f"({nin} x {nout}, about {nin * nout * 8 / 2**30:.1f} GiB); for swarms this "
+            "size use formation_diagram(...) with formation_blocks.simulate, which "
+            "compiles the same blocks and wiring sparsely",
+            ResourceWarning,
+            stacklevel=2,
+        )
     sys = diagram.interconnect()
     sys.initial_state = diagram.info["initial_state"]
     sys.formation_info = diagram.info
