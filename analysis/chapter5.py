@@ -46,13 +46,12 @@ import tempfile
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from formation_blocks.consensus import NetworkedLinks, true_max_distance
-from formation_blocks.diagram import Diagram
 from formation_blocks.engine import DEFAULT_DT
 from formation_blocks.experiment import OUTPUT_STEP, THESIS_DURATION, FormationRun, run_formation
 from formation_blocks.formation import formation_diagram
@@ -232,21 +231,6 @@ def _check_overrides(overrides: dict) -> None:
             )
 
 
-def _export_zeta(diagram: Diagram, vehicle: int) -> Diagram:
-    """The networked diagram with vehicle ``vehicle``'s estimate exported as ``zeta{vehicle}[k]``.
-
-    The library exports only the leader-linked vehicle's zeta (``zeta[k]``);
-    the block ``max_distance{vehicle}`` computes every vehicle's.
-    """
-    specs = [f"max_distance{vehicle}.zeta[{k}]" for k in range(6)]
-    return replace(
-        diagram,
-        outlist=[*diagram.outlist, *specs],
-        outputs=[*diagram.outputs, *(f"zeta{vehicle}[{k}]" for k in range(6))],
-        ignore_outputs=[s for s in diagram.ignore_outputs if s not in specs],
-    )
-
-
 def thesis_runs(
     duration: float = THESIS_DURATION,
     *,
@@ -304,8 +288,15 @@ def thesis_runs(
     timed("without_correction", links="ideal", correction=False, **overrides)
     n = done["without_correction"].diagram.info["n"]
     vehicle = min(ZETA_VEHICLE, n)
-    diagram = formation_diagram(links="networked", correction=False, network=network, **overrides)
-    timed("networked", diagram=_export_zeta(diagram, vehicle))
+    # the library exports only the leader-linked vehicle's zeta; Figure 5.8 is vehicle 3's
+    diagram = formation_diagram(
+        links="networked",
+        correction=False,
+        network=network,
+        extra_outputs=[f"max_distance{vehicle}.zeta[{k}]" for k in range(6)],
+        **overrides,
+    )
+    timed("networked", diagram=diagram)
     return Chapter5Runs(**done, zeta_vehicle=vehicle, timing=timing)
 
 
@@ -447,7 +438,7 @@ def write_figures(
         (r"ideal links: $\zeta_i = \zeta^r$ at once (as Section 5.4)", ideal_off.response,
          signal(ideal_off.response, "zeta", 6)),
         (f"networked links: {net.diagram.info['network']['sample_period'] * 1e3:g} ms rounds, "
-         "one hop each", net.response, signal(net.response, f"zeta{v}", 6)),
+         "one hop each", net.response, signal(net.response, f"max_distance{v}_zeta", 6)),
     ]  # fmt: skip
     save("5.8", fig.max_distance_figure(zeta_columns, v))
     stats["zeta"] = {

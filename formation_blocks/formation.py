@@ -344,7 +344,10 @@ def formation_system(*args, **kwargs):
 def formation_initial_state(diagram: Diagram) -> np.ndarray:
     """ERRATA C1: vehicles at rest, level, at r_rel,i; every other state zero.
 
-    A sampled maximum-distance block starts knowing only its own offset,
+    A vehicle is placed through its states ``quadrotor_x/y/z`` (a vehicle
+    from ``vehicle_factory`` without them starts at its zero state, with a
+    warning). A
+    sampled maximum-distance block starts knowing only its own offset,
     zeta_i = [p_i; p_i] with p_i = r_rel,i at xi_i = 0 (ERRATA C5); a link
     starts holding zeros (xi_i(0) = 0).
     """
@@ -354,7 +357,16 @@ def formation_initial_state(diagram: Diagram) -> np.ndarray:
     for i in range(1, diagram.info["n"] + 1):
         r = shape[i - 1]
         for k, axis in enumerate(("x", "y", "z")):
-            x0[index[f"vehicle{i}_quadrotor_{axis}"]] = r[k]
+            label = f"vehicle{i}_quadrotor_{axis}"
+            if label in index:
+                x0[index[label]] = r[k]
+            elif k == 0:
+                warnings.warn(
+                    f"vehicle{i} has no state quadrotor_{axis}: it starts at its zero state, "
+                    "not at its formation position (ERRATA C1); build it from fb.quadrotor() "
+                    "or pass initial_state to simulate",
+                    stacklevel=3,
+                )
         prefix = f"max_distance{i}_m["
         slots = [k for label, k in index.items() if label.startswith(prefix)]
         for j, k in enumerate(sorted(slots)):

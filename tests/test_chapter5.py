@@ -238,12 +238,15 @@ def test_snapshot_times_fit_the_run():
     assert max(ch5._snapshot_times(2.0)) == pytest.approx(2.0)
 
 
-def test_networked_diagram_exports_the_chosen_vehicles_zeta():
-    diagram = ch5.formation_diagram(links="networked", correction=False)
-    exported = ch5._export_zeta(diagram, 3)
-    assert exported.outputs[-6:] == [f"zeta3[{k}]" for k in range(6)]
+def test_extra_outputs_export_the_chosen_vehicles_zeta():
+    specs = [f"max_distance3.zeta[{k}]" for k in range(6)]
+    plain = ch5.formation_diagram(links="networked", correction=False)
+    exported = ch5.formation_diagram(links="networked", correction=False, extra_outputs=specs)
+    assert exported.outputs[-6:] == [f"max_distance3_zeta[{k}]" for k in range(6)]
     assert not any(s.startswith("max_distance3.zeta") for s in exported.ignore_outputs)
-    assert diagram.outputs == exported.outputs[:-6]  # the library's diagram is unchanged
+    assert plain.outputs == exported.outputs[:-6]
+    with pytest.raises(ValueError, match="exported already"):
+        ch5.formation_diagram(extra_outputs=["reference_controller.qp_slack"])
 
 
 def test_summary_requires_the_hover_keys():
