@@ -130,7 +130,7 @@ def _rows_function(fcn: ca.Function, rows: tuple[int, ...]) -> ca.Function:
     return hit[1]
 
 
-def _call(blocks, a: int, b: int, which: int, t, xs, us, rows=None):
+def _call(blocks, a: int, b: int, which: int, t, xs, us, rows=None, simd=False):
     """Evaluate function ``which`` (0 update, 1 output, 2 step) of run a..b."""
     blk, count = blocks[a], b - a
     if blk.generic is not None:
@@ -141,7 +141,7 @@ def _call(blocks, a: int, b: int, which: int, t, xs, us, rows=None):
         extra = []
     if rows is not None:
         fcn = _rows_function(fcn, tuple(rows))
-    return _mapped(fcn, count)(t, xs, us, *extra)
+    return _mapped(fcn, count, simd)(t, xs, us, *extra)
 
 
 def _split_by(run: tuple[int, int], key) -> list[tuple[int, int]]:
@@ -156,7 +156,14 @@ def _split_by(run: tuple[int, int], key) -> list[tuple[int, int]]:
     return pieces
 
 
-def _mapped(fcn: ca.Function, count: int) -> ca.Function:
+def _mapped(fcn: ca.Function, count: int, simd: bool = False) -> ca.Function:
+    """``fcn`` over ``count`` blocks: compiled SIMD C when asked and possible, else a map."""
+    if simd:
+        from ._simd import batched
+
+        fast = batched(fcn, count)
+        if fast is not None:
+            return fast
     return fcn if count == 1 else fcn.map(count, "serial")
 
 
@@ -166,6 +173,7 @@ def compose(
     input_map,
     output_map,
     name: str = "composed",
+    simd: bool = False,
 ) -> SymbolicBlock:
     """One block from ``blocks`` wired as python-control wires them.
 
@@ -181,6 +189,10 @@ def compose(
         External outputs from subsystem outputs and inputs.
     name : str
         Name of the composed functions.
+    simd : bool
+        Evaluate long runs of identical blocks with compiled SIMD C
+        (:mod:`formation_blocks._simd`) instead of ``Function.map``. Faster
+        for swarms, but the result has no derivatives: for simulation only.
     """
     blocks = list(blocks)
     name = function_name(name)
@@ -231,7 +243,7 @@ def compose(
             us = ca.reshape(u_level[pos : pos + m], blk.ninputs, count)
             pos += m
             local = pattern[a]
-            ys = _call(blocks, a, b, 1, t, states(a, b), us, rows=local)
+            ys = _call(blocks, a, b, 1, t, states(a, b), us, rows=local, simd=simd)
             targets = np.concatenate(
                 [out_off[k] + np.asarray(local, dtype=int) for k in range(a, b)]
             )
@@ -251,11 +263,11 @@ def compose(
         xs = states(a, b)
         us = ca.reshape(u_all[int(in_off[a]) : int(in_off[b])], blk.ninputs, count)
         if blk.update is not None:
-            dx_pieces.append(ca.reshape(_call(blocks, a, b, 0, t, xs, us), -1, 1))
+            dx_pieces.append(ca.reshape(_call(blocks, a, b, 0, t, xs, us, simd=simd), -1, 1))
         else:
             dx_pieces.append(ca.MX(blk.nstates * count, 1))
         if blk.step is not None:
-            next_pieces.append(ca.reshape(_call(blocks, a, b, 2, t, xs, us), -1, 1))
+            next_pieces.append(ca.reshape(_call(blocks, a, b, 2, t, xs, us, simd=simd), -1, 1))
         else:
             next_pieces.append(ca.reshape(xs, -1, 1))
     dx = ca.vertcat(*dx_pieces) if dynamic else ca.MX(0, 1)

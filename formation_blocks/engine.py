@@ -16,6 +16,7 @@ discrete-time python-control system behaves.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -129,7 +130,9 @@ class CompiledModel:
         }
         if self.nstates:
             names["states"] = self.state_labels
-        return linearize_block(self.block, x0, u0, t, label=self.name, names=names)
+        exact = self._cache.get("exact_block")
+        block = exact() if exact is not None else self.block
+        return linearize_block(block, x0, u0, t, label=self.name, names=names)
 
     # ------------------------------------------------------------------
     def _tick(self, dt: float, method: str) -> ca.Function:
@@ -342,52 +345,74 @@ def _inputs(inputs, nu: int, npts: int) -> np.ndarray:
     )
 
 
-def compile_model(sys) -> CompiledModel:
+def compile_model(sys, simd: bool | None = None) -> CompiledModel:
     """Read a model once: a ``ct`` system, or a :class:`Diagram`.
+
+    Parameters
+    ----------
+    sys : InputOutputSystem or Diagram
+    simd : bool, optional
+        Evaluate long runs of identical blocks (32 vehicles or more) with
+        vectorised compiled C (:mod:`formation_blocks._simd`); default: when
+        a C compiler is available. Results agree with the mapped form to
+        rounding (``-ffast-math``); linearization always uses the exact
+        CasADi form.
 
     The result is cached on the object, so calling :func:`simulate` again on
     the same model does not recompile it.
     """
-    cached = getattr(sys, "_formation_blocks_compiled", None)
-    if cached is not None:
-        return cached
+    from . import _simd
+
+    simd = _simd.available() if simd is None else bool(simd)
+    cache = getattr(sys, "_formation_blocks_compiled", None)
+    if isinstance(cache, dict) and simd in cache:
+        return cache[simd]
     if isinstance(sys, Diagram):
         blocks = [symbolic_block(b) for b in sys.blocks]
         _notice_uncompiled(sys.blocks, blocks)
-        connect, input_map, output_map = sparse_wiring(sys)
-        block = compose(blocks, connect, input_map, output_map, name=sys.name)
-        model = CompiledModel(
-            sys.name,
-            block,
-            sys.state_labels,
-            list(sys.inputs),
-            list(sys.outputs),
-            sample_period=block.dt,
-        )
+        wiring = sparse_wiring(sys)
+
+        @functools.cache
+        def exact():
+            return compose(blocks, *wiring, name=sys.name)
+
+        block = compose(blocks, *wiring, name=sys.name, simd=simd) if simd else exact()
+        labels = (sys.state_labels, list(sys.inputs), list(sys.outputs))
+        issiso = False
     elif isinstance(sys, ct.InputOutputSystem):
         if isinstance(sys, ct.InterconnectedSystem):
-            _notice_uncompiled(sys.syslist, [symbolic_block(s) for s in sys.syslist])
+            subsystems = [symbolic_block(s) for s in sys.syslist]
+            _notice_uncompiled(sys.syslist, subsystems)
         block = symbolic_block(sys)
         if not isinstance(sys, ct.InterconnectedSystem):
             _notice_uncompiled([sys], [block])
-        model = CompiledModel(
-            sys.name,
-            block,
-            list(sys.state_labels),
-            list(sys.input_labels),
-            list(sys.output_labels),
-            issiso=sys.issiso(),
-            sample_period=block.dt,
-        )
+        exact_block = block
+
+        def exact():
+            return exact_block
+
+        if simd and isinstance(sys, ct.InterconnectedSystem):
+            maps = (sys.connect_map, sys.input_map, sys.output_map)
+            block = compose(subsystems, *maps, name=sys.name or "system", simd=True)
+        labels = (list(sys.state_labels), list(sys.input_labels), list(sys.output_labels))
+        issiso = sys.issiso()
     else:
         raise TypeError(
             f"cannot simulate a {type(sys).__name__}: pass a python-control system "
             "(ct.nlsys, ct.ss, ct.interconnect) or a formation_blocks Diagram"
         )
+    model = CompiledModel(
+        sys.name or "system", block, *labels, issiso=issiso, sample_period=block.dt
+    )
+    model._cache["exact_block"] = exact
+    model._cache["simd"] = simd
     if block.step is not None:
         model._cache["sampled_mask"] = _sampled_mask(sys, model.nstates)
     try:
-        sys._formation_blocks_compiled = model
+        if not isinstance(cache, dict):
+            cache = {}
+            sys._formation_blocks_compiled = cache
+        cache[simd] = model
     except AttributeError:
         pass
     return model
@@ -418,6 +443,7 @@ def simulate(
     method: str = "rk4",
     dt: float | None = None,
     check_finite: bool = True,
+    simd: bool | None = None,
 ) -> ct.TimeResponseData:
     """Simulate a model with the compiled fixed-step engine.
 
@@ -442,6 +468,9 @@ def simulate(
         divides the output spacing (and the sample period).
     check_finite : bool
         Raise :class:`SimulationError` if the run diverged.
+    simd : bool, optional
+        Vectorised compiled C for runs of 32 or more identical blocks
+        (default: when a C compiler is available); see :func:`compile_model`.
 
     Returns
     -------
@@ -460,7 +489,7 @@ def simulate(
         initial_state = getattr(sys, "initial_state", None)
         if initial_state is None and isinstance(sys, Diagram):
             initial_state = sys.info.get("initial_state")
-    return compile_model(sys).simulate(
+    return compile_model(sys, simd=simd).simulate(
         timepts, inputs, initial_state, method=method, dt=dt, check_finite=check_finite
     )
 

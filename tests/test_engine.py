@@ -138,3 +138,22 @@ def test_bad_arguments():
         simulate(veh, np.linspace(0, 1, 11), inputs=[1, 2])
     with pytest.raises(TypeError, match="cannot simulate"):
         compile_model("not a system")
+
+
+def test_simd_runs_agree_with_mapped_runs():
+    """A 40-vehicle swarm: vectorised C for the vehicle and consensus runs vs Function.map."""
+    from formation_blocks import _simd
+
+    if not _simd.available():
+        pytest.skip("no C compiler on this machine")
+    graph = fb.CommunicationGraph.erdos_renyi_tree(40, rng=5)
+    diagram = fb.formation_diagram(shape=fb.grid(40), graph=graph, correction=True)
+    timepts = np.linspace(0, 3, 31)
+    fast = simulate(diagram, timepts, simd=True)
+    plain = simulate(diagram, timepts, simd=False)
+    np.testing.assert_allclose(fast.states, plain.states, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast.outputs, plain.outputs, rtol=1e-9, atol=1e-9)
+    # derivatives never go through the compiled C: the linearization is the exact one
+    lin_fast = compile_model(diagram, simd=True).linearize(diagram.info["initial_state"])
+    lin_plain = compile_model(diagram, simd=False).linearize(diagram.info["initial_state"])
+    np.testing.assert_array_equal(lin_fast.A, lin_plain.A)
