@@ -348,18 +348,23 @@ def _inputs(inputs, nu: int, npts: int) -> np.ndarray:
 def compile_model(sys, simd: bool | None = None) -> CompiledModel:
     """Read a model once: a ``ct`` system, or a :class:`Diagram`.
 
+    The result is cached on the object, so calling :func:`simulate` again on
+    the same model does not recompile it.
+
     Parameters
     ----------
     sys : InputOutputSystem or Diagram
+        The model.
     simd : bool, optional
         Evaluate long runs of identical blocks (32 vehicles or more) with
-        vectorised compiled C (:mod:`formation_blocks._simd`); default: when
+        vectorised compiled C (``formation_blocks._simd``); default: when
         a C compiler is available. Results agree with the mapped form to
         rounding (``-ffast-math``); linearization always uses the exact
         CasADi form.
 
-    The result is cached on the object, so calling :func:`simulate` again on
-    the same model does not recompile it.
+    Returns
+    -------
+    CompiledModel
     """
     from . import _simd
 
