@@ -26,11 +26,11 @@ import casadi as ca
 import control as ct
 import numpy as np
 
-from ._compose import compose
+from ._compose import _try_expand, compose
 from ._symbolic import SymbolicBlock, symbolic_block
 from .diagram import Diagram, sparse_wiring
+from .linearization import _vector, linearize_block
 from .linearization import linearize as _linearize_system
-from .linearization import linearize_block
 
 __all__ = [
     "CompiledModel",
@@ -155,7 +155,7 @@ class CompiledModel:
             else:
                 xn = x + dt * f(t, x, ua)
             fun = ca.Function("tick", [x, t, ua, um, ub], [xn])
-            self._cache[key] = _expanded(fun) if blk.compiled else fun
+            self._cache[key] = _try_expand(fun) if blk.compiled else fun
         return self._cache[key]
 
     def _integrator(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
@@ -192,7 +192,7 @@ class CompiledModel:
                 xs = sel * nxt + (1 - sel) * xs  # ... takes effect at t_k + T
         fun = ca.Function("interval", [x, t0, u0, u1], [xs])
         if blk.compiled and steps * ticks == 1:
-            fun = _expanded(fun)
+            fun = _try_expand(fun)
         self._cache[key] = fun
         return fun
 
@@ -305,24 +305,6 @@ class CompiledModel:
                 stacklevel=3,
             )
         return step, ticks, 1
-
-
-def _expanded(fcn: ca.Function) -> ca.Function:
-    """The SX form of ``fcn`` (faster), or ``fcn`` itself if it holds a QP solver."""
-    try:
-        return fcn.expand()
-    except RuntimeError:
-        return fcn
-
-
-def _vector(value, size: int, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        return np.full(size, float(arr))
-    arr = arr.reshape(-1)
-    if arr.size != size:
-        raise ValueError(f"{what} has {arr.size} entries but the model has {size}")
-    return arr
 
 
 def _inputs(inputs, nu: int, npts: int) -> np.ndarray:

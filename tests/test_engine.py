@@ -130,7 +130,7 @@ def test_bad_arguments():
     veh = fb.closed_loop_vehicle()
     with pytest.raises(ValueError, match="evenly spaced"):
         simulate(veh, [0, 1, 3])
-    with pytest.raises(ValueError, match="initial_state has 3 entries"):
+    with pytest.raises(ValueError, match="initial_state has 3 elements"):
         simulate(veh, np.linspace(0, 1, 11), initial_state=[0, 0, 0])
     with pytest.raises(ValueError, match="method"):
         simulate(veh, np.linspace(0, 1, 11), method="dopri")
