@@ -293,16 +293,20 @@ def compose(
     )
 
 
-def _try_expand(fcn: ca.Function) -> ca.Function:
+def _try_expand(fcn: ca.Function, cse: bool = True) -> ca.Function:
     """SX functions evaluate faster; a QP solver inside keeps the MX form.
 
-    The expanded function is rebuilt with common subexpressions eliminated
-    (wiring makes several blocks compute sin/cos of the same state).
+    With ``cse`` the expanded function is rebuilt with common subexpressions
+    eliminated (wiring makes several blocks compute sin/cos of the same
+    state). The engine's integration step is expanded without it: there it
+    made the step slower (0.39 s against 0.27 s for a 100-vehicle run).
     """
     try:
         sx = fcn.expand()
     except RuntimeError:
         return fcn
+    if not cse:
+        return sx
     args = sx.sx_in()
     outs = [ca.cse(out) for out in sx.call(args)]
     return ca.Function(sx.name(), args, outs, sx.name_in(), sx.name_out())

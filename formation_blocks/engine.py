@@ -155,7 +155,7 @@ class CompiledModel:
             else:
                 xn = x + dt * f(t, x, ua)
             fun = ca.Function("tick", [x, t, ua, um, ub], [xn])
-            self._cache[key] = _try_expand(fun) if blk.compiled else fun
+            self._cache[key] = _try_expand(fun, cse=False) if blk.compiled else fun
         return self._cache[key]
 
     def _integrator(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
@@ -192,7 +192,7 @@ class CompiledModel:
                 xs = sel * nxt + (1 - sel) * xs  # ... takes effect at t_k + T
         fun = ca.Function("interval", [x, t0, u0, u1], [xs])
         if blk.compiled and steps * ticks == 1:
-            fun = _try_expand(fun)
+            fun = _try_expand(fun, cse=False)
         self._cache[key] = fun
         return fun
 
@@ -232,7 +232,10 @@ class CompiledModel:
         n_int = timepts.size - 1
         for k0 in range(0, n_int, CHUNK):
             count = min(CHUNK, n_int - k0)
-            chunk = self._cache.setdefault(("chunk", fun, count), fun.mapaccum(count))
+            key = ("chunk", fun, count)
+            if key not in self._cache:  # built once per size, not on every call
+                self._cache[key] = fun.mapaccum(count)
+            chunk = self._cache[key]
             rows = slice(k0, k0 + count)
             block = np.asarray(
                 chunk(state, timepts[rows], U[:, rows], U[:, k0 + 1 : k0 + count + 1])
