@@ -10,8 +10,8 @@ by a test):
    retypes no equation).
 2. Swarm scaling, n = 10, 100, 1000: grid formation, seeded Erdos-Renyi
    spanning tree, full framework with correction, 12 s simulated with the
-   default step, outputs reported every 0.1 s. Each size runs in its own
-   process so its peak memory is its own.
+   default step, outputs reported every 0.1 s, best of two runs. Each size
+   runs in its own process so its peak memory is its own.
 3. The correction QP: microseconds per solve by CasADi plugin.
 
 Writes ``bench.json`` and ``bench.md`` into DIR.
@@ -144,9 +144,12 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None) -> dict:
     compile_model(diagram)
     t_compile = time.perf_counter() - start
     timepts = np.linspace(0.0, 12.0, 121)  # reported every 0.1 s; integrated every dt
-    start = time.perf_counter()
-    resp = fb.simulate(diagram, timepts, dt=dt)
-    t_sim = time.perf_counter() - start
+    walls = []
+    for _ in range(2):  # best of two: the first also pays one-time loading
+        start = time.perf_counter()
+        resp = fb.simulate(diagram, timepts, dt=dt)
+        walls.append(time.perf_counter() - start)
+    t_sim = min(walls)
     step = dt or DEFAULT_DT
     steps = int(round(12.0 / step))
     finite = bool(np.all(np.isfinite(resp.states)))
