@@ -14,7 +14,7 @@
 
 Each study module offers ``run(out_dir, ...)`` (compute, write figures and
 ``summary.json``, return the summary) and, for the command line,
-``add_arguments(parser)`` and ``main(args)``; :mod:`formation_blocks.cli`
+``add_arguments(parser)`` and ``main(args)``; :mod:`formation_blocks.analysis.cli`
 lists them. This package also holds what every study needs to write its
 products: :func:`atomic_output_dir` and :func:`write_json`.
 """

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis import InputError, atomic_output_dir, write_json
+from . import InputError, atomic_output_dir, write_json
 
 __all__ = ["add_arguments", "main", "thesis_benchmark", "swarm_point", "run"]
 
@@ -168,7 +168,7 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None) -> dict:
 
 
 def _swarm(n: int, dt: float | None) -> dict:
-    cmd = [sys.executable, "-m", "analysis.bench", "--swarm-point", str(n)]
+    cmd = [sys.executable, "-m", "formation_blocks.analysis.bench", "--swarm-point", str(n)]
     if dt:
         cmd += ["--dt", str(dt)]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -179,7 +179,7 @@ def _swarm(n: int, dt: float | None) -> dict:
 
 def run(out_dir, sizes=SIZES, ct_horizon: float = 12.0, dt: float | None = None) -> dict:
     """All three items; writes ``bench.json`` and ``bench.md``."""
-    from analysis.benchmark_reference_qp import format_table, qp_benchmark
+    from .benchmark_reference_qp import format_table, qp_benchmark
 
     result = {"machine": _machine(), "thesis": thesis_benchmark(ct_horizon)}
     result["swarm"] = [_swarm(n, dt) for n in sizes]

@@ -1039,7 +1039,7 @@ def main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:
     ----------
     argv : sequence of str or argparse.Namespace, optional
         Command-line arguments (``sys.argv[1:]`` by default), or options already
-        parsed by :mod:`formation_blocks.cli` with :func:`add_arguments`.
+        parsed by :mod:`formation_blocks.analysis.cli` with :func:`add_arguments`.
 
     Returns
     -------

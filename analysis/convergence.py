@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis import atomic_output_dir, write_json
+from . import atomic_output_dir, write_json
 
 __all__ = ["study", "add_arguments", "main"]
 

@@ -460,7 +460,7 @@ def main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:
     ----------
     argv : sequence of str or argparse.Namespace, optional
         The arguments after ``simulate`` (``sys.argv[1:]`` by default), or
-        options already parsed by :func:`formation_blocks.cli.main`.
+        options already parsed by :func:`formation_blocks.analysis.cli.main`.
 
     Returns
     -------

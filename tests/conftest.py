@@ -22,6 +22,6 @@ def vehicle_gains() -> fb.VehicleGains:
 @pytest.fixture(scope="session")
 def hover(quad_params, vehicle_gains):
     """The closed-loop vehicle at its hover equilibrium, exactly linearized."""
-    from analysis.hover import hover_equilibrium
+    from formation_blocks.analysis.hover import hover_equilibrium
 
     return hover_equilibrium(quad_params, vehicle_gains)

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from analysis import InputError
-from analysis import chapter5 as ch5
+from formation_blocks.analysis import InputError
+from formation_blocks.analysis import chapter5 as ch5
 
 SHORT = 2.0
 QP_TOLERANCE = 1e-6  # [m/s^2], the with-correction run must stay inside the corridor
@@ -193,9 +193,11 @@ def test_command_line_rejects_bad_duration(tmp_path, capsys):
 
 
 def test_wired_as_a_cli_subcommand(tmp_path, capsys):
-    from formation_blocks.cli import Subcommand, build_parser
+    from formation_blocks.analysis.cli import Subcommand, build_parser
 
-    parser = build_parser((Subcommand("thesis", "analysis.chapter5", "Chapter 5"),))
+    parser = build_parser(
+        (Subcommand("thesis", "formation_blocks.analysis.chapter5", "Chapter 5"),)
+    )
     target = tmp_path / "taken"
     target.write_text("a file")
     args = parser.parse_args(["thesis", "--out", str(target), "--duration", "2"])

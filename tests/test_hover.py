@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import analysis.hover as hover_study
-from formation_blocks import cli
+import formation_blocks.analysis.hover as hover_study
+from formation_blocks.analysis import cli
 
 PRODUCTS = ("fig5_01.png", "fig5_02.png", "fig5_03.png", "accel_limits.png", "summary.json")
 
@@ -131,7 +131,11 @@ def cli_run(tmp_path_factory):
     """``formation-blocks hover --out DIR`` in a subprocess, as a user runs it."""
     out = tmp_path_factory.mktemp("hover") / "results"
     script = Path(sys.executable).with_name("formation-blocks")
-    command = [str(script)] if script.exists() else [sys.executable, "-m", "formation_blocks.cli"]
+    command = (
+        [str(script)]
+        if script.exists()
+        else [sys.executable, "-m", "formation_blocks.analysis.cli"]
+    )
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.run(
         [*command, "hover", "--out", str(out)],
@@ -226,7 +230,7 @@ def test_console_script_is_declared():
     from importlib.metadata import entry_points
 
     scripts = {ep.name: ep.value for ep in entry_points(group="console_scripts")}
-    assert scripts.get("formation-blocks") == "formation_blocks.cli:main"
+    assert scripts.get("formation-blocks") == "formation_blocks.analysis.cli:main"
     assert (
         shutil.which("formation-blocks")
         or Path(sys.executable).with_name("formation-blocks").exists()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import formation_blocks.scenario as scenario_module
-from analysis import simulate
+from formation_blocks.analysis import simulate
 from formation_blocks.experiment import run_formation
 from formation_blocks.graph import THESIS_TREE
 from formation_blocks.scenario import (
@@ -499,7 +499,7 @@ def test_cli_lists_the_shipped_scenarios(capsys):
 
 
 def test_cli_accepts_options_parsed_by_the_main_command(tmp_path):
-    """formation_blocks.cli passes an argparse.Namespace to main(args)."""
+    """formation_blocks.analysis.cli passes an argparse.Namespace to main(args)."""
     import argparse
 
     parser = argparse.ArgumentParser()
@@ -520,10 +520,12 @@ def test_a_shipped_file_copied_elsewhere_keeps_its_meaning(tmp_path):
 
 
 def test_simulate_plugs_into_the_main_command(tmp_path):
-    """The module honours the subcommand interface of formation_blocks.cli."""
-    from formation_blocks.cli import Subcommand, build_parser
+    """The module honours the subcommand interface of formation_blocks.analysis.cli."""
+    from formation_blocks.analysis.cli import Subcommand, build_parser
 
-    parser = build_parser((Subcommand("simulate", "analysis.simulate", "run a scenario"),))
+    parser = build_parser(
+        (Subcommand("simulate", "formation_blocks.analysis.simulate", "run a scenario"),)
+    )
     out = tmp_path / "out"
     args = parser.parse_args(
         ["simulate", str(_short_thesis(tmp_path, 0.5)), "--out", str(out), "--quiet"]

@@ -1,4 +1,4 @@
-"""The ``formation-blocks`` command: one subcommand per study in :mod:`analysis`.
+"""The ``formation-blocks`` command: one subcommand per study in :mod:`formation_blocks.analysis`.
 
 A subcommand is one :class:`Subcommand` entry in :data:`SUBCOMMANDS` naming a
 study module. The module provides
@@ -12,7 +12,7 @@ To add ``thesis``, ``simulate`` or ``bench``, write ``analysis/<study>.py``
 with those two functions and add one line to :data:`SUBCOMMANDS`.
 
 Errors in what the user asked for -- a bad option (argparse) or an
-:class:`analysis.InputError` raised by the study -- print one line on stderr
+:class:`formation_blocks.analysis.InputError` raised by the study -- print one line on stderr
 and exit with status 2, without a traceback.
 """
 
@@ -44,27 +44,27 @@ class Subcommand:
 SUBCOMMANDS: tuple[Subcommand, ...] = (
     Subcommand(
         "hover",
-        "analysis.hover",
+        "formation_blocks.analysis.hover",
         "one vehicle about hover: loop poles, Figures 5.1-5.3, Table 5.1 (Section 5.1)",
     ),
     Subcommand(
         "thesis",
-        "analysis.chapter5",
+        "formation_blocks.analysis.chapter5",
         "the Chapter 5 experiment with and without correction: Figures 5.1-5.20, J",
     ),
     Subcommand(
         "simulate",
-        "analysis.simulate",
+        "formation_blocks.analysis.simulate",
         "run a scenario file (TOML): any formation, graph, trajectory, links, correction",
     ),
     Subcommand(
         "bench",
-        "analysis.bench",
+        "formation_blocks.analysis.bench",
         "engine benchmarks: thesis run vs python-control, swarm scaling, QP plugins",
     ),
     Subcommand(
         "convergence",
-        "analysis.convergence",
+        "formation_blocks.analysis.convergence",
         "RK4 step-size study on the thesis run (how the engine's default step was chosen)",
     ),
 )
@@ -72,7 +72,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
 
 def build_parser(subcommands: Sequence[Subcommand] = SUBCOMMANDS) -> argparse.ArgumentParser:
     """The argument parser, with one subparser per entry of ``subcommands``."""
-    from . import __version__
+    from formation_blocks import __version__
 
     parser = argparse.ArgumentParser(
         prog=PROG,
@@ -101,7 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     int
         Exit status: 0 on success, 2 for an error in the user's input.
     """
-    from analysis import InputError
+    from . import InputError
 
     parser = build_parser()
     try:
