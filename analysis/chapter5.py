@@ -55,7 +55,13 @@ from formation_blocks.consensus import NetworkedLinks, true_max_distance
 from formation_blocks.engine import DEFAULT_DT
 from formation_blocks.experiment import OUTPUT_STEP, THESIS_DURATION, FormationRun, run_formation
 from formation_blocks.formation import formation_diagram
-from formation_blocks.metrics import QP_SLACK_TOL, limit_violation, signal
+from formation_blocks.metrics import (
+    MANOEUVRE_KEYS,
+    MANOEUVRE_UNITS,
+    QP_SLACK_TOL,
+    limit_violation,
+    signal,
+)
 from formation_blocks.trajectory import THESIS_TRAJECTORY
 
 from . import InputError, atomic_output_dir, jsonable, write_json
@@ -521,6 +527,7 @@ def _run_summary(run: FormationRun) -> dict:
         .max(axis=1)
         .tolist(),
         "J_alpha": list(m["J_alpha"]),
+        **{k: m[k] for k in MANOEUVRE_KEYS},
         "alpha_contr_end": float(signal(r, "xi_c[3]")[-1]),
         "alpha_r_end": float(signal(r, "xi_r[3]")[-1]),
     }
@@ -699,6 +706,7 @@ def chapter5_summary(
             "max_limit_violation": "m/s^2",
             "max_abs_c_a": "m/s^2 (x, y, z), rad/s^2 (alpha, beta, gamma)",
             "timing": "s (wall clock)",
+            **MANOEUVRE_UNITS,
         },
     }
     return jsonable(summary)
@@ -737,6 +745,9 @@ def format_table(summary: dict) -> str:
             ["max limit violation [m/s^2]", off["max_limit_violation"],
              on["max_limit_violation"]],
             ["QP infeasible steps", off["qp_infeasible_steps"], on["qp_infeasible_steps"]],
+            ["J_ref, lag behind xi^r [m s]", off["J_ref"], on["J_ref"]],
+            ["completion time [s]", off["completion_time"], on["completion_time"]],
+            ["final pose error [m]", off["final_pose_error"], on["final_pose_error"]],
         ],
     )  # fmt: skip
     lines.append("")

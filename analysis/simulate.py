@@ -52,7 +52,12 @@ from matplotlib.figure import Figure
 
 from formation_blocks.engine import SimulationError
 from formation_blocks.experiment import FormationRun
-from formation_blocks.metrics import formation_performance, position_errors, signal
+from formation_blocks.metrics import (
+    MANOEUVRE_UNITS,
+    formation_performance,
+    position_errors,
+    signal,
+)
 from formation_blocks.scenario import Scenario, ScenarioError, list_scenarios, load_scenario
 
 from . import InputError, atomic_output_dir, jsonable, write_json
@@ -117,6 +122,7 @@ def summarize(scenario: Scenario, result: FormationRun, total_seconds: float) ->
                 "max_position_error": "m (after 0.5 s)",
                 "max_limit_violation": "m/s^2",
                 "qp_infeasible_steps": "output instants",
+                **MANOEUVRE_UNITS,
             },
             "conventions": scenario.conventions(),
             "timing": {
@@ -204,6 +210,11 @@ def format_summary(summary: dict, markdown: bool = True) -> str:
         f"| max position error after 0.5 s | {_number(m['max_position_error'])} | m |",
         f"| max limit violation | {_number(m['max_limit_violation'])} | m/s² |",
         f"| QP infeasible instants | {m['qp_infeasible_steps']} | of the output samples |",
+        f"| J_ref (lag of xi_contr behind xi^r) | {_number(m.get('J_ref'))} | m s |",
+        f"| completion time (within {_number(m.get('completion_tolerance_m'))} m, "
+        f"{_number(m.get('completion_tolerance_rad'))} rad) | "
+        f"{_number(m.get('completion_time'))} | s |",
+        f"| final pose error | {_number(m.get('final_pose_error'))} | m |",
         "",
         "| vehicle | hops from VL | J_r (5.13) [m s] | J_alpha (5.11) [rad s] |",
         "|---|---|---|---|",

@@ -6,8 +6,11 @@ All functions read the named outputs of :func:`formation_blocks.formation_system
 
 from __future__ import annotations
 
+import math
 import warnings
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 
 __all__ = [
@@ -18,11 +21,48 @@ __all__ = [
     "limit_violation",
     "infeasible_steps",
     "run_metrics",
+    "formation_shape",
+    "reference_lag",
+    "completion_time",
+    "final_pose_error",
+    "manoeuvre_metrics",
+    "MANOEUVRE_KEYS",
     "QP_SLACK_TOL",
+    "COMPLETION_POSITION_TOL",
+    "COMPLETION_ATTITUDE_TOL",
 ]
 
 QP_SLACK_TOL = 1e-6
 """A QP instant counts as infeasible when its slack exceeds this [m/s^2]."""
+
+
+COMPLETION_POSITION_TOL = 0.1
+"""A manoeuvre counts as complete when the reference origin r_c is this close
+to the commanded one on every axis [m] (issue 12: |z_c - 24 m| <= 0.1 m)."""
+COMPLETION_ATTITUDE_TOL = 0.01 * math.pi / 2
+"""... and every Euler angle this close [rad] (issue 12: alpha >= 0.99 pi/2)."""
+
+
+MANOEUVRE_KEYS = (
+    "J_ref",
+    "completion_time",
+    "final_pose_error",
+    "final_position_error",
+    "final_attitude_error",
+    "completion_tolerance_m",
+    "completion_tolerance_rad",
+)
+"""Keys :func:`manoeuvre_metrics` adds to every run's metrics."""
+MANOEUVRE_UNITS = {
+    "J_ref": "m s (from 0.5 s, weighted as J_total)",
+    "completion_time": "s (null: not completed within the run)",
+    "final_pose_error": "m (sum over vehicles of the L1 desired-position error)",
+    "final_position_error": "m",
+    "final_attitude_error": "rad",
+    "completion_tolerance_m": "m",
+    "completion_tolerance_rad": "rad",
+}
+"""Units of the :data:`MANOEUVRE_KEYS`, for summaries."""
 
 
 def signal(response, name: str, size: int | None = None) -> np.ndarray:
@@ -129,6 +169,10 @@ def infeasible_steps(response, tol: float = QP_SLACK_TOL) -> int:
 def run_metrics(response, warn: bool = True) -> dict:
     """The metrics of one formation run, as ``summary.json`` reports them.
 
+    J_total (5.14) and the limit checks, and the manoeuvre metrics that J_total
+    cannot see (:func:`manoeuvre_metrics`): ``J_ref`` [m s],
+    ``completion_time`` [s, NaN if not reached], ``final_pose_error`` [m].
+
     Warns once when the correction QP was infeasible at some instants.
     """
     perf = formation_performance(response)
@@ -148,4 +192,138 @@ def run_metrics(response, warn: bool = True) -> dict:
         "max_position_error": perf["max_position_error"],
         "max_limit_violation": limit_violation(response)["max"],
         "qp_infeasible_steps": steps,
+        **manoeuvre_metrics(response),
+    }
+
+
+# --------------------------------------------------------------------------- manoeuvre metrics
+# J_total (5.14) measures how well the vehicles track the *controlled* reference
+# xi_contr, so a controller that refuses the manoeuvre scores best. The metrics
+# below measure the manoeuvre itself: how far xi_contr lags the commanded xi^r.
+
+
+@lru_cache(maxsize=1)
+def _desired_positions_function() -> ca.Function:
+    """``(xi, r_rel) -> r^d``, (4.5), taken from the reference consensus block itself."""
+    from .consensus import _consensus_functions
+
+    output = _consensus_functions(1.0)[1]  # rd does not depend on kappa
+    xi, r_rel = ca.SX.sym("xi", 6), ca.SX.sym("r_rel", 3)
+    rd = output(0.0, xi, ca.DM.zeros(12), r_rel)[12:15]  # (4.5): r_c + W_R_R(delta) r_rel
+    return ca.Function("desired_position", [xi, r_rel], [rd], ["xi", "r_rel"], ["rd"])
+
+
+def _desired_positions(xi: np.ndarray, r_rel: np.ndarray) -> np.ndarray:
+    """(4.5) for one vehicle at every sample: xi (6, N) -> r^d (3, N)."""
+    fcn = _desired_positions_function().map(xi.shape[1])
+    return np.asarray(fcn(xi, np.repeat(r_rel.reshape(3, 1), xi.shape[1], axis=1)))
+
+
+def formation_shape(response) -> np.ndarray:
+    """The desired relative positions r_rel,i (n, 3), read back from a response.
+
+    Inverts (4.5) at the first sample: r_rel,i = W_R_R(delta_i)' (r_i^d - r_c,i),
+    so a response carries its own shape and the metrics need nothing else.
+    """
+    from .rotations import rotation_matrix
+
+    n = _vehicle_count(response)
+    shape = np.zeros((n, 3))
+    for i in range(1, n + 1):
+        xi0 = signal(response, f"xi{i}", 6)[:, 0]
+        rd0 = signal(response, f"rd{i}", 3)[:, 0]
+        shape[i - 1] = rotation_matrix(xi0[3:6]).T @ (rd0 - xi0[0:3])
+    return shape
+
+
+def _reference_errors(response, shape) -> np.ndarray:
+    """|r^d_i(xi^r) - r^d_i(xi_contr)| per vehicle, (n, 3, N): the formation's lag."""
+    shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
+    xi_r, xi_c = signal(response, "xi_r", 6), signal(response, "xi_c", 6)
+    return np.stack(
+        [np.abs(_desired_positions(xi_r, r) - _desired_positions(xi_c, r)) for r in shape]
+    )
+
+
+def reference_lag(response, start: float = 0.5, end: float | None = None, shape=None) -> dict:
+    """J_ref: how far the controlled reference lags the commanded one [m s].
+
+    ``J_ref = sum_i integral ||r^d_i(xi^r) - r^d_i(xi_contr)||_1 dt`` over the
+    interval of J_total (ERRATA C9: from 0.5 s), with r^d from (4.5): the
+    deviation of xi_contr from xi^r weighted exactly as J weighs a position
+    error, the L1 norm of each vehicle's desired position, summed over the
+    vehicles. It is zero only when xi_contr = xi^r.
+
+    Returns
+    -------
+    dict
+        ``J_ref`` [m s] and ``J_ref_over_time`` (running integral, zero before ``start``).
+    """
+    time = np.asarray(response.time)
+    l1 = _reference_errors(response, shape).sum(axis=(0, 1))
+    after = time >= start - 1e-12
+    running = np.zeros_like(l1)
+    running[after] = np.concatenate(
+        [[0.0], np.cumsum(np.diff(time[after]) * 0.5 * (l1[after][1:] + l1[after][:-1]))]
+    )
+    return {"J_ref": float(_integral(time, l1, start, end)), "J_ref_over_time": running}
+
+
+def completion_time(
+    response,
+    position_tol: float = COMPLETION_POSITION_TOL,
+    attitude_tol: float = COMPLETION_ATTITUDE_TOL,
+) -> float:
+    """When xi_contr reaches the commanded final pose and stays there [s].
+
+    The command ends at the first sample after the last one where xi_ddot^r is nonzero (10 s in
+    the thesis trajectory (5.5)-(5.10)); after it the commanded pose is
+    xi^r(t) (a constant velocity, such as the thesis's 1 m/s in x, is part of
+    it). The completion time is the first instant at or after the end of the
+    command from which, to the end of the run, |r_c - r_c^r| <= position_tol
+    on every axis and |delta - delta^r| <= attitude_tol on every angle. NaN
+    when that never happens within the run (reported as null in JSON).
+    """
+    for value, what in ((position_tol, "position_tol"), (attitude_tol, "attitude_tol")):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{what} = {value!r} must be a positive tolerance")
+    time = np.asarray(response.time)
+    err = np.abs(signal(response, "xi_c", 6) - signal(response, "xi_r", 6))
+    inside = (err[0:3].max(axis=0) <= position_tol) & (err[3:6].max(axis=0) <= attitude_tol)
+    moving = np.flatnonzero(np.abs(signal(response, "ddxi_r", 6)).max(axis=0) > 0)
+    first = min(int(moving[-1]) + 1, len(time) - 1) if moving.size else 0
+    outside = np.flatnonzero(~inside[first:])
+    if outside.size == 0:
+        return float(time[first])
+    k = first + int(outside[-1]) + 1
+    return float(time[k]) if k < len(time) else math.nan
+
+
+def final_pose_error(response, shape=None) -> dict:
+    """How far xi_contr is from the commanded pose at the end of the run.
+
+    Returns
+    -------
+    dict
+        ``final_pose_error`` (the integrand of J_ref at the last sample,
+        sum_i ||r^d_i(xi^r) - r^d_i(xi_contr)||_1 [m]), ``final_position_error``
+        (largest |r_c - r_c^r| [m]) and ``final_attitude_error`` (largest
+        |delta - delta^r| [rad]).
+    """
+    err = np.abs(signal(response, "xi_c", 6)[:, -1] - signal(response, "xi_r", 6)[:, -1])
+    return {
+        "final_pose_error": float(_reference_errors(response, shape)[..., -1].sum()),
+        "final_position_error": float(err[0:3].max()),
+        "final_attitude_error": float(err[3:6].max()),
+    }
+
+
+def manoeuvre_metrics(response, start: float = 0.5, end: float | None = None) -> dict:
+    """J_ref, completion_time and final_pose_error of one run (see each function)."""
+    return {
+        "J_ref": reference_lag(response, start, end)["J_ref"],
+        "completion_time": completion_time(response),
+        **final_pose_error(response),
+        "completion_tolerance_m": COMPLETION_POSITION_TOL,
+        "completion_tolerance_rad": COMPLETION_ATTITUDE_TOL,
     }
