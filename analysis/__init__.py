@@ -11,6 +11,9 @@
     Any scenario file (``formation-blocks simulate SCENARIO.toml``).
 ``bench``, ``convergence``
     Engine benchmarks and the step-size study behind its default step.
+``golden``
+    The golden thesis and hover results in ``tests/golden/``
+    (``python -m formation_blocks.analysis.golden --update`` rewrites them).
 
 Each study module offers ``run(out_dir, ...)`` (compute, write figures and
 ``summary.json``, return the summary) and, for the command line,
