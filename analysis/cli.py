@@ -67,6 +67,11 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "formation_blocks.analysis.convergence",
         "RK4 step-size study on the thesis run (how the engine's default step was chosen)",
     ),
+    Subcommand(
+        "cache",
+        "formation_blocks.analysis.cache",
+        "the compile cache of the vectorised C: --info shows it, --clear empties it",
+    ),
 )
 
 

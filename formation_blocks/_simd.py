@@ -11,21 +11,57 @@ simulation uses it: derivatives (linearization) keep the mapped form.
 
 It falls back (returns None) when there is no compiler, the function holds a
 call to another function (a QP solver, a Python callback), or an operation is
-not translated; the caller then uses ``Function.map``.
+not translated; the caller then uses ``Function.map``. A compiler that is
+named (``CC``) but fails, or a library that does not verify even after one
+rebuild, also falls back, with a :class:`SimdFallbackWarning`.
+
+The compiled libraries are kept in a per-user cache, :func:`cache_dir`:
+``$FORMATION_BLOCKS_CACHE`` if set, else ``<user cache dir>/formation-blocks/simd``
+(``~/.cache/formation-blocks/simd`` on Linux). The folder is created with mode
+0700 whatever the umask, and refused (:class:`UnsafeCacheError`) when it, or a
+folder above it, could be written by another user; no symbolic link in it is
+followed; every file is written under a unique temporary name and renamed into
+place while the builder holds a lock on the folder; a library's name is the
+SHA-256 of its C source, the compiler (resolved path, ``--version``, extra
+arguments), the flags, the CPU (``-march=native``) and the package and CasADi
+versions; and a library is loaded only if its SHA-256 matches the record the
+build wrote beside it and its numbers then agree with the interpreted function.
+``formation-blocks cache --info`` / ``--clear`` show and empty the cache.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import json
 import os
+import platform
+import shlex
 import shutil
+import stat
 import subprocess
 import tempfile
+import time
+import warnings
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
-__all__ = ["batched", "available", "MIN_BATCH"]
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: available() is False
+    fcntl = None
+
+__all__ = [
+    "MIN_BATCH",
+    "SimdFallbackWarning",
+    "UnsafeCacheError",
+    "available",
+    "batched",
+    "cache_dir",
+    "clear_cache",
+]
 
 MIN_BATCH = 32
 """Runs shorter than this stay ``Function.map`` (compiling would not pay off)."""
@@ -84,15 +120,6 @@ def _table(names: dict) -> dict[int, str]:
 
 UNARY, BINARY = _table(_UNARY), _table(_BINARY)
 _CACHE: dict[tuple, ca.Function] = {}
-
-
-def _compiler() -> str | None:
-    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
-
-
-def available() -> bool:
-    """Whether a C compiler is there to build vectorised runs."""
-    return _compiler() is not None and os.environ.get("FORMATION_BLOCKS_SIMD", "1") != "0"
 
 
 def _body(fcn: ca.Function) -> list[str] | None:
@@ -185,11 +212,371 @@ def _source(fcn: ca.Function, count: int, name: str) -> str | None:
     return "\n".join(src) + "\n"
 
 
-def _cache_dir() -> Path:
-    root = Path(os.environ.get("FORMATION_BLOCKS_CACHE", Path(tempfile.gettempdir())))
-    path = root / f"formation_blocks_simd_{os.getuid() if hasattr(os, 'getuid') else 0}"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+# --- the compile cache ------------------------------------------------------------------
+#
+# Compiled libraries are loaded into the process, so the cache is treated like code the user
+# runs: a folder private to the user (0700, owned by them, every folder above it writable
+# only by them or root, or sticky like /tmp), no symbolic links followed, every file written
+# under a unique temporary name and renamed into place, and a library loaded only when its
+# SHA-256 matches the record written beside it by the build and its results agree with the
+# interpreted function.
+
+CACHE_ENV = "FORMATION_BLOCKS_CACHE"
+"""Environment variable naming the cache folder (overrides the platform's user cache)."""
+PREFIX = "fb_batch_"
+"""Every file of the cache starts with this (temporary files with ``.`` + this)."""
+_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp-simd", "-fPIC", "-shared")
+_LIBS = ("-lmvec", "-lm")
+_VECTOR_MATH = ("-fopenmp-simd", "-lmvec")  # left out in a second attempt (no libmvec)
+_TIMEOUT = 600.0  # seconds for one compiler call
+_STALE = 3600.0  # temporary files older than this (a killed build) are removed
+_COMPILERS: dict[tuple[str, ...], tuple[list[str], str, str] | str] = {}
+
+
+class UnsafeCacheError(RuntimeError):
+    """The compile cache folder could be changed by someone else, so it is not used."""
+
+
+class SimdFallbackWarning(RuntimeWarning):
+    """A vectorised run could not be built or loaded; it runs through ``Function.map``."""
+
+
+def _fallback(reason: str) -> None:
+    warnings.warn(
+        f"vectorised C not used ({reason}); running the interpreted (Function.map) path",
+        SimdFallbackWarning,
+        stacklevel=4,
+    )
+
+
+def cache_dir() -> Path:
+    """The folder of compiled libraries: ``$FORMATION_BLOCKS_CACHE``, else the user cache.
+
+    The default is ``<user cache dir>/formation-blocks/simd``, where the user cache dir
+    comes from platformdirs (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux).
+    """
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser().absolute()
+    try:
+        import platformdirs
+
+        root = Path(platformdirs.user_cache_dir("formation-blocks", appauthor=False))
+    except ImportError:  # pragma: no cover - platformdirs is a dependency
+        xdg = os.environ.get("XDG_CACHE_HOME", "")
+        root = (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "formation-blocks"
+    return root / "simd"
+
+
+def _why_not_private(st: os.stat_result) -> str | None:
+    """Why a folder with this (l)stat is not private to this user, or None."""
+    if stat.S_ISLNK(st.st_mode):
+        return "is a symbolic link"
+    if not stat.S_ISDIR(st.st_mode):
+        return "is not a folder"
+    if st.st_uid != os.geteuid():
+        return f"is owned by uid {st.st_uid}, not by you (uid {os.geteuid()})"
+    if st.st_mode & 0o022:
+        return f"is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def _why_not_safe_parent(st: os.stat_result) -> str | None:
+    """Why a folder above the cache would let someone else replace it, or None."""
+    if st.st_uid not in (0, os.geteuid()):
+        return f"is owned by uid {st.st_uid}"
+    if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
+        return f"is writable by group or others without the sticky bit (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def _unsafe(folder: Path, what: Path, reason: str) -> UnsafeCacheError:
+    where = "the cache folder" if what == folder else f"its parent {str(what)!r}"
+    return UnsafeCacheError(
+        f"refusing the compile cache {str(folder)!r}: {where} {reason}, so someone else could "
+        f"plant code there; remove it, fix its owner/mode (chmod 700), or set {CACHE_ENV} "
+        "to a folder of your own"
+    )
+
+
+def _open_cache() -> tuple[Path, int]:
+    """Create (mode 0700) or check the cache folder; return it and a descriptor on it."""
+    folder = cache_dir()
+    missing = [p for p in [folder.parent, *folder.parent.parents] if not os.path.lexists(p)]
+    for parent in reversed(missing):  # created private whatever the umask
+        try:
+            os.mkdir(parent, 0o700)
+            os.chmod(parent, 0o700)
+        except FileExistsError:
+            pass
+        except OSError as err:
+            raise UnsafeCacheError(
+                f"cannot create the compile cache {str(folder)!r}: {err}"
+            ) from err
+    real = Path(os.path.realpath(folder.parent))
+    for parent in {folder.parent, *folder.parent.parents, real, *real.parents}:
+        reason = _why_not_safe_parent(os.stat(parent))
+        if reason:
+            raise _unsafe(folder, parent, reason)
+    try:
+        os.mkdir(folder, 0o700)
+        created = True
+    except FileExistsError:
+        created = False
+    except OSError as err:
+        raise UnsafeCacheError(f"cannot create the compile cache {str(folder)!r}: {err}") from err
+    reason = _why_not_private(os.lstat(folder))
+    if reason:
+        raise _unsafe(folder, folder, reason)
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+    if created:
+        os.fchmod(fd, 0o700)  # mkdir's mode went through the umask
+    reason = _why_not_private(os.fstat(fd))  # the folder opened is the folder checked
+    if reason:
+        os.close(fd)
+        raise _unsafe(folder, folder, reason)
+    return folder, fd
+
+
+def _read_private(path: Path) -> bytes | None:
+    """The bytes of a regular file of ours not writable by others; None otherwise."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0))
+    except OSError:  # missing, or a symbolic link (ELOOP)
+        return None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o022:
+            return None
+        with os.fdopen(os.dup(fd), "rb") as handle:
+            return handle.read()
+    finally:
+        os.close(fd)
+
+
+def _compiler_command() -> list[str] | None:
+    cc = os.environ.get("CC")
+    if cc:
+        return shlex.split(cc)
+    found = shutil.which("gcc") or shutil.which("cc")
+    return [found] if found else None
+
+
+def _compiler() -> tuple[list[str], str, str] | str:
+    """(command, resolved path, version text) of the C compiler, or why there is none."""
+    argv = _compiler_command()
+    if not argv:
+        return "no C compiler"
+    hit = _COMPILERS.get(tuple(argv))
+    if hit is not None:
+        return hit
+    found = shutil.which(argv[0])
+    if found is None:
+        result: tuple[list[str], str, str] | str = f"C compiler {argv[0]!r} not found"
+    else:
+        command = [os.path.realpath(found), *argv[1:]]
+        try:
+            done = subprocess.run(
+                [*command, "--version"], capture_output=True, text=True, timeout=60, check=False
+            )
+        except (OSError, subprocess.SubprocessError) as err:
+            result = f"C compiler {argv[0]!r} does not run: {err}"
+        else:
+            if done.returncode != 0:
+                result = f"'{' '.join(argv)} --version' exited with status {done.returncode}"
+            else:
+                result = (command, command[0], done.stdout.strip())
+    _COMPILERS[tuple(argv)] = result
+    return result
+
+
+def available() -> bool:
+    """Whether vectorised runs are tried (a C compiler is named or found, POSIX, not disabled).
+
+    A named compiler that turns out not to work falls back with a warning at build time.
+    """
+    return (
+        os.name == "posix"
+        and _compiler_command() is not None
+        and os.environ.get("FORMATION_BLOCKS_SIMD", "1") != "0"
+    )
+
+
+def _cpu() -> str:
+    """What ``-march=native`` depends on: the CPU's model and feature flags."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return platform.processor()
+    keep = [ln for ln in text.splitlines() if ln.split(":")[0].strip() in ("model name", "flags")]
+    return "\n".join(sorted(set(keep)))
+
+
+def _key(source: str, compiler: tuple[list[str], str, str]) -> str:
+    """SHA-256 over everything the library depends on."""
+    from . import __version__
+
+    parts = {
+        "source": hashlib.sha256(source.encode()).hexdigest(),
+        "compiler": compiler[1],
+        "compiler_version": compiler[2],
+        "compiler_args": compiler[0][1:],
+        "flags": list(_FLAGS),
+        "libs": list(_LIBS),
+        "fallback_without": list(_VECTOR_MATH),
+        "formation_blocks": __version__,
+        "casadi": ca.__version__,
+        "machine": platform.machine(),
+        "cpu": _cpu(),
+    }
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+
+
+def _agrees(fun: ca.Function, sx: ca.Function, count: int) -> bool:
+    """Whether the loaded library gives the interpreted map's numbers at a test point."""
+    rng = np.random.default_rng(20161)
+    args = [rng.uniform(-0.5, 0.5, (fun.size1_in(i), fun.size2_in(i))) for i in range(fun.n_in())]
+    try:
+        got = fun.call(args)
+        want = sx.map(count, "serial").call(args)
+    except RuntimeError:
+        return False
+    return all(
+        np.allclose(np.asarray(g), np.asarray(w), rtol=1e-6, atol=1e-9, equal_nan=True)
+        for g, w in zip(got, want)
+    )
+
+
+def _try_load(folder: Path, name: str, key: str, sx, count: int):
+    """(function, "") if the cached library verifies and loads, else (None, why not)."""
+    record = _read_private(folder / f"{name}.json")
+    if record is None:
+        return None, "is not in the cache"
+    try:
+        meta = json.loads(record)
+        expected = meta["sha256"]
+        if meta["key"] != key:
+            return None, "has a record for another key"
+    except (ValueError, KeyError, TypeError):
+        return None, "has a damaged record"
+    data = _read_private(folder / f"{name}.so")
+    if data is None:
+        return None, "is missing or not a private regular file"
+    if hashlib.sha256(data).hexdigest() != expected:
+        return None, f"is damaged ({len(data)} bytes, SHA-256 does not match its record)"
+    try:
+        fun = ca.external(name, str(folder / f"{name}.so"))
+    except RuntimeError as err:
+        return None, f"does not load ({str(err).strip().splitlines()[0][:200]})"
+    if not _agrees(fun, sx, count):
+        return None, "gives numbers different from the interpreted function"
+    return fun, ""
+
+
+def _private_temp(folder: Path, name: str, suffix: str, data: bytes = b"") -> Path:
+    fd, path = tempfile.mkstemp(prefix=f".{name}.", suffix=suffix, dir=folder)  # 0600, O_EXCL
+    with os.fdopen(fd, "wb") as handle:
+        handle.write(data)
+    return Path(path)
+
+
+def _remove_stale(folder: Path) -> None:
+    """Remove temporary files left by builds that were killed (older than an hour)."""
+    now = time.time()
+    for entry in os.scandir(folder):
+        if entry.name.startswith("." + PREFIX):
+            try:
+                if now - entry.stat(follow_symlinks=False).st_mtime > _STALE:
+                    os.unlink(entry.path)
+            except OSError:
+                pass
+
+
+def _build(folder: Path, name: str, key: str, source: str, compiler) -> str | None:
+    """Compile into the cache (temporary names, then renames); None, or why it failed."""
+    _remove_stale(folder)
+    c_file = _private_temp(folder, name, ".c", source.encode())
+    partial = _private_temp(folder, name, ".so")
+    record_tmp = None
+    try:
+        cmd = [*compiler[0], *_FLAGS, str(c_file), "-o", str(partial), *_LIBS]
+        failure = None
+        for attempt in (cmd, [c for c in cmd if c not in _VECTOR_MATH]):
+            try:
+                done = subprocess.run(
+                    attempt, capture_output=True, text=True, timeout=_TIMEOUT, check=False
+                )
+            except (OSError, subprocess.SubprocessError) as err:
+                return f"the C compiler failed to run: {err}"
+            if done.returncode == 0:
+                failure = None
+                break
+            last = (done.stderr.strip().splitlines() or [""])[-1][:200]
+            failure = f"the C compiler exited with status {done.returncode}: {last}"
+        if failure:
+            return failure
+        fd = os.open(partial, os.O_RDONLY | os.O_NOFOLLOW)
+        try:
+            os.fchmod(fd, 0o700)  # the linker's mode went through the umask
+            with os.fdopen(os.dup(fd), "rb") as handle:
+                data = handle.read()
+        finally:
+            os.close(fd)
+        record = {
+            "key": key,
+            "sha256": hashlib.sha256(data).hexdigest(),
+            "compiler": compiler[1],
+            "compiler_version": compiler[2].splitlines()[0] if compiler[2] else "",
+            "command": [*compiler[0], *_FLAGS, *_LIBS],
+            "built": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        record_tmp = _private_temp(folder, name, ".json", json.dumps(record, indent=1).encode())
+        os.replace(partial, folder / f"{name}.so")
+        os.replace(record_tmp, folder / f"{name}.json")
+        return None
+    finally:
+        for path in (c_file, partial, record_tmp):
+            if path is not None:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(path)
+
+
+@contextlib.contextmanager
+def _locked(fd: int):
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+
+
+def _load_or_build(sx: ca.Function, count: int, source: str, name_hint: str) -> ca.Function | None:
+    compiler = _compiler()
+    if isinstance(compiler, str):
+        _fallback(compiler)
+        return None
+    key = _key(source, compiler)
+    name = f"{PREFIX}{key[:32]}"
+    source = source.replace(name_hint, name)
+    folder, fd = _open_cache()
+    try:
+        fun, why = _try_load(folder, name, key, sx, count)
+        if fun is not None:
+            return fun
+        with _locked(fd):  # one builder at a time; the others then load its library
+            fun, why = _try_load(folder, name, key, sx, count)
+            if fun is not None:
+                return fun
+            failure = _build(folder, name, key, source, compiler)
+        if failure:
+            _fallback(failure)
+            return None
+        fun, why = _try_load(folder, name, key, sx, count)
+        if fun is None:
+            _fallback(f"the library {str(folder / name)!r}.so, built once more, {why}")
+        return fun
+    finally:
+        os.close(fd)
 
 
 def batched(fcn: ca.Function, count: int) -> ca.Function | None:
@@ -199,6 +586,11 @@ def batched(fcn: ca.Function, count: int) -> ca.Function | None:
     output is a (rows x count) matrix, as for ``Function.map``. (A single
     swarm-wide block, such as the ideal links at n = 1000, is not compiled:
     gcc takes minutes over 50 000 lines of straight-line code.)
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder (:func:`cache_dir`) could be written by someone else.
     """
     if count < MIN_BATCH or not available():
         return None
@@ -218,28 +610,51 @@ def batched(fcn: ca.Function, count: int) -> ca.Function | None:
         or any(sx.size2_in(i) != 1 for i in range(sx.n_in()))
     ):
         return None
-    digest = hashlib.sha1(sx.serialize().encode() + str(count).encode()).hexdigest()[:16]
-    name = f"fb_batch_{digest}"
-    source = _source(sx, count, name)
+    hint = "fb_batch_NAME"
+    source = _source(sx, count, hint)
     if source is None:
         return None
-    folder = _cache_dir()
-    lib = folder / f"{name}.so"
-    if not lib.exists():
-        c_file = folder / f"{name}.c"
-        c_file.write_text(source)
-        partial = folder / f"{name}.{os.getpid()}.so"
-        cmd = [
-            _compiler(), "-O3", "-march=native", "-ffast-math", "-fopenmp-simd", "-fPIC",
-            "-shared", str(c_file), "-o", str(partial), "-lmvec", "-lm",
-        ]  # fmt: skip
-        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if done.returncode != 0:  # e.g. no libmvec: try without vector math
-            cmd = [c for c in cmd if c not in ("-lmvec", "-fopenmp-simd")]
-            done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            if done.returncode != 0:
-                return None
-        os.replace(partial, lib)
-    fun = ca.external(name, str(lib))
-    _CACHE[key] = (fcn, fun)
+    fun = _load_or_build(sx, count, source, hint)
+    if fun is not None:
+        _CACHE[key] = (fcn, fun)
     return fun
+
+
+def cache_entries(folder: Path) -> list[dict]:
+    """The libraries in ``folder``: name, size in bytes, whether it verifies, its record."""
+    entries = []
+    for entry in sorted(os.scandir(folder), key=lambda e: e.name):
+        if not (entry.name.startswith(PREFIX) and entry.name.endswith(".so")):
+            continue
+        name = entry.name[: -len(".so")]
+        data = _read_private(folder / entry.name)
+        raw = _read_private(folder / f"{name}.json")
+        try:
+            meta = json.loads(raw) if raw is not None else {}
+        except ValueError:
+            meta = {}
+        ok = data is not None and hashlib.sha256(data).hexdigest() == meta.get("sha256")
+        size = entry.stat(follow_symlinks=False).st_size
+        entries.append({"name": name, "bytes": size, "verified": ok, "record": meta})
+    return entries
+
+
+def clear_cache() -> int:
+    """Remove every library, record and temporary file from the cache; return how many.
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder is not private to this user (it is then left alone).
+    """
+    folder, fd = _open_cache()
+    removed = 0
+    try:
+        with _locked(fd):
+            for entry in os.scandir(folder):
+                if entry.name.startswith((PREFIX, "." + PREFIX)):
+                    os.unlink(entry.path)  # a symbolic link is removed, not its target
+                    removed += 1
+    finally:
+        os.close(fd)
+    return removed
