@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import platform
 import resource
 import subprocess
@@ -30,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import InputError, atomic_output_dir, write_json
+from . import InputError, atomic_output_dir, die_with_parent, write_json
 
 __all__ = ["add_arguments", "main", "thesis_benchmark", "swarm_point", "run"]
 
@@ -178,17 +180,23 @@ def _swarm(n: int, dt: float | None) -> dict:
 
 
 def run(out_dir, sizes=SIZES, ct_horizon: float = 12.0, dt: float | None = None) -> dict:
-    """All three items; writes ``bench.json`` and ``bench.md``."""
+    """All three items; writes ``bench.json`` and ``bench.md``.
+
+    ``out_dir`` is checked before the first measurement (an unwritable folder
+    fails at once) and written atomically (:func:`analysis.atomic_output_dir`).
+    """
     from .benchmark_reference_qp import format_table, qp_benchmark
 
-    result = {"machine": _machine(), "thesis": thesis_benchmark(ct_horizon)}
-    result["swarm"] = [_swarm(n, dt) for n in sizes]
-    good = {p["n"]: p for p in result["swarm"] if "error" not in p}
-    if 100 in good and 1000 in good:
-        result["time_ratio_1000_over_100"] = good[1000]["simulate_s"] / good[100]["simulate_s"]
-    result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
-    text = format_report(result) + "\n\n" + format_table(result["qp_us_per_solve"])
-    with atomic_output_dir(out_dir) as tmp:
+    if dt is not None and not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
+        raise InputError(f"dt = {dt!r}: the engine step must be a positive time in s")
+    with atomic_output_dir(out_dir, products=("bench.json", "bench.md")) as tmp:
+        result = {"machine": _machine(), "thesis": thesis_benchmark(ct_horizon)}
+        result["swarm"] = [_swarm(n, dt) for n in sizes]
+        good = {p["n"]: p for p in result["swarm"] if "error" not in p}
+        if 100 in good and 1000 in good:
+            result["time_ratio_1000_over_100"] = good[1000]["simulate_s"] / good[100]["simulate_s"]
+        result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
+        text = format_report(result) + "\n\n" + format_table(result["qp_us_per_solve"])
         write_json(Path(tmp) / "bench.json", result)
         (Path(tmp) / "bench.md").write_text(text + "\n")
     print(text)
@@ -255,7 +263,15 @@ def main(args: argparse.Namespace) -> int:
         raise InputError("--sizes: give at least one positive swarm size")
     if not (0 < args.ct_horizon <= 12):
         raise InputError("--ct-horizon must be in (0, 12] s")
-    run(args.out, sizes=sizes, ct_horizon=args.ct_horizon, dt=args.dt)
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        raise InputError(f"--dt {args.dt!r}: the engine step must be a positive time in s")
+    result = run(args.out, sizes=sizes, ct_horizon=args.ct_horizon, dt=args.dt)
+    failed = [p["n"] for p in result["swarm"] if "error" in p]
+    if failed:
+        print(
+            f"formation-blocks bench: swarm sizes {failed} failed (see bench.md)", file=sys.stderr
+        )
+        return 1
     return 0
 
 
@@ -264,4 +280,5 @@ if __name__ == "__main__":
     cli.add_argument("--swarm-point", type=int, required=True)
     cli.add_argument("--dt", type=float, default=None)
     ns = cli.parse_args()
+    die_with_parent(os.getppid())  # a measurement point never outlives the benchmark
     print(json.dumps(swarm_point(ns.swarm_point, dt=ns.dt)))

@@ -321,35 +321,45 @@ def _hover_products(params, gains) -> tuple[dict, dict[str, bytes], float]:
     return summary, files, time.perf_counter() - start
 
 
-def _call_into_pipe(conn, fn, args) -> None:  # pragma: no cover - runs in the worker
+def _call_into_pipe(conn, fn, args, parent_pid) -> None:  # pragma: no cover - in the worker
+    from . import die_with_parent
+
+    die_with_parent(parent_pid)  # ends with the parent; Ctrl-C is the parent's to handle
     try:
-        conn.send((True, fn(*args)))
+        result = (True, fn(*args))
     except BaseException as err:  # noqa: BLE001 - reported to the parent
-        conn.send((False, f"{type(err).__name__}: {err}\n{traceback.format_exc()}"))
-    finally:
+        result = (False, f"{type(err).__name__}: {err}\n{traceback.format_exc()}")
+    try:
+        conn.send(result)
         conn.close()
+    except OSError:  # the parent stopped listening (it was interrupted): nothing to say
+        os._exit(1)
 
 
 class _HoverJob:
     """The hover study, in a worker process (``parallel``) or on demand in this one.
 
     The worker writes only into its own scratch folder and sends the products
-    back, so a failed or cancelled study cannot leave files anywhere.
+    back, so a failed or cancelled study cannot leave files anywhere. It ends
+    with this process, whatever ends it (:func:`analysis.die_with_parent`), and
+    :meth:`cancel` stops it at once.
     """
 
     def __init__(self, params, gains, parallel: bool):
         self._args = (params, gains)
         self._process = None
         if parallel:
+            from . import start_worker
+
             ctx = multiprocessing.get_context("spawn")  # no fork: CasADi and threads
             self._conn, child = ctx.Pipe(duplex=False)
             self._process = ctx.Process(
                 target=_call_into_pipe,
-                args=(child, _hover_products, self._args),
+                args=(child, _hover_products, self._args, os.getpid()),
                 name="formation-blocks hover study",
                 daemon=True,
             )
-            self._process.start()
+            start_worker(self._process)  # an interrupt now still finds the process to stop
             child.close()
 
     def result(self) -> tuple[dict, dict[str, bytes], float]:
@@ -369,9 +379,11 @@ class _HoverJob:
         return value
 
     def cancel(self) -> None:
-        if self._process is not None and self._process.is_alive():
-            self._process.terminate()  # only the worker this job started
+        if self._process is not None:
+            if self._process.is_alive():
+                self._process.kill()  # only the worker this job started; it holds no files
             self._process.join()
+            self._conn.close()
 
 
 # --------------------------------------------------------------------------- figures

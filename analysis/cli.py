@@ -11,20 +11,31 @@ study module. The module provides
 To add ``thesis``, ``simulate`` or ``bench``, write ``analysis/<study>.py``
 with those two functions and add one line to :data:`SUBCOMMANDS`.
 
-Errors in what the user asked for -- a bad option (argparse) or an
-:class:`formation_blocks.analysis.InputError` raised by the study -- print one line on stderr
-and exit with status 2, without a traceback.
+Every error prints one line on stderr, never a traceback (``--debug``, before or
+after the subcommand, prints it as well), and the exit status says what kind:
+2 for an error in what the user asked for (a bad option, scenario or output
+folder: argparse or :class:`formation_blocks.analysis.InputError`), 3 for a
+diverged simulation (:class:`formation_blocks.SimulationError`, with the time
+and the state that went bad), 1 for anything else, 130 after SIGINT (Ctrl-C)
+and 143 after SIGTERM. SIGTERM is turned into an exception (:class:`Terminated`),
+so a terminated run cleans up as an interrupted one does: no half-written
+output folder, no worker process left running.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
+import signal
 import sys
+import threading
+import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-__all__ = ["SUBCOMMANDS", "Subcommand", "build_parser", "main"]
+__all__ = ["SUBCOMMANDS", "Subcommand", "Terminated", "build_parser", "main"]
 
 PROG = "formation-blocks"
 
@@ -75,6 +86,26 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
 )
 
 
+EXIT_FAILED = 1
+"""An unexpected error (a bug, the machine): one line, ``--debug`` for the traceback."""
+EXIT_USAGE = 2
+"""A bad option, scenario or output folder (nothing was run or written)."""
+EXIT_SIMULATION = 3  # = formation_blocks.analysis.EXIT_SIMULATION
+"""The simulation diverged (:class:`formation_blocks.SimulationError`)."""
+EXIT_INTERRUPTED = 130
+"""SIGINT (Ctrl-C), 128 + 2."""
+EXIT_TERMINATED = 143
+"""SIGTERM, 128 + 15."""
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every ``finally`` and ``with`` runs."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated
+
+
 def build_parser(subcommands: Sequence[Subcommand] = SUBCOMMANDS) -> argparse.ArgumentParser:
     """The argument parser, with one subparser per entry of ``subcommands``."""
     from formation_blocks import __version__
@@ -84,17 +115,35 @@ def build_parser(subcommands: Sequence[Subcommand] = SUBCOMMANDS) -> argparse.Ar
         description="Consensus-based formation control of quadrotors: the thesis studies.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument(
+        "--debug", action="store_true", help="print the traceback of an error as well"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for command in subcommands:
         module = importlib.import_module(command.module)
         child = sub.add_parser(command.name, help=command.help, description=command.help)
         module.add_arguments(child)
+        child.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS
+        )
         child.set_defaults(_run=module.main)
     return parser
 
 
+def _one_line(err: BaseException, limit: int = 400) -> str:
+    """The error message on one line (a CasADi error's first line), at most ``limit`` long."""
+    lines = [" ".join(ln.split()) for ln in str(err).splitlines() if ln.strip()]
+    text = lines[0] if lines else type(err).__name__
+    if len(lines) > 1 and len(" ".join(lines)) <= limit:
+        text = " ".join(lines)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``formation-blocks`` console script.
+
+    Every error is reported as one line on stderr, never a traceback
+    (``--debug`` adds it), with the exit status saying what kind it was.
 
     Parameters
     ----------
@@ -104,24 +153,61 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 on success, 2 for an error in the user's input.
+        Exit status: 0 on success, :data:`EXIT_USAGE` (2) for an error in the
+        user's input, :data:`EXIT_SIMULATION` (3) for a diverged simulation,
+        :data:`EXIT_FAILED` (1) for any other error, 130 after SIGINT and 143
+        after SIGTERM.
     """
-    from . import InputError
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    name = PROG
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        handlers = {
+            signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler),
+            signal.SIGTERM: signal.signal(signal.SIGTERM, _raise_terminated),
+        }
 
-    parser = build_parser()
+    def report(message: str, status: int) -> int:
+        if debug:
+            traceback.print_exc()
+        print(f"{name}: {message}", file=sys.stderr)
+        return status
+
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exit_:  # --help, --version, or a usage error (already printed)
-        return int(exit_.code or 0)
-    try:
-        status = args._run(args)
-    except InputError as err:
-        print(f"{PROG} {args.command}: error: {err}", file=sys.stderr)
-        return 2
+        from formation_blocks._simd import UnsafeCacheError
+        from formation_blocks.engine import SimulationError
+
+        from . import InputError
+
+        parser = build_parser(SUBCOMMANDS)
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exit_:  # --help, --version, or a usage error (already printed)
+            return int(exit_.code or 0)
+        name = f"{PROG} {args.command}"
+        try:
+            return int(args._run(args) or 0)
+        except InputError as err:
+            return report(f"error: {_one_line(err)}", EXIT_USAGE)
+        except SimulationError as err:
+            return report(f"the simulation failed: {_one_line(err, 1000)}", EXIT_SIMULATION)
+        except UnsafeCacheError as err:
+            return report(f"error: {_one_line(err, 1000)}", EXIT_FAILED)
+        except BrokenPipeError:  # stdout closed early (| head): not an error of the run
+            with contextlib.suppress(OSError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return EXIT_FAILED
     except KeyboardInterrupt:
-        print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
-        return 130
-    return int(status or 0)
+        return report("interrupted", EXIT_INTERRUPTED)
+    except Terminated:
+        return report("terminated", EXIT_TERMINATED)
+    except Exception as err:  # noqa: BLE001 - the one place that turns any error into a line
+        hint = "" if debug else " (--debug shows the traceback)"
+        return report(f"error: {type(err).__name__}: {_one_line(err)}{hint}", EXIT_FAILED)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -93,9 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    result = study()
-    text = format_table(result)
-    with atomic_output_dir(args.out) as tmp:
+    with atomic_output_dir(args.out, ("convergence.json", "convergence.md")) as tmp:
+        result = study()  # after the output folder was checked
+        text = format_table(result)
         write_json(Path(tmp) / "convergence.json", result)
         (Path(tmp) / "convergence.md").write_text(text + "\n")
     print(text)

@@ -31,6 +31,7 @@ from formation_blocks.metrics import formation_performance, limit_violation, sig
 from formation_blocks.rotations import rotation_matrix
 
 __all__ = [
+    "plain_text",
     "DPI",
     "AXES",
     "ROTATION_START",
@@ -65,6 +66,16 @@ _ROTATION_RATE = (r"\dot{\alpha}", r"\dot{\beta}", r"\dot{\gamma}")
 
 ROTATION_START = 4.0
 """When the thesis trajectory starts turning the frame, (5.8) [s]."""
+
+
+def plain_text(text) -> str:
+    """``text`` with every ``$`` escaped, so matplotlib never parses it as mathtext.
+
+    For user text in titles and labels (a scenario's ``run.name``):
+    ``bad $\\undefinedmacro{$ name`` is drawn as written instead of raising
+    ``ParseFatalException`` after the simulation.
+    """
+    return str(text).replace("$", r"\$")
 
 
 def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = DPI) -> None:

@@ -34,8 +34,9 @@ Nothing half-written is left in ``DIR``: the products are written into a
 temporary folder beside it and moved in only when all are complete
 (:func:`analysis.atomic_output_dir`; in an existing ``DIR`` each product is
 replaced, other files are kept). A scenario error prints one line naming the
-key and exits with status 2; a diverged simulation exits with status 1; in
-both cases ``DIR`` is untouched.
+key and exits with status 2; a diverged simulation prints one line with the
+time and the state that went bad and exits with status 3; in both cases
+``DIR`` is untouched (it is checked before the simulation starts).
 """
 
 from __future__ import annotations
@@ -45,7 +46,6 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -60,7 +60,8 @@ from formation_blocks.metrics import (
 )
 from formation_blocks.scenario import Scenario, ScenarioError, list_scenarios, load_scenario
 
-from . import InputError, atomic_output_dir, jsonable, write_json
+from . import EXIT_SIMULATION, InputError, atomic_output_dir, jsonable, write_json
+from .figures import plain_text
 
 __all__ = ["PRODUCTS", "add_arguments", "format_summary", "main", "run", "summarize"]
 
@@ -281,7 +282,9 @@ def positions_figure(scenario: Scenario, result: FormationRun) -> Figure:
     axes[0].legend(
         loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", title="solid: actual"
     )
-    fig.suptitle(f"{scenario.name}: vehicle positions, actual (solid) and desired (dashed)")
+    fig.suptitle(
+        f"{plain_text(scenario.name)}: vehicle positions, actual (solid) and desired (dashed)"
+    )
     return fig
 
 
@@ -301,7 +304,9 @@ def position_errors_figure(scenario: Scenario, result: FormationRun) -> Figure:
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     J = formation_performance(response)["J_total"]
-    ax.set_title(f"{scenario.name}: position errors, J_total = {J:.4g} m s (5.13)-(5.14)")
+    ax.set_title(
+        f"{plain_text(scenario.name)}: position errors, J_total = {J:.4g} m s (5.13)-(5.14)"
+    )
     return fig
 
 
@@ -347,7 +352,7 @@ def accel_corridor_figure(scenario: Scenario, result: FormationRun) -> Figure:
     state = "on" if scenario.correction.enabled else "off"
     violation = result.metrics["max_limit_violation"]
     fig.suptitle(
-        f"{scenario.name}: required acceleration and limits (correction {state}; "
+        f"{plain_text(scenario.name)}: required acceleration and limits (correction {state}; "
         f"largest violation {violation:.3g} m/s²)"
     )
     return fig
@@ -407,14 +412,12 @@ def run(
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
-    out = Path(out_dir).expanduser()
-    if out.exists() and not out.is_dir():
-        raise InputError(f"output folder {str(out_dir)!r} exists and is not a folder")
-    start = time.perf_counter()
-    result = scenario.run()
-    total = time.perf_counter() - start
-    summary = summarize(scenario, result, total)
-    with atomic_output_dir(out) as tmp:
+    out = out_dir
+    with atomic_output_dir(out, PRODUCTS) as tmp:  # checked before the simulation
+        start = time.perf_counter()
+        result = scenario.run()
+        total = time.perf_counter() - start
+        summary = summarize(scenario, result, total)
         figures = {
             "positions.png": positions_figure(scenario, result),
             "position_errors.png": position_errors_figure(scenario, result),
@@ -477,7 +480,7 @@ def main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:
     -------
     int
         0 on success; 2 for a bad scenario or bad options (one line on
-        stderr, no traceback, ``DIR`` untouched); 1 if the simulation diverged.
+        stderr, no traceback, ``DIR`` untouched); 3 if the simulation diverged.
     """
     if isinstance(argv, argparse.Namespace):
         args = argv
@@ -500,8 +503,8 @@ def main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     except SimulationError as err:
-        print(f"{PROG}: the simulation failed: {err}", file=sys.stderr)
-        return 1
+        print(f"{PROG}: the simulation failed: {' '.join(str(err).split())}", file=sys.stderr)
+        return EXIT_SIMULATION
     return 0
 
 

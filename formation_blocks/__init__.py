@@ -4,6 +4,7 @@ The public API is re-exported here; the implementation modules are listed in
 ``docs/`` and each one's docstring says what belongs in it.
 """
 
+from . import _quiet_start  # noqa: F401  first: Ctrl-C while the command imports is quiet
 from .animation import animate_formation, to_html
 from .consensus import (
     NetworkedLinks,

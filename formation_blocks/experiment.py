@@ -99,6 +99,9 @@ def run_formation(
             f"duration {duration} s is not a whole number of output steps of {output_step} s"
         )
     if diagram is None:
+        from .scenario import _check_swarm_size  # refuse n = 100000 before building
+
+        _check_swarm_size(formation_kwargs.get("n"))
         diagram = formation_diagram(**formation_kwargs)
     elif formation_kwargs:
         raise ValueError("give either a diagram or formation arguments, not both")

@@ -810,6 +810,7 @@ class Scenario:
     def __post_init__(self) -> None:
         try:
             n = self._resolve_n()
+            _check_swarm_size(n)
             _set(self, "formation", replace(self.formation, n=n))
             self._check_periods()
             shape_key = "formation.positions" if self.formation.positions else "formation.shape"
@@ -1218,6 +1219,22 @@ def scenario_path(scenario: str | os.PathLike) -> Path:
     )
 
 
+MAX_VEHICLES = 5000
+"""Largest swarm a scenario may ask for (n = 1000 runs in ~650 MiB; see docs/benchmarks.md)."""
+
+
+def _check_swarm_size(n) -> None:
+    """Refuse, before anything is built, a swarm too large to build on a workstation."""
+    if isinstance(n, int) and n > MAX_VEHICLES:
+        states = 20 * n  # 12 vehicle + 8 consensus states per vehicle (n = 6: 120)
+        gib = 0.5 * n / 1024  # measured: about 0.5 MiB of peak memory per vehicle at n = 1000
+        raise ScenarioError(
+            "formation.n",
+            f"n = {n} vehicles would be a model of about {states:,} states needing about "
+            f"{gib:,.0f} GiB to build; at most {MAX_VEHICLES} vehicles are supported",
+        )
+
+
 def load_scenario(scenario: str | os.PathLike) -> Scenario:
     """Read a scenario file (or a shipped scenario by name, e.g. ``"thesis"``).
 
@@ -1254,4 +1271,13 @@ def load_scenario(scenario: str | os.PathLike) -> Scenario:
         raise ScenarioError(
             None, f"cannot read: {err.strerror or err}", source=str(path)
         ) from None
-    return Scenario.from_dict(data, source=path)
+    except RecursionError:  # tomllib recurses once per level of nested arrays/tables
+        raise ScenarioError(
+            None,
+            "nested too deeply to read (arrays or tables inside each other)",
+            source=str(path),
+        ) from None
+    try:
+        return Scenario.from_dict(data, source=path)
+    except RecursionError:
+        raise ScenarioError(None, "nested too deeply to read", source=str(path)) from None

@@ -1,0 +1,234 @@
+"""The command line: one line per error, a status per kind, no traceback; signals (issue 16).
+
+These run the real ``formation-blocks`` command in a subprocess, and the signal tests send
+real SIGINT/SIGTERM to a real ``formation-blocks thesis`` run.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from formation_blocks.analysis import cli
+from formation_blocks.scenario import SCENARIO_DIR
+
+EXE = [sys.executable, "-m", "formation_blocks"]
+
+
+def run_cli(*args: str, cwd=None, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*EXE, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )  # fmt: skip
+
+
+def one_line(done: subprocess.CompletedProcess) -> str:
+    lines = done.stderr.strip().splitlines()
+    assert "Traceback" not in done.stderr, done.stderr
+    assert len(lines) == 1, done.stderr
+    return lines[0]
+
+
+def scenario(tmp_path: Path, **changes: str) -> Path:
+    text = (SCENARIO_DIR / "thesis.toml").read_text()
+    for old, new in changes.items():
+        text = text.replace(old, new)
+    path = tmp_path / "case.toml"
+    path.write_text(text)
+    return path
+
+
+def test_empty_out_is_an_error(tmp_path):
+    done = run_cli("thesis", "--out", "", cwd=tmp_path)
+    assert done.returncode == cli.EXIT_USAGE
+    assert "output folder is empty" in one_line(done)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bench_rejects_bad_step_and_unwritable_output_at_once(tmp_path):
+    done = run_cli("bench", "--dt", "-1", "--out", str(tmp_path / "b"))
+    assert done.returncode == cli.EXIT_USAGE
+    assert "--dt -1.0" in one_line(done)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    from formation_blocks.analysis import bench
+
+    measured = []
+    original = bench.thesis_benchmark
+    bench.thesis_benchmark = lambda *a: measured.append(a) or original(*a)
+    try:
+        with pytest.raises(cli_input_error()):
+            bench.run(blocker / "out", sizes=(10,))
+    finally:
+        bench.thesis_benchmark = original
+    assert measured == []  # rejected before the first measurement (was: after 111 s)
+
+
+def cli_input_error():
+    from formation_blocks.analysis import InputError
+
+    return InputError
+
+
+def test_diverged_simulation_is_one_line_with_time_and_state(tmp_path):
+    path = scenario(
+        tmp_path, **{"kappa = 100.0": "kappa = 1.0e6", "duration = 12.0": "duration = 1.0"}
+    )
+    out = tmp_path / "out"
+    done = run_cli("simulate", str(path), "--out", str(out))
+    assert done.returncode == cli.EXIT_SIMULATION != cli.EXIT_USAGE
+    line = one_line(done)
+    assert "diverged at t = " in line and "became non-finite" in line
+    assert not out.exists() and [p for p in tmp_path.iterdir() if "partial" in p.name] == []
+
+
+def test_user_text_is_not_mathtext(tmp_path):
+    name = r"bad $\undefinedmacro{$ name"
+    path = scenario(
+        tmp_path, **{'name = "thesis"': f"name = '{name}'", "duration = 12.0": "duration = 1.0"}
+    )
+    out = tmp_path / "out"
+    done = run_cli("simulate", str(path), "--out", str(out), "--quiet")
+    assert done.returncode == 0, done.stderr
+    assert (out / "positions.png").stat().st_size > 10_000
+    from matplotlib.figure import Figure
+
+    from formation_blocks.analysis.figures import plain_text
+
+    fig = Figure()
+    title = fig.suptitle(plain_text(name))
+    fig.canvas.draw()  # would raise ParseFatalException if parsed as mathtext
+    assert not title._preprocess_math(title.get_text())[1]  # drawn as plain text
+
+
+def test_deeply_nested_toml_is_one_line(tmp_path):
+    path = tmp_path / "deep.toml"
+    path.write_text("x = " + "[" * 50_000 + "]" * 50_000 + "\n")
+    done = run_cli("simulate", str(path), "--out", str(tmp_path / "o"))
+    assert done.returncode == cli.EXIT_USAGE
+    assert "nested too deeply" in one_line(done)
+
+
+def test_huge_swarm_is_refused_up_front(tmp_path):
+    path = tmp_path / "huge.toml"
+    path.write_text('[formation]\nn = 100000\nshape = "grid"\n\n[graph]\nkind = "erdos_renyi"\n')
+    done = run_cli("simulate", str(path), "--out", str(tmp_path / "o"), timeout=120)
+    assert done.returncode == cli.EXIT_USAGE  # was: MemoryError after 67 s and 9.9 GB
+    line = one_line(done)
+    assert "n = 100000 vehicles" in line and "GiB" in line and "at most 5000" in line
+
+
+def test_unexpected_error_is_one_line_and_debug_shows_the_traceback(tmp_path, monkeypatch, capsys):
+    module = tmp_path / "fb_broken_study.py"
+    module.write_text(
+        "def add_arguments(parser):\n    pass\n\ndef main(args):\n    return {}['missing key']\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(
+        cli, "SUBCOMMANDS", (*cli.SUBCOMMANDS, cli.Subcommand("broken", "fb_broken_study", "x"))
+    )
+    assert cli.main(["broken"]) == cli.EXIT_FAILED
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "KeyError" in err and "--debug" in err
+    assert cli.main(["broken", "--debug"]) == cli.EXIT_FAILED
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "fb_broken_study.py" in err
+
+
+def children(pid: int) -> set[int]:
+    found = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        text = (task / "children").read_text() if (task / "children").exists() else ""
+        found |= {int(c) for c in text.split()}
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def start_thesis(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "keep.txt").write_text("from an earlier run\n")
+    proc = subprocess.Popen(
+        [*EXE, "thesis", "--out", str(out), "--duration", "1"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )  # fmt: skip
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:  # the run is under way: partial folder and worker
+        partial = list(tmp_path.glob(".results.partial-*"))
+        kids = [k for k in children(proc.pid) if "spawn_main" in Path(f"/proc/{k}/cmdline").read_text()] if alive(proc.pid) else []  # fmt: skip
+        if partial and kids:
+            return proc, out
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail("the thesis run did not start its hover worker in time")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("sig", "group", "status", "word"),
+    [
+        (signal.SIGTERM, False, cli.EXIT_TERMINATED, "terminated"),
+        (signal.SIGINT, True, cli.EXIT_INTERRUPTED, "interrupted"),  # Ctrl-C: whole group
+    ],
+)
+def test_signal_during_thesis_leaves_nothing(tmp_path, sig, group, status, word):
+    proc, out = start_thesis(tmp_path)
+    worker = {k for k in children(proc.pid) if alive(k)}
+    time.sleep(0.5)
+    os.killpg(proc.pid, sig) if group else proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)  # waits for every holder of the pipes
+    assert proc.returncode == status, stderr
+    assert "Traceback" not in stderr and "BrokenPipeError" not in stderr, stderr
+    assert stderr.strip().splitlines()[-1] == f"formation-blocks thesis: {word}"
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []
+    time.sleep(0.5)
+    assert not any(alive(k) for k in worker), "a worker outlived the run"
+
+
+@pytest.mark.slow
+def test_worker_dies_with_a_killed_parent(tmp_path):
+    proc, out = start_thesis(tmp_path)
+    worker = {k for k in children(proc.pid) if alive(k)}
+    proc.kill()  # SIGKILL: no handler runs; the kernel ends the worker (PR_SET_PDEATHSIG)
+    proc.communicate(timeout=120)
+    deadline = time.monotonic() + 10
+    while any(alive(k) for k in worker) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(k) for k in worker)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]  # only a hidden partial is left
+    from formation_blocks.analysis import atomic_output_dir
+
+    with atomic_output_dir(out) as tmp:  # the next run into it removes the dead run's partial
+        (tmp / "x.txt").write_text("x")
+    assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []
+
+
+@pytest.mark.slow
+def test_sigint_during_import_prints_no_traceback(tmp_path):
+    path = scenario(tmp_path, **{"duration = 12.0": "duration = 1.0"})
+    for delay in (0.3, 1.0):
+        proc = subprocess.Popen(
+            [*EXE, "simulate", str(path), "--out", str(tmp_path / "o")],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+        assert proc.returncode == cli.EXIT_INTERRUPTED, stderr
+        assert "Traceback" not in stderr and stderr.strip().endswith("interrupted"), stderr
