@@ -291,22 +291,26 @@ def atomic_output_dir(out_dir: str | os.PathLike, products: Iterable[str] = ()) 
 
 
 def start_worker(process) -> None:
-    """``process.start()`` with SIGINT blocked, so the worker starts deaf to Ctrl-C.
+    """``process.start()`` with SIGINT ignored, so the worker starts deaf to Ctrl-C.
 
     Ctrl-C reaches the whole process group; a worker still importing would
-    print a ``KeyboardInterrupt`` traceback. The blocked mask is inherited by
-    the new process (its own :func:`die_with_parent` then ignores SIGINT), and
-    an interrupt meanwhile reaches this process once ``process`` is known.
+    print a ``KeyboardInterrupt`` traceback. An ignored signal stays ignored
+    across ``exec`` and Python then installs no handler of its own, so the new
+    process never sees it (its :func:`die_with_parent` keeps it so). Meanwhile
+    SIGINT is blocked here: one that arrives is delivered when ``process`` is
+    known and can be stopped.
     """
     with deferred_signals():
-        if hasattr(signal, "pthread_sigmask"):
-            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            try:
-                process.start()
-            finally:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old)
-        else:  # pragma: no cover
+        if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
             process.start()
+            return
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        old_handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            process.start()
+        finally:
+            signal.signal(signal.SIGINT, old_handler)
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 def die_with_parent(parent_pid: int) -> None:

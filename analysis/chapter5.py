@@ -35,6 +35,7 @@ anything, for notebooks.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import inspect
 import math
 import multiprocessing
@@ -309,12 +310,20 @@ def thesis_runs(
 # --------------------------------------------------------------------------- hover study
 
 
-def _hover_products(params, gains) -> tuple[dict, dict[str, bytes], float]:
-    """Run :func:`analysis.hover.run` in a private scratch folder; return summary and files."""
+def _hover_products(params, gains, scratch=None) -> tuple[dict, dict[str, bytes], float]:
+    """Run :func:`analysis.hover.run` in a private scratch folder; return summary and files.
+
+    ``scratch`` is a folder made (and removed) by the caller: a worker that is
+    killed cannot remove its own.
+    """
     from . import hover
 
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="formation-blocks-hover-") as scratch:
+    with contextlib.ExitStack() as stack:
+        if scratch is None:
+            scratch = stack.enter_context(
+                tempfile.TemporaryDirectory(prefix="formation-blocks-hover-")
+            )
         folder = Path(scratch) / "hover"
         summary = hover.run(folder, params=params, gains=gains, quiet=True)
         files = {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
@@ -352,15 +361,21 @@ class _HoverJob:
             from . import start_worker
 
             ctx = multiprocessing.get_context("spawn")  # no fork: CasADi and threads
+            self._scratch = tempfile.mkdtemp(prefix="formation-blocks-hover-")
             self._conn, child = ctx.Pipe(duplex=False)
             self._process = ctx.Process(
                 target=_call_into_pipe,
-                args=(child, _hover_products, self._args, os.getpid()),
+                args=(child, _hover_products, (*self._args, self._scratch), os.getpid()),
                 name="formation-blocks hover study",
                 daemon=True,
             )
-            start_worker(self._process)  # an interrupt now still finds the process to stop
-            child.close()
+            try:
+                start_worker(self._process)  # an interrupt meanwhile is raised once it runs
+            except BaseException:
+                self.cancel()
+                raise
+            finally:
+                child.close()
 
     def result(self) -> tuple[dict, dict[str, bytes], float]:
         if self._process is None:
@@ -369,11 +384,13 @@ class _HoverJob:
             ok, value = self._conn.recv()
         except EOFError:
             self._process.join()
+            shutil.rmtree(self._scratch, ignore_errors=True)
             raise RuntimeError(
                 f"the hover study's worker process ended without a result (exit code "
                 f"{self._process.exitcode}); rerun with parallel=False to see the error"
             ) from None
         self._process.join()
+        shutil.rmtree(self._scratch, ignore_errors=True)
         if not ok:
             raise RuntimeError(f"the hover study failed in its worker process:\n{value}")
         return value
@@ -381,9 +398,10 @@ class _HoverJob:
     def cancel(self) -> None:
         if self._process is not None:
             if self._process.is_alive():
-                self._process.kill()  # only the worker this job started; it holds no files
+                self._process.kill()  # only the worker this job started
             self._process.join()
             self._conn.close()
+            shutil.rmtree(self._scratch, ignore_errors=True)  # what the killed worker wrote
 
 
 # --------------------------------------------------------------------------- figures

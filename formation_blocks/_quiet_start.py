@@ -5,7 +5,8 @@ a second or more) before :func:`formation_blocks.analysis.cli.main` can set up
 its handlers, so an interrupt then would print a ``KeyboardInterrupt``
 traceback. When, and only when, this process is that command
 (``formation-blocks ...`` or ``python -m formation_blocks``), SIGINT is made to
-print one line and exit with status 130 until the command line takes over.
+print one line and exit at once with status 130 until the command line takes
+over (:func:`formation_blocks.analysis.cli.main` restores the usual handler).
 Imported as a library, nothing changes.
 """
 
@@ -29,8 +30,11 @@ def _is_cli() -> bool:
 
 
 def _exit_quietly(signum, frame):  # pragma: no cover - exercised in a subprocess
-    sys.stderr.write("formation-blocks: interrupted\n")
-    raise SystemExit(130)
+    # Nothing is open or half-written yet: exit at once. (Raising SystemExit here
+    # is not enough: an exception inside a C extension's import, numpy's for one,
+    # is turned into an ImportError with a traceback.)
+    os.write(2, b"formation-blocks: interrupted\n")
+    os._exit(130)
 
 
 def install() -> None:

@@ -161,10 +161,12 @@ def start_thesis(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     out = tmp_path / "results"
     out.mkdir()
     (out / "keep.txt").write_text("from an earlier run\n")
+    scratch = tmp_path / "tmpdir"  # the run's TMPDIR: the hover worker's scratch goes here
+    scratch.mkdir()
     proc = subprocess.Popen(
         [*EXE, "thesis", "--out", str(out), "--duration", "1"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        env={**os.environ, "MPLBACKEND": "Agg"},
+        env={**os.environ, "MPLBACKEND": "Agg", "TMPDIR": str(scratch)},
     )  # fmt: skip
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline:  # the run is under way: partial folder and worker
@@ -197,6 +199,7 @@ def test_signal_during_thesis_leaves_nothing(tmp_path, sig, group, status, word)
     assert stderr.strip().splitlines()[-1] == f"formation-blocks thesis: {word}"
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     assert [p.name for p in tmp_path.iterdir() if "partial" in p.name] == []
+    assert list((tmp_path / "tmpdir").iterdir()) == []  # nor the worker's scratch folder
     time.sleep(0.5)
     assert not any(alive(k) for k in worker), "a worker outlived the run"
 
