@@ -1,8 +1,13 @@
 #!/usr/bin/env bash
 # Build the documentation with warnings as errors. This executes every
-# notebook in docs/notebooks/ and every executable page (myst-nb,
-# nb_execution_mode = "force", 120 s per notebook): a failing cell, a broken
-# reference or a public name missing from docs/api.md fails the build.
+# notebook in docs/notebooks/ and docs/solutions/ and every executable page
+# (myst-nb, nb_execution_mode = "force", 120 s per notebook): a failing cell,
+# a broken reference or a public name missing from docs/api.md fails the build.
+#
+# Then docs/check_site.py checks that the site is self-contained: no built page
+# loads anything from another host (static check, everywhere), and a few key
+# pages render in headless Chromium with their math typeset and no console
+# errors (where chromium + chromedriver are installed; required under CI=true).
 #
 # Usage (from anywhere, in an environment with `pip install -e '.[docs]'`):
 #   bash docs/check.sh            # build into docs/_build/html
@@ -14,3 +19,4 @@ export PYDEVD_DISABLE_FILE_VALIDATION=1  # quiet the kernel's debugger warning
 start=$(date +%s)
 python -m sphinx -W --keep-going -b html docs "$out"
 echo "docs: built $out in $(( $(date +%s) - start )) s (notebooks executed)"
+python docs/check_site.py "$out"

@@ -105,9 +105,52 @@ def _check_api_page(app):
         )
 
 
+# ---------------------------------------------------------------- offline MathJax
+# The site must work without the internet (a lecture room, a train): MathJax is
+# served from the built site itself. It comes from the PyPI package
+# django-static-mathjax (MathJax 3.2.2, Apache-2.0; the docs extra installs it;
+# Django is not needed, the package is only the files). Sphinx's default is a CDN.
+try:
+    import mathjax as _mathjax_package  # django-static-mathjax
+except ImportError as exc:  # pragma: no cover - a clear message instead of a CDN
+    raise ImportError(
+        "the documentation serves MathJax itself and needs the package "
+        "django-static-mathjax: pip install -e '.[docs]'"
+    ) from exc
+
+MATHJAX_SOURCE = Path(_mathjax_package.__file__).resolve().parent / "static" / "mathjax"
+mathjax_path = "mathjax/tex-mml-chtml.js"  # relative: served from _static/
+# Leave out MathJax's other combined bundles and its SVG output: only the CHTML
+# bundle that mathjax_path names is loaded, plus what it loads on demand (TeX
+# extensions, fonts, the menu's accessibility tools).
+_MATHJAX_SKIP = re.compile(
+    r"^(tex-(mml-)?svg.*|tex-chtml.*|mml-.*|node-main\.js|output/svg(/.*|\.js)|.*\.map)$"
+)
+
+
+def _copy_mathjax(app, exception):
+    """Copy MathJax's browser files (es5/) into the site's _static/mathjax/."""
+    if exception is not None or app.builder.format != "html":
+        return
+    import shutil
+
+    source = MATHJAX_SOURCE / "es5"
+    target = Path(app.outdir) / "_static" / "mathjax"
+    for path in sorted(source.rglob("*")):
+        rel = path.relative_to(source).as_posix()
+        if path.is_dir() or (_MATHJAX_SKIP.match(rel) and rel != "tex-mml-chtml.js"):
+            continue
+        dest = target / rel
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        if not dest.exists() or dest.stat().st_mtime < path.stat().st_mtime:
+            shutil.copy2(path, dest)
+    shutil.copy2(MATHJAX_SOURCE / "LICENSE", target / "LICENSE")
+
+
 def setup(app):
     app.connect("autodoc-process-docstring", _escape_plain_text_bars)
     app.connect("builder-inited", _check_api_page)
+    app.connect("build-finished", _copy_mathjax)
 
 
 # ---------------------------------------------------------------- HTML

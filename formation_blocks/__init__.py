@@ -28,6 +28,7 @@ from .engine import (
 from .experiment import FormationRun, run_formation
 from .formation import formation_diagram, formation_initial_state, formation_system
 from .graph import THESIS_TREE, CommunicationGraph
+from .linearization import loop_coupling, loop_poles
 from .metrics import (
     consensus_performance,
     formation_performance,
@@ -37,10 +38,12 @@ from .metrics import (
 )
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from .reference_control import (
+    acceleration_constraint_function,
     reference_controller,
     required_acceleration,
     solve_correction,
 )
+from .rotations import rotation_matrix
 from .shapes import as_shape, circle, grid, line
 from .trajectory import (
     THESIS_TRAJECTORY,
@@ -55,7 +58,13 @@ from .vehicle_control import (
     closed_loop_vehicle,
     position_controller,
 )
-from .vehicle_model import acceleration_limits, quadrotor, terminal_velocities
+from .vehicle_model import (
+    QUADROTOR_INPUTS,
+    QUADROTOR_STATES,
+    acceleration_limits,
+    quadrotor,
+    terminal_velocities,
+)
 
 __version__ = "0.1.0"
 
@@ -111,4 +120,14 @@ __all__ = [
     "terminal_velocities",
     "to_html",
     "true_max_distance",
+]
+
+# Helpers the teaching notebooks use: public and documented (docs/api.md, "Helpers").
+__all__ += [
+    "QUADROTOR_INPUTS",
+    "QUADROTOR_STATES",
+    "acceleration_constraint_function",
+    "loop_coupling",
+    "loop_poles",
+    "rotation_matrix",
 ]

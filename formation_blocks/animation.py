@@ -26,8 +26,10 @@ documentation's ``docs/_static/formation.gif`` (12-s thesis run, correction on).
 
 from __future__ import annotations
 
+import re
 import sys as _sys
 from pathlib import Path
+from tempfile import TemporaryDirectory
 
 import matplotlib.animation as mpl_animation
 import numpy as np
@@ -407,12 +409,66 @@ def save_frames(anim: mpl_animation.FuncAnimation, times, stem, dpi: float = 100
     return paths
 
 
-def to_html(anim: mpl_animation.FuncAnimation) -> str:
+# The player's buttons as inline SVG: matplotlib's template loads an icon font
+# from a CDN, so offline (and on the documentation site, which must not use
+# other hosts) its buttons would be blank.
+_ICON_PATHS = {
+    "fa-minus": "M2 7h12v2H2z",
+    "fa-fast-backward": "M2 2h2v12H2zM4 8l5-6v12zM9 8l5-6v12z",
+    "fa-step-backward": "M3 2h2v12H3zM5 8l8-6v12z",
+    "fa-play fa-flip-horizontal": "M13 2v12L3 8z",
+    "fa-pause": "M3 2h4v12H3zM9 2h4v12H9z",
+    "fa-play": "M3 2v12l10-6z",
+    "fa-step-forward": "M11 2h2v12h-2zM3 2v12l8-6z",
+    "fa-fast-forward": "M12 2h2v12h-2zM2 2v12l5-6zM7 2v12l5-6z",
+    "fa-plus": "M7 2h2v5h5v2H9v5H7V9H2V7h5z",
+}
+_ICON_FONT = re.compile(r"<link[^>]*font-awesome[^>]*>\s*", re.S)
+
+
+def _inline_icon(match: re.Match) -> str:
+    path = _ICON_PATHS[match.group(1)]
+    return (
+        '<svg width="1em" height="1em" viewBox="0 0 16 16" aria-hidden="true">'
+        f'<path fill="currentColor" d="{path}"/></svg>'
+    )
+
+
+def to_html(
+    anim: mpl_animation.FuncAnimation, frame_format: str = "jpeg", quality: int = 80
+) -> str:
     """The animation as self-contained HTML/JavaScript for a notebook.
 
-    ``IPython.display.HTML(to_html(anim))`` shows it with play controls.
+    ``IPython.display.HTML(to_html(anim))`` shows it with play controls. The
+    result needs nothing from the internet (the player's buttons are inline
+    SVG, not matplotlib's CDN icon font), so it works offline and on the
+    documentation site.
+
+    Parameters
+    ----------
+    anim : matplotlib.animation.FuncAnimation
+        From :func:`animate_formation`.
+    frame_format : {"jpeg", "png"}
+        How each frame is embedded: JPEG (default) makes the page about a
+        third of the size of PNG for these mostly white 3-D scenes.
+    quality : int
+        JPEG quality, 1-95.
     """
-    return anim.to_jshtml()
+    import matplotlib as mpl
+
+    if frame_format not in ("jpeg", "png"):
+        raise ValueError(f"frame_format must be 'jpeg' or 'png', got {frame_format!r}")
+    if not 1 <= quality <= 95:
+        raise ValueError(f"quality must be between 1 and 95, got {quality!r}")
+    kwargs = {"pil_kwargs": {"quality": quality}} if frame_format == "jpeg" else {}
+    with mpl.rc_context({"animation.frame_format": frame_format, "savefig.facecolor": "white"}):
+        writer = mpl_animation.HTMLWriter(fps=1000.0 / anim._interval, embed_frames=True)
+        with TemporaryDirectory() as tmp:
+            path = Path(tmp, "animation.html")
+            anim.save(str(path), writer=writer, savefig_kwargs=kwargs)
+            html = path.read_text(encoding="utf-8")
+    html = _ICON_FONT.sub("", html)
+    return re.sub(r'<i class="fa (fa-[\w -]+?)"></i>', _inline_icon, html)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -59,9 +60,19 @@ class FormationRun:
     status: RunStatus = RunStatus.FINISHED
 
 
+def _is_thesis_tree(graph) -> bool:
+    from .graph import THESIS_TREE
+
+    return (
+        getattr(graph, "n", None) == THESIS_TREE.n
+        and np.array_equal(graph.adjacency, THESIS_TREE.adjacency)
+        and np.array_equal(graph.vl_links, THESIS_TREE.vl_links)
+    )
+
+
 def run_formation(
     duration: float = THESIS_DURATION,
-    output_step: float = OUTPUT_STEP,
+    output_step: float | None = None,
     dt: float | None = None,
     diagram: Diagram | None = None,
     warn: bool = True,
@@ -73,8 +84,11 @@ def run_formation(
     ----------
     duration : float
         Simulated time [s] (thesis: 12).
-    output_step : float
-        Spacing of the reported samples [s].
+    output_step : float, optional
+        Spacing of the reported samples [s]. Default: :data:`OUTPUT_STEP`
+        (0.01 s) or, for sampled links, the first multiple of their sample
+        period from 0.01 s on (``NetworkedLinks(sample_period=0.05)`` reports
+        every 0.05 s: the engine reports at multiples of the sample period).
     dt : float, optional
         Integrator step (engine default when None).
     diagram : Diagram, optional
@@ -85,12 +99,42 @@ def run_formation(
         Arguments of :func:`formation_blocks.formation_diagram` (``n``,
         ``shape``, ``graph``, ``links``, ``correction``, ``trajectory`` ...).
 
+        With the default ``links="ideal"`` the consensus loop (4.4) is solved
+        exactly and every vehicle's consensus error decays like
+        ``exp(-kappa t)`` on *any* graph linked to the virtual leader, so the
+        ``graph`` does not change the result (notebook 2 shows why). Passing a
+        ``graph`` other than the thesis tree with ideal links therefore warns; use
+        ``links="networked"`` to see the graph's effect.
+
     Returns
     -------
     FormationRun
     """
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration = {duration!r} must be a positive time in s")
+    if diagram is None:
+        graph = formation_kwargs.get("graph")
+        if warn and graph is not None and formation_kwargs.get("links", "ideal") == "ideal":
+            if not _is_thesis_tree(graph):
+                warnings.warn(
+                    "links='ideal' solves the consensus loop (4.4) exactly: every vehicle's "
+                    "error decays like exp(-kappa t) whatever the graph, so this graph gives "
+                    "the same result as any other linked to the virtual leader. Pass "
+                    "links='networked' to see the effect of the graph.",
+                    UserWarning,
+                    stacklevel=2,
+                )
+        from .scenario import _check_swarm_size  # refuse n = 100000 before building
+
+        _check_swarm_size(formation_kwargs.get("n"))
+        diagram = formation_diagram(**formation_kwargs)
+    elif formation_kwargs:
+        raise ValueError("give either a diagram or formation arguments, not both")
+    if output_step is None:  # OUTPUT_STEP, or the first multiple of the sample period after it
+        period = max(diagram.sample_periods, default=0.0)
+        output_step = (
+            period * max(1, math.ceil(OUTPUT_STEP / period - 1e-9)) if period else OUTPUT_STEP
+        )
     if not (np.isfinite(output_step) and 0 < output_step <= duration):
         raise ValueError(f"output_step = {output_step!r} must be in (0, duration]")
     steps = int(round(duration / output_step))
@@ -98,13 +142,6 @@ def run_formation(
         raise ValueError(
             f"duration {duration} s is not a whole number of output steps of {output_step} s"
         )
-    if diagram is None:
-        from .scenario import _check_swarm_size  # refuse n = 100000 before building
-
-        _check_swarm_size(formation_kwargs.get("n"))
-        diagram = formation_diagram(**formation_kwargs)
-    elif formation_kwargs:
-        raise ValueError("give either a diagram or formation arguments, not both")
     timepts = np.linspace(0.0, duration, steps + 1)
     start = time.perf_counter()
     response = simulate(diagram, timepts, dt=dt)

@@ -198,8 +198,32 @@ def loop_poles(lin: ct.StateSpace, states: Sequence[str]) -> np.ndarray:
     """Poles of one loop: eigenvalues of the diagonal block of ``A`` on ``states``.
 
     They are poles of the whole system when the loop is decoupled from the
-    other states (check with :func:`loop_coupling`); they are sorted by
-    decreasing real part, then by imaginary part.
+    other states (check with :func:`loop_coupling`).
+
+    Parameters
+    ----------
+    lin : control.StateSpace
+        A linearization with state names, e.g. from
+        :func:`formation_blocks.linearize` (``copy_names=True``).
+    states : sequence of str
+        The loop's states, e.g. ``["quadrotor_z", "quadrotor_zdot"]``.
+
+    Returns
+    -------
+    numpy.ndarray
+        The eigenvalues, sorted by decreasing real part, then by imaginary part.
+
+    Raises
+    ------
+    ValueError
+        If a name is not a state of ``lin`` (the message lists its states).
+
+    Examples
+    --------
+    >>> import numpy as np, formation_blocks as fb
+    >>> lin = fb.linearize(fb.closed_loop_vehicle(), np.zeros(12), np.zeros(4))
+    >>> fb.loop_poles(lin, ["quadrotor_psi", "quadrotor_psidot"]).round(3)
+    array([-7.5-6.614j, -7.5+6.614j])
     """
     idx = loop_indices(lin, states)
     poles = np.linalg.eigvals(np.asarray(lin.A)[np.ix_(idx, idx)])
@@ -208,6 +232,13 @@ def loop_poles(lin: ct.StateSpace, states: Sequence[str]) -> np.ndarray:
 
 def loop_coupling(lin: ct.StateSpace, states: Sequence[str]) -> dict[str, float]:
     """How strongly one loop is wired to the other states of ``lin``.
+
+    Parameters
+    ----------
+    lin : control.StateSpace
+        A linearization with state names.
+    states : sequence of str
+        The loop's states.
 
     Returns
     -------

@@ -268,9 +268,50 @@ def _qp_solver(solver: str, a_sparsity: str, nc: int) -> ca.Function:
     a_sparsity = ca.Sparsity.deserialize(a_sparsity)
     h_sparsity = ca.diagcat(ca.Sparsity.diag(nc), ca.Sparsity(nc, nc))  # no Hessian on s
     options = dict(_SOLVER_OPTIONS[solver], error_on_fail=False)
+    if solver == "qpoases":
+        _drop_qpoases_banner()
     return ca.conic(
         f"reference_correction_{solver}", solver, {"h": h_sparsity, "a": a_sparsity}, options
     )
+
+
+class _WithoutBanner:
+    """sys.stdout, less qpOASES's licence banner (and nothing else)."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text):
+        if _QPOASES_BANNER in text:
+            text = text.replace(_QPOASES_BANNER, "")
+        return self._stream.write(text) if text else 0
+
+    def __getattr__(self, name):  # flush, fileno, isatty, encoding, ... of the real stream
+        return getattr(self._stream, name)
+
+
+# qpOASES prints this from its constructor, before CasADi passes printLevel "none"
+# on, and again for every new solver memory (the first call of each function that
+# embeds the QP). CasADi sends it through Python's sys.stdout, so it would land in
+# every notebook cell that uses solver="qpoases".
+_QPOASES_BANNER = (
+    "\nqpOASES -- An Implementation of the Online Active Set Strategy.\n"
+    "Copyright (C) 2007-2015 by Hans Joachim Ferreau, Andreas Potschka,\n"
+    "Christian Kirches et al. All rights reserved.\n\n"
+    "qpOASES is distributed under the terms of the \n"
+    "GNU Lesser General Public License 2.1 in the hope that it will be \n"
+    "useful, but WITHOUT ANY WARRANTY; without even the implied warranty \n"
+    "of MERCHANTABILITY or FITNESS FOR A PARTICULAR PURPOSE. \n"
+    "See the GNU Lesser General Public License for more details.\n\n"
+)
+
+
+def _drop_qpoases_banner() -> None:
+    """Filter the banner out of sys.stdout from now on (once; idempotent)."""
+    import sys
+
+    if sys.stdout is not None and not isinstance(sys.stdout, _WithoutBanner):
+        sys.stdout = _WithoutBanner(sys.stdout)
 
 
 def correction_function(

@@ -47,6 +47,22 @@ def rotation_matrix(delta):
     """W R_R = Rz(gamma) Ry(beta) Rx(alpha) for delta = (alpha, beta, gamma).
 
     The same order as the body frame's (3.3), ERRATA E1; used by (4.5).
+
+    Parameters
+    ----------
+    delta : array_like or casadi.SX/MX/DM
+        The frame's angles (alpha, beta, gamma) [rad] about x, y and z.
+
+    Returns
+    -------
+    numpy.ndarray or casadi matrix
+        The 3x3 rotation from the frame to the world (symbolic for symbolic input).
+
+    Examples
+    --------
+    >>> import numpy as np, formation_blocks as fb
+    >>> (fb.rotation_matrix([np.pi / 2, 0.0, 0.0]) @ [0.0, 1.0, 0.0]).round(12)
+    array([0., 0., 1.])
     """
     alpha, beta, gamma = delta[0], delta[1], delta[2]
     if isinstance(alpha, ca.SX | ca.MX | ca.DM):

@@ -46,6 +46,14 @@ def test_html_for_notebooks(run):
     anim = animate_formation(run.response, max_frames=3, dpi=40, figsize=(4, 3.5))
     html = to_html(anim)
     assert "<script" in html and "img" in html.lower()
+    # self-contained: no CDN icon font, every button drawn as inline SVG, JPEG frames
+    assert "http" not in html and "fa-" not in html
+    assert html.count("<svg") == 9
+    assert "data:image/jpeg;base64" in html
+    png = to_html(anim, frame_format="png")
+    assert "data:image/png;base64" in png and "data:image/jpeg" not in png
+    with pytest.raises(ValueError, match="frame_format must be"):
+        to_html(anim, frame_format="gif")
 
 
 def test_still_frames_as_png(run, tmp_path):
