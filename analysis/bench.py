@@ -37,6 +37,8 @@ from . import InputError, atomic_output_dir, die_with_parent, write_json
 __all__ = ["add_arguments", "main", "thesis_benchmark", "swarm_point", "run"]
 
 SIZES = (10, 100, 1000)
+SWEEP_RUNS = 1000
+SWEEP_RSS_RUNS = 10000
 
 
 def _machine() -> dict:
@@ -179,11 +181,19 @@ def _swarm(n: int, dt: float | None) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def run(out_dir, sizes=SIZES, ct_horizon: float = 12.0, dt: float | None = None) -> dict:
-    """All three items; writes ``bench.json`` and ``bench.md``.
+def run(
+    out_dir,
+    sizes=SIZES,
+    ct_horizon: float = 12.0,
+    dt: float | None = None,
+    sweep_runs: tuple[int, int] = (SWEEP_RUNS, SWEEP_RSS_RUNS),
+) -> dict:
+    """All items; writes ``bench.json`` and ``bench.md``.
 
     ``out_dir`` is checked before the first measurement (an unwritable folder
     fails at once) and written atomically (:func:`analysis.atomic_output_dir`).
+    ``sweep_runs`` = (runs of the sweep benchmark, 0 to skip it; runs of the
+    sweep whose peak memory is measured).
     """
     from .benchmark_reference_qp import format_table, qp_benchmark
 
@@ -197,10 +207,137 @@ def run(out_dir, sizes=SIZES, ct_horizon: float = 12.0, dt: float | None = None)
             result["time_ratio_1000_over_100"] = good[1000]["simulate_s"] / good[100]["simulate_s"]
         result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
         text = format_report(result) + "\n\n" + format_table(result["qp_us_per_solve"])
+        if sweep_runs[0] > 0:
+            result["sweep"] = sweep_benchmark(*sweep_runs)
+            text += "\n\n" + format_sweep(result["sweep"])
         write_json(Path(tmp) / "bench.json", result)
         (Path(tmp) / "bench.md").write_text(text + "\n")
     print(text)
     return result
+
+
+def _sweep_spec(runs: int, duration: float = 12.0) -> dict:
+    """The thesis scenario (n = 6, correction on) with random gains: ``runs`` runs."""
+    return {
+        "name": f"bench-{runs}",
+        "base": "thesis",
+        "fixed": {"run.duration": duration},
+        "random": {
+            "samples": runs,
+            "seed": 1,
+            "gains.k1x": {"uniform": [0.2, 0.4]},
+            "gains.k2x": {"uniform": [0.3, 0.6]},
+            "gains.k1y": {"uniform": [0.2, 0.4]},
+            "gains.k2y": {"uniform": [0.3, 0.6]},
+            "correction.kp": {"loguniform": [30.0, 300.0]},
+        },
+    }
+
+
+def sweep_benchmark(runs: int = SWEEP_RUNS, rss_runs: int = SWEEP_RSS_RUNS) -> dict:
+    """Key ``sweep`` (issue 10): a sweep of the thesis run with random gains.
+
+    Measures, in one bench run: one ``run_formation`` (best of three, wall and
+    CPU); a ``runs``-run sweep on the default local cluster (wall, CPU of the
+    workers and of this process, store writes); and, in a fresh process, the
+    peak RSS of a ``rss_runs``-run sweep (its runs shortened to 1 s so that it
+    fits a bench run; the store streams either way).
+    """
+    import tempfile
+
+    import formation_blocks as fb
+    from formation_blocks.sweeps import sweep
+
+    single, single_cpu = [], []
+    for _ in range(3):
+        w, c = time.perf_counter(), time.process_time()
+        fb.run_formation(correction=True)
+        single.append(time.perf_counter() - w)
+        single_cpu.append(time.process_time() - c)
+    out: dict = {"run_formation_s": min(single), "run_formation_cpu_s": min(single_cpu)}
+    with tempfile.TemporaryDirectory() as tmp:
+        w, c = time.perf_counter(), time.process_time()
+        sweep(_sweep_spec(runs), Path(tmp) / "s", progress=False)
+        wall, driver_cpu = time.perf_counter() - w, time.process_time() - c
+        info = json.loads((Path(tmp) / "s" / "sweep.json").read_text())["calls"][-1]
+    out.update(
+        runs=runs,
+        wall_s=wall,
+        workers=info.get("workers", 1),
+        mode=info["mode"],
+        worker_cpu_s=info["worker_cpu_seconds"],
+        driver_cpu_s=driver_cpu,
+        store_write_s=info["store_write_seconds"],
+        store_share=info["store_write_seconds"] / wall,
+        per_run_wall_s=wall / runs,
+        per_run_cpu_s=(info["worker_cpu_seconds"] + driver_cpu) / runs,
+        target_wall_s=30.0,
+        target_per_run_share=0.2,
+        target_store_share=0.1,
+    )
+    out["per_run_wall_over_run_formation"] = out["per_run_wall_s"] / out["run_formation_s"]
+    out["per_run_cpu_over_run_formation"] = out["per_run_cpu_s"] / out["run_formation_cpu_s"]
+    cmd = [sys.executable, "-m", "formation_blocks.analysis.bench", "--sweep-rss", str(rss_runs)]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode == 0:
+        out["rss"] = json.loads(done.stdout.strip().splitlines()[-1])
+    else:
+        out["rss"] = {"error": (done.stderr.strip().splitlines() or ["failed"])[-1]}
+    return out
+
+
+def sweep_rss_point(runs: int) -> dict:
+    """Peak RSS of a ``runs``-run sweep (1 s runs), this process and its largest worker."""
+    import tempfile
+
+    from formation_blocks.sweeps import sweep
+
+    with tempfile.TemporaryDirectory() as tmp:
+        w = time.perf_counter()
+        sweep(_sweep_spec(runs, duration=1.0), Path(tmp) / "s", progress=False)
+        wall = time.perf_counter() - w
+        size = sum(f.stat().st_size for f in (Path(tmp) / "s").rglob("*") if f.is_file())
+    return {
+        "runs": runs,
+        "duration_s": 1.0,
+        "wall_s": wall,
+        "driver_peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "largest_worker_peak_rss_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        / 1024,
+        "store_mib": size / 2**20,
+        "target_peak_rss_mib": 2048,
+    }
+
+
+def format_sweep(s: dict) -> str:
+    """The ``sweep`` key as markdown."""
+    lines = [
+        f"Sweep of the thesis run with random gains ({s['runs']} runs, n = 6, 12 s, "
+        f"correction on; {s['mode']}, {s['workers']} workers):",
+        "",
+        "| measure | value | target |",
+        "|---|---|---|",
+        f"| wall | {s['wall_s']:.1f} s | <= {s['target_wall_s']:g} s |",
+        f"| one run_formation (wall / CPU) | {s['run_formation_s']:.3f} s / "
+        f"{s['run_formation_cpu_s']:.3f} s | |",
+        f"| per run in the sweep, wall / run_formation | "
+        f"{s['per_run_wall_over_run_formation']:.2f} | <= {s['target_per_run_share']:g} |",
+        f"| per run in the sweep, CPU / run_formation CPU | "
+        f"{s['per_run_cpu_over_run_formation']:.2f} | |",
+        f"| store writes / wall | {100 * s['store_share']:.1f} % | < "
+        f"{100 * s['target_store_share']:.0f} % |",
+    ]
+    rss = s.get("rss", {})
+    if "error" in rss:
+        lines.append(f"| peak RSS, big sweep | failed: {rss['error']} | |")
+    elif rss:
+        lines.append(
+            f"| peak RSS, {rss['runs']}-run sweep of {rss['duration_s']:g} s runs (driver / "
+            f"largest worker) | {rss['driver_peak_rss_mib']:.0f} / "
+            f"{rss['largest_worker_peak_rss_mib']:.0f} MiB (store {rss['store_mib']:.0f} MiB, "
+            f"{rss['wall_s']:.0f} s) | < 2048 MiB |"
+        )
+    return "\n".join(lines)
 
 
 def format_report(result: dict) -> str:
@@ -252,6 +389,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds simulated by ct.input_output_response (12 = the whole run)",
     )
     parser.add_argument("--dt", type=float, default=None, help="engine step [s]")
+    parser.add_argument(
+        "--sweep-runs",
+        type=int,
+        default=SWEEP_RUNS,
+        help="runs of the sweep benchmark (key sweep; 0 skips it)",
+    )
+    parser.add_argument(
+        "--sweep-rss-runs",
+        type=int,
+        default=SWEEP_RSS_RUNS,
+        help="runs of the sweep whose peak memory is measured",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -265,7 +414,13 @@ def main(args: argparse.Namespace) -> int:
         raise InputError("--ct-horizon must be in (0, 12] s")
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
         raise InputError(f"--dt {args.dt!r}: the engine step must be a positive time in s")
-    result = run(args.out, sizes=sizes, ct_horizon=args.ct_horizon, dt=args.dt)
+    result = run(
+        args.out,
+        sizes=sizes,
+        ct_horizon=args.ct_horizon,
+        dt=args.dt,
+        sweep_runs=(args.sweep_runs, args.sweep_rss_runs),
+    )
     failed = [p["n"] for p in result["swarm"] if "error" in p]
     if failed:
         print(
@@ -277,8 +432,12 @@ def main(args: argparse.Namespace) -> int:
 
 if __name__ == "__main__":
     cli = argparse.ArgumentParser()
-    cli.add_argument("--swarm-point", type=int, required=True)
+    cli.add_argument("--swarm-point", type=int)
+    cli.add_argument("--sweep-rss", type=int)
     cli.add_argument("--dt", type=float, default=None)
     ns = cli.parse_args()
     die_with_parent(os.getppid())  # a measurement point never outlives the benchmark
-    print(json.dumps(swarm_point(ns.swarm_point, dt=ns.dt)))
+    if ns.sweep_rss:
+        print(json.dumps(sweep_rss_point(ns.sweep_rss)))
+    else:
+        print(json.dumps(swarm_point(ns.swarm_point, dt=ns.dt)))

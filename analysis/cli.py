@@ -73,6 +73,10 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "formation_blocks.analysis.bench",
         "engine benchmarks: thesis run vs python-control, swarm scaling, QP plugins",
     ),
+    Subcommand("sweep", "formation_blocks.analysis.sweep", "a parameter sweep (TOML) on Dask"),
+    Subcommand(
+        "study", "formation_blocks.analysis.study", "shipped studies: study NAME --out DIR"
+    ),
     Subcommand(
         "convergence",
         "formation_blocks.analysis.convergence",

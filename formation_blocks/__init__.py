@@ -45,6 +45,7 @@ from .reference_control import (
 )
 from .rotations import rotation_matrix
 from .shapes import as_shape, circle, grid, line
+from .sweeps import SweepError, load_sweep, sweep
 from .trajectory import (
     THESIS_TRAJECTORY,
     TRAJECTORY_PRESETS,
@@ -80,6 +81,7 @@ __all__ = [
     "ReferenceControllerParams",
     "RunStatus",
     "SimulationError",
+    "SweepError",
     "THESIS_TRAJECTORY",
     "THESIS_TREE",
     "TRAJECTORY_PRESETS",
@@ -105,6 +107,7 @@ __all__ = [
     "line",
     "link",
     "linearize",
+    "load_sweep",
     "max_distance_consensus",
     "position_controller",
     "quadrotor",
@@ -117,6 +120,7 @@ __all__ = [
     "signal",
     "simulate",
     "solve_correction",
+    "sweep",
     "terminal_velocities",
     "to_html",
     "true_max_distance",

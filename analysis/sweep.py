@@ -1,0 +1,470 @@
+"""``formation-blocks sweep SWEEP.toml --out DIR``: a parameter sweep, its figures and summary.
+
+Runs the sweep with :func:`formation_blocks.sweep` (Dask; ``DIR/results.zarr``),
+then draws from the store
+
+``figures/distribution_<metric>.png``
+    the distribution of each metric per value of each axis (box plots; a
+    random axis is cut into quintiles), with and without correction side by
+    side when ``correction.enabled`` is an axis;
+``figures/sensitivity_<axis>.png``
+    the median J_total against the axis value (interquartile band), per
+    correction setting, and, when the correction is an axis, the paired ratio
+    J_total(with) / J_total(without) of the same condition;
+
+and writes ``DIR/summary.md`` (runs, failures, axes, metric ranges, the paired
+comparison). Other studies build on :func:`run_sweep` and
+:func:`add_sweep_options`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from . import InputError
+
+__all__ = [
+    "add_arguments",
+    "add_sweep_options",
+    "main",
+    "run_sweep",
+    "runs_table",
+    "paired_table",
+    "write_figures",
+    "format_summary",
+    "METRICS",
+]
+
+CORRECTION = "correction.enabled"
+SAME_TOL = 1e-6
+"""Paired J_total within this relative difference count as unchanged (the QP never acted)."""
+METRICS = {
+    "J_total": ("J_total", "m s", "formation error J_total (5.14)"),
+    "max_position_error": ("max |r_i^d - r_i|", "m", "largest position error after 0.5 s"),
+    "max_limit_violation": ("max limit violation", "m/s^2", "largest acceleration-limit excess"),
+    "qp_infeasible_steps": ("QP infeasible instants", "", "instants the QP missed the limits"),
+    "lag_alpha": ("final alpha lag |alpha^r - alpha_c|", "rad", "turn not flown at the end"),
+    "lag_position": ("final position lag |r^r - r_c|", "m", "distance not flown at the end"),
+    "J_ref": ("J_ref", "m s", "tracking of the commanded reference (issue 12)"),
+    "completion_time": ("completion time", "s", "when xi_contr reaches the final pose"),
+    "final_pose_error": ("final pose error", "", "distance to the commanded final pose"),
+}
+"""Metrics drawn when present: column -> (axis label, unit, description)."""
+
+
+def add_sweep_options(parser: argparse.ArgumentParser) -> None:
+    """``--scheduler``, ``--workers``, ``--resume`` (shared by ``sweep`` and the studies)."""
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=None,
+        help="a running Dask scheduler, e.g. tcp://host:8786 (default: a local cluster "
+        "sized to this machine, or this process for small sweeps)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="worker processes of the local cluster (1: run in this process)",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the sweep already in --out: run only what is not stored yet",
+    )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
+    parser.add_argument("--out", required=True, help="output folder (results.zarr, figures)")
+    add_sweep_options(parser)
+    parser.add_argument(
+        "--no-figures", action="store_true", help="only the store, no figures or summary"
+    )
+
+
+def run_sweep(spec, out_dir, args: argparse.Namespace | None = None, figures: bool = True, **kw):
+    """Run a sweep into ``out_dir`` and write its figures and ``summary.md``.
+
+    Parameters
+    ----------
+    spec : path, dict or SweepSpec
+    out_dir : path
+    args : argparse.Namespace, optional
+        Parsed :func:`add_sweep_options` (``scheduler``, ``workers``, ``resume``).
+    figures : bool
+        Draw the figures and write the summary.
+    **kw
+        Passed on to :func:`formation_blocks.sweep` (override ``args``).
+
+    Returns
+    -------
+    xarray.Dataset
+    """
+    from formation_blocks.sweeps import SweepError, sweep
+
+    options = {}
+    if args is not None:
+        options = {
+            "scheduler": getattr(args, "scheduler", None),
+            "workers": getattr(args, "workers", None),
+            "resume": getattr(args, "resume", False),
+        }
+    options.update(kw)
+    out = Path(out_dir).expanduser()
+    if out.exists() and not out.is_dir():
+        raise InputError(f"output folder {str(out_dir)!r} exists and is not a folder")
+    try:
+        ds = sweep(spec, out, **options)
+    except SweepError as err:
+        raise InputError(str(err)) from None
+    except OSError as err:
+        raise InputError(f"cannot run the sweep into {str(out_dir)!r}: {err}") from None
+    if figures:
+        table = runs_table(ds)
+        names = write_figures(ds, table, out / "figures")
+        text = format_summary(ds, table, names, out)
+        (out / "summary.md").write_text(text + "\n", encoding="utf-8")
+    return ds
+
+
+def main(args: argparse.Namespace) -> int:
+    if not Path(args.sweep).is_file():
+        raise InputError(f"no sweep file {args.sweep!r}")
+    ds = run_sweep(args.sweep, args.out, args, figures=not args.no_figures)
+    done = int(ds["done"].sum())
+    print(f"{done} of {ds.sizes['run']} runs stored in {Path(args.out) / 'results.zarr'}")
+    return 0
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def axes_of(ds) -> list[str]:
+    """The swept axes of a sweep dataset, in file order."""
+    return json.loads(ds.attrs.get("axes", "[]"))
+
+
+def runs_table(ds):
+    """One row per stored run: axis values, scalar metrics, lags, status (pandas)."""
+    import pandas as pd
+
+    done = np.asarray(ds["done"].values, dtype=bool)
+    cols = {}
+    for name in axes_of(ds) + ["sample", "replicate"]:
+        cols[name] = ds[name].values
+    for name, var in ds.data_vars.items():
+        if var.dims == ("run",) and name not in ("done", "scenario", "error"):
+            cols[name] = var.values
+    lag = ds["final_lag"].values
+    cols["lag_position"] = np.linalg.norm(lag[:, :3], axis=1)
+    cols["lag_alpha"] = np.abs(lag[:, 3])
+    cols["lag_z"] = np.abs(lag[:, 2])
+    table = pd.DataFrame(cols, index=pd.Index(ds["run"].values, name="run"))
+    table = table[done]
+    for key in ("qp_infeasible_steps",):
+        if key in table:
+            table[key] = table[key].where(table[key] >= 0)
+    return table
+
+
+def paired_table(table, axes: list[str]):
+    """Runs paired by everything but ``correction.enabled``: J with and without, per condition."""
+    if CORRECTION not in table or table[CORRECTION].nunique() < 2:
+        return None
+    keys = [a for a in axes if a != CORRECTION] + ["sample", "replicate"]
+    ok = table[table["status"] != "failed"]
+    ok = ok[ok["status"] != "diverged"]
+    on = ok[ok[CORRECTION].astype(bool)].set_index(keys)
+    off = ok[~ok[CORRECTION].astype(bool)].set_index(keys)
+    pairs = on.merge(off, left_index=True, right_index=True, suffixes=("_on", "_off"))
+    pairs["ratio"] = pairs["J_total_on"] / pairs["J_total_off"]
+    pairs["lower"] = pairs["ratio"] < 1 - SAME_TOL
+    pairs["higher"] = pairs["ratio"] > 1 + SAME_TOL
+    return pairs.reset_index()
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_")
+
+
+def _groups(table, axis: str, random_axes: list[str]):
+    """(labels, masks) of the values of ``axis``: each value, or quintiles of a random axis."""
+    values = table[axis]
+    if axis in random_axes and values.nunique() > 6:
+        edges = np.unique(np.quantile(values.astype(float), np.linspace(0, 1, 6)))
+        labels, masks = [], []
+        for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+            last = k == len(edges) - 2
+            mask = (values >= lo) & ((values <= hi) if last else (values < hi))
+            labels.append(f"{lo:.3g}-{hi:.3g}")
+            masks.append(mask.to_numpy())
+        return labels, masks
+    uniq = sorted(values.unique(), key=lambda v: (str(type(v)), v))
+    return [_label(v) for v in uniq], [(values == v).to_numpy() for v in uniq]
+
+
+def _label(value) -> str:
+    if isinstance(value, bool | np.bool_):
+        return "on" if value else "off"
+    if isinstance(value, float | np.floating):
+        return f"{value:g}"
+    return str(value)
+
+
+def _metric_label(metric: str, markdown: bool = False) -> str:
+    label, unit, _ = METRICS.get(metric, (metric, "", ""))
+    text = f"{label} [{unit}]" if unit else label
+    return text.replace("|", "\\|") if markdown else text
+
+
+def _log_scale(ax, values) -> None:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size and v.max() / max(v.min(), 1e-300) > 100:
+        ax.set_yscale("log")
+
+
+def write_figures(ds, table, fig_dir) -> list[str]:
+    """The distribution and sensitivity figures; returns the file names written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig_dir = Path(fig_dir)
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    axes = axes_of(ds)
+    random_axes = json.loads(ds.attrs.get("random_axes", "[]"))
+    ok = table[~table["status"].isin(["failed", "diverged"])]
+    if ok.empty:
+        return []
+    paired = CORRECTION in axes and ok[CORRECTION].nunique() == 2
+    shown = [a for a in axes if not (paired and a == CORRECTION)] or axes
+    colors = {True: "tab:blue", False: "tab:orange"}
+    written = []
+    metrics = [m for m in METRICS if m in ok and np.isfinite(ok[m].astype(float)).any()]
+    for metric in metrics:
+        cols = min(3, len(shown))
+        rows = math.ceil(len(shown) / cols)
+        fig, grid = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.6 * rows), squeeze=False)
+        for ax, axis in zip(grid.flat, shown):
+            labels, masks = _groups(ok, axis, random_axes)
+            pos = np.arange(len(labels), dtype=float)
+            if paired:
+                for offset, flag in ((-0.2, True), (0.2, False)):
+                    sel = ok[CORRECTION].astype(bool).to_numpy() == flag
+                    data = [ok[metric][m & sel].astype(float).dropna().to_numpy() for m in masks]
+                    _boxes(ax, data, pos + offset, colors[flag], 0.35)
+                handles = [
+                    plt.Rectangle((0, 0), 1, 1, color=colors[f], alpha=0.5) for f in (True, False)
+                ]
+                ax.legend(handles, ["with correction", "without"], fontsize=8, loc="best")
+            else:
+                data = [ok[metric][m].astype(float).dropna().to_numpy() for m in masks]
+                _boxes(ax, data, pos, "tab:blue", 0.6)
+            ax.set_xticks(pos, labels, rotation=30 if len(labels) > 4 else 0, fontsize=8)
+            ax.set_xlabel(axis)
+            ax.set_ylabel(_metric_label(metric))
+            _log_scale(ax, ok[metric])
+            ax.grid(alpha=0.3, axis="y")
+        for ax in list(grid.flat)[len(shown) :]:
+            ax.axis("off")
+        fig.suptitle(f"{_metric_label(metric)} per axis value ({len(ok)} runs)")
+        fig.tight_layout()
+        name = f"distribution_{_safe(metric)}.png"
+        fig.savefig(fig_dir / name, dpi=110)
+        plt.close(fig)
+        written.append(name)
+    pairs = paired_table(table, axes) if paired else None
+    for axis in shown:
+        ncols = 2 if pairs is not None else 1
+        fig, axs = plt.subplots(1, ncols, figsize=(6.0 * ncols, 4.0), squeeze=False)
+        labels, masks = _groups(ok, axis, random_axes)
+        x = np.arange(len(labels), dtype=float)
+        ax = axs[0, 0]
+        flags = (True, False) if paired else (None,)
+        for flag in flags:
+            sel = (
+                np.ones(len(ok), bool)
+                if flag is None
+                else (ok[CORRECTION].astype(bool).to_numpy() == flag)
+            )
+            q = np.array(
+                [
+                    np.nanpercentile(ok["J_total"][m & sel].astype(float), [25, 50, 75])
+                    if (m & sel).any()
+                    else [np.nan] * 3
+                    for m in masks
+                ]
+            )
+            color = colors.get(flag, "tab:blue")
+            label = {True: "with correction", False: "without", None: "all runs"}[flag]
+            ax.plot(x, q[:, 1], "o-", color=color, label=f"{label}: median")
+            ax.fill_between(x, q[:, 0], q[:, 2], color=color, alpha=0.2, label=f"{label}: IQR")
+        ax.set_xticks(x, labels, rotation=30 if len(labels) > 4 else 0, fontsize=8)
+        ax.set_xlabel(axis)
+        ax.set_ylabel(_metric_label("J_total"))
+        _log_scale(ax, ok["J_total"])
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title(f"J_total against {axis}")
+        if pairs is not None:
+            ax = axs[0, 1]
+            plabels, pmasks = _groups(pairs, axis, random_axes)
+            data = [pairs["ratio"][m].dropna().to_numpy() for m in pmasks]
+            _boxes(ax, data, np.arange(len(plabels), dtype=float), "tab:green", 0.6)
+            ax.axhline(1.0, color="k", lw=0.8, ls="--", label="ratio 1: no change")
+            ax.set_xticks(
+                np.arange(len(plabels)),
+                plabels,
+                rotation=30 if len(plabels) > 4 else 0,
+                fontsize=8,
+            )
+            ax.set_xlabel(axis)
+            ax.set_ylabel("J_total(with) / J_total(without) [-]")
+            _log_scale(ax, pairs["ratio"])
+            ax.grid(alpha=0.3, axis="y")
+            ax.legend(fontsize=8)
+            ax.set_title("paired: below 1, the correction lowers J_total")
+        fig.tight_layout()
+        name = f"sensitivity_{_safe(axis)}.png"
+        fig.savefig(fig_dir / name, dpi=110)
+        plt.close(fig)
+        written.append(name)
+    return written
+
+
+def _boxes(ax, data, positions, color, width) -> None:
+    keep = [(d, p) for d, p in zip(data, positions) if len(d)]
+    if not keep:
+        return
+    parts = ax.boxplot(
+        [d for d, _ in keep],
+        positions=[p for _, p in keep],
+        widths=width,
+        patch_artist=True,
+        showfliers=True,
+        flierprops={"markersize": 2, "alpha": 0.4},
+        medianprops={"color": "k"},
+    )
+    for box in parts["boxes"]:
+        box.set_facecolor(color)
+        box.set_alpha(0.5)
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def _fmt(value) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    if isinstance(value, float | np.floating):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def format_summary(ds, table, figures: list[str], out: Path | None = None) -> str:
+    """``summary.md``: the sweep, its runs, metric ranges and the paired comparison."""
+    axes = axes_of(ds)
+    spec = json.loads(ds.attrs.get("sweep", "{}"))
+    total = ds.sizes["run"]
+    lines = [f"# {ds.attrs.get('title', 'sweep')}", ""]
+    if ds.attrs.get("description"):
+        lines += [ds.attrs["description"], ""]
+    status = table["status"].value_counts().to_dict()
+    lines += [
+        f"- runs: {total}, stored: {len(table)}, by status: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(status.items())),
+        f"- base scenario: {spec.get('base_name', '?')}; replicates {spec.get('replicates')}; "
+        f"random samples {spec.get('random', {}).get('samples', 1)} "
+        f"(seed {spec.get('random', {}).get('seed', 0)})",
+        "- store: `results.zarr` (`xarray.open_zarr`), dimension `run`",
+    ]
+    if out is not None and (out / "sweep.json").is_file():
+        calls = json.loads((out / "sweep.json").read_text()).get("calls", [])
+        if calls:
+            last = calls[-1]
+            lines.append(
+                f"- last call: {last.get('runs_this_call')} runs in "
+                f"{last.get('wall_seconds', 0):.1f} s wall ({last.get('mode')}, "
+                f"{last.get('workers', 1)} workers), {last.get('worker_cpu_seconds', 0):.1f} s "
+                f"worker CPU, store writes {last.get('store_write_seconds', 0):.2f} s"
+            )
+    lines += ["", "## Axes", "", "| axis | kind | values |", "|---|---|---|"]
+    for name, values in spec.get("grid", {}).items():
+        lines.append(f"| `{name}` | grid | {', '.join(_label(v) for v in values)} |")
+    for name, values in spec.get("random", {}).items():
+        if name in ("samples", "seed"):
+            continue
+        ((kind, vals),) = values.items()
+        lines.append(f"| `{name}` | {kind} | {vals} |")
+    ok = table[~table["status"].isin(["failed", "diverged"])]
+    lines += ["", "## Metrics over the runs", ""]
+    lines += ["| metric | min | median | max |", "|---|---|---|---|"]
+    for metric in METRICS:
+        if metric in ok and np.isfinite(ok[metric].astype(float)).any():
+            v = ok[metric].astype(float)
+            lines.append(
+                f"| {_metric_label(metric, True)} | {_fmt(v.min())} | {_fmt(v.median())} | "
+                f"{_fmt(v.max())} |"
+            )
+    pairs = paired_table(table, axes)
+    if pairs is not None and len(pairs):
+        share = float(pairs["lower"].mean())
+        lines += [
+            "",
+            "## With against without correction (paired conditions)",
+            "",
+            f"- {len(pairs)} conditions; the correction lowers J_total in "
+            f"{int(pairs['lower'].sum())} ({100 * share:.1f} %), raises it in "
+            f"{int(pairs['higher'].sum())} ({100 * pairs['higher'].mean():.1f} %), and leaves it "
+            f"unchanged (within {SAME_TOL:g} relative) in "
+            f"{int((~pairs['lower'] & ~pairs['higher']).sum())}.",
+            f"- J_total(with) / J_total(without): median {pairs['ratio'].median():.3g}, "
+            f"quartiles {pairs['ratio'].quantile(0.25):.3g} - {pairs['ratio'].quantile(0.75):.3g}, "
+            f"range {pairs['ratio'].min():.3g} - {pairs['ratio'].max():.3g}.",
+            "",
+            "| axis | value | conditions | correction lowers J_total | median ratio |",
+            "|---|---|---|---|---|",
+        ]
+        for axis in axes:
+            if axis == CORRECTION:
+                continue
+            labels, masks = _groups(pairs, axis, json.loads(ds.attrs.get("random_axes", "[]")))
+            for label, mask in zip(labels, masks):
+                sub = pairs[mask]
+                if len(sub):
+                    lines.append(
+                        f"| `{axis}` | {label} | {len(sub)} | {100 * sub['lower'].mean():.0f} % | "
+                        f"{sub['ratio'].median():.3g} |"
+                    )
+    failed = table[table["status"].isin(["failed", "diverged"])]
+    if len(failed):
+        lines += ["", "## Failed runs", ""]
+        errors = ds["error"].values
+        for run in failed.index[:10]:
+            lines.append(f"- run {run}: {failed.loc[run, 'status']}: {errors[run][:300]}")
+        if len(failed) > 10:
+            lines.append(f"- ... and {len(failed) - 10} more (variable `error` of the store)")
+    if figures:
+        lines += ["", "## Figures", ""]
+        lines += [f"- [`figures/{name}`](figures/{name})" for name in figures]
+    return "\n".join(lines)
+
+
+def _plain(value):  # pragma: no cover - helper for studies that print tables
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    return value

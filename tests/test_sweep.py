@@ -1,0 +1,407 @@
+"""Parameter sweeps (issue 10): sweep files, the zarr store, resume, real Dask processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formation_blocks.scenario import Scenario
+from formation_blocks.sweeps import SweepError, build_scenario, load_sweep, run_chunk, sweep
+
+xr = pytest.importorskip("xarray")
+
+# 1 s runs: short enough for the suite, long enough that the correction acts (t > 0.5 s)
+SPEC = {
+    "name": "test",
+    "base": "thesis",
+    "fixed": {"run.duration": 0.6},
+    "chunk_size": 2,
+    "grid": {"correction.enabled": [True, False], "correction.limits_velocity": ["point", "zero"]},
+    "random": {
+        "samples": 2,
+        "seed": 4,
+        "gains.k1x": {"uniform": [0.2, 0.4]},
+        "correction.kp": {"loguniform": [30.0, 300.0]},
+    },
+}
+N_RUNS = 8
+
+
+def _toml(spec: dict) -> str:
+    from formation_blocks.sweeps import _toml_value
+
+    lines = [f"{k} = {_toml_value(v)}" for k, v in spec.items() if not isinstance(v, dict)]
+    for table in ("fixed", "grid", "random"):
+        if table in spec:
+            lines.append(f"[{table}]")
+            lines += [f'"{k}" = {_toml_value(v)}' for k, v in spec[table].items()]
+    return "\n".join(lines) + "\n"
+
+
+def _cli(*args, timeout=240, **kw):
+    return subprocess.Popen(
+        [sys.executable, "-m", "formation_blocks.analysis.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
+
+
+def _done_count(store: Path) -> int:
+    import zarr
+
+    try:
+        return int(np.sum(zarr.open_group(store, mode="r")["done"][:]))
+    except Exception:  # noqa: BLE001 - not created yet
+        return 0
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The sweep run uninterrupted in this process: the dataset every other path must give."""
+    out = tmp_path_factory.mktemp("reference")
+    ds = sweep(SPEC, out, workers=1).load()
+    return ds
+
+
+# --------------------------------------------------------------------------- the sweep file
+
+
+def test_grid_and_random_are_combined_and_paired():
+    spec = load_sweep(SPEC)
+    assert len(spec) == N_RUNS
+    values = spec.axis_values()
+    k1x = np.array(values["gains.k1x"])
+    assert np.all((0.2 <= k1x) & (k1x < 0.4))
+    kp = np.array(values["correction.kp"])
+    assert np.all((30 <= kp) & (kp < 300))
+    # the same draws at every grid point: runs that differ only in a grid axis are paired
+    assert np.array_equal(k1x[0:2], k1x[2:4]) and np.array_equal(k1x[0:2], k1x[6:8])
+    assert len(set(k1x[:2])) == 2
+    # each axis has its own stream: adding an axis leaves the others' draws alone
+    more = {**SPEC, "random": {**SPEC["random"], "gains.k1y": {"uniform": [0.2, 0.4]}}}
+    assert load_sweep(more).axis_values()["gains.k1x"] == values["gains.k1x"]
+    # integers include both ends; choice picks from the list
+    draws = load_sweep(
+        {
+            "random": {"samples": 200, "graph.vl_links": {"choice": [1, 2]}},
+            "fixed": {"links.mode": "networked"},
+        }
+    ).axis_values()["graph.vl_links"]
+    assert set(draws) == {1, 2}
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"grid": {"graph.seed": [1, 2]}, "fixed": {"graph.kind": "erdos_renyi"}}, "ideal links"),
+        ({"grid": {"graph.vl_links": [[1], [1, 2]]}}, "every graph gives the same run"),
+        (
+            {"grid": {"correction.h1": [1.0, 2.0]}, "fixed": {"correction.enabled": False}},
+            "correction is off",
+        ),
+        ({"grid": {"run.name": ["a", "b"]}}, "only a label"),
+        ({"grid": {"formation.n": [6, 6]}}, "give the same scenario"),
+        ({"grid": {"gains.k1q": [1.0]}}, "gains.k1q: unknown key"),
+        ({"grid": {"formation.n": [3]}}, "the thesis tree has 6 vehicles"),
+        ({"grid": {"k1x": [1.0]}}, "not a dotted scenario key"),
+        ({"random": {"gains.k1x": {"uniform": [0.2, 0.4]}}}, "random.samples: required"),
+        (
+            {"random": {"samples": 2, "gains.k1x": {"normal": [0, 1]}}},
+            'unknown distribution "normal"',
+        ),
+        (
+            {"random": {"samples": 2, "gains.k1x": {"loguniform": [0.0, 1]}}},
+            "low must be positive",
+        ),
+        ({"grids": {}}, "grids: unknown sweep key"),
+        ({"grid": {"gains.k1x": [0.3]}, "fixed": {"gains.k1x": 0.2}}, "is also an axis"),
+        ({"base": "no_such_scenario"}, "no shipped scenario"),
+    ],
+)
+def test_bad_sweeps_are_refused_with_the_reason(spec, message):
+    with pytest.raises(SweepError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_sweep(spec)
+
+
+def test_graph_axis_is_accepted_with_networked_links():
+    spec = load_sweep(
+        {
+            "fixed": {"links.mode": "networked", "graph.kind": "erdos_renyi", "formation.n": 4},
+            "grid": {"graph.seed": [1, 2]},
+        }  # fmt: skip
+    )
+    assert len(spec) == 2
+
+
+def test_sweep_only_axes_scale_and_linked_keys():
+    base = load_sweep({}).base
+    half = build_scenario(base, {"trajectory.scale": 0.5})
+    preset = Scenario.from_dict({"trajectory": {"preset": "climb_and_turn_slow"}})
+    assert half.reference_trajectory.segments == preset.reference_trajectory.segments
+    tilt = build_scenario(base, {"vehicle.theta_max": 0.1, "vehicle.phi_max": 0.1})
+    assert (tilt.vehicle.theta_max, tilt.vehicle.phi_max) == (0.1, 0.1)
+    spec = load_sweep({"grid": {"vehicle.theta_max,vehicle.phi_max": [0.05, 0.1]}})
+    assert spec.overrides({"vehicle.theta_max,vehicle.phi_max": 0.1}) == {
+        "vehicle.theta_max": 0.1,
+        "vehicle.phi_max": 0.1,
+    }
+    # a base line formation's s_min/s_max give way when the shape is swept to a circle
+    circle = build_scenario(base, {"formation.shape": "circle"})
+    assert circle.formation.shape == "circle" and circle.formation.s_min is None
+
+
+def test_a_run_that_fails_is_recorded_with_its_error():
+    task = {
+        "start": 0,
+        "stop": 2,
+        "base": load_sweep({}).base,
+        "overrides": [{"run.duration": 0.5}, {"run.duration": 0.5, "formation.n": 4}],
+        "trace_times": np.arange(0, 0.51, 0.1),
+        "vehicles": 6,
+    }
+    out = run_chunk(task)
+    assert list(out["status"]) == ["finished", "failed"]
+    assert out["error"][0] == ""
+    assert "graph.kind" in out["error"][1] and "6 vehicles" in out["error"][1]
+    assert np.isfinite(out["scalars"]["J_total"][0]) and np.isnan(out["scalars"]["J_total"][1])
+
+
+# --------------------------------------------------------------------------- the store
+
+
+def test_store_holds_what_the_issue_lists_and_agrees_with_run_formation(reference, tmp_path):
+    ds = reference
+    assert ds.sizes["run"] == N_RUNS and bool(ds["done"].all())
+    for name in ("J_total", "max_position_error", "max_limit_violation", "qp_infeasible_steps"):
+        assert ds[name].dims == ("run",)
+    assert ds["J_r"].dims == ("run", "vehicle") and ds.sizes["vehicle"] == 6
+    assert ds["position_error"].dims == ("run", "vehicle", "time")
+    assert set(ds["status"].values) <= {"finished", "limits infeasible"}
+    np.testing.assert_allclose(ds["J_r"].sum("vehicle"), ds["J_total"], rtol=1e-12)
+    # run 4: its axis values, its full scenario (TOML text) and an independent run of it
+    run = ds.isel(run=4)
+    text = str(run["scenario"].values)
+    scenario = Scenario.from_dict(tomllib.loads(text))
+    assert scenario.correction.enabled == bool(run["correction.enabled"])
+    assert scenario.correction.limits_velocity == str(run["correction.limits_velocity"].values)
+    assert scenario.gains.k1x == float(run["gains.k1x"])
+    assert scenario.controller.kp == float(run["correction.kp"])
+    alone = scenario.run(warn=False)
+    assert float(run["J_total"]) == pytest.approx(alone.metrics["J_total"], rel=1e-12)
+    # the correction changes J_total; the limits convention changes the limit metric
+    assert ds["J_total"][0] != ds["J_total"][4]
+    assert ds["max_limit_violation"][4] != ds["max_limit_violation"][6]
+
+
+def test_store_opens_with_plain_open_zarr_without_warnings(reference, tmp_path):
+    import warnings
+
+    sweep({**SPEC, "grid": {"correction.enabled": [True]}, "random": {}}, tmp_path, workers=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ds = xr.open_zarr(tmp_path / "results.zarr").load()
+    assert ds.sizes["run"] == 1 and json.loads(ds.attrs["axes"]) == ["correction.enabled"]
+
+
+def test_existing_store_needs_resume_and_resume_skips_stored_runs(reference, tmp_path):
+    sweep(SPEC, tmp_path, workers=1)
+    with pytest.raises(SweepError, match="--resume"):
+        sweep(SPEC, tmp_path, workers=1)
+    again = sweep(SPEC, tmp_path, workers=1, resume=True)
+    calls = json.loads((tmp_path / "sweep.json").read_text())["calls"]
+    assert calls[-1]["runs_this_call"] == 0 and calls[-1]["runs_already_stored"] == N_RUNS
+    xr.testing.assert_identical(again.load(), reference)
+    other = {**SPEC, "random": {**SPEC["random"], "seed": 5}}
+    with pytest.raises(SweepError, match="another sweep"):
+        sweep(other, tmp_path, workers=1, resume=True)
+
+
+@pytest.mark.slow
+def test_killed_sweep_resumes_to_the_same_dataset(reference, tmp_path):
+    file = tmp_path / "s.toml"
+    file.write_text(_toml(SPEC))
+    out = tmp_path / "out"
+    proc = _cli("sweep", str(file), "--out", str(out), "--workers", "1", "--no-figures")
+    store = out / "results.zarr"
+    deadline = time.monotonic() + 240
+    while _done_count(store) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(30)
+    stored = _done_count(store)
+    assert 2 <= stored < N_RUNS, f"kill came too late or too early: {stored} runs stored"
+    done = _cli(
+        "sweep", str(file), "--out", str(out), "--resume", "--workers", "1", "--no-figures"
+    )
+    stdout, stderr = done.communicate(timeout=240)
+    assert done.returncode == 0, stderr
+    assert "run/s" not in stderr and "it/s" not in stderr  # no progress bar into a pipe
+    calls = json.loads((out / "sweep.json").read_text())["calls"]
+    assert calls[-1]["runs_already_stored"] == stored
+    assert calls[-1]["runs_this_call"] == N_RUNS - stored
+    xr.testing.assert_identical(xr.open_zarr(store).load(), reference)
+
+
+def test_figures_and_summary_of_a_paired_sweep(reference, tmp_path):
+    from formation_blocks.analysis.sweep import (
+        format_summary,
+        paired_table,
+        runs_table,
+        write_figures,
+    )
+
+    table = runs_table(reference)
+    pairs = paired_table(table, json.loads(reference.attrs["axes"]))
+    assert len(pairs) == N_RUNS // 2  # every run has its partner without correction
+    np.testing.assert_array_equal(pairs["gains.k1x"], table["gains.k1x"][: N_RUNS // 2])
+    names = write_figures(reference, table, tmp_path)
+    assert "distribution_J_total.png" in names and "sensitivity_gains_k1x.png" in names
+    assert "sensitivity_correction_enabled.png" not in names  # drawn as the pairing instead
+    text = format_summary(reference, table, names)
+    share = pairs["lower"].mean()
+    assert (
+        f"the correction lowers J_total in {int(pairs['lower'].sum())} ({100 * share:.1f} %)"
+        in text
+    )
+
+
+# --------------------------------------------------------------------------- real Dask processes
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A real ``dask scheduler`` and two ``dask worker`` processes on the loopback interface."""
+    file = tmp_path / "scheduler.json"
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "dask",
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(file),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )  # fmt: skip
+    ]
+    try:
+        deadline = time.monotonic() + 120
+        while not file.is_file() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(file.read_text())["address"]
+        workers = [
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "dask",
+                    "worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--no-nanny",
+                    "--no-dashboard",
+                    "--host",
+                    "127.0.0.1",
+                    "--name",
+                    f"w{k}",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                env=env,
+            )  # fmt: skip
+            for k in range(2)
+        ]
+        procs += workers
+        from distributed import Client
+
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=120)
+        yield address, workers
+    finally:
+        for p in procs[::-1]:
+            if p.poll() is None:
+                p.kill()
+            p.wait(30)
+
+
+@pytest.mark.slow
+def test_scheduler_sweep_survives_a_killed_worker_and_matches(reference, dask_cluster, tmp_path):
+    address, workers = dask_cluster
+    store = tmp_path / "results.zarr"
+    killed = {}
+
+    def kill_one_worker_mid_sweep():
+        deadline = time.monotonic() + 240
+        while _done_count(store) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        killed["at"] = _done_count(store)
+        workers[0].kill()
+
+    killer = threading.Thread(target=kill_one_worker_mid_sweep, daemon=True)
+    killer.start()
+    ds = sweep(SPEC, tmp_path, scheduler=address)
+    killer.join(30)
+    assert workers[0].poll() is not None, "the worker was not killed"
+    assert killed["at"] < N_RUNS, "the worker was killed after the sweep had finished"
+    calls = json.loads((tmp_path / "sweep.json").read_text())["calls"]
+    assert calls[-1]["mode"] == "scheduler" and calls[-1]["runs_this_call"] == N_RUNS
+    # every run once, none lost, and the same dataset as in this process
+    xr.testing.assert_identical(ds.load(), reference)
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def test_study_registry_lists_the_feedback_study():
+    from formation_blocks.analysis.cli import build_parser
+    from formation_blocks.analysis.study import STUDIES
+
+    assert "feedback" in [s.name for s in STUDIES]
+    args = build_parser().parse_args(["study", "feedback", "--out", "x", "--workers", "1"])
+    assert args.study == "feedback" and args.workers == 1
+
+
+def test_cli_reports_a_bad_sweep_in_one_line(tmp_path, capsys):
+    from formation_blocks.analysis.cli import main
+
+    file = tmp_path / "bad.toml"
+    file.write_text('[grid]\n"graph.seed" = [1, 2]\n[fixed]\n"graph.kind" = "erdos_renyi"\n')
+    assert main(["sweep", str(file), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot change the result" in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "results.zarr").exists()
+
+
+def test_the_issue_example_file_and_its_literal_form():
+    root = Path(__file__).resolve().parents[1]
+    spec = load_sweep(root / "examples" / "sweep.toml")
+    assert len(spec) == 2 * 2 * 20
+    seeds = spec.axis_values()["graph.seed"]
+    assert min(seeds) >= 0 and max(seeds) <= 1000 and len(set(seeds)) > 10
+    # the issue's text as written, on the thesis base (ideal links, the 6-vehicle tree):
+    literal = (root / "examples" / "sweep.toml").read_text()
+    literal = literal.replace('"links.mode" = "networked"\n"graph.kind" = "erdos_renyi"\n', "")
+    with pytest.raises(SweepError, match="graph.seed"):
+        load_sweep(tomllib.loads(literal))
