@@ -254,6 +254,7 @@ def test_killed_sweep_resumes_to_the_same_dataset(reference, tmp_path):
     xr.testing.assert_identical(xr.open_zarr(store).load(), reference)
 
 
+@pytest.mark.slow
 def test_figures_and_summary_of_a_paired_sweep(reference, tmp_path):
     from formation_blocks.analysis.sweep import (
         format_summary,
