@@ -70,6 +70,8 @@ QUICK_SPEC = {
     },
 }
 
+X_CLIP = 2.0
+"""The lag figure draws a turn not flown beyond 200 % (a spinning xi_c) at 200 %."""
 TURN_TOL = 0.01
 """The turn counts as flown when the final alpha lag is at most 1 % of the commanded turn."""
 POSITION_TOL = 0.1
@@ -221,7 +223,7 @@ def lag_figure(pairs, fig_dir) -> str:
         if not m.any():
             continue
         sc = ax.scatter(
-            100 * flags["alpha_share_on"][m],
+            100 * np.minimum(flags["alpha_share_on"][m], X_CLIP),
             pairs["ratio"][m],
             c=pairs["trajectory.scale"][m].astype(float),
             cmap="viridis",
@@ -236,7 +238,9 @@ def lag_figure(pairs, fig_dir) -> str:
     ax.axhline(1.0, color="k", lw=0.8, ls="--")
     ax.axvline(100 * TURN_TOL, color="tab:red", lw=0.8, ls=":", label="turn tolerance 1 %")
     ax.set_yscale("log")
-    ax.set_xlabel("final turn not flown with correction, |alpha^r - alpha_c| / turn [%]")
+    ax.set_xlabel(
+        f"turn not flown (with), |alpha^r - alpha_c| / turn [%]; > {100 * X_CLIP:.0f} % at the edge"
+    )
     ax.set_ylabel("J_total(with) / J_total(without) [-]")
     ax.set_title("wins (ratio < 1) and how much of the turn they skip")
     ax.legend(fontsize=8, loc="lower left")

@@ -43,6 +43,8 @@ __all__ = [
 ]
 
 CORRECTION = "correction.enabled"
+LOG_FLOOR = 1e-7
+"""A log axis shows at most this many decades below its largest value."""
 SAME_TOL = 1e-6
 """Paired J_total within this relative difference count as unchanged (the QP never acted)."""
 METRICS = {
@@ -234,6 +236,11 @@ def _log_scale(ax, values) -> None:
     v = v[np.isfinite(v) & (v > 0)]
     if v.size and v.max() / max(v.min(), 1e-300) > 100:
         ax.set_yscale("log")
+        floor = v.max() * LOG_FLOOR
+        if v.min() < floor:  # rounding noise (1e-15 where a quantity is zero) is not drawn
+            ax.set_ylim(bottom=floor)
+            ax.text(0.99, 0.01, f"values below {floor:.1g} at the bottom edge", fontsize=7,
+                    ha="right", va="bottom", transform=ax.transAxes, color="0.4")  # fmt: skip
 
 
 def write_figures(ds, table, fig_dir) -> list[str]:
@@ -394,13 +401,17 @@ def format_summary(ds, table, figures: list[str], out: Path | None = None) -> st
     ]
     if out is not None and (out / "sweep.json").is_file():
         calls = json.loads((out / "sweep.json").read_text()).get("calls", [])
-        if calls:
-            last = calls[-1]
+        ran = [c for c in calls if c.get("runs_this_call")]
+        if ran:
+
+            def total(key):
+                return sum(c.get(key, 0) for c in ran)
+
+            modes = ", ".join(sorted({f"{c.get('mode')} x{c.get('workers', 1)}" for c in ran}))
             lines.append(
-                f"- last call: {last.get('runs_this_call')} runs in "
-                f"{last.get('wall_seconds', 0):.1f} s wall ({last.get('mode')}, "
-                f"{last.get('workers', 1)} workers), {last.get('worker_cpu_seconds', 0):.1f} s "
-                f"worker CPU, store writes {last.get('store_write_seconds', 0):.2f} s"
+                f"- computed in {len(ran)} call(s) ({modes}): {total('runs_this_call')} runs, "
+                f"{total('wall_seconds'):.1f} s wall, {total('worker_cpu_seconds'):.1f} s worker "
+                f"CPU, store writes {total('store_write_seconds'):.2f} s (`sweep.json`)"
             )
     lines += ["", "## Axes", "", "| axis | kind | values |", "|---|---|---|"]
     for name, values in spec.get("grid", {}).items():
