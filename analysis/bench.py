@@ -410,6 +410,13 @@ def main(args: argparse.Namespace) -> int:
         raise InputError(f"--sizes {args.sizes!r}: expected integers like 10,100,1000") from None
     if not sizes or min(sizes) < 1:
         raise InputError("--sizes: give at least one positive swarm size")
+    from formation_blocks.scenario import MAX_VEHICLES
+
+    if max(sizes) > MAX_VEHICLES:
+        raise InputError(
+            f"--sizes: n = {max(sizes)} is more than the {MAX_VEHICLES} vehicles supported "
+            f"(about {0.5 * max(sizes) / 1024:,.0f} GiB to build)"
+        )
     if not (0 < args.ct_horizon <= 12):
         raise InputError("--ct-horizon must be in (0, 12] s")
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):

@@ -55,6 +55,10 @@ def test_bench_rejects_bad_step_and_unwritable_output_at_once(tmp_path):
     done = run_cli("bench", "--dt", "-1", "--out", str(tmp_path / "b"))
     assert done.returncode == cli.EXIT_USAGE
     assert "--dt -1.0" in one_line(done)
+    done = run_cli("bench", "--sizes", "100000", "--out", str(tmp_path / "b"))
+    assert done.returncode == cli.EXIT_USAGE
+    assert "n = 100000 is more than the 5000 vehicles" in one_line(done)
+    assert not (tmp_path / "b").exists()
     blocker = tmp_path / "file"
     blocker.write_text("")
     from formation_blocks.analysis import bench

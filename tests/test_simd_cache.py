@@ -139,6 +139,8 @@ def test_planted_cache_of_another_user_is_refused(tmp_path, monkeypatch, owner, 
         path.chmod(0o777)
     planted.chmod(mode)
     if owner != "me":
+        if os.geteuid() != 0:
+            pytest.skip("chown to another uid needs root (CI runs as root)")
         for path in [planted, *planted.iterdir()]:
             os.chown(path, owner, owner)
     monkeypatch.setenv(_simd.CACHE_ENV, str(planted))
