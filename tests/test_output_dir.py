@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from formation_blocks import analysis
 from formation_blocks.analysis import (
     InputError,
     OutputError,
@@ -175,10 +176,15 @@ def test_signals_are_held_back_while_products_move():
         signal.signal(signal.SIGINT, old)
 
 
+# The writers load the real analysis/__init__.py under a bare formation_blocks package (its
+# __init__ imports python-control and matplotlib, which these processes do not need).
 WRITER = textwrap.dedent(
     """
-    import sys, time
+    import sys, time, types
     from pathlib import Path
+    package = types.ModuleType("formation_blocks")
+    package.__path__ = [ANALYSIS_PARENT]
+    sys.modules["formation_blocks"] = package
     from formation_blocks.analysis import atomic_output_dir
     tag, root, trials = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
     for k in range(trials):
@@ -190,14 +196,14 @@ WRITER = textwrap.dedent(
                 (tmp / name).write_text(tag)
         (root / f"done{k}.{tag}").touch()
     """
-)
+).replace("ANALYSIS_PARENT", repr(str(Path(analysis.__file__).parent.parent)))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("start", ["new", "existing"])
 def test_two_concurrent_writers(tmp_path, start):
     """Issue 16: 39 of 200 pairs failed with 'Directory not empty', 2 of 200 mixed files."""
-    trials = 30
+    trials = 40
     if start == "existing":
         for k in range(trials):
             (tmp_path / f"out{k}").mkdir()

@@ -20,19 +20,26 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from formation_blocks import _simd
+from formation_blocks import __version__, _simd
 
 pytestmark = pytest.mark.skipif(
     shutil.which("gcc") is None or os.name != "posix", reason="needs a C compiler (gcc)"
 )
 OTHER_UID = 54321  # stands in for another local user (the tests run as root in CI)
 
-# A small block with trigonometry, like a vehicle's: 40 of them are compiled.
-CHILD = textwrap.dedent(
-    """
-    import sys, time, warnings
+# A small block with trigonometry, like a vehicle's: 40 of them are compiled. The child loads
+# the real formation_blocks/_simd.py under a bare package (no __init__: python-control and
+# matplotlib are not needed, and the import time dominated these multi-process tests).
+CHILD = (
+    textwrap.dedent(
+        """
+    import sys, time, types, warnings
     from pathlib import Path
     import casadi as ca, numpy as np
+    package = types.ModuleType("formation_blocks")
+    package.__path__ = [PACKAGE_DIR]
+    package.__version__ = VERSION
+    sys.modules["formation_blocks"] = package
     from formation_blocks import _simd
     warnings.simplefilter("error", _simd.SimdFallbackWarning)
     barrier = sys.argv[1] if len(sys.argv) > 1 else ""
@@ -48,6 +55,9 @@ CHILD = textwrap.dedent(
     assert err < 1e-12, err
     print("ok", err)
     """
+    )
+    .replace("PACKAGE_DIR", repr(str(Path(_simd.__file__).parent)))
+    .replace("VERSION", repr(__version__))
 )
 
 
@@ -203,19 +213,18 @@ def test_symbolic_links_are_never_followed(cache, tmp_path):
     assert "refusing the compile cache" in done.stderr and "symbolic link" in done.stderr
 
 
-@pytest.mark.parametrize("damage", ["empty", "truncated", "garbage"])
-def test_damaged_library_is_rebuilt(cache, damage):
+def test_damaged_library_is_rebuilt(cache):
     assert run_child(cache).returncode == 0
     name = expected_name(block())
     lib = cache / f"{name}.so"
     good = lib.read_bytes()
-    bad = {"empty": b"", "truncated": good[: len(good) // 3], "garbage": b"\x7fELF" + b"\0" * 64}
-    lib.write_bytes(bad[damage])
-    done = run_child(cache)  # before: "Cannot load shared library", or Bus error (exit 135)
-    assert done.returncode == 0, done.stderr
-    assert "ok" in done.stdout
-    assert len(lib.read_bytes()) > len(good) // 2  # rebuilt, and its record matches it
-    assert [e["verified"] for e in _simd.cache_entries(cache)] == [True]
+    for damage in (b"", good[: len(good) // 3], b"\x7fELF" + b"\0" * 64):  # empty, truncated, junk
+        lib.write_bytes(damage)
+        done = run_child(cache)  # before: "Cannot load shared library", or Bus error (exit 135)
+        assert done.returncode == 0, done.stderr
+        assert "ok" in done.stdout
+        assert len(lib.read_bytes()) > len(good) // 2  # rebuilt, and its record matches it
+        assert [e["verified"] for e in _simd.cache_entries(cache)] == [True]
 
 
 FAKE_CC = """#!/bin/sh
@@ -283,7 +292,7 @@ def test_library_that_never_loads_is_rebuilt_once_then_falls_back(cache, tmp_pat
 @pytest.mark.parametrize("procs", [2, 4])
 def test_concurrent_cold_builds(tmp_path, procs):
     cache = tmp_path / "cache"
-    for trial in range(2):
+    for trial in range(3):
         shutil.rmtree(cache, ignore_errors=True)
         barrier = tmp_path / f"go{trial}"
         env = {**os.environ, _simd.CACHE_ENV: str(cache)}
