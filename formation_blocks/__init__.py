@@ -26,6 +26,7 @@ from .engine import (
     simulate,
 )
 from .experiment import FormationRun, run_formation
+from .faults import LinkAddition, LinkFault, RandomLinkFailures, VehicleFault
 from .formation import formation_diagram, formation_initial_state, formation_system
 from .graph import THESIS_TREE, CommunicationGraph
 from .linearization import loop_coupling, loop_poles
@@ -36,6 +37,7 @@ from .metrics import (
     run_metrics,
     signal,
 )
+from .network import GilbertElliott, LinkSettings, NetworkModel
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from .reference_control import (
     acceleration_constraint_function,
@@ -75,16 +77,23 @@ __all__ = [
     "Diagram",
     "FormationRun",
     "FunctionTrajectory",
+    "GilbertElliott",
+    "LinkAddition",
+    "LinkFault",
+    "LinkSettings",
+    "NetworkModel",
     "NetworkedLinks",
     "PiecewiseConstantTrajectory",
     "QuadrotorParams",
     "ReferenceControllerParams",
+    "RandomLinkFailures",
     "RunStatus",
     "SimulationError",
     "SweepError",
     "THESIS_TRAJECTORY",
     "THESIS_TREE",
     "TRAJECTORY_PRESETS",
+    "VehicleFault",
     "VehicleGains",
     "acceleration_limits",
     "altitude_yaw_controller",

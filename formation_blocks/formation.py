@@ -88,7 +88,8 @@ def formation_diagram(
     kappa: float = 100.0,
     limits_velocity: str = "point",
     solver: str = "daqp",
-    network: NetworkedLinks | None = None,
+    network=None,
+    faults=(),
     vehicle_factory=None,
     extra_outputs=(),
     name: str = "formation",
@@ -121,8 +122,13 @@ def formation_diagram(
         Velocity at which the limits (3.61)-(3.64) are evaluated (ERRATA C6).
     solver : str
         CasADi QP plugin for the correction.
-    network : NetworkedLinks, optional
-        Link sample period for ``links="networked"``.
+    network : NetworkedLinks or NetworkModel, optional
+        Link sample period for ``links="networked"``; a
+        :class:`~formation_blocks.network.NetworkModel` adds delay, jitter,
+        loss and per-link periods (one modelled link per directed edge).
+    faults : sequence, optional
+        Link and vehicle faults (:mod:`formation_blocks.faults`); they need
+        ``links="networked"``.
     vehicle_factory : callable, optional
         ``vehicle_factory(i, name)`` returns vehicle i's closed loop: any
         python-control system with inputs ``x_des, y_des, z_des, psi_des``
@@ -146,12 +152,25 @@ def formation_diagram(
     if n is None and shape is not None and graph is None:
         n = len(np.asarray(shape))
     graph = _resolve_graph(graph, n)
+    faults = tuple(faults or ())
+    if faults:
+        from .faults import check_faults, union_graph
+
+        if links != "networked":
+            raise ValueError('faults need links="networked": ideal links cannot fail')
+        faults = check_faults(faults, graph)
+        graph = union_graph(graph, faults)
     n = graph.n
     shape = line(n) if shape is None else as_shape(shape, n=n)
     quad_params = quad_params or QuadrotorParams()
     gains = gains or VehicleGains()
     controller = controller or ReferenceControllerParams()
     network = network or NetworkedLinks()
+    from .network import NetworkModel
+
+    if faults and not isinstance(network, NetworkModel):
+        network = NetworkModel(sample_period=network.sample_period)
+    modelled = isinstance(network, NetworkModel)
     vehicles = range(1, n + 1)
 
     blocks = [
@@ -192,7 +211,17 @@ def formation_diagram(
 
     for sig in ("xi_r", "dxi_r", "ddxi_r"):
         wire("reference_controller", "reference_trajectory", sig, 6)
+    failing = {f.vehicle: f for f in faults if type(f).__name__ == "VehicleFault"}
     for i in vehicles:
+        if i in failing:  # the failed vehicle's reference: rd until it fails, then its mode
+            from .faults import failure_gate
+
+            blocks.append(failure_gate(failing[i], network.sample_period, f"failure_gate{i}"))
+            for k, axis in enumerate(("x_des", "y_des", "z_des")):
+                conn.append([f"vehicle{i}.{axis}", f"failure_gate{i}.r_des[{k}]"])
+                conn.append([f"failure_gate{i}.rd[{k}]", f"consensus{i}.rd[{k}]"])
+                conn.append([f"failure_gate{i}.r[{k}]", f"vehicle{i}.{axis[0]}"])
+            continue
         for k, axis in enumerate(("x_des", "y_des", "z_des")):
             conn.append([f"vehicle{i}.{axis}", f"consensus{i}.rd[{k}]"])
 
@@ -215,12 +244,21 @@ def formation_diagram(
         ignore += [f"consensus{i}.dxi[{k}]" for i in vehicles for k in range(6)]
     else:
         hops = max(1, int(graph.diameter))
-        blocks.append(link(network, name="leader_link"))
-        blocks += [link(network, name=f"link{i}") for i in vehicles]
-        blocks += [
+        max_distance = [
             max_distance_consensus(len(graph.neighbors(i)), hops, network, f"max_distance{i}")
             for i in vehicles
         ]
+    if links == "networked" and modelled:
+        from .network import modelled_network
+
+        wiring = modelled_network(graph, network, hops, faults)
+        blocks += max_distance + wiring.blocks
+        conn += wiring.connections
+        ignore += wiring.ignore
+    elif links == "networked":
+        blocks.append(link(network, name="leader_link"))
+        blocks += [link(network, name=f"link{i}") for i in vehicles]
+        blocks += max_distance
         wire("leader_link", "reference_controller", "xi_c", 6, "xi")
         wire("leader_link", "reference_controller", "dxi_c", 6, "dxi")
         A, b, eta = graph.adjacency, graph.vl_links, graph.eta
@@ -236,9 +274,11 @@ def formation_diagram(
                     if b[i - 1] > 0:
                         sources.append(("leader_link", f"{sig}_rx[{k}]", b[i - 1] / eta[i - 1]))
                     conn.append([f"consensus{i}.{sig}_nbr[{k}]", *sources])
-            wire(f"max_distance{i}", f"consensus{i}", "p", 3)
             for slot, j in enumerate(graph.neighbors(i)):
                 wire(f"max_distance{i}", f"max_distance{j}", "msg", 6 * hops, f"m{slot}")
+    if links == "networked":
+        for i in vehicles:
+            wire(f"max_distance{i}", f"consensus{i}", "p", 3)
         zeta_source = f"max_distance{leaders[0]}"
         ignore += [
             f"max_distance{i}.zeta[{k}]" for i in vehicles if i != leaders[0] for k in range(6)
@@ -286,6 +326,7 @@ def formation_diagram(
         "graph": graph,
         "links": links,
         "network": network.as_dict() if links == "networked" else None,
+        "faults": faults,
         "correction": bool(correction),
         "kappa": float(kappa),
         "limits_velocity": limits_velocity,

@@ -57,6 +57,21 @@ def _links():
     return NetworkedLinks(0.01)
 
 
+def _network_link_args():
+    from formation_blocks.network import LinkSettings, NetworkModel
+
+    net = NetworkModel(seed=3)
+    settings = LinkSettings(delay=(0, 2), loss=0.2)
+    return {"network": net, "settings": settings, "stream": 1, "msg_size": 12,
+            "outages": [(1.0, 2.0)]}  # fmt: skip
+
+
+def _failure_gate_args():
+    from formation_blocks.faults import VehicleFault
+
+    return {"fault": VehicleFault(2, time=2.5, mode="fall"), "sample_period": 0.01}
+
+
 # qualified factory name -> Spec. Add one line per new factory that needs arguments.
 FACTORIES: dict[str, Spec] = {
     "formation_blocks.vehicle_model.quadrotor": Spec(),
@@ -71,6 +86,11 @@ FACTORIES: dict[str, Spec] = {
     "formation_blocks.consensus.max_distance_consensus": Spec(
         lambda: {"degree": 2, "hops": 3, "links": _links()}, linearize=False
     ),
+    "formation_blocks.network.network_link": Spec(lambda: _network_link_args(), linearize=False),
+    "formation_blocks.network.neighbour_mixer": Spec(
+        lambda: {"weights": [1.0, 1.0, 2.0]}, linearize=False
+    ),
+    "formation_blocks.faults.failure_gate": Spec(lambda: _failure_gate_args(), linearize=False),
     "formation_blocks.reference_control.reference_controller": Spec(linearize=False),
     "formation_blocks.trajectory.reference_trajectory": Spec(),
     # the example systems the documentation draws (a QP inside: no FD comparison)
