@@ -151,6 +151,10 @@ def run_formation(
             warnings.simplefilter("ignore", RuntimeWarning)
         metrics = run_metrics(response, warn=warn)
     metrics["J_alpha"] = consensus_performance(response)
+    if diagram.info.get("faults"):  # who failed, who was cut off, J with and without them
+        from .faults import fault_metrics
+
+        metrics.update(fault_metrics(response, diagram.info, metrics))
     status = RunStatus.LIMITS_INFEASIBLE if metrics["qp_infeasible_steps"] else RunStatus.FINISHED
     metrics["status"] = status.value
     return FormationRun(response, metrics, diagram, wall, status)

@@ -1,0 +1,141 @@
+"""Link and vehicle faults: forgetting, reachability, metrics, and clear errors."""
+
+import re
+
+import numpy as np
+import pytest
+
+import formation_blocks as fb
+from formation_blocks.faults import (
+    LinkAddition,
+    LinkFault,
+    RandomLinkFailures,
+    VehicleFault,
+    check_faults,
+    reachability,
+)
+from formation_blocks.formation import formation_diagram
+from formation_blocks.metrics import signal
+from formation_blocks.network import NetworkModel
+
+T = 0.01
+
+
+def test_a_failed_vehicles_zeta_is_forgotten_within_timeout_plus_diameter_rounds():
+    """Vehicle 6 (y = +2 m, the maximum) fails at round 100 on the thesis tree (diameter 5).
+
+    Its neighbour notices the silence after ``timeout`` rounds; the hop-indexed
+    forgetting of (4.8) then clears it from every vehicle within diameter rounds.
+    """
+    timeout, fail_round = 3, 100
+    graph = fb.THESIS_TREE
+    hops = int(graph.diameter)
+    extra = [f"max_distance{i}.zeta[1]" for i in range(2, 6)]
+    diagram = formation_diagram(
+        links="networked",
+        trajectory="hover",
+        network=NetworkModel(timeout=timeout),
+        faults=[VehicleFault(6, time=fail_round * T, mode="hover")],
+        extra_outputs=extra,
+    )
+    resp = fb.simulate(diagram, np.linspace(0, 1.4, 141))
+    ymax = np.vstack(
+        [signal(resp, "zeta[1]")] + [signal(resp, s.replace(".", "_")) for s in extra]
+    )
+    # before: everyone has learnt y_max = 2 (vehicle 6); it is still held through a short silence
+    np.testing.assert_allclose(ymax[:, hops + 2 : fail_round + timeout], 2.0)
+    # within timeout + diameter rounds (+1 for the round's output) every survivor has forgotten it
+    done = fail_round + timeout + hops + 1
+    np.testing.assert_allclose(ymax[:, done:], 1.2)  # vehicle 5, the largest survivor
+    assert np.any(ymax[:, done - 2] == 2.0)  # and not much earlier: the bound is tight-ish
+    # the failed vehicle hovers where it was; the others keep their places
+    r6 = signal(resp, "r6", 3)
+    np.testing.assert_allclose(r6[:, -1], r6[:, fail_round], atol=0.02)
+    r5 = signal(resp, "r5", 3)
+    np.testing.assert_allclose(r5[:, -1], fb.line(6)[4], atol=1e-6)
+
+
+def test_link_faults_cut_vehicles_off_and_the_run_says_who_and_when():
+    faults = [LinkFault((1, 3), start=0.5, end=1.0), LinkFault((0, 1), start=1.2, end=1.4)]
+    run = fb.run_formation(
+        duration=1.6, links="networked", correction=False, faults=faults, warn=False
+    )
+    events = run.metrics["unreachable_events"]
+    assert [(e["time"], e["vehicle"], e["event"]) for e in events[:6]] == [
+        (0.5, 3, "unreachable"), (0.5, 4, "unreachable"), (0.5, 5, "unreachable"),
+        (1.0, 3, "reachable"), (1.0, 4, "reachable"), (1.0, 5, "reachable"),
+    ]  # fmt: skip
+    assert {e["vehicle"] for e in events if e["time"] == 1.2} == set(range(1, 7))
+    assert run.metrics["unreachable_seconds"]["3"] == pytest.approx(0.5 + 0.2)
+    assert run.metrics["failed_vehicles"] == []
+    assert run.metrics["J_total_excluding_failed"] == pytest.approx(run.metrics["J_total"])
+    assert np.all(np.isfinite(run.response.outputs))
+
+
+@pytest.mark.parametrize("mode", ["fall", "leave"])
+def test_failed_vehicle_modes_and_metrics_exclude_it_explicitly(mode):
+    run = fb.run_formation(
+        duration=2.0,
+        links="networked",
+        correction=False,
+        faults=[VehicleFault(5, time=1.0, mode=mode)],
+        warn=False,
+    )
+    z5 = signal(run.response, "r5[2]")
+    z_at_failure = z5[100]
+    if mode == "fall":
+        assert z5[-1] < z_at_failure - 0.3 and z5.min() > -0.3
+    else:
+        assert z5[-1] > z_at_failure + 0.5
+    m = run.metrics
+    assert m["failed_vehicles"] == [5]
+    assert m["J_total_including_failed"] == m["J_total"]
+    assert m["J_total_excluding_failed"] == pytest.approx(m["J_total"] - m["J_r"][4])
+    assert m["J_total_excluding_failed"] < m["J_total"]
+    assert len(m["J_alpha_excluding_failed"]) == 5
+
+
+def test_reachability_of_random_failures_and_additions():
+    graph = fb.THESIS_TREE
+    random = RandomLinkFailures(mttf=2.0, mttr=0.5, seed=4, horizon=10.0)
+    first = reachability(graph, [random], 10.0)
+    assert first == reachability(graph, [random], 10.0)  # deterministic for a seed
+    assert first["events"], "some edge of the tree fails in 10 s at mttf = 2 s"
+    # a new edge 2-5 keeps 3, 4 and 5 reachable when 1-3 fails after it appeared, not before
+    from formation_blocks.faults import union_graph
+
+    faults = [
+        LinkAddition((2, 5), time=1.0),
+        LinkFault((1, 3), start=0.2, end=0.5),
+        LinkFault((1, 3), start=2.0, end=3.0),
+    ]
+    events = reachability(union_graph(graph, faults), faults, 4.0)["events"]
+    assert [(e["time"], e["vehicle"], e["event"]) for e in events] == [
+        (0.2, 3, "unreachable"), (0.2, 4, "unreachable"), (0.2, 5, "unreachable"),
+        (0.5, 3, "reachable"), (0.5, 4, "reachable"), (0.5, 5, "reachable"),
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "fault, key, words",
+    [
+        (VehicleFault(9, time=1.0), "faults[0].vehicle", "vehicles 1..6"),
+        (LinkFault((2, 4), start=1.0), "faults[0].edge", "no such edge"),
+        (LinkFault((1, 7), start=1.0), "faults[0].edge", "vehicle 7 is not in the graph"),
+        (VehicleFault(2, time=20.0), "faults[0].time", "not inside the run"),
+        (LinkFault((1, 2), start=13.0), "faults[0].start", "not inside the run"),
+        (LinkAddition((1, 2), time=1.0), "faults[0].edge", "exists already"),
+    ],
+)
+def test_invalid_fault_specs_name_the_key(fault, key, words):
+    with pytest.raises(ValueError, match=re.escape(key) + ".*" + re.escape(words)):
+        check_faults([fault], fb.THESIS_TREE, duration=12.0)
+
+
+def test_invalid_fault_fields_name_the_field():
+    with pytest.raises(ValueError, match="mode = 'explode'"):
+        VehicleFault(2, time=1.0, mode="explode")
+    with pytest.raises(ValueError, match="end = 1.0 must be after start"):
+        LinkFault((1, 2), start=2.0, end=1.0)
+    with pytest.raises(ValueError, match='faults need links="networked"'):
+        formation_diagram(faults=[VehicleFault(2, time=1.0)])
