@@ -414,3 +414,64 @@ def fault_metrics(response, info: dict, metrics: dict) -> dict:
     if "J_alpha" in metrics:
         out["J_alpha_excluding_failed"] = [metrics["J_alpha"][i - 1] for i in keep]
     return out
+
+
+# --------------------------------------------------------------------------
+# scenario tables: [[faults]]
+
+_FAULT_KEYS = {
+    "link": {"kind", "edge", "start", "end"},
+    "add_link": {"kind", "edge", "time"},
+    "random_links": {"kind", "mttf", "mttr", "seed", "include_leader"},
+    "vehicle": {"kind", "vehicle", "time", "mode"},
+}
+
+
+def faults_from_tables(tables, graph: CommunicationGraph, duration: float) -> tuple:
+    """``[[faults]]`` tables of a scenario file -> checked fault objects.
+
+    Each table has ``kind`` = ``"link"`` (``edge``, ``start``, ``end``),
+    ``"add_link"`` (``edge``, ``time``), ``"random_links"`` (``mttf``,
+    ``mttr``, ``seed``, ``include_leader``) or ``"vehicle"`` (``vehicle``,
+    ``time``, ``mode``). Errors name the key, e.g. ``faults[2].vehicle``.
+    """
+    if not isinstance(tables, list | tuple):
+        raise ValueError("faults: must be an array of tables ([[faults]] ...)")
+    out = []
+    for k, table in enumerate(tables):
+        where = f"faults[{k}]"
+        if not isinstance(table, dict):
+            raise ValueError(f"{where}: must be a table with a kind")
+        kind = table.get("kind")
+        if kind not in _FAULT_KEYS:
+            raise ValueError(
+                f"{where}.kind = {kind!r}: choose one of {', '.join(map(repr, _FAULT_KEYS))}"
+            )
+        unknown = sorted(set(table) - _FAULT_KEYS[kind])
+        if unknown:
+            raise ValueError(
+                f"{where}.{unknown[0]}: unknown key for kind {kind!r}; known keys: "
+                f"{', '.join(sorted(_FAULT_KEYS[kind]))}"
+            )
+        args = {key: v for key, v in table.items() if key != "kind"}
+        required = {"link": ("edge", "start"), "add_link": ("edge", "time"),
+                    "random_links": ("mttf", "mttr"), "vehicle": ("vehicle", "time")}[kind]  # fmt: skip
+        for key in required:
+            if key not in args:
+                raise ValueError(
+                    f"{where}.{key}: missing (kind {kind!r} needs {', '.join(required)})"
+                )
+        cls = {"link": LinkFault, "add_link": LinkAddition, "random_links": RandomLinkFailures,
+               "vehicle": VehicleFault}[kind]  # fmt: skip
+        if kind == "random_links":
+            args["horizon"] = float(duration)
+        try:
+            out.append(cls(**args))
+        except ValueError as err:
+            text = str(err)
+            key = text.split(" ", 1)[0].split(".")[0]
+            key = key if key in _FAULT_KEYS[kind] else None
+            raise ValueError(f"{where}.{key}: {text}" if key else f"{where}: {text}") from None
+        except TypeError as err:
+            raise ValueError(f"{where}: {err}") from None
+    return check_faults(out, graph, duration)

@@ -620,3 +620,50 @@ def modelled_network(graph, network: NetworkModel, hops: int, faults=()) -> Netw
         wire(f"consensus{i}", mixer, "dxi_nbr", 6)
         ignore.append(f"{mixer}.heard")
     return NetworkWiring(blocks, conn, ignore, names)
+
+
+def network_from_table(table: dict) -> NetworkModel | None:
+    """The ``[links]`` keys ``delay``, ``loss``, ``seed``, ``send_every``, ``timeout``
+    (besides ``mode`` and ``sample_period``) -> a :class:`NetworkModel`, or None
+    when none of them is given (today's links, numbers unchanged).
+
+    ``delay``: rounds (int) or ``{ uniform = [lo, hi] }``; ``loss``: a
+    probability or ``{ gilbert_elliott = { p_gb = .., p_bg = .. } }``. Errors
+    name the key (``links.loss.gilbert_elliott.p_bg``).
+    """
+    keys = ("delay", "loss", "seed", "send_every", "timeout")
+    if not any(k in table for k in keys):
+        return None
+    kwargs = {"sample_period": table.get("sample_period") or 0.01}
+    delay = table.get("delay", 0)
+    if isinstance(delay, dict):
+        if set(delay) != {"uniform"}:
+            raise ValueError(f"links.delay = {delay!r}: give rounds or {{ uniform = [lo, hi] }}")
+        delay = tuple(delay["uniform"]) if isinstance(delay["uniform"], list) else delay["uniform"]
+        key = "links.delay.uniform"
+    else:
+        key = "links.delay"
+    kwargs["delay"] = _check_delay(delay, key)
+    loss = table.get("loss", 0.0)
+    if isinstance(loss, dict):
+        if set(loss) != {"gilbert_elliott"} or not isinstance(loss["gilbert_elliott"], dict):
+            raise ValueError(
+                f"links.loss = {loss!r}: give a probability or "
+                "{ gilbert_elliott = { p_gb = ..., p_bg = ... } }"
+            )
+        ge = loss["gilbert_elliott"]
+        unknown = sorted(set(ge) - {"p_gb", "p_bg", "loss_good", "loss_bad"})
+        if unknown:
+            raise ValueError(f"links.loss.gilbert_elliott.{unknown[0]}: unknown key")
+        try:
+            loss = GilbertElliott(**ge)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"links.loss.{err}") from None
+    kwargs["loss"] = _check_loss(loss, "links.loss")
+    for k in ("seed", "send_every", "timeout"):
+        if k in table:
+            kwargs[k] = table[k]
+    try:
+        return NetworkModel(**kwargs)
+    except ValueError as err:
+        raise ValueError(f"links.{err}") from None

@@ -139,3 +139,36 @@ def test_invalid_fault_fields_name_the_field():
         LinkFault((1, 2), start=2.0, end=1.0)
     with pytest.raises(ValueError, match='faults need links="networked"'):
         formation_diagram(faults=[VehicleFault(2, time=1.0)])
+
+
+@pytest.mark.parametrize(
+    "tables, message",
+    [
+        ([{"kind": "vehicle", "vehicle": 9, "time": 1.0}], "faults[0].vehicle = 9"),
+        ([{"kind": "vehicle", "time": 1.0}], "faults[0].vehicle: missing"),
+        ([{"kind": "vehicle", "vehicle": 2, "time": 1.0, "mode": "x"}], "faults[0].mode"),
+        ([{"kind": "link", "edge": [2, 5], "start": 1.0}], "faults[0].edge = [2, 5]"),
+        ([{"kind": "link", "edge": [1, 3], "start": 14.0}], "faults[0].start = 14"),
+        ([{"kind": "link", "edge": [1, 3], "start": 1.0, "stop": 2.0}], "faults[0].stop"),
+        ([{}, {"kind": "zap"}], "faults[0].kind"),
+    ],
+)
+def test_fault_tables_of_a_scenario_name_the_key(tables, message):
+    from formation_blocks.faults import faults_from_tables
+
+    with pytest.raises(ValueError, match=re.escape(message)):
+        faults_from_tables(tables, fb.THESIS_TREE, 12.0)
+
+
+def test_fault_tables_build_the_faults_of_the_issue():
+    from formation_blocks.faults import faults_from_tables
+
+    faults = faults_from_tables(
+        [
+            {"kind": "link", "edge": [1, 3], "start": 4.0, "end": 8.0},
+            {"kind": "vehicle", "vehicle": 5, "time": 6.0, "mode": "hover"},
+        ],
+        fb.THESIS_TREE,
+        12.0,
+    )
+    assert faults == (LinkFault((1, 3), 4.0, 8.0), VehicleFault(5, 6.0, "hover"))

@@ -1,5 +1,7 @@
 """Modelled links (formation_blocks.network): delay, jitter, loss, per-link periods."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -133,3 +135,30 @@ def test_bad_network_settings_name_the_setting():
     with pytest.raises(ValueError, match="send_every"):
         LinkSettings(send_every=0)
     assert NEVER > 1e8
+
+
+def test_links_table_keys_build_the_model_and_name_bad_keys():
+    from formation_blocks.network import network_from_table
+
+    assert network_from_table({"mode": "networked", "sample_period": 0.01}) is None  # unchanged
+    model = network_from_table(
+        {
+            "delay": {"uniform": [1, 4]},
+            "loss": {"gilbert_elliott": {"p_gb": 0.05, "p_bg": 0.3}},
+            "seed": 1,
+        }  # fmt: skip
+    )
+    assert model.delay == (1, 4) and model.loss == GilbertElliott(0.05, 0.3) and model.seed == 1
+    assert network_from_table({"delay": 2, "loss": 0.1}).delay == (2, 2)
+    for table, key in [
+        ({"delay": -1}, "links.delay"),
+        ({"delay": {"normal": 1}}, "links.delay"),
+        ({"loss": 2}, "links.loss"),
+        (
+            {"loss": {"gilbert_elliott": {"p_gb": 0.1, "p_bg": 3}}},
+            "links.loss.gilbert_elliott.p_bg",
+        ),
+        ({"seed": "a"}, "links.seed"),
+    ]:
+        with pytest.raises(ValueError, match=re.escape(key)):
+            network_from_table(table)
