@@ -191,6 +191,8 @@ def _series(rows, sweep, graph, corr, key):
         for r in rows
         if r["sweep"] == sweep and r["graph"] == graph and r["correction"] == corr
     )
+    if sweep == "loss":  # 0 % loss: the 10 ms run of the delay sweep
+        pts.insert(0, (0.0, _baseline(rows, graph, corr).get(key, np.nan)))
     return np.array([p[0] for p in pts]), np.array([p[1] for p in pts], dtype=float)
 
 
@@ -239,14 +241,19 @@ def _bar_figure(rows, sweep, title, path, excluding=False):
         labels = ["no fault", *labels]
         width = 0.2 if excluding else 0.38
         for k, corr in enumerate((False, True)):
-            vals, excl = [], []
+            vals, excl, before = [], [], []
             for lab in labels:
                 if lab == "no fault":
                     r = base[corr]
                 else:
                     r = next(r for r in sel if r["label"] == lab and r["correction"] == corr)
                 vals.append(r.get("J_total", np.nan))
-                excl.append(r.get("J_total_excluding_failed", np.nan))
+                if "J_r" in r and lab != "no fault":
+                    mine, ref = _survivors(r, base[corr])
+                else:
+                    mine, ref = np.nan, np.nan
+                excl.append(mine)
+                before.append(ref)
             x = np.arange(len(labels))
             off = (k - 0.5) * (2 * width if excluding else width)
             ax.bar(x + off, vals, width, color=f"C{k}",
@@ -255,16 +262,19 @@ def _bar_figure(rows, sweep, title, path, excluding=False):
             if excluding:
                 ax.bar(x + off + width, excl, width, color=f"C{k}", alpha=0.45,
                        hatch="//", label=f"{'with' if corr else 'without'} correction, "
-                       "failed vehicle excluded")  # fmt: skip
+                       "survivors only")  # fmt: skip
+                ax.plot(x + off + width, before, "k_", markersize=14, mew=2,
+                        label="survivors without the fault" if k else None)  # fmt: skip
         ax.set_xticks(np.arange(len(labels)))
         ax.set_xticklabels(labels, rotation=25, ha="right", fontsize=8)
         ax.set_ylabel("J_total [m s]")
         ax.set_yscale("log")
         ax.set_title(g)
         ax.grid(True, axis="y", alpha=0.3)
-    axes[0][0].legend(fontsize=7)
+    handles, labels_ = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels_, loc="lower center", ncol=3, fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
