@@ -552,7 +552,8 @@ def _verdict(rows, graph_names, mu, margin) -> list[str]:
             out.append(
                 f"* Vehicle fault '{r['label']}' (thesis tree, correction {'on' if corr else 'off'}): "
                 f"J of the {len(base['J_r']) - 1} survivors {mine:.1f} vs {before:.1f} without the "
-                f"fault ({_pct(mine, before):+.0f} %); all six {r['J_total']:.1f}; cut off: {cut}."
+                f"fault ({_pct(mine, before):+.0f} %); all six {r['J_total']:.1f}; consensus lag "
+                f"{r['J_xi_position']:.1f} vs {base['J_xi_position']:.1f} m s; cut off: {cut}."
             )
     out.append(
         "* So, for links: the thesis tree has no redundant path, so a single failed edge or the "
@@ -562,9 +563,12 @@ def _verdict(rows, graph_names, mu, margin) -> list[str]:
     )
     out.append(
         "* For vehicles: a failed leaf is forgotten (its extent leaves zeta within timeout + "
-        "diameter rounds) and the survivors fly on; a failed cut vertex cuts every vehicle behind "
-        "it off the reference. *The agent-failure claim holds for leaves and fails for cut "
-        "vertices* of the communication tree."
+        "diameter rounds) and the survivors fly on with their consensus lag unchanged; a failed "
+        "cut vertex cuts every vehicle behind it off the reference: those hold a frozen frame, "
+        "which J_total does not see (it compares a vehicle with its own frozen r_i^d) but the "
+        "consensus lag does. *The agent-failure claim holds for leaves and fails for cut "
+        "vertices* of the communication tree. The failed vehicle's mode (hover, fall, leave) "
+        "changes only its own J: nothing in the model lets it disturb the others physically."
     )
     return out
 
