@@ -55,7 +55,24 @@ def _weights(graph: CommunicationGraph) -> np.ndarray:
 
 
 def lifted_map(graph: CommunicationGraph, period: float, delay: int, kappa: float = 100.0):
-    """F_d, the exact one-round map of z = (xi, P[k-1], ..., P[k-1-d]) (module docstring)."""
+    """F_d, the exact one-round map of z = (xi, P[k-1], ..., P[k-1-d]) (module docstring).
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        Follower graph and VL links (W = D_eta^-1 A).
+    period : float
+        Round T [s].
+    delay : int
+        Extra rounds d >= 0 beyond the one every sampled link has.
+    kappa : float
+        Consensus gain of (4.4) [1/s].
+
+    Returns
+    -------
+    numpy.ndarray
+        Square matrix of size n (1 + 2 (d + 1)).
+    """
     if delay < 0 or int(delay) != delay:
         raise ValueError(f"delay = {delay!r}: whole extra rounds >= 0")
     return _lifted(_weights(graph), period, int(delay), kappa)
@@ -86,7 +103,24 @@ def _lifted(W, period, d, kappa):
 
 
 def spectral_radius(graph, period: float, delay: int, kappa: float = 100.0) -> float:
-    """rho(F_d) from the full lifted matrix."""
+    """rho(F_d) from the full lifted matrix.
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The graph.
+    period : float
+        Round T [s].
+    delay : int
+        Extra rounds d.
+    kappa : float
+        Consensus gain [1/s].
+
+    Returns
+    -------
+    float
+        Largest eigenvalue modulus of :func:`lifted_map`.
+    """
     return float(max(abs(np.linalg.eigvals(lifted_map(graph, period, delay, kappa)))))
 
 
@@ -97,7 +131,24 @@ def _modes(graph: CommunicationGraph) -> np.ndarray:
 
 
 def modal_radius(graph, period: float, delay: int, kappa: float = 100.0) -> float:
-    """rho(F_d) as the largest over the modes mu of W of the scalar blocks (fast)."""
+    """rho(F_d) as the largest over the modes mu of W of the scalar blocks (fast).
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The graph.
+    period : float
+        Round T [s].
+    delay : int
+        Extra rounds d.
+    kappa : float
+        Consensus gain [1/s].
+
+    Returns
+    -------
+    float
+        rho(F_d), equal to :func:`spectral_radius` (W is diagonalisable).
+    """
     rho = 0.0
     for mu in np.unique(np.round(_modes(graph), 12)):
         block = _lifted(np.array([[mu]]), period, int(delay), kappa)
@@ -106,13 +157,47 @@ def modal_radius(graph, period: float, delay: int, kappa: float = 100.0) -> floa
 
 
 def radius_formula(graph, period: float, delay: int, kappa: float = 100.0) -> float:
-    """max(exp(-kappa T), max|mu(W)|^(1/(1+d))): rho(F_d) in closed form (module docstring)."""
+    """max(exp(-kappa T), max|mu(W)|^(1/(1+d))): rho(F_d) in closed form (module docstring).
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The graph.
+    period : float
+        Round T [s].
+    delay : int
+        Extra rounds d.
+    kappa : float
+        Consensus gain [1/s].
+
+    Returns
+    -------
+    float
+        The closed-form spectral radius.
+    """
     mu = float(np.max(np.abs(_modes(graph))))
     return max(float(np.exp(-kappa * period)), mu ** (1.0 / (1 + int(delay))))
 
 
 def time_constant(graph, period: float, delay: int, kappa: float = 100.0) -> float:
-    """Time constant [s] of the slowest consensus mode, -T / ln rho(F_d)."""
+    """Time constant [s] of the slowest consensus mode, -T / ln rho(F_d).
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The graph.
+    period : float
+        Round T [s].
+    delay : int
+        Extra rounds d.
+    kappa : float
+        Consensus gain [1/s].
+
+    Returns
+    -------
+    float
+        Seconds (inf when unstable).
+    """
     rho = modal_radius(graph, period, delay, kappa)
     return float("inf") if rho >= 1 else -period / float(np.log(rho))
 
@@ -135,6 +220,10 @@ class DelayMargin:
     rounds_for_time_constant : int or None
         Largest d whose time constant is at most the required one (-1: not
         even d = 0; None when no requirement was given).
+    period : float
+        Round T [s] of the analysis.
+    kappa : float
+        Consensus gain [1/s] of the analysis.
     """
 
     rounds: int | None
@@ -158,6 +247,23 @@ def delay_margin(
     Scans d = 0 .. ``max_delay`` with the exact lifted map (per mode; the
     eigenvalue problems grow with d, so beyond some 30 rounds use
     :func:`radius_formula`, which the tests check against the map).
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The graph.
+    period : float
+        Round T [s].
+    kappa : float
+        Consensus gain [1/s].
+    max_delay : int
+        Largest extra delay scanned [rounds].
+    required_time_constant : float, optional
+        Report also the largest delay whose slowest mode is at least this fast [s].
+
+    Returns
+    -------
+    DelayMargin
 
     Examples
     --------
@@ -195,8 +301,22 @@ def delay_margin(
 def consensus_network(graph: CommunicationGraph, network, kappa: float = 100.0):
     """Only the reference consensus over modelled links (no vehicles), as a Diagram.
 
-    External inputs ``xi_c[0..5]``, ``dxi_c[0..5]`` (the leader's messages);
-    outputs ``xi{i}[0..5]``. The compiled check of :func:`delay_margin`.
+    The compiled check of :func:`delay_margin`.
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The graph.
+    network : NetworkModel
+        The links.
+    kappa : float
+        Consensus gain [1/s].
+
+    Returns
+    -------
+    Diagram
+        External inputs ``xi_c[0..5]``, ``dxi_c[0..5]`` (the leader's
+        messages); outputs ``xi{i}[0..5]``.
     """
     from .consensus import reference_consensus, vector_signal
     from .diagram import Diagram

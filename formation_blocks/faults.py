@@ -56,6 +56,7 @@ __all__ = [
     "reachability",
     "failure_gate",
     "fault_metrics",
+    "faults_from_tables",
 ]
 
 VEHICLE_MODES = ("hover", "fall", "leave")
@@ -90,7 +91,15 @@ def _edge(edge, key: str) -> tuple[int, int]:
 
 @dataclass(frozen=True)
 class LinkFault:
-    """Edge ``(i, j)`` (both directions; ``(0, i)``: the VL link of i) is down in [start, end)."""
+    """Edge ``(i, j)`` (both directions; ``(0, i)``: the VL link of i) is down in [start, end).
+
+    Parameters
+    ----------
+    edge : (int, int)
+        The edge; 0 is the virtual leader.
+    start, end : float
+        Outage [s]; ``end`` inf (default) for a permanent failure.
+    """
 
     edge: tuple[int, int]
     start: float
@@ -106,7 +115,15 @@ class LinkFault:
 
 @dataclass(frozen=True)
 class LinkAddition:
-    """A new edge ``(i, j)`` that carries packets from ``time`` on."""
+    """A new edge ``(i, j)`` that carries packets from ``time`` on.
+
+    Parameters
+    ----------
+    edge : (int, int)
+        Two vehicles not yet joined.
+    time : float
+        When the edge appears [s].
+    """
 
     edge: tuple[int, int]
     time: float
@@ -122,6 +139,17 @@ class RandomLinkFailures:
 
     Up and down times are exponential with means ``mttf`` and ``mttr`` [s],
     drawn from ``seed`` (one stream per edge, in edge order) over ``horizon``.
+
+    Parameters
+    ----------
+    mttf, mttr : float
+        Mean time to failure and to repair [s].
+    seed : int
+        Seed of the up/down times.
+    include_leader : bool
+        Let the VL links fail too.
+    horizon : float
+        Up to which time failures are drawn [s] (the run's duration).
     """
 
     mttf: float
@@ -137,6 +165,18 @@ class RandomLinkFailures:
                 raise ValueError(f"{key} = {value!r}: must be a positive time in s")
 
     def intervals(self, edges: Sequence[tuple[int, int]]) -> dict:
+        """Down intervals per edge.
+
+        Parameters
+        ----------
+        edges : sequence of (int, int)
+            The edges, in a fixed order (stream m for the m-th).
+
+        Returns
+        -------
+        dict
+            ``edge -> [(start, end), ...]`` [s].
+        """
         out = {}
         for m, edge in enumerate(edges):
             rng = np.random.default_rng([int(self.seed), m])
@@ -154,7 +194,17 @@ class RandomLinkFailures:
 
 @dataclass(frozen=True)
 class VehicleFault:
-    """Vehicle ``vehicle`` stops taking part at ``time`` and does ``mode``."""
+    """Vehicle ``vehicle`` stops taking part at ``time`` and does ``mode``.
+
+    Parameters
+    ----------
+    vehicle : int
+        The vehicle number.
+    time : float
+        When it fails [s].
+    mode : {"hover", "fall", "leave"}
+        What it does then (module docstring).
+    """
 
     vehicle: int
     time: float
@@ -175,7 +225,22 @@ FAULT_TYPES = (LinkFault, LinkAddition, RandomLinkFailures, VehicleFault)
 
 
 def check_faults(faults, graph: CommunicationGraph, duration: float | None = None) -> tuple:
-    """Validate ``faults`` against the graph and the run; errors name ``faults[k].key``."""
+    """Validate ``faults`` against the graph and the run; errors name ``faults[k].key``.
+
+    Parameters
+    ----------
+    faults : sequence
+        Fault objects.
+    graph : CommunicationGraph
+        The graph they act on.
+    duration : float, optional
+        The run's length [s]: fault times must lie inside it.
+
+    Returns
+    -------
+    tuple
+        The faults.
+    """
     faults = tuple(faults or ())
     edges = set(graph.edges) | {(0, i) for i in graph.leaders}
     added = set()
@@ -227,7 +292,19 @@ def check_faults(faults, graph: CommunicationGraph, duration: float | None = Non
 
 
 def union_graph(graph: CommunicationGraph, faults) -> CommunicationGraph:
-    """The graph with every edge that a :class:`LinkAddition` brings."""
+    """The graph with every edge that a :class:`LinkAddition` brings.
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The graph at the start.
+    faults : sequence
+        Fault objects.
+
+    Returns
+    -------
+    CommunicationGraph
+    """
     adds = [f.edge for f in faults if isinstance(f, LinkAddition)]
     if not adds:
         return graph
@@ -242,6 +319,18 @@ def link_outages(graph: CommunicationGraph, faults) -> tuple[dict, set]:
 
     ``graph`` must be the :func:`union_graph`. A failed vehicle's outgoing links
     are down from its failure on.
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The union graph.
+    faults : sequence
+        Fault objects.
+
+    Returns
+    -------
+    tuple
+        ``{(src, dst): [(start, end), ...]}`` and the set of links absent at start.
     """
     directed = [(j, i) for i in range(1, graph.n + 1) for j in graph.neighbors(i)]
     directed += [(0, i) for i in graph.leaders]
@@ -288,6 +377,15 @@ def _up(intervals, t: float) -> bool:
 
 def reachability(graph: CommunicationGraph, faults, duration: float) -> dict:
     """When vehicles lose and regain a path from the virtual leader.
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The union graph.
+    faults : sequence
+        Fault objects.
+    duration : float
+        The run's length [s].
 
     Returns
     -------
@@ -364,6 +462,15 @@ def _gate_functions(mode: str):
 def failure_gate(fault: VehicleFault, sample_period: float, name: str) -> ct.NonlinearIOSystem:
     """Between a vehicle's consensus and its controller: rd until the failure, then ``mode``.
 
+    Parameters
+    ----------
+    fault : VehicleFault
+        The failure.
+    sample_period : float
+        Round T [s].
+    name : str
+        System name.
+
     Returns
     -------
     control.NonlinearIOSystem
@@ -394,6 +501,19 @@ def fault_metrics(response, info: dict, metrics: dict) -> dict:
     ``J_total`` stays the sum over every vehicle (failed ones included);
     ``J_total_excluding_failed`` leaves the failed vehicles out entirely and
     ``J_alpha_excluding_failed`` likewise.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        The run.
+    info : dict
+        ``diagram.info`` (graph, faults).
+    metrics : dict
+        The run's metrics (``J_total``, ``J_r``, ``J_alpha``).
+
+    Returns
+    -------
+    dict
     """
     faults = info.get("faults") or ()
     graph = info["graph"]
@@ -434,6 +554,20 @@ def faults_from_tables(tables, graph: CommunicationGraph, duration: float) -> tu
     ``"add_link"`` (``edge``, ``time``), ``"random_links"`` (``mttf``,
     ``mttr``, ``seed``, ``include_leader``) or ``"vehicle"`` (``vehicle``,
     ``time``, ``mode``). Errors name the key, e.g. ``faults[2].vehicle``.
+
+    Parameters
+    ----------
+    tables : list of dict
+        The ``[[faults]]`` tables.
+    graph : CommunicationGraph
+        The scenario's graph.
+    duration : float
+        The run's length [s].
+
+    Returns
+    -------
+    tuple
+        Checked fault objects.
     """
     if not isinstance(tables, list | tuple):
         raise ValueError("faults: must be an array of tables ([[faults]] ...)")

@@ -69,6 +69,7 @@ __all__ = [
     "network_link",
     "neighbour_mixer",
     "packet_schedule",
+    "network_from_table",
     "NEVER",
 ]
 
@@ -153,6 +154,15 @@ class LinkSettings:
     ``delay`` counts sample periods *beyond* the one round every sampled link
     has (``consensus.link``): a packet sent at t_k is integrated against from
     t_(k+1+delay). An int, or ``(lo, hi)`` for a uniform per-packet delay.
+
+    Parameters
+    ----------
+    delay : int or (int, int)
+        Extra rounds, constant or uniform per packet on {lo..hi}.
+    loss : float or GilbertElliott
+        Bernoulli loss probability, or a bursty loss model.
+    send_every : int
+        The link sends every ``send_every``-th round (period send_every T).
     """
 
     delay: int | tuple[int, int] = 0
@@ -229,7 +239,17 @@ class NetworkModel:
             raise ValueError(f"timeout = {self.timeout!r}: must be whole rounds >= 1")
 
     def settings(self, src: int, dst: int) -> LinkSettings:
-        """Settings of the directed link src -> dst (0 = virtual leader)."""
+        """Settings of the directed link src -> dst (0 = virtual leader).
+
+        Parameters
+        ----------
+        src, dst : int
+            Sender and receiver (0: the virtual leader).
+
+        Returns
+        -------
+        LinkSettings
+        """
         return self.per_link.get((src, dst), LinkSettings(self.delay, self.loss, self.send_every))
 
     @property
@@ -307,6 +327,19 @@ def packet_schedule(
     sample_period: float = 0.01,
 ) -> dict:
     """The per-packet draws a link makes, computed in numpy (same arithmetic as the block).
+
+    Parameters
+    ----------
+    rounds : int
+        Number of packets.
+    seed, stream : int
+        The network's seed and the link's stream.
+    settings : LinkSettings
+        Delay, loss, ``send_every``.
+    outages : sequence of (start, end)
+        Times [s] without sending.
+    sample_period : float
+        Round T [s].
 
     Returns
     -------
@@ -532,6 +565,13 @@ def neighbour_mixer(weights: Sequence[float], name: str = "mixer") -> ct.Nonline
         Static; inputs ``xi[0..5]`` (own) then per source s ``xi_rx{s}[0..5]``,
         ``dxi_rx{s}[0..5]``, ``valid{s}``; outputs ``xi_nbr``, ``dxi_nbr``,
         ``heard`` (1 while some source is valid).
+
+    Parameters
+    ----------
+    weights : sequence of float
+        a_ij of each neighbour, then b_i if the vehicle hears the leader.
+    name : str
+        System name.
     """
     weights = np.asarray(weights, dtype=float).reshape(-1)
     if weights.size == 0 or np.any(weights <= 0):
@@ -630,6 +670,15 @@ def network_from_table(table: dict) -> NetworkModel | None:
     ``delay``: rounds (int) or ``{ uniform = [lo, hi] }``; ``loss``: a
     probability or ``{ gilbert_elliott = { p_gb = .., p_bg = .. } }``. Errors
     name the key (``links.loss.gilbert_elliott.p_bg``).
+
+    Parameters
+    ----------
+    table : dict
+        The ``[links]`` table of a scenario file.
+
+    Returns
+    -------
+    NetworkModel or None
     """
     keys = ("delay", "loss", "seed", "send_every", "timeout")
     if not any(k in table for k in keys):
