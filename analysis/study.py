@@ -42,6 +42,11 @@ STUDIES: tuple[Study, ...] = (
         "formation_blocks.analysis.study_feedback",
         "when does formation feedback help? >= 1000 runs paired with/without correction",
     ),
+    Study(
+        "network",
+        "formation_blocks.analysis.study_network",
+        "delays, packet loss, link and vehicle failures against the thesis's robustness claims",
+    ),
 )
 
 

@@ -33,3 +33,12 @@ def test_quick_study_writes_figures_and_a_summary_with_numbers(tmp_path):
     assert len(stored["runs"]) == len(summary["runs"]) == len(study_network.cases(quick=True))
     ideal_off = next(r for r in stored["runs"] if r["label"] == "ideal" and not r["correction"])
     assert ideal_off["J_total"] == pytest.approx(338.7, abs=0.05)  # the thesis number
+
+
+def test_registered_as_formation_blocks_study_network(capsys):
+    from formation_blocks.analysis import cli
+
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["study", "network", "--help"])
+    assert "--replot" in capsys.readouterr().out
+    assert cli.main(["study", "network", "--out", "x", "--workers", "0"]) == 2
