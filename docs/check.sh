@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Build the documentation with warnings as errors. This executes every
 # notebook in docs/notebooks/ and docs/solutions/ and every executable page
-# (myst-nb, nb_execution_mode = "force", 120 s per notebook): a failing cell,
+# (myst-nb, nb_execution_mode = "force", 300 s per notebook): a failing cell,
 # a broken reference or a public name missing from docs/api.md fails the build.
 #
 # Then docs/check_site.py checks that the site is self-contained: no built page

@@ -47,6 +47,7 @@ KEY_PAGES = (
     "blocks/reference_controller.html",
     "notebooks/01_one_quadrotor.html",
     "notebooks/05_chapter5_experiment.html",
+    "solutions/02_graphs_and_consensus_solutions.html",  # skipped when the solutions are withheld
 )
 PAGE_BUDGET_MB = 3.0  # the largest page allowed (notebook 5 was 4.96 MB with its animations)
 
@@ -217,7 +218,8 @@ def browser_check(site: Path, shots: Path, chromium: str, driver_path: str) -> l
             for page in KEY_PAGES:
                 path = site / page
                 if not path.exists():
-                    problems.append(f"{page}: not built")
+                    if not page.startswith("solutions/"):
+                        problems.append(f"{page}: not built")
                     continue
                 driver.get_log("browser"), driver.get_log("performance")  # the last page's
                 start = time.perf_counter()

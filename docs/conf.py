@@ -19,6 +19,9 @@ sys.path.insert(0, str(HERE.parent))  # import the working tree, installed or no
 # The notebooks' kernels inherit this environment: a headless MPLBACKEND=Agg (as CI
 # sets it) would make them draw figures nowhere. Let ipykernel use its inline backend.
 os.environ.pop("MPLBACKEND", None)
+# The notebooks' sliders (ipywidgets) need a live kernel; on the built site they draw
+# fixed cases instead (notebooks 1 and 4 check this variable).
+os.environ["FORMATION_BLOCKS_DOCS_BUILD"] = "1"
 
 import formation_blocks  # noqa: E402
 
@@ -48,12 +51,18 @@ myst_heading_anchors = 3
 myst_dmath_double_inline = True
 
 nb_execution_mode = "force"  # every build runs every notebook top to bottom
-nb_execution_timeout = 120  # seconds per notebook
+nb_execution_timeout = 300  # seconds per notebook (the solutions fly several formations)
 nb_execution_raise_on_error = True  # a failing cell fails the build
 nb_execution_show_tb = True  # and prints its traceback in the log
 nb_execution_excludepatterns: list[str] = []
 nb_merge_streams = True
 nb_render_image_options = {"align": "center"}
+
+# A lecturer who publishes the site without the worked solutions builds it with
+# FORMATION_BLOCKS_DOCS_SOLUTIONS=0 (the toctree entry is then dropped silently).
+if os.environ.get("FORMATION_BLOCKS_DOCS_SOLUTIONS", "1") == "0":
+    exclude_patterns.append("solutions")
+    suppress_warnings = ["toc.excluded"]
 
 # ---------------------------------------------------------------- API reference
 autosummary_generate = False  # api.md writes its autodoc directives itself
