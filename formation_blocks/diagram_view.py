@@ -61,6 +61,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import control as ct
+import matplotlib as mpl
 import numpy as np
 import scipy.sparse as sp
 from matplotlib.axes import Axes
@@ -1070,16 +1071,26 @@ class BlockDiagramFigure(Figure):
     """
 
     def save(self, filename, dpi: float = 150, **kwargs) -> Path:
-        """Write the diagram; the format follows the extension (``.svg``, ``.png``, ``.pdf``)."""
+        """Write the diagram; the format follows the extension (``.svg``, ``.png``, ``.pdf``).
+
+        SVG keeps every label as a ``<text>`` element and PDF embeds the font
+        (:data:`VECTOR_TEXT`), so labels stay editable and searchable.
+        """
         path = Path(filename)
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.savefig(path, dpi=dpi, facecolor="white", **kwargs)
+        with mpl.rc_context(VECTOR_TEXT):
+            self.savefig(path, dpi=dpi, facecolor="white", **kwargs)
         return path
 
     def _repr_svg_(self) -> str:
         buffer = io.StringIO()
-        self.savefig(buffer, format="svg", facecolor="white")
+        with mpl.rc_context(VECTOR_TEXT):
+            self.savefig(buffer, format="svg", facecolor="white")
         return buffer.getvalue()
+
+
+VECTOR_TEXT = {"svg.fonttype": "none", "pdf.fonttype": 42, "ps.fonttype": 42}
+"""rcParams for vector output with real text: SVG ``<text>`` elements, embedded TrueType."""
 
 
 def _draw(
@@ -1454,7 +1465,8 @@ def block_diagram(
     if filename is not None:
         path = Path(filename)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=dpi, facecolor="white")
+        with mpl.rc_context(VECTOR_TEXT):
+            fig.savefig(path, dpi=dpi, facecolor="white")
     return fig
 
 
@@ -1497,6 +1509,147 @@ def reference_controller_structure(
     )
 
 
+def reference_controller_internals(
+    name: str = "reference_controller_internals", **controller_kwargs
+) -> ct.InterconnectedSystem:
+    """Figure 4.7 with the inside of the reference controller drawn as blocks.
+
+    The block :func:`formation_blocks.reference_controller` is one system; here
+    its parts are separate python-control blocks wired as the thesis's
+    schematic shows them:
+
+    * ``pd_law_4_16``: the PD (4.16), ``u_r = ddxi_r + kd (dxi_r - dxi_c) + kp (xi_r - xi_c)``;
+    * ``point_velocities_4_10``: the velocities ``v1, v2`` of the extreme points
+      ``d_max, d_min`` (4.10)-(4.13), where the limits are evaluated (ERRATA C6);
+    * ``limits_3_61_3_66``: the acceleration corridor of each point;
+    * ``correction_qp_4_19_4_38``: the QP, the smallest ``c_a`` that keeps
+      both points in their corridors;
+    * ``double_integrator``: ``ddxi_c = u_r + c_a``, the controlled reference
+      ``xi_c, dxi_c`` fed back to the PD and the QP.
+
+    Every block evaluates the library's own functions, so the system also
+    simulates (slowly: the parts are not compiled together); it exists to be
+    drawn (``block_diagram``, ``docs/_static/diagrams/fig4_7_reference_controller.svg``).
+
+    Parameters
+    ----------
+    name : str
+        Name of the interconnection.
+    **controller_kwargs
+        ``quad_params``, ``params`` (:class:`ReferenceControllerParams`),
+        ``limits_velocity``, ``solver`` as for :func:`formation_blocks.reference_controller`.
+
+    Returns
+    -------
+    control.InterconnectedSystem
+    """
+    from .params import QuadrotorParams, ReferenceControllerParams
+    from .reference_control import required_acceleration, solve_correction
+    from .trajectory import reference_trajectory
+    from .vehicle_model import acceleration_limits
+
+    quad = controller_kwargs.get("quad_params") or QuadrotorParams()
+    gains = controller_kwargs.get("params") or ReferenceControllerParams()
+    vec = _vector_names
+    trajectory = reference_trajectory()
+    pd = ct.nlsys(
+        None,
+        lambda t, x, u, p: (
+            u[12:18] + gains.kd * (u[6:12] - u[24:30]) + gains.kp * (u[0:6] - u[18:24])
+        ),
+        inputs=vec("xi_r", 6)
+        + vec("dxi_r", 6)
+        + vec("ddxi_r", 6)
+        + vec("xi_c", 6)
+        + vec("dxi_c", 6),
+        outputs=vec("u_r", 6),
+        name="pd_law_4_16",
+    )  # (4.16), ERRATA E5
+
+    def velocities(t, x, u, p):
+        xi, dxi = u[0:6], u[6:12]
+        return np.r_[
+            required_acceleration(xi, dxi, np.zeros(6), u[12:15])[1],
+            required_acceleration(xi, dxi, np.zeros(6), u[15:18])[1],
+        ]  # (4.10)-(4.13)
+
+    points = ct.nlsys(
+        None,
+        velocities,
+        inputs=vec("xi_c", 6) + vec("dxi_c", 6) + vec("d_max", 3) + vec("d_min", 3),
+        outputs=vec("v1", 3) + vec("v2", 3),
+        name="point_velocities_4_10",
+    )
+
+    def corridor(t, x, u, p):
+        (pos1, neg1), (pos2, neg2) = (
+            acceleration_limits(quad, u[:3]),
+            acceleration_limits(quad, u[3:]),
+        )
+        return np.r_[pos1, neg1, pos2, neg2]  # (3.61)-(3.66)
+
+    limits = ct.nlsys(
+        None,
+        corridor,
+        inputs=vec("v1", 3) + vec("v2", 3),
+        outputs=vec("a_pos1", 3) + vec("a_neg1", 3) + vec("a_pos2", 3) + vec("a_neg2", 3),
+        name="limits_3_61_3_66",
+    )
+    options = {
+        k: controller_kwargs[k] for k in ("limits_velocity", "solver") if k in controller_kwargs
+    }
+    qp = ct.nlsys(
+        None,
+        lambda t, x, u, p: (
+            solve_correction(
+                u[6:12],
+                u[12:18],
+                u[0:6],
+                u[18:21],
+                u[21:24],
+                quad_params=quad,
+                params=gains,
+                **options,
+            ).c_a
+        ),  # (4.19)-(4.38); it evaluates the corridor itself from the same velocities
+        inputs=vec("u_r", 6)
+        + vec("xi_c", 6)
+        + vec("dxi_c", 6)
+        + vec("d_max", 3)
+        + vec("d_min", 3)
+        + vec("a_pos1", 3)
+        + vec("a_neg1", 3)
+        + vec("a_pos2", 3)
+        + vec("a_neg2", 3),
+        outputs=vec("c_a", 6),
+        name="correction_qp_4_19_4_38",
+    )
+    integrator = ct.nlsys(
+        lambda t, x, u, p: np.r_[x[6:12], u[0:6] + u[6:12]],  # ddxi_c = u_r + c_a
+        lambda t, x, u, p: x,
+        inputs=vec("u_r", 6) + vec("c_a", 6),
+        outputs=vec("xi_c", 6) + vec("dxi_c", 6),
+        states=vec("xi_c", 6) + vec("dxi_c", 6),
+        name="double_integrator",
+    )
+    blocks = [trajectory, pd, points, limits, qp, integrator]
+    extremes = vec("d_max", 3) + vec("d_min", 3)
+    return ct.interconnect(
+        blocks,
+        inplist=[[f"{b.name}.{s}" for b in (points, qp)] for s in extremes],
+        inputs=extremes,
+        outlist=vec("double_integrator.xi_c", 6)
+        + vec("double_integrator.dxi_c", 6)
+        + vec("correction_qp_4_19_4_38.c_a", 6),
+        outputs=vec("xi_c", 6) + vec("dxi_c", 6) + vec("c_a", 6),
+        name=name,
+    )
+
+
+def _vector_names(base: str, n: int) -> list[str]:
+    return [f"{base}[{k}]" for k in range(n)]
+
+
 def plain_feedback_example(name: str = "feedback") -> ct.InterconnectedSystem:
     """A plain python-control loop: summing junction, PI controller and plant.
 
@@ -1531,8 +1684,13 @@ def save_thesis_diagrams(folder="docs/_static/diagrams") -> list[Path]:
             {},
         ),
         "fig4_7_reference_controller": (
+            reference_controller_internals(),
+            "Figure 4.7: the reference controller, inside: PD (4.16), limits (3.61)-(3.66), QP (4.19)-(4.38)",
+            {"max_label_lines": 6, "max_label_chars": 30},
+        ),
+        "fig4_7_reference_controller_block": (
             reference_controller_structure(),
-            "Figure 4.7: reference controller structure",
+            "Figure 4.7 as one block: reference_trajectory into reference_controller",
             {"max_label_lines": 6, "max_label_chars": 30},
         ),
         "fig4_3_formation_full": (

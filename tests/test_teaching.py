@@ -128,3 +128,57 @@ def test_notebooks_import_only_public_names():
         for name in set(re.findall(r"\bfb\.(\w+)", code)):
             assert name in fb.__all__, f"{path.name} uses fb.{name}, not in fb.__all__"
             assert re.search(rf"^\.\. auto\w+:: {name}$", api, re.M), f"{name} not in api.md"
+
+
+def test_slide_style_writes_real_text_and_large_type(tmp_path):
+    import matplotlib.pyplot as plt
+
+    import formation_blocks as fb
+
+    with fb.slide_style():
+        fig, ax = plt.subplots()
+        ax.plot([0, 1], [0, 1], label="a line")
+        ax.set(xlabel="time [s]", ylabel="altitude z [m]", title="A slide")
+        assert ax.xaxis.label.get_fontsize() == 14
+        fig.savefig(tmp_path / "slide.svg")
+        fig.savefig(tmp_path / "slide.pdf")
+    plt.close(fig)
+    svg = (tmp_path / "slide.svg").read_text()
+    assert "<text" in svg and "altitude z [m]" in svg  # the label is text, not glyph outlines
+    assert b"/FontFile2" in (tmp_path / "slide.pdf").read_bytes()  # embedded TrueType (type 42)
+    with pytest.raises(ValueError, match="not a matplotlib rcParam"):
+        fb.slide_style(fontsize=20)
+    with fb.slide_style(font_size=20):
+        import matplotlib as mpl
+
+        assert mpl.rcParams["font.size"] == 20
+
+
+def test_diagram_svg_labels_are_text_elements(tmp_path):
+    import formation_blocks as fb
+
+    fig = fb.block_diagram(fb.closed_loop_vehicle())
+    path = fig.save(tmp_path / "vehicle.svg")
+    svg = path.read_text()
+    assert "<text" in svg and "position_controller" in svg.replace("_\n", "_")
+    assert "<text" in fig._repr_svg_()
+
+
+def test_figure_4_7_is_drawn_with_its_inner_structure():
+    from formation_blocks.diagram_view import reference_controller_internals
+
+    system = reference_controller_internals()
+    names = [s.name for s in system.syslist]
+    assert names == [
+        "reference_trajectory",
+        "pd_law_4_16",
+        "point_velocities_4_10",
+        "limits_3_61_3_66",
+        "correction_qp_4_19_4_38",
+        "double_integrator",
+    ]
+    # the parts compute what the one-block controller computes: the PD (4.16) at one instant
+    pd = system.syslist[1]
+    u = np.r_[np.ones(6), 2 * np.ones(6), 3 * np.ones(6), np.zeros(6), np.zeros(6)]
+    gains = __import__("formation_blocks").ReferenceControllerParams()
+    assert np.allclose(pd.output(0, [], u), 3 + gains.kd * 2 + gains.kp * 1)
