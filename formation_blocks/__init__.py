@@ -27,7 +27,7 @@ from .engine import (
 )
 from .experiment import FormationRun, run_formation
 from .faults import LinkAddition, LinkFault, RandomLinkFailures, VehicleFault
-from .figure_style import SLIDE_STYLE, slide_style, use_slide_style
+from .figure_style import slide_style, use_slide_style
 from .formation import formation_diagram, formation_initial_state, formation_system
 from .graph import THESIS_TREE, CommunicationGraph
 from .linearization import loop_coupling, loop_poles
@@ -146,4 +146,4 @@ __all__ += [
     "rotation_matrix",
 ]
 # Figures for slides and print (docs/api.md, "Drawing and animation").
-__all__ += ["SLIDE_STYLE", "slide_style", "use_slide_style"]
+__all__ += ["slide_style", "use_slide_style"]

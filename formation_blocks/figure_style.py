@@ -56,7 +56,12 @@ SLIDE_STYLE: dict = {
 
 
 def slide_style(**overrides):
-    """The slide/print style as a context manager (or decorator), :data:`SLIDE_STYLE`.
+    """The slide/print style as a context manager (or decorator).
+
+    The rcParams are ``formation_blocks.figure_style.SLIDE_STYLE``: 16:9
+    figures, 14-pt type, 2-pt lines, 200 dpi inline and 300 dpi saved with a
+    tight bounding box, and vector output with real text (``svg.fonttype =
+    "none"``: SVG ``<text>`` elements; ``pdf.fonttype = 42``: embedded TrueType).
 
     Parameters
     ----------
@@ -74,7 +79,7 @@ def slide_style(**overrides):
 
 
 def use_slide_style(**overrides) -> None:
-    """Apply :data:`SLIDE_STYLE` to every figure from now on (``plt.rcParams.update``).
+    """Apply the slide style to every figure from now on (``plt.rcParams.update``).
 
     Parameters
     ----------
