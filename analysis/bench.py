@@ -13,6 +13,12 @@ by a test):
    default step, outputs reported every 0.1 s, best of two runs. Each size
    runs in its own process so its peak memory is its own.
 3. The correction QP: microseconds per solve by CasADi plugin.
+4. The C floor (:mod:`formation_blocks.analysis.cfloor`): a hand-written C
+   implementation of the same equations (ideal links, no QP), built here with
+   the system C compiler and run in the same bench; each engine time above is
+   reported beside it as a ratio of CPU times (``time.process_time`` for the
+   engine, ``CLOCK_PROCESS_CPUTIME_ID`` inside the floor), so load from other
+   processes on a shared machine distorts the ratio far less than wall time.
 
 Writes ``bench.json`` and ``bench.md`` into DIR.
 """
@@ -27,6 +33,7 @@ import platform
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -34,9 +41,16 @@ import numpy as np
 
 from . import InputError, atomic_output_dir, die_with_parent, write_json
 
-__all__ = ["add_arguments", "main", "thesis_benchmark", "swarm_point", "run"]
+__all__ = [
+    "add_arguments",
+    "main",
+    "thesis_benchmark",
+    "swarm_point",
+    "floor_benchmark",
+    "run",
+]
 
-SIZES = (10, 100, 1000)
+SIZES = (10, 100, 1000, 3000)
 SWEEP_RUNS = 1000
 SWEEP_RSS_RUNS = 10000
 
@@ -98,11 +112,12 @@ def thesis_benchmark(ct_horizon: float = 12.0, repeat: int = 3) -> dict:
     model = compile_model(sys_)
     fb.simulate(sys_, timepts)
     first = time.perf_counter() - start
-    engine = []
+    engine, engine_cpu = [], []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         resp = fb.simulate(sys_, timepts)
         engine.append(time.perf_counter() - start)
+        engine_cpu.append(time.process_time() - cpu)
     t_engine = min(engine)
 
     start = time.perf_counter()
@@ -122,6 +137,7 @@ def thesis_benchmark(ct_horizon: float = 12.0, repeat: int = 3) -> dict:
     return {
         "dt": DEFAULT_DT,
         "engine_s": t_engine,
+        "engine_cpu_s": min(engine_cpu),
         "engine_first_call_s": first,
         "numpy_rk4_s": t_numpy,
         "ct_input_output_response_s": t_ct,
@@ -135,8 +151,12 @@ def thesis_benchmark(ct_horizon: float = 12.0, repeat: int = 3) -> dict:
     }
 
 
-def swarm_point(n: int, seed: int = 1, dt: float | None = None) -> dict:
-    """Item 2, one size (run in a fresh process by :func:`run`)."""
+def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | None = None) -> dict:
+    """Item 2, one size (run in a fresh process by :func:`run`).
+
+    ``floor``: path of the built C floor, run on the same diagram afterwards
+    (item 4); its child process does not count in this process's peak RSS.
+    """
     import formation_blocks as fb
     from formation_blocks.engine import DEFAULT_DT, compile_model
 
@@ -148,20 +168,24 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None) -> dict:
     compile_model(diagram)
     t_compile = time.perf_counter() - start
     timepts = np.linspace(0.0, 12.0, 121)  # reported every 0.1 s; integrated every dt
-    walls = []
+    walls, cpus = [], []
     for _ in range(2):  # best of two: the first also pays one-time loading
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         resp = fb.simulate(diagram, timepts, dt=dt)
         walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - cpu)
     t_sim = min(walls)
     step = dt or DEFAULT_DT
     steps = int(round(12.0 / step))
     finite = bool(np.all(np.isfinite(resp.states)))
-    return {
+    point = {
         "n": n,
         "build_s": t_build,
         "compile_s": t_compile,
         "simulate_s": t_sim,
+        "simulate_cpu_s": min(cpus),
+        # build + compile + what the first call pays beyond a warm one (the integrator)
+        "setup_s": t_build + t_compile + max(walls[0] - walls[1], 0.0),
         "real_time_factor": 12.0 / t_sim,
         "us_per_vehicle_step": t_sim / (n * steps) * 1e6,
         "dt": step,
@@ -169,12 +193,17 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None) -> dict:
         "finite": finite,
         "nstates": diagram.nstates,
     }
+    if floor:
+        point.update(_floor_beside(floor, diagram, resp, min(cpus), steps, len(timepts) - 1))
+    return point
 
 
-def _swarm(n: int, dt: float | None) -> dict:
+def _swarm(n: int, dt: float | None, floor: str | None = None) -> dict:
     cmd = [sys.executable, "-m", "formation_blocks.analysis.bench", "--swarm-point", str(n)]
     if dt:
         cmd += ["--dt", str(dt)]
+    if floor:
+        cmd += ["--floor", floor]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         return {"n": n, "error": done.stderr.strip().splitlines()[-1:] or ["failed"]}
@@ -200,13 +229,19 @@ def run(
     if dt is not None and not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
         raise InputError(f"dt = {dt!r}: the engine step must be a positive time in s")
     with atomic_output_dir(out_dir, products=("bench.json", "bench.md")) as tmp:
-        result = {"machine": _machine(), "thesis": thesis_benchmark(ct_horizon)}
-        result["swarm"] = [_swarm(n, dt) for n in sizes]
+        with tempfile.TemporaryDirectory(prefix="formation_floor_") as floor_dir:
+            result = {"machine": _machine(), "thesis": thesis_benchmark(ct_horizon)}
+            result["floor"] = floor_benchmark(floor_dir, result["thesis"])
+            exe = result["floor"].get("exe")
+            result["swarm"] = [_swarm(n, dt, exe) for n in sizes]
+        result["floor"].pop("exe", None)
         good = {p["n"]: p for p in result["swarm"] if "error" not in p}
         if 100 in good and 1000 in good:
             result["time_ratio_1000_over_100"] = good[1000]["simulate_s"] / good[100]["simulate_s"]
+        result["targets"] = floor_targets(result)
         result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
-        text = format_report(result) + "\n\n" + format_table(result["qp_us_per_solve"])
+        text = format_report(result) + "\n\n" + format_floor_report(result)
+        text += "\n\n" + format_table(result["qp_us_per_solve"])
         if sweep_runs[0] > 0:
             result["sweep"] = sweep_benchmark(*sweep_runs)
             text += "\n\n" + format_sweep(result["sweep"])
@@ -340,6 +375,154 @@ def format_sweep(s: dict) -> str:
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------- item 4: the C floor
+
+
+def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dict:
+    """Build the C floor and time it on the thesis run (n = 6, 1201 output points).
+
+    Also times the engine on the same run without correction (the floor has
+    no QP), checks that the two trajectories agree, and, given the thesis
+    item's result, adds ``floor_cpu_s`` and ``engine_over_floor`` to it.
+    Returns ``{"available": False, "reason": ...}`` without a C compiler.
+    """
+    import formation_blocks as fb
+
+    from . import cfloor
+
+    try:
+        built = cfloor.build(workdir)
+    except cfloor.FloorUnavailable as err:
+        return {"available": False, "reason": str(err)}
+    timepts = np.linspace(0.0, 12.0, 1201)
+    diagram = fb.formation_diagram(correction=False)
+    floor = cfloor.run(built, cfloor.floor_case(diagram), steps=1200, every=1, repeats=5)
+    fb.simulate(diagram, timepts)  # compile and warm up
+    cpus = []
+    for _ in range(repeat):
+        cpu = time.process_time()
+        resp = fb.simulate(diagram, timepts)
+        cpus.append(time.process_time() - cpu)
+    diff = float(np.abs(floor.states_in(diagram) - resp.states).max())
+    out = {
+        "available": True,
+        "exe": built["exe"],
+        "compiler": built["compiler"],
+        "flags": built["flags"],
+        "thesis_floor_cpu_s": floor.cpu_s,
+        "thesis_floor_wall_s": floor.wall_s,
+        "thesis_floor_repeats": floor.repeats,
+        "thesis_no_correction_engine_cpu_s": min(cpus),
+        "thesis_no_correction_over_floor": min(cpus) / floor.cpu_s,
+        "thesis_no_correction_max_state_difference": diff,
+    }
+    if thesis is not None and "engine_cpu_s" in thesis:
+        thesis["floor_cpu_s"] = floor.cpu_s
+        thesis["engine_over_floor"] = thesis["engine_cpu_s"] / floor.cpu_s
+    return out
+
+
+def _floor_beside(exe: str, diagram, resp, engine_cpu: float, steps: int, nout: int) -> dict:
+    """The floor on a swarm point's own diagram, with the same step and output instants."""
+    from . import cfloor
+
+    built = {"exe": exe}
+    floor = cfloor.run(
+        built, cfloor.floor_case(diagram), steps=steps, every=steps // nout, repeats=2
+    )
+    c_a = [k for k, label in enumerate(resp.output_labels) if label.startswith("c_a[")]
+    return {
+        "floor_cpu_s": floor.cpu_s,
+        "floor_wall_s": floor.wall_s,
+        "simulate_over_floor": engine_cpu / floor.cpu_s,
+        # equal to rounding while the QP stays inactive (c_a = 0 exactly, the floor's model)
+        "qp_active": bool(np.any(resp.outputs[c_a] != 0)),
+        "max_state_difference_vs_floor": float(
+            np.abs(floor.states_in(diagram) - resp.states).max()
+        ),
+    }
+
+
+TARGETS = {  # issue 15: (what, limit)
+    "thesis_engine_over_floor": ("thesis run (n = 6, correction) CPU / floor", 30.0),
+    "n1000_simulate_over_floor": ("n = 1000 simulate CPU / floor", 3.0),
+    "n3000_simulate_over_floor": ("n = 3000 simulate CPU / floor", 3.5),
+    "exponent_1000_3000": ("simulate CPU exponent, n = 1000 -> 3000", 1.1),
+    "n1000_setup_s": ("n = 1000 build + compile + integrator [s]", 1.0),
+    "n3000_setup_s": ("n = 3000 build + compile + integrator [s]", 3.0),
+    "n3000_peak_rss_mib": ("n = 3000 peak RSS [MiB]", 1024.0),
+}
+
+
+def floor_targets(result: dict) -> dict:
+    """Each target of issue 15 beside what this run measured (absent when not measured)."""
+    good = {p["n"]: p for p in result.get("swarm", []) if "error" not in p}
+    measured = {}
+    if "engine_over_floor" in result.get("thesis", {}):
+        measured["thesis_engine_over_floor"] = result["thesis"]["engine_over_floor"]
+    for n in (1000, 3000):
+        if n in good:
+            p = good[n]
+            if "simulate_over_floor" in p:
+                measured[f"n{n}_simulate_over_floor"] = p["simulate_over_floor"]
+            measured[f"n{n}_setup_s"] = p["setup_s"]
+            if n == 3000:
+                measured["n3000_peak_rss_mib"] = p["peak_rss_mib"]
+    if 1000 in good and 3000 in good:
+        ratio = good[3000]["simulate_cpu_s"] / good[1000]["simulate_cpu_s"]
+        measured["exponent_1000_3000"] = float(np.log(ratio) / np.log(3.0))
+        if "floor_cpu_s" in good[1000] and "floor_cpu_s" in good[3000]:
+            floor_ratio = good[3000]["floor_cpu_s"] / good[1000]["floor_cpu_s"]
+            result.setdefault("floor", {})["exponent_1000_3000"] = float(
+                np.log(floor_ratio) / np.log(3.0)
+            )
+    return {
+        key: {"what": what, "target": limit, "measured": measured[key],
+              "met": bool(measured[key] <= limit)}
+        for key, (what, limit) in TARGETS.items()
+        if key in measured
+    }  # fmt: skip
+
+
+def format_floor_report(result: dict) -> str:
+    """The engine beside the C floor, and the targets, as markdown."""
+    floor = result.get("floor", {})
+    if not floor.get("available"):
+        return f"C floor: not measured ({floor.get('reason', 'no C compiler')})."
+    t = result["thesis"]
+    lines = [
+        f"C floor (`analysis/floor/formation_floor.c`, ideal links, no QP, RK4 at the engine's "
+        f"step), {floor['compiler']} `{floor['flags']}`; CPU times, same run:",
+        "",
+        "| run | engine CPU [s] | C floor CPU [s] | engine / floor | state difference |",
+        "|---|---|---|---|---|",
+        f"| thesis n = 6, correction | {t['engine_cpu_s']:.4f} | "
+        f"{floor['thesis_floor_cpu_s']:.5f} | {t['engine_over_floor']:.0f}x | (QP active) |",
+        f"| thesis n = 6, no correction | {floor['thesis_no_correction_engine_cpu_s']:.4f} | "
+        f"{floor['thesis_floor_cpu_s']:.5f} | {floor['thesis_no_correction_over_floor']:.0f}x | "
+        f"{floor['thesis_no_correction_max_state_difference']:.1e} |",
+    ]
+    for p in result["swarm"]:
+        if "floor_cpu_s" not in p:
+            continue
+        diff = p["max_state_difference_vs_floor"]
+        note = f"{diff:.1e}" + (" (QP active)" if p["qp_active"] else "")
+        lines.append(
+            f"| swarm n = {p['n']}, correction | {p['simulate_cpu_s']:.3f} | "
+            f"{p['floor_cpu_s']:.4f} | {p['simulate_over_floor']:.1f}x | {note} |"
+        )
+    if "exponent_1000_3000" in floor:
+        lines += ["", f"Floor exponent n = 1000 -> 3000: {floor['exponent_1000_3000']:.2f}."]
+    if result.get("targets"):
+        lines += ["", "| target (issue 15) | limit | measured | met |", "|---|---|---|---|"]
+        for v in result["targets"].values():
+            lines.append(
+                f"| {v['what']} | {v['target']:g} | {v['measured']:.3g} | "
+                f"{'yes' if v['met'] else 'no'} |"
+            )
+    return "\n".join(lines)
+
+
 def format_report(result: dict) -> str:
     """The benchmark tables as markdown."""
     m, t = result["machine"], result["thesis"]
@@ -442,9 +625,10 @@ if __name__ == "__main__":
     cli.add_argument("--swarm-point", type=int)
     cli.add_argument("--sweep-rss", type=int)
     cli.add_argument("--dt", type=float, default=None)
+    cli.add_argument("--floor", default=None)
     ns = cli.parse_args()
     die_with_parent(os.getppid())  # a measurement point never outlives the benchmark
     if ns.sweep_rss:
         print(json.dumps(sweep_rss_point(ns.sweep_rss)))
     else:
-        print(json.dumps(swarm_point(ns.swarm_point, dt=ns.dt)))
+        print(json.dumps(swarm_point(ns.swarm_point, dt=ns.dt, floor=ns.floor)))
