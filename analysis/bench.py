@@ -160,13 +160,13 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | Non
     import formation_blocks as fb
     from formation_blocks.engine import DEFAULT_DT, compile_model
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     graph = fb.CommunicationGraph.erdos_renyi_tree(n, rng=seed)
     diagram = fb.formation_diagram(shape=fb.grid(n), graph=graph, correction=True)
-    t_build = time.perf_counter() - start
-    start = time.perf_counter()
+    t_build, cpu_build = time.perf_counter() - start, time.process_time() - cpu
+    start, cpu = time.perf_counter(), time.process_time()
     compile_model(diagram)
-    t_compile = time.perf_counter() - start
+    t_compile, cpu_compile = time.perf_counter() - start, time.process_time() - cpu
     timepts = np.linspace(0.0, 12.0, 121)  # reported every 0.1 s; integrated every dt
     walls, cpus = [], []
     for _ in range(2):  # best of two: the first also pays one-time loading
@@ -182,10 +182,13 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | Non
         "n": n,
         "build_s": t_build,
         "compile_s": t_compile,
+        "build_cpu_s": cpu_build,
+        "compile_cpu_s": cpu_compile,
         "simulate_s": t_sim,
         "simulate_cpu_s": min(cpus),
         # build + compile + what the first call pays beyond a warm one (the integrator)
         "setup_s": t_build + t_compile + max(walls[0] - walls[1], 0.0),
+        "setup_cpu_s": cpu_build + cpu_compile + max(cpus[0] - cpus[1], 0.0),
         "real_time_factor": 12.0 / t_sim,
         "us_per_vehicle_step": t_sim / (n * steps) * 1e6,
         "dt": step,
@@ -448,8 +451,8 @@ TARGETS = {  # issue 15: (what, limit)
     "n1000_simulate_over_floor": ("n = 1000 simulate CPU / floor", 3.0),
     "n3000_simulate_over_floor": ("n = 3000 simulate CPU / floor", 3.5),
     "exponent_1000_3000": ("simulate CPU exponent, n = 1000 -> 3000", 1.1),
-    "n1000_setup_s": ("n = 1000 build + compile + integrator [s]", 1.0),
-    "n3000_setup_s": ("n = 3000 build + compile + integrator [s]", 3.0),
+    "n1000_setup_cpu_s": ("n = 1000 build + compile + integrator, CPU [s]", 1.0),
+    "n3000_setup_cpu_s": ("n = 3000 build + compile + integrator, CPU [s]", 3.0),
     "n3000_peak_rss_mib": ("n = 3000 peak RSS [MiB]", 1024.0),
 }
 
@@ -465,7 +468,7 @@ def floor_targets(result: dict) -> dict:
             p = good[n]
             if "simulate_over_floor" in p:
                 measured[f"n{n}_simulate_over_floor"] = p["simulate_over_floor"]
-            measured[f"n{n}_setup_s"] = p["setup_s"]
+            measured[f"n{n}_setup_cpu_s"] = p["setup_cpu_s"]
             if n == 3000:
                 measured["n3000_peak_rss_mib"] = p["peak_rss_mib"]
     if 1000 in good and 3000 in good:

@@ -90,14 +90,14 @@ def test_bench_reports_the_engine_beside_the_floor(floor, tmp_path):
         "thesis": thesis,
         "swarm": [
             {"n": 1000, "simulate_cpu_s": 1.0, "floor_cpu_s": 0.5, "simulate_over_floor": 2.0,
-             "setup_s": 1.5, "peak_rss_mib": 600.0},
+             "setup_cpu_s": 1.5, "peak_rss_mib": 600.0},
             {"n": 3000, "simulate_cpu_s": 3.0 * 3.0**0.05, "floor_cpu_s": 1.5,
-             "simulate_over_floor": 4.0, "setup_s": 2.0, "peak_rss_mib": 900.0},
+             "simulate_over_floor": 4.0, "setup_cpu_s": 2.0, "peak_rss_mib": 900.0},
         ],
     }  # fmt: skip
     targets = bench.floor_targets(result)
     assert targets["n1000_simulate_over_floor"]["met"]
     assert not targets["n3000_simulate_over_floor"]["met"]
     assert targets["exponent_1000_3000"]["measured"] == pytest.approx(1.05)
-    assert not targets["n1000_setup_s"]["met"] and targets["n3000_setup_s"]["met"]
+    assert not targets["n1000_setup_cpu_s"]["met"] and targets["n3000_setup_cpu_s"]["met"]
     assert result["floor"]["exponent_1000_3000"] == pytest.approx(1.0)
