@@ -122,23 +122,39 @@ UNARY, BINARY = _table(_UNARY), _table(_BINARY)
 _CACHE: dict[tuple, ca.Function] = {}
 
 
+TILE = 32
+"""Vehicles per tile: the kernel copies a tile's inputs into structure-of-arrays
+buffers (one row of TILE values per signal), runs the vector loop over them, and
+copies the outputs back into CasADi's interleaved (vehicle-major) layout."""
+
+_HALF_PI = 1.5707963267948966
+
+
 def _body(fcn: ca.Function) -> list[str] | None:
-    """C statements for one vehicle ``j``, or None if an op is not translated."""
+    """C statements for vehicle ``jj`` of a tile, or None if an op is not translated.
+
+    Two things keep gcc from vectorising the loop, both checked on the compiled
+    object (issue 15): interleaved loads and stores (stride = the block's signal
+    count; read from the tile's SoA buffers instead), and ``sin(x)``, ``cos(x)`` of
+    one value, which gcc fuses into ``sincos``, a call without a vector variant
+    that leaves the whole loop scalar. So ``cos(x)`` is written ``sin(x + pi/2)``
+    (equal to rounding; the kernels run with -ffast-math anyway).
+    """
     lines = []
-    sizes_in = [fcn.size1_in(i) for i in range(fcn.n_in())]
-    sizes_out = [fcn.size1_out(i) for i in range(fcn.n_out())]
     for k in range(fcn.n_instructions()):
         op = fcn.instruction_id(k)
         ins, outs = fcn.instruction_input(k), fcn.instruction_output(k)
         if op == ca.OP_INPUT:
             i, nz = ins
-            src = "in0[0]" if i == 0 else f"in{i}[{nz} + {sizes_in[i]}*j]"
+            src = "in0[0]" if i == 0 else f"tin{i}[{nz * TILE} + jj]"
             lines.append(f"w{outs[0]} = {src};")
         elif op == ca.OP_OUTPUT:
             o, nz = outs
-            lines.append(f"out{o}[{nz} + {sizes_out[o]}*j] = w{ins[0]};")
+            lines.append(f"tout{o}[{nz * TILE} + jj] = w{ins[0]};")
         elif op == ca.OP_CONST:
             lines.append(f"w{outs[0]} = {float(fcn.instruction_constant(k))!r};")
+        elif op == ca.OP_COS:
+            lines.append(f"w{outs[0]} = sin(w{ins[0]} + {_HALF_PI!r});")
         elif op in UNARY and len(ins) >= 1:
             lines.append(f"w{outs[0]} = " + UNARY[op].format(f"w{ins[0]}") + ";")
         elif op in BINARY and len(ins) >= 2:
@@ -179,10 +195,33 @@ def _source(fcn: ca.Function, count: int, name: str) -> str | None:
         src.append(f"  const double* restrict in{i} = arg[{i}] ? arg[{i}] : zero;")
     for o in range(n_out):
         src.append(f"  double* restrict out{o} = res[{o}] ? res[{o}] : sink;")
+    T = TILE
+    src += [f"  double tin{i}[{rows_in[i] * T}];" for i in range(1, n_in)]
+    src += [f"  double tout{o}[{max(rows_out[o], 1) * T}];" for o in range(n_out)]
     src += [
-        f"  for (casadi_int j = 0; j < {count}; ++j) {{",
-        f"    double {decl};",
-        *[f"    {line}" for line in body],
+        f"  for (casadi_int jb = 0; jb < {count}; jb += {T}) {{",
+        f"    const casadi_int m = {count} - jb < {T} ? {count} - jb : {T};",
+    ]
+    for i in range(1, n_in):  # gather the tile into rows (zeros past the last vehicle)
+        src += [
+            f"    for (casadi_int jj = 0; jj < {T}; ++jj)",
+            f"      for (casadi_int r = 0; r < {rows_in[i]}; ++r)",
+            f"        tin{i}[r*{T} + jj] = jj < m ? in{i}[r + {rows_in[i]}*(jb + jj)] : 0.0;",
+        ]
+    src += [
+        "    #pragma omp simd",
+        f"    for (casadi_int jj = 0; jj < {T}; ++jj) {{",
+        f"      double {decl};",
+        *[f"      {line}" for line in body],
+        "    }",
+    ]
+    for o in range(n_out):  # scatter the tile back, vehicle-major
+        src += [
+            "    for (casadi_int jj = 0; jj < m; ++jj)",
+            f"      for (casadi_int r = 0; r < {rows_out[o]}; ++r)",
+            f"        out{o}[r + {rows_out[o]}*(jb + jj)] = tout{o}[r*{T} + jj];",
+        ]
+    src += [
         "  }",
         "  return 0;",
         "}",
