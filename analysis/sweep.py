@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import InputError
+from . import InputError, check_output_dir
 
 __all__ = [
     "add_arguments",
@@ -121,9 +121,7 @@ def run_sweep(spec, out_dir, args: argparse.Namespace | None = None, figures: bo
             "resume": getattr(args, "resume", False),
         }
     options.update(kw)
-    out = Path(out_dir).expanduser()
-    if out.exists() and not out.is_dir():
-        raise InputError(f"output folder {str(out_dir)!r} exists and is not a folder")
+    out = check_output_dir(out_dir)  # "" or an unwritable folder: an error before any run
     try:
         ds = sweep(spec, out, **options)
     except SweepError as err:

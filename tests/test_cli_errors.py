@@ -51,6 +51,14 @@ def test_empty_out_is_an_error(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_empty_out_is_an_error_for_a_sweep(tmp_path):
+    from formation_blocks.analysis import InputError
+    from formation_blocks.analysis.sweep import run_sweep
+
+    with pytest.raises(InputError, match="output folder is empty"):
+        run_sweep(None, "")
+
+
 def test_bench_rejects_bad_step_and_unwritable_output_at_once(tmp_path):
     done = run_cli("bench", "--dt", "-1", "--out", str(tmp_path / "b"))
     assert done.returncode == cli.EXIT_USAGE
