@@ -35,9 +35,9 @@ from .consensus import (
     reference_consensus,
 )
 from .diagram import Diagram
+from .governors import GovernorSettings, reference_stage
 from .graph import THESIS_TREE, CommunicationGraph
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
-from .reference_control import reference_controller
 from .shapes import as_shape, line
 from .trajectory import reference_trajectory
 from .vehicle_control import closed_loop_vehicle
@@ -93,6 +93,8 @@ def formation_diagram(
     vehicle_factory=None,
     extra_outputs=(),
     name: str = "formation",
+    reference: str = "thesis",
+    governor: GovernorSettings | None = None,
 ) -> Diagram:
     """Blocks and wiring of the complete framework (Figure 4.3).
 
@@ -141,6 +143,13 @@ def formation_diagram(
         ``block.signal`` with the dot replaced by ``_``.
     name : str
         Name of the system.
+    reference : str
+        Reference controller kind, one of
+        :data:`formation_blocks.governors.GOVERNORS`: ``thesis`` (Figure 4.7,
+        default) or a governor of issue 12. ``mpc`` adds a sampled block,
+        so its diagram is simulated with :func:`formation_blocks.simulate`.
+    governor : GovernorSettings, optional
+        Settings of the governors (ignored by ``thesis``).
 
     Returns
     -------
@@ -173,16 +182,11 @@ def formation_diagram(
     modelled = isinstance(network, NetworkModel)
     vehicles = range(1, n + 1)
 
-    blocks = [
-        reference_trajectory(trajectory),
-        reference_controller(
-            quad_params,
-            controller,
-            correction=correction,
-            limits_velocity=limits_velocity,
-            solver=solver,
-        ),
-    ]
+    stage = reference_stage(
+        reference, quad_params, controller, correction, limits_velocity, solver,
+        shape=shape, trajectory=trajectory, settings=governor,
+    )  # fmt: skip
+    blocks = [reference_trajectory(trajectory), *stage.blocks]
     if vehicle_factory is None:
 
         def vehicle_factory(i, name):
@@ -209,8 +213,6 @@ def formation_diagram(
         for k in range(size):
             conn.append([f"{dest}.{dest_signal}[{k}]", f"{src}.{signal}[{k}]"])
 
-    for sig in ("xi_r", "dxi_r", "ddxi_r"):
-        wire("reference_controller", "reference_trajectory", sig, 6)
     failing = {f.vehicle: f for f in faults if type(f).__name__ == "VehicleFault"}
     for i in vehicles:
         if i in failing:  # the failed vehicle's reference: rd until it fails, then its mode
@@ -289,9 +291,7 @@ def formation_diagram(
             if not graph.neighbors(i)
             for k in range(6 * hops)
         ]
-    for k in range(3):
-        conn.append([f"reference_controller.d_max[{k}]", f"{zeta_source}.zeta[{k}]"])
-        conn.append([f"reference_controller.d_min[{k}]", f"{zeta_source}.zeta[{k + 3}]"])
+    conn += stage.wiring(zeta_source)  # trajectory (-> governor) -> controller; zeta -> both
 
     outlist, outputs = [], []
 
@@ -307,6 +307,9 @@ def formation_diagram(
     outlist.append("reference_controller.qp_slack")
     outputs.append("qp_slack")
     export(zeta_source, "zeta", 6)
+    for spec, as_name in stage.exports:
+        outlist.append(spec)
+        outputs.append(as_name)
     for i in vehicles:
         for k, axis in enumerate(("x", "y", "z")):
             outlist.append(f"vehicle{i}.{axis}")
@@ -328,6 +331,7 @@ def formation_diagram(
         "network": network.as_dict() if links == "networked" else None,
         "faults": faults,
         "correction": bool(correction),
+        "reference": stage.kind,
         "kappa": float(kappa),
         "limits_velocity": limits_velocity,
         "solver": solver,
