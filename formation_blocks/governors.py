@@ -90,7 +90,7 @@ GOVERNORS = ("thesis", "anti_windup", "regularized", "per_vehicle", "mpc")
 
 # DAQP needs no proximal iterations here: the Hessian is positive definite.
 _SOLVER_OPTIONS: dict[str, dict] = {
-    "daqp": {},
+    "daqp": {"daqp": {"primal_tol": 1e-9}},
     "qpoases": {"printLevel": "none"},
     "osqp": {
         "osqp": {
@@ -129,9 +129,9 @@ class GovernorSettings:
     """MPC: the plan keeps the limits this far inside the corridor [m/s^2]."""
     weight_position: float = 10.0
     """MPC: weight on |r_c - r_c^r|^2 at each node [1/(m^2 s)]."""
-    weight_attitude: float = 10.0
+    weight_attitude: float = 20.0
     """MPC: weight on |delta - delta^r|^2 x (lever arm)^2 at each node [1/(m^2 s)]."""
-    weight_velocity: float = 1.0
+    weight_velocity: float = 4.0
     """MPC: weight on the rate error, as the position one [s/m^2]."""
     weight_acceleration: float = 0.05
     """MPC: weight on |ddxi - ddxi^r|^2 [s^3/m^2]."""

@@ -26,6 +26,7 @@ __all__ = [
     "completion_time",
     "final_pose_error",
     "manoeuvre_metrics",
+    "vehicle_limit_violation",
     "MANOEUVRE_KEYS",
     "QP_SLACK_TOL",
     "COMPLETION_POSITION_TOL",
@@ -327,3 +328,43 @@ def manoeuvre_metrics(response, start: float = 0.5, end: float | None = None) ->
         "completion_tolerance_m": COMPLETION_POSITION_TOL,
         "completion_tolerance_rad": COMPLETION_ATTITUDE_TOL,
     }
+
+
+def vehicle_limit_violation(
+    response, quad_params=None, limits_velocity: str = "point", shape=None
+) -> dict:
+    """How far each *vehicle's* required acceleration leaves its corridor [m/s^2].
+
+    :func:`limit_violation` checks the two bounding-box extremes d_max, d_min
+    (4.9) that the thesis controller constrains; they are vehicles only for
+    some shapes (the line). This evaluates (4.10) at every vehicle's desired
+    offset W_R_R(delta_c) r_rel,i with the controlled reference's
+    acceleration ``ddxi_c``, against (3.65)-(3.66) at that point's velocity
+    (ERRATA C6), so it cannot be passed by constraining other points.
+
+    Returns
+    -------
+    dict
+        ``max`` [m/s^2] and ``over_time`` (per sample, the largest amount).
+    """
+    from .params import QuadrotorParams
+    from .reference_control import required_acceleration_function
+    from .rotations import rotation_matrix
+    from .vehicle_model import acceleration_limits_function
+
+    quad_params = quad_params or QuadrotorParams()
+    shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
+    xi, dxi = signal(response, "xi_c", 6), signal(response, "dxi_c", 6)
+    ddxi = signal(response, "ddxi_c", 6)
+    npts = xi.shape[1]
+    kin = required_acceleration_function().map(npts)
+    limits = acceleration_limits_function(quad_params).map(npts)
+    over = np.zeros(npts)
+    for r in shape:
+        d = np.stack([rotation_matrix(xi[3:6, k]) @ r for k in range(npts)], axis=1)
+        a, v, _, _ = kin(xi, dxi, ddxi, d)
+        velocity = {"point": v, "origin": dxi[0:3], "zero": np.zeros((3, npts))}[limits_velocity]
+        hi, lo = (np.asarray(x) for x in limits(velocity))
+        a = np.asarray(a)
+        over = np.maximum(over, np.maximum(np.maximum(a - hi, lo - a), 0.0).max(axis=0))
+    return {"max": float(over.max()), "over_time": over}

@@ -93,6 +93,10 @@ FACTORIES: dict[str, Spec] = {
     "formation_blocks.faults.failure_gate": Spec(lambda: _failure_gate_args(), linearize=False),
     "formation_blocks.reference_control.reference_controller": Spec(linearize=False),
     "formation_blocks.trajectory.reference_trajectory": Spec(),
+    "formation_blocks.governors.governor_controller": Spec(
+        lambda: {"kind": "anti_windup+regularized"}, linearize=False
+    ),
+    "formation_blocks.governors.mpc_governor": Spec(linearize=False),
     # the example systems the documentation draws (a QP inside: no FD comparison)
     "formation_blocks.diagram_view.reference_controller_structure": Spec(linearize=False),
     "formation_blocks.diagram_view.plain_feedback_example": Spec(),

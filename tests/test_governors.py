@@ -1,0 +1,155 @@
+"""Reference governors (issue 12): limits held, unique QP, bounded PD error, the MPC flies."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import formation_blocks as fb
+from formation_blocks.governors import (
+    GOVERNORS,
+    GovernorSettings,
+    governor_controller,
+    governor_correction_function,
+    reference_stage,
+)
+from formation_blocks.metrics import formation_performance, signal, vehicle_limit_violation
+
+
+@pytest.fixture(scope="module")
+def runs_12s():
+    return {
+        k: fb.run_formation(reference=k, duration=12.0, warn=False)
+        for k in ("thesis", "anti_windup", "regularized", "per_vehicle")
+    }
+
+
+def test_thesis_is_the_default_and_unchanged(runs_12s):
+    default = fb.run_formation(duration=12.0, warn=False)
+    assert default.diagram.info["reference"] == "thesis"
+    np.testing.assert_array_equal(default.response.outputs, runs_12s["thesis"].response.outputs)
+    assert default.metrics["J_total"] == pytest.approx(79.65, abs=0.01)
+    block = default.diagram.block("reference_controller")
+    assert block.noutputs == 43 and block.nstates == 12
+
+
+@pytest.mark.parametrize("kind", ["anti_windup", "regularized", "per_vehicle"])
+def test_governors_hold_the_limits(runs_12s, kind):
+    run = runs_12s[kind]
+    assert run.diagram.info["reference"] == kind
+    assert run.metrics["qp_infeasible_steps"] == 0
+    assert vehicle_limit_violation(run.response)["max"] <= 1e-6
+    assert run.metrics["max_limit_violation"] <= 1e-6
+
+
+def test_same_signals_as_the_thesis_block():
+    thesis = fb.reference_controller()
+    for kind in ("anti_windup", "regularized", "per_vehicle"):
+        block = governor_controller(kind, shape=fb.line(6) if kind == "per_vehicle" else None)
+        assert block.input_labels == thesis.input_labels
+        assert block.output_labels == thesis.output_labels
+        assert block.state_labels == thesis.state_labels
+
+
+def _random_cases(rng, count, symmetric):
+    for _ in range(count):
+        xi = np.r_[rng.normal(size=3), rng.uniform(-0.6, 0.6, 3)]
+        dxi = np.r_[rng.normal(scale=1.5, size=3), rng.normal(scale=0.5, size=3)]
+        u_r = rng.normal(scale=6.0, size=6)
+        d_max = np.abs(rng.normal(scale=2.0, size=3))
+        d_min = -d_max if symmetric else -np.abs(rng.normal(scale=2.0, size=3))
+        cmd = np.zeros(6)
+        cmd[rng.integers(0, 6, size=2)] = 1.0  # two commanded DOFs, four uncommanded
+        yield xi, dxi, u_r, d_max, d_min, cmd
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_regularized_qp_has_one_solution_two_solvers_agree(symmetric):
+    rng = np.random.default_rng(12)
+    daqp = governor_correction_function(solver="daqp")
+    qpoases = governor_correction_function(solver="qpoases")
+    active = 0
+    for xi, dxi, u_r, d_max, d_min, cmd in _random_cases(rng, 60, symmetric):
+        args = (xi, dxi, u_r, d_max, d_min, cmd, 0 * cmd, 0 * cmd)
+        a, b = daqp(*args), qpoases(*args)
+        active += int(float(a[2]) > 0.5)
+        np.testing.assert_allclose(np.asarray(a[0]), np.asarray(b[0]), atol=1e-6)
+        assert float(a[1]) == pytest.approx(float(b[1]), abs=1e-6)
+    assert active > 30  # the cases exercise the QP, not only the c = 0 short-circuit
+
+
+def test_regularized_qp_spares_uncommanded_dofs():
+    # only z commanded; a correction is needed; the uncommanded DOFs carry far less of it
+    rng = np.random.default_rng(3)
+    plain = governor_correction_function(settings=GovernorSettings(uncommanded_weight=1.0))
+    heavy = governor_correction_function()
+    cmd = np.array([0, 0, 1.0, 0, 0, 0])
+    spared = 0
+    for xi, dxi, u_r, d_max, d_min, _ in _random_cases(rng, 40, False):
+        args = (xi, dxi, u_r, d_max, d_min, cmd, 0 * cmd, 0 * cmd)
+        c_plain, c_heavy = np.asarray(plain(*args)[0]).ravel(), np.asarray(heavy(*args)[0]).ravel()
+        if np.abs(c_plain).max() < 1e-9:
+            continue
+        other = [0, 1, 3, 4, 5]
+        spared += np.linalg.norm(c_heavy[other]) <= np.linalg.norm(c_plain[other]) + 1e-9
+    assert spared >= 20
+
+
+def test_anti_windup_bounds_the_pd_error():
+    settings = GovernorSettings()
+    run = fb.run_formation(reference="anti_windup", duration=20.0, warn=False)
+    r = run.response
+    ctrl = fb.ReferenceControllerParams()
+    u_r = signal(r, "ddxi_c", 6) - signal(r, "c_a", 6)
+    pd_p = u_r - signal(r, "ddxi_r", 6) - ctrl.kd * (signal(r, "dxi_r", 6) - signal(r, "dxi_c", 6))
+    bound = np.r_[[settings.error_bound_position] * 3, [settings.error_bound_attitude] * 3]
+    assert (np.abs(pd_p).max(axis=1) <= ctrl.kp * bound + 1e-6).all()
+    # while the true error grows past the bound (the frame is held back) ...
+    err = np.abs(signal(r, "xi_r", 6) - signal(r, "xi_c", 6)).max(axis=1)
+    assert err[2] > 10 * settings.error_bound_position
+    # ... the correction stays small, where the thesis block winds up to hundreds
+    assert np.abs(signal(r, "c_a", 6)).max() < 60.0
+    assert run.metrics["max_limit_violation"] <= 1e-6
+
+
+@pytest.mark.slow
+def test_mpc_flies_the_thesis_manoeuvre_within_the_limits():
+    run = fb.run_formation(reference="mpc", duration=20.0, warn=False)
+    r, m = run.response, run.metrics
+    xi_c = signal(r, "xi_c", 6)
+    after = r.time >= 16.0 - 1e-9
+    assert (xi_c[3, after] >= 0.99 * math.pi / 2).all()
+    assert (np.abs(xi_c[2, after] - 24.0) <= 0.1).all()
+    assert m["max_limit_violation"] <= 1e-6
+    assert vehicle_limit_violation(r)["max"] <= 1e-6
+    assert formation_performance(r, end=12.0)["J_total"] <= 100.0
+    assert signal(r, "mpc_failures")[-1] == 0
+    assert signal(r, "mpc_solves")[-1] == 200  # one plan per 0.1 s
+    assert m["completion_time"] <= 16.0
+
+
+def test_mpc_short_horizon_holds_the_limits_and_tracks():
+    # a 4 s run with a short horizon: fast, and the governed reference is followed exactly
+    settings = GovernorSettings(horizon=4, interval=0.2)
+    diagram = fb.formation_diagram(reference="mpc", governor=settings)
+    run = fb.run_formation(diagram=diagram, duration=4.0, warn=False)
+    r = run.response
+    assert run.metrics["max_limit_violation"] <= 1e-6
+    assert signal(r, "mpc_failures")[-1] == 0
+    np.testing.assert_allclose(signal(r, "xi_c", 6), signal(r, "xi_g", 6), atol=1e-6)
+    assert signal(r, "xi_c[2]")[-1] > 3.0  # it climbs
+
+
+def test_bad_requests_name_the_choice():
+    with pytest.raises(ValueError, match="reference = 'fast'.*'thesis'"):
+        fb.formation_diagram(reference="fast")
+    with pytest.raises(ValueError, match="per_vehicle governor needs the formation shape"):
+        governor_controller("per_vehicle")
+    with pytest.raises(ValueError, match="GovernorSettings.horizon"):
+        GovernorSettings(horizon=0)
+    with pytest.raises(ValueError, match="GovernorSettings.solver"):
+        GovernorSettings(solver="gurobi")
+    assert set(GOVERNORS) == {"thesis", "anti_windup", "regularized", "per_vehicle", "mpc"}
+    assert reference_stage("mpc", correction=False).kind == "thesis"
