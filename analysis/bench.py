@@ -19,6 +19,9 @@ by a test):
    reported beside it as a ratio of CPU times (``time.process_time`` for the
    engine, ``CLOCK_PROCESS_CPUTIME_ID`` inside the floor), so load from other
    processes on a shared machine distorts the ratio far less than wall time.
+5. ``governors``: the thesis run extended to 20 s with every reference
+   governor, engine CPU time against the thesis controller's (issue 12: the
+   MPC within 3x).
 
 Writes ``bench.json`` and ``bench.md`` into DIR.
 """
@@ -48,6 +51,7 @@ __all__ = [
     "swarm_point",
     "floor_benchmark",
     "run",
+    "governors_benchmark",
 ]
 
 SIZES = (10, 100, 1000, 3000)
@@ -213,6 +217,35 @@ def _swarm(n: int, dt: float | None, floor: str | None = None) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
+    """Item 4: each governor on the thesis run extended to 20 s, CPU time per run.
+
+    Compiled once per governor (first call, reported), then the best of
+    ``repeat`` runs in ``time.process_time``; ``ratio`` is against ``thesis``.
+    """
+    import formation_blocks as fb
+    from formation_blocks.governors import GOVERNORS
+
+    timepts = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
+    out: dict = {"duration_s": duration, "kinds": {}}
+    for kind in GOVERNORS:
+        diagram = fb.formation_diagram(reference=kind)
+        start = time.process_time()
+        fb.simulate(diagram, timepts)
+        first = time.process_time() - start
+        best = float("inf")
+        for _ in range(repeat):
+            start = time.process_time()
+            fb.simulate(diagram, timepts)
+            best = min(best, time.process_time() - start)
+        out["kinds"][kind] = {"first_call_cpu_s": first, "cpu_s": best}
+    base = out["kinds"]["thesis"]["cpu_s"]
+    for entry in out["kinds"].values():
+        entry["ratio_to_thesis"] = entry["cpu_s"] / base
+    out["target_ratio_mpc"] = 3.0
+    return out
+
+
 def run(
     out_dir,
     sizes=SIZES,
@@ -243,8 +276,10 @@ def run(
             result["time_ratio_1000_over_100"] = good[1000]["simulate_s"] / good[100]["simulate_s"]
         result["targets"] = floor_targets(result)
         result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
+        result["governors"] = governors_benchmark()
         text = format_report(result) + "\n\n" + format_floor_report(result)
         text += "\n\n" + format_table(result["qp_us_per_solve"])
+        text += "\n\n" + format_governors(result["governors"])
         if sweep_runs[0] > 0:
             result["sweep"] = sweep_benchmark(*sweep_runs)
             text += "\n\n" + format_sweep(result["sweep"])
@@ -560,6 +595,21 @@ def format_report(result: dict) -> str:
         )
     if "time_ratio_1000_over_100" in result:
         lines += ["", f"time(1000) / time(100) = {result['time_ratio_1000_over_100']:.1f}"]
+    return "\n".join(lines)
+
+
+def format_governors(result: dict) -> str:
+    """Item 4 as a markdown table."""
+    lines = [
+        f"| reference governor (thesis run, {result['duration_s']:g} s) | CPU [s] | "
+        "first call [s] | vs thesis |",
+        "|---|---|---|---|",
+    ]
+    for kind, e in result["kinds"].items():
+        lines.append(
+            f"| {kind} | {e['cpu_s']:.3f} | {e['first_call_cpu_s']:.2f} | "
+            f"{e['ratio_to_thesis']:.2f}x |"
+        )
     return "\n".join(lines)
 
 

@@ -26,8 +26,9 @@ so :func:`formation_blocks.formation_diagram` swaps them with ``reference=``:
                  velocity-dependent limits (3.61)-(3.66) and drag, with
                  preview of the commanded trajectory, so the climb slows
                  early enough for the turn to stay feasible; its plan feeds
-                 the anti-windup + regularized controller, whose exact QP
-                 still holds the limits at every instant.
+                 the anti-windup + per-vehicle (regularized) controller,
+                 whose exact QP still holds every vehicle's limits at every
+                 instant.
 
 Equations used, each written once elsewhere and called here: the point
 kinematics (4.10)-(4.13) and their affine form (4.26)/(4.36)
@@ -651,8 +652,10 @@ def reference_stage(
         )
         return ReferenceStage(kind, [block])
     governor = mpc_governor(trajectory, quad_params, settings, limits_velocity)
+    # the plan constrains the bounding-box extremes (cheap); the inner QP every vehicle (exact)
+    inner_kind = "anti_windup+regularized" + ("" if shape is None else "+per_vehicle")
     inner = governor_controller(
-        "anti_windup+regularized", quad_params, params, settings, limits_velocity, solver
+        inner_kind, quad_params, params, settings, limits_velocity, solver, shape
     )
     exports = [(f"governor.{s}", s) for s in ("mpc_slack", "mpc_failures", "mpc_solves")]
     exports += [(f"governor.xi_r[{k}]", f"xi_g[{k}]") for k in range(6)]

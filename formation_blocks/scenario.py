@@ -73,6 +73,9 @@ full guide, with examples; this is the reference.
     ``limits_velocity``  "point" (default) | "origin" | "zero": velocity at which
                          the limits are evaluated (ERRATA C6).
     ``solver``           "daqp" (default) | "qpoases" | "osqp" | "highs".
+    ``kind``             "thesis" (default) | "anti_windup" | "regularized" |
+                         "per_vehicle" | "mpc": the reference controller
+                         (:mod:`formation_blocks.governors`, issue 12).
     ``kp``, ``kd``       PD gains of (4.16) (ERRATA E5), defaults 100 and 15; used
                          with or without correction.
     ``h1``, ``h2``, ``h3``, ``h4``, ``h5``, ``h6``  QP weights on the six corrections,
@@ -123,6 +126,7 @@ from .consensus import NetworkedLinks
 from .engine import DEFAULT_DT
 from .experiment import OUTPUT_STEP, THESIS_DURATION, FormationRun, run_formation
 from .formation import LINK_MODES
+from .governors import GOVERNORS
 from .graph import THESIS_TREE, CommunicationGraph
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from .reference_control import LIMITS_VELOCITY_OPTIONS, QP_SOLVERS
@@ -697,11 +701,14 @@ class CorrectionSettings:
     """Velocity for the limits (3.61)-(3.64): ``point``, ``origin`` or ``zero`` (ERRATA C6)."""
     solver: str = "daqp"
     """CasADi QP plugin."""
+    kind: str = "thesis"
+    """Reference controller: ``thesis`` or a governor of :data:`~formation_blocks.governors.GOVERNORS`."""
 
     def __post_init__(self) -> None:
         _set(self, "enabled", _boolean(self.enabled, "correction.enabled"))
         _string(self.limits_velocity, "correction.limits_velocity", LIMITS_VELOCITY_OPTIONS)
         _string(self.solver, "correction.solver", QP_SOLVERS)
+        _string(self.kind, "correction.kind", GOVERNORS)
 
 
 # --------------------------------------------------------------------------- the file
@@ -1001,6 +1008,7 @@ class Scenario:
             "limits_velocity": self.correction.limits_velocity,
             "solver": self.correction.solver,
             "network": self.links.network,
+            "reference": self.correction.kind,
         }
 
     def run(self, warn: bool = True) -> FormationRun:

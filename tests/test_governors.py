@@ -153,3 +153,14 @@ def test_bad_requests_name_the_choice():
         GovernorSettings(solver="gurobi")
     assert set(GOVERNORS) == {"thesis", "anti_windup", "regularized", "per_vehicle", "mpc"}
     assert reference_stage("mpc", correction=False).kind == "thesis"
+
+
+def test_scenario_key_selects_the_governor():
+    from formation_blocks.scenario import Scenario, ScenarioError
+
+    s = Scenario.from_dict({"correction": {"kind": "anti_windup"}})
+    assert s.formation_kwargs()["reference"] == "anti_windup"
+    assert s.to_dict()["correction"]["kind"] == "anti_windup"
+    assert Scenario.from_dict({}).formation_kwargs()["reference"] == "thesis"
+    with pytest.raises(ScenarioError, match=r"correction\.kind.*anti_windup"):
+        Scenario.from_dict({"correction": {"kind": "pid"}})
