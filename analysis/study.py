@@ -47,6 +47,11 @@ STUDIES: tuple[Study, ...] = (
         "formation_blocks.analysis.study_network",
         "delays, packet loss, link and vehicle failures against the thesis's robustness claims",
     ),
+    Study(
+        "governors",
+        "formation_blocks.analysis.study_governors",
+        "reference governors vs the thesis controller: J_total, J_ref, completion, limits",
+    ),
 )
 
 

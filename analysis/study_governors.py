@@ -295,35 +295,36 @@ def run(out_dir, manoeuvres=MANOEUVRES, governors=GOVERNORS, quiet: bool = False
     """Every governor on every manoeuvre; writes the products into ``out_dir``."""
     if "thesis_20s" not in manoeuvres or "thesis" not in governors:
         raise InputError("the study needs the thesis_20s manoeuvre and the thesis governor")
-    rows = []
-    for name in manoeuvres:
-        for kind in governors:
-            rows.append(run_one(kind, name))
-            if not quiet:
-                r = rows[-1]
-                print(f"{name:11s} {kind:12s} J_total(12 s) {r['J_total_12s']:8.2f}  "
-                      f"J_ref {r['J_ref']:8.2f}  done {r['completion_time']:6.2f} s  "
-                      f"violation {r['max_vehicle_limit_violation']:.1e}", flush=True)  # fmt: skip
-    summary = {
-        "note": "CPU times measured on a shared, loaded machine: compare them as ratios.",
-        "duration_s": DURATION,
-        "goal_definition": GOAL,
-        "goal": _goal(rows),
-        "runs": [{k: v for k, v in r.items() if k != "_response"} for r in rows],
-        "units": {
-            "J_total_12s": "m s",
-            "J_total": "m s",
-            "J_ref_12s": "m s",
-            "max_limit_violation": "m/s^2 (bounding-box extremes d_max, d_min)",
-            "max_vehicle_limit_violation": "m/s^2 (every vehicle's desired offset)",
-            "cpu_ms_per_step": "ms of CPU per 10 ms output step",
-            "mpc_solve_ms_mean": "ms of CPU per plan QP (data + solve)",
-            **MANOEUVRE_UNITS,
-        },  # fmt: skip
-    }
     from .figures import save_figure
 
-    with atomic_output_dir(out_dir) as tmp:
+    products = ("summary.json", "summary.md", "pareto.png", "thesis_20s_reference.png")
+    with atomic_output_dir(out_dir, products=products) as tmp:  # checked before the runs
+        rows = []
+        for name in manoeuvres:
+            for kind in governors:
+                rows.append(run_one(kind, name))
+                if not quiet:
+                    r = rows[-1]
+                    print(f"{name:11s} {kind:12s} J_total(12 s) {r['J_total_12s']:8.2f}  "
+                          f"J_ref {r['J_ref']:8.2f}  done {r['completion_time']:6.2f} s  "
+                          f"violation {r['max_vehicle_limit_violation']:.1e}", flush=True)  # fmt: skip
+        summary = {
+            "note": "CPU times measured on a shared, loaded machine: compare them as ratios.",
+            "duration_s": DURATION,
+            "goal_definition": GOAL,
+            "goal": _goal(rows),
+            "runs": [{k: v for k, v in r.items() if k != "_response"} for r in rows],
+            "units": {
+                "J_total_12s": "m s",
+                "J_total": "m s",
+                "J_ref_12s": "m s",
+                "max_limit_violation": "m/s^2 (bounding-box extremes d_max, d_min)",
+                "max_vehicle_limit_violation": "m/s^2 (every vehicle's desired offset)",
+                "cpu_ms_per_step": "ms of CPU per 10 ms output step",
+                "mpc_solve_ms_mean": "ms of CPU per plan QP (data + solve)",
+                **MANOEUVRE_UNITS,
+            },  # fmt: skip
+        }
         save_figure(pareto_figure(rows), Path(tmp) / "pareto.png")
         save_figure(reference_figure(rows), Path(tmp) / "thesis_20s_reference.png")
         (Path(tmp) / "summary.md").write_text(_md(summary))

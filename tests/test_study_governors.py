@@ -36,3 +36,12 @@ def test_bad_manoeuvre_is_an_input_error(tmp_path):
         study.manoeuvre("loop")
     with pytest.raises(InputError, match="needs the thesis_20s"):
         study.run(tmp_path, manoeuvres=("circle_12",))
+
+
+def test_wired_as_formation_blocks_study_governors(tmp_path, capsys):
+    from formation_blocks.analysis.cli import main
+
+    assert main(["study", "--help"]) == 0
+    assert "governors" in capsys.readouterr().out
+    assert main(["study", "governors", "--out", str(tmp_path), "--manoeuvres", "loop"]) == 2
+    assert "unknown ['loop']" in capsys.readouterr().err
