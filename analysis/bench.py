@@ -87,15 +87,16 @@ def _numpy_rk4(model, timepts, x0, dt):
     """Baseline: RK4 in a Python loop, one call of the compiled RHS per stage."""
     x = np.array(x0, dtype=float)
     u = np.zeros(model.ninputs)
+    P = model.param_vector()  # the parameters, resolved once for the run
     ticks = int(round((timepts[1] - timepts[0]) / dt))
     out = [x.copy()]
     for t0 in timepts[:-1]:
         for j in range(ticks):
             t = t0 + j * dt
-            k1 = model.rhs(t, x, u)
-            k2 = model.rhs(t + dt / 2, x + dt / 2 * k1, u)
-            k3 = model.rhs(t + dt / 2, x + dt / 2 * k2, u)
-            k4 = model.rhs(t + dt, x + dt * k3, u)
+            k1 = model.rhs(t, x, u, P)
+            k2 = model.rhs(t + dt / 2, x + dt / 2 * k1, u, P)
+            k3 = model.rhs(t + dt / 2, x + dt / 2 * k2, u, P)
+            k4 = model.rhs(t + dt, x + dt * k3, u, P)
             x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         out.append(x.copy())
     return np.array(out).T

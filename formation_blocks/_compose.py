@@ -44,7 +44,7 @@ _FEEDTHROUGH: dict[int, tuple[ca.Function, np.ndarray]] = {}
 
 def _feedthrough(block: SymbolicBlock) -> np.ndarray:
     """Boolean (noutputs x ninputs) dependence of outputs on inputs, cached per function."""
-    fcn = block.generic[1] if block.generic is not None else block.output
+    fcn = block.output_p
     hit = _FEEDTHROUGH.get(id(fcn))
     if hit is None or hit[0] is not fcn:
         hit = (fcn, block.feedthrough())
@@ -107,9 +107,8 @@ def _runs(indices: Sequence[int], blocks) -> list[tuple[int, int]]:
 
 
 def _same(a: SymbolicBlock, b: SymbolicBlock) -> bool:
-    if a.generic is not None and b.generic is not None:
-        return all(f is g for f, g in zip(a.generic, b.generic, strict=True))
-    return a.update is b.update and a.output is b.output and a.step is b.step
+    """Same functions (parameter values may differ: they are inputs)."""
+    return a.update_p is b.update_p and a.output_p is b.output_p and a.step_p is b.step_p
 
 
 _ROWS: dict[tuple, tuple[ca.Function, ca.Function]] = {}
@@ -130,18 +129,16 @@ def _rows_function(fcn: ca.Function, rows: tuple[int, ...]) -> ca.Function:
     return hit[1]
 
 
-def _call(blocks, a: int, b: int, which: int, t, xs, us, rows=None, simd=False):
-    """Evaluate function ``which`` (0 update, 1 output, 2 step) of run a..b."""
+def _call(blocks, a: int, b: int, which: int, t, xs, us, ps, rows=None, simd=False):
+    """Evaluate function ``which`` (0 update, 1 output, 2 step) of run a..b.
+
+    ``ps`` holds the run's parameter vectors, one column per block.
+    """
     blk, count = blocks[a], b - a
-    if blk.generic is not None:
-        fcn = blk.generic[which]
-        extra = [ca.DM(np.column_stack([blocks[k].param for k in range(a, b)]))]
-    else:
-        fcn = (blk.update, blk.output, blk.step)[which]
-        extra = []
+    fcn = (blk.update_p, blk.output_p, blk.step_p)[which]
     if rows is not None:
         fcn = _rows_function(fcn, tuple(rows))
-    return _mapped(fcn, count, simd)(t, xs, us, *extra)
+    return _mapped(fcn, count, simd)(t, xs, us, ps)
 
 
 def _split_by(run: tuple[int, int], key) -> list[tuple[int, int]]:
@@ -196,7 +193,7 @@ def compose(
     """
     blocks = list(blocks)
     name = function_name(name)
-    dts = {b.dt for b in blocks if b.step is not None}
+    dts = {b.dt for b in blocks if b.step_p is not None}
     if len(dts) > 1:
         raise ValueError(
             f"{name}: sampled blocks with different sample periods {sorted(dts)}; "
@@ -205,6 +202,7 @@ def compose(
     in_off = np.concatenate([[0], np.cumsum([b.ninputs for b in blocks])]).astype(int)
     out_off = np.concatenate([[0], np.cumsum([b.noutputs for b in blocks])]).astype(int)
     x_off = np.concatenate([[0], np.cumsum([b.nstates for b in blocks])]).astype(int)
+    p_off = np.concatenate([[0], np.cumsum([b.nparams for b in blocks])]).astype(int)
     connect = sp.csr_matrix(connect)
     input_map = sp.csr_matrix(input_map)
     output_map = sp.csr_matrix(output_map)
@@ -212,9 +210,13 @@ def compose(
     t = ca.MX.sym("t")
     x = ca.MX.sym("x", int(x_off[-1]))
     u = ca.MX.sym("u", input_map.shape[1])
+    p = ca.MX.sym("p", int(p_off[-1]))
 
     def states(a, b):
         return ca.reshape(x[int(x_off[a]) : int(x_off[b])], blocks[a].nstates, b - a)
+
+    def params(a, b):  # the leaves' vectors one after the other: a contiguous slice per run
+        return ca.reshape(p[int(p_off[a]) : int(p_off[b])], blocks[a].nparams, b - a)
 
     # outputs, depth by depth: an output of depth d needs only outputs of depth < d
     nout = int(out_off[-1])
@@ -243,7 +245,7 @@ def compose(
             us = ca.reshape(u_level[pos : pos + m], blk.ninputs, count)
             pos += m
             local = pattern[a]
-            ys = _call(blocks, a, b, 1, t, states(a, b), us, rows=local, simd=simd)
+            ys = _call(blocks, a, b, 1, t, states(a, b), us, params(a, b), rows=local, simd=simd)
             targets = np.concatenate(
                 [out_off[k] + np.asarray(local, dtype=int) for k in range(a, b)]
             )
@@ -260,14 +262,14 @@ def compose(
     dx_pieces, next_pieces = [], []
     for a, b in _runs(dynamic, blocks):
         blk, count = blocks[a], b - a
-        xs = states(a, b)
+        xs, ps = states(a, b), params(a, b)
         us = ca.reshape(u_all[int(in_off[a]) : int(in_off[b])], blk.ninputs, count)
-        if blk.update is not None:
-            dx_pieces.append(ca.reshape(_call(blocks, a, b, 0, t, xs, us, simd=simd), -1, 1))
+        if blk.update_p is not None:
+            dx_pieces.append(ca.reshape(_call(blocks, a, b, 0, t, xs, us, ps, simd=simd), -1, 1))
         else:
             dx_pieces.append(ca.MX(blk.nstates * count, 1))
-        if blk.step is not None:
-            next_pieces.append(ca.reshape(_call(blocks, a, b, 2, t, xs, us, simd=simd), -1, 1))
+        if blk.step_p is not None:
+            next_pieces.append(ca.reshape(_call(blocks, a, b, 2, t, xs, us, ps, simd=simd), -1, 1))
         else:
             next_pieces.append(ca.reshape(xs, -1, 1))
     dx = ca.vertcat(*dx_pieces) if dynamic else ca.MX(0, 1)
@@ -275,20 +277,22 @@ def compose(
     y_ext = ca.mtimes(sparse_dm(output_map), ca.vertcat(y_all, u_all))
 
     compiled = all(b.compiled for b in blocks)
-    args, names = [t, x, u], ["t", "x", "u"]
+    args, names = [t, x, u, p], ["t", "x", "u", "p"]
     update = ca.Function(f"{name}_update", args, [dx], names, ["y"])
     output = ca.Function(f"{name}_output", args, [y_ext], names, ["y"])
     step = ca.Function(f"{name}_step", args, [x_next], names, ["y"]) if dts else None
     if compiled:
         update, output = _try_expand(update), _try_expand(output)
         step = _try_expand(step) if step is not None else None
-    has_continuous = any(blocks[k].update is not None for k in dynamic)
+    has_continuous = any(blocks[k].update_p is not None for k in dynamic)
     return SymbolicBlock(
         update if has_continuous else None,
         output,
-        step=step,
+        step,
         dt=dts.pop() if dts else 0.0,
         compiled=compiled,
+        param_spec=tuple(leaf for b in blocks for leaf in b.param_spec),
+        param_default=np.concatenate([b.param_default for b in blocks] + [np.zeros(0)]),
         children=tuple(blocks),
     )
 

@@ -9,7 +9,9 @@ definitions.
 
 from __future__ import annotations
 
+import functools
 import re
+import types
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -17,56 +19,121 @@ import casadi as ca
 import control as ct
 import numpy as np
 
-__all__ = ["SymbolicBlock", "casadi_nlsys", "make_function", "symbolic_block"]
+__all__ = [
+    "SymbolicBlock",
+    "casadi_nlsys",
+    "make_function",
+    "leaf_systems",
+    "pack_params",
+    "param_namespace",
+    "resolve_params",
+    "symbolic_block",
+]
 
 _ATTR = "_formation_blocks_symbolic"
+
+
+ParamSpec = tuple[tuple[str, int], ...]
+"""Names and sizes of one leaf block's parameter vector ``p``, in order."""
 
 
 @dataclass(frozen=True, eq=False)
 class SymbolicBlock:
     """The CasADi definition of one block.
 
+    Every function takes ``(t, x, u, p)``: ``p`` is the block's parameter
+    vector (empty for a block without parameters), so one compiled function
+    serves every parameter value. Functions of ``(t, x, u)`` given to the
+    constructor are wrapped to take an empty ``p``.
+
     Attributes
     ----------
-    update : casadi.Function or None
-        ``(t, x, u) -> dx/dt``; zero for sampled states. None when the block
-        has no continuous states.
-    output : casadi.Function
-        ``(t, x, u) -> y``.
-    step : casadi.Function or None
-        ``(t, x, u) -> x[k+1]`` for the sampled states (continuous states pass
-        through unchanged); None when nothing is sampled.
+    update_p : casadi.Function or None
+        ``(t, x, u, p) -> dx/dt``; zero for sampled states. None when the
+        block has no continuous states.
+    output_p : casadi.Function
+        ``(t, x, u, p) -> y``.
+    step_p : casadi.Function or None
+        ``(t, x, u, p) -> x[k+1]`` for the sampled states (continuous states
+        pass through unchanged); None when nothing is sampled.
     dt : float
-        Sample period of ``step`` [s]; 0 when nothing is sampled.
+        Sample period of ``step_p`` [s]; 0 when nothing is sampled.
     compiled : bool
         False when the functions call back into Python (a user's own block).
+    param_spec : tuple of ParamSpec
+        One entry per leaf block (python-control system without subsystems),
+        in the order python-control lists them (depth first through
+        ``syslist``): the names and sizes that make up ``p``. A composed
+        block's ``p`` is its leaves' vectors one after the other.
+    param_default : ndarray
+        ``p`` from the block's own ``params`` (its defaults): what
+        :attr:`update`, :attr:`output` and :attr:`step` are bound to.
     """
 
-    update: ca.Function | None
-    output: ca.Function
-    step: ca.Function | None = None
+    update_p: ca.Function | None
+    output_p: ca.Function
+    step_p: ca.Function | None = None
     dt: float = 0.0
     compiled: bool = True
-    generic: tuple | None = None
-    """``(update, output, step)`` taking a 4th argument ``p``, shared by every
-    block of the same kind; ``param`` is this block's value of ``p``. Blocks
-    that differ only in ``param`` (vehicles at different formation positions)
-    are evaluated together by one ``Function.map``."""
-    param: np.ndarray | None = None
+    param_spec: tuple = ((),)
+    param_default: np.ndarray | None = None
     children: tuple = ()
     """Blocks this one was composed from: keeps numeric callbacks alive."""
 
+    def __post_init__(self) -> None:
+        for name in ("update_p", "output_p", "step_p"):
+            fcn = getattr(self, name)
+            if fcn is not None and fcn.n_in() == 3:
+                object.__setattr__(self, name, _with_empty_p(fcn))
+        if self.param_default is None:
+            object.__setattr__(self, "param_default", np.zeros(self.nparams))
+        else:
+            object.__setattr__(
+                self, "param_default", np.asarray(self.param_default, dtype=float).reshape(-1)
+            )
+        if self.param_default.size != self.nparams or self.output_p.size1_in(3) != self.nparams:
+            raise ValueError(
+                f"{self.output_p.name()}: parameter vector of {self.output_p.size1_in(3)} "
+                f"values, {self.nparams} in the parameter names and {self.param_default.size} "
+                "defaults; make them agree"
+            )
+
     @property
     def nstates(self) -> int:
-        return self.output.size1_in(1)
+        return self.output_p.size1_in(1)
 
     @property
     def ninputs(self) -> int:
-        return self.output.size1_in(2)
+        return self.output_p.size1_in(2)
 
     @property
     def noutputs(self) -> int:
-        return self.output.size1_out(0)
+        return self.output_p.size1_out(0)
+
+    @property
+    def nparams(self) -> int:
+        """Length of ``p``."""
+        return sum(size for leaf in self.param_spec for _, size in leaf)
+
+    @property
+    def nleaves(self) -> int:
+        return len(self.param_spec)
+
+    # the (t, x, u) forms, bound to the defaults: for tests, plots, notebooks
+    @functools.cached_property
+    def update(self) -> ca.Function | None:
+        """``(t, x, u) -> dx/dt`` at :attr:`param_default`."""
+        return _bind(self.update_p, self.param_default) if self.update_p is not None else None
+
+    @functools.cached_property
+    def output(self) -> ca.Function:
+        """``(t, x, u) -> y`` at :attr:`param_default`."""
+        return _bind(self.output_p, self.param_default)
+
+    @functools.cached_property
+    def step(self) -> ca.Function | None:
+        """``(t, x, u) -> x[k+1]`` at :attr:`param_default`."""
+        return _bind(self.step_p, self.param_default) if self.step_p is not None else None
 
     def feedthrough(self) -> np.ndarray:
         """Boolean matrix (noutputs x ninputs): does output i depend on input j."""
@@ -74,11 +141,51 @@ class SymbolicBlock:
             return np.zeros((self.noutputs, self.ninputs), dtype=bool)
         if not self.compiled:
             return np.ones((self.noutputs, self.ninputs), dtype=bool)
-        sp = self.output.jac_sparsity(0, 2)
+        sp = self.output_p.jac_sparsity(0, 2)
         dense = np.zeros((self.noutputs, self.ninputs), dtype=bool)
         rows, cols = sp.get_triplet()
         dense[rows, cols] = True
         return dense
+
+
+_EMPTY_P: dict[int, tuple[ca.Function, ca.Function]] = {}
+
+
+def _with_empty_p(fcn: ca.Function) -> ca.Function:
+    """``(t, x, u) -> f`` as ``(t, x, u, p) -> f`` with an empty ``p``, cached per function."""
+    hit = _EMPTY_P.get(id(fcn))
+    if hit is not None and hit[0] is fcn:
+        return hit[1]
+    sym = ca.SX if fcn.is_a("SXFunction") else ca.MX
+    args = [sym.sym(fcn.name_in(i), fcn.sparsity_in(i)) for i in range(3)] + [sym.sym("p", 0)]
+    wrapped = ca.Function(
+        fcn.name(), args, fcn.call(args[:3], True, False), ["t", "x", "u", "p"], fcn.name_out()
+    )
+    _EMPTY_P[id(fcn)] = (fcn, wrapped)
+    return wrapped
+
+
+def pack_params(spec: ParamSpec, values: dict, default: np.ndarray, label: str) -> np.ndarray:
+    """One leaf's ``p`` from a python-control params dict (missing names: default)."""
+    out = np.array(default, dtype=float)
+    pos = 0
+    for name, size in spec:
+        if name in values:
+            try:
+                value = np.asarray(values[name], dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise TypeError(
+                    f"{label}: parameter {name!r} = {values[name]!r} is not a number"
+                ) from None
+            if value.size != size:
+                raise ValueError(
+                    f"{label}: parameter {name!r} needs {size} value(s), got {value.size}"
+                )
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"{label}: parameter {name!r} = {values[name]!r} must be finite")
+            out[pos : pos + size] = value
+        pos += size
+    return out
 
 
 def function_name(name: str) -> str:
@@ -93,25 +200,48 @@ def make_function(
     nstates: int,
     ninputs: int,
     nparams: int | None = None,
+    params: Sequence[str] | dict | None = None,
 ) -> ca.Function:
     """Build ``name(t, x, u)`` from a function of CasADi symbols.
 
-    ``body`` receives scalar ``t`` and column vectors ``x``, ``u`` (and ``p``
-    of length ``nparams`` when that is given: then the function is
-    ``name(t, x, u, p)``) and returns one expression, or a list of scalars
-    that are stacked.
+    ``body`` receives scalar ``t`` and column vectors ``x``, ``u`` and returns
+    one expression, or a list of scalars that are stacked. With ``nparams``
+    the function is ``name(t, x, u, p)`` and ``body`` also gets ``p``, a
+    vector of that length. With ``params`` (parameter names, or a dict of
+    name -> default whose sizes are taken from the values) it is
+    ``name(t, x, u, p)`` too, and ``body`` gets a namespace whose attributes
+    are the named pieces of ``p`` (scalars for scalar parameters).
     """
     t = ca.SX.sym("t")
     x = ca.SX.sym("x", nstates)
     u = ca.SX.sym("u", ninputs)
-    if nparams is None:
+    if params is not None:
+        sizes = (
+            {k: int(np.asarray(v).size) for k, v in params.items()}
+            if isinstance(params, dict)
+            else dict.fromkeys(params, 1)
+        )
+        p = ca.SX.sym("p", sum(sizes.values()))
+        args, names = [t, x, u, p], ["t", "x", "u", "p"]
+        out = body(t, x, u, param_namespace(p, sizes))
+    elif nparams is None:
         args, names = [t, x, u], ["t", "x", "u"]
+        out = body(*args)
     else:
         args, names = [t, x, u, ca.SX.sym("p", nparams)], ["t", "x", "u", "p"]
-    out = body(*args)
+        out = body(*args)
     if isinstance(out, list | tuple):
         out = ca.vertcat(*out)
     return ca.Function(name, args, [out], names, ["y"])
+
+
+def param_namespace(p, sizes: dict[str, int]) -> types.SimpleNamespace:
+    """Attributes named as the parameters, each its slice of the symbol ``p``."""
+    pieces, pos = {}, 0
+    for key, size in sizes.items():
+        pieces[key] = p[pos] if size == 1 else p[pos : pos + size]
+        pos += size
+    return types.SimpleNamespace(**pieces)
 
 
 def _as_vector(value) -> np.ndarray:
@@ -127,42 +257,48 @@ def casadi_nlsys(
     states: Sequence[str] = (),
     name: str,
     dt: float = 0,
-    param=None,
+    params: dict | None = None,
 ) -> ct.NonlinearIOSystem:
     """An ``ct.nlsys`` whose update and output functions are CasADi functions.
 
     Parameters
     ----------
     update, output : casadi.Function or None
-        Functions of ``(t, x, u)`` (or ``(t, x, u, p)`` when ``param`` is
-        given); ``update`` is None for a static block.
+        Functions of ``(t, x, u)``, or of ``(t, x, u, p)`` when ``params`` is
+        given (``p`` stacks the parameter values in the order of ``params``);
+        ``update`` is None for a static block.
     inputs, outputs, states : sequence of str
         Signal names, in the order of the function's vectors.
     name : str
         Name of the system.
     dt : float, optional
         Sample period; 0 (default) for continuous time.
-    param : array_like, optional
-        This block's constant ``p``: the functions are shared by all blocks of
-        the kind, and blocks differing only in ``p`` are batched by the engine.
+    params : dict, optional
+        The block's python-control parameters and their defaults (numbers or
+        arrays): ``sys.params``. Each is a symbolic input of the compiled
+        model, so changing a value never recompiles.
 
     Returns
     -------
     control.NonlinearIOSystem
     """
     inputs, outputs, states = list(inputs), list(outputs), list(states)
-    generic = None
-    if param is not None:
-        param = np.asarray(param, dtype=float).reshape(-1)
-        generic = (update if not dt else None, output, update if dt else None)
-        update = _bind(update, param) if update is not None else None
-        output = _bind(output, param)
+    params = dict(params or {})
+    spec = tuple(
+        (str(key), int(np.asarray(value, dtype=float).size)) for key, value in params.items()
+    )
+    default = pack_params(spec, params, np.zeros(sum(s for _, s in spec)), name)
+    for fcn in (update, output):
+        if fcn is not None and fcn.n_in() == 3 and spec:
+            raise ValueError(
+                f"block {name!r}: params given but {fcn.name()} takes (t, x, u); "
+                "write it as a function of (t, x, u, p)"
+            )
     if dt:
-        block = SymbolicBlock(
-            None, output, step=update, dt=float(dt), generic=generic, param=param
-        )
+        block = SymbolicBlock(None, output, update, dt=float(dt), param_spec=(spec,),
+                              param_default=default)  # fmt: skip
     else:
-        block = SymbolicBlock(update, output, generic=generic, param=param)
+        block = SymbolicBlock(update, output, param_spec=(spec,), param_default=default)
     if (block.nstates, block.ninputs, block.noutputs) != (
         len(states),
         len(inputs),
@@ -173,29 +309,44 @@ def casadi_nlsys(
             f"{block.nstates} states, {block.ninputs} inputs, {block.noutputs} outputs "
             f"but {len(states)}, {len(inputs)}, {len(outputs)} names were given"
         )
+    out_p = block.output_p
+    upd_p = block.step_p if dt else block.update_p
+
+    def pvec(values):
+        return pack_params(spec, values, default, name) if spec and values else default
 
     def _outfcn(t, x, u, params):
-        return _as_vector(output(t, x, u))
+        return _as_vector(out_p(t, x, u, pvec(params)))
 
-    if update is None:
-        sys = ct.nlsys(None, _outfcn, inputs=inputs, outputs=outputs, name=name, dt=dt)
+    if upd_p is None:
+        sys = ct.nlsys(
+            None, _outfcn, inputs=inputs, outputs=outputs, name=name, dt=dt, params=params
+        )
     else:
 
         def _updfcn(t, x, u, params):
-            return _as_vector(update(t, x, u))
+            return _as_vector(upd_p(t, x, u, pvec(params)))
 
         sys = ct.nlsys(
-            _updfcn, _outfcn, inputs=inputs, outputs=outputs, states=states, name=name, dt=dt
+            _updfcn,
+            _outfcn,
+            inputs=inputs,
+            outputs=outputs,
+            states=states,
+            name=name,
+            dt=dt,
+            params=params,
         )
     setattr(sys, _ATTR, block)
     return sys
 
 
 def _bind(fcn: ca.Function, param: np.ndarray) -> ca.Function:
-    """``(t, x, u) -> fcn(t, x, u, param)`` as an SX function."""
-    t = ca.SX.sym("t")
-    x = ca.SX.sym("x", fcn.size1_in(1))
-    u = ca.SX.sym("u", fcn.size1_in(2))
+    """``(t, x, u) -> fcn(t, x, u, param)``."""
+    sym = ca.SX if fcn.is_a("SXFunction") else ca.MX
+    t = sym.sym("t")
+    x = sym.sym("x", fcn.size1_in(1))
+    u = sym.sym("u", fcn.size1_in(2))
     return ca.Function(fcn.name(), [t, x, u], [fcn(t, x, u, ca.DM(param))], ["t", "x", "u"], ["y"])
 
 
@@ -244,16 +395,17 @@ def _statespace_block(sys: ct.StateSpace) -> SymbolicBlock:
     if not sys.nstates:
         return SymbolicBlock(None, out)
     if sys.dt:
-        return SymbolicBlock(None, out, step=upd, dt=float(sys.dt))
+        return SymbolicBlock(None, out, upd, dt=float(sys.dt))
     return SymbolicBlock(upd, out)
 
 
 class _NumericCallback(ca.Callback):
     """Evaluate a python-control callback ``f(t, x, u, params)`` inside CasADi."""
 
-    def __init__(self, name: str, fcn, nstates: int, ninputs: int, nout: int, params):
+    def __init__(self, name: str, fcn, nstates: int, ninputs: int, nout: int, sys):
         ca.Callback.__init__(self)
-        self._fcn, self._sizes, self._params = fcn, (nstates, ninputs, nout), params
+        # the system's current params are read at every evaluation, as python-control does
+        self._fcn, self._sizes, self._sys = fcn, (nstates, ninputs, nout), sys
         self.construct(name, {"enable_fd": True})
 
     def get_n_in(self):
@@ -272,16 +424,15 @@ class _NumericCallback(ca.Callback):
         t = float(args[0])
         x = np.asarray(args[1]).reshape(-1)
         u = np.asarray(args[2]).reshape(-1)
-        return [_as_vector(self._fcn(t, x, u, self._params))]
+        return [_as_vector(self._fcn(t, x, u, self._sys._current_params))]
 
 
 def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
-    params = dict(sys.params)
     n, m = sys.nstates, sys.ninputs
 
     def wrap(label, fcn, nout):
         base = function_name(f"{sys.name}_{label}")
-        cb = _NumericCallback(f"{base}_cb", fcn, n, m, nout, params)
+        cb = _NumericCallback(f"{base}_cb", fcn, n, m, nout, sys)
         t, x, u = ca.MX.sym("t"), ca.MX.sym("x", n), ca.MX.sym("u", m)
         f = ca.Function(base, [t, x, u], [cb(t, x, u)], ["t", "x", "u"], ["y"])
         f._callback = cb  # keep the callback object alive as long as the function
@@ -290,5 +441,66 @@ def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
     update = wrap("update", sys.updfcn, n) if n else None
     output = wrap("output", sys.outfcn or (lambda t, x, u, p: x), sys.noutputs)
     if sys.dt and n:
-        return SymbolicBlock(None, output, step=update, dt=float(sys.dt), compiled=False)
+        return SymbolicBlock(None, output, update, dt=float(sys.dt), compiled=False)
     return SymbolicBlock(update, output, compiled=False)
+
+
+def leaf_systems(sys) -> list:
+    """The leaf systems (no subsystems) of ``sys``, depth first, as python-control lists them."""
+    from .diagram import Diagram
+
+    if isinstance(sys, Diagram):
+        return [leaf for b in sys.blocks for leaf in leaf_systems(b)]
+    if isinstance(sys, ct.InterconnectedSystem):
+        return [leaf for s in sys.syslist for leaf in leaf_systems(s)]
+    return [sys]
+
+
+def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None = None):
+    """The parameter vector ``p`` of ``block`` for ``system`` and call-time ``params``.
+
+    python-control's own ``_update_params`` pushes the values down
+    (call time over interconnect over block, every ``params`` read now); ``p``
+    stacks, leaf by leaf, the values of the names each CasADi-backed leaf
+    declares. Plain ``ct.nlsys`` leaves read their updated dict when evaluated.
+    """
+    if params is not None and not isinstance(params, dict):
+        raise TypeError(f"params must be a dict of name -> value, got {type(params).__name__}")
+    cache = {} if cache is None else cache
+    system._update_params(params)
+    leaves = cache.get("leaves")
+    if leaves is None:
+        found = leaf_systems(system)
+        if len(found) != block.nleaves:
+            raise RuntimeError(
+                f"{system.name}: {len(found)} leaf systems but its CasADi definition has "
+                f"{block.nleaves}; rebuild the model"
+            )
+        sizes = [sum(n for _, n in spec) for spec in block.param_spec]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        leaves = [
+            (leaf, spec, int(offsets[k]))
+            for k, (leaf, spec) in enumerate(zip(found, block.param_spec, strict=True))
+            if spec
+        ]
+        cache["leaves"] = leaves
+    P = block.param_default.copy()
+    for leaf, spec, pos in leaves:
+        values = leaf._current_params
+        for key, size in spec:
+            value = values.get(key)
+            if value is not None:
+                if size == 1 and type(value) is float:  # the common case, fast
+                    P[pos] = value
+                else:
+                    P[pos : pos + size] = pack_params(
+                        ((key, size),), values, np.zeros(size), leaf.name
+                    )
+            pos += size
+    if not np.all(np.isfinite(P)):
+        bad = sorted(
+            {key for leaf, spec, _ in leaves for key, _ in spec
+             if not np.all(np.isfinite(np.asarray(leaf._current_params.get(key, 0.0), float)))}
+        )  # fmt: skip
+        raise ValueError(f"{system.name}: parameters {bad} must be finite")
+    return P

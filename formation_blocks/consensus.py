@@ -95,28 +95,37 @@ class NetworkedLinks:
 # reference consensus, per vehicle
 
 
-@lru_cache(maxsize=64)
-def _consensus_functions(kappa: float):
-    """(t, x, u, p) functions, p = r_rel,i: shared by every vehicle."""
+@lru_cache(maxsize=1)
+def _consensus_functions():
+    """(t, x, u, p) functions, p = (kappa, r_rel,i): shared by every vehicle."""
 
-    def rate(xi, u):
+    def rate(xi, u, kappa):
         xi_nbr, dxi_nbr = u[0:6], u[6:12]
         return dxi_nbr - kappa * (xi - xi_nbr)  # (4.4), weights a_ij / eta_i summing to one
 
-    def outputs(t, x, u, r_rel):
+    def outputs(t, x, u, p):
+        kappa, r_rel = p[0], p[1:4]
         offset = ca.mtimes(rotation_matrix(x[3:6]), r_rel)  # W R_R(delta_i) r_rel,i
         rd = x[0:3] + offset  # (4.5)
-        return ca.vertcat(x, rate(x, u), rd, offset)
+        return ca.vertcat(x, rate(x, u, kappa), rd, offset)
 
     update = make_function(
-        "reference_consensus_update", lambda t, x, u, p: rate(x, u), 6, 12, nparams=3
+        "reference_consensus_update", lambda t, x, u, p: rate(x, u, p[0]), 6, 12, nparams=4
     )
-    output = make_function("reference_consensus_output", outputs, 6, 12, nparams=3)
+    output = make_function("reference_consensus_output", outputs, 6, 12, nparams=4)
     return update, output
 
 
+def _check_kappa(kappa, name: str) -> float:
+    if isinstance(kappa, bool) or not isinstance(kappa, int | float | np.floating | np.integer):
+        raise TypeError(f"{name}: kappa must be a number, got {type(kappa).__name__} {kappa!r}")
+    if not (np.isfinite(kappa) and kappa > 0):
+        raise ValueError(f"{name}: kappa = {kappa!r} must be positive")
+    return float(kappa)
+
+
 def reference_consensus(
-    r_rel, kappa: float = 100.0, name: str = "consensus"
+    r_rel, kappa: float = 100.0, name: str = "consensus", r_rel_name: str = "r_rel"
 ) -> ct.NonlinearIOSystem:
     """Reference consensus module of one vehicle, (4.4)-(4.5).
 
@@ -128,24 +137,31 @@ def reference_consensus(
         Consensus gain kappa > 0 [1/s] (Section 5.3: 100).
     name : str
         System name.
+    r_rel_name : str
+        Name of the python-control parameter holding r_rel,i. python-control
+        pushes one flat params dict to every block, so each vehicle needs its
+        own name: :func:`formation_blocks.formation_diagram` uses ``r_rel_<i>``.
 
     Returns
     -------
     control.NonlinearIOSystem
         States ``xi[0..5]``; inputs ``xi_nbr[0..5]``, ``dxi_nbr[0..5]``;
-        outputs ``xi``, ``dxi``, ``rd[0..2]`` (4.5), ``p[0..2]`` (ERRATA C5).
+        outputs ``xi``, ``dxi``, ``rd[0..2]`` (4.5), ``p[0..2]`` (ERRATA C5);
+        params ``kappa`` and ``r_rel_name`` (a 3-vector).
     """
-    r_rel = np.asarray(r_rel, dtype=float).reshape(-1)
+    try:
+        r_rel = np.asarray(r_rel, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: r_rel must be 3 numbers, got {r_rel!r}") from None
     if r_rel.shape != (3,) or not np.all(np.isfinite(r_rel)):
         raise ValueError(f"{name}: r_rel must be 3 finite numbers, got {r_rel!r}")
-    if not (np.isfinite(kappa) and kappa > 0):
-        raise ValueError(f"{name}: kappa = {kappa!r} must be positive")
-    update, output = _consensus_functions(float(kappa))
+    kappa = _check_kappa(kappa, name)
+    update, output = _consensus_functions()
     xi = vector_signal("xi", 6)
     return casadi_nlsys(
         update,
         output,
-        param=r_rel,
+        params={"kappa": kappa, r_rel_name: r_rel},
         inputs=vector_signal("xi_nbr", 6) + vector_signal("dxi_nbr", 6),
         outputs=xi + vector_signal("dxi", 6) + vector_signal("rd", 3) + vector_signal("p", 3),
         states=xi,
@@ -175,12 +191,16 @@ def ideal_links(
         Static; inputs ``xi{i}[0..5]`` for i = 1..n then ``xi_c[0..5]``,
         ``dxi_c[0..5]``; outputs ``xi_nbr{i}[0..5]``, ``dxi_nbr{i}[0..5]``.
     """
+    if not isinstance(graph, CommunicationGraph):
+        raise TypeError(f"graph must be a CommunicationGraph, got {type(graph).__name__}")
+    kappa = _check_kappa(kappa, name)
     n = graph.n
     W = sp.csr_matrix(graph.adjacency / graph.eta[:, None])  # w_ij = a_ij / eta_i
     w_vl = graph.vl_links / graph.eta
     Wdm, wdm = sparse_dm(W), ca.DM(w_vl)
 
-    def law(t, x, u):
+    def law(t, x, u, p):
+        kappa = p[0]
         xi = ca.reshape(u[: 6 * n], 6, n).T  # n x 6
         xi_c, dxi_c = u[6 * n : 6 * n + 6].T, u[6 * n + 6 : 6 * n + 12].T
         ones = ca.DM.ones(n, 1)
@@ -193,9 +213,11 @@ def ideal_links(
     inputs += vector_signal("xi_c", 6) + vector_signal("dxi_c", 6)
     outputs = [s for i in range(1, n + 1) for s in vector_signal(f"xi_nbr{i}", 6)]
     outputs += [s for i in range(1, n + 1) for s in vector_signal(f"dxi_nbr{i}", 6)]
-    fcn = make_function("ideal_links", law, 0, 6 * n + 12)
+    fcn = make_function("ideal_links", law, 0, 6 * n + 12, nparams=1)
     # reorder: the law stacks xi_nbr of all vehicles, then dxi_nbr of all vehicles
-    return casadi_nlsys(None, fcn, inputs=inputs, outputs=outputs, name=name)
+    return casadi_nlsys(
+        None, fcn, inputs=inputs, outputs=outputs, name=name, params={"kappa": kappa}
+    )
 
 
 # --------------------------------------------------------------------------

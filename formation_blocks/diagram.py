@@ -41,6 +41,10 @@ class Diagram:
         ``ignore_outputs``); anything else unconnected is a wiring error.
     info : dict
         What built the diagram (graph, shape, options), for reports.
+    params : dict, optional
+        Parameter values pushed to every block, as ``ct.interconnect``'s
+        ``params``; by default the blocks' own ``params`` merged (later
+        blocks win), exactly as ``ct.interconnect`` does.
     """
 
     blocks: list
@@ -52,8 +56,16 @@ class Diagram:
     name: str = "diagram"
     ignore_outputs: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
+    params: dict | None = None
 
     def __post_init__(self) -> None:
+        if self.params is None:
+            merged: dict = {}
+            for b in self.blocks:
+                merged = merged | b.params
+            self.params = merged
+        else:
+            self.params = dict(self.params)
         names = [b.name for b in self.blocks]
         seen: set[str] = set()
         dup = sorted({n for n in names if n in seen or seen.add(n)})
@@ -93,8 +105,17 @@ class Diagram:
             outputs=self.outputs,
             name=self.name,
             ignore_outputs=self.ignore_outputs or None,
-            **kwargs,
+            **({"params": self.params} | kwargs),
         )
+
+    def _update_params(self, params=None) -> None:
+        """Push the params to every block, as ``InterconnectedSystem._update_params``."""
+        for sys in self.blocks:
+            local = sys.params.copy()
+            local.update(self.params)
+            if params:
+                local.update(params)
+            sys._update_params(local)
 
     def block(self, name: str):
         """The block called ``name``."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import warnings
 from dataclasses import dataclass, field
 from enum import Enum
@@ -27,7 +28,7 @@ import control as ct
 import numpy as np
 
 from ._compose import _try_expand, compose
-from ._symbolic import SymbolicBlock, symbolic_block
+from ._symbolic import SymbolicBlock, pack_params, resolve_params, symbolic_block
 from .diagram import Diagram, sparse_wiring
 from .linearization import _vector, linearize_block
 from .linearization import linearize as _linearize_system
@@ -40,6 +41,7 @@ __all__ = [
     "SimulationError",
     "RunStatus",
     "DEFAULT_DT",
+    "compile_stats",
 ]
 
 DEFAULT_DT = 0.01
@@ -52,6 +54,28 @@ errors far below what a figure shows."""
 METHODS = ("rk4", "euler")
 CHUNK = 50
 """Output intervals integrated per CasADi call (fewer Python round trips)."""
+UNROLL = 64
+"""Fixed steps per output interval written out; more are one ``mapaccum``."""
+MAX_GROWTH = 1e12
+"""A state larger than this times the largest initial state or input (at
+least 1) ends the run with :class:`SimulationError`: divergence is caught long
+before inf."""
+STEP_CHECK_STATES = 2000
+"""Largest model whose start linearization is checked against the step."""
+MAX_STEPS = 10**9
+"""Most fixed steps one run may take."""
+MAX_BYTES = 4 * 2**30
+"""Most memory the arrays of one run (states, outputs, inputs) may take."""
+
+COMPILE_STATS = {"models": 0, "integrators": 0}
+"""How many models were composed and integration steps built (each a
+compilation to CasADi functions) since import: a parameter change never adds
+to these."""
+
+
+def compile_stats() -> dict:
+    """A copy of :data:`COMPILE_STATS`: compare before and after to count compiles."""
+    return dict(COMPILE_STATS)
 
 
 class RunStatus(Enum):
@@ -63,12 +87,27 @@ class RunStatus(Enum):
 
 
 class SimulationError(RuntimeError):
-    """A simulation diverged; ``response`` holds what was computed up to then."""
+    """A simulation diverged or was refused as numerically unstable.
 
-    def __init__(self, message: str, response=None, time: float | None = None):
+    Attributes
+    ----------
+    response : control.TimeResponseData or None
+        What was computed up to the failure (later states NaN); None when
+        the run was refused before it started.
+    time : float
+        Time of the failure [s] (the start time for a refused run).
+    state : str
+        Label of the state that went bad (for a refused run: the state that
+        dominates the fastest unstable mode).
+    """
+
+    def __init__(
+        self, message: str, response=None, time: float | None = None, state: str | None = None
+    ):
         super().__init__(message)
         self.response = response
         self.time = time
+        self.state = state
 
 
 @dataclass
@@ -92,6 +131,9 @@ class CompiledModel:
     output_labels: list[str]
     issiso: bool = False
     sample_period: float = 0.0
+    system: object = field(default=None, repr=False)
+    """The python-control system or Diagram it was read from: its ``params``
+    (and its subsystems') are read at every call, as python-control does."""
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -106,22 +148,82 @@ class CompiledModel:
     def noutputs(self) -> int:
         return len(self.output_labels)
 
+    @property
+    def nparams(self) -> int:
+        """Length of the parameter vector ``P`` of the compiled functions."""
+        return self.block.nparams
+
+    @property
+    def params(self) -> dict:
+        """The model's own parameter values (``sys.params``, read now)."""
+        return dict(getattr(self.system, "params", {}) or {})
+
     # ------------------------------------------------------------------
-    def rhs(self, t: float, x, u) -> np.ndarray:
+    def param_vector(self, params: dict | None = None) -> np.ndarray:
+        """The parameter vector ``P`` for call-time ``params``, as python-control resolves it.
+
+        Every leaf block sees its own ``params``, updated with those of each
+        interconnection around it (innermost first) and finally with
+        ``params`` (python-control's ``_update_params``: call time over
+        interconnect over block). ``P`` stacks, leaf by leaf, the values of
+        the names each CasADi-backed leaf declares; plain ``ct.nlsys`` leaves
+        get their dict, evaluated at call time.
+
+        Raises
+        ------
+        TypeError
+            If ``params`` is not a dict or a value is not a number.
+        ValueError
+            If a value has the wrong size or is not finite.
+        """
+        if self.system is None:
+            if params is not None and not isinstance(params, dict):
+                raise TypeError(
+                    f"params must be a dict of name -> value, got {type(params).__name__}"
+                )
+            return self._pack_flat(params) if params else self.block.param_default.copy()
+        return resolve_params(self.system, self.block, params, self._cache)
+
+    def _pack_flat(self, params: dict) -> np.ndarray:
+        P = self.block.param_default.copy()
+        pos = 0
+        for spec in self.block.param_spec:
+            size = sum(n for _, n in spec)
+            P[pos : pos + size] = pack_params(spec, params, P[pos : pos + size], self.name)
+            pos += size
+        return P
+
+    def _P(self, params) -> np.ndarray:
+        """``P`` from a dict (resolved as python-control does) or a ready vector."""
+        if isinstance(params, np.ndarray) and params.dtype != object:
+            P = np.asarray(params, dtype=float).reshape(-1)
+            if P.size != self.nparams or not np.all(np.isfinite(P)):
+                raise ValueError(
+                    f"{self.name}: a parameter vector needs {self.nparams} finite values, "
+                    f"got {P.size}"
+                )
+            return P
+        return self.param_vector(params)
+
+    # ------------------------------------------------------------------
+    def rhs(self, t: float, x, u, params=None) -> np.ndarray:
         """dx/dt of the continuous states (zero for sampled ones)."""
-        if self.block.update is None:
+        if self.block.update_p is None:
             return np.zeros(self.nstates)
-        return np.asarray(self.block.update(t, x, u)).reshape(-1)
+        return np.asarray(self.block.update_p(t, x, u, self._P(params))).reshape(-1)
 
-    def output(self, t: float, x, u) -> np.ndarray:
+    def output(self, t: float, x, u, params=None) -> np.ndarray:
         """The outputs at one instant."""
-        return np.asarray(self.block.output(t, x, u)).reshape(-1)
+        return np.asarray(self.block.output_p(t, x, u, self._P(params))).reshape(-1)
 
     # ------------------------------------------------------------------
-    def linearize(self, x0, u0=None, t: float = 0.0, name: str | None = None) -> ct.StateSpace:
+    def linearize(
+        self, x0, u0=None, t: float = 0.0, name: str | None = None, params=None
+    ) -> ct.StateSpace:
         """Exact (AD) linearization at ``(x0, u0)`` as a ``ct.StateSpace``.
 
         Only continuous-time models: a sampled block has no derivative.
+        ``params`` as for :meth:`simulate`.
         """
         names = {
             "name": name or f"{self.name}$linearized",
@@ -132,19 +234,21 @@ class CompiledModel:
             names["states"] = self.state_labels
         exact = self._cache.get("exact_block")
         block = exact() if exact is not None else self.block
-        return linearize_block(block, x0, u0, t, label=self.name, names=names)
+        return linearize_block(block, x0, u0, t, label=self.name, names=names, p=self._P(params))
 
     # ------------------------------------------------------------------
     def _tick(self, dt: float, method: str) -> ca.Function:
-        """One fixed step ``(x, t, u_t, u_mid, u_end) -> x(t + dt)``, SX when possible."""
+        """One fixed step ``(x, t, u_t, u_mid, u_end, P) -> x(t + dt)``, SX when possible."""
         key = ("tick", dt, method)
         if key not in self._cache:
+            COMPILE_STATS["integrators"] += 1
             nx, nu, blk = self.nstates, self.ninputs, self.block
             x, t = ca.MX.sym("x", nx), ca.MX.sym("t")
             ua, um, ub = (ca.MX.sym(s, nu) for s in ("ua", "um", "ub"))
+            P = ca.MX.sym("P", self.nparams)
 
             def f(tt, xx, uu):
-                return blk.update(tt, xx, uu) if blk.update is not None else ca.MX(nx, 1)
+                return blk.update_p(tt, xx, uu, P) if blk.update_p is not None else ca.MX(nx, 1)
 
             if method == "rk4":
                 k1 = f(t, x, ua)
@@ -154,15 +258,16 @@ class CompiledModel:
                 xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             else:
                 xn = x + dt * f(t, x, ua)
-            fun = ca.Function("tick", [x, t, ua, um, ub], [xn])
+            fun = ca.Function("tick", [x, t, ua, um, ub, P], [xn])
             self._cache[key] = _try_expand(fun, cse=False) if blk.compiled else fun
         return self._cache[key]
 
     def _integrator(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
         """One output interval: ``steps`` sample periods of ``ticks`` fixed steps each.
 
-        The step function is built (and expanded to SX) once; the interval
-        calls it, so its size does not grow with the number of steps.
+        ``(x, t0, u0, u1, P) -> x(t0 + span)``. The step function is built
+        (and expanded to SX) once; the interval calls it, so its size does
+        not grow with the number of steps (many steps: one ``mapaccum``).
         """
         key = ("interval", dt, ticks, steps, method)
         if key in self._cache:
@@ -174,6 +279,7 @@ class CompiledModel:
         t0 = ca.MX.sym("t0")
         u0 = ca.MX.sym("u0", nu)
         u1 = ca.MX.sym("u1", nu)
+        P = ca.MX.sym("P", self.nparams)
         span = dt * ticks * steps
 
         def u_at(t):  # inputs interpolated linearly over the interval, as python-control does
@@ -183,18 +289,58 @@ class CompiledModel:
         xs = x
         for m in range(steps):
             tm = t0 + m * ticks * dt
-            if blk.step is not None:
-                nxt = blk.step(tm, xs, u_at(tm))  # x[k+1] from the inputs at t_k ...
-            for j in range(ticks):
-                t = tm + j * dt
-                xs = tick(xs, t, u_at(t), u_at(t + dt / 2), u_at(t + dt))
-            if blk.step is not None:
+            if blk.step_p is not None:
+                nxt = blk.step_p(tm, xs, u_at(tm), P)  # x[k+1] from the inputs at t_k ...
+            if ticks <= UNROLL:
+                for j in range(ticks):
+                    t = tm + j * dt
+                    xs = tick(xs, t, u_at(t), u_at(t + dt / 2), u_at(t + dt), P)
+            else:  # many steps per interval: one mapaccum, not an unrolled graph
+                offsets = ca.DM(np.arange(ticks)[None, :] * dt)
+                frac = offsets / span
+                ones = ca.DM.ones(1, ticks)
+
+                base = (tm - t0) / span
+                rows = [
+                    ca.mtimes(u0, ones) + ca.mtimes(u1 - u0, base + frac + shift / span)
+                    if nu
+                    else ca.MX(0, ticks)
+                    for shift in (0.0, dt / 2, dt)
+                ]
+                run = tick.mapaccum(ticks)
+                xs = run(xs, tm + offsets, *rows, P)[:, -1]
+            if blk.step_p is not None:
                 xs = sel * nxt + (1 - sel) * xs  # ... takes effect at t_k + T
-        fun = ca.Function("interval", [x, t0, u0, u1], [xs])
+        fun = ca.Function("interval", [x, t0, u0, u1, P], [xs])
         if blk.compiled and steps * ticks == 1:
             fun = _try_expand(fun, cse=False)
         self._cache[key] = fun
         return fun
+
+    def _chunk(self, fun: ca.Function, count: int) -> ca.Function:
+        key = ("chunk", fun, count)
+        if key not in self._cache:  # built once per size, not on every call
+            self._cache[key] = fun.mapaccum(count)
+        return self._cache[key]
+
+    def integrator(self, timepts, dt: float | None = None, method: str = "rk4") -> ca.Function:
+        """The whole run as one CasADi function ``(x0, U, P) -> X``.
+
+        ``U`` is (ninputs, len(timepts)), ``X`` (nstates, len(timepts) - 1):
+        the states at ``timepts[1:]``. It is built once per grid and takes
+        the parameter vector ``P`` (:meth:`param_vector`) as an input, so
+        ``integrator(...).map(runs)`` integrates many parameter sets at once
+        (:meth:`simulate_batch` does that). No checks are made here.
+        """
+        timepts, delta = _even_timepts(timepts)
+        dt, ticks, steps = self._grid(delta, dt)
+        fun = self._integrator(dt, ticks, steps, method)
+        n_int = timepts.size - 1
+        x0 = ca.MX.sym("x0", self.nstates)
+        U = ca.MX.sym("U", self.ninputs, timepts.size)
+        P = ca.MX.sym("P", self.nparams)
+        X = self._chunk(fun, n_int)(x0, ca.DM(timepts[:-1]).T, U[:, :-1], U[:, 1:], P)
+        return ca.Function("trajectory", [x0, U, P], [X], ["x0", "U", "P"], ["X"])
 
     def simulate(
         self,
@@ -204,51 +350,85 @@ class CompiledModel:
         method: str = "rk4",
         dt: float | None = None,
         check_finite: bool = True,
+        params=None,
+        max_growth: float | None = MAX_GROWTH,
+        check_step: bool = True,
     ) -> ct.TimeResponseData:
         """See :func:`simulate`."""
         if method not in METHODS:
             raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
-        timepts = np.asarray(timepts, dtype=float).reshape(-1)
-        if timepts.size < 2 or not np.all(np.isfinite(timepts)):
-            raise ValueError("timepts must hold at least two finite, increasing times")
-        spacing = np.diff(timepts)
-        delta = float(spacing[0])
-        if delta <= 0 or not np.allclose(spacing, delta, rtol=1e-9, atol=1e-12):
-            raise ValueError(
-                "timepts must be evenly spaced and increasing (the engine integrates with a "
-                "fixed step and reports every output interval)"
-            )
+        timepts, delta = _even_timepts(timepts)
         dt, ticks, steps = self._grid(delta, dt)
+        _check_size(self, timepts, dt)
         x0 = _vector(
             0.0 if initial_state is None else initial_state, self.nstates, "initial_state"
         )
         U = _inputs(inputs, self.ninputs, timepts.size)
+        P = self._P(params)
+        if check_finite and check_step:
+            self._check_step(float(timepts[0]), x0, U[:, 0], P, dt, method)
 
         fun = self._integrator(dt, ticks, steps, method)
         X = np.empty((self.nstates, timepts.size))
         X[:, 0] = x0
-        diverged_at = None
+        bad_at, reason = None, ""
+        bound = None
+        if check_finite and max_growth is not None:
+            scale = max(1.0, float(np.max(np.abs(x0), initial=0.0)),
+                        float(np.max(np.abs(U), initial=0.0)))  # fmt: skip
+            bound = max_growth * scale
         state = ca.DM(x0)
+        Pdm = ca.DM(P)
         n_int = timepts.size - 1
         for k0 in range(0, n_int, CHUNK):
             count = min(CHUNK, n_int - k0)
-            key = ("chunk", fun, count)
-            if key not in self._cache:  # built once per size, not on every call
-                self._cache[key] = fun.mapaccum(count)
-            chunk = self._cache[key]
             rows = slice(k0, k0 + count)
-            block = np.asarray(
-                chunk(state, timepts[rows], U[:, rows], U[:, k0 + 1 : k0 + count + 1])
-            ).reshape(self.nstates, count)
+            args = (timepts[rows], U[:, rows], U[:, k0 + 1 : k0 + count + 1])
+            try:
+                block = np.asarray(self._chunk(fun, count)(state, *args, Pdm))
+            except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
+                if not check_finite:
+                    raise
+                bad_at, reason = self._locate_failure(fun, state, k0, count, timepts, U, Pdm, X)
+                reason = reason or _first_line(err)
+                break
+            block = block.reshape(self.nstates, count)
             X[:, k0 + 1 : k0 + count + 1] = block
             state = ca.DM(block[:, -1])
-            if check_finite and not np.all(np.isfinite(block)):
-                bad = int(np.argmax(~np.all(np.isfinite(block), axis=0)))
-                diverged_at = k0 + 1 + bad
-                X[:, diverged_at + 1 :] = np.nan
-                break
-        Y = np.asarray(self.block.output.map(timepts.size)(timepts, X, U))
-        Y = Y.reshape(self.noutputs, timepts.size)
+            if check_finite:
+                finite = np.all(np.isfinite(block), axis=0)
+                grown = (
+                    np.max(np.abs(np.where(np.isfinite(block), block, 0.0)), axis=0) > bound
+                    if bound is not None
+                    else np.zeros(count, dtype=bool)
+                )
+                if not np.all(finite) or np.any(grown):
+                    bad = int(np.argmax(~finite | grown))
+                    bad_at = k0 + 1 + bad
+                    reason = (
+                        "became non-finite"
+                        if not finite[bad]
+                        else f"grew past {bound:.3g} ({max_growth:g} x the largest initial "
+                        "state or input)"
+                    )
+                    break
+        if bad_at is not None:
+            X[:, bad_at + 1 :] = np.nan
+        try:
+            Y = self._outputs(timepts, X, U, Pdm, bad_at)
+        except RuntimeError as err:  # an output function raised (a QP, a user's callback)
+            if not check_finite:
+                raise
+            Y = np.full((self.noutputs, timepts.size), np.nan)
+            for k in range(timepts.size):
+                try:
+                    Y[:, k] = np.asarray(
+                        self.block.output_p(timepts[k], X[:, k], U[:, k], Pdm)
+                    ).reshape(-1)
+                except RuntimeError:
+                    bad_at, reason = k, "the model raised: " + _first_line(err)
+                    X[:, k + 1 :] = np.nan
+                    break
 
         response = ct.TimeResponseData(
             timepts,
@@ -262,20 +442,223 @@ class CompiledModel:
             sysname=self.name,
             title="Input/output response for " + self.name,
             return_x=True,
-            success=True,
+            success=bad_at is None,
             message=f"{method} with dt = {dt:g} s",
+            params=dict(params) if isinstance(params, dict) else params,
         )
-        if diverged_at is not None:
-            X_bad = X[:, diverged_at]
-            state_name = self.state_labels[int(np.argmax(~np.isfinite(X_bad)))]
+        if bad_at is not None:
+            X_bad = X[:, bad_at]
+            magnitude = np.where(np.isfinite(X_bad), np.abs(X_bad), np.inf)
+            k_bad = int(np.argmax(magnitude))
+            state_name = self.state_labels[k_bad] if self.nstates else "-"
             raise SimulationError(
-                f"{self.name}: the simulation diverged at t = {timepts[diverged_at]:.4g} s "
-                f"({state_name} became non-finite); it stopped there and the states after "
-                f"that time are NaN. Try a smaller dt (now {dt:g} s) or check the model.",
+                f"{self.name}: the simulation diverged at t = {timepts[bad_at]:.4g} s "
+                f"({state_name} = {X_bad[k_bad]:.3g}: {reason}); it stopped there and the "
+                f"states after that time are NaN. Try a smaller dt (now {dt:g} s) or check "
+                "the model and its parameters.",
                 response=response,
-                time=float(timepts[diverged_at]),
+                time=float(timepts[bad_at]),
+                state=state_name,
             )
         return response
+
+    def _outputs(self, timepts, X, U, P, bad_at) -> np.ndarray:
+        npts = timepts.size
+        if bad_at is None:
+            key = ("outputs", npts)
+            if key not in self._cache:  # building the map is costly for big models
+                self._cache[key] = self.block.output_p.map(npts)
+            Y = np.asarray(self._cache[key](timepts, X, U, P))
+            return Y.reshape(self.noutputs, npts)
+        Y = np.full((self.noutputs, npts), np.nan)
+        good = bad_at  # the outputs of the states before the bad one
+        if good:
+            try:
+                Yg = self.block.output_p.map(good)(timepts[:good], X[:, :good], U[:, :good], P)
+                Y[:, :good] = np.asarray(Yg).reshape(self.noutputs, good)
+            except RuntimeError:
+                pass
+        return Y
+
+    def _locate_failure(self, fun, state, k0, count, timepts, U, P, X):
+        """Step one interval at a time to find where a chunk failed; fill X up to there."""
+        for k in range(k0, k0 + count):
+            try:
+                nxt = np.asarray(fun(state, timepts[k], U[:, k], U[:, k + 1], P)).reshape(-1)
+            except RuntimeError as err:
+                X[:, k + 1] = np.nan
+                return k + 1, "the model raised: " + _first_line(err)
+            X[:, k + 1] = nxt
+            if not np.all(np.isfinite(nxt)):
+                return k + 1, "became non-finite"
+            state = ca.DM(nxt)
+        return k0 + count, ""
+
+    def _check_step(self, t0, x0, u0, P, dt: float, method: str) -> None:
+        """Refuse a step past the method's stability limit for the linearization at the start.
+
+        The fastest eigenvalues of df/dx at ``(t0, x0, u0)`` (the eight of
+        largest magnitude, sparse ARPACK) that are stable in continuous time
+        (Re < 0) must map into the method's stability region (|R(lambda dt)|
+        <= 1, R the RK4 or Euler amplification factor); otherwise the run
+        would grow only because of the integration.
+        Skipped for models with more than :data:`STEP_CHECK_STATES` states
+        (the growth bound still watches those).
+        """
+        if not self.nstates or self.nstates > STEP_CHECK_STATES:
+            return
+        jac = self._cache.get("jac_x")
+        if jac is None:
+            exact = self._cache.get("exact_block")
+            blk = exact() if exact is not None else self.block
+            if blk.update_p is None:
+                return
+            t, x = ca.MX.sym("t"), ca.MX.sym("x", self.nstates)
+            u, p = ca.MX.sym("u", self.ninputs), ca.MX.sym("p", self.nparams)
+            jac = ca.Function("jac_x", [t, x, u, p], [ca.jacobian(blk.update_p(t, x, u, p), x)])
+            if blk.compiled:
+                try:
+                    jac = jac.expand()
+                except RuntimeError:
+                    pass
+            self._cache["jac_x"] = jac
+        try:
+            J = jac(t0, x0, u0, P)
+        except RuntimeError:
+            return  # a model that cannot be differentiated here: the growth bound watches it
+        lam, vec = _fastest_modes(J, self.nstates)
+        if lam is None:
+            return
+        stable = lam.real < -1e-9 * np.maximum(1.0, np.abs(lam))
+        if not np.any(stable):
+            return
+        amp = np.abs(_amplification(lam * dt, method))
+        bad = stable & (amp > 1.0 + 1e-9)
+        if not np.any(bad):
+            return
+        worst = int(np.argmax(np.where(bad, np.abs(lam), -1.0)))
+        limit = min(_stable_step(l, method) for l in lam[bad])
+        state = self.state_labels[int(np.argmax(np.abs(vec[:, worst])))]
+        raise SimulationError(
+            f"{self.name}: dt = {dt:g} s is past the stability limit of {method} for the "
+            f"linearization at t = {t0:g} s: its eigenvalue {complex(lam[worst]):.4g} (mostly "
+            f"{state}) gives an amplification of {amp[worst]:.4g} per step, so the run would "
+            f"diverge numerically. Use dt <= {0.9 * limit:.3g} s (the limit is {limit:.3g} s), "
+            "or check the parameters (a gain that large makes the model stiff).",
+            response=None,
+            time=t0,
+            state=state,
+        )
+
+    def simulate_batch(
+        self,
+        timepts,
+        params,
+        inputs=None,
+        initial_state=None,
+        method: str = "rk4",
+        dt: float | None = None,
+        check_finite: bool = True,
+    ) -> list[ct.TimeResponseData]:
+        """Simulate many parameter sets of this compiled model in one CasADi call.
+
+        Parameters
+        ----------
+        timepts, inputs, method, dt, check_finite
+            As for :meth:`simulate` (the inputs are shared by every run).
+        params : sequence of dict, or array (nparams, runs)
+            One python-control params dict per run (each resolved as
+            :meth:`param_vector` does), or the parameter vectors as columns.
+        initial_state : array_like, optional
+            (nstates,) for every run, or (nstates, runs).
+
+        Returns
+        -------
+        list of control.TimeResponseData
+            One per run, in order. A run that diverged raises
+            :class:`SimulationError` naming the run (``.run`` its index).
+        """
+        if method not in METHODS:
+            raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
+        if isinstance(params, np.ndarray) and params.dtype != object:
+            Pm = np.asarray(params, dtype=float)
+            if Pm.ndim != 2 or Pm.shape[0] != self.nparams or not np.all(np.isfinite(Pm)):
+                raise ValueError(
+                    f"params: an array must be ({self.nparams}, runs) of finite values, "
+                    f"got shape {Pm.shape}"
+                )
+        else:
+            Pm = np.column_stack([self.param_vector(p) for p in params])
+        runs = Pm.shape[1]
+        timepts, delta = _even_timepts(timepts)
+        dt, ticks, steps = self._grid(delta, dt)
+        _check_size(self, timepts, dt, runs=runs)
+        U = _inputs(inputs, self.ninputs, timepts.size)
+        if initial_state is None:
+            X0 = np.zeros((self.nstates, runs))
+        else:
+            X0 = np.asarray(initial_state, dtype=float)
+            X0 = X0.reshape(-1, 1) if X0.ndim == 1 else X0
+            X0 = np.broadcast_to(X0, (self.nstates, runs)) if X0.shape[1] == 1 else X0
+            if X0.shape != (self.nstates, runs) or not np.all(np.isfinite(X0)):
+                raise ValueError(
+                    f"initial_state must be {self.nstates} finite values or "
+                    f"({self.nstates}, {runs}), got shape {np.shape(initial_state)}"
+                )
+        if check_finite:
+            for r in range(runs):
+                self._check_step(float(timepts[0]), X0[:, r], U[:, 0], Pm[:, r], dt, method)
+        fun = self._integrator(dt, ticks, steps, method)
+        n_int = timepts.size - 1
+        X = np.empty((runs, self.nstates, timepts.size))
+        X[:, :, 0] = X0.T
+        state = ca.DM(X0)
+        for k0 in range(0, n_int, CHUNK):
+            count = min(CHUNK, n_int - k0)
+            key = ("batch", fun, count, runs)
+            if key not in self._cache:
+                self._cache[key] = self._chunk(fun, count).map(runs)
+            rows = slice(k0, k0 + count)
+            out = np.asarray(
+                self._cache[key](
+                    state,
+                    ca.repmat(ca.DM(timepts[rows]).T, 1, runs),
+                    ca.repmat(ca.DM(U[:, rows]), 1, runs),
+                    ca.repmat(ca.DM(U[:, k0 + 1 : k0 + count + 1]), 1, runs),
+                    ca.DM(np.repeat(Pm, count, axis=1)),  # one column per step of each run
+                )
+            ).reshape(self.nstates, runs, count)
+            X[:, :, k0 + 1 : k0 + count + 1] = out.transpose(1, 0, 2)
+            state = ca.DM(out[:, :, -1])
+        responses = []
+        for r in range(runs):
+            bad = ~np.all(np.isfinite(X[r]), axis=0)
+            if check_finite and np.any(bad):
+                err = SimulationError(
+                    f"{self.name}: run {r} of the batch diverged at t = "
+                    f"{timepts[int(np.argmax(bad))]:.4g} s; simulate it alone for details",
+                    time=float(timepts[int(np.argmax(bad))]),
+                )
+                err.run = r
+                raise err
+            Y = self._outputs(timepts, X[r], U, ca.DM(Pm[:, r]), None)
+            responses.append(
+                ct.TimeResponseData(
+                    timepts,
+                    Y,
+                    X[r],
+                    U,
+                    issiso=self.issiso,
+                    output_labels=self.output_labels,
+                    input_labels=self.input_labels,
+                    state_labels=self.state_labels,
+                    sysname=self.name,
+                    return_x=True,
+                    title="Input/output response for " + self.name,
+                    message=f"{method} with dt = {dt:g} s (batch run {r})",
+                )  # fmt: skip
+            )
+        return responses
 
     def _grid(self, delta: float, dt: float | None) -> tuple[float, int, int]:
         """Step, ticks per sample period and macro steps per output interval."""
@@ -310,12 +693,118 @@ class CompiledModel:
         return step, ticks, 1
 
 
+def _even_timepts(timepts) -> tuple[np.ndarray, float]:
+    timepts = np.asarray(timepts, dtype=float).reshape(-1)
+    if timepts.size < 2 or not np.all(np.isfinite(timepts)):
+        raise ValueError("timepts must hold at least two finite, increasing times")
+    spacing = np.diff(timepts)
+    delta = float(spacing[0])
+    if delta <= 0 or not np.allclose(spacing, delta, rtol=1e-9, atol=1e-12):
+        raise ValueError(
+            "timepts must be evenly spaced and increasing (the engine integrates with a "
+            "fixed step and reports every output interval)"
+        )
+    return timepts, delta
+
+
+def check_run_size(nstates: int, nvalues: int, npts: float, nsteps: float, what: str) -> None:
+    """Refuse a run too large to hold or to finish, before anything is allocated.
+
+    ``nvalues`` is the number of values stored per time point (states,
+    outputs and inputs), ``npts`` the number of time points, ``nsteps`` the
+    number of fixed steps.
+    """
+    nbytes = 8.0 * nvalues * npts
+    if nbytes > MAX_BYTES:
+        raise ValueError(
+            f"{what}: {npts:.3g} time points x {nvalues} values would need "
+            f"{nbytes / 2**30:.3g} GiB (limit {MAX_BYTES / 2**30:.0f} GiB); "
+            "use a larger output step or a shorter duration"
+        )
+    if nsteps > MAX_STEPS:
+        raise ValueError(
+            f"{what}: {nsteps:.3g} integration steps ({nstates} states) is more than the "
+            f"{MAX_STEPS:.0e} one run may take; use a larger dt or a shorter duration"
+        )
+
+def _check_size(model: CompiledModel, timepts: np.ndarray, dt: float, runs: int = 1) -> None:
+    nsteps = (timepts[-1] - timepts[0]) / dt
+    nvalues = (model.nstates + model.noutputs + model.ninputs) * runs
+    check_run_size(model.nstates, nvalues, timepts.size, nsteps * runs, model.name)
+
+
+def _first_line(err: Exception) -> str:
+    """The cause of a CasADi error: its last line without the source location."""
+    lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
+    if not lines:
+        return type(err).__name__
+    cause = re.sub(r"^\S*\.(cpp|cxx|hpp|h):\d+:\s*", "", lines[-1])
+    return cause[:300]
+
+
+def _fastest_modes(J: ca.DM, n: int, k: int = 8):
+    """The ``k`` largest-magnitude eigenvalues (and vectors) of a sparse Jacobian.
+
+    ARPACK on the sparse matrix: milliseconds even for a thousand states,
+    where a dense ``eig`` takes seconds. Small matrices are solved densely.
+    """
+    import scipy.sparse as sparse
+    import scipy.sparse.linalg as sla
+
+    sp_ = J.sparsity()
+    colind, row = sp_.get_ccs()
+    A = sparse.csc_matrix((np.asarray(J.nonzeros(), dtype=float), row, colind), shape=(n, n))
+    if A.nnz == 0 or not np.all(np.isfinite(A.data)):
+        return None, None
+    if n <= 3 * k + 2:
+        return np.linalg.eig(A.toarray())
+    try:
+        return sla.eigs(A, k=k, which="LM", tol=1e-6, maxiter=20 * n)
+    except (sla.ArpackNoConvergence, sla.ArpackError):
+        return None, None
+
+
+def _amplification(z, method: str):
+    """Growth factor R(z) of one step for dx/dt = lambda x, z = lambda dt."""
+    if method == "rk4":
+        return 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+    return 1 + z
+
+
+def _stable_step(lam: complex, method: str) -> float:
+    """The largest dt with |R(lambda dt)| <= 1 (bisection from the origin)."""
+    lo, hi = 0.0, 1.0 / abs(lam)
+    while abs(_amplification(lam * hi, method)) <= 1.0 and hi < 1e6:
+        hi *= 2
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        if abs(_amplification(lam * mid, method)) <= 1.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def _inputs(inputs, nu: int, npts: int) -> np.ndarray:
+    U = _input_array(inputs, nu, npts)
+    if not np.all(np.isfinite(U)):
+        bad = np.argwhere(~np.isfinite(U))[0]
+        raise ValueError(
+            f"inputs must be finite: input {int(bad[0])} at time point {int(bad[1])} is "
+            f"{U[tuple(bad)]} (a NaN would pass through the limits as a plausible number)"
+        )
+    return U
+
+
+def _input_array(inputs, nu: int, npts: int) -> np.ndarray:
     if nu == 0:
         return np.zeros((0, npts))
     if inputs is None:
         return np.zeros((nu, npts))
-    U = np.asarray(inputs, dtype=float)
+    try:
+        U = np.asarray(inputs, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"inputs must be numbers, got {type(inputs).__name__}") from None
     if U.ndim == 0:
         return np.full((nu, npts), float(U))
     if U.ndim == 1:
@@ -391,8 +880,9 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
             f"cannot simulate a {type(sys).__name__}: pass a python-control system "
             "(ct.nlsys, ct.ss, ct.interconnect) or a formation_blocks Diagram"
         )
+    COMPILE_STATS["models"] += 1
     model = CompiledModel(
-        sys.name or "system", block, *labels, issiso=issiso, sample_period=block.dt
+        sys.name or "system", block, *labels, issiso=issiso, sample_period=block.dt, system=sys
     )
     model._cache["exact_block"] = exact
     model._cache["simd"] = simd
@@ -419,9 +909,10 @@ def _sampled_mask(sys, nstates: int) -> np.ndarray:
 def _notice_uncompiled(systems, blocks) -> None:
     names = [s.name for s, b in zip(systems, blocks, strict=True) if not b.compiled]
     if names:
-        print(
+        warnings.warn(
             f"formation_blocks: {', '.join(names)} not CasADi-backed; evaluated numerically "
-            "(not compiled)"
+            "(not compiled)",
+            stacklevel=4,
         )
 
 
@@ -434,6 +925,9 @@ def simulate(
     dt: float | None = None,
     check_finite: bool = True,
     simd: bool | None = None,
+    params: dict | None = None,
+    max_growth: float | None = MAX_GROWTH,
+    check_step: bool = True,
 ) -> ct.TimeResponseData:
     """Simulate a model with the compiled fixed-step engine.
 
@@ -457,10 +951,23 @@ def simulate(
         Integration step [s]; default :data:`DEFAULT_DT`, shortened so it
         divides the output spacing (and the sample period).
     check_finite : bool
-        Raise :class:`SimulationError` if the run diverged.
+        Watch for divergence: refuse a step past the method's stability
+        limit for the linearization at the start (``check_step``) and stop
+        with :class:`SimulationError` when a state becomes non-finite or
+        grows past ``max_growth`` times the largest initial state or input.
     simd : bool, optional
         Vectorised compiled C for runs of 32 or more identical blocks
         (default: when a C compiler is available); see :func:`compile_model`.
+    params : dict, optional
+        Parameter values for this call, as ``ct.input_output_response``
+        takes them: they update every block's ``params`` (call time over
+        interconnect over block, ``sys.params`` read now). The compiled
+        model is reused: parameters are inputs of its functions.
+    max_growth : float or None
+        Growth bound (default :data:`MAX_GROWTH`); None: only non-finite
+        states end the run.
+    check_step : bool
+        Refuse up front a ``dt`` past the stability limit (see above).
 
     Returns
     -------
@@ -480,17 +987,25 @@ def simulate(
         if initial_state is None and isinstance(sys, Diagram):
             initial_state = sys.info.get("initial_state")
     return compile_model(sys, simd=simd).simulate(
-        timepts, inputs, initial_state, method=method, dt=dt, check_finite=check_finite
+        timepts,
+        inputs,
+        initial_state,
+        method=method,
+        dt=dt,
+        check_finite=check_finite,
+        params=params,
+        max_growth=max_growth,
+        check_step=check_step,
     )
 
 
-def linearize(sys, x0, u0=None, t: float = 0.0, **kwargs) -> ct.StateSpace:
+def linearize(sys, x0, u0=None, t: float = 0.0, params=None, **kwargs) -> ct.StateSpace:
     """Exact linearization of a python-control system or a Diagram (CasADi AD).
 
     For python-control systems this is :func:`formation_blocks.linearization.linearize`
-    (a drop-in for ``ct.linearize(..., copy_names=True)``); a Diagram is
-    compiled first.
+    (a drop-in for ``ct.linearize(..., params=..., copy_names=True)``); a
+    Diagram is compiled first. ``params`` as for :func:`simulate`.
     """
     if isinstance(sys, Diagram):
-        return compile_model(sys).linearize(x0, u0, t=t, name=kwargs.get("name"))
-    return _linearize_system(sys, x0, u0, t, **kwargs)
+        return compile_model(sys).linearize(x0, u0, t=t, name=kwargs.get("name"), params=params)
+    return _linearize_system(sys, x0, u0, t, params=params, **kwargs)

@@ -19,7 +19,7 @@ import control as ct
 import numpy as np
 
 from .diagram import Diagram
-from .engine import RunStatus, simulate
+from .engine import DEFAULT_DT, RunStatus, check_run_size, simulate
 from .formation import formation_diagram
 from .metrics import consensus_performance, run_metrics
 
@@ -76,6 +76,8 @@ def run_formation(
     dt: float | None = None,
     diagram: Diagram | None = None,
     warn: bool = True,
+    initial_state=None,
+    params: dict | None = None,
     **formation_kwargs,
 ) -> FormationRun:
     """Build the Figure 4.3 model, simulate it with the engine and measure it.
@@ -95,6 +97,14 @@ def run_formation(
         A model already built; otherwise ``formation_diagram(**formation_kwargs)``.
     warn : bool
         Warn once if the correction QP was infeasible at some instants.
+    initial_state : array_like, optional
+        Start state; the formation's own (ERRATA C1, ``diagram.info
+        ["initial_state"]``) by default. It is passed to the engine
+        explicitly: :func:`formation_blocks.simulate`, like python-control,
+        starts from zero when it is not given.
+    params : dict, optional
+        Parameter values for this run (python-control params, e.g.
+        ``{"kappa": 50.0, "kp": 80.0}``), without rebuilding the model.
     **formation_kwargs
         Arguments of :func:`formation_blocks.formation_diagram` (``n``,
         ``shape``, ``graph``, ``links``, ``correction``, ``trajectory`` ...).
@@ -130,6 +140,8 @@ def run_formation(
         diagram = formation_diagram(**formation_kwargs)
     elif formation_kwargs:
         raise ValueError("give either a diagram or formation arguments, not both")
+    elif not isinstance(diagram, Diagram):
+        raise TypeError(f"diagram must be a Diagram, got {type(diagram).__name__}")
     if output_step is None:  # OUTPUT_STEP, or the first multiple of the sample period after it
         period = max(diagram.sample_periods, default=0.0)
         output_step = (
@@ -142,9 +154,17 @@ def run_formation(
         raise ValueError(
             f"duration {duration} s is not a whole number of output steps of {output_step} s"
         )
+    if dt is not None and not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt = {dt!r} must be a positive step in s")
+    nvalues = diagram.nstates + len(diagram.outputs) + len(diagram.inputs)
+    check_run_size(
+        diagram.nstates, nvalues, steps + 1, duration / (dt or DEFAULT_DT), diagram.name
+    )  # before anything is allocated
     timepts = np.linspace(0.0, duration, steps + 1)
+    if initial_state is None:
+        initial_state = diagram.info.get("initial_state")
     start = time.perf_counter()
-    response = simulate(diagram, timepts, dt=dt)
+    response = simulate(diagram, timepts, initial_state=initial_state, dt=dt, params=params)
     wall = time.perf_counter() - start
     with warnings.catch_warnings():
         if not warn:

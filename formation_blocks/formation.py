@@ -204,7 +204,10 @@ def formation_diagram(
                 "x_des, y_des, z_des, psi_des and give outputs x, y, z"
             )
     blocks += fleet
-    blocks += [reference_consensus(shape[i - 1], kappa, name=f"consensus{i}") for i in vehicles]
+    blocks += [
+        reference_consensus(shape[i - 1], kappa, name=f"consensus{i}", r_rel_name=f"r_rel_{i}")
+        for i in vehicles
+    ]
 
     conn: list[list] = []
 

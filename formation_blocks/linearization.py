@@ -22,7 +22,7 @@ import casadi as ca
 import control as ct
 import numpy as np
 
-from ._symbolic import SymbolicBlock, symbolic_block
+from ._symbolic import SymbolicBlock, resolve_params, symbolic_block
 
 __all__ = ["linearize", "linearize_block", "loop_coupling", "loop_indices", "loop_poles"]
 
@@ -31,19 +31,20 @@ _JACOBIANS: weakref.WeakKeyDictionary[SymbolicBlock, ca.Function] = weakref.Weak
 
 
 def _jacobian_function(block: SymbolicBlock) -> ca.Function:
-    """``(t, x, u) -> (A, B, C, D)`` for ``block``, built once."""
+    """``(t, x, u, p) -> (A, B, C, D)`` for ``block``, built once."""
     jac = _JACOBIANS.get(block)
     if jac is not None:
         return jac
     n, m = block.nstates, block.ninputs
     t, x, u = ca.MX.sym("t"), ca.MX.sym("x", n), ca.MX.sym("u", m)
-    h = block.output(t, x, u)
-    f = block.update(t, x, u) if block.update is not None else ca.MX(0, 1)
+    p = ca.MX.sym("p", block.nparams)
+    h = block.output_p(t, x, u, p)
+    f = block.update_p(t, x, u, p) if block.update_p is not None else ca.MX(0, 1)
     jac = ca.Function(
         "linearization",
-        [t, x, u],
+        [t, x, u, p],
         [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(h, x), ca.jacobian(h, u)],
-        ["t", "x", "u"],
+        ["t", "x", "u", "p"],
         ["A", "B", "C", "D"],
     )
     if block.compiled:
@@ -71,6 +72,7 @@ def linearize(
     x0,
     u0=None,
     t: float = 0.0,
+    params: dict | None = None,
     *,
     copy_names: bool = True,
     **kwargs,
@@ -91,6 +93,9 @@ def linearize(
         Input of the operating point; 0 by default. A scalar is broadcast.
     t : float, optional
         Time of the operating point [s].
+    params : dict, optional
+        Parameter values, as ``ct.linearize(..., params=...)`` takes them
+        (call time over interconnect over block, ``sys.params`` read now).
     copy_names : bool, optional
         Copy the state, input and output labels of ``sys`` and name the
         result ``<prefix><sys.name><suffix>`` from
@@ -143,7 +148,9 @@ def linearize(
         if sys.nstates:
             names["states"] = sys.state_labels
     names.update(kwargs)
-    return linearize_block(symbolic_block(sys), x0, u0, t, dt=sys.dt, label=sys.name, names=names)
+    block = symbolic_block(sys)
+    p = resolve_params(sys, block, params)
+    return linearize_block(block, x0, u0, t, dt=sys.dt, label=sys.name, names=names, p=p)
 
 
 def linearize_block(
@@ -155,21 +162,23 @@ def linearize_block(
     dt=0,
     label: str = "system",
     names: dict | None = None,
+    p=None,
 ) -> ct.StateSpace:
     """The AD linearization of one :class:`SymbolicBlock` (see :func:`linearize`).
 
     ``names`` are passed to ``ct.ss`` (``name``, ``states``, ``inputs``,
-    ``outputs``).
+    ``outputs``); ``p`` is the parameter vector (the block's defaults when None).
     """
-    if getattr(block, "step", None) is not None:
+    if block.step_p is not None:
         raise ValueError(
             f"{label}: has sampled blocks (period {block.dt} s) and no derivative "
             "there; linearize the continuous-time model"
         )
+    pvec = block.param_default if p is None else p
     n, m, p = block.nstates, block.ninputs, block.noutputs
     x0 = _vector(x0, n, "x0")
     u0 = _vector(0.0 if u0 is None else u0, m, "u0")
-    A, B, C, D = (np.array(M, dtype=float) for M in _jacobian_function(block)(t, x0, u0))
+    A, B, C, D = (np.array(M, dtype=float) for M in _jacobian_function(block)(t, x0, u0, pvec))
     # empty matrices (a static block, a system without inputs) come back as 0 x 0
     A, B, C, D = A.reshape(n, n), B.reshape(n, m), C.reshape(p, n), D.reshape(p, m)
     lin = ct.ss(A, B, C, D, dt, remove_useless_states=False)

@@ -2,7 +2,13 @@
 
 Every default below is the thesis value, with its unit and its source. The
 dataclasses are frozen: to change a value make a new one with
-:func:`dataclasses.replace`, then rebuild the block that uses it.
+:func:`dataclasses.replace` and build the block from it, or, without
+rebuilding anything, pass the new value by its field name as a python-control
+parameter: every block built from these classes has ``sys.params`` holding
+the fields it uses (``quadrotor().params['m']``), and
+``fb.simulate(sys, T, params={'k1z': 50.0})`` or
+``ct.input_output_response(sys, T, params=...)`` use it at call time
+(docs/params.md).
 """
 
 from __future__ import annotations
@@ -10,7 +16,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["QuadrotorParams", "VehicleGains", "ReferenceControllerParams"]
+__all__ = [
+    "QuadrotorParams",
+    "VehicleGains",
+    "ReferenceControllerParams",
+    "check_params",
+    "param_values",
+]
 
 
 def _require(ok: bool, cls: str, field: str, value: float, what: str) -> None:
@@ -166,3 +178,25 @@ class ReferenceControllerParams:
     def weights(self) -> tuple[float, ...]:
         """Diagonal of H_a, (h1, ..., h6)."""
         return (self.h1, self.h2, self.h3, self.h4, self.h5, self.h6)
+
+
+def check_params(value, cls: type, argument: str):
+    """``value``, or ``cls()`` for None; TypeError naming ``argument`` for anything else.
+
+    ``{}`` is not "defaults": a dict here is almost always a mistake
+    (python-control parameters go to ``simulate(..., params=...)``).
+    """
+    if value is None:
+        return cls()
+    if not isinstance(value, cls):
+        raise TypeError(
+            f"{argument} must be a {cls.__name__} (or None for the thesis values), "
+            f"got {type(value).__name__} {value!r}; to vary single values use "
+            f"dataclasses.replace({cls.__name__}(), ...) or params={{...}} at simulation time"
+        )
+    return value
+
+
+def param_values(obj, names) -> dict[str, float]:
+    """``{name: obj.name}``: a block's python-control params from a parameter class."""
+    return {name: float(getattr(obj, name)) for name in names}

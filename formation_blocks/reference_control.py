@@ -63,10 +63,10 @@ import casadi as ca
 import control as ct
 import numpy as np
 
-from ._symbolic import casadi_nlsys
+from ._symbolic import casadi_nlsys, param_namespace
 from .params import QuadrotorParams, ReferenceControllerParams
 from .rotations import euler_rate_matrix
-from .vehicle_model import acceleration_limits_function
+from .vehicle_model import LIMIT_PARAMS, _limits_expr
 
 __all__ = [
     "LIMITS_VELOCITY_OPTIONS",
@@ -355,27 +355,47 @@ def correction_function(
     """
     _check_options(limits_velocity, solver)
     quad_params, params = _check_params(quad_params, params)
-    return _correction_function(quad_params, params, limits_velocity, solver, bool(correction))
+    return _bound_correction(quad_params, params, limits_velocity, solver, bool(correction))
+
+
+CORRECTION_PARAMS = LIMIT_PARAMS + ("h1", "h2", "h3", "h4", "h5", "h6", "slack_weight")
+"""The values the correction QP reads: the limits (3.61)-(3.66) and the weights."""
+CONTROLLER_PARAMS = ("kp", "kd") + CORRECTION_PARAMS
+"""python-control params of ``reference_controller`` (QuadrotorParams and
+ReferenceControllerParams fields)."""
+
+
+def _param_values(quad_params, params, names) -> dict[str, float]:
+    return {
+        k: float(getattr(quad_params if hasattr(quad_params, k) else params, k)) for k in names
+    }
 
 
 @lru_cache(maxsize=64)
-def _correction_function(
-    quad_params: QuadrotorParams,
-    params: ReferenceControllerParams,
-    limits_velocity: str,
-    solver: str,
-    correction: bool,
-) -> ca.Function:
+def _bound_correction(quad_params, params, limits_velocity, solver, correction) -> ca.Function:
+    """The correction at fixed parameter values (the 5-input form)."""
+    fcn = _correction_function(limits_velocity, solver, correction)
+    args = [ca.MX.sym(fcn.name_in(i), fcn.sparsity_in(i)) for i in range(5)]
+    p = ca.DM(list(_param_values(quad_params, params, CORRECTION_PARAMS).values()))
+    return ca.Function(
+        "reference_correction", args, fcn(*args, p), fcn.name_in()[:5], fcn.name_out()
+    )
+
+
+@lru_cache(maxsize=64)
+def _correction_function(limits_velocity: str, solver: str, correction: bool) -> ca.Function:
+    """``(xi, dxi, u_r, d_max, d_min, p) -> ...``, p = CORRECTION_PARAMS (symbolic)."""
     xi, dxi, u_r = ca.MX.sym("xi", 6), ca.MX.sym("dxi", 6), ca.MX.sym("u_r", 6)
     d_max, d_min = ca.MX.sym("d_max", 3), ca.MX.sym("d_min", 3)
+    p = ca.MX.sym("p", len(CORRECTION_PARAMS))
+    q = param_namespace(p, dict.fromkeys(CORRECTION_PARAMS, 1))
     constraint = acceleration_constraint_function()
-    limits = acceleration_limits_function(quad_params)
 
     rows, offsets, corridor = [], [], []
     for d in (d_max, d_min):
         A_d, b, v_point = constraint(xi, dxi, d)  # a_k = A_d ddxi + b, (4.26)/(4.36)
         velocity = {"point": v_point, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}
-        a_pos, a_neg = limits(velocity[limits_velocity])  # (3.65)-(3.66), ERRATA C6
+        a_pos, a_neg = _limits_expr(q, velocity[limits_velocity])  # (3.65)-(3.66), ERRATA C6
         rows.append(A_d)
         offsets.append(b)
         corridor.append((a_pos, a_neg))
@@ -393,8 +413,9 @@ def _correction_function(
         a_qp = ca.vertcat(ca.horzcat(A, eye), ca.horzcat(A, -eye))
         inf = ca.DM.inf(nc)
         qp = _qp_solver(solver, a_qp.sparsity().serialize(), nc)
-        H = ca.diagcat(ca.diag(ca.DM(params.weights)), ca.DM(nc, nc))  # (4.19) H_a
-        g = ca.vertcat(zero6, params.slack_weight * ca.DM.ones(nc))  # L1 exact penalty
+        weights = ca.vertcat(q.h1, q.h2, q.h3, q.h4, q.h5, q.h6)
+        H = ca.diagcat(ca.diag(weights), ca.MX(nc, nc))  # (4.19) H_a
+        g = ca.vertcat(zero6, q.slack_weight * ca.DM.ones(nc))  # L1 exact penalty
 
         def solve():
             sol = qp(
@@ -424,8 +445,8 @@ def _correction_function(
 
     a_corr = ca.mtimes(A, u_r + c_a) + a_of  # (4.10)-(4.11) of the corrected motion
     return ca.Function(
-        "reference_correction",
-        [xi, dxi, u_r, d_max, d_min],
+        "reference_correction_p",
+        [xi, dxi, u_r, d_max, d_min, p],
         [
             c_a,
             qp_slack,
@@ -438,7 +459,7 @@ def _correction_function(
             corridor[1][1],
             active,
         ],
-        ["xi", "dxi", "u_r", "d_max", "d_min"],
+        ["xi", "dxi", "u_r", "d_max", "d_min", "p"],
         [
             "c_a",
             "qp_slack",
@@ -542,32 +563,27 @@ def solve_correction(
 
 @lru_cache(maxsize=64)
 def _controller_functions(
-    quad_params: QuadrotorParams,
-    params: ReferenceControllerParams,
-    limits_velocity: str,
-    solver: str,
-    correction: bool,
+    limits_velocity: str, solver: str, correction: bool
 ) -> tuple[ca.Function, ca.Function]:
     t, x, u = ca.MX.sym("t"), ca.MX.sym("x", 12), ca.MX.sym("u", 24)
+    p = ca.MX.sym("p", len(CONTROLLER_PARAMS))  # kp, kd, then CORRECTION_PARAMS
+    kp, kd = p[0], p[1]
     xi_c, dxi_c = x[0:6], x[6:12]
     xi_r, dxi_r, ddxi_r = u[0:6], u[6:12], u[12:18]
     d_max, d_min = u[18:21], u[21:24]
-    u_r = ddxi_r + params.kd * (dxi_r - dxi_c) + params.kp * (xi_r - xi_c)  # (4.16), E5
-    fcn = _correction_function(quad_params, params, limits_velocity, solver, correction)
-    c_a, qp_slack, _, a1, a2, ap1, an1, ap2, an2, _ = fcn(xi_c, dxi_c, u_r, d_max, d_min)
+    u_r = ddxi_r + kd * (dxi_r - dxi_c) + kp * (xi_r - xi_c)  # (4.16), E5
+    fcn = _correction_function(limits_velocity, solver, correction)
+    c_a, qp_slack, _, a1, a2, ap1, an1, ap2, an2, _ = fcn(xi_c, dxi_c, u_r, d_max, d_min, p[2:])
     ddxi_c = u_r + c_a  # controlled reference acceleration
+    names = ["t", "x", "u", "p"]
     update = ca.Function(
-        "reference_controller_update",
-        [t, x, u],
-        [ca.vertcat(dxi_c, ddxi_c)],
-        ["t", "x", "u"],
-        ["y"],
+        "reference_controller_update", [t, x, u, p], [ca.vertcat(dxi_c, ddxi_c)], names, ["y"]
     )
     output = ca.Function(
         "reference_controller_output",
-        [t, x, u],
+        [t, x, u, p],
         [ca.vertcat(xi_c, dxi_c, ddxi_c, c_a, a1, a2, ap1, an1, ap2, an2, qp_slack)],
-        ["t", "x", "u"],
+        names,
         ["y"],
     )
     if not correction:  # no solver inside: SX evaluates faster
@@ -633,9 +649,7 @@ def reference_controller(
     """
     _check_options(limits_velocity, solver)
     quad_params, params = _check_params(quad_params, params)
-    update, output = _controller_functions(
-        quad_params, params, limits_velocity, solver, bool(correction)
-    )
+    update, output = _controller_functions(limits_velocity, solver, bool(correction))
     return casadi_nlsys(
         update,
         output,
@@ -643,4 +657,5 @@ def reference_controller(
         outputs=REFERENCE_CONTROLLER_OUTPUTS,
         states=REFERENCE_CONTROLLER_STATES,
         name=name,
+        params=_param_values(quad_params, params, CONTROLLER_PARAMS),
     )

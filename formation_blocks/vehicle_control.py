@@ -16,13 +16,15 @@ Wiring (:func:`closed_loop_vehicle`)::
 
 from __future__ import annotations
 
+import dataclasses
 from functools import lru_cache
 
 import casadi as ca
 import control as ct
+import numpy as np
 
 from ._symbolic import SymbolicBlock, attach, casadi_nlsys, make_function, symbolic_block
-from .params import QuadrotorParams, VehicleGains
+from .params import QuadrotorParams, VehicleGains, check_params
 from .vehicle_model import QUADROTOR_STATES, quadrotor
 
 __all__ = [
@@ -40,9 +42,20 @@ def _clip(value, bound):
     return ca.fmin(ca.fmax(value, -bound), bound)
 
 
-@lru_cache(maxsize=64)
-def _altitude_yaw_function(params: QuadrotorParams, gains: VehicleGains) -> ca.Function:
-    def law(t, x, u):
+ALTITUDE_YAW_PARAMS = ("m", "g", "ft_max", "k1z", "k2z", "k1psi", "k2psi")
+ATTITUDE_PARAMS = ("k1phi", "k2phi", "k1theta", "k2theta")
+POSITION_PARAMS = ("theta_max", "phi_max", "k1x", "k2x", "k1y", "k2y")
+"""python-control params of the three controllers: fields of QuadrotorParams / VehicleGains."""
+
+
+def _values(params: QuadrotorParams, gains: VehicleGains, names) -> dict[str, float]:
+    return {k: float(getattr(params if hasattr(params, k) else gains, k)) for k in names}
+
+
+@lru_cache(maxsize=1)
+def _altitude_yaw_function() -> ca.Function:
+    def law(t, x, u, q):
+        params = gains = q  # the named parameters, symbolic
         z_des, psi_des, z, zdot, psi, psidot, phi, theta = (u[i] for i in range(8))
         u1_tilde = gains.k1z * (z_des - z) - gains.k2z * zdot  # (3.36)
         u1 = (u1_tilde + params.m * params.g) / (ca.cos(theta) * ca.cos(phi))  # (3.35)
@@ -50,7 +63,7 @@ def _altitude_yaw_function(params: QuadrotorParams, gains: VehicleGains) -> ca.F
         u4 = gains.k1psi * (psi_des - psi) - gains.k2psi * psidot  # (3.40)
         return [u1, u4]
 
-    return make_function("altitude_yaw_controller", law, 0, 8)
+    return make_function("altitude_yaw_controller", law, 0, 8, params=ALTITUDE_YAW_PARAMS)
 
 
 def altitude_yaw_controller(
@@ -75,25 +88,27 @@ def altitude_yaw_controller(
         Static block, inputs ``z_des, psi_des, z, zdot, psi, psidot, phi,
         theta``, outputs ``u1`` [N] and ``u4`` [rad/s^2].
     """
-    params, gains = params or QuadrotorParams(), gains or VehicleGains()
+    params = check_params(params, QuadrotorParams, "params")
+    gains = check_params(gains, VehicleGains, "gains")
     return casadi_nlsys(
         None,
-        _altitude_yaw_function(params, gains),
+        _altitude_yaw_function(),
         inputs=["z_des", "psi_des", "z", "zdot", "psi", "psidot", "phi", "theta"],
         outputs=["u1", "u4"],
         name=name,
+        params=_values(params, gains, ALTITUDE_YAW_PARAMS),
     )
 
 
-@lru_cache(maxsize=64)
-def _attitude_function(gains: VehicleGains) -> ca.Function:
-    def law(t, x, u):
+@lru_cache(maxsize=1)
+def _attitude_function() -> ca.Function:
+    def law(t, x, u, gains):
         phi_des, theta_des, phi, theta, phidot, thetadot = (u[i] for i in range(6))
         u2 = gains.k1phi * (phi_des - phi) - gains.k2phi * phidot  # (3.59), ERRATA E2
         u3 = gains.k1theta * (theta_des - theta) - gains.k2theta * thetadot  # (3.50)
         return [u2, u3]
 
-    return make_function("attitude_controller", law, 0, 6)
+    return make_function("attitude_controller", law, 0, 6, params=ATTITUDE_PARAMS)
 
 
 def attitude_controller(
@@ -107,25 +122,28 @@ def attitude_controller(
         Static block, inputs ``phi_des, theta_des, phi, theta, phidot,
         thetadot``, outputs ``u2, u3`` [rad/s^2].
     """
+    gains = check_params(gains, VehicleGains, "gains")
     return casadi_nlsys(
         None,
-        _attitude_function(gains or VehicleGains()),
+        _attitude_function(),
         inputs=["phi_des", "theta_des", "phi", "theta", "phidot", "thetadot"],
         outputs=["u2", "u3"],
         name=name,
+        params=_values(None, gains, ATTITUDE_PARAMS),
     )
 
 
-@lru_cache(maxsize=64)
-def _position_function(params: QuadrotorParams, gains: VehicleGains) -> ca.Function:
-    def law(t, x, u):
+@lru_cache(maxsize=1)
+def _position_function() -> ca.Function:
+    def law(t, x, u, q):
+        params = gains = q
         x_des, y_des, px, py, xdot, ydot = (u[i] for i in range(6))
         theta_des = gains.k1x * (x_des - px) - gains.k2x * xdot  # (3.51)
         phi_des = -(gains.k1y * (y_des - py) - gains.k2y * ydot)  # (3.60), ERRATA E3
         # tilt commands limited to keep (3.43), (3.52) valid (ERRATA C3)
         return [_clip(theta_des, params.theta_max), _clip(phi_des, params.phi_max)]
 
-    return make_function("position_controller", law, 0, 6)
+    return make_function("position_controller", law, 0, 6, params=POSITION_PARAMS)
 
 
 def position_controller(
@@ -142,13 +160,15 @@ def position_controller(
         ``theta_des`` in [-theta_max, theta_max] and ``phi_des`` in
         [-phi_max, phi_max] [rad].
     """
-    params, gains = params or QuadrotorParams(), gains or VehicleGains()
+    params = check_params(params, QuadrotorParams, "params")
+    gains = check_params(gains, VehicleGains, "gains")
     return casadi_nlsys(
         None,
-        _position_function(params, gains),
+        _position_function(),
         inputs=["x_des", "y_des", "x", "y", "xdot", "ydot"],
         outputs=["theta_des", "phi_des"],
         name=name,
+        params=_values(params, gains, POSITION_PARAMS),
     )
 
 
@@ -188,9 +208,10 @@ def _wire_vehicle(params: QuadrotorParams, gains: VehicleGains, name: str):
     )
 
 
-@lru_cache(maxsize=64)
-def _vehicle_block(params: QuadrotorParams, gains: VehicleGains) -> SymbolicBlock:
-    return symbolic_block(_wire_vehicle(params, gains, "vehicle_template"))
+@lru_cache(maxsize=1)
+def _vehicle_block() -> SymbolicBlock:
+    """The composed closed loop, shared by every vehicle (parameters are inputs)."""
+    return symbolic_block(_wire_vehicle(QuadrotorParams(), VehicleGains(), "vehicle_template"))
 
 
 def closed_loop_vehicle(
@@ -225,7 +246,12 @@ def closed_loop_vehicle(
     >>> bool(np.all(lin.poles().real < 0))
     True
     """
-    params, gains = params or QuadrotorParams(), gains or VehicleGains()
+    params = check_params(params, QuadrotorParams, "params")
+    gains = check_params(gains, VehicleGains, "gains")
+    if not isinstance(name, str):
+        raise TypeError(f"name must be a str, got {type(name).__name__} {name!r}")
     sys = _wire_vehicle(params, gains, name)
-    attach(sys, _vehicle_block(params, gains))
+    template = _vehicle_block()
+    default = np.concatenate([symbolic_block(s).param_default for s in sys.syslist])
+    attach(sys, dataclasses.replace(template, param_default=default))
     return sys

@@ -16,11 +16,12 @@ import control as ct
 import numpy as np
 
 from ._symbolic import casadi_nlsys, make_function
-from .params import QuadrotorParams
+from .params import QuadrotorParams, check_params, param_values
 
 __all__ = [
     "QUADROTOR_STATES",
     "QUADROTOR_INPUTS",
+    "QUADROTOR_PARAMS",
     "quadrotor",
     "drag_acceleration",
     "acceleration_limits",
@@ -71,10 +72,23 @@ def _quadrotor_rhs(params: QuadrotorParams):
     return rhs
 
 
-@lru_cache(maxsize=64)
-def _quadrotor_functions(params: QuadrotorParams):
-    update = make_function("quadrotor_update", _quadrotor_rhs(params), 12, 4)
-    output = make_function("quadrotor_output", lambda t, x, u: x, 12, 4)
+QUADROTOR_PARAMS = ("m", "g", "k_aer_x", "k_aer_y", "k_aer_z")
+"""The python-control params of ``quadrotor`` (fields of :class:`QuadrotorParams`)."""
+
+
+@lru_cache(maxsize=1)
+def _quadrotor_functions():
+    """(t, x, u, p) functions shared by every quadrotor; p = QUADROTOR_PARAMS."""
+    update = make_function(
+        "quadrotor_update",
+        lambda t, x, u, q: _quadrotor_rhs(q)(t, x, u),
+        12,
+        4,
+        params=QUADROTOR_PARAMS,
+    )
+    output = make_function(
+        "quadrotor_output", lambda t, x, u, q: x, 12, 4, params=QUADROTOR_PARAMS
+    )
     return update, output
 
 
@@ -104,8 +118,8 @@ def quadrotor(
     >>> quad.input_labels
     ['u1', 'u2', 'u3', 'u4']
     """
-    params = params or QuadrotorParams()
-    update, output = _quadrotor_functions(params)
+    params = check_params(params, QuadrotorParams, "params")
+    update, output = _quadrotor_functions()
     return casadi_nlsys(
         update,
         output,
@@ -113,14 +127,19 @@ def quadrotor(
         outputs=QUADROTOR_STATES,
         states=QUADROTOR_STATES,
         name=name,
+        params=param_values(params, QUADROTOR_PARAMS),
     )
+
+
+LIMIT_PARAMS = QUADROTOR_PARAMS + ("theta_max", "phi_max", "ft_max")
+"""The QuadrotorParams fields the limits (3.61)-(3.66) depend on."""
 
 
 def _limits_expr(params: QuadrotorParams, v):
     """(3.61)-(3.66): a_quadpos and a_quadneg at world-frame velocity ``v``."""
     drag = drag_acceleration(params, v)
-    ax = params.g * np.tan(params.theta_max)  # (3.63)
-    ay = params.g * np.tan(params.phi_max) / np.cos(params.theta_max)  # (3.64)
+    ax = params.g * ca.tan(params.theta_max)  # (3.63)
+    ay = params.g * ca.tan(params.phi_max) / ca.cos(params.theta_max)  # (3.64)
     z_max = params.ft_max / params.m - params.g  # (3.61) at f_t,max
     z_min = -params.g  # (3.62) at f_t,min = 0
     a_pos = ca.vertcat(ax, ay, z_max) - drag  # (3.65)
@@ -152,7 +171,7 @@ def acceleration_limits(params: QuadrotorParams | None = None, velocity=(0.0, 0.
         Largest and smallest achievable acceleration per axis [m/s^2], same
         shape as ``velocity``.
     """
-    params = params or QuadrotorParams()
+    params = check_params(params, QuadrotorParams, "params")
     v = np.asarray(velocity, dtype=float)
     f = acceleration_limits_function(params)
     flat = v.reshape(3, -1)
@@ -169,7 +188,7 @@ def terminal_velocities(params: QuadrotorParams | None = None) -> dict[str, floa
         ``x``, ``y`` (full tilt), ``z_up`` (full thrust), ``z_down`` (no
         thrust), in m/s, all positive.
     """
-    params = params or QuadrotorParams()
+    params = check_params(params, QuadrotorParams, "params")
     a_pos, a_neg = acceleration_limits(params)
     k = (params.k_aer_x, params.k_aer_y, params.k_aer_z)
 

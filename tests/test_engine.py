@@ -54,7 +54,7 @@ def test_step_halving_converges_on_the_thesis_run():
     assert e2 < e1  # the error shrinks with the step
 
 
-def test_user_block_without_casadi_is_evaluated_numerically(capsys):
+def test_user_block_without_casadi_is_evaluated_numerically():
     def law(t, x, u, params):
         z_des, z, zdot = u
         return [np.clip(12 * (z_des - z) - 6 * zdot + 0.45 * 9.81, 0.0, 5.2245)]
@@ -77,8 +77,8 @@ def test_user_block_without_casadi_is_evaluated_numerically(capsys):
         ],
     )
     timepts = np.linspace(0, 4, 401)
-    eng = simulate(sys, timepts, inputs=[1, 0, 0, 0], dt=0.001)
-    assert "my_altitude" in capsys.readouterr().out
+    with pytest.warns(UserWarning, match="my_altitude not CasADi-backed"):
+        eng = simulate(sys, timepts, inputs=[1, 0, 0, 0], dt=0.001)
     ref = _ct_response(sys, timepts, [1, 0, 0, 0])
     np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-6)
 

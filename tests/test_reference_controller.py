@@ -364,10 +364,14 @@ def test_block_labels():
 
 def test_identical_controllers_share_functions():
     one, two = rc.reference_controller(), rc.reference_controller(name="other")
-    assert symbolic_block(one).update is symbolic_block(two).update
-    assert symbolic_block(one).output is symbolic_block(two).output
+    assert symbolic_block(one).update_p is symbolic_block(two).update_p
+    assert symbolic_block(one).output_p is symbolic_block(two).output_p
+    # parameter values are inputs of the functions, not baked in
+    four = rc.reference_controller(params=ReferenceControllerParams(kp=50.0, h3=2.0))
+    assert symbolic_block(four).update_p is symbolic_block(one).update_p
+    assert four.params["kp"] == 50.0 and four.params["h3"] == 2.0
     three = rc.reference_controller(limits_velocity="zero")
-    assert symbolic_block(three).update is not symbolic_block(one).update
+    assert symbolic_block(three).update_p is not symbolic_block(one).update_p
 
 
 def test_without_correction_is_pure_pd():
