@@ -35,8 +35,12 @@ def sparse_dm(matrix) -> ca.DM:
     return ca.DM(sparsity, csc.data.astype(float))
 
 
-class AlgebraicLoopError(ValueError):
-    """The wiring closes a loop through blocks with direct feedthrough."""
+class AlgebraicLoopError(RuntimeError, ValueError):
+    """The wiring closes a loop through blocks with direct feedthrough.
+
+    A ``RuntimeError``, as python-control raises for an algebraic loop (and a
+    ``ValueError``, as formation-blocks raised before).
+    """
 
 
 _FEEDTHROUGH: dict[int, tuple[ca.Function, np.ndarray]] = {}
@@ -62,7 +66,7 @@ def _rowmax(matrix: sp.csr_matrix, values: np.ndarray, empty: float) -> np.ndarr
     return out
 
 
-def _output_depths(blocks, connect, in_off, out_off) -> np.ndarray:
+def _output_depths(blocks, connect, in_off, out_off, names=None) -> np.ndarray:
     """Depth of every output: 0 if it needs no input, else 1 + its inputs' depth.
 
     Ordering by signal, not by block, lets a block whose state outputs feed a
@@ -83,9 +87,10 @@ def _output_depths(blocks, connect, in_off, out_off) -> np.ndarray:
             return depth.astype(int)
         depth = new
     owner = np.searchsorted(out_off, np.flatnonzero(depth > out_off[-1]), side="right") - 1
+    label = (lambda k: names[k]) if names else str
     raise AlgebraicLoopError(
         "algebraic loop through blocks "
-        + ", ".join(sorted({str(int(k)) for k in owner}))
+        + ", ".join(label(int(k)) for k in sorted({int(k) for k in owner}))
         + ": their outputs feed back into their own inputs through direct feedthrough; "
         "break the loop with a state or a sampled block"
     )
@@ -171,6 +176,7 @@ def compose(
     output_map,
     name: str = "composed",
     simd: bool = False,
+    names: Sequence[str] | None = None,
 ) -> SymbolicBlock:
     """One block from ``blocks`` wired as python-control wires them.
 
@@ -190,6 +196,8 @@ def compose(
         Evaluate long runs of identical blocks with compiled SIMD C
         (:mod:`formation_blocks._simd`) instead of ``Function.map``. Faster
         for swarms, but the result has no derivatives: for simulation only.
+    names : sequence of str, optional
+        The blocks' names, for error messages.
     """
     blocks = list(blocks)
     name = function_name(name)
@@ -220,7 +228,7 @@ def compose(
 
     # outputs, depth by depth: an output of depth d needs only outputs of depth < d
     nout = int(out_off[-1])
-    depth = _output_depths(blocks, connect, in_off, out_off)
+    depth = _output_depths(blocks, connect, in_off, out_off, names)
     y_acc = ca.MX(nout, 1)
     for level in range(int(depth.max()) + 1 if nout else 0):
         at_level = [
@@ -325,4 +333,5 @@ def compose_interconnect(sys: ct.InterconnectedSystem) -> SymbolicBlock:
         sp.csr_matrix(sys.input_map),
         sp.csr_matrix(sys.output_map),
         name=sys.name or "interconnect",
+        names=[s.name for s in sys.syslist],
     )

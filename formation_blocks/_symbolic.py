@@ -79,6 +79,10 @@ class SymbolicBlock:
     param_default: np.ndarray | None = None
     children: tuple = ()
     """Blocks this one was composed from: keeps numeric callbacks alive."""
+    direct: np.ndarray | None = None
+    """For a block CasADi cannot see into (a Python callback): which outputs
+    depend directly on which inputs, (noutputs x ninputs) booleans; None:
+    assume all do."""
 
     def __post_init__(self) -> None:
         for name in ("update_p", "output_p", "step_p"):
@@ -140,6 +144,8 @@ class SymbolicBlock:
         if self.ninputs == 0 or self.noutputs == 0:
             return np.zeros((self.noutputs, self.ninputs), dtype=bool)
         if not self.compiled:
+            if self.direct is not None:
+                return np.asarray(self.direct, dtype=bool)
             return np.ones((self.noutputs, self.ninputs), dtype=bool)
         sp = self.output_p.jac_sparsity(0, 2)
         dense = np.zeros((self.noutputs, self.ninputs), dtype=bool)
@@ -383,8 +389,19 @@ def symbolic_block(sys: ct.InputOutputSystem) -> SymbolicBlock:
     return block
 
 
+def _sparse(matrix) -> ca.DM:
+    """A DM holding only the nonzeros, so a zero D is no feedthrough."""
+    import scipy.sparse as sparse
+
+    csc = sparse.csc_matrix(np.asarray(matrix, dtype=float))
+    csc.eliminate_zeros()
+    csc.sort_indices()
+    sparsity = ca.Sparsity(csc.shape[0], csc.shape[1], csc.indptr.tolist(), csc.indices.tolist())
+    return ca.DM(sparsity, csc.data)
+
+
 def _statespace_block(sys: ct.StateSpace) -> SymbolicBlock:
-    A, B, C, D = (np.asarray(M, dtype=float) for M in (sys.A, sys.B, sys.C, sys.D))
+    A, B, C, D = (_sparse(M) for M in (sys.A, sys.B, sys.C, sys.D))
     base = function_name(sys.name or "statespace")
     upd = make_function(
         f"{base}_update", lambda t, x, u: ca.mtimes(A, x) + ca.mtimes(B, u), *B.shape
@@ -440,9 +457,45 @@ def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
 
     update = wrap("update", sys.updfcn, n) if n else None
     output = wrap("output", sys.outfcn or (lambda t, x, u, p: x), sys.noutputs)
+    direct = _probe_feedthrough(sys)
     if sys.dt and n:
-        return SymbolicBlock(None, output, update, dt=float(sys.dt), compiled=False)
-    return SymbolicBlock(update, output, compiled=False)
+        return SymbolicBlock(
+            None, output, update, dt=float(sys.dt), compiled=False, direct=direct
+        )
+    return SymbolicBlock(update, output, compiled=False, direct=direct)
+
+
+def _probe_feedthrough(sys: ct.NonlinearIOSystem) -> np.ndarray:
+    """Which outputs of a Python output function depend directly on which inputs.
+
+    python-control's own rule first: an ``nlsys`` without an output function
+    outputs its state, so nothing feeds through. Otherwise the function is
+    evaluated at random points of three scales with each input perturbed in
+    turn; an output that moves depends on that input. A function that fails
+    at a probe point is taken to depend on everything (the safe answer: at
+    worst a false algebraic loop, never a wrong evaluation order).
+    """
+    nout, m = sys.noutputs, sys.ninputs
+    if sys.outfcn is None or m == 0:
+        return np.zeros((nout, m), dtype=bool)
+    found = np.zeros((nout, m), dtype=bool)
+    rng = np.random.default_rng(20160)
+    params = dict(sys.params)
+    try:
+        for scale in (0.01, 1.0, 30.0):
+            t = float(rng.uniform(0.0, 1.0))
+            x = scale * rng.standard_normal(sys.nstates)
+            u = scale * rng.standard_normal(m)
+            y0 = _as_vector(sys.outfcn(t, x, u, params))
+            for j in range(m):
+                for step in (1e-3 * max(scale, 1.0), 0.5 * scale + 0.1):
+                    du = u.copy()
+                    du[j] += step
+                    y = _as_vector(sys.outfcn(t, x, du, params))
+                    found[:, j] |= ~np.isclose(y, y0, rtol=0.0, atol=0.0) | ~np.isfinite(y)
+    except Exception:  # noqa: BLE001 - any failure: assume full feedthrough
+        return np.ones((nout, m), dtype=bool)
+    return found
 
 
 def leaf_systems(sys) -> list:

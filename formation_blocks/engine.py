@@ -727,6 +727,7 @@ def check_run_size(nstates: int, nvalues: int, npts: float, nsteps: float, what:
             f"{MAX_STEPS:.0e} one run may take; use a larger dt or a shorter duration"
         )
 
+
 def _check_size(model: CompiledModel, timepts: np.ndarray, dt: float, runs: int = 1) -> None:
     nsteps = (timepts[-1] - timepts[0]) / dt
     nvalues = (model.nstates + model.noutputs + model.ninputs) * runs
@@ -850,12 +851,13 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
         blocks = [symbolic_block(b) for b in sys.blocks]
         _notice_uncompiled(sys.blocks, blocks)
         wiring = sparse_wiring(sys)
+        names = [b.name for b in sys.blocks]
 
         @functools.cache
         def exact():
-            return compose(blocks, *wiring, name=sys.name)
+            return compose(blocks, *wiring, name=sys.name, names=names)
 
-        block = compose(blocks, *wiring, name=sys.name, simd=simd) if simd else exact()
+        block = compose(blocks, *wiring, name=sys.name, simd=simd, names=names) if simd else exact()
         labels = (sys.state_labels, list(sys.inputs), list(sys.outputs))
         issiso = False
     elif isinstance(sys, ct.InputOutputSystem):
@@ -872,7 +874,13 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
 
         if simd and isinstance(sys, ct.InterconnectedSystem):
             maps = (sys.connect_map, sys.input_map, sys.output_map)
-            block = compose(subsystems, *maps, name=sys.name or "system", simd=True)
+            block = compose(
+                subsystems,
+                *maps,
+                name=sys.name or "system",
+                simd=True,
+                names=[s.name for s in sys.syslist],
+            )
         labels = (list(sys.state_labels), list(sys.input_labels), list(sys.output_labels))
         issiso = sys.issiso()
     else:
