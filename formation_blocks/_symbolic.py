@@ -459,9 +459,7 @@ def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
     output = wrap("output", sys.outfcn or (lambda t, x, u, p: x), sys.noutputs)
     direct = _probe_feedthrough(sys)
     if sys.dt and n:
-        return SymbolicBlock(
-            None, output, update, dt=float(sys.dt), compiled=False, direct=direct
-        )
+        return SymbolicBlock(None, output, update, dt=float(sys.dt), compiled=False, direct=direct)
     return SymbolicBlock(update, output, compiled=False, direct=direct)
 
 

@@ -857,7 +857,9 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
         def exact():
             return compose(blocks, *wiring, name=sys.name, names=names)
 
-        block = compose(blocks, *wiring, name=sys.name, simd=simd, names=names) if simd else exact()
+        block = (
+            compose(blocks, *wiring, name=sys.name, simd=simd, names=names) if simd else exact()
+        )
         labels = (sys.state_labels, list(sys.inputs), list(sys.outputs))
         issiso = False
     elif isinstance(sys, ct.InputOutputSystem):
