@@ -208,9 +208,10 @@ def _desired_positions_function() -> ca.Function:
     """``(xi, r_rel) -> r^d``, (4.5), taken from the reference consensus block itself."""
     from .consensus import _consensus_functions
 
-    output = _consensus_functions(1.0)[1]  # rd does not depend on kappa
+    output = _consensus_functions()[1]  # p = (kappa, r_rel); rd does not depend on kappa
     xi, r_rel = ca.SX.sym("xi", 6), ca.SX.sym("r_rel", 3)
-    rd = output(0.0, xi, ca.DM.zeros(12), r_rel)[12:15]  # (4.5): r_c + W_R_R(delta) r_rel
+    p = ca.vertcat(1.0, r_rel)
+    rd = output(0.0, xi, ca.DM.zeros(12), p)[12:15]  # (4.5): r_c + W_R_R(delta) r_rel
     return ca.Function("desired_position", [xi, r_rel], [rd], ["xi", "r_rel"], ["rd"])
 
 
