@@ -5,6 +5,7 @@ The public API is re-exported here; the implementation modules are listed in
 """
 
 from . import _quiet_start  # noqa: F401  first: Ctrl-C while the command imports is quiet
+from ._symbolic import casadi_nlsys, make_function
 from .animation import animate_formation, to_html
 from .consensus import (
     NetworkedLinks,
@@ -104,6 +105,7 @@ __all__ = [
     "attitude_controller",
     "circle",
     "closed_loop_vehicle",
+    "casadi_nlsys",
     "compile_model",
     "consensus_performance",
     "formation_diagram",
@@ -111,6 +113,7 @@ __all__ = [
     "formation_performance",
     "formation_system",
     "grid",
+    "make_function",
     "ideal_links",
     "ideal_max_distance",
     "limit_violation",

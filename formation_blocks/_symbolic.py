@@ -9,6 +9,7 @@ definitions.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import re
 import types
@@ -287,6 +288,24 @@ def casadi_nlsys(
     Returns
     -------
     control.NonlinearIOSystem
+        An ordinary python-control system (``ct.input_output_response``,
+        ``ct.interconnect`` and ``ct.linearize`` use its callbacks) whose
+        CasADi functions the engine compiles and differentiates exactly.
+
+    Examples
+    --------
+    A first-order lag with its time constant as a parameter:
+
+    >>> import numpy as np
+    >>> import formation_blocks as fb
+    >>> law = lambda t, x, u, q: (u - x) / q.tau  # q: the named parameters
+    >>> upd = fb.make_function("lag_update", law, 1, 1, params=["tau"])
+    >>> out = fb.make_function("lag_output", lambda t, x, u, q: x, 1, 1, params=["tau"])
+    >>> lag = fb.casadi_nlsys(upd, out, inputs=["u"], outputs=["y"], states=["x"],
+    ...                       name="lag", params={"tau": 0.5})
+    >>> resp = fb.simulate(lag, np.linspace(0, 2, 21), 1.0, params={"tau": 0.25})
+    >>> round(float(resp.outputs[-1]), 4)
+    0.9997
     """
     inputs, outputs, states = list(inputs), list(outputs), list(states)
     params = dict(params or {})
@@ -445,6 +464,9 @@ class _NumericCallback(ca.Callback):
 
 
 def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
+    traced = _traced_block(sys)
+    if traced is not None:
+        return traced
     n, m = sys.nstates, sys.ninputs
 
     def wrap(label, fcn, nout):
@@ -555,3 +577,147 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
         )  # fmt: skip
         raise ValueError(f"{system.name}: parameters {bad} must be finite")
     return P
+
+
+class _SymbolicParams(dict):
+    """A params dict whose numeric values are CasADi symbols, recording what is read.
+
+    ``params[k]`` and ``params.get(k, default)`` give a symbol (the value of
+    ``k`` becomes an input of the traced function, so call-time and
+    interconnect params reach it, as in python-control); the default is
+    ``sys.params[k]`` or the ``get`` default.
+    """
+
+    def __init__(self, values: dict):
+        super().__init__(values)
+        self._values = values
+        self.defaults: dict = {}
+        self.symbols: dict = {}
+
+    def _symbol(self, key, default):
+        if isinstance(default, bool) or not isinstance(default, int | float | np.floating):
+            raise TypeError(f"parameter {key!r} is not a number: the block is not traced")
+        if key not in self.symbols:
+            self.defaults[key] = float(default)
+            self.symbols[key] = ca.SX.sym(str(key))
+        return self.symbols[key]
+
+    def __getitem__(self, key):
+        if key in self._values:
+            return self._symbol(key, self._values[key])
+        raise KeyError(key)
+
+    def get(self, key, default=None):
+        if key in self._values:
+            return self._symbol(key, self._values[key])
+        if default is None:
+            return None
+        return self._symbol(key, default)
+
+
+@contextlib.contextmanager
+def _no_float():
+    """While tracing, ``float(symbol)`` raises (CasADi returns NaN, which would
+    silently turn a branch on a value into a constant)."""
+
+    def refuse(self):
+        raise TypeError("a symbol has no float value")
+
+    saved = {name: ca.SX.__dict__.get(name) for name in ("__float__", "__int__")}
+    try:
+        ca.SX.__float__ = refuse
+        ca.SX.__int__ = refuse
+        yield
+    finally:
+        for name, method in saved.items():
+            if method is None:
+                delattr(ca.SX, name)
+            else:
+                setattr(ca.SX, name, method)
+
+
+def _object_array(sym: ca.SX) -> np.ndarray:
+    return np.array(ca.vertsplit(sym) if sym.numel() else [], dtype=object)
+
+
+def _as_sx(value, size: int) -> ca.SX:
+    if isinstance(value, ca.SX):
+        out = ca.vec(value)
+    else:
+        items = np.ravel(np.asarray(value, dtype=object))
+        out = ca.vertcat(*[ca.SX(v) for v in items]) if items.size else ca.SX(0, 1)
+    if out.numel() != size:
+        raise ValueError("wrong size")
+    return out
+
+
+def _traced_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock | None:
+    """A plain ``ct.nlsys`` compiled: its Python functions called once with CasADi symbols.
+
+    Functions written with arithmetic and NumPy ufuncs (``np.cos``,
+    ``np.clip``, ``@``) then run at compiled speed and get exact AD
+    Jacobians. A function that branches on a value, converts to float or
+    writes into a float array fails on symbols; one whose symbolic form
+    disagrees with the Python function at random points is not trusted:
+    both stay Python callbacks (``compiled=False``).
+    """
+    import warnings
+
+    n, m, nout = sys.nstates, sys.ninputs, sys.noutputs
+    t, x, u = ca.SX.sym("t"), ca.SX.sym("x", n), ca.SX.sym("u", m)
+    for view in (_object_array, lambda v: v):  # NumPy-like arrays of symbols, then SX columns
+        params = _SymbolicParams(dict(sys.params))
+        try:
+            with warnings.catch_warnings(), np.errstate(all="ignore"), _no_float():
+                warnings.simplefilter("ignore")
+                f = _as_sx(sys.updfcn(t, view(x), view(u), params), n) if n else None
+                h = _as_sx(sys.outfcn(t, view(x), view(u), params), nout) if sys.outfcn else x
+            break
+        except Exception:  # noqa: BLE001 - anything symbols cannot do: try the next view
+            continue
+    else:
+        return None  # keep the Python callback
+    spec = tuple((k, 1) for k in params.symbols)
+    p = ca.vertcat(*params.symbols.values()) if spec else ca.SX.sym("p", 0)
+    base = function_name(sys.name or "block")
+    args, names = [t, x, u, p], ["t", "x", "u", "p"]
+    try:
+        output = ca.Function(f"{base}_output", args, [h], names, ["y"])
+        update = ca.Function(f"{base}_update", args, [f], names, ["y"]) if n else None
+    except RuntimeError:  # free symbols (a params value used outside the dict)
+        return None
+    default = np.array(list(params.defaults.values()), dtype=float)
+    if not _agrees(sys, update, output, default):
+        return None
+    if sys.dt and n:
+        return SymbolicBlock(None, output, update, dt=float(sys.dt), param_spec=(spec,),
+                             param_default=default)  # fmt: skip
+    return SymbolicBlock(update, output, param_spec=(spec,), param_default=default)
+
+
+def _agrees(sys, update, output, default) -> bool:
+    """The traced functions equal the Python ones at random points of three scales."""
+    rng = np.random.default_rng(9)
+    params = dict(sys.params)
+    checked = 0
+    for scale in (0.01, 1.0, 30.0):
+        t = float(rng.uniform(0.0, 2.0))
+        x = scale * rng.standard_normal(sys.nstates)
+        u = scale * rng.standard_normal(sys.ninputs)
+        try:
+            with np.errstate(all="ignore"):
+                pairs = [(output, sys.outfcn or (lambda t, x, u, p: x))]
+                if update is not None:
+                    pairs.append((update, sys.updfcn))
+                for traced, python in pairs:
+                    want = _as_vector(python(t, x, u, params))
+                    got = np.asarray(traced(t, x, u, default), dtype=float).reshape(-1)
+                    both = np.isfinite(want) & np.isfinite(got)
+                    if not np.array_equal(np.isfinite(want), np.isfinite(got)):
+                        return False
+                    if not np.allclose(got[both], want[both], rtol=1e-9, atol=1e-12):
+                        return False
+        except Exception:  # noqa: BLE001 - the Python function fails here: try another point
+            continue
+        checked += 1
+    return checked > 0

@@ -96,7 +96,9 @@ def test_diverged_simulation_is_one_line_with_time_and_state(tmp_path):
     done = run_cli("simulate", str(path), "--out", str(out))
     assert done.returncode == cli.EXIT_SIMULATION != cli.EXIT_USAGE
     line = one_line(done)
-    assert "diverged at t = " in line and "became non-finite" in line
+    # kappa = 1e6 is refused before the first step (the step is past RK4's stability
+    # limit for the start linearization), with the time, the state and a step that works
+    assert "past the stability limit" in line and "t = 0 s" in line and "mostly" in line
     assert not out.exists() and [p for p in tmp_path.iterdir() if "partial" in p.name] == []
 
 

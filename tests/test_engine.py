@@ -1,10 +1,13 @@
 """The compiled engine against python-control, and its own contracts."""
 
+import warnings
+
 import control as ct
 import numpy as np
 import pytest
 
 import formation_blocks as fb
+from formation_blocks._symbolic import symbolic_block
 from formation_blocks.diagram import Diagram
 from formation_blocks.engine import SimulationError, compile_model, linearize, simulate
 from formation_blocks.experiment import run_formation
@@ -54,12 +57,18 @@ def test_step_halving_converges_on_the_thesis_run():
     assert e2 < e1  # the error shrinks with the step
 
 
-def test_user_block_without_casadi_is_evaluated_numerically():
+@pytest.mark.parametrize("traceable", [True, False])
+def test_user_block_without_casadi_is_compiled_or_evaluated_numerically(traceable):
+    """A NumPy output function is traced into CasADi; one that branches stays a callback."""
+
     def law(t, x, u, params):
         z_des, z, zdot = u
+        if not traceable and float(z) > 1e9:  # a branch on a value: cannot be traced
+            return [0.0]
         return [np.clip(12 * (z_des - z) - 6 * zdot + 0.45 * 9.81, 0.0, 5.2245)]
 
     mine = ct.nlsys(None, law, inputs=["z_des", "z", "zdot"], outputs=["u1"], name="my_altitude")
+    assert symbolic_block(mine).compiled == traceable
     quad = fb.quadrotor()
     sys = ct.interconnect(
         [quad, mine],
@@ -77,8 +86,11 @@ def test_user_block_without_casadi_is_evaluated_numerically():
         ],
     )
     timepts = np.linspace(0, 4, 401)
-    with pytest.warns(UserWarning, match="my_altitude not CasADi-backed"):
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
         eng = simulate(sys, timepts, inputs=[1, 0, 0, 0], dt=0.001)
+    noticed = any("my_altitude not CasADi-backed" in str(w.message) for w in seen)
+    assert noticed == (not traceable)
     ref = _ct_response(sys, timepts, [1, 0, 0, 0])
     np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-6)
 

@@ -278,3 +278,22 @@ def test_a_genuine_algebraic_loop_raises_what_python_control_raises():
     with pytest.raises(RuntimeError, match="algebraic loop through blocks A, B") as err:
         _quiet(fb.simulate, loop, T)
     assert isinstance(err.value, AlgebraicLoopError)
+
+
+def test_numpy_blocks_are_traced_and_honour_params_they_only_get():
+    """A plain nlsys written with NumPy is compiled by tracing; params reach it at call time."""
+    from formation_blocks._symbolic import symbolic_block
+
+    plant = ct.nlsys(lambda t, x, u, p: [p.get("k", 2.0) * np.sin(x[0]) + u[0]], None,
+                     states=1, inputs="u", outputs="y", name="plant")  # fmt: skip
+    branchy = ct.nlsys(None, lambda t, x, u, p: [u[0] if u[0] > 0 else 0.0], inputs="e",
+                       outputs="y", name="branchy")  # fmt: skip
+    assert symbolic_block(plant).compiled
+    assert not symbolic_block(branchy).compiled  # a branch on a value stays a callback
+    T = np.linspace(0, 2, 21)
+    ref = ct.input_output_response(plant, T, 0.1, [0.5], params={"k": -1.0},
+                                   solve_ivp_kwargs=TIGHT)  # fmt: skip
+    eng = fb.simulate(plant, T, 0.1, initial_state=[0.5], params={"k": -1.0}, dt=0.001)
+    np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-8)
+    lin = fb.linearize(plant, [0.5], [0.1], params={"k": -1.0})
+    assert lin.A[0, 0] == pytest.approx(-np.cos(0.5), rel=1e-12)  # exact AD, not differences
