@@ -382,6 +382,15 @@ def _bound_correction(quad_params, params, limits_velocity, solver, correction) 
     )
 
 
+@lru_cache(maxsize=1)
+def _limits_function() -> ca.Function:
+    """``(v, p) -> (a_pos, a_neg)``, (3.61)-(3.66), p = LIMIT_PARAMS (symbolic)."""
+    v, p = ca.SX.sym("v", 3), ca.SX.sym("p", len(LIMIT_PARAMS))
+    a_pos, a_neg = _limits_expr(param_namespace(p, dict.fromkeys(LIMIT_PARAMS, 1)), v)
+    return ca.Function("acceleration_limits_p", [v, p], [a_pos, a_neg], ["v", "p"],
+                       ["a_pos", "a_neg"])  # fmt: skip
+
+
 @lru_cache(maxsize=64)
 def _correction_function(limits_velocity: str, solver: str, correction: bool) -> ca.Function:
     """``(xi, dxi, u_r, d_max, d_min, p) -> ...``, p = CORRECTION_PARAMS (symbolic)."""
@@ -390,12 +399,15 @@ def _correction_function(limits_velocity: str, solver: str, correction: bool) ->
     p = ca.MX.sym("p", len(CORRECTION_PARAMS))
     q = param_namespace(p, dict.fromkeys(CORRECTION_PARAMS, 1))
     constraint = acceleration_constraint_function()
+    limits = _limits_function()  # one SX call inside the MX function, not MX operations
 
     rows, offsets, corridor = [], [], []
     for d in (d_max, d_min):
         A_d, b, v_point = constraint(xi, dxi, d)  # a_k = A_d ddxi + b, (4.26)/(4.36)
         velocity = {"point": v_point, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}
-        a_pos, a_neg = _limits_expr(q, velocity[limits_velocity])  # (3.65)-(3.66), ERRATA C6
+        a_pos, a_neg = limits(
+            velocity[limits_velocity], p[: len(LIMIT_PARAMS)]
+        )  # (3.65)-(3.66), C6
         rows.append(A_d)
         offsets.append(b)
         corridor.append((a_pos, a_neg))
