@@ -172,6 +172,10 @@ def _with_empty_p(fcn: ca.Function) -> ca.Function:
     return wrapped
 
 
+_CONSTANT = "#constant"
+"""Parameter name of a ``casadi_nlsys(param=...)`` vector: never in a params dict."""
+
+
 def pack_params(spec: ParamSpec, values: dict, default: np.ndarray, label: str) -> np.ndarray:
     """One leaf's ``p`` from a python-control params dict (missing names: default)."""
     out = np.array(default, dtype=float)
@@ -265,6 +269,7 @@ def casadi_nlsys(
     name: str,
     dt: float = 0,
     params: dict | None = None,
+    param=None,
 ) -> ct.NonlinearIOSystem:
     """An ``ct.nlsys`` whose update and output functions are CasADi functions.
 
@@ -284,6 +289,11 @@ def casadi_nlsys(
         The block's python-control parameters and their defaults (numbers or
         arrays): ``sys.params``. Each is a symbolic input of the compiled
         model, so changing a value never recompiles.
+    param : array_like, optional
+        A constant vector ``p`` of this block that is not a python-control
+        parameter (blocks of one kind differing only in it are batched);
+        the functions then take ``(t, x, u, p)`` with this ``p``. Not with
+        ``params``.
 
     Returns
     -------
@@ -313,6 +323,11 @@ def casadi_nlsys(
         (str(key), int(np.asarray(value, dtype=float).size)) for key, value in params.items()
     )
     default = pack_params(spec, params, np.zeros(sum(s for _, s in spec)), name)
+    if param is not None:
+        if params:
+            raise ValueError(f"block {name!r}: give params or param, not both")
+        default = np.asarray(param, dtype=float).reshape(-1)
+        spec = ((_CONSTANT, default.size),)  # a name no params dict holds: always the default
     for fcn in (update, output):
         if fcn is not None and fcn.n_in() == 3 and spec:
             raise ValueError(

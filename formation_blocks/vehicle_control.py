@@ -209,9 +209,19 @@ def _wire_vehicle(params: QuadrotorParams, gains: VehicleGains, name: str):
 
 
 @lru_cache(maxsize=1)
-def _vehicle_block() -> SymbolicBlock:
+def _vehicle_template() -> SymbolicBlock:
     """The composed closed loop, shared by every vehicle (parameters are inputs)."""
     return symbolic_block(_wire_vehicle(QuadrotorParams(), VehicleGains(), "vehicle_template"))
+
+
+def _vehicle_block(params: QuadrotorParams | None = None, gains: VehicleGains | None = None):
+    """The shared closed loop with ``params``/``gains`` as its default parameter vector."""
+    template = _vehicle_template()
+    if params is None and gains is None:
+        return template
+    sys = _wire_vehicle(params or QuadrotorParams(), gains or VehicleGains(), "vehicle_template")
+    default = np.concatenate([symbolic_block(s).param_default for s in sys.syslist])
+    return dataclasses.replace(template, param_default=default)
 
 
 def closed_loop_vehicle(
@@ -251,7 +261,7 @@ def closed_loop_vehicle(
     if not isinstance(name, str):
         raise TypeError(f"name must be a str, got {type(name).__name__} {name!r}")
     sys = _wire_vehicle(params, gains, name)
-    template = _vehicle_block()
+    template = _vehicle_template()
     default = np.concatenate([symbolic_block(s).param_default for s in sys.syslist])
     attach(sys, dataclasses.replace(template, param_default=default))
     return sys

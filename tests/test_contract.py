@@ -99,6 +99,9 @@ FACTORIES: dict[str, Spec] = {
     "formation_blocks.governors.mpc_governor": Spec(linearize=False),
     # the example systems the documentation draws (a QP inside: no FD comparison)
     "formation_blocks.diagram_view.reference_controller_structure": Spec(linearize=False),
+    # its NumPy blocks are traced into CasADi: exact AD through the QP's active set, which
+    # ct.linearize's finite differences only approximate there
+    "formation_blocks.diagram_view.reference_controller_internals": Spec(linearize=False),
     "formation_blocks.diagram_view.plain_feedback_example": Spec(),
 }
 
