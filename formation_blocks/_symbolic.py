@@ -166,7 +166,7 @@ def _with_empty_p(fcn: ca.Function) -> ca.Function:
     sym = ca.SX if fcn.is_a("SXFunction") else ca.MX
     args = [sym.sym(fcn.name_in(i), fcn.sparsity_in(i)) for i in range(3)] + [sym.sym("p", 0)]
     wrapped = ca.Function(
-        fcn.name(), args, fcn.call(args[:3], True, False), ["t", "x", "u", "p"], fcn.name_out()
+        fcn.name(), args, fcn.call(args[:3]), ["t", "x", "u", "p"], fcn.name_out()
     )
     _EMPTY_P[id(fcn)] = (fcn, wrapped)
     return wrapped
