@@ -380,7 +380,24 @@ def animate_formation(
 
 
 def save_animation(anim: mpl_animation.FuncAnimation, filename, fps: int = 20, dpi: float = 100):
-    """Write ``anim``; a ``.gif`` with matplotlib's PillowWriter, else matplotlib's default."""
+    """Write ``anim``; a ``.gif`` with matplotlib's PillowWriter, else matplotlib's default.
+
+    Parameters
+    ----------
+    anim : matplotlib.animation.FuncAnimation
+        From :func:`animate_formation`.
+    filename : str or Path
+        Target file; its folder is created. The suffix picks the writer.
+    fps : int, optional
+        Frames per second.
+    dpi : float, optional
+        Resolution of each frame.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     path = Path(filename)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".gif":
@@ -395,6 +412,22 @@ def save_frames(anim: mpl_animation.FuncAnimation, times, stem, dpi: float = 100
     """Save the frames nearest to ``times`` [s] as PNGs ``<stem>_t<time>.png``.
 
     For checking an animation, or for still figures like Figures 5.9 and 5.12.
+
+    Parameters
+    ----------
+    anim : matplotlib.animation.FuncAnimation
+        From :func:`animate_formation`.
+    times : sequence of float
+        Simulation times [s]; each picks the nearest frame.
+    stem : str or Path
+        Path prefix of the PNG files; its folder is created.
+    dpi : float, optional
+        Resolution.
+
+    Returns
+    -------
+    list of Path
+        One PNG per time, in the order of ``times``.
     """
     fig = anim._fig
     frame_times = np.asarray(anim.frame_times)

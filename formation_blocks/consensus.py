@@ -58,7 +58,19 @@ __all__ = [
 
 
 def vector_signal(name: str, size: int) -> list[str]:
-    """Signal names ``name[0]`` ... ``name[size-1]``."""
+    """Signal names ``name[0]`` ... ``name[size-1]``.
+
+    Parameters
+    ----------
+    name : str
+        Vector signal name.
+    size : int
+        Number of elements.
+
+    Returns
+    -------
+    list of str
+    """
     return [f"{name}[{k}]" for k in range(size)]
 
 
@@ -185,6 +197,15 @@ def ideal_links(
     ``xi_nbr_i = (A xi + b xi_c)_i / eta_i`` and ``dxi_nbr_i = (A dxi + b dxi_c)_i / eta_i``
     evaluated at that solution.
 
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        Follower graph and VL links; must reach every vehicle from the VL.
+    kappa : float, optional
+        Consensus gain of (4.4) [1/s] (thesis: 100).
+    name : str, optional
+        Block name.
+
     Returns
     -------
     control.NonlinearIOSystem
@@ -270,13 +291,31 @@ def link(
 
 
 def true_max_distance(offsets) -> np.ndarray:
-    """zeta^r of (4.6) from offsets shaped (n, 3) (or (n, 3, N) over time)."""
+    """zeta^r of (4.6): the true [max_i p_i; min_i p_i] of the vehicles' offsets.
+
+    Parameters
+    ----------
+    offsets : array_like
+        World-frame offsets p_i [m], shaped (n, 3), or (n, 3, N) over time.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shaped (6,), or (6, N): the componentwise maximum, then minimum.
+    """
     p = np.asarray(offsets, dtype=float)
     return np.concatenate([p.max(axis=0), p.min(axis=0)], axis=0)
 
 
 def ideal_max_distance(n: int, name: str = "max_distance") -> ct.NonlinearIOSystem:
     """Maximum-distance consensus converged at once (Section 5.4): zeta_i = zeta^r.
+
+    Parameters
+    ----------
+    n : int
+        Number of vehicles.
+    name : str, optional
+        Block name.
 
     Returns
     -------

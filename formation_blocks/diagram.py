@@ -162,6 +162,11 @@ def _parse(spec, index: dict, kind: str, diagram: str):
 def sparse_wiring(diagram: Diagram):
     """The wiring of ``diagram`` as sparse matrices (``ct.interconnect``'s maps).
 
+    Parameters
+    ----------
+    diagram : Diagram
+        Blocks and connection spec.
+
     Returns
     -------
     connect, input_map, output_map : scipy.sparse.csr_matrix

@@ -120,6 +120,9 @@ class CompiledModel:
     block : SymbolicBlock
         The composed CasADi functions of the whole model.
     state_labels, input_labels, output_labels : list of str
+        Signal names, as ``ct.interconnect`` gives them.
+    issiso : bool
+        Single input and output (reported in the response like python-control).
     sample_period : float
         Period of the sampled blocks [s] (0: none).
     """

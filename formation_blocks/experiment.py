@@ -4,8 +4,10 @@
 >>> run = fb.run_formation(correction=True, duration=1.0)
 >>> run.response.outputs.shape[1]
 101
->>> sorted(run.metrics)[:2]
-['J_r', 'J_total']
+>>> {"J_total", "J_r", "J_alpha"} <= set(run.metrics)
+True
+>>> run.status.value
+'finished'
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ the blocks and wiring (a :class:`~formation_blocks.diagram.Diagram`);
 
 from __future__ import annotations
 
+import inspect
 import warnings
 
 import numpy as np
@@ -361,8 +362,18 @@ def formation_system(*args, **kwargs):
     """The framework of Figure 4.3 as a python-control ``InterconnectedSystem``.
 
     Takes the arguments of :func:`formation_diagram` (ideal links; a diagram
-    with sampled links cannot be one python-control system). The initial
-    state of ERRATA C1 is ``sys.initial_state``.
+    with sampled links cannot be one python-control system); its signature
+    and Parameters are that function's (copied below at import, so the two
+    cannot drift). The initial state of ERRATA C1 is ``sys.initial_state``.
+
+    Parameters
+    ----------
+    {parameters}
+    Returns
+    -------
+    control.InterconnectedSystem
+        With ``initial_state`` (ERRATA C1) and ``formation_info`` (the
+        diagram's ``info``) attached.
 
     Examples
     --------
@@ -389,6 +400,21 @@ def formation_system(*args, **kwargs):
     return sys
 
 
+def _share_signature(wrapper, wrapped) -> None:
+    """Give ``wrapper(*args, **kwargs)`` the signature and Parameters of ``wrapped``."""
+    doc = inspect.getdoc(wrapped)
+    start = doc.index("Parameters\n----------\n") + len("Parameters\n----------\n")
+    end = doc.index("\n\nReturns\n-------", start)
+    parameters = doc[start:end].replace("\n", "\n    ")
+    wrapper.__doc__ = wrapper.__doc__.replace("{parameters}", parameters + "\n")
+    wrapper.__signature__ = inspect.signature(wrapped).replace(
+        return_annotation=inspect.signature(wrapper).return_annotation
+    )
+
+
+_share_signature(formation_system, formation_diagram)
+
+
 def formation_initial_state(diagram: Diagram) -> np.ndarray:
     """ERRATA C1: vehicles at rest, level, at r_rel,i; every other state zero.
 
@@ -398,6 +424,16 @@ def formation_initial_state(diagram: Diagram) -> np.ndarray:
     sampled maximum-distance block starts knowing only its own offset,
     zeta_i = [p_i; p_i] with p_i = r_rel,i at xi_i = 0 (ERRATA C5); a link
     starts holding zeros (xi_i(0) = 0).
+
+    Parameters
+    ----------
+    diagram : Diagram
+        A model from :func:`formation_diagram`.
+
+    Returns
+    -------
+    numpy.ndarray
+        The initial state, in the order of ``diagram.state_labels``.
     """
     x0 = np.zeros(diagram.nstates)
     shape = diagram.info["shape"]

@@ -188,6 +188,17 @@ def linearize_block(
 def loop_indices(lin: ct.InputOutputSystem, states: Sequence[str]) -> list[int]:
     """Indices of the named ``states`` of ``lin``, in the order given.
 
+    Parameters
+    ----------
+    lin : control.InputOutputSystem
+        A linearization with state labels (e.g. from :func:`linearize`).
+    states : sequence of str
+        The loop's state labels.
+
+    Returns
+    -------
+    list of int
+
     Raises
     ------
     ValueError

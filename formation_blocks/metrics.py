@@ -67,7 +67,22 @@ MANOEUVRE_UNITS = {
 
 
 def signal(response, name: str, size: int | None = None) -> np.ndarray:
-    """Output ``name`` (or ``name[0..size-1]`` stacked) of a response, over time."""
+    """Output ``name`` (or ``name[0..size-1]`` stacked) of a response, over time.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        Any response with output labels.
+    name : str
+        Output label, or the name of a vector signal when ``size`` is given.
+    size : int, optional
+        Stack ``name[0]`` ... ``name[size-1]``.
+
+    Returns
+    -------
+    numpy.ndarray
+        (len(time),), or (size, len(time)).
+    """
     labels = response.output_labels
     if size is None:
         return np.asarray(response.outputs[labels.index(name)])
@@ -84,7 +99,18 @@ def _vehicle_count(response) -> int:
 
 
 def position_errors(response) -> np.ndarray:
-    """e_ri = |r_i^d - r_i| of (5.12), shaped (n, 3, len(time))."""
+    """e_ri = |r_i^d - r_i| of (5.12).
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shaped (n, 3, len(time)) [m].
+    """
     n = _vehicle_count(response)
     return np.stack([np.abs(signal(response, f"rd{i}", 3) - signal(response, f"r{i}", 3))
                      for i in range(1, n + 1)])  # fmt: skip
@@ -98,6 +124,15 @@ def _integral(time: np.ndarray, values: np.ndarray, start: float, end: float | N
 
 def formation_performance(response, start: float = 0.5, end: float | None = None) -> dict:
     """J_ri (5.13) and J_total (5.14), ERRATA C9.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    start : float, optional
+        Start of the integral [s] (ERRATA C9: 0.5).
+    end : float, optional
+        End of the integral [s]; the last sample by default.
 
     Returns
     -------
@@ -128,7 +163,19 @@ def formation_performance(response, start: float = 0.5, end: float | None = None
 def consensus_performance(response, component: int = 3, end: float | None = None) -> list[float]:
     """J_alpha per vehicle, (5.11) with ERRATA E8: integral of |alpha^r - alpha_i| [rad s].
 
-    ``component`` selects another element of xi (3 = alpha).
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    component : int, optional
+        Element of xi (3 = alpha; 0-2 positions [m s], 3-5 angles [rad s]).
+    end : float, optional
+        End of the integral [s] (from the first sample); the last sample by default.
+
+    Returns
+    -------
+    list of float
+        One integral per vehicle.
     """
     time = np.asarray(response.time)
     n = _vehicle_count(response)
@@ -141,6 +188,11 @@ def consensus_performance(response, component: int = 3, end: float | None = None
 
 def limit_violation(response) -> dict:
     """How far the required accelerations (4.10)/(4.11) leave the corridor [m/s^2].
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
 
     Returns
     -------
@@ -163,7 +215,19 @@ def limit_violation(response) -> dict:
 
 
 def infeasible_steps(response, tol: float = QP_SLACK_TOL) -> int:
-    """Output instants where the correction QP could not meet the limits."""
+    """Output instants where the correction QP could not meet the limits.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    tol : float, optional
+        Slack above which an instant counts [m/s^2].
+
+    Returns
+    -------
+    int
+    """
     return int(np.count_nonzero(signal(response, "qp_slack") > tol))
 
 
@@ -174,7 +238,19 @@ def run_metrics(response, warn: bool = True) -> dict:
     cannot see (:func:`manoeuvre_metrics`): ``J_ref`` [m s],
     ``completion_time`` [s, NaN if not reached], ``final_pose_error`` [m].
 
-    Warns once when the correction QP was infeasible at some instants.
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    warn : bool, optional
+        Warn once (RuntimeWarning) when the correction QP was infeasible at
+        some instants.
+
+    Returns
+    -------
+    dict
+        ``J_total``, ``J_r``, ``max_position_error``, ``max_limit_violation``,
+        ``qp_infeasible_steps`` and the :data:`MANOEUVRE_KEYS`.
     """
     perf = formation_performance(response)
     steps = infeasible_steps(response)
@@ -226,6 +302,16 @@ def formation_shape(response) -> np.ndarray:
 
     Inverts (4.5) at the first sample: r_rel,i = W_R_R(delta_i)' (r_i^d - r_c,i),
     so a response carries its own shape and the metrics need nothing else.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shaped (n, 3) [m].
     """
     from .rotations import rotation_matrix
 
@@ -256,6 +342,17 @@ def reference_lag(response, start: float = 0.5, end: float | None = None, shape=
     error, the L1 norm of each vehicle's desired position, summed over the
     vehicles. It is zero only when xi_contr = xi^r.
 
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    start : float, optional
+        Start of the integral [s] (ERRATA C9: 0.5).
+    end : float, optional
+        End of the integral [s]; the last sample by default.
+    shape : array_like (n, 3), optional
+        r_rel,i [m]; read back from the response (:func:`formation_shape`) by default.
+
     Returns
     -------
     dict
@@ -285,6 +382,20 @@ def completion_time(
     command from which, to the end of the run, |r_c - r_c^r| <= position_tol
     on every axis and |delta - delta^r| <= attitude_tol on every angle. NaN
     when that never happens within the run (reported as null in JSON).
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    position_tol : float, optional
+        Largest |r_c - r_c^r| per axis [m].
+    attitude_tol : float, optional
+        Largest |delta - delta^r| per angle [rad].
+
+    Returns
+    -------
+    float
+        Time [s], or NaN.
     """
     for value, what in ((position_tol, "position_tol"), (attitude_tol, "attitude_tol")):
         if not (np.isfinite(value) and value > 0):
@@ -304,6 +415,13 @@ def completion_time(
 def final_pose_error(response, shape=None) -> dict:
     """How far xi_contr is from the commanded pose at the end of the run.
 
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    shape : array_like (n, 3), optional
+        r_rel,i [m]; read back from the response (:func:`formation_shape`) by default.
+
     Returns
     -------
     dict
@@ -321,7 +439,22 @@ def final_pose_error(response, shape=None) -> dict:
 
 
 def manoeuvre_metrics(response, start: float = 0.5, end: float | None = None) -> dict:
-    """J_ref, completion_time and final_pose_error of one run (see each function)."""
+    """J_ref, completion_time and final_pose_error of one run (see each function).
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    start : float, optional
+        Start of the integral [s] (ERRATA C9: 0.5).
+    end : float, optional
+        End of the integral [s]; the last sample by default.
+
+    Returns
+    -------
+    dict
+        The :data:`MANOEUVRE_KEYS`.
+    """
     return {
         "J_ref": reference_lag(response, start, end)["J_ref"],
         "completion_time": completion_time(response),

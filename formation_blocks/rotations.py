@@ -23,21 +23,54 @@ def _matrix(rows, symbolic: bool):
 
 
 def rot_x(angle):
-    """Rotation about the first axis, (A.1)."""
+    """Rotation about the first axis, (A.1).
+
+    Parameters
+    ----------
+    angle : float or casadi.SX/MX/DM
+        Angle [rad].
+
+    Returns
+    -------
+    numpy.ndarray or casadi matrix
+        3 x 3, of the same kind as ``angle``.
+    """
     m = _lib(angle)
     c, s = m.cos(angle), m.sin(angle)
     return _matrix([[1, 0, 0], [0, c, -s], [0, s, c]], m is ca)
 
 
 def rot_y(angle):
-    """Rotation about the second axis, (A.2)."""
+    """Rotation about the second axis, (A.2).
+
+    Parameters
+    ----------
+    angle : float or casadi.SX/MX/DM
+        Angle [rad].
+
+    Returns
+    -------
+    numpy.ndarray or casadi matrix
+        3 x 3, of the same kind as ``angle``.
+    """
     m = _lib(angle)
     c, s = m.cos(angle), m.sin(angle)
     return _matrix([[c, 0, s], [0, 1, 0], [-s, 0, c]], m is ca)
 
 
 def rot_z(angle):
-    """Rotation about the third axis, (A.3)."""
+    """Rotation about the third axis, (A.3).
+
+    Parameters
+    ----------
+    angle : float or casadi.SX/MX/DM
+        Angle [rad].
+
+    Returns
+    -------
+    numpy.ndarray or casadi matrix
+        3 x 3, of the same kind as ``angle``.
+    """
     m = _lib(angle)
     c, s = m.cos(angle), m.sin(angle)
     return _matrix([[c, -s, 0], [s, c, 0], [0, 0, 1]], m is ca)
@@ -71,7 +104,18 @@ def rotation_matrix(delta):
 
 
 def euler_rate_matrix(delta):
-    """W R_E of (4.12): the world-frame angular velocity is omega = W R_E(delta) d(delta)/dt."""
+    """W R_E of (4.12): the world-frame angular velocity is omega = W R_E(delta) d(delta)/dt.
+
+    Parameters
+    ----------
+    delta : array_like or casadi vector
+        Attitude (alpha, beta, gamma) [rad], ERRATA E1.
+
+    Returns
+    -------
+    numpy.ndarray or casadi matrix
+        3 x 3, of the same kind as ``delta``.
+    """
     beta, gamma = delta[1], delta[2]
     m = _lib(beta)
     cb, sb, cg, sg = m.cos(beta), m.sin(beta), m.cos(gamma), m.sin(gamma)
@@ -79,6 +123,17 @@ def euler_rate_matrix(delta):
 
 
 def skew(d):
-    """Cross-product matrix [d]x, so that [d]x v = d x v."""
+    """Cross-product matrix [d]x, so that [d]x v = d x v.
+
+    Parameters
+    ----------
+    d : array_like or casadi vector
+        Three components.
+
+    Returns
+    -------
+    numpy.ndarray or casadi matrix
+        3 x 3, skew-symmetric, of the same kind as ``d``.
+    """
     symbolic = isinstance(d, ca.SX | ca.MX | ca.DM)
     return _matrix([[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]], symbolic)

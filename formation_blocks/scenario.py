@@ -1194,6 +1194,13 @@ class Scenario:
 def list_scenarios() -> list[str]:
     """Names of the example scenarios shipped with the package, sorted.
 
+    Returns
+    -------
+    list of str
+        File names without ``.toml``, in :data:`SCENARIO_DIR`.
+
+    Examples
+    --------
     >>> "thesis" in list_scenarios()
     True
     """
@@ -1205,6 +1212,15 @@ def scenario_path(scenario: str | os.PathLike) -> Path:
 
     An existing file wins; otherwise a name without a folder (``thesis`` or
     ``thesis.toml``) is looked up in :data:`SCENARIO_DIR`.
+
+    Parameters
+    ----------
+    scenario : str or os.PathLike
+        A path, or the name of a shipped scenario (:func:`list_scenarios`).
+
+    Returns
+    -------
+    Path
 
     Raises
     ------

@@ -116,6 +116,13 @@ def attitude_controller(
 ) -> ct.NonlinearIOSystem:
     """Inner attitude loops: roll PD (3.59, ERRATA E2) and pitch PD (3.50).
 
+    Parameters
+    ----------
+    gains : VehicleGains, optional
+        Table 5.2 by default.
+    name : str, optional
+        Block name.
+
     Returns
     -------
     control.NonlinearIOSystem
@@ -152,6 +159,15 @@ def position_controller(
     name: str = "position_controller",
 ) -> ct.NonlinearIOSystem:
     """Outer position loops (3.51) and (3.60, ERRATA E3), tilt commands clipped.
+
+    Parameters
+    ----------
+    params : QuadrotorParams, optional
+        Table 5.2 by default (the tilt limits).
+    gains : VehicleGains, optional
+        Table 5.2 by default.
+    name : str, optional
+        Block name.
 
     Returns
     -------

@@ -40,6 +40,18 @@ def drag_acceleration(params: QuadrotorParams, velocity):
     """Quadratic drag divided by mass, K_aer [v|v|] / m, (3.11)-(3.12).
 
     Works on CasADi symbols and on numbers (returns the same kind).
+
+    Parameters
+    ----------
+    params : QuadrotorParams
+        Mass and drag constants.
+    velocity : array_like or casadi vector
+        Velocity [m/s], 3 components first (numbers may carry more axes).
+
+    Returns
+    -------
+    numpy.ndarray or casadi vector
+        Drag acceleration [m/s^2], same shape as ``velocity``.
     """
     k = (params.k_aer_x, params.k_aer_y, params.k_aer_z)
     if isinstance(velocity, ca.SX | ca.MX | ca.DM):
@@ -181,6 +193,11 @@ def acceleration_limits(params: QuadrotorParams | None = None, velocity=(0.0, 0.
 
 def terminal_velocities(params: QuadrotorParams | None = None) -> dict[str, float]:
     """Speeds at which drag cancels the largest acceleration, from (3.61)-(3.64).
+
+    Parameters
+    ----------
+    params : QuadrotorParams, optional
+        Table 5.2 by default.
 
     Returns
     -------

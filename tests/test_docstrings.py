@@ -1,0 +1,156 @@
+"""Every public function and class documents its interface in numpydoc form (issue 14).
+
+In the way of python-control's ``docstrings_test.py``: the docstring of each public
+function names every parameter of its signature under ``Parameters`` and has a
+``Returns`` (or ``Yields``) section when the function returns a value; each
+public class documents its constructor's parameters under ``Parameters`` or
+``Attributes``, or -- the project's style for frozen settings, one line per
+constant with its unit and source -- by a docstring right under the field,
+which Sphinx's autodoc shows as well. "Public" means listed in a library module's ``__all__`` (or, for
+a module without one, a name without a leading underscore defined there).
+The doctests themselves run with the suite (``--doctest-modules`` in pyproject).
+"""
+
+from __future__ import annotations
+
+import ast
+import enum
+import importlib
+import inspect
+import pkgutil
+import textwrap
+
+import pytest
+from numpydoc.docscrape import NumpyDocString
+
+import formation_blocks
+
+# diagram_view.py is being changed by the teaching helper this session and is to be
+# split into a subpackage (issue 14, item 9); its gaps are listed here, strictly: a
+# fix makes the test XPASS and fail, so the entry must then be removed.
+KNOWN_GAPS = {
+    "diagram_view.BlockDiagramFigure",
+    "diagram_view.reference_controller_structure",
+    "diagram_view.plain_feedback_example",
+    "diagram_view.save_thesis_diagrams",
+}
+
+
+def _public_objects():
+    for info in pkgutil.iter_modules(formation_blocks.__path__):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"formation_blocks.{info.name}")
+        names = getattr(module, "__all__", None)
+        if names is None:
+            names = [n for n in vars(module) if not n.startswith("_")]
+        for name in names:
+            obj = getattr(module, name)
+            if (
+                inspect.isfunction(obj) or inspect.isclass(obj)
+            ) and obj.__module__ == module.__name__:
+                ident = f"{info.name}.{name}"
+                marks = [pytest.mark.xfail(strict=True, reason="issue 14 item 9")] * (
+                    ident in KNOWN_GAPS
+                )
+                yield pytest.param(obj, id=ident, marks=marks)
+
+
+PUBLIC = list(_public_objects())
+
+
+def _documented(doc: NumpyDocString, *sections: str) -> set[str]:
+    names: set[str] = set()
+    for section in sections:
+        for param in doc[section]:
+            for name in param.name.split(","):
+                names.add(name.strip().lstrip("*"))
+    return names
+
+
+def _signature_names(sig: inspect.Signature) -> list[str]:
+    return [
+        p.name for p in sig.parameters.values() if p.name not in ("self", "cls")
+        and not p.name.startswith("_")
+    ]  # fmt: skip
+
+
+def _field_docstrings(cls) -> set[str]:
+    """Names of class-body fields followed by a string literal (attribute docstrings)."""
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        if klass is object or klass.__module__ in ("builtins", "typing"):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):
+            continue
+        body = tree.body[0].body
+        for node, after in zip(body, body[1:], strict=False):
+            target = node.target if isinstance(node, ast.AnnAssign) else None
+            if isinstance(node, ast.Assign) and len(node.targets) == 1:
+                target = node.targets[0]
+            documented = isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+            if isinstance(target, ast.Name) and documented and isinstance(after.value.value, str):
+                names.add(target.id)
+    return names
+
+
+def _returns_value(fn) -> bool:
+    annotation = inspect.signature(fn).return_annotation
+    if annotation is not inspect.Signature.empty:
+        return annotation not in (None, "None")
+    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    body = tree.body[0]
+    nested = (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda, ast.ClassDef)
+
+    def walk(node):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, nested):
+                continue
+            if isinstance(child, ast.Return) and child.value is not None:
+                return True
+            if walk(child):
+                return True
+        return False
+
+    return walk(body)
+
+
+def test_the_public_api_is_found():
+    names = {p.id for p in PUBLIC}
+    assert {"formation.formation_system", "engine.simulate", "graph.CommunicationGraph"} <= names
+    assert len(PUBLIC) > 60
+
+
+@pytest.mark.parametrize("obj", PUBLIC)
+def test_numpydoc_sections(obj):
+    assert obj.__doc__, f"{obj.__qualname__} has no docstring"
+    doc = NumpyDocString(inspect.getdoc(obj))
+    if inspect.isclass(obj):
+        if issubclass(obj, enum.Enum | BaseException):
+            return  # members / the message are the interface
+        wanted = _signature_names(inspect.signature(obj))
+        known = _documented(doc, "Parameters", "Attributes") | _field_docstrings(obj)
+        missing = [n for n in wanted if n not in known]
+        assert not missing, f"{obj.__qualname__}: Parameters/Attributes lack {missing}"
+        return
+    sig = inspect.signature(obj)
+    assert not any(p.kind is p.VAR_POSITIONAL for p in sig.parameters.values()) or _documented(
+        doc, "Parameters"
+    ), f"{obj.__qualname__}(*args) hides its signature"
+    wanted = _signature_names(sig)
+    if wanted:
+        missing = [
+            n for n in wanted if n not in _documented(doc, "Parameters", "Other Parameters")
+        ]
+        assert not missing, f"{obj.__qualname__}: Parameters section lacks {missing}"
+    if _returns_value(obj):
+        assert doc["Returns"] or doc["Yields"], f"{obj.__qualname__}: no Returns section"
+
+
+def test_formation_system_has_a_real_signature():
+    sig = inspect.signature(formation_blocks.formation_system)
+    kinds = {p.kind for p in sig.parameters.values()}
+    assert inspect.Parameter.VAR_POSITIONAL not in kinds
+    assert "correction" in sig.parameters and "n" in sig.parameters
