@@ -53,9 +53,11 @@ from pathlib import Path
 import numpy as np
 
 from formation_blocks.consensus import NetworkedLinks, true_max_distance
+from formation_blocks.conventions import conventions_summary, summary_entry
 from formation_blocks.engine import DEFAULT_DT
 from formation_blocks.experiment import OUTPUT_STEP, THESIS_DURATION, FormationRun, run_formation
 from formation_blocks.formation import formation_diagram
+from formation_blocks.graph import THESIS_TREE
 from formation_blocks.metrics import (
     MANOEUVRE_KEYS,
     MANOEUVRE_UNITS,
@@ -564,7 +566,7 @@ def _run_summary(run: FormationRun) -> dict:
 
 
 def _conventions(runs: Chapter5Runs, overrides: dict) -> dict:
-    """ERRATA C1-C10 (and the run settings) with the values the runs used."""
+    """ERRATA E1-E10 and C1-C10 (:mod:`formation_blocks.conventions`) with the values used."""
     info = runs.with_correction.diagram.info
     net_info = runs.networked.diagram.info
     quad, gains, ctrl, graph = (
@@ -577,67 +579,51 @@ def _conventions(runs: Chapter5Runs, overrides: dict) -> dict:
     message = runs.with_correction.response.message
     network = net_info["network"]
     return {
-        "C1_initial_state": {
-            "value": "vehicles at rest, level, at r_rel,i; xi_i(0) = 0; xi_contr(0) = "
-            "dxi_contr(0) = 0; sampled zeta_i(0) = [p_i; p_i]; links hold zeros",
-            "r_rel": info["shape"],
-        },
-        "C2_feed_forward": {
-            "value": "off: position loops (3.51), (3.60) use the position error and the "
-            "vehicle's own velocity only",
-            "feed_forward": False,
-        },
-        "C3_thrust_and_tilt_clipping": {
-            "value": "u1 clipped to [0, ft_max] after (3.35); theta_des, phi_des clipped",
-            "thrust_range_N": [0.0, quad.ft_max],
-            "theta_max_rad": quad.theta_max,
-            "phi_max_rad": quad.phi_max,
-        },
-        "C4_links": {
-            "value": "ideal links ((4.4) solved exactly) for the J comparison; networked "
-            "links (sampled, delayed one period, xi and dxi together) for Section 5.3",
-            "J_comparison": info["links"],
-            "consensus_experiment": net_info["links"],
-            "kappa": info["kappa"],
-            "sample_period_s": network["sample_period"],
-            "delay_s": network["delay"],
-        },
-        "C5_zeta_offsets": {
-            "value": "world-frame desired offsets p_i = W_R_R(delta_i) r_rel,i "
-            "(= r_i^d - xi_i[0:3]); zeta_i(0) = [p_i; p_i]",
-            "max_distance_ideal": "converged at once (ideal_max_distance)",
-            "max_distance_networked": f"one hop per {network['sample_period']:g} s round, "
-            f"memory {max(1, int(graph.diameter))} rounds (graph diameter)",
-        },
-        "C6_limits_velocity": {
-            "value": "velocity at which the limits (3.61)-(3.66) are evaluated",
-            "limits_velocity": info["limits_velocity"],
-        },
-        "C7_qp_timing": {
-            "value": "QP solved at every evaluation of the reference controller (continuous time)",
-            "solver": info["solver"],
-            "weights_h": list(ctrl.weights),
-            "slack_weight": ctrl.slack_weight,
-            "kp_r": ctrl.kp,
-            "kd_r": ctrl.kd,
-            "infeasible_tolerance_m_s2": QP_SLACK_TOL,
-        },
-        "C8_graph": {
-            "value": "undirected follower tree, VL links listed",
-            "edges": [list(e) for e in graph.edges],
-            "vl_links": graph.leaders,
-            "hops_from_leader": graph.hops_from_leader().tolist(),
-        },
-        "C9_performance": {
-            "value": "J_ri = integral from 0.5 s to t_end of ||r_i^d - r_i||_1 dt, r_i^d from "
-            "vehicle i's own xi_i (4.5); J_total = sum J_ri (trapezoid on the output samples)",
-            "start_s": 0.5,
-            "end_s": float(runs.with_correction.response.time[-1]),
-        },
-        "C10_trajectory": {
-            "value": "piecewise-constant xi_ddot^r, integrated exactly",
-            "trajectory": repr(trajectory),
-        },
+        **conventions_summary(
+            C1=summary_entry("C1", r_rel=info["shape"]),
+            C3=summary_entry(
+                "C3",
+                thrust_range_N=[0.0, quad.ft_max],
+                theta_max_rad=quad.theta_max,
+                phi_max_rad=quad.phi_max,
+            ),
+            C4=summary_entry(
+                "C4",
+                info["links"],
+                J_comparison=info["links"],
+                consensus_experiment=net_info["links"],
+                kappa=info["kappa"],
+                sample_period_s=network["sample_period"],
+                delay_s=network["delay"],
+            ),
+            C5=summary_entry(
+                "C5",
+                max_distance_ideal="converged at once (ideal_max_distance)",
+                max_distance_networked=f"one hop per {network['sample_period']:g} s round, "
+                f"memory {max(1, int(graph.diameter))} rounds (graph diameter)",
+            ),
+            C6=summary_entry("C6", info["limits_velocity"]),
+            C7=summary_entry(
+                "C7",
+                solver=info["solver"],
+                weights_h=list(ctrl.weights),
+                slack_weight=ctrl.slack_weight,
+                kp_r=ctrl.kp,
+                kd_r=ctrl.kd,
+                infeasible_tolerance_m_s2=QP_SLACK_TOL,
+            ),
+            C8=summary_entry(
+                "C8",
+                "thesis" if graph == THESIS_TREE else "edges",
+                edges=[list(e) for e in graph.edges],
+                vl_links=graph.leaders,
+                hops_from_leader=graph.hops_from_leader().tolist(),
+            ),
+            C9=summary_entry(
+                "C9", start_s=0.5, end_s=float(runs.with_correction.response.time[-1])
+            ),
+            C10=summary_entry("C10", trajectory=repr(trajectory)),
+        ),
         "integrator": {
             "value": message,
             "method": "rk4",

@@ -39,6 +39,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import formation_blocks as fb
+from formation_blocks.conventions import conventions_summary, summary_entry
 from formation_blocks.linearization import linearize, loop_coupling, loop_poles
 
 from . import InputError, atomic_output_dir, jsonable, write_json
@@ -82,13 +83,6 @@ TABLE_5_1: dict[str, float] = {"x": 0.5, "y": 0.5, "z_pos": 1.8, "z_neg": 9.81}
 FAR = 1.0e3
 """Distance of the setpoint in the limit manoeuvres [m]: far enough that the
 clipped command stays at its limit for the whole run."""
-
-CONVENTIONS = {
-    "E2": "roll PD (3.59) uses e_phi",
-    "E3": "y law (3.60) is phi_des = -(k1y e_y - k2y ydot)",
-    "C3": "u1 clipped to [0, ft_max] after (3.35); tilt commands clipped to +-theta_max, phi_max",
-    "C6": "accel_limits at zero velocity (Table 5.1); the corridor figure shows them vs velocity",
-}
 
 
 # --------------------------------------------------------------------------- hover
@@ -604,7 +598,17 @@ def hover_summary(
     summary = {
         "study": "hover",
         "thesis": "Section 5.1: Figures 5.1-5.3, Tables 5.1-5.2; Sections 3.4-3.5",
-        "conventions": CONVENTIONS,
+        "conventions": conventions_summary(
+            ("E1", "E2", "E3", "E9", "C2", "C3", "C6"),
+            C3=summary_entry(
+                "C3",
+                thrust_range_N=[0.0, p.ft_max],
+                theta_max_rad=p.theta_max,
+                phi_max_rad=p.phi_max,
+            ),  # fmt: skip
+            # Table 5.1 at zero velocity; accel_limits.png shows the limits against velocity
+            C6=summary_entry("C6", "zero"),
+        ),
         "params": asdict(p),
         "gains": asdict(hover.gains),
         "operating_point": {

@@ -19,6 +19,7 @@ from matplotlib.image import imread
 
 from formation_blocks.analysis import InputError
 from formation_blocks.analysis import chapter5 as ch5
+from formation_blocks.conventions import ENTRIES
 
 SHORT = 2.0
 QP_TOLERANCE = 1e-6  # [m/s^2], the with-correction run must stay inside the corridor
@@ -102,6 +103,8 @@ def test_summary_json_has_the_issue_keys(short_run):
     assert conventions["C4_links"]["kappa"] == 100.0
     assert conventions["C7_qp_timing"]["solver"] == "daqp"
     assert conventions["C8_graph"]["edges"] == [[1, 2], [1, 3], [2, 6], [3, 4], [4, 5]]
+    for entry in ENTRIES.values():  # every erratum and convention, its text from one source
+        assert conventions[entry.key]["where"] == entry.where
     timing = summary["timing"]
     for key in (*ch5.RUN_NAMES, "hover_study", "figures", "total"):
         assert isinstance(timing[key], float) and timing[key] > 0, key

@@ -183,6 +183,8 @@ def test_cli_summary_has_every_key(cli_run):
     assert limits["z_pos"] == pytest.approx(1.8) and limits["z_neg"] == pytest.approx(-9.81)
     assert limits["x_neg"] == -limits["x_pos"]
     assert set(summary["terminal_velocity"]) == {"x", "y", "z_up", "z_down"}
+    assert summary["conventions"]["C6_limits_velocity"]["limits_velocity"] == "zero"
+    assert summary["conventions"]["E3_y_law"]["where"] == "(3.60)"
     for row, cells in summary["table_5_1"].items():
         assert cells["measured"] == pytest.approx(cells["thesis"], abs=0.01), row
 
