@@ -486,6 +486,11 @@ def to_html(
         third of the size of PNG for these mostly white 3-D scenes.
     quality : int
         JPEG quality, 1-95.
+
+    Returns
+    -------
+    str
+        The HTML, frames embedded.
     """
     import matplotlib as mpl
 

@@ -385,6 +385,15 @@ def load_sweep(sweep: str | os.PathLike | Mapping | SweepSpec) -> SweepSpec:
     Every axis is checked against the scenario schema and for whether it can
     change the result (see the module docstring).
 
+    Parameters
+    ----------
+    sweep : str, os.PathLike, mapping or SweepSpec
+        A sweep TOML file, the same as a dict, or a spec (returned as it is).
+
+    Returns
+    -------
+    SweepSpec
+
     Raises
     ------
     SweepError
@@ -746,8 +755,17 @@ def run_chunk(task: dict) -> dict:
     ``task`` holds ``start``, ``stop``, ``base``, ``overrides`` (one dict per
     run), ``trace_times`` and ``vehicles``. Each run is built and validated
     from its scenario tables, simulated, measured; a run that fails is
-    recorded with its error. Returns a dict of numpy arrays (one row per run)
-    and per-chunk CPU seconds.
+    recorded with its error.
+
+    Parameters
+    ----------
+    task : dict
+        One chunk, as the sweep's scheduler builds it.
+
+    Returns
+    -------
+    dict
+        Numpy arrays (one row per run) and the chunk's CPU seconds.
     """
     cpu0 = time.process_time()
     nveh, times = task["vehicles"], np.asarray(task["trace_times"])
