@@ -33,6 +33,12 @@ KNOWN_GAPS = {
     "diagram_view.reference_controller_structure",
     "diagram_view.plain_feedback_example",
     "diagram_view.save_thesis_diagrams",
+    # landed on main (issue 12) after this test; strict: documenting them removes the entry
+    "governors.ReferenceStage",
+    "governors.governor_controller",
+    "governors.governor_correction_function",
+    "governors.reference_stage",
+    "metrics.vehicle_limit_violation",
 }
 
 
