@@ -33,12 +33,18 @@ KNOWN_GAPS = {
     "diagram_view.reference_controller_structure",
     "diagram_view.plain_feedback_example",
     "diagram_view.save_thesis_diagrams",
-    # landed on main (issue 12) after this test; strict: documenting them removes the entry
+    # landed on main (issue 12) after this test; strict: documenting one makes it XPASS and fail
     "governors.ReferenceStage",
     "governors.governor_controller",
     "governors.governor_correction_function",
     "governors.reference_stage",
     "metrics.vehicle_limit_violation",
+    # changed or added on main (issue 9) after this test
+    "engine.linearize",
+    "engine.compile_stats",
+    "linearization.linearize_block",
+    "params.check_params",
+    "params.param_values",
 }
 
 
