@@ -216,7 +216,7 @@ def ideal_links(
         raise TypeError(f"graph must be a CommunicationGraph, got {type(graph).__name__}")
     kappa = _check_kappa(kappa, name)
     n = graph.n
-    W = sp.csr_matrix(graph.adjacency / graph.eta[:, None])  # w_ij = a_ij / eta_i
+    W = sp.csr_matrix(sp.diags(1.0 / graph.eta) @ graph.sparse_adjacency)  # w_ij = a_ij / eta_i
     w_vl = graph.vl_links / graph.eta
     Wdm, wdm = sparse_dm(W), ca.DM(w_vl)
 

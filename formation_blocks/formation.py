@@ -267,7 +267,7 @@ def formation_diagram(
         blocks += max_distance
         wire("leader_link", "reference_controller", "xi_c", 6, "xi")
         wire("leader_link", "reference_controller", "dxi_c", 6, "dxi")
-        A, b, eta = graph.adjacency, graph.vl_links, graph.eta
+        A, b, eta = graph.sparse_adjacency, graph.vl_links, graph.eta
         for i in vehicles:
             wire(f"link{i}", f"consensus{i}", "xi", 6)
             wire(f"link{i}", f"consensus{i}", "dxi", 6)

@@ -2,10 +2,14 @@
 
 A :class:`CommunicationGraph` holds the two things every consensus block needs:
 
-``adjacency``
+``sparse_adjacency``
     A = [a_ij], the undirected follower adjacency of (2.1): n x n, symmetric,
     zero diagonal, non-negative weights (ERRATA C8: the consensus laws assume an
-    undirected graph, although Section 5.2.1 calls the tree "directed").
+    undirected graph, although Section 5.2.1 calls the tree "directed"), stored
+    as a ``scipy.sparse`` CSR matrix: a swarm of n vehicles costs O(n + edges),
+    and the graph algorithms are :mod:`scipy.sparse.csgraph`'s. ``adjacency``
+    (and ``degree``, ``laplacian``, ``extended_adjacency``) are dense n x n
+    views for small graphs and teaching, built only when asked for.
 ``vl_links``
     b = [a_i(n+1)], the last column of the extended adjacency A_VL of (2.4):
     b_i > 0 means vehicle i hears the virtual leader (VL).
@@ -23,14 +27,12 @@ Section 5.2.1). :data:`THESIS_TREE` is the tree of Figure 5.4 as fixed by ERRATA
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree, shortest_path
 
 __all__ = ["CommunicationGraph", "THESIS_TREE"]
 
@@ -101,7 +103,6 @@ def _check_n(n) -> int:
     return int(n)
 
 
-@dataclass(frozen=True, eq=False)
 class CommunicationGraph:
     """Undirected follower graph plus virtual-leader links, Section 2.1.
 
@@ -111,7 +112,7 @@ class CommunicationGraph:
 
     Parameters
     ----------
-    adjacency : array_like, shape (n, n)
+    adjacency : array_like or scipy.sparse matrix, shape (n, n)
         Follower adjacency A of (2.1): symmetric, zero diagonal, finite,
         non-negative; ``adjacency[i-1, j-1] > 0`` means vehicles i and j talk.
     vl_links : array_like, shape (n,)
@@ -138,15 +139,19 @@ class CommunicationGraph:
            [ 0., -1.,  1.]])
     """
 
-    adjacency: np.ndarray
-    """Follower adjacency A, (2.1): n x n, symmetric, zero diagonal, read-only."""
     vl_links: np.ndarray
     """VL link weights b (last column of A_VL in (2.4)), length n, read-only."""
+    sparse_adjacency: sp.csr_matrix
+    """Follower adjacency A, (2.1): n x n CSR, symmetric, zero diagonal, canonical
+    (sorted indices, no explicit zeros); its arrays are read-only."""
 
-    def __post_init__(self) -> None:
-        adjacency, vl_links = _validated(self.adjacency, self.vl_links)
-        object.__setattr__(self, "adjacency", adjacency)
-        object.__setattr__(self, "vl_links", vl_links)
+    def __init__(self, adjacency, vl_links) -> None:
+        A, b = _validated(adjacency, vl_links)
+        object.__setattr__(self, "sparse_adjacency", A)
+        object.__setattr__(self, "vl_links", b)
+
+    def __setattr__(self, name, value) -> None:
+        raise AttributeError(f"CommunicationGraph is immutable: cannot set {name!r}")
 
     # ------------------------------------------------------------------ constructors
 
@@ -175,7 +180,8 @@ class CommunicationGraph:
         CommunicationGraph
         """
         n = _check_n(n)
-        A = np.zeros((n, n))
+        seen: set[tuple[int, int]] = set()
+        rows, cols, weights = [], [], []
         for edge in edges:
             edge = tuple(edge)
             if len(edge) not in (2, 3):
@@ -193,9 +199,13 @@ class CommunicationGraph:
                 )
             if weight == 0:
                 raise ValueError(f"edge {edge!r} has weight 0: omit the edge instead")
-            if A[i - 1, j - 1] != 0:
+            if (min(i, j), max(i, j)) in seen:
                 raise ValueError(f"edge ({i}, {j}) is listed twice")
-            A[i - 1, j - 1] = A[j - 1, i - 1] = weight
+            seen.add((min(i, j), max(i, j)))
+            rows += [i - 1, j - 1]
+            cols += [j - 1, i - 1]
+            weights += [weight, weight]
+        A = sp.csr_matrix((weights, (rows, cols)), shape=(n, n))
         return cls(A, _vl_vector(vl_links, n))
 
     @classmethod
@@ -204,7 +214,7 @@ class CommunicationGraph:
 
         Parameters
         ----------
-        adjacency : array_like, shape (n, n)
+        adjacency : array_like or scipy.sparse matrix, shape (n, n)
             Symmetric, zero diagonal, non-negative (2.1).
         vl_links : int, sequence of int, or ndarray, optional
             1-based numbers of the vehicles that hear the VL (default vehicle
@@ -214,10 +224,10 @@ class CommunicationGraph:
         -------
         CommunicationGraph
         """
-        A = np.asarray(adjacency, dtype=float)
-        if A.ndim == 2 and A.shape[0] == A.shape[1] and A.shape[0] >= 1:
-            vl_links = _vl_vector(vl_links, A.shape[0])
-        return cls(A, vl_links)  # a bad matrix is reported by the validator
+        shape = np.shape(adjacency) if not sp.issparse(adjacency) else adjacency.shape
+        if len(shape) == 2 and shape[0] == shape[1] and shape[0] >= 1:
+            vl_links = _vl_vector(vl_links, shape[0])
+        return cls(adjacency, vl_links)  # a bad matrix is reported by the validator
 
     @classmethod
     def from_networkx(cls, graph, vl_links=(1,)) -> CommunicationGraph:
@@ -253,9 +263,12 @@ class CommunicationGraph:
             ) from None
         n = _check_n(len(nodes))
         number = {node: k for k, node in enumerate(nodes)}
-        A = np.zeros((n, n))
+        rows, cols, weights = [], [], []
         for u, v, weight in graph.edges(data="weight", default=1.0):
-            A[number[u], number[v]] = A[number[v], number[u]] = weight
+            rows += [number[u], number[v]]
+            cols += [number[v], number[u]]
+            weights += [weight, weight]
+        A = sp.csr_matrix((weights, (rows, cols)), shape=(n, n))
         return cls(A, _vl_vector(vl_links, n))
 
     @classmethod
@@ -271,8 +284,10 @@ class CommunicationGraph:
 
         1. Sample an Erdős–Rényi graph G(n, p): each of the n(n-1)/2 possible
            edges is present independently with probability ``p`` (60 % in the
-           thesis). While the sample is disconnected, draw a new one, up to
-           ``max_tries`` times.
+           thesis). The present edges are drawn directly, by geometric skips
+           between them (Batagelj and Brandes, 2005), so a sample costs time
+           and memory in proportion to its edges, not to n(n-1)/2. While the
+           sample is disconnected, draw a new one, up to ``max_tries`` times.
         2. The ER graph is unweighted, so every spanning tree of it is
            "minimum". To make the choice random but reproducible, draw i.i.d.
            uniform weights for its edges from the same ``rng`` and take the
@@ -309,12 +324,9 @@ class CommunicationGraph:
         if isinstance(max_tries, bool) or not isinstance(max_tries, int) or max_tries < 1:
             raise ValueError(f"max_tries = {max_tries!r}: must be an integer >= 1")
         rng = np.random.default_rng(rng)
-        rows, cols = np.triu_indices(n, k=1)
         for _ in range(max_tries):
-            present = rng.random(rows.size) < p  # G(n, p)
-            er = sp.coo_matrix(
-                (np.ones(int(present.sum())), (rows[present], cols[present])), shape=(n, n)
-            )
+            rows, cols = _gnp_edges(n, float(p), rng)  # G(n, p)
+            er = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
             ncomp, _labels = connected_components(er, directed=False)
             if ncomp == 1:
                 break
@@ -327,8 +339,10 @@ class CommunicationGraph:
         weights = 1.0 - rng.random(er.nnz)
         weighted = sp.coo_matrix((weights, (er.row, er.col)), shape=(n, n))
         tree = minimum_spanning_tree(weighted).tocoo()
-        A = np.zeros((n, n))
-        A[tree.row, tree.col] = A[tree.col, tree.row] = 1.0
+        ones = np.ones(2 * tree.nnz)
+        A = sp.csr_matrix(
+            (ones, (np.r_[tree.row, tree.col], np.r_[tree.col, tree.row])), shape=(n, n)
+        )
         return cls(A, _vl_vector(vl_links, n))
 
     # ------------------------------------------------------------------ matrices (2.1)-(2.4)
@@ -336,29 +350,43 @@ class CommunicationGraph:
     @property
     def n(self) -> int:
         """Number of vehicles (followers)."""
-        return self.adjacency.shape[0]
+        return self.sparse_adjacency.shape[0]
+
+    @cached_property
+    def adjacency(self) -> np.ndarray:
+        """Follower adjacency A, (2.1), as a dense n x n array (read-only).
+
+        For small graphs and teaching; the library itself uses
+        :attr:`sparse_adjacency`, which stays small for a swarm.
+        """
+        return _readonly(self.sparse_adjacency.toarray())
 
     @cached_property
     def degree(self) -> np.ndarray:
-        """Degree matrix D, (2.3): diag of the row sums of A (n x n, read-only)."""
-        return _readonly(np.diag(self.adjacency.sum(axis=1)))
+        """Degree matrix D, (2.3): diag of the row sums of A (n x n, dense, read-only)."""
+        return _readonly(np.diag(self._row_sums))
 
     @cached_property
     def laplacian(self) -> np.ndarray:
-        """Graph Laplacian L = D - A, (2.2) (n x n, read-only)."""
+        """Graph Laplacian L = D - A, (2.2) (n x n, dense, read-only)."""
         return _readonly(self.degree - self.adjacency)
 
     @cached_property
     def extended_adjacency(self) -> np.ndarray:
-        """Extended adjacency A_VL, (2.4): the VL is the last node, index n.
+        """Extended adjacency A_VL, (2.4): the VL is the last node, index n (dense).
 
         ``A_VL[:n, :n] = A``, ``A_VL[:n, n] = A_VL[n, :n] = b``, ``A_VL[n, n] = 0``.
         """
-        n = self.n
-        A_vl = np.zeros((n + 1, n + 1))
-        A_vl[:n, :n] = self.adjacency
-        A_vl[:n, n] = A_vl[n, :n] = self.vl_links
-        return _readonly(A_vl)
+        return _readonly(self._sparse_extended.toarray())
+
+    @cached_property
+    def _sparse_extended(self) -> sp.csr_matrix:
+        b = sp.csr_matrix(self.vl_links.reshape(-1, 1))
+        return sp.bmat([[self.sparse_adjacency, b], [b.T, None]], format="csr")
+
+    @cached_property
+    def _row_sums(self) -> np.ndarray:
+        return np.asarray(self.sparse_adjacency.sum(axis=1)).reshape(-1)
 
     @cached_property
     def eta(self) -> np.ndarray:
@@ -366,15 +394,16 @@ class CommunicationGraph:
 
         Every entry is positive, because every vehicle is reachable from the VL.
         """
-        return _readonly(self.adjacency.sum(axis=1) + self.vl_links)
+        return _readonly(self._row_sums + self.vl_links)
 
     # ------------------------------------------------------------------ structure
 
     @property
     def edges(self) -> list[tuple[int, int]]:
         """The undirected edges as 1-based pairs (i, j), i < j, in row order."""
-        rows, cols = np.nonzero(np.triu(self.adjacency, k=1))
-        return [(int(i) + 1, int(j) + 1) for i, j in zip(rows, cols, strict=True)]
+        upper = sp.triu(self.sparse_adjacency, k=1).tocsr()  # canonical: row order
+        rows = np.repeat(np.arange(self.n), np.diff(upper.indptr))
+        return [(int(i) + 1, int(j) + 1) for i, j in zip(rows, upper.indices, strict=True)]
 
     @property
     def leaders(self) -> list[int]:
@@ -385,22 +414,35 @@ class CommunicationGraph:
         """1-based numbers of the follower neighbours of vehicle ``i`` (1-based).
 
         The virtual leader is not listed; see :attr:`vl_links`.
+
+        Parameters
+        ----------
+        i : int
+            Vehicle number, 1..n.
+
+        Returns
+        -------
+        list of int
         """
         i = _as_vehicle_number(i, self.n, "neighbors()")
-        return [int(j) + 1 for j in np.flatnonzero(self.adjacency[i - 1])]
+        A = self.sparse_adjacency
+        return [int(j) + 1 for j in A.indices[A.indptr[i - 1] : A.indptr[i]]]
 
     def hops_from_leader(self) -> np.ndarray:
         """Hop distance of each vehicle from the virtual leader (int array, length n).
 
         A vehicle that hears the VL has 1; its neighbours that do not, 2; and
         so on. Vehicle i has ``hops[i-1] - 1`` vehicles between it and the VL.
+
+        Returns
+        -------
+        numpy.ndarray
         """
         return self._hops.copy()
 
     @cached_property
     def _hops(self) -> np.ndarray:
-        hops = _bfs_hops(self.adjacency, np.flatnonzero(self.vl_links))
-        return _readonly(hops + 1)
+        return _readonly(_hops_from_leader(self.sparse_adjacency, self.vl_links))
 
     @cached_property
     def diameter(self) -> int | float:
@@ -408,14 +450,21 @@ class CommunicationGraph:
 
         The longest shortest path between two vehicles; 0 for one vehicle, and
         ``math.inf`` if the follower graph is disconnected (allowed when each
-        part hears the VL).
+        part hears the VL). A tree takes two breadth-first sweeps; any other
+        graph, breadth-first searches from every vehicle in blocks of
+        :data:`_DIAMETER_BLOCK` sources (never an n x n array).
         """
+        A = self.sparse_adjacency
+        if connected_components(A, directed=False)[0] > 1:
+            return math.inf
+        if A.nnz == 2 * (self.n - 1):  # a tree: the farthest vertex from any vertex is an end
+            far = int(np.argmax(_bfs_hops(A, 0)))
+            return int(_bfs_hops(A, far).max())
         longest = 0
-        for start in range(self.n):
-            hops = _bfs_hops(self.adjacency, [start])
-            if (hops < 0).any():
-                return math.inf
-            longest = max(longest, int(hops.max()))
+        for start in range(0, self.n, _DIAMETER_BLOCK):
+            block = np.arange(start, min(start + _DIAMETER_BLOCK, self.n))
+            dist = shortest_path(A, directed=False, unweighted=True, indices=block)
+            longest = max(longest, int(dist.max()))
         return longest
 
     def is_tree(self) -> bool:
@@ -437,7 +486,7 @@ class CommunicationGraph:
         graph = nx.Graph()
         graph.add_nodes_from(range(1, self.n + 1))
         for i, j in self.edges:
-            graph.add_edge(i, j, weight=float(self.adjacency[i - 1, j - 1]))
+            graph.add_edge(i, j, weight=float(self.sparse_adjacency[i - 1, j - 1]))
         if include_leader:
             graph.add_node("VL")
             for k in self.leaders:
@@ -513,7 +562,7 @@ class CommunicationGraph:
         return pos
 
     def __repr__(self) -> str:
-        A, b = self.adjacency, self.vl_links
+        A, b = self.sparse_adjacency, self.vl_links
         weighted = {float(A[i - 1, j - 1]) for i, j in self.edges} - {1.0}
         if weighted:
             edges = [(i, j, float(A[i - 1, j - 1])) for i, j in self.edges]
@@ -528,29 +577,73 @@ class CommunicationGraph:
     def __eq__(self, other) -> bool:
         if not isinstance(other, CommunicationGraph):
             return NotImplemented
-        return np.array_equal(self.adjacency, other.adjacency) and np.array_equal(
-            self.vl_links, other.vl_links
+        A, B = self.sparse_adjacency, other.sparse_adjacency
+        return (
+            A.shape == B.shape
+            and np.array_equal(A.indptr, B.indptr)
+            and np.array_equal(A.indices, B.indices)
+            and np.array_equal(A.data, B.data)
+            and np.array_equal(self.vl_links, other.vl_links)
         )
 
     def __hash__(self) -> int:
-        return hash((self.n, self.adjacency.tobytes(), self.vl_links.tobytes()))
+        A = self.sparse_adjacency
+        return hash((self.n, A.indices.tobytes(), A.data.tobytes(), self.vl_links.tobytes()))
+
+    def __reduce__(self):
+        return (type(self), (self.sparse_adjacency, self.vl_links))
 
 
-def _bfs_hops(adjacency: np.ndarray, sources) -> np.ndarray:
-    """Hops from the nearest source (0 at a source, -1 if unreachable)."""
+_DIAMETER_BLOCK = 256
+"""Sources per block of breadth-first searches in :attr:`CommunicationGraph.diameter`."""
+
+
+def _bfs_hops(adjacency: sp.csr_matrix, source: int) -> np.ndarray:
+    """Hops from ``source`` to every vertex (-1 if unreachable), one breadth-first search."""
+    dist = shortest_path(adjacency, directed=False, unweighted=True, indices=[source])[0]
+    return np.where(np.isfinite(dist), dist, -1).astype(int)
+
+
+def _hops_from_leader(adjacency: sp.csr_matrix, vl_links: np.ndarray) -> np.ndarray:
+    """Hops from the virtual leader: BFS from node n of A_VL (2.4); -1 if unreachable."""
     n = adjacency.shape[0]
-    hops = np.full(n, -1, dtype=int)
-    queue = deque()
-    for s in sources:
-        hops[s] = 0
-        queue.append(int(s))
-    while queue:
-        i = queue.popleft()
-        for j in np.flatnonzero(adjacency[i]):
-            if hops[j] < 0:
-                hops[j] = hops[i] + 1
-                queue.append(int(j))
-    return hops
+    b = sp.csr_matrix((vl_links > 0).astype(float).reshape(-1, 1))
+    extended = sp.bmat([[adjacency, b], [b.T, None]], format="csr")
+    return _bfs_hops(extended, n)[:n]
+
+
+def _gnp_edges(n: int, p: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The edges (i < j, 0-based) of one G(n, p) sample, drawn by geometric skipping.
+
+    The n(n-1)/2 pairs in row order are pair 0, 1, ...; the gaps between present
+    pairs are i.i.d. geometric(p), so the present pairs are drawn directly
+    (expected p n(n-1)/2 draws), then mapped back to (i, j).
+    """
+    total = n * (n - 1) // 2
+    if total == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    if p >= 1.0:
+        index = np.arange(total, dtype=np.int64)
+    else:
+        expected = p * total
+        chunks, last = [], -1
+        while last < total - 1:
+            size = int(expected - (last + 1) * p + 4.0 * math.sqrt(expected) + 16)
+            pos = last + np.cumsum(rng.geometric(p, size=size), dtype=np.int64)
+            chunks.append(pos)
+            last = int(pos[-1])
+        index = np.concatenate(chunks)
+        index = index[index < total]
+    # row i starts at pair s(i) = i (2n - i - 1) / 2; invert, then fix rounding
+    i = np.floor(((2 * n - 1) - np.sqrt((2 * n - 1) ** 2 - 8.0 * index)) / 2).astype(np.int64)
+    start = i * (2 * n - i - 1) // 2
+    over = start > index
+    i[over] -= 1
+    start = i * (2 * n - i - 1) // 2
+    under = index - start >= n - 1 - i
+    i[under] += 1
+    start = i * (2 * n - i - 1) // 2
+    return i, index - start + i + 1
 
 
 def _validated(adjacency, vl_links) -> tuple[np.ndarray, np.ndarray]:
@@ -558,45 +651,61 @@ def _validated(adjacency, vl_links) -> tuple[np.ndarray, np.ndarray]:
 
     The one place where a graph is validated; every constructor ends here.
     """
-    try:
-        A = np.array(adjacency, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"adjacency must be an n x n matrix of numbers, got {adjacency!r}"
-        ) from None
-    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+    if sp.issparse(adjacency):
+        A = sp.csr_matrix(adjacency, dtype=float, copy=True)
+    else:
+        try:
+            dense = np.array(adjacency, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"adjacency must be an n x n matrix of numbers, got {adjacency!r}"
+            ) from None
+        if dense.ndim != 2 or dense.shape[0] != dense.shape[1]:
+            raise ValueError(f"adjacency must be a square n x n matrix, got shape {dense.shape}")
+        A = sp.csr_matrix(dense)
+    if A.shape[0] != A.shape[1]:
         raise ValueError(f"adjacency must be a square n x n matrix, got shape {A.shape}")
     n = A.shape[0]
     if n < 1:
         raise ValueError("adjacency is empty: a graph needs at least one vehicle (n >= 1)")
-    bad = np.argwhere(~np.isfinite(A))
-    if bad.size:
-        i, j = bad[0] + 1
+    A.sum_duplicates()
+    A.eliminate_zeros()
+    A.sort_indices()
+    entries = A.tocoo()  # row-major: the first bad entry is the one a reader finds first
+    i0, j0, a = entries.row, entries.col, entries.data
+
+    def first(mask) -> tuple[int, int, float]:
+        k = int(np.flatnonzero(mask)[0])
+        return int(i0[k]) + 1, int(j0[k]) + 1, float(a[k])
+
+    if not np.isfinite(a).all():
+        i, j, value = first(~np.isfinite(a))
         raise ValueError(
-            f"adjacency[{i}, {j}] (vehicles {i}, {j}) is {A[i - 1, j - 1]}: "
-            "weights must be finite numbers"
+            f"adjacency[{i}, {j}] (vehicles {i}, {j}) is {value}: weights must be finite numbers"
         )
-    loops = np.flatnonzero(np.diag(A))
-    if loops.size:
-        k = int(loops[0]) + 1
+    if (i0 == j0).any():
+        i, _, value = first(i0 == j0)
         raise ValueError(
-            f"self-loop at vehicle {k} (adjacency[{k}, {k}] = {A[k - 1, k - 1]:g}): "
+            f"self-loop at vehicle {i} (adjacency[{i}, {i}] = {value:g}): "
             "the diagonal must be zero (Section 2.1)"
         )
-    asym = np.argwhere(np.abs(A - A.T) > _SYMMETRY_TOL * np.maximum(1.0, np.abs(A)))
-    if asym.size:
-        i, j = asym[0] + 1
+    transpose = np.asarray(A.T.tocsr()[i0, j0]).reshape(-1)  # a_ji for every stored a_ij
+    asym = np.abs(a - transpose) > _SYMMETRY_TOL * np.maximum(1.0, np.abs(a))
+    if asym.any():
+        i, j, value = first(asym)
         raise ValueError(
-            f"adjacency is not symmetric: a[{i}, {j}] = {A[i - 1, j - 1]:g} but "
-            f"a[{j}, {i}] = {A[j - 1, i - 1]:g}; the consensus laws need an undirected "
+            f"adjacency is not symmetric: a[{i}, {j}] = {value:g} but "
+            f"a[{j}, {i}] = {float(A[j - 1, i - 1]):g}; the consensus laws need an undirected "
             "graph (ERRATA C8)"
         )
-    A = 0.5 * (A + A.T)
-    neg = np.argwhere(A < 0)
-    if neg.size:
-        i, j = neg[0] + 1
+    A = ((A + A.T) * 0.5).tocsr()
+    A.sort_indices()
+    if (A.data < 0).any():
+        entries = A.tocoo()
+        k = int(np.flatnonzero(entries.data < 0)[0])
+        i, j = int(entries.row[k]) + 1, int(entries.col[k]) + 1
         raise ValueError(
-            f"negative weight {A[i - 1, j - 1]:g} on edge ({i}, {j}): weights must be >= 0"
+            f"negative weight {entries.data[k]:g} on edge ({i}, {j}): weights must be >= 0"
         )
 
     try:
@@ -622,7 +731,7 @@ def _validated(adjacency, vl_links) -> tuple[np.ndarray, np.ndarray]:
             "no vehicle is linked to the virtual leader: give at least one VL link "
             "(vl_links=(1,) links vehicle 1)"
         )
-    hops = _bfs_hops(A, np.flatnonzero(b))
+    hops = _hops_from_leader(A, b)
     unreachable = np.flatnonzero(hops < 0) + 1
     if unreachable.size:
         verb = "is" if unreachable.size == 1 else "are"
@@ -630,7 +739,9 @@ def _validated(adjacency, vl_links) -> tuple[np.ndarray, np.ndarray]:
             f"{_vehicle_list(unreachable)} {verb} not reachable from the virtual leader: "
             "add an edge or a VL link"
         )
-    return _readonly(A), _readonly(b)
+    for array in (A.data, A.indices, A.indptr):
+        array.setflags(write=False)
+    return A, _readonly(b)
 
 
 THESIS_TREE = CommunicationGraph.from_edges(

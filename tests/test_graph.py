@@ -260,3 +260,57 @@ def test_other_constructor_errors():
     with pytest.raises(ValueError, match="self-loop at vehicle 1"):
         G = nx.Graph([(1, 1), (1, 2)])
         CommunicationGraph.from_networkx(G)
+
+
+# --------------------------------------------------------------------------- sparse, scipy (issue 14)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_diameter_agrees_with_networkx(seed):
+    import networkx as nx
+
+    tree = CommunicationGraph.erdos_renyi_tree(60, p=0.1, rng=seed)
+    assert tree.is_tree()
+    assert tree.diameter == nx.diameter(tree.to_networkx())  # two sweeps on a tree
+    rng = np.random.default_rng(seed)
+    extra = {tuple(sorted(rng.choice(60, 2, replace=False) + 1)) for _ in range(15)}
+    cyclic = CommunicationGraph.from_edges(60, sorted(set(tree.edges) | extra))
+    assert not cyclic.is_tree()
+    assert cyclic.diameter == nx.diameter(cyclic.to_networkx())  # blocked BFS from all
+
+
+def test_gnp_edges_are_a_fair_sample():
+    from formation_blocks.graph import _gnp_edges
+
+    n, p = 400, 0.05
+    rows, cols = _gnp_edges(n, p, np.random.default_rng(3))
+    pairs = set(zip(rows.tolist(), cols.tolist(), strict=True))
+    assert len(pairs) == rows.size  # no pair twice
+    assert (rows >= 0).all() and (rows < cols).all() and (cols < n).all()
+    total = n * (n - 1) // 2
+    assert abs(rows.size - p * total) < 5 * np.sqrt(total * p * (1 - p))
+    # every row is hit about as often as it has pairs (rows near the end have few)
+    per_row = np.bincount(rows, minlength=n)
+    np.testing.assert_allclose(per_row[:100].mean(), p * (n - 1 - np.arange(100)).mean(), rtol=0.1)
+    full_rows, full_cols = _gnp_edges(7, 1.0, np.random.default_rng(0))
+    assert list(zip(full_rows.tolist(), full_cols.tolist(), strict=True)) == [
+        (i, j) for i in range(7) for j in range(i + 1, 7)
+    ]
+
+
+def test_a_swarm_graph_never_builds_a_dense_matrix():
+    from formation_blocks.consensus import ideal_links
+
+    g = CommunicationGraph.erdos_renyi_tree(2000, p=0.003, rng=0)
+    assert g.is_tree() and g.diameter > 0 and g.hops_from_leader().max() > 1
+    assert len(g.edges) == 1999 and g.neighbors(1) and g.eta.shape == (2000,)
+    ideal_links(g)
+    assert "adjacency" not in vars(g)  # the dense n x n view was never asked for
+    assert g.sparse_adjacency.nnz == 2 * 1999
+
+
+def test_the_same_seed_gives_the_same_tree():
+    a = CommunicationGraph.erdos_renyi_tree(50, p=0.2, rng=11)
+    b = CommunicationGraph.erdos_renyi_tree(50, p=0.2, rng=11)
+    assert a == b and hash(a) == hash(b)
+    assert a != CommunicationGraph.erdos_renyi_tree(50, p=0.2, rng=12)
