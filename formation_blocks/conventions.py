@@ -107,9 +107,9 @@ _ENTRIES = (
           "phi_des clipped to +-theta_max, +-phi_max"),
     Entry("C4", "links", "(4.4)",
           "the algebraic loop of (4.4) across the network",
-          {"ideal": "ideal links: (4.4) solved exactly (e_i = -kappa e_i whatever the graph), "
+          {"ideal": "(4.4) solved exactly (e_i = -kappa e_i whatever the graph), "
                     "maximum distance converged at once",
-           "networked": "networked links: xi_j and dxi_j sampled, delivered one period later; "
+           "networked": "xi_j and dxi_j sampled, delivered one period later; "
                         "maximum distance one hop per round"}, "links"),
     Entry("C5", "zeta_offsets", "(4.6)-(4.8)",
           "zeta spreads the world-frame desired offsets p_i = W R_R(delta_i) r_rel,i; "
