@@ -35,7 +35,7 @@ import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-__all__ = ["SUBCOMMANDS", "Subcommand", "Terminated", "build_parser", "main"]
+__all__ = ["SUBCOMMANDS", "Subcommand", "Terminated", "add_subcommands", "build_parser", "main"]
 
 PROG = "formation-blocks"
 
@@ -123,15 +123,43 @@ def build_parser(subcommands: Sequence[Subcommand] = SUBCOMMANDS) -> argparse.Ar
         "--debug", action="store_true", help="print the traceback of an error as well"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for command in subcommands:
-        module = importlib.import_module(command.module)
-        child = sub.add_parser(command.name, help=command.help, description=command.help)
-        module.add_arguments(child)
+    for child in add_subcommands(sub, subcommands, "_run"):
         child.add_argument(
             "--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS
         )
-        child.set_defaults(_run=module.main)
     return parser
+
+
+def add_subcommands(
+    sub: argparse._SubParsersAction, entries: Sequence[Subcommand], run_attr: str
+) -> list[argparse.ArgumentParser]:
+    """Add one subparser per entry, its module's options, and its ``main`` as ``run_attr``.
+
+    Shared by the top-level command and ``formation-blocks study`` so that a study
+    and a subcommand are registered the same way.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        What ``parser.add_subparsers(...)`` returned.
+    entries : sequence of Subcommand
+        The registry; each module is imported here.
+    run_attr : str
+        Attribute of the parsed namespace that receives the module's ``main``.
+
+    Returns
+    -------
+    list of argparse.ArgumentParser
+        The subparsers, in the order of ``entries``.
+    """
+    children = []
+    for entry in entries:
+        module = importlib.import_module(entry.module)
+        child = sub.add_parser(entry.name, help=entry.help, description=entry.help)
+        module.add_arguments(child)
+        child.set_defaults(**{run_attr: module.main})
+        children.append(child)
+    return children
 
 
 def _one_line(err: BaseException, limit: int = 400) -> str:

@@ -8,32 +8,22 @@ A study is one :class:`Study` entry in :data:`STUDIES` naming a module with
     the run, raising :class:`formation_blocks.analysis.InputError` for bad input.
 
 That is the contract of a ``formation-blocks`` subcommand
-(:mod:`formation_blocks.analysis.cli`); a study module is imported only when
-``formation-blocks study`` is parsed. Studies built on the sweep layer use
-:func:`formation_blocks.analysis.sweep.run_sweep` and
-:func:`~formation_blocks.analysis.sweep.add_sweep_options`
-(``/work/notes/study_registry.md``).
+(:mod:`formation_blocks.analysis.cli`), and a study is registered with the same
+:class:`~formation_blocks.analysis.cli.Subcommand` record and
+:func:`~formation_blocks.analysis.cli.add_subcommands` loop as a subcommand. A
+study module is imported only when ``formation-blocks study`` is parsed. Studies
+built on the sweep layer use :func:`formation_blocks.analysis.sweep.run_sweep` and
+:func:`~formation_blocks.analysis.sweep.add_sweep_options`.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-from dataclasses import dataclass
+
+from .cli import Subcommand as Study
+from .cli import add_subcommands
 
 __all__ = ["Study", "STUDIES", "add_arguments", "main"]
-
-
-@dataclass(frozen=True)
-class Study:
-    """One ``formation-blocks study <name>``."""
-
-    name: str
-    """Word typed after ``formation-blocks study``."""
-    module: str
-    """Importable module with ``add_arguments(parser)`` and ``main(args)``."""
-    help: str
-    """One line for ``formation-blocks study --help``."""
 
 
 STUDIES: tuple[Study, ...] = (
@@ -57,11 +47,7 @@ STUDIES: tuple[Study, ...] = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="study", metavar="STUDY", required=True)
-    for study in STUDIES:
-        module = importlib.import_module(study.module)
-        child = sub.add_parser(study.name, help=study.help, description=study.help)
-        module.add_arguments(child)
-        child.set_defaults(_study=module.main)
+    add_subcommands(sub, STUDIES, "_study")
 
 
 def main(args: argparse.Namespace) -> int | None:
