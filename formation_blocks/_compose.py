@@ -286,13 +286,20 @@ def compose(
 
     compiled = all(b.compiled for b in blocks)
     args, names = [t, x, u, p], ["t", "x", "u", "p"]
-    update = ca.Function(f"{name}_update", args, [dx], names, ["y"])
-    output = ca.Function(f"{name}_output", args, [y_ext], names, ["y"])
-    step = ca.Function(f"{name}_step", args, [x_next], names, ["y"]) if dts else None
-    if compiled:
-        update, output = _try_expand(update), _try_expand(output)
-        step = _try_expand(step) if step is not None else None
     has_continuous = any(blocks[k].update_p is not None for k in dynamic)
+    both = ca.Function(f"{name}_update_output", args, [dx, y_ext], names, ["dx", "y"])
+    if compiled:  # one expansion and one cse for both: the QP and the links are shared
+        both = _try_expand(both)
+    if both.is_a("SXFunction"):
+        sx_args, (dx_sx, y_sx) = both.sx_in(), both.call(both.sx_in())
+        update = ca.Function(f"{name}_update", sx_args, [dx_sx], names, ["y"])
+        output = ca.Function(f"{name}_output", sx_args, [y_sx], names, ["y"])
+    else:
+        update = ca.Function(f"{name}_update", args, [dx], names, ["y"])
+        output = ca.Function(f"{name}_output", args, [y_ext], names, ["y"])
+    step = ca.Function(f"{name}_step", args, [x_next], names, ["y"]) if dts else None
+    if compiled and step is not None:
+        step = _try_expand(step)
     return SymbolicBlock(
         update if has_continuous else None,
         output,
@@ -302,6 +309,7 @@ def compose(
         param_spec=tuple(leaf for b in blocks for leaf in b.param_spec),
         param_default=np.concatenate([b.param_default for b in blocks] + [np.zeros(0)]),
         children=tuple(blocks),
+        update_output_p=both if has_continuous else None,
     )
 
 
@@ -320,7 +328,7 @@ def _try_expand(fcn: ca.Function, cse: bool = True) -> ca.Function:
     if not cse:
         return sx
     args = sx.sx_in()
-    outs = [ca.cse(out) for out in sx.call(args)]
+    outs = ca.cse(sx.call(args))  # across the outputs too: dx and y share most of the graph
     return ca.Function(sx.name(), args, outs, sx.name_in(), sx.name_out())
 
 

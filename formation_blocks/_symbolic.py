@@ -84,6 +84,10 @@ class SymbolicBlock:
     """For a block CasADi cannot see into (a Python callback): which outputs
     depend directly on which inputs, (noutputs x ninputs) booleans; None:
     assume all do."""
+    update_output_p: ca.Function | None = None
+    """``(t, x, u, p) -> (dx/dt, y)`` from one graph, so that what both need
+    (a correction QP, the links) is evaluated once; a composed block has it
+    (see :func:`formation_blocks._compose.compose`), None elsewhere."""
 
     def __post_init__(self) -> None:
         for name in ("update_p", "output_p", "step_p"):

@@ -240,9 +240,28 @@ class CompiledModel:
         return linearize_block(block, x0, u0, t, label=self.name, names=names, p=self._P(params))
 
     # ------------------------------------------------------------------
-    def _tick(self, dt: float, method: str) -> ca.Function:
-        """One fixed step ``(x, t, u_t, u_mid, u_end, P) -> x(t + dt)``, SX when possible."""
-        key = ("tick", dt, method)
+    def _update_output(self) -> ca.Function:
+        """``(t, x, u, P) -> (dx/dt, y)``: one graph where the model has it (composed)."""
+        blk = self.block
+        if blk.update_output_p is not None:
+            return blk.update_output_p
+        key = ("update_output",)
+        if key not in self._cache:
+            t, x = ca.MX.sym("t"), ca.MX.sym("x", self.nstates)
+            u, P = ca.MX.sym("u", self.ninputs), ca.MX.sym("P", self.nparams)
+            dx = blk.update_p(t, x, u, P) if blk.update_p is not None else ca.MX(self.nstates, 1)
+            self._cache[key] = ca.Function(
+                "update_output", [t, x, u, P], [dx, blk.output_p(t, x, u, P)]
+            )
+        return self._cache[key]
+
+    def _tick(self, dt: float, method: str, with_output: bool = False) -> ca.Function:
+        """One fixed step ``(x, t, u_t, u_mid, u_end, P) -> x(t + dt)``, SX when possible.
+
+        ``with_output``: also ``y(t, x, u_t)``, from the same evaluation as the
+        first stage (a correction QP there is solved once for both).
+        """
+        key = ("tick", dt, method, with_output)
         if key not in self._cache:
             COMPILE_STATS["integrators"] += 1
             nx, nu, blk = self.nstates, self.ninputs, self.block
@@ -253,24 +272,31 @@ class CompiledModel:
             def f(tt, xx, uu):
                 return blk.update_p(tt, xx, uu, P) if blk.update_p is not None else ca.MX(nx, 1)
 
-            if method == "rk4":
+            if with_output:
+                k1, y = self._update_output()(t, x, ua, P)
+            else:
                 k1 = f(t, x, ua)
+            if method == "rk4":
                 k2 = f(t + dt / 2, x + dt / 2 * k1, um)
                 k3 = f(t + dt / 2, x + dt / 2 * k2, um)
                 k4 = f(t + dt, x + dt * k3, ub)
                 xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             else:
-                xn = x + dt * f(t, x, ua)
-            fun = ca.Function("tick", [x, t, ua, um, ub, P], [xn])
+                xn = x + dt * k1
+            outs = [xn, y] if with_output else [xn]
+            fun = ca.Function("tick", [x, t, ua, um, ub, P], outs)
             self._cache[key] = _try_expand(fun, cse=False) if blk.compiled else fun
         return self._cache[key]
 
     def _integrator(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
         """One output interval: ``steps`` sample periods of ``ticks`` fixed steps each.
 
-        ``(x, t0, u0, u1, P) -> x(t0 + span)``. The step function is built
-        (and expanded to SX) once; the interval calls it, so its size does
-        not grow with the number of steps (many steps: one ``mapaccum``).
+        ``(x, t0, u0, u1, P) -> (x(t0 + span), y(t0))``: the outputs at the
+        interval's start come from the first step's own evaluation of the
+        model (:meth:`_tick` ``with_output``), not from a second one. The
+        step function is built (and expanded to SX) once; the interval calls
+        it, so its size does not grow with the number of steps (many steps:
+        one ``mapaccum``).
         """
         key = ("interval", dt, ticks, steps, method)
         if key in self._cache:
@@ -278,6 +304,7 @@ class CompiledModel:
         nx, nu = self.nstates, self.ninputs
         blk = self.block
         tick = self._tick(dt, method)
+        first = self._tick(dt, method, with_output=True)
         x = ca.MX.sym("x", nx)
         t0 = ca.MX.sym("t0")
         u0 = ca.MX.sym("u0", nu)
@@ -290,31 +317,42 @@ class CompiledModel:
 
         sel = ca.DM(self._cache.get("sampled_mask", np.zeros(nx)))
         xs = x
+        y0 = None
         for m in range(steps):
             tm = t0 + m * ticks * dt
             if blk.step_p is not None:
                 nxt = blk.step_p(tm, xs, u_at(tm), P)  # x[k+1] from the inputs at t_k ...
+            j0 = 0
+            if m == 0:  # the first step also gives the outputs at t0
+                if ticks <= UNROLL:
+                    u_first = [u_at(tm + shift) for shift in (0.0, dt / 2, dt)]
+                else:  # the inputs as the mapaccum below writes them (the same rounding)
+                    base = (tm - t0) / span
+                    u_first = [u0 + (u1 - u0) * (base + 0.0 + shift / span) if nu else u0
+                               for shift in (0.0, dt / 2, dt)]  # fmt: skip
+                xs, y0 = first(xs, tm, *u_first, P)
+                j0 = 1
             if ticks <= UNROLL:
-                for j in range(ticks):
+                for j in range(j0, ticks):
                     t = tm + j * dt
                     xs = tick(xs, t, u_at(t), u_at(t + dt / 2), u_at(t + dt), P)
-            else:  # many steps per interval: one mapaccum, not an unrolled graph
-                offsets = ca.DM(np.arange(ticks)[None, :] * dt)
+            elif ticks > j0:  # many steps per interval: one mapaccum, not an unrolled graph
+                offsets = ca.DM(np.arange(j0, ticks)[None, :] * dt)
                 frac = offsets / span
-                ones = ca.DM.ones(1, ticks)
+                ones = ca.DM.ones(1, ticks - j0)
 
                 base = (tm - t0) / span
                 rows = [
                     ca.mtimes(u0, ones) + ca.mtimes(u1 - u0, base + frac + shift / span)
                     if nu
-                    else ca.MX(0, ticks)
+                    else ca.MX(0, ticks - j0)
                     for shift in (0.0, dt / 2, dt)
                 ]
-                run = tick.mapaccum(ticks)
+                run = tick.mapaccum(ticks - j0)
                 xs = run(xs, tm + offsets, *rows, P)[:, -1]
             if blk.step_p is not None:
                 xs = sel * nxt + (1 - sel) * xs  # ... takes effect at t_k + T
-        fun = ca.Function("interval", [x, t0, u0, u1, P], [xs])
+        fun = ca.Function("interval", [x, t0, u0, u1, P], [xs, y0])
         if blk.compiled and steps * ticks == 1:
             fun = _try_expand(fun, cse=False)
         self._cache[key] = fun
@@ -342,7 +380,7 @@ class CompiledModel:
         x0 = ca.MX.sym("x0", self.nstates)
         U = ca.MX.sym("U", self.ninputs, timepts.size)
         P = ca.MX.sym("P", self.nparams)
-        X = self._chunk(fun, n_int)(x0, ca.DM(timepts[:-1]).T, U[:, :-1], U[:, 1:], P)
+        X, _ = self._chunk(fun, n_int)(x0, ca.DM(timepts[:-1]).T, U[:, :-1], U[:, 1:], P)
         return ca.Function("trajectory", [x0, U, P], [X], ["x0", "U", "P"], ["X"])
 
     def simulate(
@@ -374,6 +412,7 @@ class CompiledModel:
         fun = self._integrator(dt, ticks, steps, method)
         X = np.empty((self.nstates, timepts.size))
         X[:, 0] = x0
+        Y = np.empty((self.noutputs, timepts.size))  # y(t_k) from the step at t_k
         bad_at, reason = None, ""
         bound = None
         if check_finite and max_growth is not None:
@@ -388,16 +427,17 @@ class CompiledModel:
             rows = slice(k0, k0 + count)
             args = (timepts[rows], U[:, rows], U[:, k0 + 1 : k0 + count + 1])
             try:
-                block = np.asarray(self._chunk(fun, count)(state, *args, Pdm))
+                block, y_block = self._chunk(fun, count)(state, *args, Pdm)
             except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
                 if not check_finite:
                     raise
                 bad_at, reason = self._locate_failure(fun, state, k0, count, timepts, U, Pdm, X)
                 reason = reason or _first_line(err)
                 break
-            block = block.reshape(self.nstates, count)
+            state = block[:, -1]
+            block = np.asarray(block).reshape(self.nstates, count)
             X[:, k0 + 1 : k0 + count + 1] = block
-            state = ca.DM(block[:, -1])
+            Y[:, rows] = np.asarray(y_block).reshape(self.noutputs, count)
             if check_finite:
                 finite = np.all(np.isfinite(block), axis=0)
                 grown = (
@@ -418,7 +458,12 @@ class CompiledModel:
         if bad_at is not None:
             X[:, bad_at + 1 :] = np.nan
         try:
-            Y = self._outputs(timepts, X, U, Pdm, bad_at)
+            if bad_at is None:  # the last instant is the start of no step
+                Y[:, -1] = np.asarray(
+                    self.block.output_p(timepts[-1], X[:, -1], U[:, -1], Pdm)
+                ).reshape(-1)
+            else:
+                Y = self._outputs(timepts, X, U, Pdm, bad_at)
         except RuntimeError as err:  # an output function raised (a QP, a user's callback)
             if not check_finite:
                 raise
@@ -487,8 +532,13 @@ class CompiledModel:
         """Step one interval at a time to find where a chunk failed; fill X up to there."""
         for k in range(k0, k0 + count):
             try:
-                nxt = np.asarray(fun(state, timepts[k], U[:, k], U[:, k + 1], P)).reshape(-1)
+                nxt = np.asarray(fun(state, timepts[k], U[:, k], U[:, k + 1], P)[0]).reshape(-1)
             except RuntimeError as err:
+                try:  # the step raised: in its outputs at t_k, or later in the step?
+                    self.block.output_p(timepts[k], X[:, k], U[:, k], P)
+                except RuntimeError:
+                    X[:, k + 1 :] = np.nan
+                    return k, "the model raised: " + _first_line(err)
                 X[:, k + 1] = np.nan
                 return k + 1, "the model raised: " + _first_line(err)
             X[:, k + 1] = nxt
@@ -615,6 +665,7 @@ class CompiledModel:
         n_int = timepts.size - 1
         X = np.empty((runs, self.nstates, timepts.size))
         X[:, :, 0] = X0.T
+        Ys = np.empty((runs, self.noutputs, timepts.size))  # y(t_k) from the step at t_k
         state = ca.DM(X0)
         for k0 in range(0, n_int, CHUNK):
             count = min(CHUNK, n_int - k0)
@@ -622,16 +673,18 @@ class CompiledModel:
             if key not in self._cache:
                 self._cache[key] = self._chunk(fun, count).map(runs)
             rows = slice(k0, k0 + count)
-            out = np.asarray(
-                self._cache[key](
-                    state,
-                    ca.repmat(ca.DM(timepts[rows]).T, 1, runs),
-                    ca.repmat(ca.DM(U[:, rows]), 1, runs),
-                    ca.repmat(ca.DM(U[:, k0 + 1 : k0 + count + 1]), 1, runs),
-                    ca.DM(np.repeat(Pm, count, axis=1)),  # one column per step of each run
-                )
-            ).reshape(self.nstates, runs, count)
+            out, y_out = self._cache[key](
+                state,
+                ca.repmat(ca.DM(timepts[rows]).T, 1, runs),
+                ca.repmat(ca.DM(U[:, rows]), 1, runs),
+                ca.repmat(ca.DM(U[:, k0 + 1 : k0 + count + 1]), 1, runs),
+                ca.DM(np.repeat(Pm, count, axis=1)),  # one column per step of each run
+            )
+            out = np.asarray(out).reshape(self.nstates, runs, count)
             X[:, :, k0 + 1 : k0 + count + 1] = out.transpose(1, 0, 2)
+            Ys[:, :, rows] = (
+                np.asarray(y_out).reshape(self.noutputs, runs, count).transpose(1, 0, 2)
+            )
             state = ca.DM(out[:, :, -1])
         responses = []
         for r in range(runs):
@@ -644,7 +697,10 @@ class CompiledModel:
                 )
                 err.run = r
                 raise err
-            Y = self._outputs(timepts, X[r], U, ca.DM(Pm[:, r]), None)
+            Y = Ys[r]
+            Y[:, -1] = np.asarray(
+                self.block.output_p(timepts[-1], X[r, :, -1], U[:, -1], ca.DM(Pm[:, r]))
+            ).reshape(-1)
             responses.append(
                 ct.TimeResponseData(
                     timepts,

@@ -69,7 +69,9 @@ from .reference_control import (
     _check_options,
     _check_params,
     acceleration_constraint_function,
+    correction_rows,
     reference_controller,
+    slacked_constraints,
 )
 from .rotations import rotation_matrix
 from .trajectory import REFERENCE_OUTPUTS, Trajectory, _resolve
@@ -217,19 +219,9 @@ def governor_correction_function(
 
 
 def _rows(xi, dxi, points, quad_params, limits_velocity):
-    """Affine rows a_k = A_k ddxi + b_k (4.26)/(4.36) and the corridor (3.65)-(3.66) per point."""
-    constraint = acceleration_constraint_function()
+    """:func:`~formation_blocks.reference_control.correction_rows` at fixed limits."""
     limits = acceleration_limits_function(quad_params)
-    rows, offsets, upper, lower = [], [], [], []
-    for d in points:
-        A_d, b, v_point = constraint(xi, dxi, d)
-        velocity = {"point": v_point, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}
-        a_pos, a_neg = limits(velocity[limits_velocity])  # ERRATA C6
-        rows.append(A_d)
-        offsets.append(b)
-        upper.append(a_pos)
-        lower.append(a_neg)
-    return ca.vertcat(*rows), ca.vertcat(*offsets), ca.vertcat(*upper), ca.vertcat(*lower)
+    return correction_rows(xi, dxi, points, limits, limits_velocity)
 
 
 @lru_cache(maxsize=64)
@@ -252,21 +244,11 @@ def _correction(quad_params, params, settings, limits_velocity, solver, shape, r
         weights = weights * (1 + (settings.uncommanded_weight - 1) * (1 - busy))
     H = ca.diag(ca.vertcat(weights, settings.slack_quadratic))
     g = ca.vertcat(ca.DM.zeros(6), params.slack_weight)  # exact L-infinity penalty
-    ones = ca.DM.ones(nrows, 1)
-    a_qp = ca.vertcat(ca.horzcat(A, ones), ca.horzcat(A, -ones))  # (4.38), ERRATA E7
-    inf = ca.DM.inf(nrows)
+    rows = slacked_constraints(A, a_ur, lower, upper, 1)  # (4.38), E7, one slack for all
     qp = _qp(solver, nrows)
 
     def solve():
-        sol = qp(
-            h=H,
-            g=g,
-            a=a_qp,
-            lba=ca.vertcat(lower - a_ur, -inf),
-            uba=ca.vertcat(inf, upper - a_ur),
-            lbx=ca.vertcat(-ca.DM.inf(6), 0),
-            ubx=ca.DM.inf(7),
-        )
+        sol = qp(h=H, g=g, **rows)
         z = sol["x"]
         return ca.vertcat(z[0:6], ca.fmax(z[6], 0), 1, sol["lam_a"])
 

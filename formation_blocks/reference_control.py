@@ -391,6 +391,85 @@ def _limits_function() -> ca.Function:
                        ["a_pos", "a_neg"])  # fmt: skip
 
 
+def correction_rows(xi, dxi, points, limits, limits_velocity: str):
+    """The rows of the correction QP and their corridor, one triple per point.
+
+    ``a_k = A_k ddxi + b_k`` (4.26)/(4.36) from :func:`acceleration_constraint_function`
+    for each world-frame offset in ``points``, and the corridor (3.65)-(3.66)
+    ``limits(v) -> (a_pos, a_neg)`` at the velocity ``limits_velocity``
+    chooses (ERRATA C6). Shared by this block and :mod:`formation_blocks.governors`.
+
+    Parameters
+    ----------
+    xi, dxi : casadi.MX
+        Reference state and rate (6 each).
+    points : sequence of casadi.MX
+        Offsets d (3 each) of the points whose acceleration is limited.
+    limits : callable
+        ``v -> (a_pos, a_neg)``, the limits (3.61)-(3.66).
+    limits_velocity : {"point", "origin", "zero"}
+        See :data:`LIMITS_VELOCITY_OPTIONS`.
+
+    Returns
+    -------
+    A, b, upper, lower : casadi.MX
+        Stacked rows (3 per point x 6), offsets, a_pos and a_neg.
+    """
+    constraint = acceleration_constraint_function()
+    rows, offsets, upper, lower = [], [], [], []
+    for d in points:
+        A_d, b, v_point = constraint(xi, dxi, d)  # a_k = A_d ddxi + b, (4.26)/(4.36)
+        velocity = {"point": v_point, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}
+        a_pos, a_neg = limits(velocity[limits_velocity])  # (3.65)-(3.66), ERRATA C6
+        rows.append(A_d)
+        offsets.append(b)
+        upper.append(a_pos)
+        lower.append(a_neg)
+    return ca.vertcat(*rows), ca.vertcat(*offsets), ca.vertcat(*upper), ca.vertcat(*lower)
+
+
+def slacked_constraints(A, a_ur, lower, upper, nslack: int) -> dict:
+    """(4.38) with ERRATA E7 and slack ``s >= 0``, as ``ca.conic`` arguments.
+
+    The decision vector is ``(c, s)`` with ``c`` the correction (6) and
+    ``nslack`` slacks: ``A c + S s >= lower - a(u)`` and ``A c - S s <=
+    upper - a(u)`` with ``S = I`` (one slack per row, ``nslack`` = rows, an
+    L1 penalty) or ``S = 1`` (one slack for every row, ``nslack`` = 1, an
+    L-infinity penalty).
+
+    Parameters
+    ----------
+    A : casadi.MX
+        The rows (rows x 6).
+    a_ur : casadi.MX
+        The required accelerations with c = 0, ``A u_r + b``.
+    lower, upper : casadi.MX
+        The corridor a_neg, a_pos.
+    nslack : int
+        1 or the number of rows.
+
+    Returns
+    -------
+    dict
+        ``a, lba, uba, lbx, ubx`` for the conic solver.
+    """
+    nrows = A.size1()
+    if nslack == nrows:
+        S = ca.DM.eye(nrows)
+    elif nslack == 1:
+        S = ca.DM.ones(nrows, 1)
+    else:  # pragma: no cover - internal use only
+        raise ValueError(f"nslack = {nslack}: 1 or the number of rows ({nrows})")
+    inf = ca.DM.inf(nrows)
+    return {
+        "a": ca.vertcat(ca.horzcat(A, S), ca.horzcat(A, -S)),
+        "lba": ca.vertcat(lower - a_ur, -inf),
+        "uba": ca.vertcat(inf, upper - a_ur),
+        "lbx": ca.vertcat(-ca.DM.inf(A.size2()), ca.DM.zeros(nslack)),
+        "ubx": ca.DM.inf(A.size2() + nslack),
+    }
+
+
 @lru_cache(maxsize=64)
 def _correction_function(limits_velocity: str, solver: str, correction: bool) -> ca.Function:
     """``(xi, dxi, u_r, d_max, d_min, p) -> ...``, p = CORRECTION_PARAMS (symbolic)."""
@@ -398,47 +477,24 @@ def _correction_function(limits_velocity: str, solver: str, correction: bool) ->
     d_max, d_min = ca.MX.sym("d_max", 3), ca.MX.sym("d_min", 3)
     p = ca.MX.sym("p", len(CORRECTION_PARAMS))
     q = param_namespace(p, dict.fromkeys(CORRECTION_PARAMS, 1))
-    constraint = acceleration_constraint_function()
     limits = _limits_function()  # one SX call inside the MX function, not MX operations
-
-    rows, offsets, corridor = [], [], []
-    for d in (d_max, d_min):
-        A_d, b, v_point = constraint(xi, dxi, d)  # a_k = A_d ddxi + b, (4.26)/(4.36)
-        velocity = {"point": v_point, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}
-        a_pos, a_neg = limits(
-            velocity[limits_velocity], p[: len(LIMIT_PARAMS)]
-        )  # (3.65)-(3.66), C6
-        rows.append(A_d)
-        offsets.append(b)
-        corridor.append((a_pos, a_neg))
-    A = ca.vertcat(*rows)  # [A_dmax; A_dmin], 6x6, rank 5
-    a_of = ca.vertcat(*offsets)  # a(ddxi) = A ddxi + a_of
-    upper = ca.vertcat(corridor[0][0], corridor[1][0])
-    lower = ca.vertcat(corridor[0][1], corridor[1][1])
-    a_ur = ca.mtimes(A, u_r) + a_of  # required accelerations with c_a = 0
+    A, a_of, upper, lower = correction_rows(
+        xi, dxi, (d_max, d_min), lambda v: limits(v, p[: len(LIMIT_PARAMS)]), limits_velocity
+    )  # [A_dmax; A_dmin], 6x6, rank 5; a(ddxi) = A ddxi + a_of
+    corridor = [(upper[0:3], lower[0:3]), (upper[3:6], lower[3:6])]
+    a_ur = ca.mtimes(A, u_r) + a_of  # required accelerations with c = 0
 
     zero6 = ca.DM.zeros(6)
     if correction:
         nc = 6
-        # (4.38) with ERRATA E7, slacked: A c + s >= lower - a(u), A c - s <= upper - a(u)
-        eye = ca.DM.eye(nc)
-        a_qp = ca.vertcat(ca.horzcat(A, eye), ca.horzcat(A, -eye))
-        inf = ca.DM.inf(nc)
-        qp = _qp_solver(solver, a_qp.sparsity().serialize(), nc)
+        rows = slacked_constraints(A, a_ur, lower, upper, nc)  # (4.38), E7, one slack a row
+        qp = _qp_solver(solver, rows["a"].sparsity().serialize(), nc)
         weights = ca.vertcat(q.h1, q.h2, q.h3, q.h4, q.h5, q.h6)
         H = ca.diagcat(ca.diag(weights), ca.MX(nc, nc))  # (4.19) H_a
         g = ca.vertcat(zero6, q.slack_weight * ca.DM.ones(nc))  # L1 exact penalty
 
         def solve():
-            sol = qp(
-                h=H,
-                g=g,
-                a=a_qp,
-                lba=ca.vertcat(lower - a_ur, -inf),
-                uba=ca.vertcat(inf, upper - a_ur),
-                lbx=ca.vertcat(-ca.DM.inf(nc), ca.DM.zeros(nc)),
-                ubx=ca.DM.inf(2 * nc),
-            )
+            sol = qp(h=H, g=g, **rows)
             z, lam_a = sol["x"], sol["lam_a"]
             slack = ca.fmax(ca.mmax(z[nc:]), 0)
             return ca.vertcat(z[:nc], lam_a[:nc] + lam_a[nc:], slack, ca.MX(1))
