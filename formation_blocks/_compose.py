@@ -140,6 +140,11 @@ def _call(blocks, a: int, b: int, which: int, t, xs, us, ps, rows=None, simd=Fal
     ``ps`` holds the run's parameter vectors, one column per block.
     """
     blk, count = blocks[a], b - a
+    whole = rows is None or len(rows) == blk.noutputs
+    if simd and which == 1 and count == 1 and whole and blk.kernel is not None:
+        kernel = blk.kernel()  # hand-written C for the same outputs (the ideal links)
+        if kernel is not None:
+            return kernel(t, xs, us, ps)
     fcn = (blk.update_p, blk.output_p, blk.step_p)[which]
     if rows is not None:
         fcn = _rows_function(fcn, tuple(rows))

@@ -164,6 +164,66 @@ def _body(fcn: ca.Function) -> list[str] | None:
     return lines
 
 
+def _preamble(sp_in, sp_out) -> list[str]:
+    """Includes and the dense (rows, cols) sparsity patterns of a CasADi external."""
+    src = [
+        "#include <math.h>",
+        "#include <string.h>",
+        "typedef long long int casadi_int;",
+        '#define EXPORT __attribute__ ((visibility ("default")))',
+    ]
+    for k, (r, c) in enumerate(sp_in):
+        src.append(f"static const casadi_int sp_in{k}[3] = {{{r}, {c}, 1}};")
+    for k, (r, c) in enumerate(sp_out):
+        src.append(f"static const casadi_int sp_out{k}[3] = {{{r}, {c}, 1}};")
+    return src
+
+
+def _interface(name: str, n_in: int, n_out: int, sz_w: int) -> list[str]:
+    """The entry points CasADi's ``external`` looks up beside the kernel ``name``."""
+    return [
+        f"EXPORT casadi_int {name}_n_in(void) {{ return {n_in}; }}",
+        f"EXPORT casadi_int {name}_n_out(void) {{ return {n_out}; }}",
+        f"EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{",
+        "  switch (i) {",
+        *[f"    case {k}: return sp_in{k};" for k in range(n_in)],
+        "    default: return 0;",
+        "  }",
+        "}",
+        f"EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{",
+        "  switch (i) {",
+        *[f"    case {k}: return sp_out{k};" for k in range(n_out)],
+        "    default: return 0;",
+        "  }",
+        "}",
+        f"EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw,"
+        " casadi_int* sz_w) {",
+        f"  if (sz_arg) *sz_arg = {n_in};",
+        f"  if (sz_res) *sz_res = {n_out};",
+        "  if (sz_iw) *sz_iw = 0;",
+        f"  if (sz_w) *sz_w = {sz_w};",
+        "  return 0;",
+        "}",
+    ]
+
+
+def external_source(name: str, sp_in, sp_out, sz_w: int, body: list[str]) -> str:
+    """C source of a CasADi external ``name`` around ``body`` (the kernel's statements).
+
+    ``body`` sees ``arg``, ``res`` (CasADi's pointers, possibly NULL) and a
+    work vector ``w`` of ``sz_w`` doubles; ``sp_in``/``sp_out`` are the dense
+    shapes of the inputs and outputs.
+    """
+    src = _preamble(sp_in, sp_out)
+    src.append(
+        f"EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{"
+    )
+    src += [f"  {line}" for line in body]
+    src += ["  return 0;", "}"]
+    src += _interface(name, len(sp_in), len(sp_out), sz_w)
+    return "\n".join(src) + "\n"
+
+
 def _source(fcn: ca.Function, count: int, name: str) -> str | None:
     body = _body(fcn)
     if body is None:
@@ -176,16 +236,7 @@ def _source(fcn: ca.Function, count: int, name: str) -> str | None:
     sp_in = [(1, 1) if i == 0 else (rows_in[i], count) for i in range(n_in)]
     sp_out = [(r, count) for r in rows_out]
     decl = ", ".join(f"w{k}" for k in range(max(fcn.sz_w(), 1)))
-    src = [
-        "#include <math.h>",
-        "#include <string.h>",
-        "typedef long long int casadi_int;",
-        '#define EXPORT __attribute__ ((visibility ("default")))',
-    ]
-    for k, (r, c) in enumerate(sp_in):
-        src.append(f"static const casadi_int sp_in{k}[3] = {{{r}, {c}, 1}};")
-    for k, (r, c) in enumerate(sp_out):
-        src.append(f"static const casadi_int sp_out{k}[3] = {{{r}, {c}, 1}};")
+    src = _preamble(sp_in, sp_out)
     src += [
         f"EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
         f"  double* zero = w; double* sink = w + {zeros};",
@@ -225,29 +276,8 @@ def _source(fcn: ca.Function, count: int, name: str) -> str | None:
         "  }",
         "  return 0;",
         "}",
-        f"EXPORT casadi_int {name}_n_in(void) {{ return {n_in}; }}",
-        f"EXPORT casadi_int {name}_n_out(void) {{ return {n_out}; }}",
-        f"EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{",
-        "  switch (i) {",
-        *[f"    case {k}: return sp_in{k};" for k in range(n_in)],
-        "    default: return 0;",
-        "  }",
-        "}",
-        f"EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{",
-        "  switch (i) {",
-        *[f"    case {k}: return sp_out{k};" for k in range(n_out)],
-        "    default: return 0;",
-        "  }",
-        "}",
-        f"EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw,"
-        " casadi_int* sz_w) {",
-        f"  if (sz_arg) *sz_arg = {n_in};",
-        f"  if (sz_res) *sz_res = {n_out};",
-        "  if (sz_iw) *sz_iw = 0;",
-        f"  if (sz_w) *sz_w = {zeros + sink};",
-        "  return 0;",
-        "}",
     ]
+    src += _interface(name, n_in, n_out, zeros + sink)
     return "\n".join(src) + "\n"
 
 
@@ -451,7 +481,7 @@ def _cpu() -> str:
     return "\n".join(sorted(set(keep)))
 
 
-def _key(source: str, compiler: tuple[list[str], str, str]) -> str:
+def _key(source: str, compiler: tuple[list[str], str, str], flags: tuple = _FLAGS) -> str:
     """SHA-256 over everything the library depends on."""
     from . import __version__
 
@@ -460,7 +490,7 @@ def _key(source: str, compiler: tuple[list[str], str, str]) -> str:
         "compiler": compiler[1],
         "compiler_version": compiler[2],
         "compiler_args": compiler[0][1:],
-        "flags": list(_FLAGS),
+        "flags": list(flags),
         "libs": list(_LIBS),
         "fallback_without": list(_VECTOR_MATH),
         "formation_blocks": __version__,
@@ -531,14 +561,16 @@ def _remove_stale(folder: Path) -> None:
                 pass
 
 
-def _build(folder: Path, name: str, key: str, source: str, compiler) -> str | None:
+def _build(
+    folder: Path, name: str, key: str, source: str, compiler, flags: tuple = _FLAGS
+) -> str | None:
     """Compile into the cache (temporary names, then renames); None, or why it failed."""
     _remove_stale(folder)
     c_file = _private_temp(folder, name, ".c", source.encode())
     partial = _private_temp(folder, name, ".so")
     record_tmp = None
     try:
-        cmd = [*compiler[0], *_FLAGS, str(c_file), "-o", str(partial), *_LIBS]
+        cmd = [*compiler[0], *flags, str(c_file), "-o", str(partial), *_LIBS]
         failure = None
         for attempt in (cmd, [c for c in cmd if c not in _VECTOR_MATH]):
             try:
@@ -566,7 +598,7 @@ def _build(folder: Path, name: str, key: str, source: str, compiler) -> str | No
             "sha256": hashlib.sha256(data).hexdigest(),
             "compiler": compiler[1],
             "compiler_version": compiler[2].splitlines()[0] if compiler[2] else "",
-            "command": [*compiler[0], *_FLAGS, *_LIBS],
+            "command": [*compiler[0], *flags, *_LIBS],
             "built": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }
         record_tmp = _private_temp(folder, name, ".json", json.dumps(record, indent=1).encode())
@@ -589,12 +621,14 @@ def _locked(fd: int):
         fcntl.flock(fd, fcntl.LOCK_UN)
 
 
-def _load_or_build(sx: ca.Function, count: int, source: str, name_hint: str) -> ca.Function | None:
+def _load_or_build(
+    sx: ca.Function, count: int, source: str, name_hint: str, flags: tuple = _FLAGS
+) -> ca.Function | None:
     compiler = _compiler()
     if isinstance(compiler, str):
         _fallback(compiler)
         return None
-    key = _key(source, compiler)
+    key = _key(source, compiler, flags)
     name = f"{PREFIX}{key[:32]}"
     source = source.replace(name_hint, name)
     folder, fd = _open_cache()
@@ -606,7 +640,7 @@ def _load_or_build(sx: ca.Function, count: int, source: str, name_hint: str) -> 
             fun, why = _try_load(folder, name, key, sx, count)
             if fun is not None:
                 return fun
-            failure = _build(folder, name, key, source, compiler)
+            failure = _build(folder, name, key, source, compiler, flags)
         if failure:
             _fallback(failure)
             return None
@@ -656,6 +690,37 @@ def batched(fcn: ca.Function, count: int) -> ca.Function | None:
     fun = _load_or_build(sx, count, source, hint)
     if fun is not None:
         _CACHE[key] = (fcn, fun)
+    return fun
+
+
+EXACT_FLAGS = ("-O2", "-fno-fast-math", "-ffp-contract=off", "-fPIC", "-shared")
+"""Flags of a :func:`compiled` kernel: IEEE arithmetic in the order written, no fused
+multiply-add, so it gives the interpreter's numbers bit for bit."""
+
+
+def compiled(sx: ca.Function, source: str, name_hint: str) -> ca.Function | None:
+    """A hand-written C kernel ``source`` for the SX function ``sx``, or None.
+
+    ``source`` defines the CasADi external-function interface under the name
+    ``name_hint`` (replaced by the cache name). It is built with
+    :data:`EXACT_FLAGS` into the same private cache as :func:`batched` and
+    loaded only when it gives ``sx``'s numbers at a random point (1e-6; the
+    tests hold such kernels to bit equality). None without a C compiler.
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder (:func:`cache_dir`) could be written by someone else.
+    """
+    if not available():
+        return None
+    key = (id(sx), source)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is sx:
+        return hit[1]
+    fun = _load_or_build(sx, 1, source, name_hint, EXACT_FLAGS)
+    if fun is not None:
+        _CACHE[key] = (sx, fun)
     return fun
 
 

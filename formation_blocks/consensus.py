@@ -33,6 +33,8 @@ vehicle, sampled: one hop per communication round).
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from functools import lru_cache
 
 import casadi as ca
@@ -41,7 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._compose import sparse_dm
-from ._symbolic import casadi_nlsys, make_function
+from ._symbolic import attach, casadi_nlsys, make_function, symbolic_block
 from .graph import CommunicationGraph
 from .rotations import rotation_matrix
 
@@ -236,9 +238,82 @@ def ideal_links(
     outputs += [s for i in range(1, n + 1) for s in vector_signal(f"dxi_nbr{i}", 6)]
     fcn = make_function("ideal_links", law, 0, 6 * n + 12, nparams=1)
     # reorder: the law stacks xi_nbr of all vehicles, then dxi_nbr of all vehicles
-    return casadi_nlsys(
+    sys = casadi_nlsys(
         None, fcn, inputs=inputs, outputs=outputs, name=name, params={"kappa": kappa}
     )
+    block = symbolic_block(sys)
+    if n >= LINKS_KERNEL_MIN:
+
+        @functools.cache
+        def kernel():
+            return _links_kernel(block.output_p, W, w_vl)
+
+        attach(sys, dataclasses.replace(block, kernel=kernel))
+    return sys
+
+
+LINKS_KERNEL_MIN = 32
+"""Swarms from this size on evaluate the ideal links with the compiled CSR kernel
+(:func:`_links_kernel`) when the engine runs its SIMD path."""
+
+
+def _links_kernel(sx: ca.Function, W: sp.csr_matrix, w_vl: np.ndarray) -> ca.Function | None:
+    """The ideal links' law as a CSR loop in C: O(nnz) work, not an expanded instruction list.
+
+    The same arithmetic as ``law`` in :func:`ideal_links`, in the same order
+    (each row's products summed in ascending neighbour order, then the
+    leader's term), compiled without fast-math or fused multiply-adds, so it
+    gives the interpreted function's numbers bit for bit (tested). The graph
+    (W in CSR, w_VL) is data in the source; kappa stays a parameter.
+    """
+    from . import _simd
+
+    n = W.shape[0]
+    W = sp.csr_matrix(W)
+    W.sum_duplicates()
+    W.sort_indices()
+
+    def table(ctype, name, values, fmt):
+        return (
+            f"static const {ctype} {name}[{max(len(values), 1)}] = {{"
+            + (",".join(fmt(v) for v in values) or "0")
+            + "};"
+        )
+
+    hint = "fb_batch_NAME"
+    body = [
+        table("casadi_int", "indptr", W.indptr.tolist(), str),
+        table("casadi_int", "indices", W.indices.tolist(), str),
+        table("double", "wij", W.data.tolist(), repr),
+        table("double", "wvl", [float(v) for v in w_vl], repr),
+        "const double* u = arg[2];",
+        f"if (!u) {{ memset(w, 0, {6 * n + 12} * sizeof(double)); u = w; }}",
+        "double* y = res[0];",
+        "if (!y) return 0;",
+        "const double kappa = arg[3] ? arg[3][0] : 0.0;",
+        f"const double* xc = u + {6 * n};",
+        f"const double* dxc = u + {6 * n + 6};",
+        f"double* dxi = w + {6 * n + 12};",
+        f"for (casadi_int j = 0; j < {n}; ++j)  /* the solution of (4.4), ERRATA C4 */",
+        "  for (int k = 0; k < 6; ++k)",
+        "    dxi[6*j + k] = dxc[k] - kappa * (u[6*j + k] - xc[k]);",
+        f"for (casadi_int i = 0; i < {n}; ++i) {{",
+        "  for (int k = 0; k < 6; ++k) {",
+        "    double a = 0.0, d = 0.0;",
+        "    for (casadi_int q = indptr[i]; q < indptr[i + 1]; ++q) {",
+        "      a += wij[q] * u[6*indices[q] + k];",
+        "      d += wij[q] * dxi[6*indices[q] + k];",
+        "    }",
+        "    if (wvl[i] != 0.0) { a += wvl[i] * xc[k]; d += wvl[i] * dxc[k]; }",
+        "    y[6*i + k] = a;",
+        f"    y[{6 * n} + 6*i + k] = d;",
+        "  }",
+        "}",
+    ]
+    source = _simd.external_source(
+        hint, [(1, 1), (0, 1), (6 * n + 12, 1), (1, 1)], [(12 * n, 1)], 12 * n + 12, body
+    )
+    return _simd.compiled(sx, source, hint)
 
 
 # --------------------------------------------------------------------------
