@@ -62,6 +62,11 @@ least 1) ends the run with :class:`SimulationError`: divergence is caught long
 before inf."""
 STEP_CHECK_STATES = 2000
 """Largest model whose start linearization is checked against the step."""
+SX_TICK_STATES = 2000
+"""Largest model whose step is expanded to one SX function. Past it the step stays
+MX around the (SX) right-hand side: the RK4 vector arithmetic then runs as a few
+whole-vector operations instead of tens of thousands of scalar interpreter
+instructions (n = 300: 0.66 s against 0.77 s CPU, the same numbers bit for bit)."""
 MAX_STEPS = 10**9
 """Most fixed steps one run may take."""
 MAX_BYTES = 4 * 2**30
@@ -285,7 +290,8 @@ class CompiledModel:
                 xn = x + dt * k1
             outs = [xn, y] if with_output else [xn]
             fun = ca.Function("tick", [x, t, ua, um, ub, P], outs)
-            self._cache[key] = _try_expand(fun, cse=False) if blk.compiled else fun
+            sx = blk.compiled and nx <= SX_TICK_STATES
+            self._cache[key] = _try_expand(fun, cse=False) if sx else fun
         return self._cache[key]
 
     def _integrator(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
@@ -435,9 +441,9 @@ class CompiledModel:
                 reason = reason or _first_line(err)
                 break
             state = block[:, -1]
-            block = np.asarray(block).reshape(self.nstates, count)
+            block = block.full().reshape(self.nstates, count)  # DM.full: no Python floats
             X[:, k0 + 1 : k0 + count + 1] = block
-            Y[:, rows] = np.asarray(y_block).reshape(self.noutputs, count)
+            Y[:, rows] = y_block.full().reshape(self.noutputs, count)
             if check_finite:
                 finite = np.all(np.isfinite(block), axis=0)
                 grown = (
@@ -680,11 +686,9 @@ class CompiledModel:
                 ca.repmat(ca.DM(U[:, k0 + 1 : k0 + count + 1]), 1, runs),
                 ca.DM(np.repeat(Pm, count, axis=1)),  # one column per step of each run
             )
-            out = np.asarray(out).reshape(self.nstates, runs, count)
+            out = out.full().reshape(self.nstates, runs, count)
             X[:, :, k0 + 1 : k0 + count + 1] = out.transpose(1, 0, 2)
-            Ys[:, :, rows] = (
-                np.asarray(y_out).reshape(self.noutputs, runs, count).transpose(1, 0, 2)
-            )
+            Ys[:, :, rows] = y_out.full().reshape(self.noutputs, runs, count).transpose(1, 0, 2)
             state = ca.DM(out[:, :, -1])
         responses = []
         for r in range(runs):
