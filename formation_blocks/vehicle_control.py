@@ -16,6 +16,7 @@ Wiring (:func:`closed_loop_vehicle`)::
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from functools import lru_cache
 
@@ -276,8 +277,45 @@ def closed_loop_vehicle(
     gains = check_params(gains, VehicleGains, "gains")
     if not isinstance(name, str):
         raise TypeError(f"name must be a str, got {type(name).__name__} {name!r}")
-    sys = _wire_vehicle(params, gains, name)
+    return _stamp(_vehicle_prototype(params, gains), name)
+
+
+@lru_cache(maxsize=16)
+def _vehicle_prototype(params: QuadrotorParams, gains: VehicleGains) -> ct.InterconnectedSystem:
+    """The closed loop wired once per (params, gains); vehicles are stamped from it."""
+    sys = _wire_vehicle(params, gains, "vehicle")
     template = _vehicle_template()
     default = np.concatenate([symbolic_block(s).param_default for s in sys.syslist])
     attach(sys, dataclasses.replace(template, param_default=default))
     return sys
+
+
+def _stamp(proto: ct.InterconnectedSystem, name: str) -> ct.InterconnectedSystem:
+    """A vehicle from the wired prototype: what ``_wire_vehicle`` would build, at once.
+
+    ``ct.interconnect`` parses every connection again for each of n vehicles
+    (issue 15: a third of building n = 1000). The copy shares what is never
+    changed (the wiring matrices, the signal indices, the CasADi functions)
+    and has its own subsystem objects and ``params`` dicts, and update and
+    output callbacks bound to itself, so a parameter changed on one vehicle
+    reaches that vehicle only.
+    """
+    new = copy.copy(proto)
+    new.syslist = [copy.copy(s) for s in proto.syslist]
+    for sub, old in zip(new.syslist, proto.syslist, strict=True):
+        sub.params, sub._current_params = dict(old.params), dict(old._current_params)
+    new.params, new._current_params = dict(proto.params), dict(proto._current_params)
+    new.name = name
+    for obj in (new, *new.syslist):  # a compiled model is cached per system object
+        obj.__dict__.pop("_formation_blocks_compiled", None)
+
+    def updfcn(t, x, u, params):  # as ct.InterconnectedSystem binds them, to ``new``
+        new._update_params(params)
+        return new._rhs(t, x, u)
+
+    def outfcn(t, x, u, params):
+        new._update_params(params)
+        return new._out(t, x, u)
+
+    new.updfcn, new.outfcn = updfcn, outfcn
+    return new
