@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass, fields
 
 __all__ = [
+    "ParameterError",
     "QuadrotorParams",
     "VehicleGains",
     "ReferenceControllerParams",
@@ -25,16 +26,36 @@ __all__ = [
 ]
 
 
+class ParameterError(ValueError):
+    """A constant out of its range, naming the class, the field and the problem.
+
+    Parameters
+    ----------
+    cls : str
+        Name of the parameter class (``"QuadrotorParams"``).
+    field : str
+        The field (``"m"``).
+    value : object
+        The value given.
+    problem : str
+        What is wrong with it.
+    """
+
+    def __init__(self, cls: str, field: str, value, problem: str):
+        self.cls, self.field, self.value, self.problem = cls, field, value, problem
+        super().__init__(f"{cls}.{field} = {value!r}: {problem}")
+
+
 def _require(ok: bool, cls: str, field: str, value: float, what: str) -> None:
     if not ok:
-        raise ValueError(f"{cls}.{field} = {value!r}: {what}")
+        raise ParameterError(cls, field, value, what)
 
 
 def _check_finite(obj) -> None:
     for f in fields(obj):
         value = getattr(obj, f.name)
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"{type(obj).__name__}.{f.name} = {value!r}: expected a number")
+            raise ParameterError(type(obj).__name__, f.name, value, "expected a number")
         _require(math.isfinite(value), type(obj).__name__, f.name, value, "must be finite")
 
 

@@ -3,94 +3,31 @@
 A scenario file says which formation to fly and how to simulate it. Every
 table and every key is optional: an empty file is the thesis Chapter 5 run
 with reference correction (6 vehicles, line formation, thesis tree, trajectory
-(5.5)-(5.10), 12 s, Tables 5.2-5.3, ideal links). ``docs/scenarios.md`` is the
-full guide, with examples; this is the reference.
+(5.5)-(5.10), 12 s, Tables 5.2-5.3, ideal links).
 
-``[run]``  how long and how finely to simulate
-    ``duration``     float > 0 [s], default 12 (t_sim of Section 5.2.3); a whole
-                     number of ``output_step``.
-    ``output_step``  float > 0 [s], default 0.01: spacing of the reported samples.
-    ``dt``           float > 0 [s], optional: integrator (RK4) step, default
-                     :data:`formation_blocks.engine.DEFAULT_DT`; must divide
-                     ``output_step`` (ideal links) or ``links.sample_period``
-                     (networked links).
-    ``name``         string, default the file name without ``.toml``.
-    ``description``  string, default "": one line for the summary.
+The format is defined once, here, as a schema: one frozen pydantic dataclass
+per table (:class:`RunSettings`, :class:`FormationSettings`,
+:class:`GraphSettings`, :class:`LinkSettings`, :class:`TrajectorySettings`,
+:class:`CorrectionSettings`), unknown keys forbidden, choices as ``Literal``
+types, each key with its type, range, default and a one-line description;
+tables ``[vehicle]``, ``[gains]`` and the weights in ``[correction]`` are the
+library's own parameter dataclasses (Tables 5.2-5.3). The key reference in
+``docs/scenarios.md`` is generated from this schema (:func:`key_reference`;
+``python -m formation_blocks.scenario --docs`` rewrites it, and a test checks
+it is current).
 
-``[formation]``  the desired relative positions r_rel,i (Section 5.2.2)
-    ``n``            integer >= 1: number of vehicles. Optional: taken from
-                     ``positions``, the thesis tree (6) or the largest vehicle in
-                     ``graph.edges``; required with ``graph.kind = "erdos_renyi"``.
-    ``shape``        "line" (default) | "circle" | "grid" | "explicit".
-    ``s_min``, ``s_max``  line only: ends of the line on the reference y-axis
-                     [m], defaults -2 and 2, (5.1)-(5.2) and ERRATA E10.
-    ``radius``       circle only: circle radius [m] > 0, default 2.
-    ``spacing``      grid only: row and column spacing [m] > 0, default 1.
-    ``columns``      grid only: vehicles per row, 1..n, default ceil(sqrt(n)).
-    ``positions``    explicit only (and required there): ``[[x, y, z], ...]`` [m],
-                     row i is vehicle i; ``[x, y]`` means z = 0.
-
-``[graph]``  who talks to whom (Section 2.1)
-    ``kind``         "thesis" (default: the tree of ERRATA C8, 6 vehicles) |
-                     "erdos_renyi" (the random spanning tree of Section 5.2.1) |
-                     "edges" (an explicit list).
-    ``seed``         erdos_renyi only: integer >= 0, default 0; the same seed
-                     gives the same tree.
-    ``p``            erdos_renyi only: edge probability in (0, 1], default 0.6.
-    ``edges``        edges only (and required there): ``[[i, j], ...]`` or
-                     ``[[i, j, weight], ...]``, undirected, vehicles numbered 1..n.
-    ``vl_links``     vehicles that hear the virtual leader, ``[1, ...]``
-                     (default ``[1]``); a single integer is accepted.
-
-``[links]``  how the vehicles exchange their xi_j (ERRATA C4)
-    ``mode``           "ideal" (default: (4.4) solved exactly, maximum distance
-                       converged at once) | "networked" (sampled, one period of delay).
-    ``sample_period``  networked only: link period T [s] > 0, default 0.01; must
-                       divide ``run.output_step``.
-    ``kappa``          consensus gain of (4.4) > 0, default 100.
-
-``[trajectory]``  the reference xi^r(t) (Section 5.2.3); give one of
-    ``preset``       a name in :data:`~formation_blocks.trajectory.TRAJECTORY_PRESETS`
-                     ("thesis" (default), "hover", "climb_and_turn_slow").
-    ``segments``     a table of constant accelerations, integrated exactly from
-                     rest (ERRATA C10): ``[{component = "z", start = 0, end = 2,
-                     value = 1.5}, ...]`` (or ``[[trajectory.segments]]`` tables),
-                     ``component`` one of x, y, z, alpha, beta, gamma; ``start``
-                     >= 0 and ``end`` > ``start`` [s], half-open [start, end);
-                     ``value`` [m/s^2 or rad/s^2]. Segments of one component must
-                     not overlap. An empty list is a hover.
-
-``[vehicle]``  overrides of :class:`~formation_blocks.params.QuadrotorParams`
-    (Table 5.2): ``m``, ``g``, ``k_aer_x``, ``k_aer_y``, ``k_aer_z``,
-    ``theta_max``, ``phi_max``, ``ft_max``.
-
-``[gains]``  overrides of :class:`~formation_blocks.params.VehicleGains`
-    (Table 5.2): ``k1z``, ``k2z``, ``k1psi``, ``k2psi``, ``k1theta``, ``k2theta``,
-    ``k1phi``, ``k2phi``, ``k1x``, ``k2x``, ``k1y``, ``k2y``.
-
-``[correction]``  the reference controller (Section 4.4, Table 5.3)
-    ``enabled``          boolean, default true: the correction QP on or off (c_a = 0).
-    ``limits_velocity``  "point" (default) | "origin" | "zero": velocity at which
-                         the limits are evaluated (ERRATA C6).
-    ``solver``           "daqp" (default) | "qpoases" | "osqp" | "highs".
-    ``kind``             "thesis" (default) | "anti_windup" | "regularized" |
-                         "per_vehicle" | "mpc": the reference controller
-                         (:mod:`formation_blocks.governors`, issue 12).
-    ``kp``, ``kd``       PD gains of (4.16) (ERRATA E5), defaults 100 and 15; used
-                         with or without correction.
-    ``h1``, ``h2``, ``h3``, ``h4``, ``h5``, ``h6``  QP weights on the six corrections,
-                         default 1 (Table 5.3).
-    ``slack_weight``     default 1e4: L1 penalty on the limit violation accepted
-                         where the QP is infeasible.
+The schema checks what one key can say about itself (type, range, choice, a
+key that belongs to another choice); :class:`Scenario` checks what the tables
+say together (sizes, periods); everything else -- a graph not reachable from
+the virtual leader, two vehicles at one place, overlapping trajectory
+segments, a thrust too small to hover -- is checked by the library object
+itself, and its message is reported under the key it concerns.
 
 Errors
     Every mistake raises :class:`ScenarioError` naming the full dotted key and
-    the problem: an unknown key (with the known ones), a wrong type, a value out
-    of range, a key that belongs to another choice (``formation.radius`` with
-    ``shape = "line"``), sizes that disagree, and the library's own checks
-    re-raised under the key they concern. Array entries are numbered from 1, as
-    vehicles are: ``formation.positions[3]`` is vehicle 3,
-    ``trajectory.segments[1]`` the first segment.
+    the problem. Array entries are numbered from 1, as vehicles are:
+    ``formation.positions[3]`` is vehicle 3, ``trajectory.segments[1]`` the
+    first segment.
 
 Examples
 --------
@@ -111,32 +48,33 @@ graph.sed: unknown key; known keys: kind, seed, p, edges, vl_links
 
 from __future__ import annotations
 
-import math
+import dataclasses
+import functools
 import os
-import re
+import sys
 import tomllib
+import typing
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import BeforeValidator, ConfigDict, Field, ValidationError, create_model
+from pydantic import dataclasses as pydantic_dataclasses
+from pydantic_core import PydanticCustomError
 
 from .consensus import NetworkedLinks
+from .conventions import conventions_summary, summary_entry
 from .engine import DEFAULT_DT
 from .experiment import OUTPUT_STEP, THESIS_DURATION, FormationRun, run_formation
 from .formation import LINK_MODES
 from .governors import GOVERNORS
 from .graph import THESIS_TREE, CommunicationGraph
-from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
+from .params import ParameterError, QuadrotorParams, ReferenceControllerParams, VehicleGains
 from .reference_control import LIMITS_VELOCITY_OPTIONS, QP_SOLVERS
 from .shapes import SHAPES, as_shape
-from .trajectory import (
-    COMPONENTS,
-    TRAJECTORY_PRESETS,
-    PiecewiseConstantTrajectory,
-    Trajectory,
-)
+from .trajectory import TRAJECTORY_PRESETS, PiecewiseConstantTrajectory, Trajectory
 
 __all__ = [
     "ScenarioError",
@@ -150,6 +88,9 @@ __all__ = [
     "CorrectionSettings",
     "TABLES",
     "SCENARIO_DIR",
+    "attribute_docstrings",
+    "docs_with_reference",
+    "key_reference",
     "load_scenario",
     "list_scenarios",
     "scenario_path",
@@ -157,9 +98,6 @@ __all__ = [
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 """Folder of the example scenarios shipped with the package."""
-
-SHAPE_KINDS = ("line", "circle", "grid", "explicit")
-GRAPH_KINDS = ("thesis", "erdos_renyi", "edges")
 
 DEFAULT_SAMPLE_PERIOD = NetworkedLinks().sample_period
 """Link period of ``links.mode = "networked"`` when none is given [s]."""
@@ -198,12 +136,32 @@ class ScenarioError(ValueError):
         super().__init__(": ".join(parts))
 
     def within(self, prefix: str) -> ScenarioError:
-        """The same error with its key below ``prefix`` (``start`` -> ``x.start``)."""
+        """The same error with its key below ``prefix`` (``start`` -> ``x.start``).
+
+        Parameters
+        ----------
+        prefix : str
+            Dotted key to put in front.
+
+        Returns
+        -------
+        ScenarioError
+        """
         key = f"{prefix}.{self.key}" if self.key else prefix
         return ScenarioError(key, self.problem, self.source)
 
     def from_source(self, source: str | None) -> ScenarioError:
-        """The same error, reported for the file ``source``."""
+        """The same error, reported for the file ``source``.
+
+        Parameters
+        ----------
+        source : str or None
+            The scenario file.
+
+        Returns
+        -------
+        ScenarioError
+        """
         return ScenarioError(self.key, self.problem, source)
 
 
@@ -222,58 +180,210 @@ def _quoted(options) -> str:
     return ", ".join(f'"{o}"' for o in options)
 
 
-# --------------------------------------------------------------------------- value checks
+def _problem(key: str | None, problem: str) -> PydanticCustomError:
+    """A schema check's failure, ``key`` relative to the table (None: the key that failed)."""
+    return PydanticCustomError("scenario", "{problem}", {"problem": problem, "key": key})
 
 
-def _integer(value: Any, key: str, minimum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ScenarioError(key, f"expected an integer, got {_describe(value)}")
-    value = int(value)
-    if minimum is not None and value < minimum:
-        raise ScenarioError(key, f"must be at least {minimum}, got {value}")
-    return value
+# --------------------------------------------------------------------------- schema pieces
 
 
-def _number(
-    value: Any,
-    key: str,
-    *,
-    positive: bool = False,
-    nonnegative: bool = False,
-    unit: str = "",
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-        raise ScenarioError(
-            key, f"expected a number{unit and ' in ' + unit}, got {_describe(value)}"
+def _key(default: Any = None, doc: str = "", *, unit: str = "", shown: str | None = None, **rules):
+    """A scenario key: default, one-line description, unit and range (pydantic ``Field``).
+
+    ``shown`` is the default as the reference prints it when the stored default
+    is a placeholder (None: filled in from other keys).
+    """
+    extra = {"unit": unit}
+    if shown is not None:
+        extra["shown"] = shown
+    return Field(default=default, description=doc, json_schema_extra=extra, **rules)
+
+
+Number = Annotated[float, Field(strict=True)]
+"""A TOML float or integer (never a boolean or a string)."""
+Integer = Annotated[int, Field(strict=True)]
+"""A TOML integer (never 6.0 or true)."""
+Text = Annotated[str, Field(strict=True)]
+Flag = Annotated[bool, Field(strict=True)]
+Row = Annotated[tuple[Number, ...], Field(min_length=2, max_length=3)]
+"""``[x, y, z]``, ``[x, y]``, ``[i, j]`` or ``[i, j, weight]``."""
+
+
+def _one_or_many(value: Any) -> Any:
+    """``vl_links = 2`` means ``[2]``."""
+    return (value,) if isinstance(value, int) and not isinstance(value, bool) else value
+
+
+_CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+_TABLE_OF: dict[type, str] = {}
+"""Schema class -> table name (``RunSettings`` -> ``"run"``)."""
+_INDEXED = ("positions", "edges", "segments")
+"""Arrays whose entries the messages number (``formation.positions[3]``)."""
+_ROW_FORM = {
+    "positions": "[x, y, z] or [x, y] in m",
+    "edges": "[i, j] or [i, j, weight] with vehicle numbers",
+}
+_EMPTY = {
+    "positions": "is empty: give at least one position",
+    "vl_links": "is empty: at least one vehicle must hear the virtual leader",
+}
+_ITEMS = {"positions": "positions [x, y, z]", "edges": "edges [i, j]",
+          "vl_links": "vehicle numbers", "segments": "segment tables"}  # fmt: skip
+
+
+def _schema(table: str):
+    """Make ``cls`` a frozen pydantic dataclass whose errors are ScenarioErrors under ``table``."""
+
+    def wrap(cls):
+        cls = pydantic_dataclasses.dataclass(config=_CONFIG)(cls)
+        init = cls.__init__
+
+        @functools.wraps(init)
+        def __init__(self, *args, **kwargs):
+            try:
+                init(self, *args, **kwargs)
+            except ValidationError as err:
+                raise _scenario_error(err, table, type(self)) from None
+
+        cls.__init__ = __init__
+        _TABLE_OF[cls] = table
+        return cls
+
+    return wrap
+
+
+def _fields(cls) -> dict:
+    return getattr(cls, "__pydantic_fields__", {})
+
+
+def _meta_rules(metadata) -> dict[str, float]:
+    return {name: getattr(m, name) for m in metadata for name in ("gt", "ge", "le")
+            if getattr(m, name, None) is not None}  # fmt: skip
+
+
+def _bounds(info) -> dict[str, float]:
+    """Every bound of a field: on its annotation and in its ``Field``."""
+    return {**_rules(info.annotation), **_meta_rules(info.metadata)} if info else {}
+
+
+def _rules(annotation) -> dict[str, float]:
+    """The bounds (``gt``, ``ge``, ``le``) anywhere in an ``Annotated`` annotation."""
+    found: dict[str, float] = {}
+    for meta in getattr(annotation, "__metadata__", ()):
+        found.update(_meta_rules((meta, *getattr(meta, "metadata", ()))))
+    for arg in typing.get_args(annotation):
+        if arg is not type(None) and not isinstance(arg, str | int | float):
+            found = {**_rules(arg), **found}
+    return found
+
+
+def _choices(annotation) -> tuple:
+    """The options of a ``Literal`` (or ``Literal | None``) annotation."""
+    for arg in (annotation, *typing.get_args(annotation)):
+        if typing.get_origin(arg) is Literal:
+            return typing.get_args(arg)
+    return ()
+
+
+def _scenario_error(err: ValidationError, table: str | None, cls) -> ScenarioError:
+    """The first problem pydantic found, as a ScenarioError with the dotted key."""
+    errors = err.errors(include_url=False)
+    unknown = ("unexpected_keyword_argument", "extra_forbidden")  # a typo explains a missing key
+    e = min(errors, key=lambda e: e["type"] not in unknown)
+    loc, kind, value, ctx = e["loc"], e["type"], e["input"], e.get("ctx") or {}
+    parts, owner, name, index_open = ([table] if table else []), cls, None, None
+    for part in loc:
+        if isinstance(part, int):
+            if index_open:
+                parts[-1] += f"[{part + 1}]"
+                index_open = False
+            continue
+        if name == "segments":
+            owner = TrajectorySegment
+        name, index_open = str(part), str(part) in _INDEXED
+        parts.append(name)
+    key = ".".join(parts) or None
+    info = _fields(owner).get(name) if owner is not None and name else None
+    unit = ((info.json_schema_extra or {}).get("unit", "") if info else "") or ""
+    in_unit = f" in {unit}" if unit else ""
+    row_error = bool(loc) and isinstance(loc[-1], int) and len(loc) >= 2 and loc[-2] in _INDEXED
+    if kind == "scenario":
+        if ctx.get("key"):  # relative to the table (or array entry) that raised it
+            key = ".".join([*parts, ctx["key"]])
+        return ScenarioError(key, ctx["problem"])
+    if kind in ("unexpected_keyword_argument", "extra_forbidden"):
+        known = ", ".join(f.name for f in fields(owner))
+        return ScenarioError(key, "unknown key; known keys: " + known)
+    if kind in ("missing", "missing_argument"):
+        needed = ", ".join(f.name for f in fields(owner))
+        return ScenarioError(
+            ".".join(parts[:-1]), f"missing key {name!r}; a segment needs {needed}"
         )
-    value = float(value)
-    if not math.isfinite(value):
-        raise ScenarioError(key, f"must be finite, got {value}")
-    if positive and not value > 0:
-        raise ScenarioError(key, f"must be positive, got {value:g}")
-    if nonnegative and value < 0:
-        raise ScenarioError(key, f"must not be negative, got {value:g}")
-    return value
+    if kind in ("dataclass_type", "dataclass_args_type", "model_type"):
+        return ScenarioError(
+            key,
+            "expected a table {component = ..., start = ..., end = ..., value = ...}, "
+            f"got {_describe(value)}",
+        )
+    if kind.startswith("int_"):
+        return ScenarioError(key, f"expected an integer, got {_describe(value)}")
+    if kind.startswith("float_"):
+        return ScenarioError(key, f"expected a number{in_unit}, got {_describe(value)}")
+    if kind.startswith("bool_"):
+        return ScenarioError(key, f"expected true or false, got {_describe(value)}")
+    if kind.startswith("string_") or (kind == "literal_error" and not isinstance(value, str)):
+        return ScenarioError(key, f"expected a string, got {_describe(value)}")
+    if kind == "literal_error":
+        options = _choices(info.annotation) if info else ()
+        return ScenarioError(key, f'unknown value "{value}"; choose one of {_quoted(options)}')
+    if kind == "finite_number":
+        return ScenarioError(key, f"must be finite, got {value}")
+    bounds = _bounds(info)
+    if kind in ("greater_than", "less_than_equal") and {"gt", "le"} <= set(bounds):
+        return ScenarioError(
+            key, f"must lie in ({bounds['gt']:g}, {bounds['le']:g}], got {value:g}"
+        )
+    if kind == "greater_than":
+        return ScenarioError(key, f"must be positive, got {value:g}")
+    if kind == "greater_than_equal":
+        if "int" in repr(info.annotation if info else ""):
+            return ScenarioError(key, f"must be at least {ctx['ge']}, got {value}")
+        return ScenarioError(key, f"must not be negative, got {value:g}")
+    if kind == "less_than_equal":
+        return ScenarioError(key, f"must be at most {ctx['le']:g}, got {value:g}")
+    if row_error or (kind in ("too_short", "too_long") and name in _ROW_FORM and value):
+        return ScenarioError(
+            key, f"expected {_ROW_FORM.get(name, '[...]')}, got {_describe(value)}"
+        )
+    if kind == "too_short" and name in _EMPTY:
+        return ScenarioError(key, _EMPTY[name])
+    if kind in ("tuple_type", "list_type"):
+        return ScenarioError(key, f"expected an array of {_ITEMS.get(name, 'values')}, got "
+                                  f"{_describe(value)}")  # fmt: skip
+    if kind == "value_error" and isinstance(ctx.get("error"), ParameterError):
+        p = ctx["error"]
+        return ScenarioError(f"{table}.{p.field}", f"{p.value!r} {p.problem}")
+    return ScenarioError(key, e["msg"])
 
 
-def _string(value: Any, key: str, choices: tuple[str, ...] | None = None) -> str:
-    if not isinstance(value, str):
-        raise ScenarioError(key, f"expected a string, got {_describe(value)}")
-    if choices is not None and value not in choices:
-        raise ScenarioError(key, f'unknown value "{value}"; choose one of {_quoted(choices)}')
-    return value
+def _only_with(obj, selector: str, owners: Mapping[str, tuple[str, ...]]) -> None:
+    """Reject keys that are set but belong to another value of ``selector``."""
+    option = getattr(obj, selector)
+    for owner, names in owners.items():
+        for name in names:
+            if owner != option and getattr(obj, name) is not None:
+                users = [o for o, keys in owners.items() if name in keys]
+                raise _problem(name, f'only used with {selector} = {_quoted(users)}; '
+                                     f'{selector} is "{option}"')  # fmt: skip
 
 
-def _boolean(value: Any, key: str) -> bool:
-    if not isinstance(value, bool | np.bool_):
-        raise ScenarioError(key, f"expected true or false, got {_describe(value)}")
-    return bool(value)
-
-
-def _array(value: Any, key: str, what: str) -> tuple:
-    if isinstance(value, str) or not isinstance(value, list | tuple):
-        raise ScenarioError(key, f"expected an array of {what}, got {_describe(value)}")
-    return tuple(value)
+def _fill(obj, **defaults) -> None:
+    """Set the keys still None to their defaults (the model is frozen, so bypass it)."""
+    for name, value in defaults.items():
+        if getattr(obj, name) is None:
+            object.__setattr__(obj, name, value)
 
 
 def _multiple(big: float, small: float) -> bool:
@@ -282,160 +392,111 @@ def _multiple(big: float, small: float) -> bool:
     return round(ratio) >= 1 and abs(ratio - round(ratio)) <= _TIME_TOL * max(1.0, ratio)
 
 
-def _only_with(obj, names: tuple[str, ...], key: str, option: str, allowed: set[str]) -> None:
-    """Reject the fields ``names`` of ``obj`` that are set but do not belong to ``option``."""
-    table = type(obj)._TABLE
-    for name in names:
-        if name not in allowed and getattr(obj, name) is not None:
-            owners = [o for o, keys in type(obj)._OWNERS.items() if name in keys]
-            raise ScenarioError(
-                f"{table}.{name}",
-                f'only used with {key} = {_quoted(owners)}; {key} is "{option}"',
-            )
-
-
-def _set(obj, name: str, value: Any) -> None:
-    object.__setattr__(obj, name, value)
-
-
 # --------------------------------------------------------------------------- tables
 
 
-@dataclass(frozen=True)
+@_schema("run")
 class RunSettings:
-    """Table ``[run]``: how long and how finely to simulate.
+    """``[run]`` -- how long and how finely to simulate."""
 
-    Raises
-    ------
-    ScenarioError
-        If a time is not a positive number, ``duration`` is not a whole number
-        of ``output_step``, ``dt`` is larger than ``output_step``, or
-        ``name``/``description`` is not a string.
-    """
-
-    _TABLE = "run"
-
-    duration: float = THESIS_DURATION
-    """Simulated time [s] (thesis: 12)."""
-    output_step: float = OUTPUT_STEP
-    """Spacing of the reported samples [s]."""
-    dt: float | None = None
-    """Integrator step [s]; :data:`~formation_blocks.engine.DEFAULT_DT` when None."""
-    name: str = "scenario"
-    """Name of the scenario (the file name when loaded from a file)."""
-    description: str = ""
-    """One line saying what the scenario is for."""
+    duration: Annotated[Number, Field(gt=0)] = _key(
+        THESIS_DURATION, "Simulated time (t_sim of Section 5.2.3); a whole number of output_step.",
+        unit="s")  # fmt: skip
+    output_step: Annotated[Number, Field(gt=0)] = _key(
+        OUTPUT_STEP, "Spacing of the reported samples (figures, response.npz, the J integrals).",
+        unit="s")  # fmt: skip
+    dt: Annotated[Number, Field(gt=0)] | None = _key(
+        None, "Integrator (RK4) step; must divide output_step (ideal links) or "
+        "links.sample_period (networked links).", unit="s",
+        shown=f"engine default ({DEFAULT_DT:g})")  # fmt: skip
+    name: Text = _key("scenario", "Name shown in the summary and figure titles.",
+                      shown="the file name without .toml")  # fmt: skip
+    description: Text = _key("", "One line saying what the scenario is for.")
 
     def __post_init__(self) -> None:
-        duration = _number(self.duration, "run.duration", positive=True, unit="s")
-        step = _number(self.output_step, "run.output_step", positive=True, unit="s")
-        if step > duration:
-            raise ScenarioError(
-                "run.output_step", f"{step:g} s is longer than run.duration = {duration:g} s"
-            )
-        if not _multiple(duration, step):
-            raise ScenarioError(
-                "run.duration",
-                f"{duration:g} s is not a whole number of output steps "
-                f"(run.output_step = {step:g} s)",
-            )
-        _set(self, "duration", duration)
-        _set(self, "output_step", step)
-        if self.dt is not None:
-            dt = _number(self.dt, "run.dt", positive=True, unit="s")
-            if dt > step * (1 + _TIME_TOL):
-                raise ScenarioError(
-                    "run.dt", f"{dt:g} s is longer than run.output_step = {step:g} s"
-                )
-            _set(self, "dt", dt)
-        _string(self.name, "run.name")
-        _string(self.description, "run.description")
+        if self.output_step > self.duration:
+            raise _problem("output_step", f"{self.output_step:g} s is longer than run.duration "
+                                          f"= {self.duration:g} s")  # fmt: skip
+        if not _multiple(self.duration, self.output_step):
+            raise _problem("duration", f"{self.duration:g} s is not a whole number of output "
+                                       f"steps (run.output_step = {self.output_step:g} s)")  # fmt: skip
+        if self.dt is not None and self.dt > self.output_step * (1 + _TIME_TOL):
+            raise _problem("dt", f"{self.dt:g} s is longer than run.output_step = "
+                                 f"{self.output_step:g} s")  # fmt: skip
 
 
-@dataclass(frozen=True)
+_SHAPE_KEYS = {"line": ("s_min", "s_max"), "circle": ("radius",),
+               "grid": ("spacing", "columns"), "explicit": ("positions",)}  # fmt: skip
+
+
+@_schema("formation")
 class FormationSettings:
-    """Table ``[formation]``: number of vehicles and the formation shape.
+    """``[formation]`` -- the desired relative positions r_rel,i (Section 5.2.2).
 
-    The shape parameters that ``shape`` does not use must be left unset;
-    the ones it uses get their defaults here (line: s_min = -2, s_max = 2;
-    circle: radius = 2; grid: spacing = 1).
-
-    Raises
-    ------
-    ScenarioError
-        For a wrong type or range, a parameter of another shape, or
-        ``shape = "explicit"`` without ``positions``.
+    A key of another shape must be left out; the ones the shape uses get their
+    defaults. ``n`` is taken from ``positions``, the thesis tree (6) or the
+    largest vehicle in ``graph.edges`` when omitted; it is required with
+    ``graph.kind = "erdos_renyi"``.
     """
 
-    _TABLE = "formation"
-    _OWNERS = {
-        "line": ("s_min", "s_max"),
-        "circle": ("radius",),
-        "grid": ("spacing", "columns"),
-        "explicit": ("positions",),
-    }
-
-    n: int | None = None
-    """Number of vehicles; None: taken from the positions or the graph."""
-    shape: str = "line"
-    """One of ``line``, ``circle``, ``grid``, ``explicit``."""
-    s_min: float | None = None
-    """Line: first vehicle's place on the reference y-axis [m] (5.2)."""
-    s_max: float | None = None
-    """Line: last vehicle's place on the reference y-axis [m] (5.2)."""
-    radius: float | None = None
-    """Circle: radius [m]."""
-    spacing: float | None = None
-    """Grid: distance between rows and columns [m]."""
-    columns: int | None = None
-    """Grid: vehicles per row; ceil(sqrt(n)) when None."""
-    positions: tuple[tuple[float, float, float], ...] | None = None
-    """Explicit: r_rel,i of vehicle i in row i - 1 [m]."""
+    n: Annotated[Integer, Field(ge=1)] | None = _key(None, "Number of vehicles.",
+                                                     shown="see above")  # fmt: skip
+    shape: Literal["line", "circle", "grid", "explicit"] = _key(
+        "line", "The shape, in the reference frame."
+    )
+    s_min: Number | None = _key(None, "line: first vehicle on the reference y-axis, (5.1)-(5.2), "
+                                "ERRATA E10.", unit="m", shown="-2")  # fmt: skip
+    s_max: Number | None = _key(None, "line: last vehicle on the reference y-axis; > s_min.",
+                                unit="m", shown="2")  # fmt: skip
+    radius: Annotated[Number, Field(gt=0)] | None = _key(
+        None, "circle: vehicle i at angle 2 pi (i-1)/n in the reference x-y plane.", unit="m",
+        shown="2")  # fmt: skip
+    spacing: Annotated[Number, Field(gt=0)] | None = _key(
+        None, "grid: distance between rows and between columns.", unit="m", shown="1"
+    )
+    columns: Annotated[Integer, Field(ge=1)] | None = _key(
+        None, "grid: vehicles per row (along the reference y-axis), 1..n.",
+        shown="ceil(sqrt(n))")  # fmt: skip
+    positions: tuple[Row, ...] | None = _key(
+        None, "explicit (required there): [[x, y, z], ...], row i is vehicle i; [x, y] means "
+        "z = 0.", unit="m", shown="--")  # fmt: skip
 
     def __post_init__(self) -> None:
-        if self.n is not None:
-            _set(self, "n", _integer(self.n, "formation.n", minimum=1))
-        shape = _string(self.shape, "formation.shape", SHAPE_KINDS)
-        names = ("s_min", "s_max", "radius", "spacing", "columns", "positions")
-        _only_with(self, names, "shape", shape, set(self._OWNERS[shape]))
-        if shape == "line":
-            s_min = -2.0 if self.s_min is None else self.s_min
-            s_max = 2.0 if self.s_max is None else self.s_max
-            s_min = _number(s_min, "formation.s_min", unit="m")
-            s_max = _number(s_max, "formation.s_max", unit="m")
-            if not s_min < s_max:
-                raise ScenarioError(
-                    "formation.s_max",
-                    f"{s_max:g} m must be greater than formation.s_min = {s_min:g} m",
-                )
-            _set(self, "s_min", s_min)
-            _set(self, "s_max", s_max)
-        elif shape == "circle":
-            radius = 2.0 if self.radius is None else self.radius
-            _set(self, "radius", _number(radius, "formation.radius", positive=True, unit="m"))
-        elif shape == "grid":
-            spacing = 1.0 if self.spacing is None else self.spacing
-            _set(self, "spacing", _number(spacing, "formation.spacing", positive=True, unit="m"))
-            if self.columns is not None:
-                _set(self, "columns", _integer(self.columns, "formation.columns", minimum=1))
+        _only_with(self, "shape", _SHAPE_KEYS)
+        if self.shape == "line":
+            _fill(self, s_min=-2.0, s_max=2.0)
+            if not self.s_min < self.s_max:
+                raise _problem("s_max", f"{self.s_max:g} m must be greater than formation.s_min "
+                                        f"= {self.s_min:g} m")  # fmt: skip
+        elif self.shape == "circle":
+            _fill(self, radius=2.0)
+        elif self.shape == "grid":
+            _fill(self, spacing=1.0)
+        elif self.positions is None:
+            raise _problem("positions", 'required with shape = "explicit": give [[x, y, z], '
+                                        "...] in m, row i for vehicle i")  # fmt: skip
         else:
-            if self.positions is None:
-                raise ScenarioError(
-                    "formation.positions",
-                    'required with shape = "explicit": give [[x, y, z], ...] in m, '
-                    "row i for vehicle i",
-                )
-            _set(self, "positions", _positions(self.positions))
-            if self.n is not None and self.n != len(self.positions):
-                count = len(self.positions)
-                raise ScenarioError(
-                    "formation.positions",
-                    f"{count} position{'s' * (count != 1)} but formation.n = {self.n}; "
-                    "give one position per vehicle",
-                )
+            rows = tuple(r if len(r) == 3 else (*r, 0.0) for r in self.positions)
+            object.__setattr__(self, "positions", rows)
+            if not rows:
+                raise _problem("positions", _EMPTY["positions"])
+            if self.n is not None and self.n != len(rows):
+                raise _problem("positions", f"{len(rows)} position{'s' * (len(rows) != 1)} but "
+                                            f"formation.n = {self.n}; give one position per "
+                                            "vehicle")  # fmt: skip
 
     def build(self, n: int) -> np.ndarray:
-        """The (n, 3) shape array r_rel,i [m] for ``n`` vehicles."""
+        """The (n, 3) shape array r_rel,i [m] for ``n`` vehicles.
+
+        Parameters
+        ----------
+        n : int
+            Number of vehicles.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         if self.shape == "explicit":
             return as_shape(self.positions, n=n)
         if self.shape == "line":
@@ -445,86 +506,66 @@ class FormationSettings:
         return SHAPES["grid"](n, spacing=self.spacing, columns=self.columns)
 
 
-def _positions(value: Any) -> tuple[tuple[float, float, float], ...]:
-    rows = _array(value, "formation.positions", "positions [x, y, z]")
-    if not rows:
-        raise ScenarioError("formation.positions", "is empty: give at least one position")
-    out = []
-    for k, row in enumerate(rows, start=1):
-        key = f"formation.positions[{k}]"
-        if isinstance(row, str) or not isinstance(row, list | tuple) or len(row) not in (2, 3):
-            raise ScenarioError(key, f"expected [x, y, z] or [x, y] in m, got {_describe(row)}")
-        xyz = [_number(v, key, unit="m") for v in row]
-        out.append(tuple(xyz) if len(xyz) == 3 else (xyz[0], xyz[1], 0.0))
-    return tuple(out)
+_GRAPH_KEYS = {"thesis": (), "erdos_renyi": ("seed", "p"), "edges": ("edges",)}
 
 
-@dataclass(frozen=True)
+@_schema("graph")
 class GraphSettings:
-    """Table ``[graph]``: the communication graph and the virtual-leader links.
+    """``[graph]`` -- who talks to whom (Section 2.1)."""
 
-    Raises
-    ------
-    ScenarioError
-        For a wrong type or range, a key of another kind, or ``kind =
-        "edges"`` without ``edges``.
-    """
-
-    _TABLE = "graph"
-    _OWNERS = {"thesis": (), "erdos_renyi": ("seed", "p"), "edges": ("edges",)}
-
-    kind: str = "thesis"
-    """One of ``thesis``, ``erdos_renyi``, ``edges``."""
-    seed: int | None = None
-    """Erdős–Rényi: random seed (default 0)."""
-    p: float | None = None
-    """Erdős–Rényi: edge probability in (0, 1] (default 0.6)."""
-    edges: tuple[tuple[int, int] | tuple[int, int, float], ...] | None = None
-    """Edges: undirected (i, j) or (i, j, weight), 1-based."""
-    vl_links: tuple[int, ...] = (1,)
-    """1-based numbers of the vehicles that hear the virtual leader."""
+    kind: Literal["thesis", "erdos_renyi", "edges"] = _key(
+        "thesis", "thesis: the tree of ERRATA C8 (6 vehicles); erdos_renyi: the random spanning "
+        "tree of Section 5.2.1; edges: an explicit list.")  # fmt: skip
+    seed: Annotated[Integer, Field(ge=0)] | None = _key(
+        None, "erdos_renyi: random seed; the same seed gives the same tree.", shown="0"
+    )
+    p: Annotated[Number, Field(gt=0, le=1)] | None = _key(
+        None, "erdos_renyi: edge probability of G(n, p), in (0, 1].", shown="0.6"
+    )
+    edges: tuple[Row, ...] | None = _key(
+        None, "edges (required there): [[i, j], ...] or [[i, j, weight], ...], undirected, "
+        "vehicles 1..n; weight 1 unless given.", shown="--")  # fmt: skip
+    vl_links: Annotated[tuple[Annotated[Integer, Field(ge=1)], ...], Field(min_length=1),
+                        BeforeValidator(_one_or_many)] = _key(
+        (1,), "Vehicles that hear the virtual leader (one integer is accepted).")  # fmt: skip
 
     def __post_init__(self) -> None:
-        kind = _string(self.kind, "graph.kind", GRAPH_KINDS)
-        _only_with(self, ("seed", "p", "edges"), "kind", kind, set(self._OWNERS[kind]))
-        if kind == "erdos_renyi":
-            seed = 0 if self.seed is None else self.seed
-            _set(self, "seed", _integer(seed, "graph.seed", minimum=0))
-            p = 0.6 if self.p is None else self.p
-            p = _number(p, "graph.p")
-            if not 0 < p <= 1:
-                raise ScenarioError("graph.p", f"must lie in (0, 1], got {p:g}")
-            _set(self, "p", p)
-        elif kind == "edges":
+        _only_with(self, "kind", _GRAPH_KEYS)
+        if self.kind == "erdos_renyi":
+            _fill(self, seed=0, p=0.6)
+        elif self.kind == "edges":
             if self.edges is None:
-                raise ScenarioError(
-                    "graph.edges", 'required with kind = "edges": give [[i, j], ...]'
-                )
-            _set(self, "edges", _edges(self.edges))
-        vl = self.vl_links
-        if isinstance(vl, int | np.integer) and not isinstance(vl, bool):
-            vl = (vl,)
-        vl = _array(vl, "graph.vl_links", "vehicle numbers")
-        if not vl:
-            raise ScenarioError(
-                "graph.vl_links", "is empty: at least one vehicle must hear the virtual leader"
+                raise _problem("edges", 'required with kind = "edges": give [[i, j], ...]')
+            for k, edge in enumerate(self.edges, start=1):
+                if not all(float(v).is_integer() and v >= 1 for v in edge[:2]):
+                    raise _problem(f"edges[{k}]", "expected [i, j] or [i, j, weight] with vehicle "
+                                                  f"numbers, got {_describe(list(edge))}")  # fmt: skip
+            object.__setattr__(
+                self, "edges", tuple((int(e[0]), int(e[1]), *e[2:]) for e in self.edges)
             )
-        numbers = tuple(_integer(v, "graph.vl_links", minimum=1) for v in vl)
-        twice = sorted({v for v in numbers if numbers.count(v) > 1})
+        # vl_links lists each vehicle once: the graph checks this too, but would report it
+        # under whichever key built the graph
+        twice = sorted({v for v in self.vl_links if self.vl_links.count(v) > 1})
         if twice:
-            raise ScenarioError("graph.vl_links", f"lists vehicle {twice[0]} twice")
-        _set(self, "vl_links", numbers)
+            raise _problem("vl_links", f"lists vehicle {twice[0]} twice")
 
     @property
     def largest_vehicle(self) -> int:
         """The largest vehicle number the table mentions (edges, VL links)."""
-        mentioned = list(self.vl_links)
-        for edge in self.edges or ():
-            mentioned += [edge[0], edge[1]]
-        return max(mentioned)
+        return max([*self.vl_links, *(v for e in self.edges or () for v in e[:2])])
 
     def build(self, n: int) -> CommunicationGraph:
-        """The :class:`~formation_blocks.graph.CommunicationGraph` for ``n`` vehicles."""
+        """The :class:`~formation_blocks.graph.CommunicationGraph` for ``n`` vehicles.
+
+        Parameters
+        ----------
+        n : int
+            Number of vehicles.
+
+        Returns
+        -------
+        CommunicationGraph
+        """
         if self.kind == "thesis":
             if self.vl_links == tuple(THESIS_TREE.leaders):
                 return THESIS_TREE
@@ -536,56 +577,24 @@ class GraphSettings:
         return CommunicationGraph.from_edges(n, self.edges, vl_links=self.vl_links)
 
 
-def _edges(value: Any) -> tuple:
-    edges = _array(value, "graph.edges", "edges [i, j]")
-    out = []
-    for k, edge in enumerate(edges, start=1):
-        key = f"graph.edges[{k}]"
-        if isinstance(edge, str) or not isinstance(edge, list | tuple) or len(edge) not in (2, 3):
-            raise ScenarioError(
-                key,
-                f"expected [i, j] or [i, j, weight] with vehicle numbers, got {_describe(edge)}",
-            )
-        i, j = (_integer(v, key, minimum=1) for v in edge[:2])
-        if len(edge) == 3:
-            out.append((i, j, _number(edge[2], key, positive=True)))
-        else:
-            out.append((i, j))
-    return tuple(out)
-
-
-@dataclass(frozen=True)
+@_schema("links")
 class LinkSettings:
-    """Table ``[links]``: ideal or sampled communication, and the consensus gain.
+    """``[links]`` -- how the vehicles exchange their xi_j (ERRATA C4)."""
 
-    Raises
-    ------
-    ScenarioError
-        For an unknown mode, a non-positive ``kappa`` or ``sample_period``,
-        or a ``sample_period`` with ideal links.
-    """
-
-    _TABLE = "links"
-    _OWNERS = {"ideal": (), "networked": ("sample_period",)}
-
-    mode: str = "ideal"
-    """``ideal`` or ``networked`` (ERRATA C4)."""
-    sample_period: float | None = None
-    """Networked: link period T [s] (default 0.01)."""
-    kappa: float = 100.0
-    """Consensus gain of (4.4) [1/s]."""
+    mode: Literal[LINK_MODES] = _key(  # type: ignore[valid-type]
+        "ideal", "ideal: (4.4) solved exactly, maximum distance converged at once (the thesis "
+        "J comparison); networked: (xi, dxi) sampled every sample_period and delivered one "
+        "period later, maximum distance one hop per round.")  # fmt: skip
+    sample_period: Annotated[Number, Field(gt=0)] | None = _key(
+        None, "networked: the link period T; must divide run.output_step.", unit="s",
+        shown=f"{DEFAULT_SAMPLE_PERIOD:g}")  # fmt: skip
+    kappa: Annotated[Number, Field(gt=0)] = _key(100.0, "Consensus gain of (4.4) (Section 5.3).",
+                                                 unit="1/s")  # fmt: skip
 
     def __post_init__(self) -> None:
-        mode = _string(self.mode, "links.mode", LINK_MODES)
-        _only_with(self, ("sample_period",), "mode", mode, set(self._OWNERS[mode]))
-        if mode == "networked":
-            period = DEFAULT_SAMPLE_PERIOD if self.sample_period is None else self.sample_period
-            _set(
-                self,
-                "sample_period",
-                _number(period, "links.sample_period", positive=True, unit="s"),
-            )
-        _set(self, "kappa", _number(self.kappa, "links.kappa", positive=True))
+        _only_with(self, "mode", {"ideal": (), "networked": ("sample_period",)})
+        if self.mode == "networked":
+            _fill(self, sample_period=DEFAULT_SAMPLE_PERIOD)
 
     @property
     def network(self) -> NetworkedLinks | None:
@@ -593,132 +602,110 @@ class LinkSettings:
         return NetworkedLinks(self.sample_period) if self.mode == "networked" else None
 
 
-@dataclass(frozen=True)
+@_schema("trajectory.segments[]")
 class TrajectorySegment:
-    """One row of ``trajectory.segments``: xi_ddot^r[component] = value on [start, end).
+    """One entry of ``trajectory.segments``: ddxi^r[component] = value on [start, end)."""
 
-    Raises
-    ------
-    ScenarioError
-        Keyed relative to the segment (``start``, ``value`` ...); the
-        :class:`TrajectorySettings` holding it adds ``trajectory.segments[k]``.
-    """
-
-    component: str
-    """One of x, y, z, alpha, beta, gamma."""
-    start: float
-    """Start [s], included, >= 0."""
-    end: float
-    """End [s], excluded, > start."""
-    value: float
-    """Acceleration [m/s^2] (x, y, z) or angular acceleration [rad/s^2]."""
+    component: Literal["x", "y", "z", "alpha", "beta", "gamma"] = _key(
+        ..., "Which component of ddxi^r."
+    )
+    start: Annotated[Number, Field(ge=0)] = _key(..., "Start, included.", unit="s")
+    end: Number = _key(..., "End, excluded; > start.", unit="s")
+    value: Number = _key(..., "The acceleration on [start, end).", unit="m/s^2 or rad/s^2")
 
     def __post_init__(self) -> None:
-        _string(self.component, "component", COMPONENTS)
-        start = _number(self.start, "start", nonnegative=True, unit="s")
-        end = _number(self.end, "end", unit="s")
-        if not end > start:
-            raise ScenarioError("end", f"{end:g} s must be after start = {start:g} s")
-        _set(self, "start", start)
-        _set(self, "end", end)
-        _set(self, "value", _number(self.value, "value"))
+        if not self.end > self.start:
+            raise _problem("end", f"{self.end:g} s must be after start = {self.start:g} s")
 
     def as_tuple(self) -> tuple[str, float, float, float]:
-        """``(component, t_start, t_end, value)`` as PiecewiseConstantTrajectory takes it."""
+        """``(component, t_start, t_end, value)`` as PiecewiseConstantTrajectory takes it.
+
+        Returns
+        -------
+        tuple
+        """
         return (self.component, self.start, self.end, self.value)
 
 
-_SEGMENT_KEYS = tuple(f.name for f in fields(TrajectorySegment))
-
-
-@dataclass(frozen=True)
+@_schema("trajectory")
 class TrajectorySettings:
-    """Table ``[trajectory]``: a named preset or a table of segments.
+    """``[trajectory]`` -- the reference xi^r(t) (Section 5.2.3).
 
-    With neither, the thesis trajectory (5.5)-(5.10).
-
-    Raises
-    ------
-    ScenarioError
-        If both are given, the preset is unknown, or a segment is bad.
+    Give one of ``preset`` and ``segments`` (neither: the thesis trajectory).
+    Segments are ``[{component = "z", start = 0, end = 2, value = 1.5}, ...]``
+    or ``[[trajectory.segments]]`` tables; those of one component must not
+    overlap (they may touch). An empty array is a hover.
     """
 
-    preset: str | None = None
-    """Name in :data:`~formation_blocks.trajectory.TRAJECTORY_PRESETS`."""
-    segments: tuple[TrajectorySegment, ...] | None = None
-    """Constant-acceleration pieces, integrated from rest."""
+    preset: Literal[tuple(TRAJECTORY_PRESETS)] | None = _key(  # type: ignore[valid-type]
+        None, "A named trajectory: " + ", ".join(TRAJECTORY_PRESETS) + ".", shown='"thesis"'
+    )
+    segments: tuple[TrajectorySegment, ...] | None = _key(
+        None, "Constant accelerations, integrated exactly from rest (ERRATA C10); each a "
+        "table of component, start, end, value.", shown="--")  # fmt: skip
 
     def __post_init__(self) -> None:
         if self.preset is not None and self.segments is not None:
-            raise ScenarioError(
-                "trajectory.segments", "give either trajectory.preset or segments, not both"
-            )
+            raise _problem("segments", "give either trajectory.preset or segments, not both")
         if self.segments is None:
-            preset = "thesis" if self.preset is None else self.preset
-            _set(self, "preset", _string(preset, "trajectory.preset", tuple(TRAJECTORY_PRESETS)))
-            return
-        rows = _array(self.segments, "trajectory.segments", "segment tables")
-        segments = []
-        for k, row in enumerate(rows, start=1):
-            key = f"trajectory.segments[{k}]"
-            try:
-                if isinstance(row, TrajectorySegment):
-                    segments.append(row)
-                    continue
-                if not isinstance(row, Mapping):
-                    raise ScenarioError(
-                        None,
-                        "expected a table {component = ..., start = ..., end = ..., "
-                        f"value = ...}}, got {_describe(row)}",
-                    )
-                _check_keys(row, _SEGMENT_KEYS, None)
-                missing = [name for name in _SEGMENT_KEYS if name not in row]
-                if missing:
-                    raise ScenarioError(
-                        None,
-                        f"missing key {missing[0]!r}; a segment needs " + ", ".join(_SEGMENT_KEYS),
-                    )
-                segments.append(TrajectorySegment(**row))
-            except ScenarioError as err:
-                raise err.within(key) from None
-        _set(self, "segments", tuple(segments))
+            _fill(self, preset="thesis")
 
     def build(self) -> Trajectory:
-        """The :class:`~formation_blocks.trajectory.Trajectory` object."""
+        """The :class:`~formation_blocks.trajectory.Trajectory` object.
+
+        Returns
+        -------
+        Trajectory
+        """
         if self.segments is None:
             return TRAJECTORY_PRESETS[self.preset]
         return PiecewiseConstantTrajectory([s.as_tuple() for s in self.segments])
 
 
-@dataclass(frozen=True)
+@_schema("correction")
 class CorrectionSettings:
-    """Table ``[correction]`` (the QP switches; its weights are
-    :class:`~formation_blocks.params.ReferenceControllerParams`)."""
+    """``[correction]`` -- the reference controller (Section 4.4, Table 5.3).
 
-    enabled: bool = True
-    """Reference correction QP on (True) or off (c_a = 0)."""
-    limits_velocity: str = "point"
-    """Velocity for the limits (3.61)-(3.64): ``point``, ``origin`` or ``zero`` (ERRATA C6)."""
-    solver: str = "daqp"
-    """CasADi QP plugin."""
-    kind: str = "thesis"
-    """Reference controller: ``thesis`` or a governor of :data:`~formation_blocks.governors.GOVERNORS`."""
+    Besides these switches the table takes the gains and weights of
+    ``ReferenceControllerParams`` (``kp``, ``kd``, ``h1`` ... ``h6``,
+    ``slack_weight``; ``formation_blocks/params.py``).
+    """
 
-    def __post_init__(self) -> None:
-        _set(self, "enabled", _boolean(self.enabled, "correction.enabled"))
-        _string(self.limits_velocity, "correction.limits_velocity", LIMITS_VELOCITY_OPTIONS)
-        _string(self.solver, "correction.solver", QP_SOLVERS)
-        _string(self.kind, "correction.kind", GOVERNORS)
+    enabled: Flag = _key(True, "The correction QP (4.19)-(4.38) on, or off (c_a = 0).")
+    limits_velocity: Literal[LIMITS_VELOCITY_OPTIONS] = _key(  # type: ignore[valid-type]
+        "point", "Velocity at which the limits (3.61)-(3.64) are evaluated (ERRATA C6)."
+    )
+    solver: Literal[QP_SOLVERS] = _key("daqp", "CasADi QP plugin.")  # type: ignore[valid-type]
+    kind: Literal[GOVERNORS] = _key(  # type: ignore[valid-type]
+        "thesis", "Reference controller: thesis (Section 4.4) or a governor of "
+        "formation_blocks.governors (issue 12).")  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the file
 
-_PARAM_TABLES: dict[str, type] = {
+_PARAMS: dict[str, type] = {
     "vehicle": QuadrotorParams,
     "gains": VehicleGains,
+    "correction": ReferenceControllerParams,
 }
-_CORRECTION_SWITCHES = tuple(f.name for f in fields(CorrectionSettings))
-_CONTROLLER_KEYS = tuple(f.name for f in fields(ReferenceControllerParams))
+"""Tables (or parts of them) that are the library's parameter dataclasses."""
+_PARAM_TYPES = {
+    table: create_model(
+        cls.__name__,
+        __config__=ConfigDict(extra="forbid", strict=True),
+        **{f.name: (Number, f.default) for f in fields(cls)},
+    )
+    for table, cls in _PARAMS.items()
+}
+"""The types of those tables' keys (numbers); the dataclasses check the ranges themselves."""
+_SCHEMAS: dict[str, type] = {
+    "run": RunSettings,
+    "formation": FormationSettings,
+    "graph": GraphSettings,
+    "links": LinkSettings,
+    "trajectory": TrajectorySettings,
+    "correction": CorrectionSettings,
+}
 
 TABLES: dict[str, tuple[str, ...]] = {
     "run": tuple(f.name for f in fields(RunSettings)),
@@ -728,36 +715,22 @@ TABLES: dict[str, tuple[str, ...]] = {
     "trajectory": tuple(f.name for f in fields(TrajectorySettings)),
     "vehicle": tuple(f.name for f in fields(QuadrotorParams)),
     "gains": tuple(f.name for f in fields(VehicleGains)),
-    "correction": _CORRECTION_SWITCHES + _CONTROLLER_KEYS,
+    "correction": tuple(f.name for f in fields(CorrectionSettings))
+    + tuple(f.name for f in fields(ReferenceControllerParams)),
 }
 """Every table of a scenario file and its keys, in documentation order."""
 
 
-def _check_keys(table: Mapping, known: tuple[str, ...], prefix: str | None) -> None:
-    for key in table:
-        if key not in known:
-            name = f"{prefix}.{key}" if prefix else str(key)
-            raise ScenarioError(name, "unknown key; known keys: " + ", ".join(known))
-
-
-def _library_error(err: ValueError, table: str, cls: type) -> ScenarioError:
-    """``QuadrotorParams.m = -1: must be positive`` -> ``vehicle.m: -1 must be positive``."""
-    message = str(err)
-    match = re.match(rf"{cls.__name__}\.(\w+) = (.*?): (.*)", message, re.S)
-    if match:
-        name, value, problem = match.groups()
-        return ScenarioError(f"{table}.{name}", f"{value} {problem}")
-    return ScenarioError(table, message)
-
-
-def _params(cls: type, table: str, values: Mapping) -> Any:
-    """A Table 5.2/5.3 dataclass with the overrides of ``[table]``, type-checked first."""
-    for name, value in values.items():
-        _number(value, f"{table}.{name}")
+def _params(table: str, values: Mapping) -> Any:
+    """A Table 5.2/5.3 dataclass with the overrides of ``[table]``, checked by the library."""
     try:
-        return cls(**values)
-    except ValueError as err:
-        raise _library_error(err, table, cls) from None
+        _PARAM_TYPES[table](**values)
+    except ValidationError as err:
+        raise _scenario_error(err, table, _PARAMS[table]) from None
+    try:
+        return _PARAMS[table](**values)
+    except ParameterError as err:
+        raise ScenarioError(f"{table}.{err.field}", f"{err.value!r} {err.problem}") from None
 
 
 def _build(key: str, make: Callable[[], Any]) -> Any:
@@ -770,7 +743,7 @@ def _build(key: str, make: Callable[[], Any]) -> Any:
         raise ScenarioError(key, str(err)) from None
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Scenario:
     """A complete formation run, as a scenario file describes it.
 
@@ -778,21 +751,30 @@ class Scenario:
     :meth:`from_dict` (the parsed TOML). The attributes are the tables of
     the file, defaults filled in; ``run_settings`` is table ``[run]`` and
     ``controller`` holds the gains and weights of table ``[correction]``.
-    Construction checks everything a run needs, so a scenario that loads
-    builds and runs.
+    Construction checks what the tables say together and builds the graph,
+    shape and trajectory (whose own checks then apply), so a scenario that
+    loads builds and runs.
 
     Attributes
     ----------
     run_settings : RunSettings
+        Table ``[run]``.
     formation : FormationSettings
         With ``n`` resolved.
     graph : GraphSettings
+        Table ``[graph]``.
     links : LinkSettings
+        Table ``[links]``.
     trajectory : TrajectorySettings
+        Table ``[trajectory]``.
     vehicle : QuadrotorParams
+        Table ``[vehicle]``.
     gains : VehicleGains
+        Table ``[gains]``.
     correction : CorrectionSettings
+        The switches of table ``[correction]``.
     controller : ReferenceControllerParams
+        The gains and weights of table ``[correction]``.
     source : str or None
         The file it was read from (not part of equality).
 
@@ -818,15 +800,18 @@ class Scenario:
         try:
             n = self._resolve_n()
             _check_swarm_size(n)
-            _set(self, "formation", replace(self.formation, n=n))
+            object.__setattr__(self, "formation", replace(self.formation, n=n))
             self._check_periods()
-            shape_key = "formation.positions" if self.formation.positions else "formation.shape"
+            shape_key = {"explicit": "formation.positions", "grid": "formation.columns"}.get(
+                self.formation.shape, "formation.shape"
+            )
             graph_key = {"thesis": "graph.vl_links", "erdos_renyi": "graph.p"}.get(
                 self.graph.kind, "graph.edges"
             )
-            _set(self, "_graph", _build(graph_key, lambda: self.graph.build(n)))
-            _set(self, "_shape", _build(shape_key, lambda: self.formation.build(n)))
-            _set(self, "_trajectory", _build("trajectory.segments", self.trajectory.build))
+            object.__setattr__(self, "_graph", _build(graph_key, lambda: self.graph.build(n)))
+            object.__setattr__(self, "_shape", _build(shape_key, lambda: self.formation.build(n)))
+            trajectory = _build("trajectory.segments", self.trajectory.build)
+            object.__setattr__(self, "_trajectory", trajectory)
         except ScenarioError as err:
             raise err.from_source(err.source or self.source) from None
 
@@ -843,31 +828,13 @@ class Scenario:
                     f"the thesis tree has {THESIS_TREE.n} vehicles but {where} gives {n}; "
                     'use kind = "erdos_renyi" or "edges" for another number',
                 )
-            n = THESIS_TREE.n
-        elif n is None and graph.kind == "edges":
-            n = graph.largest_vehicle
-        elif n is None:
+            return THESIS_TREE.n
+        if n is None and graph.kind == "edges":
+            return graph.largest_vehicle
+        if n is None:
             raise ScenarioError(
-                "formation.n",
-                'required with graph.kind = "erdos_renyi": how many vehicles?',
+                "formation.n", 'required with graph.kind = "erdos_renyi": how many vehicles?'
             )
-        if formation.columns is not None and formation.columns > n:
-            raise ScenarioError(
-                "formation.columns", f"{formation.columns} is more than the n = {n} vehicles"
-            )
-        too_big = [v for v in graph.vl_links if v > n]
-        if too_big:
-            raise ScenarioError(
-                "graph.vl_links", f"names vehicle {too_big[0]} but vehicles are numbered 1..{n}"
-            )
-        for k, edge in enumerate(graph.edges or (), start=1):
-            for v in edge[:2]:
-                if v > n:
-                    raise ScenarioError(
-                        f"graph.edges[{k}]",
-                        f"names vehicle {v} but the formation has n = {n} "
-                        f"vehicle{'s' * (n != 1)} (1..{n})",
-                    )
         return n
 
     def _check_periods(self) -> None:
@@ -888,8 +855,7 @@ class Scenario:
                 )
         elif run.dt is not None and not _multiple(run.output_step, run.dt):
             raise ScenarioError(
-                "run.dt",
-                f"{run.dt:g} s does not divide run.output_step = {run.output_step:g} s",
+                "run.dt", f"{run.dt:g} s does not divide run.output_step = {run.output_step:g} s"
             )
 
     # ------------------------------------------------------------------ reading
@@ -933,7 +899,11 @@ class Scenario:
                 raise ScenarioError(str(name), f"{what}; known tables: " + ", ".join(TABLES))
             if not isinstance(table, Mapping):
                 raise ScenarioError(name, f"expected a table [{name}], got {_describe(table)}")
-            _check_keys(table, TABLES[name], name)
+            for key in table:
+                if key not in TABLES[name]:
+                    raise ScenarioError(
+                        f"{name}.{key}", "unknown key; known keys: " + ", ".join(TABLES[name])
+                    )
 
         def table(name: str) -> dict:
             return dict(data.get(name, {}))
@@ -942,18 +912,18 @@ class Scenario:
         if "name" not in run and source is not None:
             run["name"] = Path(source).stem
         correction = table("correction")
-        switches = {k: v for k, v in correction.items() if k in _CORRECTION_SWITCHES}
-        weights = {k: v for k, v in correction.items() if k in _CONTROLLER_KEYS}
+        switches = {k: v for k, v in correction.items() if k in _fields(CorrectionSettings)}
+        weights = {k: v for k, v in correction.items() if k not in switches}
         return cls(
             run_settings=RunSettings(**run),
             formation=FormationSettings(**table("formation")),
             graph=GraphSettings(**table("graph")),
             links=LinkSettings(**table("links")),
             trajectory=TrajectorySettings(**table("trajectory")),
-            vehicle=_params(QuadrotorParams, "vehicle", table("vehicle")),
-            gains=_params(VehicleGains, "gains", table("gains")),
+            vehicle=_params("vehicle", table("vehicle")),
+            gains=_params("gains", table("gains")),
             correction=CorrectionSettings(**switches),
-            controller=_params(ReferenceControllerParams, "correction", weights),
+            controller=_params("correction", weights),
             source=source,
         )
 
@@ -1039,13 +1009,27 @@ class Scenario:
         )
 
     def with_run(self, **changes: Any) -> Scenario:
-        """A copy with keys of ``[run]`` changed, e.g. ``with_run(duration=1.0)``."""
+        """A copy with keys of ``[run]`` changed, e.g. ``with_run(duration=1.0)``.
+
+        Parameters
+        ----------
+        **changes
+            Keys of ``[run]``.
+
+        Returns
+        -------
+        Scenario
+        """
         return replace(self, run_settings=replace(self.run_settings, **changes))
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """The scenario as TOML-ready tables, every default filled in.
 
         ``Scenario.from_dict(s.to_dict())`` equals ``s``.
+
+        Returns
+        -------
+        dict
         """
 
         def plain(obj) -> dict[str, Any]:
@@ -1078,106 +1062,47 @@ class Scenario:
         -------
         dict
             ``{"C6_limits_velocity": {"value": "point: ...", "limits_velocity":
-            "point"}, ...}``: the errata that change the model (E1-E7), every
-            convention (C1-C10) and the integrator. Each entry has a
-            ``value`` sentence; some add the settings behind it. The names
-            are those of the Chapter 5 study's summary.
+            "point", ...}, ...}``: every erratum (E1-E10) and convention
+            (C1-C10), their text from :mod:`formation_blocks.conventions`
+            (the one copy), with the settings this run used, and the
+            integrator.
         """
         links, graph, quad = self.links, self.graph, self.vehicle
         correction, run = self.correction, self.run_settings
-        if links.mode == "ideal":
-            links_entry = {
-                "value": "ideal: (4.4) solved exactly, maximum distance converged at once",
-                "links": "ideal",
-                "kappa": links.kappa,
-            }
-        else:
-            links_entry = {
-                "value": f"networked: xi_j and dxi_j sampled every {links.sample_period:g} s "
-                "and delivered one period later; maximum distance one hop per round",
-                "links": "networked",
-                "kappa": links.kappa,
-                "sample_period_s": links.sample_period,
-                "delay_s": links.network.delay,
-            }
-        if graph.kind == "thesis":
-            graph_text = "the thesis tree (edges 1-2, 1-3, 3-4, 4-5, 2-6)"
-        elif graph.kind == "erdos_renyi":
-            graph_text = (
-                f"Erdős–Rényi spanning tree, n = {self.n}, p = {graph.p:g}, seed = {graph.seed}"
-            )
-        else:
-            graph_text = "explicit edge list"
-        leaders = ", ".join(str(v) for v in graph.vl_links)
-        limits = {
-            "point": "each extreme point's velocity dr_c + omega x d",
-            "origin": "the reference origin's velocity dr_c",
-            "zero": "zero velocity (the constant limits of Table 5.1)",
-        }[correction.limits_velocity]
+        networked = {}
+        if links.mode != "ideal":
+            networked = {"sample_period_s": links.sample_period, "delay_s": links.network.delay}
+        graph_settings: dict[str, Any] = {"n": self.n}
+        if graph.kind == "erdos_renyi":
+            graph_settings.update(p=graph.p, seed=graph.seed)
         trajectory = self.trajectory
-        trajectory_text = (
-            f'preset "{trajectory.preset}"'
-            if trajectory.segments is None
-            else f"{len(trajectory.segments)} segments"
-        )
-        qp = (
-            "QP solved at every evaluation of the reference controller (continuous time)"
-            if correction.enabled
-            else "correction off: no QP, c_a = 0"
-        )
         dt = run.dt if run.dt is not None else DEFAULT_DT
         return {
-            "E1_rotation_order": {
-                "value": "W R_B = Rz(psi) Ry(theta) Rx(phi); W R_R = Rz(gamma) Ry(beta) Rx(alpha)"
-            },
-            "E2_roll_pd": {"value": "u2 = k1phi e_phi - k2phi dphi (3.59)"},
-            "E3_y_law": {"value": "phi_des = -(k1y e_y - k2y dy) (3.60), clipped to +-phi_max"},
-            "E5_reference_pd": {
-                "value": "u^r = ddxi^r + kd (dxi^r - dxi_c) + kp (xi^r - xi_c) (4.16)"
-            },
-            "E6_G_matrix": {"value": "G(d) = -[d]x W R_E, derived symbolically from (4.10)"},
-            "E7_qp_lower_bound": {"value": "lower corridor bound -a_quadneg in (4.38)"},
-            "C1_initial_state": {
-                "value": "vehicles at rest, level, at r_rel,i; xi_i(0) = 0; "
-                "xi_contr(0) = dxi_contr(0) = 0"
-            },
-            "C2_feed_forward": {
-                "value": "off: position loops (3.51), (3.60) use the position error and the "
-                "vehicle's own velocity only",
-                "feed_forward": False,
-            },
-            "C3_thrust_and_tilt_clipping": {
-                "value": f"u1 clipped to [0, {quad.ft_max:g} N] after (3.35); theta_des to "
-                f"+-{quad.theta_max:g} rad, phi_des to +-{quad.phi_max:g} rad",
-                "thrust_range_N": [0.0, quad.ft_max],
-                "theta_max_rad": quad.theta_max,
-                "phi_max_rad": quad.phi_max,
-            },
-            "C4_links": links_entry,
-            "C5_zeta_offsets": {
-                "value": "world-frame desired offsets p_i = W R_R(delta_i) r_rel,i; "
-                "zeta_i(0) = [p_i; p_i]"
-            },
-            "C6_limits_velocity": {
-                "value": f"{correction.limits_velocity}: {limits}",
-                "limits_velocity": correction.limits_velocity,
-            },
-            "C7_qp_timing": {"value": qp, "solver": correction.solver},
-            "C8_graph": {
-                "value": f"{graph_text}; VL linked to {leaders}",
-                "edges": [list(e) for e in self._graph.edges],
-                "vl_links": list(graph.vl_links),
-            },
-            "C9_performance": {
-                "value": f"J_ri = integral from 0.5 s to {run.duration:g} s of "
-                "||r_i^d - r_i||_1 dt; J_total = sum J_ri",
-                "start_s": 0.5,
-                "end_s": run.duration,
-            },
-            "C10_trajectory": {
-                "value": f"{trajectory_text}: piecewise-constant xi_ddot^r, integrated exactly",
-                "trajectory": repr(self._trajectory),
-            },
+            **conventions_summary(
+                C3=summary_entry(
+                    "C3",
+                    thrust_range_N=[0.0, quad.ft_max],
+                    theta_max_rad=quad.theta_max,
+                    phi_max_rad=quad.phi_max,
+                ),
+                C4=summary_entry("C4", links.mode, kappa=links.kappa, **networked),
+                C6=summary_entry("C6", correction.limits_velocity),
+                C7=summary_entry("C7", correction=correction.enabled, solver=correction.solver),
+                C8=summary_entry(
+                    "C8",
+                    graph.kind,
+                    **graph_settings,
+                    edges=[list(e) for e in self._graph.edges],
+                    vl_links=list(graph.vl_links),
+                ),
+                C9=summary_entry("C9", start_s=0.5, end_s=run.duration),
+                C10=summary_entry(
+                    "C10",
+                    preset=trajectory.preset if trajectory.segments is None else None,
+                    segments=None if trajectory.segments is None else len(trajectory.segments),
+                    trajectory=repr(self._trajectory),
+                ),
+            ),
             "integrator": {
                 "value": f"fixed-step RK4, dt = {dt:g} s requested, output every "
                 f"{run.output_step:g} s",
@@ -1186,6 +1111,165 @@ class Scenario:
                 "output_step_s": run.output_step,
             },
         }
+
+
+# --------------------------------------------------------------------------- reference
+
+
+def _type_text(info, cls) -> str:
+    choices = _choices(info.annotation)
+    if choices:
+        return ", ".join(f'`"{c}"`' for c in choices)
+    kind = _base_kind(info.annotation)
+    bounds = _bounds(info)
+    signs = {"gt": ">", "ge": ">=", "le": "<="}
+    rules = [f"{signs[name]} {value:g}" for name, value in bounds.items()]
+    unit = (info.json_schema_extra or {}).get("unit")
+    return " ".join([kind, *rules, f"[{unit}]" if unit else ""]).strip()
+
+
+def _base_kind(annotation) -> str:
+    """ "number", "integer", "string", "boolean" or "array" for a field's annotation."""
+    names = {bool: "boolean", int: "integer", float: "number", str: "string", tuple: "array"}
+    if annotation in names:
+        return names[annotation]
+    if typing.get_origin(annotation) is tuple:
+        return "array"
+    for arg in typing.get_args(annotation):
+        if arg is not type(None) and not isinstance(arg, str | int | float):
+            kind = _base_kind(arg)
+            if kind:
+                return kind
+    return ""
+
+
+def _default_text(info) -> str:
+    extra = info.json_schema_extra or {}
+    if "shown" in extra:
+        return extra["shown"]
+    value = info.default
+    if value is dataclasses.MISSING or value is Ellipsis or repr(value) == "PydanticUndefined":
+        return "required"
+    if isinstance(value, bool):
+        return f"`{str(value).lower()}`"
+    if isinstance(value, str):
+        return f'`"{value}"`'
+    if isinstance(value, tuple):
+        return f"`{list(value)}`"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def attribute_docstrings(cls) -> dict[str, str]:
+    """The docstring under each field of a class body (the parameter dataclasses' style).
+
+    Parameters
+    ----------
+    cls : type
+        A class whose fields are each followed by a string literal.
+
+    Returns
+    -------
+    dict of str to str
+        Field name -> its docstring, joined to one line.
+    """
+    import ast
+    import inspect
+    import textwrap
+
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if klass is object or klass.__module__ in ("builtins", "typing"):
+            continue
+        try:
+            body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
+        except (OSError, TypeError):
+            continue
+        for node, after in zip(body, body[1:], strict=False):
+            target = node.target if isinstance(node, ast.AnnAssign) else None
+            if isinstance(node, ast.Assign) and len(node.targets) == 1:
+                target = node.targets[0]
+            text = after.value.value if isinstance(after, ast.Expr) and isinstance(
+                after.value, ast.Constant) else None  # fmt: skip
+            if isinstance(target, ast.Name) and isinstance(text, str):
+                docs[target.id] = " ".join(text.split())
+    return docs
+
+
+def _param_rows(cls) -> list[str]:
+    docs = attribute_docstrings(cls)
+    return [
+        f"| `{f.name}` | number | {f.default:g} | {docs.get(f.name, '')} |" for f in fields(cls)
+    ]
+
+
+def key_reference() -> str:
+    """The key reference of ``docs/scenarios.md``, generated from the schema.
+
+    Returns
+    -------
+    str
+        Markdown: one table per scenario table (key, type, default, meaning).
+    """
+    out = [
+        "Units are SI: metres, seconds, radians. Vehicles are numbered 1..n; entries of",
+        "arrays are numbered from 1 in error messages (`formation.positions[3]` is",
+        "vehicle 3, `trajectory.segments[1]` the first segment).",
+        "",
+    ]
+    header = ["| key | type | default | meaning |", "|---|---|---|---|"]
+    sections = [*(("schema", t, c) for t, c in _SCHEMAS.items()),
+                ("params", "vehicle", QuadrotorParams), ("params", "gains", VehicleGains)]  # fmt: skip
+    for what, table, cls in sections:
+        doc = (cls.__doc__ or "").strip().split("\n\n")
+        title = doc[0].strip().replace("``", "`").replace(" -- ", " — ").rstrip(".")
+        if what == "params":
+            title = f"`[{table}]` — {cls.__doc__.strip().splitlines()[0].rstrip('.')}"
+        out += [f"### {title}", ""]
+        body = " ".join(" ".join(p.split()) for p in doc[1:]).replace("``", "`")
+        if what == "params":
+            body = f"Overrides of `{cls.__name__}` (`formation_blocks/params.py`)."
+        if body:
+            out += [body, ""]
+        rows = list(header)
+        if what == "schema":
+            for name, info in _fields(cls).items():
+                rows.append(f"| `{name}` | {_type_text(info, cls)} | {_default_text(info)} | "
+                            f"{info.description} |")  # fmt: skip
+        else:
+            rows += _param_rows(cls)
+        if table == "correction":
+            rows += _param_rows(ReferenceControllerParams)
+        if table == "trajectory":
+            rows += ["", "Each segment:", "", *header]
+            for name, info in _fields(TrajectorySegment).items():
+                rows.append(f"| `{name}` | {_type_text(info, TrajectorySegment)} | "
+                            f"{_default_text(info)} | {info.description} |")  # fmt: skip
+        out += [*rows, ""]
+    return "\n".join(out).rstrip() + "\n"
+
+
+DOCS_BEGIN = "<!-- key reference: generated by `python -m formation_blocks.scenario --docs` -->"
+DOCS_END = "<!-- end of the generated key reference -->"
+
+
+def _docs_page() -> Path:
+    return Path(__file__).resolve().parent.parent / "docs" / "scenarios.md"
+
+
+def docs_with_reference(text: str) -> str:
+    """``text`` (docs/scenarios.md) with its generated key reference replaced.
+
+    Parameters
+    ----------
+    text : str
+        The page, holding :data:`DOCS_BEGIN` and :data:`DOCS_END`.
+
+    Returns
+    -------
+    str
+    """
+    start, end = text.index(DOCS_BEGIN) + len(DOCS_BEGIN), text.index(DOCS_END)
+    return text[:start] + "\n\n" + key_reference() + "\n" + text[end:]
 
 
 # --------------------------------------------------------------------------- files
@@ -1305,3 +1389,13 @@ def load_scenario(scenario: str | os.PathLike) -> Scenario:
         return Scenario.from_dict(data, source=path)
     except RecursionError:
         raise ScenarioError(None, "nested too deeply to read", source=str(path)) from None
+
+
+if __name__ == "__main__":  # pragma: no cover
+    if sys.argv[1:] != ["--docs"]:
+        sys.exit(
+            "usage: python -m formation_blocks.scenario --docs   (rewrites docs/scenarios.md)"
+        )
+    page = _docs_page()
+    page.write_text(docs_with_reference(page.read_text(encoding="utf-8")), encoding="utf-8")
+    print(f"{page}: key reference regenerated")

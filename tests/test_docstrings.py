@@ -6,7 +6,8 @@ function names every parameter of its signature under ``Parameters`` and has a
 public class documents its constructor's parameters under ``Parameters`` or
 ``Attributes``, or -- the project's style for frozen settings, one line per
 constant with its unit and source -- by a docstring right under the field,
-which Sphinx's autodoc shows as well. "Public" means listed in a library module's ``__all__`` (or, for
+which Sphinx's autodoc shows as well (or, for the scenario schema, by the
+field's pydantic ``description``). "Public" means listed in a library module's ``__all__`` (or, for
 a module without one, a name without a leading underscore defined there).
 The doctests themselves run with the suite (``--doctest-modules`` in pyproject).
 """
@@ -24,6 +25,7 @@ import pytest
 from numpydoc.docscrape import NumpyDocString
 
 import formation_blocks
+from formation_blocks.scenario import attribute_docstrings
 
 # diagram_view.py is being changed by the teaching helper this session and is to be
 # split into a subpackage (issue 14, item 9); its gaps are listed here, strictly: a
@@ -50,7 +52,7 @@ KNOWN_GAPS = {
 
 def _public_objects():
     for info in pkgutil.iter_modules(formation_blocks.__path__):
-        if info.name.startswith("_"):
+        if info.name.startswith("_") or info.ispkg:  # the studies (analysis) are not the library
             continue
         module = importlib.import_module(f"formation_blocks.{info.name}")
         names = getattr(module, "__all__", None)
@@ -88,24 +90,9 @@ def _signature_names(sig: inspect.Signature) -> list[str]:
 
 
 def _field_docstrings(cls) -> set[str]:
-    """Names of class-body fields followed by a string literal (attribute docstrings)."""
-    names: set[str] = set()
-    for klass in cls.__mro__:
-        if klass is object or klass.__module__ in ("builtins", "typing"):
-            continue
-        try:
-            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
-        except (OSError, TypeError):
-            continue
-        body = tree.body[0].body
-        for node, after in zip(body, body[1:], strict=False):
-            target = node.target if isinstance(node, ast.AnnAssign) else None
-            if isinstance(node, ast.Assign) and len(node.targets) == 1:
-                target = node.targets[0]
-            documented = isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
-            if isinstance(target, ast.Name) and documented and isinstance(after.value.value, str):
-                names.add(target.id)
-    return names
+    """Fields documented beside their definition: attribute docstrings or schema descriptions."""
+    described = {n for n, f in getattr(cls, "__pydantic_fields__", {}).items() if f.description}
+    return set(attribute_docstrings(cls)) | described
 
 
 def _returns_value(fn) -> bool:

@@ -124,16 +124,18 @@ def test_an_empty_file_is_the_thesis_run(tmp_path):
 # --------------------------------------------------------------------------- documentation
 
 
-def test_every_key_is_documented():
+def test_the_key_reference_is_generated_from_the_schema():
+    """docs/scenarios.md carries the reference that key_reference() makes (one source)."""
     docs = DOCS.read_text(encoding="utf-8")
-    module = scenario_module.__doc__
+    assert docs == scenario_module.docs_with_reference(docs), (
+        "docs/scenarios.md is out of date: run python -m formation_blocks.scenario --docs"
+    )
     for table, keys in TABLES.items():
-        assert f"[{table}]" in docs and f"[{table}]" in module, table
+        assert f"`[{table}]`" in docs, table
         for key in keys:
-            assert f"`{key}`" in docs, f"docs/scenarios.md does not document {table}.{key}"
-            assert f"``{key}``" in module, f"the module docstring misses {table}.{key}"
+            assert f"| `{key}` |" in docs, f"docs/scenarios.md does not document {table}.{key}"
     for key in ("component", "start", "end", "value"):
-        assert f"`{key}`" in docs and f"``{key}``" in module
+        assert f"| `{key}` |" in docs
 
 
 def test_documented_error_messages_are_real():
@@ -220,7 +222,7 @@ ERRORS = [
     ({"formation": {"shape": "circle", "radius": -2.0}}, "formation.radius", "positive"),
     ({"formation": {"shape": "grid", "spacing": 0}}, "formation.spacing", "positive"),
     ({"formation": {"shape": "grid", "columns": 0}}, "formation.columns", "at least 1"),
-    ({"formation": {"shape": "grid", "columns": 7}}, "formation.columns", "more than the n"),
+    ({"formation": {"shape": "grid", "columns": 7}}, "formation.columns", "from 1 to n = 6"),
     (
         {"graph": {"kind": "erdos_renyi", "p": 0.0}, "formation": {"n": 6}},
         "graph.p",
@@ -302,8 +304,8 @@ ERRORS = [
     ),
     (
         {"formation": {"n": 6}, "graph": {"kind": "edges", "edges": [[1, 2], [2, 7]]}},
-        "graph.edges[2]",
-        "names vehicle 7",
+        "graph.edges",  # the graph's own check: it names the edge
+        "edge (2, 7) names vehicle 7",
     ),
     ({"graph": {"vl_links": [7]}}, "graph.vl_links", "names vehicle 7"),
     # the library's own checks, under the key they concern
