@@ -25,9 +25,15 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
+from formation_blocks.animation import vehicle_colors
 from formation_blocks.consensus import true_max_distance
 from formation_blocks.graph import CommunicationGraph
-from formation_blocks.metrics import formation_performance, limit_violation, signal
+from formation_blocks.metrics import (
+    formation_performance,
+    limit_violation,
+    signal,
+    vehicle_count,
+)
 from formation_blocks.rotations import rotation_matrix
 
 __all__ = [
@@ -83,14 +89,6 @@ def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = DPI) -> None:
     fig.savefig(path, dpi=dpi)
 
 
-def vehicle_count(response) -> int:
-    """Number of vehicles in a formation response (outputs ``r1[0]`` ...)."""
-    n = 0
-    while f"r{n + 1}[0]" in response.output_labels:
-        n += 1
-    return n
-
-
 def world_offsets(response) -> np.ndarray:
     """Desired world-frame offsets p_i = r_i^d - xi_i[0:3] (ERRATA C5), shape (n, 3, N).
 
@@ -121,13 +119,6 @@ def _hops(h) -> str:
     """'1 hop' or '3 hops'."""
     h = int(h)
     return f"{h} hop" if h == 1 else f"{h} hops"
-
-
-def _vehicle_colours(n: int) -> list:
-    from matplotlib import colormaps
-
-    cmap = colormaps["tab10"] if n <= 10 else colormaps["viridis"]
-    return [cmap(k if n <= 10 else k / max(n - 1, 1)) for k in range(n)]
 
 
 # --------------------------------------------------------------------------- 5.4, 5.5
@@ -179,7 +170,7 @@ def consensus_alpha_figure(response, graph: CommunicationGraph, links: str) -> F
     t = np.asarray(response.time)
     n = vehicle_count(response)
     hops = graph.hops_from_leader()
-    colours = _vehicle_colours(n)
+    colours = vehicle_colors(n)
     alpha_r = signal(response, "xi_r[3]")
     fig = Figure(figsize=(9, 7), layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(1, 1))
@@ -342,7 +333,7 @@ def _snapshot(ax, response, k: int, side: float, shape_range: float) -> dict:
     ):
         ax.quiver(*origin, *(length * R[:, j]), color=colour, lw=1.8, arrow_length_ratio=0.25,
                   label=f"frame axis {name}")  # fmt: skip
-    colours = _vehicle_colours(n)
+    colours = vehicle_colors(n)
     for i in range(n):
         ax.plot(*[[v] for v in desired[i]], "o", color=colours[i], ms=6, mec="k", mew=0.4)
         ax.plot(*[[v] for v in actual[i]], "D", color=colours[i], ms=6, mfc="none", mew=1.4)
@@ -572,7 +563,7 @@ def vehicle_performance_figure(response, title: str) -> Figure:
     perf = formation_performance(response)
     t = np.asarray(response.time)
     running = perf["J_r_over_time"]
-    colours = _vehicle_colours(running.shape[0])
+    colours = vehicle_colors(running.shape[0])
     fig = Figure(figsize=(9, 5.5), layout="constrained")
     ax = fig.subplots()
     for i, curve in enumerate(running):

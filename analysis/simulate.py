@@ -50,6 +50,7 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
+from formation_blocks.animation import vehicle_colors
 from formation_blocks.engine import SimulationError
 from formation_blocks.experiment import FormationRun
 from formation_blocks.metrics import (
@@ -254,18 +255,11 @@ def format_summary(summary: dict, markdown: bool = True) -> str:
 # --------------------------------------------------------------------------- figures
 
 
-def _vehicle_colors(n: int) -> list:
-    from matplotlib import colormaps
-
-    cmap = colormaps["tab10" if n <= 10 else "tab20"]
-    return [cmap(k % cmap.N) for k in range(n)]
-
-
 def positions_figure(scenario: Scenario, result: FormationRun) -> Figure:
     """x, y, z of every vehicle against its desired position r_i^d (4.5)."""
     response, n = result.response, scenario.n
     t = np.asarray(response.time)
-    colors = _vehicle_colors(n)
+    colors = vehicle_colors(n)
     fig = Figure(figsize=(11, 8), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     origin = signal(response, "xi_r", 3)
@@ -293,7 +287,7 @@ def position_errors_figure(scenario: Scenario, result: FormationRun) -> Figure:
     response, n = result.response, scenario.n
     t = np.asarray(response.time)
     l1 = position_errors(response).sum(axis=1)
-    colors = _vehicle_colors(n)
+    colors = vehicle_colors(n)
     fig = Figure(figsize=(11, 4.5), layout="constrained")
     ax = fig.subplots()
     for i in range(n):

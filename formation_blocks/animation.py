@@ -36,23 +36,44 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from .metrics import signal
+from .metrics import signal, vehicle_count
 from .rotations import rotation_matrix
 
-__all__ = ["animate_formation", "formation_frames", "save_animation", "save_frames", "to_html"]
+__all__ = [
+    "animate_formation",
+    "formation_frames",
+    "save_animation",
+    "save_frames",
+    "to_html",
+    "vehicle_colors",
+]
 
-_COLORS = (
-    "#1f77b4",
-    "#ff7f0e",
-    "#2ca02c",
-    "#d62728",
-    "#9467bd",
-    "#8c564b",
-    "#e377c2",
-    "#7f7f7f",
-    "#bcbd22",
-    "#17becf",
-)
+
+def vehicle_colors(n: int) -> list:
+    """One colour per vehicle, the same in every figure and animation of the project.
+
+    Up to 10 vehicles, matplotlib's own default cycle (``tab10``: C0, C1, ...);
+    beyond that, ``viridis`` sampled evenly, so neighbouring vehicle numbers get
+    neighbouring colours instead of a repeating cycle.
+
+    Parameters
+    ----------
+    n : int
+        Number of vehicles.
+
+    Returns
+    -------
+    list
+        ``n`` RGBA tuples, vehicle 1 first.
+    """
+    from matplotlib import colormaps
+
+    if n <= 10:
+        return list(colormaps["tab10"].colors[:n])
+    cmap = colormaps["viridis"]
+    return [cmap(k / (n - 1)) for k in range(n)]
+
+
 _AXIS_COLORS = ("#c62828", "#2e7d32", "#1565c0")  # X_R, Y_R, Z_R
 _FRAME_COLOR = "#37474f"
 
@@ -64,14 +85,6 @@ _EDGES = [
     for b in range(a + 1, 8)
     if np.count_nonzero(_CORNERS[a] != _CORNERS[b]) == 1
 ]
-
-
-def _vehicle_count(response) -> int:
-    labels = list(getattr(response, "output_labels", None) or [])
-    n = 0
-    while f"r{n + 1}[0]" in labels and f"rd{n + 1}[0]" in labels:
-        n += 1
-    return n
 
 
 def formation_frames(response, n: int | None = None, frame: str = "xi_c") -> dict:
@@ -102,7 +115,7 @@ def formation_frames(response, n: int | None = None, frame: str = "xi_c") -> dic
         If the response has no vehicle outputs, or ``n`` is more than it has.
     """
     response = getattr(response, "response", response)  # a FormationRun
-    available = _vehicle_count(response)
+    available = vehicle_count(response, require=False)
     if available == 0:
         raise ValueError(
             "the response has no vehicle outputs r1[0..2], rd1[0..2]: animate the response "
@@ -284,7 +297,7 @@ def animate_formation(
             title += f" and the {what.get(data['frame_name'], 'frame')} ${sym}$"
     fig.suptitle(title, fontsize=11, y=0.98)
 
-    colors = [_COLORS[i % len(_COLORS)] for i in range(nveh)]
+    colors = vehicle_colors(nveh)
     if xi is not None and show_path:
         ax.plot(*xi[:3], color=_FRAME_COLOR, lw=0.8, ls=":", alpha=0.7)
     cube_line = ax.plot([], [], [], color=_FRAME_COLOR, lw=1.0, alpha=0.8)[0]

@@ -39,6 +39,7 @@ from .diagram import Diagram
 from .governors import GovernorSettings, reference_stage
 from .graph import THESIS_TREE, CommunicationGraph
 from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
+from .reference_control import REFERENCE_CONTROLLER_OUTPUTS
 from .shapes import as_shape, line
 from .trajectory import reference_trajectory
 from .vehicle_control import closed_loop_vehicle
@@ -46,19 +47,6 @@ from .vehicle_control import closed_loop_vehicle
 __all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
 
 LINK_MODES = ("ideal", "networked")
-
-_CONTROLLER_OUTPUTS = {
-    "xi_c": 6,
-    "dxi_c": 6,
-    "ddxi_c": 6,
-    "c_a": 6,
-    "a_max1": 3,
-    "a_max2": 3,
-    "a_pos1": 3,
-    "a_neg1": 3,
-    "a_pos2": 3,
-    "a_neg2": 3,
-}
 
 
 def _resolve_graph(graph, n: int | None) -> CommunicationGraph:
@@ -306,10 +294,9 @@ def formation_diagram(
 
     for sig in ("xi_r", "dxi_r", "ddxi_r"):
         export("reference_trajectory", sig, 6)
-    for sig, size in _CONTROLLER_OUTPUTS.items():
-        export("reference_controller", sig, size)
-    outlist.append("reference_controller.qp_slack")
-    outputs.append("qp_slack")
+    for label in REFERENCE_CONTROLLER_OUTPUTS:  # xi_c ... a_neg2, qp_slack: the block's own list
+        outlist.append(f"reference_controller.{label}")
+        outputs.append(label)
     export(zeta_source, "zeta", 6)
     for spec, as_name in stage.exports:
         outlist.append(spec)

@@ -12,9 +12,11 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
+from scipy.integrate import cumulative_trapezoid, trapezoid
 
 __all__ = [
     "signal",
+    "vehicle_count",
     "position_errors",
     "formation_performance",
     "consensus_performance",
@@ -89,11 +91,30 @@ def signal(response, name: str, size: int | None = None) -> np.ndarray:
     return np.vstack([response.outputs[labels.index(f"{name}[{k}]")] for k in range(size)])
 
 
-def _vehicle_count(response) -> int:
+def vehicle_count(response, require: bool = True) -> int:
+    """Number of vehicles in a formation response: its outputs ``r1[0]``, ``r2[0]`` ...
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        Any response (a missing ``output_labels`` counts as no vehicles).
+    require : bool, optional
+        Raise when there is no vehicle (otherwise return 0).
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ValueError
+        If ``require`` and the response has no vehicle outputs.
+    """
+    labels = set(getattr(response, "output_labels", None) or ())
     n = 0
-    while f"r{n + 1}[0]" in response.output_labels:
+    while f"r{n + 1}[0]" in labels:
         n += 1
-    if n == 0:
+    if require and n == 0:
         raise ValueError("the response has no vehicle outputs r1[0] ...: is it a formation run?")
     return n
 
@@ -111,15 +132,24 @@ def position_errors(response) -> np.ndarray:
     numpy.ndarray
         Shaped (n, 3, len(time)) [m].
     """
-    n = _vehicle_count(response)
+    n = vehicle_count(response)
     return np.stack([np.abs(signal(response, f"rd{i}", 3) - signal(response, f"r{i}", 3))
                      for i in range(1, n + 1)])  # fmt: skip
 
 
 def _integral(time: np.ndarray, values: np.ndarray, start: float, end: float | None) -> np.ndarray:
+    """Trapezoid integral of ``values`` over time on [start, end] (the output samples)."""
     end = time[-1] if end is None else end
     keep = (time >= start - 1e-12) & (time <= end + 1e-12)
-    return np.trapezoid(values[..., keep], time[keep], axis=-1)
+    return trapezoid(values[..., keep], time[keep], axis=-1)
+
+
+def _running_integral(time: np.ndarray, values: np.ndarray, start: float) -> np.ndarray:
+    """The integral of ``values`` from ``start`` to each sample (zero before ``start``)."""
+    after = time >= start - 1e-12
+    running = np.zeros_like(values)
+    running[..., after] = cumulative_trapezoid(values[..., after], time[after], axis=-1, initial=0)
+    return running
 
 
 def formation_performance(response, start: float = 0.5, end: float | None = None) -> dict:
@@ -146,16 +176,11 @@ def formation_performance(response, start: float = 0.5, end: float | None = None
     err = position_errors(response)
     l1 = err.sum(axis=1)  # ||e_ri||_1
     J_r = _integral(time, l1, start, end)
-    running = np.zeros_like(l1)
     after = time >= start - 1e-12
-    for i in range(l1.shape[0]):
-        seg = np.concatenate([[0.0], np.cumsum(np.diff(time[after]) * 0.5 *
-                                               (l1[i, after][1:] + l1[i, after][:-1]))])  # fmt: skip
-        running[i, after] = seg
     return {
         "J_r": J_r.tolist(),
         "J_total": float(J_r.sum()),
-        "J_r_over_time": running,
+        "J_r_over_time": _running_integral(time, l1, start),
         "max_position_error": float(err[:, :, after].max()),
     }
 
@@ -178,7 +203,7 @@ def consensus_performance(response, component: int = 3, end: float | None = None
         One integral per vehicle.
     """
     time = np.asarray(response.time)
-    n = _vehicle_count(response)
+    n = vehicle_count(response)
     ref = signal(response, f"xi_r[{component}]")
     errs = np.stack(
         [np.abs(ref - signal(response, f"xi{i}[{component}]")) for i in range(1, n + 1)]
@@ -315,7 +340,7 @@ def formation_shape(response) -> np.ndarray:
     """
     from .rotations import rotation_matrix
 
-    n = _vehicle_count(response)
+    n = vehicle_count(response)
     shape = np.zeros((n, 3))
     for i in range(1, n + 1):
         xi0 = signal(response, f"xi{i}", 6)[:, 0]
@@ -360,12 +385,10 @@ def reference_lag(response, start: float = 0.5, end: float | None = None, shape=
     """
     time = np.asarray(response.time)
     l1 = _reference_errors(response, shape).sum(axis=(0, 1))
-    after = time >= start - 1e-12
-    running = np.zeros_like(l1)
-    running[after] = np.concatenate(
-        [[0.0], np.cumsum(np.diff(time[after]) * 0.5 * (l1[after][1:] + l1[after][:-1]))]
-    )
-    return {"J_ref": float(_integral(time, l1, start, end)), "J_ref_over_time": running}
+    return {
+        "J_ref": float(_integral(time, l1, start, end)),
+        "J_ref_over_time": _running_integral(time, l1, start),
+    }
 
 
 def completion_time(

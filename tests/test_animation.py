@@ -103,3 +103,14 @@ def test_bad_arguments_are_rejected(run):
         animate_formation(run.response, trail=-1.0)
     with pytest.raises(ValueError, match="aspect"):
         animate_formation(run.response, aspect="square")
+
+
+def test_one_colour_per_vehicle_from_matplotlibs_own_cycles():
+    from matplotlib.colors import to_rgba
+
+    from formation_blocks.animation import vehicle_colors
+
+    six = vehicle_colors(6)
+    assert [to_rgba(c) for c in six] == [to_rgba(f"C{k}") for k in range(6)]  # default cycle
+    many = vehicle_colors(25)
+    assert len(many) == 25 and len({tuple(c) for c in many}) == 25  # no repeats beyond 10
