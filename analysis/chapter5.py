@@ -52,10 +52,18 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_blocks._tables import markdown_table
 from formation_blocks.consensus import NetworkedLinks, true_max_distance
 from formation_blocks.conventions import conventions_summary, summary_entry
 from formation_blocks.engine import DEFAULT_DT
-from formation_blocks.experiment import OUTPUT_STEP, THESIS_DURATION, FormationRun, run_formation
+from formation_blocks.experiment import (
+    OUTPUT_STEP,
+    THESIS_DURATION,
+    DurationError,
+    FormationRun,
+    check_duration,
+    run_formation,
+)
 from formation_blocks.formation import formation_diagram
 from formation_blocks.graph import THESIS_TREE
 from formation_blocks.metrics import (
@@ -209,21 +217,9 @@ class Chapter5Runs:
 
 def _check_duration(duration: float, output_step: float) -> float:
     try:
-        duration = float(duration)
-    except (TypeError, ValueError):
-        raise InputError(f"duration = {duration!r} is not a number of seconds") from None
-    if not (math.isfinite(duration) and MIN_DURATION <= duration <= MAX_DURATION):
-        raise InputError(
-            f"duration = {duration:g} s: must lie in [{MIN_DURATION:g}, {MAX_DURATION:g}] s "
-            "(the performance integrals (5.13) start at 0.5 s)"
-        )
-    steps = round(duration / output_step)
-    if abs(steps * output_step - duration) > 1e-9 * duration:
-        raise InputError(
-            f"duration = {duration:g} s is not a whole number of output steps of "
-            f"{output_step:g} s: round it to {steps * output_step:g} s"
-        )
-    return duration
+        return check_duration(duration, output_step, shortest=MIN_DURATION, longest=MAX_DURATION)
+    except DurationError as err:
+        raise InputError(str(err)) from None
 
 
 def _check_overrides(overrides: dict) -> None:
@@ -739,14 +735,7 @@ def _g(value, digits: int = 4) -> str:
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence]) -> list[str]:
-    cells = [[str(c) for c in header]] + [[_g(c) if not isinstance(c, str) else c for c in r]
-                                          for r in rows]  # fmt: skip
-    widths = [max(len(row[k]) for row in cells) for k in range(len(header))]
-    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(cells[0], widths, strict=True)) + " |"]
-    lines.append("|" + "|".join("-" * (w + 2) for w in widths) + "|")
-    lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) + " |"
-              for row in cells[1:]]  # fmt: skip
-    return lines
+    return markdown_table(header, rows, cell=_g, align=True)
 
 
 def format_table(summary: dict) -> str:
@@ -1039,11 +1028,10 @@ def _duration_arg(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not (math.isfinite(value) and MIN_DURATION <= value <= MAX_DURATION):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: the duration must lie in [{MIN_DURATION:g}, {MAX_DURATION:g}] s"
-        )
-    return value
+    try:
+        return _check_duration(value, OUTPUT_STEP)
+    except InputError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from formation_blocks._tables import markdown_table
+
 from . import atomic_output_dir, write_json
 
 __all__ = ["study", "add_arguments", "main"]
@@ -75,15 +77,13 @@ def format_table(result: dict) -> str:
             f"{key.replace('_', ' ')} (reference dt = {block['reference_dt']} s, "
             f"J_total = {block['reference_J_total']:.4f} m s)",
             "",
-            "| dt [s] | J_total rel. error | max position error [m] | max a_max1 error [m/s^2] "
-            "| wall [s] |",
-            "|---|---|---|---|---|",
         ]
-        for r in block["rows"]:
-            lines.append(
-                f"| {r['dt']} | {r['J_total_rel_error']:.1e} | {r['position_error_m']:.1e} | "
-                f"{r['a_max1_error']:.1e} | {r['wall_s']:.3f} |"
-            )
+        lines += markdown_table(
+            ["dt [s]", "J_total rel. error", "max position error [m]",
+             "max a_max1 error [m/s^2]", "wall [s]"],
+            [[f"{r['dt']}", f"{r['J_total_rel_error']:.1e}", f"{r['position_error_m']:.1e}",
+              f"{r['a_max1_error']:.1e}", f"{r['wall_s']:.3f}"] for r in block["rows"]],
+        )  # fmt: skip
         lines.append("")
     return "\n".join(lines)
 

@@ -50,6 +50,7 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
+from formation_blocks._tables import markdown_table
 from formation_blocks.animation import vehicle_colors
 from formation_blocks.engine import SimulationError
 from formation_blocks.experiment import FormationRun
@@ -183,11 +184,6 @@ def _setup_rows(summary: dict) -> list[tuple[str, str]]:
     ]
 
 
-def _cell(text: str) -> str:
-    """Text for a Markdown table cell (a bare ``|`` would end the cell)."""
-    return str(text).replace("|", "\\|")
-
-
 def _number(value) -> str:
     return "n/a" if value is None else f"{value:.6g}"
 
@@ -200,31 +196,35 @@ def format_summary(summary: dict, markdown: bool = True) -> str:
         lines += [summary["description"], ""]
     if summary["source"]:
         lines += [f"Scenario file: `{summary['source']}`", ""]
-    lines += ["## Setup", "", "| | |", "|---|---|"]
-    lines += [f"| {k} | {_cell(v)} |" for k, v in _setup_rows(summary)]
-    lines += [
-        "",
-        "## Results",
-        "",
-        "| metric | value | unit |",
-        "|---|---|---|",
-        f"| J_total (5.14) | {_number(m['J_total'])} | m s |",
-        f"| max position error after 0.5 s | {_number(m['max_position_error'])} | m |",
-        f"| max limit violation | {_number(m['max_limit_violation'])} | m/s² |",
-        f"| QP infeasible instants | {m['qp_infeasible_steps']} | of the output samples |",
-        f"| J_ref (lag of xi_contr behind xi^r) | {_number(m.get('J_ref'))} | m s |",
-        f"| completion time (within {_number(m.get('completion_tolerance_m'))} m, "
-        f"{_number(m.get('completion_tolerance_rad'))} rad) | "
-        f"{_number(m.get('completion_time'))} | s |",
-        f"| final pose error | {_number(m.get('final_pose_error'))} | m |",
-        "",
-        "| vehicle | hops from VL | J_r (5.13) [m s] | J_alpha (5.11) [rad s] |",
-        "|---|---|---|---|",
-    ]
-    for i, (hops, J_r, J_alpha) in enumerate(
-        zip(m["hops_from_leader"], m["J_r"], m["J_alpha"], strict=True), start=1
-    ):
-        lines.append(f"| {i} | {hops} | {_number(J_r)} | {_number(J_alpha)} |")
+    lines += ["## Setup", ""]
+    lines += markdown_table(["", ""], [[k, str(v)] for k, v in _setup_rows(summary)])
+    completion = (
+        f"completion time (within {_number(m.get('completion_tolerance_m'))} m, "
+        f"{_number(m.get('completion_tolerance_rad'))} rad)"
+    )
+    lines += ["", "## Results", ""]
+    lines += markdown_table(
+        ["metric", "value", "unit"],
+        [
+            ["J_total (5.14)", _number(m["J_total"]), "m s"],
+            ["max position error after 0.5 s", _number(m["max_position_error"]), "m"],
+            ["max limit violation", _number(m["max_limit_violation"]), "m/s²"],
+            ["QP infeasible instants", str(m["qp_infeasible_steps"]), "of the output samples"],
+            ["J_ref (lag of xi_contr behind xi^r)", _number(m.get("J_ref")), "m s"],
+            [completion, _number(m.get("completion_time")), "s"],
+            ["final pose error", _number(m.get("final_pose_error")), "m"],
+        ],
+    )
+    lines.append("")
+    lines += markdown_table(
+        ["vehicle", "hops from VL", "J_r (5.13) [m s]", "J_alpha (5.11) [rad s]"],
+        [
+            [str(i), str(hops), _number(J_r), _number(J_alpha)]
+            for i, (hops, J_r, J_alpha) in enumerate(
+                zip(m["hops_from_leader"], m["J_r"], m["J_alpha"], strict=True), start=1
+            )
+        ],
+    )
     t = summary["timing"]
     lines += [
         "",
@@ -239,14 +239,14 @@ def format_summary(summary: dict, markdown: bool = True) -> str:
         "",
         "The modelling choices of `ERRATA.md` this run uses.",
         "",
-        "| # | topic | used |",
-        "|---|---|---|",
     ]
+    rows = []
     for name, entry in summary["conventions"].items():
         number, _, topic = name.partition("_")
         if not topic or not number[1:].isdigit():
             number, topic = "", name
-        lines.append(f"| {number} | {topic.replace('_', ' ')} | {_cell(entry['value'])} |")
+        rows.append([number, topic.replace("_", " "), str(entry["value"])])
+    lines += markdown_table(["#", "topic", "used"], rows)
     lines += ["", "## Figures", ""]
     lines += [f"![{p}]({p})" for p in PRODUCTS if p.endswith(".png")]
     return "\n".join(lines) + "\n"

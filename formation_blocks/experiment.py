@@ -13,6 +13,7 @@ True
 from __future__ import annotations
 
 import math
+import numbers
 import time
 import warnings
 from dataclasses import dataclass
@@ -25,12 +26,132 @@ from .engine import DEFAULT_DT, RunStatus, check_run_size, simulate
 from .formation import formation_diagram
 from .metrics import consensus_performance, run_metrics
 
-__all__ = ["FormationRun", "run_formation", "THESIS_DURATION", "OUTPUT_STEP"]
+__all__ = [
+    "FormationRun",
+    "run_formation",
+    "check_duration",
+    "DurationError",
+    "THESIS_DURATION",
+    "OUTPUT_STEP",
+]
 
 THESIS_DURATION = 12.0
 """t_sim of Section 5.2.3 [s]."""
 OUTPUT_STEP = 0.01
 """Spacing of the reported samples [s] (the integrator's step is finer)."""
+
+TIME_TOLERANCE = 1e-9
+"""Relative tolerance when one time must be a whole number of another."""
+
+
+class DurationError(ValueError):
+    """A run length or output step that cannot be simulated.
+
+    Parameters
+    ----------
+    key : str
+        ``"duration"`` or ``"output_step"``: the value that is wrong.
+    value : object
+        The value given.
+    problem : str
+        What is wrong, starting with the value (``"12.005 s is not ..."``).
+    """
+
+    def __init__(self, key: str, value, problem: str):
+        self.key, self.value, self.problem = key, value, problem
+        super().__init__(f"{key} = {problem}")
+
+
+def is_multiple(big: float, small: float) -> bool:
+    """True if ``big`` is a whole number (>= 1) of ``small``, to :data:`TIME_TOLERANCE`.
+
+    Parameters
+    ----------
+    big, small : float
+        Positive times [s].
+
+    Returns
+    -------
+    bool
+    """
+    ratio = big / small
+    whole = round(ratio)
+    return whole >= 1 and abs(ratio - whole) <= TIME_TOLERANCE * max(1.0, ratio)
+
+
+def check_duration(
+    duration,
+    output_step: float | None = None,
+    *,
+    shortest: float = 0.0,
+    longest: float = math.inf,
+) -> float:
+    """Check a run length (and its output step); the one check every entry point uses.
+
+    :func:`run_formation`, the scenario's ``[run]`` table, the Chapter 5 study
+    and its ``--duration`` option all call this.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s]: finite and positive (or in ``[shortest, longest]``).
+    output_step : float, optional
+        Spacing of the reported samples [s]; if given, it must be positive, at
+        most ``duration``, and ``duration`` a whole number of it.
+    shortest, longest : float, optional
+        Range the caller accepts [s]; by default any positive time.
+
+    Returns
+    -------
+    float
+        ``duration`` as a float.
+
+    Raises
+    ------
+    DurationError
+        Naming ``duration`` or ``output_step`` and the problem.
+
+    Examples
+    --------
+    >>> check_duration(12.0, 0.01)
+    12.0
+    >>> try:
+    ...     check_duration(1.005, 0.01)
+    ... except DurationError as err:
+    ...     print(err.key, "-", err.problem)
+    duration - 1.005 s is not a whole number of output steps of 0.01 s: round it to 1 s
+    """
+    if isinstance(duration, bool) or not isinstance(duration, numbers.Real):
+        raise DurationError("duration", duration, f"{duration!r} is not a number of seconds")
+    value = float(duration)
+    if not (math.isfinite(value) and value > 0):
+        raise DurationError("duration", duration, f"{duration!r}: must be a positive time in s")
+    if not shortest <= value <= longest:
+        raise DurationError(
+            "duration", duration, f"{value:g} s: must lie in [{shortest:g}, {longest:g}] s"
+        )
+    if output_step is None:
+        return value
+    if isinstance(output_step, bool) or not (
+        isinstance(output_step, int | float) and math.isfinite(output_step) and output_step > 0
+    ):
+        raise DurationError(
+            "output_step", output_step, f"{output_step!r}: must be a positive time in s"
+        )
+    if output_step > value * (1 + TIME_TOLERANCE):
+        raise DurationError(
+            "output_step",
+            output_step,
+            f"{output_step:g} s is longer than the duration {value:g} s",
+        )
+    if not is_multiple(value, output_step):
+        raise DurationError(
+            "duration",
+            duration,
+            f"{value:g} s is not a whole number of output steps of {output_step:g} s: "
+            f"round it to {max(1, round(value / output_step)) * output_step:g} s",
+        )
+    return value
 
 
 @dataclass
@@ -122,8 +243,7 @@ def run_formation(
     -------
     FormationRun
     """
-    if not (np.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration = {duration!r} must be a positive time in s")
+    duration = check_duration(duration)
     if diagram is None:
         graph = formation_kwargs.get("graph")
         if warn and graph is not None and formation_kwargs.get("links", "ideal") == "ideal":
@@ -149,13 +269,8 @@ def run_formation(
         output_step = (
             period * max(1, math.ceil(OUTPUT_STEP / period - 1e-9)) if period else OUTPUT_STEP
         )
-    if not (np.isfinite(output_step) and 0 < output_step <= duration):
-        raise ValueError(f"output_step = {output_step!r} must be in (0, duration]")
+    check_duration(duration, output_step)
     steps = int(round(duration / output_step))
-    if abs(steps * output_step - duration) > 1e-9 * duration:
-        raise ValueError(
-            f"duration {duration} s is not a whole number of output steps of {output_step} s"
-        )
     if dt is not None and not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt = {dt!r} must be a positive step in s")
     nvalues = diagram.nstates + len(diagram.outputs) + len(diagram.inputs)

@@ -64,10 +64,20 @@ from pydantic import BeforeValidator, ConfigDict, Field, ValidationError, create
 from pydantic import dataclasses as pydantic_dataclasses
 from pydantic_core import PydanticCustomError
 
+from ._tables import markdown_table
 from .consensus import NetworkedLinks
 from .conventions import conventions_summary, summary_entry
 from .engine import DEFAULT_DT
-from .experiment import OUTPUT_STEP, THESIS_DURATION, FormationRun, run_formation
+from .experiment import (
+    OUTPUT_STEP,
+    THESIS_DURATION,
+    TIME_TOLERANCE,
+    DurationError,
+    FormationRun,
+    check_duration,
+    is_multiple,
+    run_formation,
+)
 from .formation import LINK_MODES
 from .governors import GOVERNORS
 from .graph import THESIS_TREE, CommunicationGraph
@@ -101,9 +111,6 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
 DEFAULT_SAMPLE_PERIOD = NetworkedLinks().sample_period
 """Link period of ``links.mode = "networked"`` when none is given [s]."""
-
-_TIME_TOL = 1e-9
-"""Relative tolerance of 'is a whole multiple of' between times."""
 
 
 # --------------------------------------------------------------------------- errors
@@ -386,12 +393,6 @@ def _fill(obj, **defaults) -> None:
             object.__setattr__(obj, name, value)
 
 
-def _multiple(big: float, small: float) -> bool:
-    """True if ``big`` is a whole number (>= 1) of ``small``."""
-    ratio = big / small
-    return round(ratio) >= 1 and abs(ratio - round(ratio)) <= _TIME_TOL * max(1.0, ratio)
-
-
 # --------------------------------------------------------------------------- tables
 
 
@@ -414,13 +415,11 @@ class RunSettings:
     description: Text = _key("", "One line saying what the scenario is for.")
 
     def __post_init__(self) -> None:
-        if self.output_step > self.duration:
-            raise _problem("output_step", f"{self.output_step:g} s is longer than run.duration "
-                                          f"= {self.duration:g} s")  # fmt: skip
-        if not _multiple(self.duration, self.output_step):
-            raise _problem("duration", f"{self.duration:g} s is not a whole number of output "
-                                       f"steps (run.output_step = {self.output_step:g} s)")  # fmt: skip
-        if self.dt is not None and self.dt > self.output_step * (1 + _TIME_TOL):
+        try:
+            check_duration(self.duration, self.output_step)
+        except DurationError as err:
+            raise _problem(err.key, err.problem) from None
+        if self.dt is not None and self.dt > self.output_step * (1 + TIME_TOLERANCE):
             raise _problem("dt", f"{self.dt:g} s is longer than run.output_step = "
                                  f"{self.output_step:g} s")  # fmt: skip
 
@@ -840,20 +839,20 @@ class Scenario:
     def _check_periods(self) -> None:
         run, links = self.run_settings, self.links
         if links.mode == "networked":
-            if not _multiple(run.output_step, links.sample_period):
+            if not is_multiple(run.output_step, links.sample_period):
                 raise ScenarioError(
                     "links.sample_period",
                     f"{links.sample_period:g} s does not divide run.output_step = "
                     f"{run.output_step:g} s: the output step must be a whole number of "
                     "link periods",
                 )
-            if run.dt is not None and not _multiple(links.sample_period, run.dt):
+            if run.dt is not None and not is_multiple(links.sample_period, run.dt):
                 raise ScenarioError(
                     "run.dt",
                     f"{run.dt:g} s does not divide links.sample_period = "
                     f"{links.sample_period:g} s",
                 )
-        elif run.dt is not None and not _multiple(run.output_step, run.dt):
+        elif run.dt is not None and not is_multiple(run.output_step, run.dt):
             raise ScenarioError(
                 "run.dt", f"{run.dt:g} s does not divide run.output_step = {run.output_step:g} s"
             )
@@ -1195,10 +1194,15 @@ def attribute_docstrings(cls) -> dict[str, str]:
     return docs
 
 
-def _param_rows(cls) -> list[str]:
+def _param_rows(cls) -> list[list[str]]:
     docs = attribute_docstrings(cls)
+    return [[f"`{f.name}`", "number", f"{f.default:g}", docs.get(f.name, "")] for f in fields(cls)]
+
+
+def _schema_rows(cls) -> list[list[str]]:
     return [
-        f"| `{f.name}` | number | {f.default:g} | {docs.get(f.name, '')} |" for f in fields(cls)
+        [f"`{name}`", _type_text(info, cls), _default_text(info), info.description]
+        for name, info in _fields(cls).items()
     ]
 
 
@@ -1216,7 +1220,7 @@ def key_reference() -> str:
         "vehicle 3, `trajectory.segments[1]` the first segment).",
         "",
     ]
-    header = ["| key | type | default | meaning |", "|---|---|---|---|"]
+    header = ["key", "type", "default", "meaning"]
     sections = [*(("schema", t, c) for t, c in _SCHEMAS.items()),
                 ("params", "vehicle", QuadrotorParams), ("params", "gains", VehicleGains)]  # fmt: skip
     for what, table, cls in sections:
@@ -1230,21 +1234,18 @@ def key_reference() -> str:
             body = f"Overrides of `{cls.__name__}` (`formation_blocks/params.py`)."
         if body:
             out += [body, ""]
-        rows = list(header)
-        if what == "schema":
-            for name, info in _fields(cls).items():
-                rows.append(f"| `{name}` | {_type_text(info, cls)} | {_default_text(info)} | "
-                            f"{info.description} |")  # fmt: skip
-        else:
-            rows += _param_rows(cls)
+        rows = _schema_rows(cls) if what == "schema" else _param_rows(cls)
         if table == "correction":
             rows += _param_rows(ReferenceControllerParams)
+        out += markdown_table(header, rows)
         if table == "trajectory":
-            rows += ["", "Each segment:", "", *header]
-            for name, info in _fields(TrajectorySegment).items():
-                rows.append(f"| `{name}` | {_type_text(info, TrajectorySegment)} | "
-                            f"{_default_text(info)} | {info.description} |")  # fmt: skip
-        out += [*rows, ""]
+            out += [
+                "",
+                "Each segment:",
+                "",
+                *markdown_table(header, _schema_rows(TrajectorySegment)),
+            ]
+        out.append("")
     return "\n".join(out).rstrip() + "\n"
 
 
