@@ -823,7 +823,8 @@ def _fastest_modes(J: ca.DM, n: int, k: int = 8):
     if n <= 3 * k + 2:
         return np.linalg.eig(A.toarray())
     try:
-        return sla.eigs(A, k=k, which="LM", tol=1e-6, maxiter=20 * n)
+        v0 = np.random.default_rng(0).standard_normal(n)  # ARPACK's own start is random:
+        return sla.eigs(A, k=k, which="LM", tol=1e-6, maxiter=20 * n, v0=v0)  # same answer
     except (sla.ArpackNoConvergence, sla.ArpackError):
         return None, None
 

@@ -31,6 +31,8 @@ __all__ = [
     "run_formation",
     "check_duration",
     "DurationError",
+    "run_timepts",
+    "measure_run",
     "THESIS_DURATION",
     "OUTPUT_STEP",
 ]
@@ -264,6 +266,35 @@ def run_formation(
         raise ValueError("give either a diagram or formation arguments, not both")
     elif not isinstance(diagram, Diagram):
         raise TypeError(f"diagram must be a Diagram, got {type(diagram).__name__}")
+    timepts = run_timepts(diagram, duration, output_step, dt)
+    if initial_state is None:
+        initial_state = diagram.info.get("initial_state")
+    start = time.perf_counter()
+    response = simulate(diagram, timepts, initial_state=initial_state, dt=dt, params=params)
+    wall = time.perf_counter() - start
+    metrics, status = measure_run(response, diagram, warn)
+    return FormationRun(response, metrics, diagram, wall, status)
+
+
+def run_timepts(diagram: Diagram, duration: float, output_step: float | None, dt) -> np.ndarray:
+    """The output times of a run of ``diagram`` (checked), as :func:`run_formation` uses them.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        The model (its sample periods decide the default output step).
+    duration : float
+        Simulated time [s].
+    output_step : float or None
+        Spacing of the reported samples [s]; see :func:`run_formation`.
+    dt : float or None
+        Integrator step [s] (checked here, used by the engine).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``0, output_step, ..., duration``.
+    """
     if output_step is None:  # OUTPUT_STEP, or the first multiple of the sample period after it
         period = max(diagram.sample_periods, default=0.0)
         output_step = (
@@ -278,11 +309,28 @@ def run_formation(
         diagram.nstates, nvalues, steps + 1, duration / (dt or DEFAULT_DT), diagram.name
     )  # before anything is allocated
     timepts = np.linspace(0.0, duration, steps + 1)
-    if initial_state is None:
-        initial_state = diagram.info.get("initial_state")
-    start = time.perf_counter()
-    response = simulate(diagram, timepts, initial_state=initial_state, dt=dt, params=params)
-    wall = time.perf_counter() - start
+    return timepts
+
+
+def measure_run(response, diagram: Diagram, warn: bool = True) -> tuple[dict, RunStatus]:
+    """The metrics and status of one formation run, as :func:`run_formation` reports them.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        The engine's response of ``diagram`` (or of a model of the same structure).
+    diagram : Diagram
+        The model that ran (its ``info`` names faults).
+    warn : bool
+        Warn once if the correction QP was infeasible at some instants.
+
+    Returns
+    -------
+    metrics : dict
+        :func:`~formation_blocks.metrics.run_metrics`, ``J_alpha``, the fault
+        metrics of a run with faults, and ``status``.
+    status : RunStatus
+    """
     with warnings.catch_warnings():
         if not warn:
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -294,4 +342,4 @@ def run_formation(
         metrics.update(fault_metrics(response, diagram.info, metrics))
     status = RunStatus.LIMITS_INFEASIBLE if metrics["qp_infeasible_steps"] else RunStatus.FINISHED
     metrics["status"] = status.value
-    return FormationRun(response, metrics, diagram, wall, status)
+    return metrics, status

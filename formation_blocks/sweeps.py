@@ -25,8 +25,9 @@ Top-level keys
                     deterministic, so replicates agree exactly unless a
                     scenario draws random numbers of its own.
     ``trace_step``  float > 0 [s], default 0.1: spacing of the thinned traces.
-    ``chunk_size``  integer >= 1: runs per Dask task (and per zarr chunk);
-                    default from the number of runs (at most 20).
+    ``chunk_size``  integer >= 1: runs per Dask task (and per zarr chunk; the
+                    runs of a chunk that share a structure run as one batch);
+                    default a sixteenth of the runs, at most 20.
     ``name``, ``description``  strings for the summary.
 ``[fixed]``    dotted keys set in every run (``"links.mode" = "networked"``).
 ``[grid]``     dotted key = array of values; every combination is run.
@@ -122,6 +123,10 @@ DOFS = ("x", "y", "z", "alpha", "beta", "gamma")
 SMALL_SWEEP = 40
 """Sweeps of at most this many runs (and no scheduler) run in this process."""
 MAX_CHUNK = 20
+CHUNKS = 16
+"""A sweep is cut into about this many chunks (Dask tasks, batches), each of at
+most :data:`MAX_CHUNK` runs: larger batches share more, smaller ones lose less
+to an interruption."""
 DISTRIBUTIONS = ("uniform", "loguniform", "integers", "choice")
 TOP_KEYS = (
     "base",
@@ -695,9 +700,9 @@ def scenario_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:
 # --------------------------------------------------------------------------- running
 
 
-def _metric_arrays(result, n: int) -> tuple[dict, dict]:
+def _metric_arrays(metrics: dict, n: int) -> tuple[dict, dict]:
     scalars, per_vehicle = {}, {}
-    for key, value in result.metrics.items():
+    for key, value in metrics.items():
         if key == "status":
             continue
         if isinstance(value, bool | np.bool_):
@@ -711,10 +716,8 @@ def _metric_arrays(result, n: int) -> tuple[dict, dict]:
     return scalars, per_vehicle
 
 
-def _one_run(base, overrides, trace_times, nveh: int) -> dict:
-    from .engine import RunStatus, SimulationError
-    from .metrics import position_errors, signal
-
+def _prepare(base, overrides) -> dict:
+    """Build and validate one run's scenario; a run that cannot be built is recorded."""
     out: dict[str, Any] = {"error": "", "scalars": {}, "per_vehicle": {}}
     try:
         scenario = build_scenario(base, overrides)
@@ -722,31 +725,245 @@ def _one_run(base, overrides, trace_times, nveh: int) -> dict:
     except Exception as err:  # noqa: BLE001 - a run that cannot be built is recorded
         out.update(status="failed", error=f"{type(err).__name__}: {err}", scenario="")
         return out
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            result = scenario.run(warn=False)
-    except SimulationError as err:
-        out.update(status=RunStatus.DIVERGED.value, error=str(err))
-        return out
-    except Exception as err:  # noqa: BLE001 - recorded with its error, not dropped
-        out.update(status="failed", error=f"{type(err).__name__}: {err}")
-        return out
-    resp = result.response
-    n = scenario.n
-    out["status"] = result.status.value
-    out["scalars"], out["per_vehicle"] = _metric_arrays(result, n)
-    time_ = np.asarray(resp.time)
-    lag = signal(resp, "xi_r", 6) - signal(resp, "xi_c", 6)
+    out["_scenario"] = scenario
+    return out
+
+
+def _record(out: dict, response, metrics: dict, n: int, trace_times, nveh: int) -> None:
+    """A finished run's metrics and thinned traces into ``out`` (one run of a chunk)."""
+    from .metrics import position_errors, signal
+
+    out["status"] = metrics["status"]
+    out["scalars"], out["per_vehicle"] = _metric_arrays(metrics, n)
+    time_ = np.asarray(response.time)
+    lag = signal(response, "xi_r", 6) - signal(response, "xi_c", 6)
     out["final_lag"] = lag[:, -1]
     idx = np.rint(np.asarray(trace_times) / (time_[1] - time_[0])).astype(int)
     ok = idx < time_.size
     pos = np.full((nveh, len(trace_times)), np.nan)
-    pos[:n, ok] = position_errors(resp).sum(axis=1)[:, idx[ok]]
+    pos[:n, ok] = position_errors(response).sum(axis=1)[:, idx[ok]]
     lag_t = np.full((6, len(trace_times)), np.nan)
     lag_t[:, ok] = lag[:, idx[ok]]
     out["position_error"], out["reference_lag"] = pos, lag_t
+
+
+def _run_alone(out: dict, trace_times, nveh: int) -> None:
+    """One run through ``Scenario.run`` (the unbatched path, ``task["batch"] = False``)."""
+    scenario = out["_scenario"]
+    try:
+        result = scenario.run(warn=False)
+    except Exception as err:  # noqa: BLE001 - recorded with its error, not dropped
+        _record_failure(out, err)
+        return
+    _record(out, result.response, result.metrics, scenario.n, trace_times, nveh)
+
+
+def _record_failure(out: dict, err: BaseException) -> None:
+    from .engine import RunStatus, SimulationError
+
+    if isinstance(err, SimulationError):
+        out.update(status=RunStatus.DIVERGED.value, error=str(err))
+    else:
+        out.update(status="failed", error=f"{type(err).__name__}: {err}")
+
+
+# --------------------------------------------------------------------------- batches
+#
+# Runs that share a structure (every scenario key but the parameter values below)
+# run as one compiled model over a batch of parameter columns
+# (CompiledModel.simulate_batch, docs/params.md). The parameters are the
+# python-control params of the blocks: Table 5.2's vehicle constants and gains,
+# the reference controller's kp, kd, h1-h6, slack_weight, kappa of (4.4) and
+# each vehicle's r_rel_i. The governors of issue 12 and the faults read some of
+# these when they are built, so for them only the vehicle gains and kappa are
+# columns and the rest stays part of the structure.
+
+BATCH_MODELS = 4
+"""Compiled models a worker keeps (least recently used dropped): one per structure."""
+_MODELS: dict[str, tuple] = {}
+
+
+def _param_names() -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    from dataclasses import fields
+
+    from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
+
+    return tuple(
+        tuple(f.name for f in fields(cls))
+        for cls in (QuadrotorParams, VehicleGains, ReferenceControllerParams)
+    )
+
+
+def batch_plan(scenario) -> tuple[str, dict]:
+    """The structure of a run and its parameter values (the batch's column).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A validated scenario.
+
+    Returns
+    -------
+    key : str
+        Equal for two scenarios exactly when they differ only in ``params``
+        (JSON of the scenario's tables without the parameter keys).
+    params : dict
+        python-control params of the formation model for this run.
+    """
+    vehicle_keys, gain_keys, controller_keys = _param_names()
+    tables = copy.deepcopy(scenario.to_dict())
+    correction = tables.get("correction", {})
+    kwargs = scenario.formation_kwargs()
+    thesis_qp = correction.get("kind", "thesis") == "thesis" or not correction.get("enabled")
+    params: dict[str, Any] = {}
+
+    def take(table: str, names) -> None:
+        entries = tables.get(table, {})
+        for name in names:
+            if name in entries:
+                params[name] = float(entries.pop(name))
+
+    take("gains", gain_keys)
+    if "kappa" in tables.get("links", {}):
+        params["kappa"] = float(tables["links"].pop("kappa"))
+    if thesis_qp:
+        take("vehicle", vehicle_keys)
+        take("correction", controller_keys)
+        if not kwargs.get("faults"):
+            formation = tables.get("formation", {})
+            tables["formation"] = {"n": formation.get("n")}
+            for i, r in enumerate(np.asarray(scenario.shape, dtype=float), start=1):
+                params[f"r_rel_{i}"] = r.copy()
+    tables.get("run", {}).pop("name", None)
+    tables.get("run", {}).pop("description", None)
+    return json.dumps(tables, sort_keys=True, default=str), params
+
+
+def _model_for(key: str, scenario, params: dict):
+    """The (diagram, model) of a structure, built once per worker (LRU of BATCH_MODELS)."""
+    from .engine import compile_model
+    from .formation import formation_diagram
+
+    entry = _MODELS.pop(key, None)
+    if entry is None:
+        diagram = formation_diagram(**scenario.formation_kwargs())
+        model = compile_model(diagram)
+        known = set(model.params)
+        baked = sorted(k for k in params if k not in known)  # values the build fixed
+        entry = (diagram, model, baked)
+        while len(_MODELS) >= BATCH_MODELS:
+            _MODELS.pop(next(iter(_MODELS)))
+    _MODELS[key] = entry
+    return entry
+
+
+def _initial_state(diagram, shape) -> np.ndarray:
+    """ERRATA C1's start of ``diagram`` for the formation ``shape`` (the run's r_rel)."""
+    from dataclasses import replace
+
+    from .formation import formation_initial_state
+
+    if shape is None or np.array_equal(shape, diagram.info["shape"]):
+        return np.asarray(diagram.info["initial_state"], dtype=float)
+    return formation_initial_state(replace(diagram, info={**diagram.info, "shape": shape}))
+
+
+def _simulate_batch(model, timepts, dt, P: np.ndarray, X0: np.ndarray) -> list:
+    """Responses (or the exception of each failed run) of runs of one compiled model.
+
+    Each run is checked up front as it would be alone (its first output interval,
+    which refuses a step past the stability limit); the others run as one batch.
+    A run whose batch result is not finite or grew past the engine's bound is run
+    again alone, which gives its error exactly as an unbatched run does; if the
+    batch itself raises (a QP fed inf), every run of it is run alone.
+    """
+    from .engine import MAX_GROWTH
+
+    runs = P.shape[1]
+    out: list[Any] = [None] * runs
+
+    def alone(r: int, points) -> Any:
+        try:
+            return model.simulate(points, initial_state=X0[:, r], dt=dt, params=P[:, r])
+        except Exception as err:  # noqa: BLE001 - recorded per run
+            return err
+
+    live = []
+    for r in range(runs):
+        first = alone(r, timepts[:2])
+        if isinstance(first, BaseException):
+            out[r] = first
+        else:
+            live.append(r)
+    if not live:
+        return out
+    try:
+        batch = model.simulate_batch(
+            timepts, P[:, live], initial_state=X0[:, live], dt=dt, check_finite=False
+        )
+    except Exception:  # noqa: BLE001 - one run broke the batch: each alone
+        batch = [None] * len(live)
+    for r, response in zip(live, batch, strict=True):
+        if response is not None:
+            X = np.asarray(response.states)
+            scale = max(1.0, float(np.max(np.abs(X0[:, r]), initial=0.0)),
+                        float(np.max(np.abs(response.inputs), initial=0.0)))  # fmt: skip
+            finite = np.all(np.isfinite(X)) and np.all(np.isfinite(response.outputs))
+            if finite and float(np.max(np.abs(X), initial=0.0)) <= 0.5 * MAX_GROWTH * scale:
+                out[r] = response
+                continue
+        out[r] = alone(r, timepts)
     return out
+
+
+def _run_group(members: list[dict], trace_times, nveh: int) -> None:
+    """Runs of one structure: one compiled model, one batch; results into each member."""
+    from .experiment import measure_run, run_timepts
+
+    first = members[0]["_scenario"]
+    diagram, model, baked = _model_for(members[0]["_key"], first, members[0]["_params"])
+    if baked:  # a value the build fixed differs between runs: one structure per value
+        split: dict[str, list] = {}
+        for m in members:
+            sub = json.dumps([m["_params"][k] for k in baked], default=float)
+            split.setdefault(sub, []).append(m)
+        if len(split) > 1:
+            for part in split.values():
+                for m in part:
+                    m["_key"] += "|" + json.dumps([m["_params"][k] for k in baked], default=float)
+                _run_group(part, trace_times, nveh)
+            return
+    run = first.run_settings
+    try:
+        timepts = run_timepts(diagram, run.duration, run.output_step, run.dt)
+        columns = [
+            {k: v for k, v in m["_params"].items() if k not in baked} for m in members
+        ]  # fmt: skip
+        unique: dict[str, int] = {}  # identical runs (an inert axis value) run once
+        order = []
+        for c in columns:
+            text = json.dumps(c, sort_keys=True, default=lambda a: np.asarray(a).tolist())
+            order.append(unique.setdefault(text, len(unique)))
+        picks = [order.index(k) for k in range(len(unique))]
+        P = np.column_stack([model.param_vector(columns[i]) for i in picks])
+        X0 = np.column_stack(
+            [_initial_state(diagram, members[i]["_scenario"].shape) for i in picks]
+        )
+    except Exception as err:  # noqa: BLE001 - recorded per run
+        for m in members:
+            _record_failure(m, err)
+        return
+    results = _simulate_batch(model, timepts, run.dt, P, X0)
+    for m, k in zip(members, order, strict=True):
+        result = results[k]
+        if isinstance(result, BaseException):
+            _record_failure(m, result)
+            continue
+        try:
+            metrics, _ = measure_run(result, diagram, warn=False)
+            _record(m, result, metrics, m["_scenario"].n, trace_times, nveh)
+        except Exception as err:  # noqa: BLE001 - recorded with its error, not dropped
+            _record_failure(m, err)
 
 
 def run_chunk(task: dict) -> dict:
@@ -754,8 +971,12 @@ def run_chunk(task: dict) -> dict:
 
     ``task`` holds ``start``, ``stop``, ``base``, ``overrides`` (one dict per
     run), ``trace_times`` and ``vehicles``. Each run is built and validated
-    from its scenario tables, simulated, measured; a run that fails is
-    recorded with its error.
+    from its scenario tables; runs that share a structure (:func:`batch_plan`)
+    are simulated as one batch of one compiled model (kept by the worker for
+    the next chunk), identical runs once; each run is measured as
+    :func:`~formation_blocks.experiment.run_formation` measures it, and a run
+    that fails is recorded with its error without stopping the others.
+    ``task["batch"] = False`` runs every run alone through ``Scenario.run``.
 
     Parameters
     ----------
@@ -769,7 +990,21 @@ def run_chunk(task: dict) -> dict:
     """
     cpu0 = time.process_time()
     nveh, times = task["vehicles"], np.asarray(task["trace_times"])
-    runs = [_one_run(task["base"], ov, times, nveh) for ov in task["overrides"]]
+    runs = [_prepare(task["base"], ov) for ov in task["overrides"]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if task.get("batch", True):
+            groups: dict[str, list] = {}
+            for r in runs:
+                if "_scenario" in r:
+                    r["_key"], r["_params"] = batch_plan(r["_scenario"])
+                    groups.setdefault(r["_key"], []).append(r)
+            for members in groups.values():
+                _run_group(members, times, nveh)
+        else:
+            for r in runs:
+                if "_scenario" in r:
+                    _run_alone(r, times, nveh)
     count = len(runs)
     scal_keys = sorted({k for r in runs for k in r["scalars"]})
     veh_keys = sorted({k for r in runs for k in r["per_vehicle"]})
@@ -814,7 +1049,7 @@ class _Store:
         self.spec = spec
         self.resume = resume
         self.N = len(spec)
-        self.chunk = spec.chunk_size or max(1, min(MAX_CHUNK, math.ceil(self.N / 64)))
+        self.chunk = spec.chunk_size or max(1, min(MAX_CHUNK, math.ceil(self.N / CHUNKS)))
         self.fingerprint = spec.fingerprint()
         self.values = spec.axis_values()
         self.trace_times = np.round(np.arange(0.0, self._duration() + 1e-9, spec.trace_step), 9)
@@ -1013,9 +1248,26 @@ class _Store:
             if k in INT_METRICS:
                 values = np.where(np.isfinite(values), values, -1).astype(np.int64)
             data[k] = values
-        for k, values in data.items():
-            group[k][start:stop] = values
+        _write_all([(group[k], values) for k, values in data.items()], start, stop)
         group["done"][start:stop] = np.ones(count, dtype=bool)
+
+
+def _write_all(arrays: list, start: int, stop: int) -> None:
+    """``array[start:stop] = values`` for every array, concurrently in zarr's event loop.
+
+    One round trip to zarr's I/O thread for the whole chunk instead of one per
+    array (about 20): the driver's share of a sweep's wall time.
+    """
+    import asyncio
+
+    from zarr.core.sync import sync
+
+    async def put():
+        await asyncio.gather(
+            *(arr.async_array.setitem(slice(start, stop), values) for arr, values in arrays)
+        )
+
+    sync(put())
 
 
 # --------------------------------------------------------------------------- execution

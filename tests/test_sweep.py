@@ -406,3 +406,62 @@ def test_the_issue_example_file_and_its_literal_form():
     literal = literal.replace('"links.mode" = "networked"\n"graph.kind" = "erdos_renyi"\n', "")
     with pytest.raises(SweepError, match="graph.seed"):
         load_sweep(tomllib.loads(literal))
+
+
+# --------------------------------------------------------------------------- batches
+
+
+def test_a_batched_chunk_equals_run_formation_per_run():
+    """Runs of one structure run as one batch of parameter columns; each equals its own run.
+
+    The columns vary every kind of parameter (Table 5.2's vehicle constants and
+    gains, kp and the QP weights, kappa, the shape's r_rel_i); one run's kappa is
+    past RK4's limit and is refused inside the batch without touching the others.
+    """
+    from formation_blocks import sweeps
+    from formation_blocks.engine import compile_stats
+
+    spec = load_sweep(
+        {
+            "fixed": {"run.duration": 1.0},
+            "grid": {"correction.enabled": [True, False], "links.kappa": [100.0, 400.0]},
+            "random": {
+                "samples": 3,
+                "seed": 2,
+                "gains.k1x": {"uniform": [0.8, 1.6]},
+                "vehicle.m": {"uniform": [0.4, 0.5]},
+                "vehicle.theta_max": {"uniform": [0.05, 0.1]},
+                "correction.kp": {"loguniform": [30.0, 300.0]},
+                "correction.h3": {"uniform": [0.5, 2.0]},
+                "formation.s_min": {"uniform": [-3.0, -1.5]},
+            },
+        }
+    )
+    store = sweeps._Store(Path("unused.zarr"), spec, resume=False)
+    task = store.task(0, len(spec))
+    sweeps._MODELS.clear()
+    before = compile_stats()["models"]
+    out = run_chunk(task)
+    assert compile_stats()["models"] - before == 2  # one model per correction setting
+    values = spec.axis_values()
+    for i, text in enumerate(out["scenario"]):
+        scenario = Scenario.from_dict(tomllib.loads(text))
+        if values["links.kappa"][i] == 400.0:
+            assert out["status"][i] == "diverged" and "stability limit" in out["error"][i]
+            with pytest.raises(Exception) as err:
+                scenario.run(warn=False)
+            assert str(err.value) == out["error"][i]  # the same message as alone
+            continue
+        alone = scenario.run(warn=False).metrics
+        assert out["status"][i] == alone["status"]
+        for key in ("J_total", "max_position_error", "max_limit_violation", "J_ref"):
+            assert out["scalars"][key][i] == pytest.approx(alone[key], rel=1e-12, abs=1e-14)
+        np.testing.assert_allclose(out["per_vehicle"]["J_r"][i], alone["J_r"], rtol=1e-12)
+        assert out["scalars"]["qp_infeasible_steps"][i] == alone["qp_infeasible_steps"]
+    for enabled in (True, False):  # the columns did change the runs
+        mine = [
+            out["scalars"]["J_total"][i]
+            for i in range(len(spec))
+            if values["correction.enabled"][i] == enabled and values["links.kappa"][i] == 100.0
+        ]
+        assert len(set(mine)) == 3
