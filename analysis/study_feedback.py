@@ -104,21 +104,21 @@ def run(out_dir, args: argparse.Namespace | None = None, quick: bool = False, **
     """Run the study into ``out_dir``: store, figures, ``summary.md`` with the findings."""
     from formation_blocks.analysis import write_json
 
-    from .sweep import paired_table, run_sweep, runs_table
+    from .sweep import paired_table, run_sweep
 
     spec = QUICK_SPEC if quick else SPEC
-    ds = run_sweep(spec, out_dir, args=args, **kw)
-    table = runs_table(ds)
-    pairs = paired_table(table, json.loads(ds.attrs["axes"]))
-    if pairs is None or not len(pairs):
-        raise InputError("the sweep has no paired runs yet (all failed?)")
-    out = Path(out_dir)
-    result = findings(pairs)
-    figure = lag_figure(pairs, out / "figures")
-    text = format_findings(result, figure)
-    summary = out / "summary.md"
-    summary.write_text(summary.read_text(encoding="utf-8") + "\n" + text + "\n", encoding="utf-8")
-    write_json(out / "findings.json", result)
+    result = {}
+
+    def study(ds, table, folder: Path) -> str:  # written with the figures, all or nothing
+        pairs = paired_table(table, json.loads(ds.attrs["axes"]))
+        if pairs is None or not len(pairs):
+            raise InputError("the sweep has no paired runs yet (all failed?)")
+        result.update(findings(pairs))
+        figure = lag_figure(pairs, folder / "figures")
+        write_json(folder / "findings.json", result)
+        return format_findings(result, figure)
+
+    ds = run_sweep(spec, out_dir, args=args, extra=study, **kw)
     return {"findings": result, "dataset": ds}
 
 

@@ -24,11 +24,12 @@ import json
 import math
 import re
 from collections.abc import Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from . import InputError, check_output_dir
+from . import InputError, atomic_output_dir, check_output_dir
 
 __all__ = [
     "add_arguments",
@@ -40,9 +41,12 @@ __all__ = [
     "write_figures",
     "format_summary",
     "METRICS",
+    "dask_processes",
 ]
 
 CORRECTION = "correction.enabled"
+PRODUCTS = ("figures/", "summary.md")
+"""What a sweep writes beside its store, moved in together."""
 LOG_FLOOR = 1e-7
 """A log axis shows at most this many decades below its largest value."""
 SAME_TOL = 1e-6
@@ -93,8 +97,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run_sweep(spec, out_dir, args: argparse.Namespace | None = None, figures: bool = True, **kw):
+def run_sweep(
+    spec,
+    out_dir,
+    args: argparse.Namespace | None = None,
+    figures: bool = True,
+    extra=None,
+    **kw,
+):
     """Run a sweep into ``out_dir`` and write its figures and ``summary.md``.
+
+    The store streams into ``out_dir/results.zarr`` as chunks finish (so that
+    ``--resume`` can continue it); the figures and ``summary.md`` are written
+    into a temporary folder and moved in together at the end
+    (:func:`~formation_blocks.analysis.atomic_output_dir`): an interrupted or
+    failed study leaves the old ones, never half of the new.
 
     Parameters
     ----------
@@ -104,6 +121,10 @@ def run_sweep(spec, out_dir, args: argparse.Namespace | None = None, figures: bo
         Parsed :func:`add_sweep_options` (``scheduler``, ``workers``, ``resume``).
     figures : bool
         Draw the figures and write the summary.
+    extra : callable, optional
+        ``extra(ds, table, folder) -> str``: a study's own products, written
+        into ``folder`` (the temporary folder, moved in with the figures), and
+        markdown appended to ``summary.md``.
     **kw
         Passed on to :func:`formation_blocks.sweep` (override ``args``).
 
@@ -129,10 +150,13 @@ def run_sweep(spec, out_dir, args: argparse.Namespace | None = None, figures: bo
     except OSError as err:
         raise InputError(f"cannot run the sweep into {str(out_dir)!r}: {err}") from None
     if figures:
-        table = runs_table(ds)
-        names = write_figures(ds, table, out / "figures")
-        text = format_summary(ds, table, names, out)
-        (out / "summary.md").write_text(text + "\n", encoding="utf-8")
+        with atomic_output_dir(out, products=PRODUCTS) as tmp:
+            table = runs_table(ds)
+            names = write_figures(ds, table, tmp / "figures")
+            text = format_summary(ds, table, names, out)
+            if extra is not None:
+                text += "\n\n" + extra(ds, table, tmp)
+            (tmp / "summary.md").write_text(text + "\n", encoding="utf-8")
     return ds
 
 
@@ -143,6 +167,94 @@ def main(args: argparse.Namespace) -> int:
     done = int(ds["done"].sum())
     print(f"{done} of {ds.sizes['run']} runs stored in {Path(args.out) / 'results.zarr'}")
     return 0
+
+
+@contextmanager
+def dask_processes(workers: int = 2, folder=None, timeout: float = 120.0):
+    """A real ``dask scheduler`` and ``workers`` ``dask worker`` processes on 127.0.0.1.
+
+    For the tests and the benchmark: the ``--scheduler`` path against a real
+    cluster, started from the command-line tools as a user would (one thread
+    per worker, no nanny, no dashboard). Every process is killed on exit.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    folder : path, optional
+        Where the scheduler file goes (a temporary folder by default).
+    timeout : float
+        Seconds to wait for the scheduler and the workers to come up.
+
+    Returns
+    -------
+    context manager
+        Yields ``(address, worker_processes)`` (``subprocess.Popen`` each).
+    """
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    import time
+
+    from distributed import Client
+
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+    dask = [sys.executable, "-m", "dask"]
+    with tempfile.TemporaryDirectory() as tmp:
+        file = Path(folder or tmp) / "scheduler.json"
+        procs = [
+            subprocess.Popen(
+                [
+                    *dask,
+                    "scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    "0",
+                    "--no-dashboard",
+                    "--scheduler-file",
+                    str(file),
+                ],
+                **quiet,
+            )  # fmt: skip
+        ]
+        try:
+            deadline = time.monotonic() + timeout
+            while not file.is_file() and time.monotonic() < deadline:
+                if procs[0].poll() is not None:
+                    raise RuntimeError("dask scheduler exited at start")
+                time.sleep(0.1)
+            address = json.loads(file.read_text())["address"]
+            started = [
+                subprocess.Popen(
+                    [
+                        *dask,
+                        "worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--no-nanny",
+                        "--no-dashboard",
+                        "--host",
+                        "127.0.0.1",
+                        "--name",
+                        f"w{k}",
+                    ],
+                    **quiet,
+                )  # fmt: skip
+                for k in range(workers)
+            ]
+            procs += started
+            with Client(address, timeout=timeout) as client:
+                client.wait_for_workers(workers, timeout=timeout)
+            yield address, started
+        finally:
+            for proc in procs[::-1]:
+                if proc.poll() is None:
+                    proc.kill()
+                proc.wait(30)
 
 
 # --------------------------------------------------------------------------- tables
@@ -294,7 +406,8 @@ def write_figures(ds, table, fig_dir) -> list[str]:
         written.append(name)
     pairs = paired_table(table, axes) if paired else None
     for axis in shown:
-        ncols = 2 if pairs is not None else 1
+        pairs_here = pairs is not None and axis in pairs  # not the correction switch itself
+        ncols = 2 if pairs_here else 1
         fig, axs = plt.subplots(1, ncols, figsize=(6.0 * ncols, 4.0), squeeze=False)
         labels, masks = _groups(ok, axis, random_axes)
         x = np.arange(len(labels), dtype=float)
@@ -325,7 +438,7 @@ def write_figures(ds, table, fig_dir) -> list[str]:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         ax.set_title(f"J_total against {axis}")
-        if pairs is not None:
+        if pairs_here:
             ax = axs[0, 1]
             plabels, pmasks = _groups(pairs, axis, random_axes)
             data = [pairs["ratio"][m].dropna().to_numpy() for m in pmasks]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -278,73 +277,41 @@ def test_figures_and_summary_of_a_paired_sweep(reference, tmp_path):
     )
 
 
+@pytest.mark.slow
+def test_sweep_figures_and_summary_are_written_all_or_nothing(tmp_path):
+    from formation_blocks.analysis.sweep import run_sweep
+
+    small = {"fixed": {"run.duration": 0.6}, "grid": {"correction.enabled": [True, False]}}
+    out = tmp_path / "out"
+    run_sweep(small, out, workers=1)
+    summary = (out / "summary.md").read_text()
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert "distribution_J_total.png" in figures and summary.startswith("#")
+
+    def broken(ds, table, folder):  # a study that fails after writing some of its products
+        (folder / "findings.json").write_text("{}")
+        (folder / "figures" / "extra.png").write_bytes(b"")
+        raise RuntimeError("the study failed")
+
+    with pytest.raises(RuntimeError, match="the study failed"):
+        run_sweep(small, out, resume=True, workers=1, extra=broken)
+    assert (out / "summary.md").read_text() == summary  # the old products, untouched
+    assert sorted(p.name for p in (out / "figures").iterdir()) == figures
+    assert not (out / "findings.json").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no temporary folder left
+    assert bool(xr.open_zarr(out / "results.zarr")["done"].all())
+
+
 # --------------------------------------------------------------------------- real Dask processes
 
 
 @pytest.fixture
 def dask_cluster(tmp_path):
     """A real ``dask scheduler`` and two ``dask worker`` processes on the loopback interface."""
-    file = tmp_path / "scheduler.json"
-    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
-    procs = [
-        subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "dask",
-                "scheduler",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                "0",
-                "--no-dashboard",
-                "--scheduler-file",
-                str(file),
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            env=env,
-        )  # fmt: skip
-    ]
-    try:
-        deadline = time.monotonic() + 120
-        while not file.is_file() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        address = json.loads(file.read_text())["address"]
-        workers = [
-            subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "dask",
-                    "worker",
-                    address,
-                    "--nthreads",
-                    "1",
-                    "--no-nanny",
-                    "--no-dashboard",
-                    "--host",
-                    "127.0.0.1",
-                    "--name",
-                    f"w{k}",
-                ],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                env=env,
-            )  # fmt: skip
-            for k in range(2)
-        ]
-        procs += workers
-        from distributed import Client
+    from formation_blocks.analysis.sweep import dask_processes
 
-        with Client(address, timeout=60) as client:
-            client.wait_for_workers(2, timeout=120)
+    with dask_processes(2, folder=tmp_path) as (address, workers):
         yield address, workers
-    finally:
-        for p in procs[::-1]:
-            if p.poll() is None:
-                p.kill()
-            p.wait(30)
 
 
 @pytest.mark.slow
