@@ -456,6 +456,19 @@ def sweep_breakdown(duration: float = 12.0, repeat: int = 3) -> dict:
     integration alone (``CompiledModel.integrator``: RK4, four right-hand
     sides a step, each solving the correction QP when it is on); the outputs
     at the output instants (one more QP each); the metrics (``measure_run``).
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s].
+    repeat : int
+        Measurements per part (the best is kept).
+
+    Returns
+    -------
+    dict
+        ``correction_on`` / ``correction_off`` (CPU seconds per part),
+        ``qp_solves_per_run``, ``qp_us_per_solve_in_run``, ``qp_share_of_simulate``.
     """
     import formation_blocks as fb
     from formation_blocks.engine import compile_model
