@@ -836,6 +836,8 @@ def batch_plan(scenario) -> tuple[str, dict]:
                 params[f"r_rel_{i}"] = r.copy()
     tables.get("run", {}).pop("name", None)
     tables.get("run", {}).pop("description", None)
+    if not correction.get("enabled", True):  # the QP's solver is inert without the correction
+        correction.pop("solver", None)
     return json.dumps(tables, sort_keys=True, default=str), params
 
 
@@ -916,8 +918,11 @@ def _simulate_batch(model, timepts, dt, P: np.ndarray, X0: np.ndarray) -> list:
     return out
 
 
-def _run_group(members: list[dict], trace_times, nveh: int) -> None:
-    """Runs of one structure: one compiled model, one batch; results into each member."""
+def _run_group(members: list[dict], trace_times, nveh: int) -> int:
+    """Runs of one structure: one compiled model, one batch; results into each member.
+
+    Returns how many runs were simulated (identical runs count once).
+    """
     from .experiment import measure_run, run_timepts
 
     first = members[0]["_scenario"]
@@ -928,21 +933,29 @@ def _run_group(members: list[dict], trace_times, nveh: int) -> None:
             sub = json.dumps([m["_params"][k] for k in baked], default=float)
             split.setdefault(sub, []).append(m)
         if len(split) > 1:
+            simulated = 0
             for part in split.values():
                 for m in part:
                     m["_key"] += "|" + json.dumps([m["_params"][k] for k in baked], default=float)
-                _run_group(part, trace_times, nveh)
-            return
+                simulated += _run_group(part, trace_times, nveh)
+            return simulated
     run = first.run_settings
     try:
         timepts = run_timepts(diagram, run.duration, run.output_step, run.dt)
         columns = [
             {k: v for k, v in m["_params"].items() if k not in baked} for m in members
         ]  # fmt: skip
-        unique: dict[str, int] = {}  # identical runs (an inert axis value) run once
+        # identical runs run once: equal columns, up to the QP settings of runs without
+        # the correction (inert there, as _validate says)
+        inert = () if first.to_dict()["correction"].get("enabled", True) else _QP_ONLY
+        unique: dict[str, int] = {}
         order = []
         for c in columns:
-            text = json.dumps(c, sort_keys=True, default=lambda a: np.asarray(a).tolist())
+            text = json.dumps(
+                {k: v for k, v in c.items() if k not in inert},
+                sort_keys=True,
+                default=lambda a: np.asarray(a).tolist(),
+            )
             order.append(unique.setdefault(text, len(unique)))
         picks = [order.index(k) for k in range(len(unique))]
         P = np.column_stack([model.param_vector(columns[i]) for i in picks])
@@ -952,7 +965,7 @@ def _run_group(members: list[dict], trace_times, nveh: int) -> None:
     except Exception as err:  # noqa: BLE001 - recorded per run
         for m in members:
             _record_failure(m, err)
-        return
+        return 0
     results = _simulate_batch(model, timepts, run.dt, P, X0)
     for m, k in zip(members, order, strict=True):
         result = results[k]
@@ -964,6 +977,7 @@ def _run_group(members: list[dict], trace_times, nveh: int) -> None:
             _record(m, result, metrics, m["_scenario"].n, trace_times, nveh)
         except Exception as err:  # noqa: BLE001 - recorded with its error, not dropped
             _record_failure(m, err)
+    return len(picks)
 
 
 def run_chunk(task: dict) -> dict:
@@ -986,7 +1000,8 @@ def run_chunk(task: dict) -> dict:
     Returns
     -------
     dict
-        Numpy arrays (one row per run) and the chunk's CPU seconds.
+        Numpy arrays (one row per run), the chunk's CPU seconds and how many
+        runs it simulated (``simulated``: identical runs count once).
     """
     cpu0 = time.process_time()
     nveh, times = task["vehicles"], np.asarray(task["trace_times"])
@@ -999,12 +1014,12 @@ def run_chunk(task: dict) -> dict:
                 if "_scenario" in r:
                     r["_key"], r["_params"] = batch_plan(r["_scenario"])
                     groups.setdefault(r["_key"], []).append(r)
-            for members in groups.values():
-                _run_group(members, times, nveh)
+            simulated = sum(_run_group(members, times, nveh) for members in groups.values())
         else:
             for r in runs:
                 if "_scenario" in r:
                     _run_alone(r, times, nveh)
+            simulated = sum("_scenario" in r for r in runs)
     count = len(runs)
     scal_keys = sorted({k for r in runs for k in r["scalars"]})
     veh_keys = sorted({k for r in runs for k in r["per_vehicle"]})
@@ -1030,6 +1045,7 @@ def run_chunk(task: dict) -> dict:
             out["position_error"][i] = r["position_error"]
             out["reference_lag"][i] = r["reference_lag"]
     out["cpu_seconds"] = time.process_time() - cpu0
+    out["simulated"] = simulated
     out["pid"] = os.getpid()
     return out
 
@@ -1395,7 +1411,7 @@ def sweep(
     todo = [(a, b) for a, b in store.chunks() if not done[a:b].all()]
     already = int(done.sum())
     bar = _progress(store.N, already, progress)
-    stats = {"cpu_seconds": 0.0, "write_seconds": 0.0, "runs": 0, "pids": set()}
+    stats = {"cpu_seconds": 0.0, "write_seconds": 0.0, "runs": 0, "simulated": 0, "pids": set()}
 
     def on_result(result: dict) -> None:
         t0 = time.perf_counter()
@@ -1403,6 +1419,7 @@ def sweep(
         stats["write_seconds"] += time.perf_counter() - t0
         stats["cpu_seconds"] += result["cpu_seconds"]
         stats["runs"] += result["stop"] - result["start"]
+        stats["simulated"] += result.get("simulated", result["stop"] - result["start"])
         stats["pids"].add(result["pid"])
         if bar is not None:
             bar.update(result["stop"] - result["start"])
@@ -1418,6 +1435,7 @@ def sweep(
         runs_total=store.N,
         runs_already_stored=already,
         runs_this_call=stats["runs"],
+        runs_simulated=stats["simulated"],
         wall_seconds=wall,
         worker_cpu_seconds=stats["cpu_seconds"],
         store_write_seconds=stats["write_seconds"],

@@ -432,3 +432,23 @@ def test_a_batched_chunk_equals_run_formation_per_run():
             if values["correction.enabled"][i] == enabled and values["links.kappa"][i] == 100.0
         ]
         assert len(set(mine)) == 3
+
+
+def test_identical_runs_of_a_chunk_run_once():
+    """Replicates, and QP weights of runs without the correction (inert), are simulated once."""
+    from formation_blocks import sweeps
+
+    spec = load_sweep(
+        {
+            "fixed": {"run.duration": 0.6},
+            "replicates": 2,
+            "grid": {"correction.enabled": [True, False], "correction.h1": [1.0, 3.0]},
+        }
+    )
+    store = sweeps._Store(Path("unused.zarr"), spec, resume=False)
+    out = run_chunk(store.task(0, len(spec)))
+    assert out["simulated"] == 3  # h1 = 1 and 3 with the correction, one run without
+    J = out["scalars"]["J_total"]
+    assert J[0] == J[1] and J[2] == J[3] and len(set(J[4:])) == 1
+    alone = Scenario.from_dict(tomllib.loads(out["scenario"][7])).run(warn=False)
+    assert "h1 = 3.0" in out["scenario"][7] and J[7] == alone.metrics["J_total"]
