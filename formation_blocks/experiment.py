@@ -23,7 +23,7 @@ import numpy as np
 
 from .diagram import Diagram
 from .engine import DEFAULT_DT, RunStatus, check_run_size, simulate
-from .formation import formation_diagram
+from .formation import formation_diagram, formation_initial_state
 from .metrics import consensus_performance, run_metrics
 
 __all__ = [
@@ -224,7 +224,10 @@ def run_formation(
         Warn once if the correction QP was infeasible at some instants.
     initial_state : array_like, optional
         Start state; the formation's own (ERRATA C1, ``diagram.info
-        ["initial_state"]``) by default. It is passed to the engine
+        ["initial_state"]``) by default: vehicles hovering at r_rel,i and the
+        states of blocks added to a vehicle at their equilibrium there
+        (:func:`formation_blocks.formation_initial_state`; recomputed with
+        ``params`` when they are given). It is passed to the engine
         explicitly: :func:`formation_blocks.simulate`, like python-control,
         starts from zero when it is not given.
     params : dict, optional
@@ -267,7 +270,9 @@ def run_formation(
     elif not isinstance(diagram, Diagram):
         raise TypeError(f"diagram must be a Diagram, got {type(diagram).__name__}")
     timepts = run_timepts(diagram, duration, output_step, dt)
-    if initial_state is None:
+    if initial_state is None and params and "shape" in diagram.info:
+        initial_state = formation_initial_state(diagram, params)  # added states at this run's m
+    elif initial_state is None:
         initial_state = diagram.info.get("initial_state")
     start = time.perf_counter()
     response = simulate(diagram, timepts, initial_state=initial_state, dt=dt, params=params)

@@ -43,6 +43,7 @@ from .reference_control import REFERENCE_CONTROLLER_OUTPUTS
 from .shapes import as_shape, line
 from .trajectory import reference_trajectory
 from .vehicle_control import closed_loop_vehicle
+from .vehicle_model import QUADROTOR_STATES
 
 __all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
 
@@ -402,44 +403,145 @@ def _share_signature(wrapper, wrapped) -> None:
 _share_signature(formation_system, formation_diagram)
 
 
-def formation_initial_state(diagram: Diagram) -> np.ndarray:
-    """ERRATA C1: vehicles at rest, level, at r_rel,i; every other state zero.
+def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.ndarray:
+    """ERRATA C1: vehicles at rest, level, at r_rel,i; added states at their equilibrium.
 
     A vehicle is placed through its states ``quadrotor_x/y/z`` (a vehicle
     from ``vehicle_factory`` without them starts at its zero state, with a
-    warning). A
-    sampled maximum-distance block starts knowing only its own offset,
+    warning); its other quadrotor states (attitude, rates) are zero: hover.
+    A vehicle built with blocks of its own (a ``vehicle_factory`` with a
+    thrust lag, a filter, an integrator) has *added states*: they start at
+    their equilibrium at that hover operating point, so that a new block
+    does not kick the vehicle at t = 0. They are found with the vehicle's
+    inputs at their start values (``x_des, y_des, z_des`` = r_rel,i,
+    ``psi_des`` = 0, any other input 0) and the quadrotor states fixed, by
+    :func:`scipy.optimize.least_squares` on the vehicle's derivative
+    (first the whole vehicle at rest, which also pins trim states such as
+    an integrator carrying the weight; failing that, the added states'
+    own derivatives alone). Added states whose zero is already an
+    equilibrium stay zero (an integrator of the position error, a filter
+    of the error), so every vehicle without added states, the thesis's
+    included, starts exactly as before. Where no equilibrium exists a
+    ``ValueError`` names the vehicle and asks for an explicit
+    ``initial_state``.
+
+    A sampled maximum-distance block starts knowing only its own offset,
     zeta_i = [p_i; p_i] with p_i = r_rel,i at xi_i = 0 (ERRATA C5); a link
-    starts holding zeros (xi_i(0) = 0).
+    starts holding zeros (xi_i(0) = 0). The cost is linear in the number of
+    vehicles (each block's states are located by the blocks' sizes).
 
     Parameters
     ----------
     diagram : Diagram
         A model from :func:`formation_diagram`.
+    params : dict, optional
+        Parameter values of the run (python-control params, as for
+        :func:`formation_blocks.simulate`); they matter only for added
+        states (a thrust lag's equilibrium is m g at this run's m).
 
     Returns
     -------
     numpy.ndarray
         The initial state, in the order of ``diagram.state_labels``.
+
+    Raises
+    ------
+    ValueError
+        If a vehicle's added states have no equilibrium at the hover
+        operating point.
+
+    Examples
+    --------
+    >>> import formation_blocks as fb
+    >>> d = fb.formation_diagram()
+    >>> x0 = fb.formation_initial_state(d)
+    >>> float(x0[d.state_labels.index("vehicle6_quadrotor_y")])  # r_rel,6 of the line (5.1)
+    2.0
     """
     x0 = np.zeros(diagram.nstates)
     shape = diagram.info["shape"]
-    index = {label: k for k, label in enumerate(diagram.state_labels)}
+    offsets = np.concatenate([[0], np.cumsum([b.nstates for b in diagram.blocks])])
+    where = {b.name: (b, int(start)) for b, start in zip(diagram.blocks, offsets, strict=False)}
+    values = diagram.params | dict(params or {})
+    solved: list[np.ndarray] = []  # earlier vehicles' added states: the first guess
     for i in range(1, diagram.info["n"] + 1):
-        r = shape[i - 1]
-        for k, axis in enumerate(("x", "y", "z")):
-            label = f"vehicle{i}_quadrotor_{axis}"
-            if label in index:
-                x0[index[label]] = r[k]
-            elif k == 0:
-                warnings.warn(
-                    f"vehicle{i} has no state quadrotor_{axis}: it starts at its zero state, "
-                    "not at its formation position (ERRATA C1); build it from fb.quadrotor() "
-                    "or pass initial_state to simulate",
-                    stacklevel=3,
+        r = np.asarray(shape[i - 1], dtype=float)
+        veh, start = where[f"vehicle{i}"]
+        local = veh.state_index  # the vehicle's own labels, a dict built once per vehicle
+        placed = [local.get(f"quadrotor_{axis}") for axis in ("x", "y", "z")]
+        if None in placed:
+            warnings.warn(
+                f"vehicle{i} has no state quadrotor_x: it starts at its zero state, "
+                "not at its formation position (ERRATA C1); build it from fb.quadrotor() "
+                "or pass initial_state to simulate",
+                stacklevel=3,
+            )
+        else:
+            x0[start + np.asarray(placed)] = r
+            added = [k for label, k in local.items() if not _is_quadrotor_state(label)]
+            if added:
+                x0[start : start + veh.nstates] = _added_state_equilibrium(
+                    veh, i, x0[start : start + veh.nstates], np.asarray(added), r, values, solved
                 )
-        prefix = f"max_distance{i}_m["
-        slots = [k for label, k in index.items() if label.startswith(prefix)]
-        for j, k in enumerate(sorted(slots)):
-            x0[k] = np.concatenate([r, r])[j % 6]
+        md = where.get(f"max_distance{i}")
+        if md is not None:
+            block, md_start = md
+            slots = [k for label, k in block.state_index.items() if label.startswith("m[")]
+            for j, k in enumerate(sorted(slots)):
+                x0[md_start + k] = np.concatenate([r, r])[j % 6]
     return x0
+
+
+_QUADROTOR_STATE_LABELS = frozenset(f"quadrotor_{s}" for s in QUADROTOR_STATES)
+
+
+def _is_quadrotor_state(label: str) -> bool:
+    return label in _QUADROTOR_STATE_LABELS
+
+
+def _added_state_equilibrium(veh, i, x, added, r, params, guesses) -> np.ndarray:
+    """Vehicle i's state with its ``added`` states at equilibrium at hover (see above)."""
+    from scipy.optimize import least_squares
+
+    u = np.zeros(veh.ninputs)
+    for k, name in enumerate(("x_des", "y_des", "z_des")):
+        if name in veh.input_index:
+            u[veh.input_index[name]] = r[k]
+    scale = 1.0 + np.max(np.abs(x))
+
+    def derivative(xa):
+        full = x.copy()
+        full[added] = xa
+        return np.asarray(veh.dynamics(0.0, full, u, params), dtype=float).reshape(-1)
+
+    def at_rest(xa):  # the whole vehicle still: hover with trim
+        return derivative(xa)
+
+    def own(xa):  # only the added states still
+        return derivative(xa)[added]
+
+    tol = 1e-9 * scale
+    candidates = [np.zeros(len(added)), *guesses[-1:]]
+    for residual in (at_rest, own):
+        for guess in candidates:  # zero first: a state already at rest stays exactly zero
+            if np.max(np.abs(residual(guess)), initial=0.0) <= tol:
+                return _with(x, added, guess, guesses)
+        for guess in candidates:
+            fit = least_squares(residual, guess, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+            if np.all(np.isfinite(fit.x)) and np.max(np.abs(residual(fit.x))) <= 1e-7 * scale:
+                return _with(x, added, fit.x, guesses)
+    labels = [veh.state_labels[k] for k in added]
+    raise ValueError(
+        f"vehicle{i}: no equilibrium found for its added states {labels} with the vehicle "
+        f"hovering at r_rel = {r.tolist()} (their derivatives at zero are "
+        f"{np.round(own(candidates[0]), 6).tolist()}, and least squares could not bring them "
+        "to zero): check the block's equations, or pass initial_state= to run_formation "
+        "or simulate"
+    )
+
+
+def _with(x, added, xa, guesses) -> np.ndarray:
+    out = x.copy()
+    out[added] = xa
+    guesses.append(np.asarray(xa, dtype=float))
+    return out

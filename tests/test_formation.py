@@ -133,3 +133,150 @@ def test_own_vehicles_and_extra_outputs():
     assert not np.allclose(signal(resp, "r1", 3), signal(default, "r1", 3))
     with pytest.raises(ValueError, match="must be named vehicle1"):
         formation_diagram(vehicle_factory=lambda i, name: fb.closed_loop_vehicle(name="car"))
+
+
+# --- blocks added to a vehicle start at their equilibrium (issue 13 item 7) ---------------------
+
+
+def _vehicle_with(thrust_block, name, quad_params=None):
+    """The thesis wiring of Figure 3.4 with ``thrust_block`` (u1_cmd -> u1) before quadrotor.u1."""
+    blocks = [
+        fb.quadrotor(quad_params),
+        fb.altitude_yaw_controller(),
+        fb.attitude_controller(),
+        fb.position_controller(),
+        thrust_block,
+    ]
+    conn = [
+        [f"{thrust_block.name}.u1_cmd", "altitude_yaw_controller.u1"],
+        ["quadrotor.u1", f"{thrust_block.name}.u1"],
+        ["quadrotor.u2", "attitude_controller.u2"],
+        ["quadrotor.u3", "attitude_controller.u3"],
+        ["quadrotor.u4", "altitude_yaw_controller.u4"],
+        ["attitude_controller.theta_des", "position_controller.theta_des"],
+        ["attitude_controller.phi_des", "position_controller.phi_des"],
+    ]
+    for block, signals in (
+        ("altitude_yaw_controller", ["z", "zdot", "psi", "psidot", "phi", "theta"]),
+        ("attitude_controller", ["phi", "theta", "phidot", "thetadot"]),
+        ("position_controller", ["x", "y", "xdot", "ydot"]),
+    ):
+        conn += [[f"{block}.{s}", f"quadrotor.{s}"] for s in signals]
+    uses_z = "z" in thrust_block.input_labels  # a block of the altitude error z_des - z
+    if uses_z:
+        conn.append([f"{thrust_block.name}.z", "quadrotor.z"])
+    return ct.interconnect(
+        blocks,
+        connections=conn,
+        inplist=[
+            "position_controller.x_des",
+            "position_controller.y_des",
+            ["altitude_yaw_controller.z_des"] + ([f"{thrust_block.name}.z_des"] if uses_z else []),
+            "altitude_yaw_controller.psi_des",
+        ],
+        inputs=["x_des", "y_des", "z_des", "psi_des"],
+        outlist=[f"quadrotor.{s}" for s in fb.QUADROTOR_STATES],
+        outputs=list(fb.QUADROTOR_STATES),
+        name=name,
+    )
+
+
+def _thrust_lag(tau=0.05):
+    return ct.nlsys(
+        lambda t, x, u, p: (u[0] - x[0]) / tau,
+        lambda t, x, u, p: x,
+        inputs=["u1_cmd"], outputs=["u1"], states=["f"], name="thrust_lag",
+    )  # fmt: skip
+
+
+def test_a_thrust_lag_starts_at_m_g_and_gives_the_thesis_J():
+    """Issue 13: a lag starting at 0 N dropped the vehicles and gave J = 93.0, not 79.65."""
+    run = fb.run_formation(
+        correction=True, vehicle_factory=lambda i, name: _vehicle_with(_thrust_lag(), name)
+    )
+    d = run.diagram
+    x0 = d.info["initial_state"]
+    p = fb.QuadrotorParams()
+    for i in range(1, 7):
+        assert x0[d.state_labels.index(f"vehicle{i}_thrust_lag_f")] == pytest.approx(
+            p.m * p.g, rel=1e-12
+        )
+    # the placement of C1 is untouched
+    thesis_x0 = formation_diagram().info["initial_state"]
+    quad = [k for k, s in enumerate(d.state_labels) if "_thrust_lag_" not in s]
+    np.testing.assert_array_equal(x0[quad], thesis_x0)
+    # a 50 ms lag barely changes the thesis run: 79.65 (golden 79.65), not 93.0
+    assert run.metrics["J_total"] == pytest.approx(79.65, abs=0.005)
+    lag = np.array(["_thrust_lag_" in s for s in d.state_labels])
+    zero_start = fb.run_formation(diagram=d, initial_state=np.where(lag, 0.0, x0))
+    assert zero_start.metrics["J_total"] > 90.0  # the issue's number: the start, not the lag
+
+
+def test_the_equilibrium_follows_the_run_params():
+    """params={"m": ...} moves the hover thrust: the lag starts at this run's m g."""
+    d = formation_diagram(vehicle_factory=lambda i, name: _vehicle_with(_thrust_lag(), name))
+    p = fb.QuadrotorParams()
+    x0 = fb.formation_initial_state(d, params={"m": 1.1 * p.m})  # within ft_max
+    assert x0[d.state_labels.index("vehicle3_thrust_lag_f")] == pytest.approx(1.1 * p.m * p.g)
+
+
+def test_a_trim_integrator_is_pinned_by_hover():
+    """A rotor losing 0.3 N and an integrator making it up: the integrator's derivative is 0
+    for any value, and only the vehicle at rest fixes it, at 0.3 N."""
+    loss = 0.3
+    trim = ct.nlsys(
+        lambda t, x, u, p: np.array([2.0 * (u[1] - u[2])]),  # b' = k (z_des - z)
+        lambda t, x, u, p: np.array([u[0] - loss + x[0]]),
+        inputs=["u1_cmd", "z_des", "z"], outputs=["u1"], states=["b"], name="thrust_trim",
+    )  # fmt: skip
+    d = formation_diagram(
+        trajectory="hover", vehicle_factory=lambda i, name: _vehicle_with(trim, name)
+    )
+    x0 = d.info["initial_state"]
+    b = x0[d.state_labels.index("vehicle2_thrust_trim_b")]
+    assert b == pytest.approx(loss, rel=1e-8)
+    response = fb.simulate(d, np.linspace(0, 2, 21), initial_state=x0)
+    z = signal(response, "r2[2]")
+    np.testing.assert_allclose(z, z[0], atol=1e-9)  # it hovers: nothing moves
+
+
+def test_added_states_already_at_rest_stay_zero():
+    """An integrator of the position error is at rest at zero: nothing is solved."""
+    integrator = ct.nlsys(
+        lambda t, x, u, p: np.array([u[1] - u[2]]),
+        lambda t, x, u, p: np.array([u[0] + 0.1 * x[0]]),
+        inputs=["u1_cmd", "z_des", "z"], outputs=["u1"], states=["iz"], name="integral",
+    )  # fmt: skip
+    d = formation_diagram(vehicle_factory=lambda i, name: _vehicle_with(integrator, name))
+    x0 = d.info["initial_state"]
+    assert all(x0[k] == 0.0 for k, s in enumerate(d.state_labels) if s.endswith("integral_iz"))
+
+
+def test_no_equilibrium_is_a_clear_error():
+    clock = ct.nlsys(
+        lambda t, x, u, p: np.array([1.0]),
+        lambda t, x, u, p: np.array([u[0]]),
+        inputs=["u1_cmd"], outputs=["u1"], states=["clock"], name="clock",
+    )  # fmt: skip
+    with pytest.raises(
+        ValueError, match=r"vehicle1: no equilibrium .*clock_clock.*initial_state="
+    ):
+        formation_diagram(vehicle_factory=lambda i, name: _vehicle_with(clock, name))
+
+
+def test_initial_state_of_networked_swarm_places_the_max_distance_messages():
+    """C5 with the offsets computed from block sizes: zeta_i = [p_i; p_i] in every slot."""
+    n = 40
+    graph = CommunicationGraph.erdos_renyi_tree(n, rng=3)
+    d = formation_diagram(n=n, graph=graph, links="networked", correction=False)
+    x0 = d.info["initial_state"]
+    shape = d.info["shape"]
+    for i in (1, 17, 40):
+        slots = [k for k, s in enumerate(d.state_labels) if s.startswith(f"max_distance{i}_m[")]
+        assert slots, i
+        want = np.resize(np.concatenate([shape[i - 1], shape[i - 1]]), len(slots))
+        np.testing.assert_array_equal(x0[slots], want)
+        for k, axis in enumerate("xyz"):
+            assert x0[d.state_labels.index(f"vehicle{i}_quadrotor_{axis}")] == shape[i - 1][k]
+    placed = {k for k, s in enumerate(d.state_labels) if "_m[" in s or "_quadrotor_" in s[:22]}
+    assert not np.any(x0[[k for k in range(d.nstates) if k not in placed]])
