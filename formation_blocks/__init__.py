@@ -66,10 +66,12 @@ from .vehicle_control import (
 from .vehicle_model import (
     QUADROTOR_INPUTS,
     QUADROTOR_STATES,
+    VEHICLE_DISTURBANCES,
     acceleration_limits,
     quadrotor,
     terminal_velocities,
 )
+from .wind import WindSettings, wind_disturbance
 
 __version__ = "0.1.0"
 
@@ -148,5 +150,7 @@ __all__ += [
     "loop_poles",
     "rotation_matrix",
 ]
+# Disturbances of the vehicles (docs/api.md, "Disturbances"; docs/add_a_block.md).
+__all__ += ["VEHICLE_DISTURBANCES", "WindSettings", "wind_disturbance"]
 # Figures for slides and print (docs/api.md, "Drawing and animation").
 __all__ += ["slide_style", "use_slide_style"]

@@ -43,7 +43,7 @@ from .reference_control import REFERENCE_CONTROLLER_OUTPUTS
 from .shapes import as_shape, line
 from .trajectory import reference_trajectory
 from .vehicle_control import closed_loop_vehicle
-from .vehicle_model import QUADROTOR_STATES
+from .vehicle_model import QUADROTOR_STATES, VEHICLE_DISTURBANCES, disturbance_inputs
 
 __all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
 
@@ -85,6 +85,7 @@ def formation_diagram(
     name: str = "formation",
     reference: str = "thesis",
     governor: GovernorSettings | None = None,
+    disturbances: dict | None = None,
 ) -> Diagram:
     """Blocks and wiring of the complete framework (Figure 4.3).
 
@@ -140,6 +141,15 @@ def formation_diagram(
         so its diagram is simulated with :func:`formation_blocks.simulate`.
     governor : GovernorSettings, optional
         Settings of the governors (ignored by ``thesis``).
+    disturbances : dict, optional
+        Disturbances acting on every vehicle, by name of
+        :data:`~formation_blocks.vehicle_model.VEHICLE_DISTURBANCES`: each
+        value is a settings object with a ``block(i, name)`` method (such as
+        :class:`~formation_blocks.WindSettings`) or a callable
+        ``f(i, name)``, giving vehicle i's source block ``<name><i>``
+        (``wind1`` ...), whose outputs are wired to the vehicle's inputs of
+        the same names. ``{"wind": fb.WindSettings(mean=(2, 0, 0))}``: a
+        2 m/s wind in x. None (default): the thesis's still air.
 
     Returns
     -------
@@ -177,21 +187,25 @@ def formation_diagram(
         shape=shape, trajectory=trajectory, settings=governor,
     )  # fmt: skip
     blocks = [reference_trajectory(trajectory), *stage.blocks]
+    disturbances = dict(disturbances or {})
+    extra_inputs = disturbance_inputs(tuple(disturbances))  # checks the names
     if vehicle_factory is None:
 
         def vehicle_factory(i, name):
-            return closed_loop_vehicle(quad_params, gains, name=name)
+            return closed_loop_vehicle(quad_params, gains, name=name, disturbances=disturbances)
 
     fleet = [vehicle_factory(i, f"vehicle{i}") for i in vehicles]
     for i, veh in zip(vehicles, fleet, strict=True):
-        missing = {"x_des", "y_des", "z_des", "psi_des", "x", "y", "z"} - set(
+        missing = {"x_des", "y_des", "z_des", "psi_des", "x", "y", "z", *extra_inputs} - set(
             veh.input_labels + veh.output_labels
         )
         if missing or veh.name != f"vehicle{i}":
             raise ValueError(
                 f"vehicle_factory({i}, 'vehicle{i}') gave a system named {veh.name!r} "
                 f"lacking {sorted(missing)}: it must be named vehicle{i}, take inputs "
-                "x_des, y_des, z_des, psi_des and give outputs x, y, z"
+                "x_des, y_des, z_des, psi_des"
+                + "".join(f", {s}" for s in extra_inputs)
+                + " and give outputs x, y, z"
             )
     blocks += fleet
     blocks += [
@@ -200,6 +214,12 @@ def formation_diagram(
     ]
 
     conn: list[list] = []
+    for key, source in disturbances.items():  # one source block per vehicle: wind1, wind2 ...
+        make = source.block if hasattr(source, "block") else source
+        for i in vehicles:
+            block = make(i, f"{key}{i}")
+            blocks.append(block)
+            conn += [[f"vehicle{i}.{s}", f"{key}{i}.{s}"] for s in VEHICLE_DISTURBANCES[key]]
 
     def wire(dest: str, src: str, signal: str, size: int, dest_signal: str | None = None):
         dest_signal = dest_signal or signal
@@ -330,6 +350,7 @@ def formation_diagram(
         "quad_params": quad_params,
         "gains": gains,
         "controller": controller,
+        "disturbances": disturbances,
     }
     diagram = Diagram(
         blocks=blocks,

@@ -8,7 +8,7 @@ with reference correction (6 vehicles, line formation, thesis tree, trajectory
 The format is defined once, here, as a schema: one frozen pydantic dataclass
 per table (:class:`RunSettings`, :class:`FormationSettings`,
 :class:`GraphSettings`, :class:`LinkSettings`, :class:`TrajectorySettings`,
-:class:`CorrectionSettings`), unknown keys forbidden, choices as ``Literal``
+:class:`CorrectionSettings`, :class:`WindTable`), unknown keys forbidden, choices as ``Literal``
 types, each key with its type, range, default and a one-line description;
 tables ``[vehicle]``, ``[gains]`` and the weights in ``[correction]`` are the
 library's own parameter dataclasses (Tables 5.2-5.3). The key reference in
@@ -85,6 +85,7 @@ from .params import ParameterError, QuadrotorParams, ReferenceControllerParams, 
 from .reference_control import LIMITS_VELOCITY_OPTIONS, QP_SOLVERS
 from .shapes import SHAPES, as_shape
 from .trajectory import TRAJECTORY_PRESETS, PiecewiseConstantTrajectory, Trajectory
+from .wind import WindSettings
 
 __all__ = [
     "ScenarioError",
@@ -680,6 +681,37 @@ class CorrectionSettings:
         "formation_blocks.governors (issue 12).")  # fmt: skip
 
 
+@_schema("wind")
+class WindTable:
+    """``[wind]`` -- wind on every vehicle (optional; without it the air is still).
+
+    The drag (3.11) acts on the air-relative velocity; the block is
+    ``fb.wind_disturbance`` (the page "Add a block to Figure 4.3").
+    """
+
+    mean: Annotated[tuple[Number, ...], Field(min_length=3, max_length=3)] = _key(
+        (0.0, 0.0, 0.0), "Constant wind velocity in the world frame.", unit="m/s")  # fmt: skip
+    gust_rms: Annotated[Number, Field(ge=0)] = _key(
+        0.0, "RMS of the gusts on each axis; 0: constant wind only.", unit="m/s")  # fmt: skip
+    gust_time: Annotated[Number, Field(gt=0)] = _key(
+        2.0, "Correlation time T of the Dryden-like gust spectrum.", unit="s")  # fmt: skip
+    seed: Annotated[Integer, Field(ge=0)] = _key(
+        0, "Seed of the gusts; vehicle i has its own realisation (seed, i).")  # fmt: skip
+    components: Annotated[Integer, Field(ge=1)] = _key(48, "Sines per axis in the gusts.")
+
+    def build(self) -> WindSettings:
+        """The library's :class:`~formation_blocks.wind.WindSettings` of this table.
+
+        Returns
+        -------
+        WindSettings
+        """
+        return WindSettings(
+            mean=tuple(self.mean), gust_rms=self.gust_rms, gust_time=self.gust_time,
+            seed=self.seed, components=self.components,
+        )  # fmt: skip
+
+
 # --------------------------------------------------------------------------- the file
 
 _PARAMS: dict[str, type] = {
@@ -704,6 +736,7 @@ _SCHEMAS: dict[str, type] = {
     "links": LinkSettings,
     "trajectory": TrajectorySettings,
     "correction": CorrectionSettings,
+    "wind": WindTable,
 }
 
 TABLES: dict[str, tuple[str, ...]] = {
@@ -716,6 +749,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "gains": tuple(f.name for f in fields(VehicleGains)),
     "correction": tuple(f.name for f in fields(CorrectionSettings))
     + tuple(f.name for f in fields(ReferenceControllerParams)),
+    "wind": tuple(f.name for f in fields(WindTable)),
 }
 """Every table of a scenario file and its keys, in documentation order."""
 
@@ -774,6 +808,8 @@ class Scenario:
         The switches of table ``[correction]``.
     controller : ReferenceControllerParams
         The gains and weights of table ``[correction]``.
+    wind : WindTable or None
+        Table ``[wind]``; None without it (still air, the thesis).
     source : str or None
         The file it was read from (not part of equality).
 
@@ -793,6 +829,7 @@ class Scenario:
     gains: VehicleGains = field(default_factory=VehicleGains)
     correction: CorrectionSettings = field(default_factory=CorrectionSettings)
     controller: ReferenceControllerParams = field(default_factory=ReferenceControllerParams)
+    wind: WindTable | None = None
     source: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -811,6 +848,8 @@ class Scenario:
             object.__setattr__(self, "_shape", _build(shape_key, lambda: self.formation.build(n)))
             trajectory = _build("trajectory.segments", self.trajectory.build)
             object.__setattr__(self, "_trajectory", trajectory)
+            wind = None if self.wind is None else _build("wind", self.wind.build)
+            object.__setattr__(self, "_wind", wind)
         except ScenarioError as err:
             raise err.from_source(err.source or self.source) from None
 
@@ -923,6 +962,7 @@ class Scenario:
             gains=_params("gains", table("gains")),
             correction=CorrectionSettings(**switches),
             controller=_params("correction", weights),
+            wind=WindTable(**table("wind")) if "wind" in data else None,
             source=source,
         )
 
@@ -961,9 +1001,11 @@ class Scenario:
         dict
             ``n``, ``shape``, ``graph``, ``links``, ``correction``,
             ``trajectory``, ``quad_params``, ``gains``, ``controller``,
-            ``kappa``, ``limits_velocity``, ``solver``, ``network``.
+            ``kappa``, ``limits_velocity``, ``solver``, ``network``, and
+            ``disturbances`` when the scenario has a ``[wind]`` table.
         """
-        return {
+        wind = {} if self.wind is None else {"disturbances": {"wind": self._wind}}
+        return wind | {
             "n": self.n,
             "shape": self._shape,
             "graph": self._graph,
@@ -1044,6 +1086,8 @@ class Scenario:
             "gains": asdict(self.gains),
             "correction": {**asdict(self.correction), **asdict(self.controller)},
         }
+        if self.wind is not None:
+            out["wind"] = asdict(self.wind) | {"mean": list(self.wind.mean)}
         formation, graph = out["formation"], out["graph"]
         if "positions" in formation:
             formation["positions"] = [list(r) for r in formation["positions"]]

@@ -26,7 +26,7 @@ import numpy as np
 
 from ._symbolic import SymbolicBlock, attach, casadi_nlsys, make_function, symbolic_block
 from .params import QuadrotorParams, VehicleGains, check_params
-from .vehicle_model import QUADROTOR_STATES, quadrotor
+from .vehicle_model import QUADROTOR_STATES, _check_disturbances, disturbance_inputs, quadrotor
 
 __all__ = [
     "altitude_yaw_controller",
@@ -189,8 +189,9 @@ def position_controller(
     )
 
 
-def _wire_vehicle(params: QuadrotorParams, gains: VehicleGains, name: str):
-    plant = quadrotor(params)
+def _wire_vehicle(params: QuadrotorParams, gains: VehicleGains, name: str, disturbances=()):
+    plant = quadrotor(params, disturbances=disturbances)
+    extra = list(disturbance_inputs(disturbances))  # passed through under the same names
     alt = altitude_yaw_controller(params, gains)
     att = attitude_controller(gains)
     pos = position_controller(params, gains)
@@ -217,18 +218,21 @@ def _wire_vehicle(params: QuadrotorParams, gains: VehicleGains, name: str):
             "position_controller.y_des",
             "altitude_yaw_controller.z_des",
             "altitude_yaw_controller.psi_des",
+            *[f"quadrotor.{signal}" for signal in extra],
         ],
-        inputs=list(VEHICLE_INPUTS),
+        inputs=[*VEHICLE_INPUTS, *extra],
         outlist=[state[s] for s in QUADROTOR_STATES],
         outputs=list(QUADROTOR_STATES),
         name=name,
     )
 
 
-@lru_cache(maxsize=1)
-def _vehicle_template() -> SymbolicBlock:
+@lru_cache(maxsize=8)
+def _vehicle_template(disturbances: tuple[str, ...] = ()) -> SymbolicBlock:
     """The composed closed loop, shared by every vehicle (parameters are inputs)."""
-    return symbolic_block(_wire_vehicle(QuadrotorParams(), VehicleGains(), "vehicle_template"))
+    return symbolic_block(
+        _wire_vehicle(QuadrotorParams(), VehicleGains(), "vehicle_template", disturbances)
+    )
 
 
 def _vehicle_block(params: QuadrotorParams | None = None, gains: VehicleGains | None = None):
@@ -245,6 +249,7 @@ def closed_loop_vehicle(
     params: QuadrotorParams | None = None,
     gains: VehicleGains | None = None,
     name: str = "vehicle",
+    disturbances=(),
 ) -> ct.InterconnectedSystem:
     """The closed-loop vehicle of Figure 3.4, wired with ``ct.interconnect``.
 
@@ -256,11 +261,16 @@ def closed_loop_vehicle(
         Controller gains; Table 5.2 by default.
     name : str, optional
         System name.
+    disturbances : sequence of str, optional
+        Disturbance inputs of the quadrotor to pass through
+        (:data:`~formation_blocks.vehicle_model.VEHICLE_DISTURBANCES`, e.g.
+        ``("wind",)``); none by default.
 
     Returns
     -------
     control.InterconnectedSystem
-        Inputs ``x_des, y_des, z_des, psi_des`` [m, rad]; outputs the 12
+        Inputs ``x_des, y_des, z_des, psi_des`` [m, rad], then the
+        disturbance inputs (``wind[0..2]`` [m/s]); outputs the 12
         quadrotor states; states ``quadrotor_x`` ... ``quadrotor_psidot``.
 
     Examples
@@ -277,14 +287,16 @@ def closed_loop_vehicle(
     gains = check_params(gains, VehicleGains, "gains")
     if not isinstance(name, str):
         raise TypeError(f"name must be a str, got {type(name).__name__} {name!r}")
-    return _stamp(_vehicle_prototype(params, gains), name)
+    return _stamp(_vehicle_prototype(params, gains, _check_disturbances(disturbances)), name)
 
 
 @lru_cache(maxsize=16)
-def _vehicle_prototype(params: QuadrotorParams, gains: VehicleGains) -> ct.InterconnectedSystem:
-    """The closed loop wired once per (params, gains); vehicles are stamped from it."""
-    sys = _wire_vehicle(params, gains, "vehicle")
-    template = _vehicle_template()
+def _vehicle_prototype(
+    params: QuadrotorParams, gains: VehicleGains, disturbances: tuple[str, ...] = ()
+) -> ct.InterconnectedSystem:
+    """The closed loop wired once per (params, gains, disturbances); vehicles stamped from it."""
+    sys = _wire_vehicle(params, gains, "vehicle", disturbances)
+    template = _vehicle_template(disturbances)
     default = np.concatenate([symbolic_block(s).param_default for s in sys.syslist])
     attach(sys, dataclasses.replace(template, param_default=default))
     return sys

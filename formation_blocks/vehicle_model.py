@@ -3,8 +3,17 @@
 Block ``quadrotor``
     states   x y z phi theta psi xdot ydot zdot phidot thetadot psidot
     inputs   u1 (total thrust f_t [N]), u2 u3 u4 (roll, pitch, yaw angular
-             accelerations [rad/s^2], (3.28))
+             accelerations [rad/s^2], (3.28)); with ``disturbances=("wind",)``
+             also wind[0] wind[1] wind[2] (:data:`VEHICLE_DISTURBANCES`)
     outputs  the 12 states
+
+Disturbances and other extra inputs of the vehicle are declared once, in
+:data:`VEHICLE_DISTURBANCES`: the quadrotor takes the declared inputs when asked
+(``quadrotor(disturbances=...)``), :func:`~formation_blocks.closed_loop_vehicle`
+passes them through under the same names, and
+:func:`~formation_blocks.formation_diagram` wires each vehicle's from one source
+block per vehicle (``disturbances={"wind": fb.WindSettings(...)}``). Without
+them the quadrotor is exactly the thesis's (3.29)-(3.34).
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ __all__ = [
     "QUADROTOR_STATES",
     "QUADROTOR_INPUTS",
     "QUADROTOR_PARAMS",
+    "VEHICLE_DISTURBANCES",
     "quadrotor",
     "drag_acceleration",
     "acceleration_limits",
@@ -34,6 +44,15 @@ QUADROTOR_STATES = (
     "xdot", "ydot", "zdot", "phidot", "thetadot", "psidot",
 )  # fmt: skip
 QUADROTOR_INPUTS = ("u1", "u2", "u3", "u4")
+
+VEHICLE_DISTURBANCES: dict[str, tuple[str, ...]] = {
+    "wind": ("wind[0]", "wind[1]", "wind[2]"),  # air velocity, world frame [m/s]: drag on v - w
+}
+"""Extra inputs of the quadrotor, by disturbance name: the one place they are declared.
+
+Each name lists the quadrotor's input signals; :func:`_quadrotor_rhs` reads them
+(``d["wind"]``), and the vehicle and the formation wire them by these names.
+"""
 
 
 def drag_acceleration(params: QuadrotorParams, velocity):
@@ -62,12 +81,17 @@ def drag_acceleration(params: QuadrotorParams, velocity):
     return np.asarray(k).reshape((3,) + (1,) * (v.ndim - 1)) * v * np.abs(v) / params.m
 
 
-def _quadrotor_rhs(params: QuadrotorParams):
+def _quadrotor_rhs(params: QuadrotorParams, disturbances: tuple[str, ...] = ()):
     def rhs(t, x, u):
         phi, theta, psi = x[3], x[4], x[5]
         vel = x[6:9]
         u1 = u[0]
-        drag = drag_acceleration(params, vel)
+        d, pos = {}, len(QUADROTOR_INPUTS)  # the declared disturbance inputs after u1..u4
+        for key in disturbances:
+            size = len(VEHICLE_DISTURBANCES[key])
+            d[key], pos = u[pos : pos + size], pos + size
+        # (3.11): drag on the velocity relative to the air, v - w (v without wind)
+        drag = drag_acceleration(params, vel - d["wind"] if "wind" in d else vel)
         # (3.29)-(3.31) translational dynamics in the world frame, W_R_B from (3.3)
         xddot = (
             u1 / params.m * (ca.sin(phi) * ca.sin(psi) + ca.cos(phi) * ca.cos(psi) * ca.sin(theta))
@@ -88,24 +112,55 @@ QUADROTOR_PARAMS = ("m", "g", "k_aer_x", "k_aer_y", "k_aer_z")
 """The python-control params of ``quadrotor`` (fields of :class:`QuadrotorParams`)."""
 
 
-@lru_cache(maxsize=1)
-def _quadrotor_functions():
+def _check_disturbances(disturbances) -> tuple[str, ...]:
+    """The disturbance names, checked against :data:`VEHICLE_DISTURBANCES`."""
+    if isinstance(disturbances, str):
+        disturbances = (disturbances,)
+    names = tuple(disturbances or ())
+    unknown = [d for d in names if d not in VEHICLE_DISTURBANCES]
+    if unknown or len(set(names)) != len(names):
+        raise ValueError(
+            f"disturbances = {list(names)}: each at most once, from "
+            f"{sorted(VEHICLE_DISTURBANCES)} (declared in vehicle_model.VEHICLE_DISTURBANCES)"
+        )
+    return names
+
+
+def disturbance_inputs(disturbances=()) -> tuple[str, ...]:
+    """The quadrotor's input signals for ``disturbances``, in order.
+
+    Parameters
+    ----------
+    disturbances : sequence of str
+        Names of :data:`VEHICLE_DISTURBANCES`.
+
+    Returns
+    -------
+    tuple of str
+        E.g. ``("wind[0]", "wind[1]", "wind[2]")``.
+    """
+    return tuple(s for d in _check_disturbances(disturbances) for s in VEHICLE_DISTURBANCES[d])
+
+
+@lru_cache(maxsize=8)
+def _quadrotor_functions(disturbances: tuple[str, ...] = ()):
     """(t, x, u, p) functions shared by every quadrotor; p = QUADROTOR_PARAMS."""
+    nu = len(QUADROTOR_INPUTS) + len(disturbance_inputs(disturbances))
     update = make_function(
         "quadrotor_update",
-        lambda t, x, u, q: _quadrotor_rhs(q)(t, x, u),
+        lambda t, x, u, q: _quadrotor_rhs(q, disturbances)(t, x, u),
         12,
-        4,
+        nu,
         params=QUADROTOR_PARAMS,
     )
     output = make_function(
-        "quadrotor_output", lambda t, x, u, q: x, 12, 4, params=QUADROTOR_PARAMS
+        "quadrotor_output", lambda t, x, u, q: x, 12, nu, params=QUADROTOR_PARAMS
     )
     return update, output
 
 
 def quadrotor(
-    params: QuadrotorParams | None = None, name: str = "quadrotor"
+    params: QuadrotorParams | None = None, name: str = "quadrotor", disturbances=()
 ) -> ct.NonlinearIOSystem:
     """The quadrotor model (3.29)-(3.34) as an I/O system.
 
@@ -115,13 +170,16 @@ def quadrotor(
         Physical constants; Table 5.2 by default.
     name : str, optional
         System name.
+    disturbances : sequence of str, optional
+        Disturbance inputs to add, names of :data:`VEHICLE_DISTURBANCES`
+        (``("wind",)``: inputs ``wind[0..2]``, the drag acting on v - w).
 
     Returns
     -------
     control.NonlinearIOSystem
         States and outputs ``x, y, z, phi, theta, psi`` and their rates
         ``xdot ... psidot``; inputs ``u1`` (thrust [N]) and ``u2, u3, u4``
-        (angular accelerations [rad/s^2]).
+        (angular accelerations [rad/s^2]), then the disturbance inputs.
 
     Examples
     --------
@@ -131,11 +189,12 @@ def quadrotor(
     ['u1', 'u2', 'u3', 'u4']
     """
     params = check_params(params, QuadrotorParams, "params")
-    update, output = _quadrotor_functions()
+    disturbances = _check_disturbances(disturbances)
+    update, output = _quadrotor_functions(disturbances)
     return casadi_nlsys(
         update,
         output,
-        inputs=QUADROTOR_INPUTS,
+        inputs=QUADROTOR_INPUTS + disturbance_inputs(disturbances),
         outputs=QUADROTOR_STATES,
         states=QUADROTOR_STATES,
         name=name,
