@@ -18,7 +18,9 @@ them the quadrotor is exactly the thesis's (3.29)-(3.34).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from functools import lru_cache
+from types import MappingProxyType
 
 import casadi as ca
 import control as ct
@@ -45,9 +47,9 @@ QUADROTOR_STATES = (
 )  # fmt: skip
 QUADROTOR_INPUTS = ("u1", "u2", "u3", "u4")
 
-VEHICLE_DISTURBANCES: dict[str, tuple[str, ...]] = {
+VEHICLE_DISTURBANCES: Mapping[str, tuple[str, ...]] = MappingProxyType({
     "wind": ("wind[0]", "wind[1]", "wind[2]"),  # air velocity, world frame [m/s]: drag on v - w
-}
+})  # fmt: skip
 """Extra inputs of the quadrotor, by disturbance name: the one place they are declared.
 
 Each name lists the quadrotor's input signals; :func:`_quadrotor_rhs` reads them
