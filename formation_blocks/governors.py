@@ -70,6 +70,7 @@ from .reference_control import (
     _check_params,
     acceleration_constraint_function,
     correction_rows,
+    pd_law,
     reference_controller,
     slacked_constraints,
 )
@@ -174,7 +175,7 @@ def _pd(params: ReferenceControllerParams, xi_r, dxi_r, ddxi_r, xi_c, dxi_c, bou
     e = xi_r - xi_c
     if bound is not None:
         e = ca.fmin(ca.fmax(e, -bound), bound)
-    return ddxi_r + params.kd * (dxi_r - dxi_c) + params.kp * e
+    return pd_law(params.kp, params.kd, e, dxi_r - dxi_c, ddxi_r)
 
 
 @lru_cache(maxsize=64)

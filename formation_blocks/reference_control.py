@@ -77,7 +77,10 @@ __all__ = [
     "CorrectionResult",
     "acceleration_constraint_function",
     "correction_function",
+    "pd_law",
     "reference_controller",
+    "reference_controller_internals",
+    "reference_controller_structure",
     "required_acceleration",
     "required_acceleration_function",
     "solve_correction",
@@ -629,6 +632,40 @@ def solve_correction(
 # --------------------------------------------------------------------------- block
 
 
+def pd_law(kp, kd, e, de, ddxi_r):
+    """The reference PD (4.16) with ERRATA E5: ``u_r = ddxi_r + kd de + kp e``.
+
+    The one definition of the law: the reference controller, the governors and
+    the drawing of Figure 4.7 call it. Works on CasADi symbols and on numbers.
+
+    Parameters
+    ----------
+    kp, kd : float or casadi expression
+        Proportional and derivative gains (Table 5.3).
+    e : array_like or casadi vector (6,)
+        Tracking error xi_r - xi_c (the governors may bound it first).
+    de : array_like or casadi vector (6,)
+        Rate error dxi_r - dxi_c.
+    ddxi_r : array_like or casadi vector (6,)
+        Feed-forward reference acceleration.
+
+    Returns
+    -------
+    numpy.ndarray or casadi vector
+        The requested acceleration u_r, same kind as the inputs.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from formation_blocks.reference_control import pd_law
+    >>> pd_law(100.0, 15.0, np.ones(6), np.zeros(6), np.zeros(6))[:2]
+    array([100., 100.])
+    """
+    if not isinstance(e, ca.SX | ca.MX | ca.DM):
+        e, de, ddxi_r = (np.asarray(v, dtype=float) for v in (e, de, ddxi_r))
+    return ddxi_r + kd * de + kp * e  # (4.16), E5
+
+
 @lru_cache(maxsize=64)
 def _controller_functions(
     limits_velocity: str, solver: str, correction: bool
@@ -639,7 +676,7 @@ def _controller_functions(
     xi_c, dxi_c = x[0:6], x[6:12]
     xi_r, dxi_r, ddxi_r = u[0:6], u[6:12], u[12:18]
     d_max, d_min = u[18:21], u[21:24]
-    u_r = ddxi_r + kd * (dxi_r - dxi_c) + kp * (xi_r - xi_c)  # (4.16), E5
+    u_r = pd_law(kp, kd, xi_r - xi_c, dxi_r - dxi_c, ddxi_r)
     fcn = _correction_function(limits_velocity, solver, correction)
     c_a, qp_slack, _, a1, a2, ap1, an1, ap2, an2, _ = fcn(xi_c, dxi_c, u_r, d_max, d_min, p[2:])
     ddxi_c = u_r + c_a  # controlled reference acceleration
@@ -726,4 +763,188 @@ def reference_controller(
         states=REFERENCE_CONTROLLER_STATES,
         name=name,
         params=_param_values(quad_params, params, CONTROLLER_PARAMS),
+    )
+
+
+# --------------------------------------------------------------------------- Figure 4.7 models
+def reference_controller_structure(
+    name: str = "reference_controller_structure", **controller_kwargs
+) -> ct.InterconnectedSystem:
+    """The structure of Figure 4.7: reference trajectory into the reference controller.
+
+    The trajectory's ``xi_r``, ``dxi_r``, ``ddxi_r`` drive the controller;
+    the formation's extreme points ``d_max``, ``d_min`` are external inputs and
+    every controller output is an external output.
+
+    Parameters
+    ----------
+    name : str
+        Name of the interconnection.
+    **controller_kwargs
+        Arguments of :func:`formation_blocks.reference_controller`.
+
+    Returns
+    -------
+    control.InterconnectedSystem
+        Two blocks, ``reference_trajectory`` and ``reference_controller``;
+        inputs ``d_max[0..2]``, ``d_min[0..2]``; outputs the controller's.
+
+    Examples
+    --------
+    >>> from formation_blocks.reference_control import reference_controller_structure
+    >>> sys = reference_controller_structure()
+    >>> [s.name for s in sys.syslist]
+    ['reference_trajectory', 'reference_controller']
+    """
+    from .trajectory import reference_trajectory
+
+    trajectory = reference_trajectory()
+    controller = reference_controller(**controller_kwargs)
+    connections = [
+        [f"{controller.name}.{s}", f"{trajectory.name}.{s}"] for s in trajectory.output_labels
+    ]
+    extremes = [s for s in controller.input_labels if s.startswith(("d_max", "d_min"))]
+    return ct.interconnect(
+        [trajectory, controller],
+        connections=connections,
+        inplist=[f"{controller.name}.{s}" for s in extremes],
+        inputs=extremes,
+        outlist=[f"{controller.name}.{s}" for s in controller.output_labels],
+        outputs=list(controller.output_labels),
+        name=name,
+    )
+
+
+def reference_controller_internals(
+    name: str = "reference_controller_internals", **controller_kwargs
+) -> ct.InterconnectedSystem:
+    """Figure 4.7 with the inside of the reference controller drawn as blocks.
+
+    The block :func:`formation_blocks.reference_controller` is one system; here
+    its parts are separate python-control blocks wired as the thesis's
+    schematic shows them:
+
+    * ``pd_law_4_16``: the PD (4.16), :func:`pd_law`, the same function the block uses;
+    * ``point_velocities_4_10``: the velocities ``v1, v2`` of the extreme points
+      ``d_max, d_min`` (4.10)-(4.13), where the limits are evaluated (ERRATA C6);
+    * ``limits_3_61_3_66``: the acceleration corridor of each point;
+    * ``correction_qp_4_19_4_38``: the QP, the smallest ``c_a`` that keeps
+      both points in their corridors;
+    * ``double_integrator``: ``ddxi_c = u_r + c_a``, the controlled reference
+      ``xi_c, dxi_c`` fed back to the PD and the QP.
+
+    Every block evaluates the library's own functions, so the system also
+    simulates (slowly: the parts are not compiled together); it exists to be
+    drawn (``block_diagram``, ``docs/_static/diagrams/fig4_7_reference_controller.svg``).
+
+    Parameters
+    ----------
+    name : str
+        Name of the interconnection.
+    **controller_kwargs
+        ``quad_params``, ``params`` (:class:`ReferenceControllerParams`),
+        ``limits_velocity``, ``solver`` as for :func:`formation_blocks.reference_controller`.
+
+    Returns
+    -------
+    control.InterconnectedSystem
+    """
+    from .trajectory import reference_trajectory
+    from .vehicle_model import acceleration_limits
+
+    quad = controller_kwargs.get("quad_params") or QuadrotorParams()
+    gains = controller_kwargs.get("params") or ReferenceControllerParams()
+    vec = _labels
+    trajectory = reference_trajectory()
+    pd = ct.nlsys(
+        None,
+        lambda t, x, u, p: pd_law(
+            gains.kp, gains.kd, u[0:6] - u[18:24], u[6:12] - u[24:30], u[12:18]
+        ),  # (4.16), ERRATA E5: the law the reference controller itself uses
+        inputs=vec("xi_r", 6)
+        + vec("dxi_r", 6)
+        + vec("ddxi_r", 6)
+        + vec("xi_c", 6)
+        + vec("dxi_c", 6),
+        outputs=vec("u_r", 6),
+        name="pd_law_4_16",
+    )
+
+    def velocities(t, x, u, p):
+        xi, dxi = u[0:6], u[6:12]
+        return np.r_[
+            required_acceleration(xi, dxi, np.zeros(6), u[12:15])[1],
+            required_acceleration(xi, dxi, np.zeros(6), u[15:18])[1],
+        ]  # (4.10)-(4.13)
+
+    points = ct.nlsys(
+        None,
+        velocities,
+        inputs=vec("xi_c", 6) + vec("dxi_c", 6) + vec("d_max", 3) + vec("d_min", 3),
+        outputs=vec("v1", 3) + vec("v2", 3),
+        name="point_velocities_4_10",
+    )
+
+    def corridor(t, x, u, p):
+        (pos1, neg1), (pos2, neg2) = (
+            acceleration_limits(quad, u[:3]),
+            acceleration_limits(quad, u[3:]),
+        )
+        return np.r_[pos1, neg1, pos2, neg2]  # (3.61)-(3.66)
+
+    limits = ct.nlsys(
+        None,
+        corridor,
+        inputs=vec("v1", 3) + vec("v2", 3),
+        outputs=vec("a_pos1", 3) + vec("a_neg1", 3) + vec("a_pos2", 3) + vec("a_neg2", 3),
+        name="limits_3_61_3_66",
+    )
+    options = {
+        k: controller_kwargs[k] for k in ("limits_velocity", "solver") if k in controller_kwargs
+    }
+    qp = ct.nlsys(
+        None,
+        lambda t, x, u, p: (
+            solve_correction(
+                u[6:12],
+                u[12:18],
+                u[0:6],
+                u[18:21],
+                u[21:24],
+                quad_params=quad,
+                params=gains,
+                **options,
+            ).c_a
+        ),  # (4.19)-(4.38); it evaluates the corridor itself from the same velocities
+        inputs=vec("u_r", 6)
+        + vec("xi_c", 6)
+        + vec("dxi_c", 6)
+        + vec("d_max", 3)
+        + vec("d_min", 3)
+        + vec("a_pos1", 3)
+        + vec("a_neg1", 3)
+        + vec("a_pos2", 3)
+        + vec("a_neg2", 3),
+        outputs=vec("c_a", 6),
+        name="correction_qp_4_19_4_38",
+    )
+    integrator = ct.nlsys(
+        lambda t, x, u, p: np.r_[x[6:12], u[0:6] + u[6:12]],  # ddxi_c = u_r + c_a
+        lambda t, x, u, p: x,
+        inputs=vec("u_r", 6) + vec("c_a", 6),
+        outputs=vec("xi_c", 6) + vec("dxi_c", 6),
+        states=vec("xi_c", 6) + vec("dxi_c", 6),
+        name="double_integrator",
+    )
+    blocks = [trajectory, pd, points, limits, qp, integrator]
+    extremes = vec("d_max", 3) + vec("d_min", 3)
+    return ct.interconnect(
+        blocks,
+        inplist=[[f"{b.name}.{s}" for b in (points, qp)] for s in extremes],
+        inputs=extremes,
+        outlist=vec("double_integrator.xi_c", 6)
+        + vec("double_integrator.dxi_c", 6)
+        + vec("correction_qp_4_19_4_38.c_a", 6),
+        outputs=vec("xi_c", 6) + vec("dxi_c", 6) + vec("c_a", 6),
+        name=name,
     )

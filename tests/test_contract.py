@@ -98,11 +98,11 @@ FACTORIES: dict[str, Spec] = {
     ),
     "formation_blocks.governors.mpc_governor": Spec(linearize=False),
     # the example systems the documentation draws (a QP inside: no FD comparison)
-    "formation_blocks.diagram_view.reference_controller_structure": Spec(linearize=False),
+    "formation_blocks.reference_control.reference_controller_structure": Spec(linearize=False),
     # its NumPy blocks are traced into CasADi: exact AD through the QP's active set, which
     # ct.linearize's finite differences only approximate there
-    "formation_blocks.diagram_view.reference_controller_internals": Spec(linearize=False),
-    "formation_blocks.diagram_view.plain_feedback_example": Spec(),
+    "formation_blocks.reference_control.reference_controller_internals": Spec(linearize=False),
+    "formation_blocks.analysis.diagrams.plain_feedback_example": Spec(),
 }
 
 # the blocks of issue 2: these must always be found
@@ -115,16 +115,18 @@ REQUIRED = {
 }
 
 SKIP_MODULES = {"cli"}
+EXTRA_MODULES = ("analysis.diagrams",)  # the example loop the documentation draws
 GENERIC_LABEL = re.compile(r"^[uyx]\[\d+\]$")
 
 
 def discover_factories() -> dict[str, Callable]:
     """Public functions of formation_blocks modules that return an I/O system."""
     found = {}
-    for info in pkgutil.iter_modules(fb.__path__):
-        if info.name.startswith("_") or info.name in SKIP_MODULES:
+    names = [i.name for i in pkgutil.iter_modules(fb.__path__)] + list(EXTRA_MODULES)
+    for module_name in names:
+        if module_name.startswith("_") or module_name in SKIP_MODULES:
             continue
-        module = importlib.import_module(f"{fb.__name__}.{info.name}")
+        module = importlib.import_module(f"{fb.__name__}.{module_name}")
         for name, obj in vars(module).items():
             if name.startswith("_") or not inspect.isfunction(obj):
                 continue

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
+from formation_blocks.analysis.diagrams import plain_feedback_example
 from formation_blocks.diagram_view import (
     BlockDiagramFigure,
     block_diagram,
     compact_signals,
-    plain_feedback_example,
-    reference_controller_structure,
     signal_label,
 )
+from formation_blocks.reference_control import reference_controller_structure
 
 matplotlib.use("Agg")
 

@@ -27,14 +27,8 @@ from numpydoc.docscrape import NumpyDocString
 import formation_blocks
 from formation_blocks.scenario import attribute_docstrings
 
-# diagram_view.py is being changed by the teaching helper this session and is to be
-# split into a subpackage (issue 14, item 9); its gaps are listed here, strictly: a
-# fix makes the test XPASS and fail, so the entry must then be removed.
+# Gaps listed strictly: a fix makes the test XPASS and fail, so the entry must then be removed.
 KNOWN_GAPS = {
-    "diagram_view.BlockDiagramFigure",
-    "diagram_view.reference_controller_structure",
-    "diagram_view.plain_feedback_example",
-    "diagram_view.save_thesis_diagrams",
     # landed on main (issue 12) after this test; strict: documenting one makes it XPASS and fail
     "governors.ReferenceStage",
     "governors.governor_controller",
@@ -50,11 +44,24 @@ KNOWN_GAPS = {
 }
 
 
+# the studies' modules that are library code for the docs (the others are commands)
+EXTRA_MODULES = ("analysis.diagrams",)
+
+
+def _module_names():
+    """Every public module of the package, subpackages included (``diagram_view.drawing``)."""
+    prefix = "formation_blocks."
+    for info in pkgutil.walk_packages(formation_blocks.__path__, prefix):
+        name = info.name.removeprefix(prefix)
+        studies = name.split(".")[0] == "analysis"  # commands; the library part is listed below
+        if not studies and not any(part.startswith("_") for part in name.split(".")):
+            yield name
+    yield from EXTRA_MODULES
+
+
 def _public_objects():
-    for info in pkgutil.iter_modules(formation_blocks.__path__):
-        if info.name.startswith("_") or info.ispkg:  # the studies (analysis) are not the library
-            continue
-        module = importlib.import_module(f"formation_blocks.{info.name}")
+    for module_name in _module_names():
+        module = importlib.import_module(f"formation_blocks.{module_name}")
         names = getattr(module, "__all__", None)
         if names is None:
             names = [n for n in vars(module) if not n.startswith("_")]
@@ -63,10 +70,8 @@ def _public_objects():
             if (
                 inspect.isfunction(obj) or inspect.isclass(obj)
             ) and obj.__module__ == module.__name__:
-                ident = f"{info.name}.{name}"
-                marks = [pytest.mark.xfail(strict=True, reason="issue 14 item 9")] * (
-                    ident in KNOWN_GAPS
-                )
+                ident = f"{module_name}.{name}"
+                marks = [pytest.mark.xfail(strict=True, reason="issue 14")] * (ident in KNOWN_GAPS)
                 yield pytest.param(obj, id=ident, marks=marks)
 
 
@@ -119,6 +124,10 @@ def _returns_value(fn) -> bool:
 def test_the_public_api_is_found():
     names = {p.id for p in PUBLIC}
     assert {"formation.formation_system", "engine.simulate", "graph.CommunicationGraph"} <= names
+    assert {
+        "diagram_view.drawing.block_diagram",
+        "analysis.diagrams.save_thesis_diagrams",
+    } <= names
     assert len(PUBLIC) > 60
 
 

@@ -165,7 +165,7 @@ def test_diagram_svg_labels_are_text_elements(tmp_path):
 
 
 def test_figure_4_7_is_drawn_with_its_inner_structure():
-    from formation_blocks.diagram_view import reference_controller_internals
+    from formation_blocks.reference_control import reference_controller_internals
 
     system = reference_controller_internals()
     names = [s.name for s in system.syslist]
@@ -182,3 +182,20 @@ def test_figure_4_7_is_drawn_with_its_inner_structure():
     u = np.r_[np.ones(6), 2 * np.ones(6), 3 * np.ones(6), np.zeros(6), np.zeros(6)]
     gains = __import__("formation_blocks").ReferenceControllerParams()
     assert np.allclose(pd.output(0, [], u), 3 + gains.kd * 2 + gains.kp * 1)
+
+
+def test_figure_4_7_draws_the_pd_the_controller_uses():
+    """The drawn PD block and the reference controller agree: with the correction off the
+    controller's ddxi_c is its PD output u_r (4.16), and the PD block must give the same."""
+    import formation_blocks as fb
+    from formation_blocks.reference_control import reference_controller_internals
+
+    pd = reference_controller_internals().syslist[1]
+    controller = fb.reference_controller(correction=False)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        xi_r, dxi_r, ddxi_r, xi_c, dxi_c = rng.normal(size=(5, 6))
+        drawn = pd.output(0, [], np.r_[xi_r, dxi_r, ddxi_r, xi_c, dxi_c])
+        y = controller.output(0, np.r_[xi_c, dxi_c], np.r_[xi_r, dxi_r, ddxi_r, np.zeros(6)])
+        ddxi_c = y[[controller.output_labels.index(f"ddxi_c[{k}]") for k in range(6)]]
+        np.testing.assert_allclose(drawn, ddxi_c, rtol=1e-13, atol=1e-13)
