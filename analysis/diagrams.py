@@ -47,7 +47,11 @@ def plain_feedback_example(name: str = "feedback") -> ct.InterconnectedSystem:
 
 
 def save_thesis_diagrams(folder="docs/_static/diagrams") -> list[Path]:
-    """Draw Figures 3.4, 4.3 (stacked and in full), 4.7 and a plain loop as SVG and PNG.
+    """Draw Figures 3.4, 4.3 (overview, stacked and in full), 4.7 and a plain loop as SVG and PNG.
+
+    The overview of Figure 4.3 (no arrow labels, counts or outputs) is the one
+    narrow enough to read at page width (619 pt wide against 992 pt for the
+    labelled view); the index page shows it and links the others.
 
     Parameters
     ----------
@@ -70,6 +74,11 @@ def save_thesis_diagrams(folder="docs/_static/diagrams") -> list[Path]:
             formation_system(),
             "Figure 4.3: the formation control framework (formation_system, 6 vehicles)",
             {},
+        ),
+        "fig4_3_formation_overview": (
+            formation_system(),
+            "Figure 4.3: the formation control framework (overview: boxes and signal flow)",
+            {"show_counts": False, "show_outputs": False, "signal_names": "none", "legend": False},
         ),
         "fig4_7_reference_controller": (
             reference_controller_internals(),

@@ -209,3 +209,20 @@ def test_bad_options_are_rejected():
         block_diagram(sys, signal_names="both")
     with pytest.raises(ValueError, match="collapse"):
         block_diagram(sys, collapse="yes")
+
+
+def test_the_overview_reads_at_page_width():
+    """signal_names="none": boxes and flow only; Figure 4.3 narrow enough for a docs page."""
+    sys = fb.formation_system()
+    full = block_diagram(sys, title="")
+    overview = block_diagram(
+        sys, title="", signal_names="none", show_counts=False, show_outputs=False, legend=False
+    )
+    texts = " ".join(t.get_text() for t in overview.axes[0].texts)
+    assert "links" in texts and "consensus{i}" in texts and "psi_des" in texts
+    assert "xi_c" not in texts and "zeta" not in texts  # no arrow labels
+    width = overview.get_size_inches()[0] * 72
+    assert width < 0.7 * full.get_size_inches()[0] * 72
+    assert width < 650  # pt: at a 720-px content column the box names stay >= 10 px
+    with pytest.raises(ValueError, match="signal_names = 'all'"):
+        block_diagram(sys, signal_names="all")

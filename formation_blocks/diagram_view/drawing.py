@@ -387,9 +387,10 @@ def block_diagram(
         ``"near"``: each group of external signals is written in the column
         next to its box; ``"edge"``: all inputs in the leftmost and all
         outputs in the rightmost column.
-    signal_names : {"source", "destination"}
+    signal_names : {"source", "destination", "none"}
         Label arrows with the names of the outputs that drive them (default)
-        or of the inputs they drive.
+        or of the inputs they drive, or not at all (an overview: the boxes and
+        the flow only, narrow enough to read at page width).
     max_label_chars, max_label_lines : int
         Arrow labels are wrapped at this width; longer ones become
         ``"<n> signals"``.
@@ -427,8 +428,10 @@ def block_diagram(
     """
     if terminals not in ("near", "edge"):
         raise ValueError(f"terminals = {terminals!r}: choose 'near' or 'edge'")
-    if signal_names not in ("source", "destination"):
-        raise ValueError(f"signal_names = {signal_names!r}: choose 'source' or 'destination'")
+    if signal_names not in ("source", "destination", "none"):
+        raise ValueError(
+            f"signal_names = {signal_names!r}: choose 'source', 'destination' or 'none'"
+        )
     if collapse not in (True, False, "auto"):
         raise ValueError(f"collapse = {collapse!r}: choose True, False or 'auto'")
     wiring = _wiring(sys)

@@ -144,7 +144,11 @@ class _Placement:
         last = max(layer.values())
         for (a, b), signals in bundles.items():
             kind = "forward" if (a, b) in forward else "back"
-            label = signal_label(signals, self.max_chars, self.max_lines)
+            label = (
+                []
+                if signal_names == "none"
+                else signal_label(signals, self.max_chars, self.max_lines)
+            )
             self.routes.append(_Route(kind, a, b, label, len(set(signals))))
         if show_inputs:
             by_targets: dict[frozenset, list[int]] = defaultdict(list)
