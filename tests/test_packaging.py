@@ -1,7 +1,12 @@
 """How the package installs: the studies live under formation_blocks, not as top-level ``analysis``."""
 
+import shutil
 import subprocess
 import sys
+import zipfile
+from pathlib import Path
+
+import pytest
 
 
 def _probe(code: str, cwd) -> str:
@@ -32,3 +37,29 @@ def test_library_modules_do_not_import_the_studies(tmp_path):
         "print(sorted(m for m in sys.modules if m.startswith('formation_blocks.analysis')))"
     )
     assert _probe(code, tmp_path) == "[]"
+
+
+@pytest.mark.slow
+def test_the_wheel_holds_every_module_of_the_source(tmp_path):
+    """pyproject lists the packages explicitly: a new subpackage (diagram_view/) missing there
+    works in an editable install and breaks every real one (a hosted notebook's pip install)."""
+    root = Path(__file__).resolve().parents[1]
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=root, check=True, capture_output=True, text=True
+    ).stdout.split()
+    if not tracked:
+        pytest.skip("not a git checkout: cannot tell the source files from build leftovers")
+    clean = tmp_path / "src"  # only the tracked files: no build/ left over from another build
+    for name in tracked:
+        (clean / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(root / name, clean / name)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(clean)],
+        check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    (wheel,) = tmp_path.glob("formation_blocks-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    source = {n for n in tracked if n.startswith("formation_blocks/") and n.endswith(".py")} | {
+        "formation_blocks/" + n for n in tracked if n.startswith("analysis/") and n.endswith(".py")
+    }
+    assert source <= names, sorted(source - names)
