@@ -23,14 +23,6 @@ the virtual leader, two vehicles at one place, overlapping trajectory
 segments, a thrust too small to hover -- is checked by the library object
 itself, and its message is reported under the key it concerns.
 
-``[wind]``  optional: wind on every vehicle (:class:`~formation_blocks.wind.WindSettings`)
-    ``mean``         3 floats [m/s], default [0, 0, 0]: constant wind, world frame.
-    ``gust_rms``     float >= 0 [m/s], default 0: RMS of the gusts per axis.
-    ``gust_time``    float > 0 [s], default 2: correlation time of the gusts.
-    ``seed``         integer >= 0, default 0: vehicle i's gusts use (seed, i).
-    ``components``   integer >= 1, default 48: sines per axis.
-    Without the table the air is still (the thesis).
-
 Errors
     Every mistake raises :class:`ScenarioError` naming the full dotted key and
     the problem. Array entries are numbered from 1, as vehicles are:
