@@ -42,6 +42,7 @@ import numpy as np
 from ._symbolic import casadi_nlsys, make_function
 from .consensus import vector_signal
 from .graph import CommunicationGraph
+from .params import ParameterError
 
 __all__ = [
     "LinkFault",
@@ -56,7 +57,7 @@ __all__ = [
     "reachability",
     "failure_gate",
     "fault_metrics",
-    "faults_from_tables",
+    "FaultError",
 ]
 
 VEHICLE_MODES = ("hover", "fall", "leave")
@@ -67,25 +68,45 @@ GRAVITY = 9.81
 FOREVER = 1.0e9
 
 
-def _time(value, key: str, allow_inf: bool = False) -> float:
+class FaultError(ParameterError):
+    """Entry ``index`` of a fault list does not fit the graph or the run.
+
+    Parameters
+    ----------
+    index : int
+        Position of the fault in the list (from 0, as Python counts).
+    field : str
+        The fault's field (``"vehicle"``, ``"edge"``, ``"start"``, ...).
+    value : object
+        The value given.
+    problem : str
+        What is wrong with it.
+    """
+
+    def __init__(self, index: int, field: str, value, problem: str):
+        self.index = index
+        super().__init__(f"faults[{index}]", field, value, problem)
+
+
+def _time(value, cls: str, key: str, allow_inf: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-        raise ValueError(f"{key} = {value!r}: must be a time in s")
+        raise ParameterError(cls, key, value, "must be a time in s")
     value = float(value)
     if math.isnan(value) or value < 0 or (math.isinf(value) and not allow_inf):
-        raise ValueError(f"{key} = {value!r}: must be a time >= 0 s")
+        raise ParameterError(cls, key, value, "must be a time >= 0 s")
     return value
 
 
-def _edge(edge, key: str) -> tuple[int, int]:
+def _edge(edge, cls: str) -> tuple[int, int]:
     if (
         not isinstance(edge, Sequence)
         or len(edge) != 2
         or not all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in edge)
     ):
-        raise ValueError(f"{key} = {edge!r}: give two vehicle numbers, e.g. [1, 3] (0 = VL)")
+        raise ParameterError(cls, "edge", edge, "give two vehicle numbers, e.g. [1, 3] (0 = VL)")
     a, b = sorted(int(v) for v in edge)
     if a == b:
-        raise ValueError(f"{key} = {edge!r}: an edge joins two different vehicles")
+        raise ParameterError(cls, "edge", edge, "must join two different vehicles")
     return a, b
 
 
@@ -106,11 +127,13 @@ class LinkFault:
     end: float = math.inf
 
     def __post_init__(self):
-        object.__setattr__(self, "edge", _edge(self.edge, "edge"))
-        object.__setattr__(self, "start", _time(self.start, "start"))
-        object.__setattr__(self, "end", _time(self.end, "end", allow_inf=True))
+        object.__setattr__(self, "edge", _edge(self.edge, "LinkFault"))
+        object.__setattr__(self, "start", _time(self.start, "LinkFault", "start"))
+        object.__setattr__(self, "end", _time(self.end, "LinkFault", "end", allow_inf=True))
         if not self.end > self.start:
-            raise ValueError(f"end = {self.end} must be after start = {self.start}")
+            raise ParameterError(
+                "LinkFault", "end", self.end, f"must be after start = {self.start:g} s"
+            )
 
 
 @dataclass(frozen=True)
@@ -129,8 +152,8 @@ class LinkAddition:
     time: float
 
     def __post_init__(self):
-        object.__setattr__(self, "edge", _edge(self.edge, "edge"))
-        object.__setattr__(self, "time", _time(self.time, "time"))
+        object.__setattr__(self, "edge", _edge(self.edge, "LinkAddition"))
+        object.__setattr__(self, "time", _time(self.time, "LinkAddition", "time"))
 
 
 @dataclass(frozen=True)
@@ -160,9 +183,11 @@ class RandomLinkFailures:
 
     def __post_init__(self):
         for key in ("mttf", "mttr", "horizon"):
-            value = _time(getattr(self, key), key)
+            value = _time(getattr(self, key), "RandomLinkFailures", key)
             if value <= 0:
-                raise ValueError(f"{key} = {value!r}: must be a positive time in s")
+                raise ParameterError("RandomLinkFailures", key, value, "must be a positive time")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
+            raise ParameterError("RandomLinkFailures", "seed", self.seed, "must be an integer")
 
     def intervals(self, edges: Sequence[tuple[int, int]]) -> dict:
         """Down intervals per edge.
@@ -213,11 +238,14 @@ class VehicleFault:
     def __post_init__(self):
         v = self.vehicle
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
-            raise ValueError(f"vehicle = {v!r}: must be a vehicle number >= 1")
-        object.__setattr__(self, "time", _time(self.time, "time"))
+            raise ParameterError("VehicleFault", "vehicle", v, "must be a vehicle number >= 1")
+        object.__setattr__(self, "time", _time(self.time, "VehicleFault", "time"))
         if self.mode not in VEHICLE_MODES:
-            raise ValueError(
-                f"mode = {self.mode!r}: choose one of {', '.join(map(repr, VEHICLE_MODES))}"
+            raise ParameterError(
+                "VehicleFault",
+                "mode",
+                self.mode,
+                f"choose one of {', '.join(map(repr, VEHICLE_MODES))}",
             )
 
 
@@ -246,48 +274,47 @@ def check_faults(faults, graph: CommunicationGraph, duration: float | None = Non
     added = set()
     failed = set()
     for k, f in enumerate(faults):
-        where = f"faults[{k}]"
         if not isinstance(f, FAULT_TYPES):
-            raise ValueError(
-                f"{where}: {type(f).__name__} is not a fault; use LinkFault, LinkAddition, "
-                "RandomLinkFailures or VehicleFault"
-            )
+            raise FaultError(
+                k, "kind", type(f).__name__,
+                "is not a fault; use LinkFault, LinkAddition, RandomLinkFailures or VehicleFault",
+            )  # fmt: skip
         times = []
         if isinstance(f, LinkFault | LinkAddition):
-            a, b = f.edge
-            for v in (a, b):
+            edge = list(f.edge)
+            for v in f.edge:
                 if v > graph.n or (v == 0 and isinstance(f, LinkAddition)):
-                    raise ValueError(
-                        f"{where}.edge = {list(f.edge)}: vehicle {v} is not in the graph "
-                        f"(vehicles 1..{graph.n}, 0 = the virtual leader for a LinkFault)"
-                    )
+                    raise FaultError(
+                        k, "edge", edge, f"names vehicle {v}, which is not in the graph (vehicles "
+                        f"1..{graph.n}, 0 = the virtual leader for a LinkFault)",
+                    )  # fmt: skip
             if isinstance(f, LinkFault) and f.edge not in edges | added:
-                raise ValueError(
-                    f"{where}.edge = {list(f.edge)}: the graph has no such edge (edges "
-                    f"{sorted(edges)}); add it with a LinkAddition first"
-                )
+                raise FaultError(
+                    k, "edge", edge, f"is not an edge of the graph (edges {sorted(edges)}); "
+                    "add it with a LinkAddition first",
+                )  # fmt: skip
             if isinstance(f, LinkAddition):
                 if f.edge in edges:
-                    raise ValueError(f"{where}.edge = {list(f.edge)}: the edge exists already")
+                    raise FaultError(k, "edge", edge, "exists already")
                 added.add(f.edge)
                 times.append(("time", f.time))
             else:
                 times.append(("start", f.start))
         elif isinstance(f, VehicleFault):
             if f.vehicle > graph.n:
-                raise ValueError(
-                    f"{where}.vehicle = {f.vehicle}: the graph has vehicles 1..{graph.n}"
+                raise FaultError(
+                    k, "vehicle", f.vehicle, f"is not in the graph (vehicles 1..{graph.n})"
                 )
             if f.vehicle in failed:
-                raise ValueError(f"{where}.vehicle = {f.vehicle}: that vehicle fails twice")
+                raise FaultError(
+                    k, "vehicle", f.vehicle, "fails twice: give one fault per vehicle"
+                )
             failed.add(f.vehicle)
             times.append(("time", f.time))
         if duration is not None:
             for key, t in times:
                 if t >= duration:
-                    raise ValueError(
-                        f"{where}.{key} = {t:g} s is not inside the run (0 to {duration:g} s)"
-                    )
+                    raise FaultError(k, key, t, f"is not inside the run (0 to {duration:g} s)")
     return faults
 
 
@@ -534,78 +561,3 @@ def fault_metrics(response, info: dict, metrics: dict) -> dict:
     if "J_alpha" in metrics:
         out["J_alpha_excluding_failed"] = [metrics["J_alpha"][i - 1] for i in keep]
     return out
-
-
-# --------------------------------------------------------------------------
-# scenario tables: [[faults]]
-
-_FAULT_KEYS = {
-    "link": {"kind", "edge", "start", "end"},
-    "add_link": {"kind", "edge", "time"},
-    "random_links": {"kind", "mttf", "mttr", "seed", "include_leader"},
-    "vehicle": {"kind", "vehicle", "time", "mode"},
-}
-
-
-def faults_from_tables(tables, graph: CommunicationGraph, duration: float) -> tuple:
-    """``[[faults]]`` tables of a scenario file -> checked fault objects.
-
-    Each table has ``kind`` = ``"link"`` (``edge``, ``start``, ``end``),
-    ``"add_link"`` (``edge``, ``time``), ``"random_links"`` (``mttf``,
-    ``mttr``, ``seed``, ``include_leader``) or ``"vehicle"`` (``vehicle``,
-    ``time``, ``mode``). Errors name the key, e.g. ``faults[2].vehicle``.
-
-    Parameters
-    ----------
-    tables : list of dict
-        The ``[[faults]]`` tables.
-    graph : CommunicationGraph
-        The scenario's graph.
-    duration : float
-        The run's length [s].
-
-    Returns
-    -------
-    tuple
-        Checked fault objects.
-    """
-    if not isinstance(tables, list | tuple):
-        raise ValueError("faults: must be an array of tables ([[faults]] ...)")
-    out = []
-    for k, table in enumerate(tables):
-        where = f"faults[{k}]"
-        if not isinstance(table, dict):
-            raise ValueError(f"{where}: must be a table with a kind")
-        kind = table.get("kind")
-        if kind not in _FAULT_KEYS:
-            raise ValueError(
-                f"{where}.kind = {kind!r}: choose one of {', '.join(map(repr, _FAULT_KEYS))}"
-            )
-        unknown = sorted(set(table) - _FAULT_KEYS[kind])
-        if unknown:
-            raise ValueError(
-                f"{where}.{unknown[0]}: unknown key for kind {kind!r}; known keys: "
-                f"{', '.join(sorted(_FAULT_KEYS[kind]))}"
-            )
-        args = {key: v for key, v in table.items() if key != "kind"}
-        required = {"link": ("edge", "start"), "add_link": ("edge", "time"),
-                    "random_links": ("mttf", "mttr"), "vehicle": ("vehicle", "time")}[kind]  # fmt: skip
-        for key in required:
-            if key not in args:
-                raise ValueError(
-                    f"{where}.{key}: missing (kind {kind!r} needs {', '.join(required)})"
-                )
-        cls = {"link": LinkFault, "add_link": LinkAddition, "random_links": RandomLinkFailures,
-               "vehicle": VehicleFault}[kind]  # fmt: skip
-        if kind == "random_links":
-            args["horizon"] = float(duration)
-        try:
-            out.append(cls(**args))
-        except ValueError as err:
-            text = str(err)
-            key = text.split(" ", 1)[0].split(".")[0]
-            key = key if key in _FAULT_KEYS[kind] else None
-            raise ValueError(f"{where}.{key}: {text}" if key else f"{where}: {text}") from None
-        except TypeError as err:
-            raise ValueError(f"{where}: {err}") from None
-    return check_faults(out, graph, duration)

@@ -61,6 +61,7 @@ import numpy as np
 
 from ._symbolic import casadi_nlsys, make_function
 from .consensus import vector_signal
+from .params import ParameterError
 
 __all__ = [
     "GilbertElliott",
@@ -69,7 +70,6 @@ __all__ = [
     "network_link",
     "neighbour_mixer",
     "packet_schedule",
-    "network_from_table",
     "NEVER",
 ]
 
@@ -108,9 +108,9 @@ class GilbertElliott:
         for key in ("p_gb", "p_bg", "loss_good", "loss_bad"):
             value = getattr(self, key)
             if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
-                raise ValueError(f"gilbert_elliott.{key} = {value!r}: must be a probability")
+                raise ParameterError("GilbertElliott", key, value, "must be a probability")
         if self.p_gb + self.p_bg == 0:
-            raise ValueError("gilbert_elliott: p_gb and p_bg cannot both be 0")
+            raise ParameterError("GilbertElliott", "p_bg", 0, "p_gb and p_bg cannot both be 0")
 
     @property
     def mean_loss(self) -> float:
@@ -119,31 +119,33 @@ class GilbertElliott:
         return (1 - bad) * self.loss_good + bad * self.loss_bad
 
 
-def _check_loss(loss, key="loss"):
+def _check_loss(loss, cls="LinkSettings"):
     if isinstance(loss, GilbertElliott):
         return loss
     if isinstance(loss, bool) or not isinstance(loss, int | float) or not 0 <= loss <= 1:
-        raise ValueError(
-            f"{key} = {loss!r}: give a probability in [0, 1] (Bernoulli) or a GilbertElliott"
+        raise ParameterError(
+            cls, "loss", loss, "must be a probability in [0, 1] (Bernoulli) or a GilbertElliott"
         )
     return float(loss)
 
 
-def _check_delay(delay, key="delay") -> tuple[int, int]:
+def _check_delay(delay, cls="LinkSettings") -> tuple[int, int]:
     if isinstance(delay, int | np.integer) and not isinstance(delay, bool):
         lo = hi = int(delay)
     elif isinstance(delay, Sequence) and len(delay) == 2:
         lo, hi = delay
         if not all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in delay):
-            raise ValueError(f"{key} = {delay!r}: the jitter bounds must be whole rounds")
+            raise ParameterError(cls, "delay", delay, "the jitter bounds must be whole rounds")
         lo, hi = int(lo), int(hi)
     else:
-        raise ValueError(
-            f"{key} = {delay!r}: give whole sample periods (an int >= 0) or a "
-            "range (lo, hi) for a uniform per-packet delay"
-        )
-    if lo < 0 or hi < lo:
-        raise ValueError(f"{key} = {delay!r}: need 0 <= lo <= hi")
+        raise ParameterError(
+            cls, "delay", delay, "give whole sample periods (an int >= 0) or a "
+            "range (lo, hi) for a uniform per-packet delay",
+        )  # fmt: skip
+    if lo < 0:
+        raise ParameterError(cls, "delay", delay, "must not be negative (whole periods >= 0)")
+    if hi < lo:
+        raise ParameterError(cls, "delay", delay, "must have lo <= hi")
     return lo, hi
 
 
@@ -174,7 +176,9 @@ class LinkSettings:
         object.__setattr__(self, "loss", _check_loss(self.loss))
         k = self.send_every
         if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
-            raise ValueError(f"send_every = {k!r}: must be a whole number of rounds >= 1")
+            raise ParameterError(
+                "LinkSettings", "send_every", k, "must be a whole number of rounds >= 1"
+            )
 
 
 @dataclass(frozen=True)
@@ -216,15 +220,15 @@ class NetworkModel:
             and math.isfinite(self.sample_period)
             and self.sample_period > 0
         ):
-            raise ValueError(
-                f"sample_period = {self.sample_period!r}: must be a positive time in s"
+            raise ParameterError(
+                "NetworkModel", "sample_period", self.sample_period, "must be a positive time in s"
             )
         object.__setattr__(self, "sample_period", float(self.sample_period))
         default = LinkSettings(self.delay, self.loss, self.send_every)
         object.__setattr__(self, "delay", default.delay)
         object.__setattr__(self, "loss", default.loss)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
-            raise ValueError(f"seed = {self.seed!r}: must be an integer")
+            raise ParameterError("NetworkModel", "seed", self.seed, "must be an integer")
         per = {}
         for edge, settings in dict(self.per_link).items():
             if not isinstance(settings, LinkSettings):
@@ -236,7 +240,9 @@ class NetworkModel:
             or not isinstance(self.timeout, int | np.integer)
             or self.timeout < 1
         ):
-            raise ValueError(f"timeout = {self.timeout!r}: must be whole rounds >= 1")
+            raise ParameterError(
+                "NetworkModel", "timeout", self.timeout, "must be whole rounds >= 1"
+            )
 
     def settings(self, src: int, dst: int) -> LinkSettings:
         """Settings of the directed link src -> dst (0 = virtual leader).
@@ -660,59 +666,3 @@ def modelled_network(graph, network: NetworkModel, hops: int, faults=()) -> Netw
         wire(f"consensus{i}", mixer, "dxi_nbr", 6)
         ignore.append(f"{mixer}.heard")
     return NetworkWiring(blocks, conn, ignore, names)
-
-
-def network_from_table(table: dict) -> NetworkModel | None:
-    """The ``[links]`` keys ``delay``, ``loss``, ``seed``, ``send_every``, ``timeout``
-    (besides ``mode`` and ``sample_period``) -> a :class:`NetworkModel`, or None
-    when none of them is given (today's links, numbers unchanged).
-
-    ``delay``: rounds (int) or ``{ uniform = [lo, hi] }``; ``loss``: a
-    probability or ``{ gilbert_elliott = { p_gb = .., p_bg = .. } }``. Errors
-    name the key (``links.loss.gilbert_elliott.p_bg``).
-
-    Parameters
-    ----------
-    table : dict
-        The ``[links]`` table of a scenario file.
-
-    Returns
-    -------
-    NetworkModel or None
-    """
-    keys = ("delay", "loss", "seed", "send_every", "timeout")
-    if not any(k in table for k in keys):
-        return None
-    kwargs = {"sample_period": table.get("sample_period") or 0.01}
-    delay = table.get("delay", 0)
-    if isinstance(delay, dict):
-        if set(delay) != {"uniform"}:
-            raise ValueError(f"links.delay = {delay!r}: give rounds or {{ uniform = [lo, hi] }}")
-        delay = tuple(delay["uniform"]) if isinstance(delay["uniform"], list) else delay["uniform"]
-        key = "links.delay.uniform"
-    else:
-        key = "links.delay"
-    kwargs["delay"] = _check_delay(delay, key)
-    loss = table.get("loss", 0.0)
-    if isinstance(loss, dict):
-        if set(loss) != {"gilbert_elliott"} or not isinstance(loss["gilbert_elliott"], dict):
-            raise ValueError(
-                f"links.loss = {loss!r}: give a probability or "
-                "{ gilbert_elliott = { p_gb = ..., p_bg = ... } }"
-            )
-        ge = loss["gilbert_elliott"]
-        unknown = sorted(set(ge) - {"p_gb", "p_bg", "loss_good", "loss_bad"})
-        if unknown:
-            raise ValueError(f"links.loss.gilbert_elliott.{unknown[0]}: unknown key")
-        try:
-            loss = GilbertElliott(**ge)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"links.loss.{err}") from None
-    kwargs["loss"] = _check_loss(loss, "links.loss")
-    for k in ("seed", "send_every", "timeout"):
-        if k in table:
-            kwargs[k] = table[k]
-    try:
-        return NetworkModel(**kwargs)
-    except ValueError as err:
-        raise ValueError(f"links.{err}") from None

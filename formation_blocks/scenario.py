@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import os
 import sys
 import tomllib
@@ -78,9 +79,19 @@ from .experiment import (
     is_multiple,
     run_formation,
 )
+from .faults import (
+    VEHICLE_MODES,
+    FaultError,
+    LinkAddition,
+    LinkFault,
+    RandomLinkFailures,
+    VehicleFault,
+    check_faults,
+)
 from .formation import LINK_MODES
 from .governors import GOVERNORS
 from .graph import THESIS_TREE, CommunicationGraph
+from .network import GilbertElliott, NetworkModel
 from .params import ParameterError, QuadrotorParams, ReferenceControllerParams, VehicleGains
 from .reference_control import LIMITS_VELOCITY_OPTIONS, QP_SOLVERS
 from .shapes import SHAPES, as_shape
@@ -196,15 +207,26 @@ def _problem(key: str | None, problem: str) -> PydanticCustomError:
 # --------------------------------------------------------------------------- schema pieces
 
 
-def _key(default: Any = None, doc: str = "", *, unit: str = "", shown: str | None = None, **rules):
+def _key(
+    default: Any = None,
+    doc: str = "",
+    *,
+    unit: str = "",
+    shown: str | None = None,
+    kind: str | None = None,
+    **rules,
+):
     """A scenario key: default, one-line description, unit and range (pydantic ``Field``).
 
     ``shown`` is the default as the reference prints it when the stored default
-    is a placeholder (None: filled in from other keys).
+    is a placeholder (None: filled in from other keys); ``kind`` the type as it
+    prints where the annotation does not say it (a value of two forms).
     """
     extra = {"unit": unit}
     if shown is not None:
         extra["shown"] = shown
+    if kind is not None:
+        extra["kind"] = kind
     return Field(default=default, description=doc, json_schema_extra=extra, **rules)
 
 
@@ -230,6 +252,7 @@ _TABLE_OF: dict[type, str] = {}
 _INDEXED = ("positions", "edges", "segments")
 """Arrays whose entries the messages number (``formation.positions[3]``)."""
 _ROW_FORM = {
+    "edge": "[i, j] with vehicle numbers (0: the virtual leader)",
     "positions": "[x, y, z] or [x, y] in m",
     "edges": "[i, j] or [i, j, weight] with vehicle numbers",
 }
@@ -324,6 +347,10 @@ def _scenario_error(err: ValidationError, table: str | None, cls) -> ScenarioErr
     if kind in ("unexpected_keyword_argument", "extra_forbidden"):
         known = ", ".join(f.name for f in fields(owner))
         return ScenarioError(key, "unknown key; known keys: " + known)
+    if kind in ("missing", "missing_argument") and table == "faults[]":
+        info = _fields(owner)
+        needed = ", ".join(name for name, f in info.items() if f.is_required())
+        return ScenarioError(key, f'missing: kind = "{info["kind"].default}" needs {needed}')
     if kind in ("missing", "missing_argument"):
         needed = ", ".join(f.name for f in fields(owner))
         return ScenarioError(
@@ -577,9 +604,76 @@ class GraphSettings:
         return CommunicationGraph.from_edges(n, self.edges, vl_links=self.vl_links)
 
 
+def _delay_value(value: Any) -> Any:
+    """``links.delay``: whole periods, or ``{ uniform = [lo, hi] }`` (per-packet jitter)."""
+    if isinstance(value, Mapping):
+        if set(value) != {"uniform"}:
+            extra = sorted(set(value) - {"uniform"})
+            raise _problem(extra[0] if extra else None, "unknown key; a delay table has only "
+                           "uniform = [lo, hi] (whole periods)")  # fmt: skip
+        bounds = value["uniform"]
+        if not (isinstance(bounds, list | tuple) and len(bounds) == 2
+                and all(isinstance(b, int) and not isinstance(b, bool) for b in bounds)):  # fmt: skip
+            raise _problem(
+                "uniform", f"expected [lo, hi] in whole periods, got {_describe(bounds)}"
+            )
+        return tuple(bounds)
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    raise _problem(None, "expected whole sample periods (an integer) or { uniform = [lo, hi] }, "
+                   f"got {_describe(value)}")  # fmt: skip
+
+
+_GE_KEYS = tuple(f.name for f in fields(GilbertElliott))
+
+
+def _loss_value(value: Any) -> Any:
+    """``links.loss``: a Bernoulli probability, or ``{ gilbert_elliott = { p_gb, p_bg } }``."""
+    if isinstance(value, Mapping):
+        if set(value) != {"gilbert_elliott"}:
+            extra = sorted(set(value) - {"gilbert_elliott"})
+            raise _problem(extra[0] if extra else None, "unknown key; a loss table has only "
+                           "gilbert_elliott = { p_gb = ..., p_bg = ... }")  # fmt: skip
+        ge = value["gilbert_elliott"]
+        if not isinstance(ge, Mapping):
+            raise _problem("gilbert_elliott", f"expected a table {{ p_gb = ..., p_bg = ... }}, "
+                                              f"got {_describe(ge)}")  # fmt: skip
+        for key, v in ge.items():
+            if key not in _GE_KEYS:
+                raise _problem(f"gilbert_elliott.{key}", "unknown key; known keys: "
+                               + ", ".join(_GE_KEYS))  # fmt: skip
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise _problem(f"gilbert_elliott.{key}", f"expected a number, got {_describe(v)}")
+        for key in ("p_gb", "p_bg"):
+            if key not in ge:
+                raise _problem("gilbert_elliott", f"missing key {key!r}; give p_gb and p_bg")
+        try:  # the ranges are the model's own checks
+            return GilbertElliott(**ge)
+        except ParameterError as err:
+            raise _problem(
+                f"gilbert_elliott.{err.field}", f"{err.value!r} {err.problem}"
+            ) from None
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    raise _problem(None, "expected a probability or { gilbert_elliott = { p_gb = ..., p_bg = ... "
+                   f"}} }}, got {_describe(value)}")  # fmt: skip
+
+
+_MODEL_KEYS = ("delay", "loss", "seed", "send_every", "timeout")
+"""Keys of ``[links]`` that turn the links into the modelled network of issue 11."""
+
+
 @_schema("links")
 class LinkSettings:
-    """``[links]`` -- how the vehicles exchange their xi_j (ERRATA C4)."""
+    """``[links]`` -- how the vehicles exchange their xi_j (ERRATA C4).
+
+    With ``mode = "networked"`` and none of ``delay``, ``loss``, ``seed``,
+    ``send_every``, ``timeout`` the links are today's (one period of delay, no
+    loss; every number unchanged). Any of them makes every link a modelled
+    link of ``formation_blocks.network`` (the network page): extra delay
+    (constant or jitter), Bernoulli or Gilbert-Elliott loss, a longer period
+    per link, and a receiver that holds the last value and knows its age.
+    """
 
     mode: Literal[LINK_MODES] = _key(  # type: ignore[valid-type]
         "ideal", "ideal: (4.4) solved exactly, maximum distance converged at once (the thesis "
@@ -590,16 +684,187 @@ class LinkSettings:
         shown=f"{DEFAULT_SAMPLE_PERIOD:g}")  # fmt: skip
     kappa: Annotated[Number, Field(gt=0)] = _key(100.0, "Consensus gain of (4.4) (Section 5.3).",
                                                  unit="1/s")  # fmt: skip
+    delay: Annotated[Any, BeforeValidator(_delay_value)] = _key(
+        None, "networked: extra delay in sample periods beyond the first, constant, or drawn "
+        "per packet from {uniform = [lo, hi]} (jitter).", kind="integer or table",
+        shown="0")  # fmt: skip
+    loss: Annotated[Any, BeforeValidator(_loss_value)] = _key(
+        None, "networked: packet loss, Bernoulli probability, or bursts "
+        "{gilbert_elliott = {p_gb = ..., p_bg = ...}} (per-round probabilities of entering "
+        "and leaving the bad state); the receiver holds the last value.",
+        kind="number or table", shown="0")  # fmt: skip
+    seed: Integer | None = _key(
+        None, "networked: seed of the loss and jitter draws (link m uses stream (seed, m)).",
+        shown="0")  # fmt: skip
+    send_every: Integer | None = _key(
+        None, "networked: every link sends every send_every-th round (its period is "
+        "send_every * sample_period).", shown="1")  # fmt: skip
+    timeout: Integer | None = _key(
+        None, "networked: rounds after which a receiver drops a silent neighbour.",
+        shown="largest latency + 20")  # fmt: skip
 
     def __post_init__(self) -> None:
-        _only_with(self, "mode", {"ideal": (), "networked": ("sample_period",)})
+        _only_with(self, "mode", {"ideal": (), "networked": ("sample_period", *_MODEL_KEYS)})
         if self.mode == "networked":
             _fill(self, sample_period=DEFAULT_SAMPLE_PERIOD)
+            try:
+                object.__setattr__(self, "_model", self._network_model())
+            except ParameterError as err:
+                raise _problem(err.field, f"{err.value!r} {err.problem}") from None
 
     @property
-    def network(self) -> NetworkedLinks | None:
-        """The :class:`~formation_blocks.consensus.NetworkedLinks`, or None for ideal links."""
-        return NetworkedLinks(self.sample_period) if self.mode == "networked" else None
+    def modelled(self) -> bool:
+        """True if any key of the modelled network is given."""
+        return any(getattr(self, key) is not None for key in _MODEL_KEYS)
+
+    def _network_model(self) -> NetworkModel | None:
+        if not self.modelled:
+            return None
+        given = {key: getattr(self, key) for key in _MODEL_KEYS if getattr(self, key) is not None}
+        return NetworkModel(sample_period=self.sample_period, **given)
+
+    @property
+    def network(self) -> NetworkedLinks | NetworkModel | None:
+        """The links of ``formation_diagram(network=...)``, or None for ideal links.
+
+        Returns
+        -------
+        NetworkedLinks, NetworkModel or None
+            :class:`~formation_blocks.network.NetworkModel` when a key of the
+            modelled network is given, else
+            :class:`~formation_blocks.consensus.NetworkedLinks`.
+        """
+        if self.mode != "networked":
+            return None
+        return getattr(self, "_model", None) or NetworkedLinks(self.sample_period)
+
+
+# ``[[faults]]``: one table per fault; ``kind`` chooses the table's schema.
+
+
+@_schema("faults[]")
+class LinkFaultTable:
+    """``kind = "link"``: edge [i, j] carries nothing from start to end ([0, i]: i's VL link)."""
+
+    kind: Literal["link"] = _key("link", "An edge (both directions) fails.")
+    edge: tuple[Integer, Integer] = _key(..., "The edge [i, j]; 0 is the virtual leader.")
+    start: Number = _key(..., "Start of the outage, inside the run.", unit="s")
+    end: Number | None = _key(None, "End of the outage (excluded); > start.", unit="s",
+                              shown="never (permanent)")  # fmt: skip
+
+    def build(self, duration: float) -> LinkFault:
+        """The :class:`~formation_blocks.faults.LinkFault`.
+
+        Parameters
+        ----------
+        duration : float
+            The run's length [s] (unused: the outage has its own times).
+
+        Returns
+        -------
+        LinkFault
+        """
+        return LinkFault(self.edge, self.start, math.inf if self.end is None else self.end)
+
+
+@_schema("faults[]")
+class AddLinkTable:
+    """``kind = "add_link"``: a new edge [i, j] carries packets from time on."""
+
+    kind: Literal["add_link"] = _key("add_link", "An edge appears.")
+    edge: tuple[Integer, Integer] = _key(..., "Two vehicles not yet joined.")
+    time: Number = _key(..., "When the edge appears, inside the run.", unit="s")
+
+    def build(self, duration: float) -> LinkAddition:
+        """The :class:`~formation_blocks.faults.LinkAddition`.
+
+        Parameters
+        ----------
+        duration : float
+            The run's length [s] (unused).
+
+        Returns
+        -------
+        LinkAddition
+        """
+        return LinkAddition(self.edge, self.time)
+
+
+@_schema("faults[]")
+class RandomLinksTable:
+    """``kind = "random_links"``: every edge fails and recovers at random (exponential times)."""
+
+    kind: Literal["random_links"] = _key("random_links", "Random link failures.")
+    mttf: Number = _key(..., "Mean time to failure of each edge.", unit="s")
+    mttr: Number = _key(..., "Mean time to repair.", unit="s")
+    seed: Integer = _key(0, "Seed of the up and down times (one stream per edge).")
+    include_leader: Flag = _key(False, "Let the virtual-leader links fail too.")
+
+    def build(self, duration: float) -> RandomLinkFailures:
+        """The :class:`~formation_blocks.faults.RandomLinkFailures` over the run.
+
+        Parameters
+        ----------
+        duration : float
+            The run's length [s]: failures are drawn up to it.
+
+        Returns
+        -------
+        RandomLinkFailures
+        """
+        return RandomLinkFailures(
+            self.mttf, self.mttr, self.seed, self.include_leader, horizon=duration
+        )
+
+
+@_schema("faults[]")
+class VehicleFaultTable:
+    """``kind = "vehicle"``: the vehicle stops taking part at time and does mode."""
+
+    kind: Literal["vehicle"] = _key("vehicle", "A vehicle fails.")
+    vehicle: Integer = _key(..., "The vehicle, 1..n.")
+    time: Number = _key(..., "When it fails, inside the run.", unit="s")
+    mode: Literal[VEHICLE_MODES] = _key(  # type: ignore[valid-type]
+        "hover", "hover: holds its position; fall: a free-fall reference to z = 0; leave: "
+        "climbs away. It stops broadcasting in every mode.")  # fmt: skip
+
+    def build(self, duration: float) -> VehicleFault:
+        """The :class:`~formation_blocks.faults.VehicleFault`.
+
+        Parameters
+        ----------
+        duration : float
+            The run's length [s] (unused).
+
+        Returns
+        -------
+        VehicleFault
+        """
+        return VehicleFault(self.vehicle, self.time, self.mode)
+
+
+FAULT_TABLES: dict[str, type] = {
+    "link": LinkFaultTable,
+    "add_link": AddLinkTable,
+    "random_links": RandomLinksTable,
+    "vehicle": VehicleFaultTable,
+}
+"""``[[faults]]`` kinds and their schemas."""
+
+
+def _fault_table(k: int, table: Any):
+    """Entry k (from 0) of ``[[faults]]`` as its schema; errors say ``faults[k+1].key``."""
+    where = f"faults[{k + 1}]"
+    if not isinstance(table, Mapping):
+        raise ScenarioError(where, f"expected a table with a kind, got {_describe(table)}")
+    kind = table.get("kind")
+    if kind not in FAULT_TABLES:
+        problem = "missing key 'kind'" if kind is None else f"unknown value {_describe(kind)}"
+        raise ScenarioError(f"{where}.kind", f"{problem}; choose one of {_quoted(FAULT_TABLES)}")
+    try:
+        return FAULT_TABLES[kind](**table)
+    except ScenarioError as err:
+        raise ScenarioError(err.key.replace("faults[]", where, 1), err.problem) from None
 
 
 @_schema("trajectory.segments[]")
@@ -810,6 +1075,8 @@ class Scenario:
         The gains and weights of table ``[correction]``.
     wind : WindTable or None
         Table ``[wind]``; None without it (still air, the thesis).
+    faults : tuple
+        The ``[[faults]]`` tables (:data:`FAULT_TABLES`), in file order.
     source : str or None
         The file it was read from (not part of equality).
 
@@ -830,6 +1097,7 @@ class Scenario:
     correction: CorrectionSettings = field(default_factory=CorrectionSettings)
     controller: ReferenceControllerParams = field(default_factory=ReferenceControllerParams)
     wind: WindTable | None = None
+    faults: tuple = ()
     source: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -850,8 +1118,32 @@ class Scenario:
             object.__setattr__(self, "_trajectory", trajectory)
             wind = None if self.wind is None else _build("wind", self.wind.build)
             object.__setattr__(self, "_wind", wind)
+            object.__setattr__(self, "_faults", self._build_faults())
         except ScenarioError as err:
             raise err.from_source(err.source or self.source) from None
+
+    def _build_faults(self) -> tuple:
+        """The fault objects, checked by the library against the graph and the run."""
+        if not self.faults:
+            return ()
+        if self.links.mode != "networked":
+            raise ScenarioError(
+                "faults", 'need links.mode = "networked": ideal links (ERRATA C4) cannot fail'
+            )
+        duration, built = self.run_settings.duration, []
+        for k, table in enumerate(self.faults):
+            try:
+                built.append(table.build(duration))
+            except ParameterError as err:
+                raise ScenarioError(
+                    f"faults[{k + 1}].{err.field}", f"{err.value!r} {err.problem}"
+                ) from None
+        try:
+            return check_faults(built, self._graph, duration)
+        except FaultError as err:
+            raise ScenarioError(
+                f"faults[{err.index + 1}].{err.field}", f"{err.value!r} {err.problem}"
+            ) from None
 
     def _resolve_n(self) -> int:
         formation, graph = self.formation, self.graph
@@ -932,6 +1224,12 @@ class Scenario:
         if not isinstance(data, Mapping):
             raise ScenarioError(None, f"a scenario is a set of tables, got {_describe(data)}")
         for name, table in data.items():
+            if name == "faults":
+                if not isinstance(table, list | tuple):
+                    raise ScenarioError(
+                        "faults", f"expected [[faults]] tables, got {_describe(table)}"
+                    )
+                continue
             if name not in TABLES:
                 what = "unknown table" if isinstance(table, Mapping) else "unknown key"
                 raise ScenarioError(str(name), f"{what}; known tables: " + ", ".join(TABLES))
@@ -963,6 +1261,7 @@ class Scenario:
             correction=CorrectionSettings(**switches),
             controller=_params("correction", weights),
             wind=WindTable(**table("wind")) if "wind" in data else None,
+            faults=tuple(_fault_table(k, t) for k, t in enumerate(data.get("faults", ()))),
             source=source,
         )
 
@@ -1002,7 +1301,8 @@ class Scenario:
             ``n``, ``shape``, ``graph``, ``links``, ``correction``,
             ``trajectory``, ``quad_params``, ``gains``, ``controller``,
             ``kappa``, ``limits_velocity``, ``solver``, ``network``, and
-            ``disturbances`` when the scenario has a ``[wind]`` table.
+            ``disturbances`` when the scenario has a ``[wind]`` table,
+            ``faults`` when it has ``[[faults]]``.
         """
         wind = {} if self.wind is None else {"disturbances": {"wind": self._wind}}
         return wind | {
@@ -1020,6 +1320,7 @@ class Scenario:
             "solver": self.correction.solver,
             "network": self.links.network,
             "reference": self.correction.kind,
+            **({"faults": self._faults} if self._faults else {}),
         }
 
     def run(self, warn: bool = True) -> FormationRun:
@@ -1096,6 +1397,16 @@ class Scenario:
         graph["vl_links"] = list(graph["vl_links"])
         if "segments" in out["trajectory"]:
             out["trajectory"]["segments"] = [dict(s) for s in out["trajectory"]["segments"]]
+        links = out["links"]
+        if isinstance(links.get("delay"), tuple):
+            links["delay"] = {"uniform": list(links["delay"])}
+        if isinstance(links.get("loss"), dict):
+            links["loss"] = {"gilbert_elliott": links["loss"]}
+        if self.faults:
+            out["faults"] = [plain(f) for f in self.faults]
+            for f in out["faults"]:
+                if "edge" in f:
+                    f["edge"] = list(f["edge"])
         return out
 
     def conventions(self) -> dict[str, dict[str, Any]]:
@@ -1114,7 +1425,9 @@ class Scenario:
         correction, run = self.correction, self.run_settings
         networked = {}
         if links.mode != "ideal":
-            networked = {"sample_period_s": links.sample_period, "delay_s": links.network.delay}
+            networked = {"sample_period_s": links.sample_period, **links.network.as_dict()}
+            networked["delay_s"] = networked.pop("delay")
+            networked.pop("sample_period")
         graph_settings: dict[str, Any] = {"n": self.n}
         if graph.kind == "erdos_renyi":
             graph_settings.update(p=graph.p, seed=graph.seed)
@@ -1163,7 +1476,7 @@ def _type_text(info, cls) -> str:
     choices = _choices(info.annotation)
     if choices:
         return ", ".join(f'`"{c}"`' for c in choices)
-    kind = _base_kind(info.annotation)
+    kind = (info.json_schema_extra or {}).get("kind") or _base_kind(info.annotation)
     bounds = _bounds(info)
     signs = {"gt": ">", "ge": ">=", "le": "<="}
     rules = [f"{signs[name]} {value:g}" for name, value in bounds.items()]
@@ -1290,6 +1603,19 @@ def key_reference() -> str:
                 *markdown_table(header, _schema_rows(TrajectorySegment)),
             ]
         out.append("")
+    out += [
+        "### `[[faults]]` — links and vehicles that fail (issue 11)",
+        "",
+        "An array of tables, one per fault, in any order; they need `links.mode = "
+        '"networked"`. `kind` chooses the keys. Times must lie inside the run; vehicles and '
+        "edges must be in the graph (0 is the virtual leader). Entries are numbered from 1 in "
+        "error messages (`faults[1].start`). See the network page for what each fault does.",
+        "",
+    ]
+    for kind, cls in FAULT_TABLES.items():
+        title = (cls.__doc__ or "").strip().splitlines()[0].replace("``", "`")
+        out += [f'`kind = "{kind}"` — {title.split(": ", 1)[-1]}', ""]
+        out += markdown_table(header, _schema_rows(cls)[1:]) + [""]
     return "\n".join(out).rstrip() + "\n"
 
 

@@ -691,9 +691,10 @@ def scenario_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:
     """Scenario tables (``Scenario.to_dict()``) as TOML text that loads back to the same."""
     lines = []
     for table, entries in tables.items():
-        lines.append(f"[{table}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in entries.items()]
-        lines.append("")
+        for entry in entries if isinstance(entries, list) else [entries]:  # [[faults]]
+            lines.append(f"[[{table}]]" if isinstance(entries, list) else f"[{table}]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in entry.items()]
+            lines.append("")
     return "\n".join(lines)
 
 

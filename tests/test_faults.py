@@ -120,8 +120,8 @@ def test_reachability_of_random_failures_and_additions():
     "fault, key, words",
     [
         (VehicleFault(9, time=1.0), "faults[0].vehicle", "vehicles 1..6"),
-        (LinkFault((2, 4), start=1.0), "faults[0].edge", "no such edge"),
-        (LinkFault((1, 7), start=1.0), "faults[0].edge", "vehicle 7 is not in the graph"),
+        (LinkFault((2, 4), start=1.0), "faults[0].edge", "is not an edge of the graph"),
+        (LinkFault((1, 7), start=1.0), "faults[0].edge", "vehicle 7, which is not in the graph"),
         (VehicleFault(2, time=20.0), "faults[0].time", "not inside the run"),
         (LinkFault((1, 2), start=13.0), "faults[0].start", "not inside the run"),
         (LinkAddition((1, 2), time=1.0), "faults[0].edge", "exists already"),
@@ -135,7 +135,7 @@ def test_invalid_fault_specs_name_the_key(fault, key, words):
 def test_invalid_fault_fields_name_the_field():
     with pytest.raises(ValueError, match="mode = 'explode'"):
         VehicleFault(2, time=1.0, mode="explode")
-    with pytest.raises(ValueError, match="end = 1.0 must be after start"):
+    with pytest.raises(ValueError, match="end = 1.0: must be after start"):
         LinkFault((1, 2), start=2.0, end=1.0)
     with pytest.raises(ValueError, match='faults need links="networked"'):
         formation_diagram(faults=[VehicleFault(2, time=1.0)])
@@ -144,31 +144,59 @@ def test_invalid_fault_fields_name_the_field():
 @pytest.mark.parametrize(
     "tables, message",
     [
-        ([{"kind": "vehicle", "vehicle": 9, "time": 1.0}], "faults[0].vehicle = 9"),
-        ([{"kind": "vehicle", "time": 1.0}], "faults[0].vehicle: missing"),
-        ([{"kind": "vehicle", "vehicle": 2, "time": 1.0, "mode": "x"}], "faults[0].mode"),
-        ([{"kind": "link", "edge": [2, 5], "start": 1.0}], "faults[0].edge = [2, 5]"),
-        ([{"kind": "link", "edge": [1, 3], "start": 14.0}], "faults[0].start = 14"),
-        ([{"kind": "link", "edge": [1, 3], "start": 1.0, "stop": 2.0}], "faults[0].stop"),
-        ([{}, {"kind": "zap"}], "faults[0].kind"),
+        ([{"kind": "vehicle", "vehicle": 9, "time": 1.0}], "faults[1].vehicle: 9 is not in the graph"),
+        ([{"kind": "vehicle", "time": 1.0}], 'faults[1].vehicle: missing: kind = "vehicle" needs'),
+        ([{"kind": "vehicle", "vehicle": 2, "time": 1.0, "mode": "x"}], "faults[1].mode"),
+        ([{"kind": "link", "edge": [2, 5], "start": 1.0}], "faults[1].edge: [2, 5] is not an edge"),
+        ([{"kind": "link", "start": 1.0}], "faults[1].edge: missing"),
+        ([{"kind": "link", "edge": [1, 3], "start": 14.0}], "faults[1].start: 14.0 is not inside"),
+        ([{"kind": "link", "edge": [1, 3], "start": 3.0, "end": 2.0}], "faults[1].end: 2.0 must"),
+        ([{"kind": "link", "edge": [1, 3], "start": 1.0, "stop": 2.0}], "faults[1].stop: unknown"),
+        ([{"kind": "vehicle", "vehicle": 2, "time": 1.0}, {"kind": "zap"}], "faults[2].kind"),
+        ([{}], "faults[1].kind: missing key 'kind'"),
     ],
-)
+)  # fmt: skip
 def test_fault_tables_of_a_scenario_name_the_key(tables, message):
-    from formation_blocks.faults import faults_from_tables
+    from formation_blocks.scenario import Scenario, ScenarioError
 
-    with pytest.raises(ValueError, match=re.escape(message)):
-        faults_from_tables(tables, fb.THESIS_TREE, 12.0)
+    with pytest.raises(ScenarioError, match="^" + re.escape(message)):
+        Scenario.from_dict({"links": {"mode": "networked"}, "faults": tables})
+
+
+def test_faults_need_networked_links_in_a_scenario():
+    from formation_blocks.scenario import Scenario, ScenarioError
+
+    with pytest.raises(ScenarioError, match='^faults: need links.mode = "networked"'):
+        Scenario.from_dict({"faults": [{"kind": "vehicle", "vehicle": 2, "time": 1.0}]})
 
 
 def test_fault_tables_build_the_faults_of_the_issue():
-    from formation_blocks.faults import faults_from_tables
+    from formation_blocks.scenario import Scenario
 
-    faults = faults_from_tables(
-        [
-            {"kind": "link", "edge": [1, 3], "start": 4.0, "end": 8.0},
-            {"kind": "vehicle", "vehicle": 5, "time": 6.0, "mode": "hover"},
-        ],
-        fb.THESIS_TREE,
-        12.0,
+    scenario = Scenario.from_dict(
+        {
+            "links": {"mode": "networked"},
+            "faults": [
+                {"kind": "link", "edge": [1, 3], "start": 4.0, "end": 8.0},
+                {"kind": "vehicle", "vehicle": 5, "time": 6.0, "mode": "hover"},
+            ],
+        }
     )
+    faults = scenario.formation_kwargs()["faults"]
     assert faults == (LinkFault((1, 3), 4.0, 8.0), VehicleFault(5, 6.0, "hover"))
+    assert Scenario.from_dict(scenario.to_dict()) == scenario  # the tables round-trip
+
+
+def test_a_scenario_with_network_keys_and_faults_runs_and_reports_them():
+    from formation_blocks.scenario import Scenario
+
+    base = {"run": {"duration": 1.0}, "links": {"mode": "networked"}}
+    plain = Scenario.from_dict(base).run(warn=False)
+    modelled = Scenario.from_dict({**base, "links": {"mode": "networked", "delay": 0}})
+    again = modelled.run(warn=False)  # modelled links, no extra delay, no loss: the same run
+    assert again.metrics["J_total"] == pytest.approx(plain.metrics["J_total"], rel=1e-9)
+    faulty = Scenario.from_dict(
+        {**base, "faults": [{"kind": "vehicle", "vehicle": 5, "time": 0.5, "mode": "hover"}]}
+    ).run(warn=False)
+    assert faulty.metrics["failed_vehicles"] == [5]
+    assert faulty.metrics["J_total_excluding_failed"] < faulty.metrics["J_total"]

@@ -130,7 +130,7 @@ def test_bad_network_settings_name_the_setting():
         NetworkModel(delay=(0.5, 2))
     with pytest.raises(ValueError, match="loss"):
         NetworkModel(loss=1.5)
-    with pytest.raises(ValueError, match="gilbert_elliott.p_bg"):
+    with pytest.raises(ValueError, match="GilbertElliott.p_bg"):
         GilbertElliott(p_gb=0.1, p_bg=2)
     with pytest.raises(ValueError, match="send_every"):
         LinkSettings(send_every=0)
@@ -138,27 +138,34 @@ def test_bad_network_settings_name_the_setting():
 
 
 def test_links_table_keys_build_the_model_and_name_bad_keys():
-    from formation_blocks.network import network_from_table
+    from formation_blocks.consensus import NetworkedLinks
+    from formation_blocks.scenario import Scenario, ScenarioError
 
-    assert network_from_table({"mode": "networked", "sample_period": 0.01}) is None  # unchanged
-    model = network_from_table(
-        {
-            "delay": {"uniform": [1, 4]},
-            "loss": {"gilbert_elliott": {"p_gb": 0.05, "p_bg": 0.3}},
-            "seed": 1,
-        }  # fmt: skip
+    def links(**keys):
+        return Scenario.from_dict({"links": {"mode": "networked", **keys}}).links.network
+
+    plain = links(sample_period=0.01)  # no model key: today's links, every number unchanged
+    assert isinstance(plain, NetworkedLinks) and plain.sample_period == 0.01
+    model = links(
+        delay={"uniform": [1, 4]}, loss={"gilbert_elliott": {"p_gb": 0.05, "p_bg": 0.3}}, seed=1
     )
     assert model.delay == (1, 4) and model.loss == GilbertElliott(0.05, 0.3) and model.seed == 1
-    assert network_from_table({"delay": 2, "loss": 0.1}).delay == (2, 2)
-    for table, key in [
-        ({"delay": -1}, "links.delay"),
-        ({"delay": {"normal": 1}}, "links.delay"),
-        ({"loss": 2}, "links.loss"),
-        (
-            {"loss": {"gilbert_elliott": {"p_gb": 0.1, "p_bg": 3}}},
-            "links.loss.gilbert_elliott.p_bg",
-        ),
-        ({"seed": "a"}, "links.seed"),
-    ]:
-        with pytest.raises(ValueError, match=re.escape(key)):
-            network_from_table(table)
+    assert links(delay=2, loss=0.1).delay == (2, 2)
+    assert links(send_every=3).settings(1, 2).send_every == 3
+    for keys, message in [
+        ({"delay": -1}, "links.delay: -1 must not be negative"),
+        ({"delay": {"uniform": [4, 1]}}, "links.delay: (4, 1) must have lo <= hi"),
+        ({"delay": {"normal": 1}}, "links.delay.normal: unknown key"),
+        ({"delay": 1.5}, "links.delay: expected whole sample periods"),
+        ({"loss": 2}, "links.loss: 2.0 must be a probability"),
+        ({"loss": {"gilbert_elliott": {"p_gb": 0.1, "p_bg": 3}}},
+         "links.loss.gilbert_elliott.p_bg: 3 must be a probability"),
+        ({"loss": {"gilbert_elliott": {"p_gb": 0.1}}}, "links.loss.gilbert_elliott: missing"),
+        ({"seed": "a"}, "links.seed: expected an integer"),
+        ({"send_every": 0}, "links.send_every: 0 must be"),
+        ({"timeout": 0}, "links.timeout: 0 must be"),
+    ]:  # fmt: skip
+        with pytest.raises(ScenarioError, match="^" + re.escape(message)):
+            links(**keys)
+    with pytest.raises(ScenarioError, match='^links.delay: only used with mode = "networked"'):
+        Scenario.from_dict({"links": {"delay": 2}})
