@@ -162,7 +162,7 @@ def floor_case(diagram, trajectory=None) -> FloorCase:
     rows = [tuple(trajectory.xi0), tuple(trajectory.xi_dot0)]
     rows += [(s.component, s.t_start, s.t_end, s.value) for s in trajectory.segments]
     graph = info["graph"]
-    adjacency = sp.csr_matrix(graph.adjacency)
+    adjacency = graph.sparse_adjacency
     weights = sp.csr_matrix(sp.diags(1.0 / graph.eta) @ adjacency)  # w_ij = a_ij / eta_i
     weights.sort_indices()
     return FloorCase(

@@ -49,7 +49,7 @@ def _graphs(random_trees: int):
 def _leaf_and_cut(graph):
     """A leaf far from the leader, and a cut vertex that is not the leader."""
     hops = graph.hops_from_leader()
-    degree = (graph.adjacency > 0).sum(axis=1)
+    degree = np.diff(graph.sparse_adjacency.indptr)  # neighbours per vehicle (CSR rows)
     leaves = [i for i in range(1, graph.n + 1) if degree[i - 1] == 1 and i not in graph.leaders]
     leaf = max(leaves, key=lambda i: (hops[i - 1], i))
     inner = [i for i in range(1, graph.n + 1) if degree[i - 1] > 1 and i not in graph.leaders]

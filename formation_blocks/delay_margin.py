@@ -35,6 +35,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import eigsh
 
 from .graph import CommunicationGraph
 
@@ -50,8 +52,20 @@ __all__ = [
 ]
 
 
-def _weights(graph: CommunicationGraph) -> np.ndarray:
-    return graph.adjacency / graph.eta[:, None]
+_DENSE_MODES = 500
+"""Up to this many vehicles the modes of W come from a dense eigensolver; above, from
+ARPACK on the sparse matrix (only the largest |mu| is needed there)."""
+
+
+def _weights(graph: CommunicationGraph) -> sp.csr_matrix:
+    """W = D_eta^-1 A, sparse (4.4)."""
+    return sp.csr_matrix(sp.diags(1.0 / graph.eta) @ graph.sparse_adjacency)
+
+
+def _symmetric(graph: CommunicationGraph) -> sp.csr_matrix:
+    """D_eta^-1/2 A D_eta^-1/2: similar to W and symmetric, so its eigenvalues are W's."""
+    s = sp.diags(1.0 / np.sqrt(graph.eta))
+    return sp.csr_matrix(s @ graph.sparse_adjacency @ s)
 
 
 def lifted_map(graph: CommunicationGraph, period: float, delay: int, kappa: float = 100.0):
@@ -75,7 +89,7 @@ def lifted_map(graph: CommunicationGraph, period: float, delay: int, kappa: floa
     """
     if delay < 0 or int(delay) != delay:
         raise ValueError(f"delay = {delay!r}: whole extra rounds >= 0")
-    return _lifted(_weights(graph), period, int(delay), kappa)
+    return _lifted(_weights(graph).toarray(), period, int(delay), kappa)  # F_d is dense
 
 
 def _lifted(W, period, d, kappa):
@@ -126,8 +140,17 @@ def spectral_radius(graph, period: float, delay: int, kappa: float = 100.0) -> f
 
 def _modes(graph: CommunicationGraph) -> np.ndarray:
     # W = D^-1 A is similar to D^-1/2 A D^-1/2 (symmetric): real eigenvalues
-    s = 1 / np.sqrt(graph.eta)
-    return np.linalg.eigvalsh(s[:, None] * graph.adjacency * s[None, :])
+    return np.linalg.eigvalsh(_symmetric(graph).toarray())
+
+
+def _largest_mode(graph: CommunicationGraph) -> float:
+    """max |mu(W)|: dense for small graphs, ARPACK on the sparse matrix for a swarm."""
+    if graph.n <= _DENSE_MODES:
+        return float(np.max(np.abs(_modes(graph))))
+    S = _symmetric(graph)
+    if S.nnz == 0:
+        return 0.0
+    return float(abs(eigsh(S, k=1, which="LM", return_eigenvectors=False)[0]))
 
 
 def modal_radius(graph, period: float, delay: int, kappa: float = 100.0) -> float:
@@ -175,7 +198,7 @@ def radius_formula(graph, period: float, delay: int, kappa: float = 100.0) -> fl
     float
         The closed-form spectral radius.
     """
-    mu = float(np.max(np.abs(_modes(graph))))
+    mu = _largest_mode(graph)
     return max(float(np.exp(-kappa * period)), mu ** (1.0 / (1 + int(delay))))
 
 
@@ -326,7 +349,7 @@ def consensus_network(graph: CommunicationGraph, network, kappa: float = 100.0):
     stream = 0
     for i in range(1, graph.n + 1):
         blocks.append(reference_consensus(np.zeros(3), kappa, name=f"consensus{i}"))
-        sources = [(j, graph.adjacency[i - 1, j - 1]) for j in graph.neighbors(i)]
+        sources = [(j, float(graph.sparse_adjacency[i - 1, j - 1])) for j in graph.neighbors(i)]
         if graph.vl_links[i - 1] > 0:
             sources.append((0, graph.vl_links[i - 1]))
         blocks.append(neighbour_mixer([w for _, w in sources], name=f"mixer{i}"))

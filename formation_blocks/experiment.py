@@ -190,7 +190,7 @@ def _is_thesis_tree(graph) -> bool:
 
     return (
         getattr(graph, "n", None) == THESIS_TREE.n
-        and np.array_equal(graph.adjacency, THESIS_TREE.adjacency)
+        and (graph.sparse_adjacency != THESIS_TREE.sparse_adjacency).nnz == 0
         and np.array_equal(graph.vl_links, THESIS_TREE.vl_links)
     )
 

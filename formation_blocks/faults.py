@@ -335,10 +335,10 @@ def union_graph(graph: CommunicationGraph, faults) -> CommunicationGraph:
     adds = [f.edge for f in faults if isinstance(f, LinkAddition)]
     if not adds:
         return graph
-    A = graph.adjacency.copy()
+    A = graph.sparse_adjacency.tolil()  # sparse: no n x n array for a swarm
     for a, b in adds:
         A[a - 1, b - 1] = A[b - 1, a - 1] = 1.0
-    return CommunicationGraph(A, graph.vl_links.copy())
+    return CommunicationGraph(A.tocsr(), graph.vl_links.copy())
 
 
 def link_outages(graph: CommunicationGraph, faults) -> tuple[dict, set]:

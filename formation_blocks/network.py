@@ -616,7 +616,7 @@ def modelled_network(graph, network: NetworkModel, hops: int, faults=()) -> Netw
     from .faults import link_outages
 
     outages, absent = link_outages(graph, faults)
-    A, b = graph.adjacency, graph.vl_links
+    A, b = graph.sparse_adjacency, graph.vl_links  # CSR: no n x n array for a swarm
     msg_size = 6 * hops
     blocks, conn, ignore, names = [], [], [], {}
 
@@ -626,7 +626,7 @@ def modelled_network(graph, network: NetworkModel, hops: int, faults=()) -> Netw
 
     stream = 0
     for i in range(1, graph.n + 1):
-        sources = [(j, A[i - 1, j - 1]) for j in graph.neighbors(i)]
+        sources = [(j, float(A[i - 1, j - 1])) for j in graph.neighbors(i)]
         if b[i - 1] > 0:
             sources.append((0, b[i - 1]))
         if not sources:

@@ -79,3 +79,14 @@ def test_bad_arguments_are_named():
         delay_margin(fb.THESIS_TREE, period=0)
     with pytest.raises(ValueError, match="delay"):
         lifted_map(fb.THESIS_TREE, T, -1)
+
+
+def test_largest_mode_of_a_swarm_from_the_sparse_matrix_agrees_with_the_dense_one():
+    from formation_blocks import delay_margin as dm
+
+    graph = fb.CommunicationGraph.erdos_renyi_tree(dm._DENSE_MODES + 100, rng=3)
+    dense = float(np.max(np.abs(dm._modes(graph))))  # eigvalsh of the n x n matrix
+    assert dm._largest_mode(graph) == pytest.approx(dense, rel=1e-9)  # ARPACK on the CSR
+    assert dm.radius_formula(graph, 0.01, 2) == pytest.approx(
+        max(np.exp(-1.0), dense ** (1 / 3)), rel=1e-9
+    )
