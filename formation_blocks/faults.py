@@ -56,6 +56,8 @@ __all__ = [
     "union_graph",
     "reachability",
     "failure_gate",
+    "leader_handover",
+    "zeta_select",
     "fault_metrics",
     "FaultError",
 ]
@@ -283,10 +285,10 @@ def check_faults(faults, graph: CommunicationGraph, duration: float | None = Non
         if isinstance(f, LinkFault | LinkAddition):
             edge = list(f.edge)
             for v in f.edge:
-                if v > graph.n or (v == 0 and isinstance(f, LinkAddition)):
+                if v > graph.n:
                     raise FaultError(
                         k, "edge", edge, f"names vehicle {v}, which is not in the graph (vehicles "
-                        f"1..{graph.n}, 0 = the virtual leader for a LinkFault)",
+                        f"1..{graph.n}, 0 = the virtual leader)",
                     )  # fmt: skip
             if isinstance(f, LinkFault) and f.edge not in edges | added:
                 raise FaultError(
@@ -336,9 +338,13 @@ def union_graph(graph: CommunicationGraph, faults) -> CommunicationGraph:
     if not adds:
         return graph
     A = graph.sparse_adjacency.tolil()  # sparse: no n x n array for a swarm
+    vl = graph.vl_links.copy()
     for a, b in adds:
-        A[a - 1, b - 1] = A[b - 1, a - 1] = 1.0
-    return CommunicationGraph(A.tocsr(), graph.vl_links.copy())
+        if a == 0:  # a new virtual-leader link of b
+            vl[b - 1] = 1.0
+        else:
+            A[a - 1, b - 1] = A[b - 1, a - 1] = 1.0
+    return CommunicationGraph(A.tocsr(), vl)
 
 
 def link_outages(graph: CommunicationGraph, faults) -> tuple[dict, set]:
@@ -370,7 +376,7 @@ def link_outages(graph: CommunicationGraph, faults) -> tuple[dict, set]:
                 out[d].append((f.start, min(f.end, FOREVER)))
         elif isinstance(f, LinkAddition):
             a, b = f.edge
-            for d in ((a, b), (b, a)):
+            for d in ((a, b), (b, a)) if a else ((0, b),):
                 absent.add(d)
                 if f.time > 0:
                     out[d].append((0.0, f.time))
@@ -458,6 +464,107 @@ def reachability(graph: CommunicationGraph, faults, duration: float) -> dict:
         "unreachable_time": {i: v for i, v in lost.items() if v > 0},
         "failed": dict(failed),
     }
+
+
+# --------------------------------------------------------------------------
+# the vehicle linked to the virtual leader
+
+
+def leader_handover(graph: CommunicationGraph, faults, detection: float) -> tuple:
+    """The virtual-leader link passes on when the last vehicle that hears the VL fails.
+
+    The virtual leader (the reference controller) finds out from the silence,
+    like any receiver, ``detection`` seconds after the failure; it then links
+    to the surviving vehicle nearest (in hops) to the failed one, lowest
+    number first. No hand-over while another vehicle linked to the VL is
+    alive: the VL goes on with that one.
+
+    Parameters
+    ----------
+    graph : CommunicationGraph
+        The union graph (:func:`union_graph`).
+    faults : sequence
+        Checked fault objects.
+    detection : float
+        Seconds from the failure to the hand-over (the links' timeout).
+
+    Returns
+    -------
+    tuple of LinkAddition
+        One ``LinkAddition((0, s), t)`` per hand-over, in time order.
+    """
+    failed = {f.vehicle: f.time for f in faults if isinstance(f, VehicleFault)}
+    linked = list(graph.leaders)
+    out = []
+    for lost, t in sorted(failed.items(), key=lambda kv: (kv[1], kv[0])):
+        if lost not in linked:
+            continue
+
+        def alive(v, t=t):
+            return not (v in failed and failed[v] <= t)
+
+        if any(alive(v) for v in linked if v != lost):
+            continue
+        seen, frontier, successor = {lost}, [lost], None
+        while frontier and successor is None:  # breadth first, ring by ring
+            ring = sorted({j for i in frontier for j in graph.neighbors(i)} - seen)
+            seen.update(ring)
+            successor = next((j for j in ring if alive(j)), None)
+            frontier = ring
+        if successor is not None:
+            linked.append(successor)
+            out.append(LinkAddition((0, successor), t + detection))
+    return tuple(out)
+
+
+def _zeta_select_functions(count: int):
+    def active(t, p, k):  # VL link of candidate k present, and the vehicle alive
+        return ca.logic_and(t >= p[2 * k] - 1e-9, t < p[2 * k + 1] - 1e-9)
+
+    def pick(t, x, u, p):
+        value = x  # nobody linked to the VL is left: hold the last zeta received
+        for k in reversed(range(count)):
+            value = ca.if_else(active(t, p, k), u[6 * k : 6 * k + 6], value)
+        return value
+
+    upd = make_function(f"zeta_select{count}_update", pick, 6, 6 * count, nparams=2 * count)
+    out = make_function(f"zeta_select{count}_output", pick, 6, 6 * count, nparams=2 * count)
+    return upd, out
+
+
+def zeta_select(windows: Sequence[tuple[float, float]], sample_period: float, name: str):
+    """The zeta the reference controller reads: from the first VL-linked vehicle still there.
+
+    Candidate k (a vehicle linked to the VL, in order) counts on
+    ``[windows[k][0], windows[k][1])``: from when its VL link exists until it
+    fails. With none left the block holds the last zeta it passed on.
+
+    Parameters
+    ----------
+    windows : sequence of (float, float)
+        Per candidate, (start, end) [s].
+    sample_period : float
+        Round T [s].
+    name : str
+        System name.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Sampled; inputs ``zeta{k}[0..5]`` per candidate, output ``zeta[0..5]``.
+    """
+    count = len(windows)
+    upd, out = _zeta_select_functions(count)
+    return casadi_nlsys(
+        upd,
+        out,
+        param=[float(min(v, FOREVER)) for w in windows for v in w],
+        inputs=[label for k in range(count) for label in vector_signal(f"zeta{k}", 6)],
+        outputs=vector_signal("zeta", 6),
+        states=vector_signal("held", 6),
+        name=name,
+        dt=sample_period,
+    )
 
 
 # --------------------------------------------------------------------------

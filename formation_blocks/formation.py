@@ -23,6 +23,7 @@ the blocks and wiring (a :class:`~formation_blocks.diagram.Diagram`);
 from __future__ import annotations
 
 import inspect
+import math
 import warnings
 
 import numpy as np
@@ -180,6 +181,18 @@ def formation_diagram(
     if faults and not isinstance(network, NetworkModel):
         network = NetworkModel(sample_period=network.sample_period)
     modelled = isinstance(network, NetworkModel)
+    zeta_windows = None  # a vehicle linked to the VL fails: the VL reads zeta elsewhere
+    if faults:
+        from .faults import leader_handover, union_graph
+
+        detection = network.timeout_rounds * network.sample_period
+        handover = leader_handover(graph, faults, detection)
+        faults += handover
+        graph = union_graph(graph, handover)
+        failed_at = {f.vehicle: f.time for f in faults if type(f).__name__ == "VehicleFault"}
+        if set(failed_at) & set(graph.leaders):
+            added = {f.edge[1]: f.time for f in handover}
+            zeta_windows = [(added.get(i, 0.0), failed_at.get(i, math.inf)) for i in graph.leaders]
     vehicles = range(1, n + 1)
 
     stage = reference_stage(
@@ -295,8 +308,16 @@ def formation_diagram(
         for i in vehicles:
             wire(f"max_distance{i}", f"consensus{i}", "p", 3)
         zeta_source = f"max_distance{leaders[0]}"
+        readers = [leaders[0]]
+        if zeta_windows is not None:  # from the first VL-linked vehicle still there (faults)
+            from .faults import zeta_select
+
+            blocks.append(zeta_select(zeta_windows, network.sample_period, "zeta_select"))
+            for slot, i in enumerate(leaders):
+                wire("zeta_select", f"max_distance{i}", "zeta", 6, f"zeta{slot}")
+            zeta_source, readers = "zeta_select", leaders
         ignore += [
-            f"max_distance{i}.zeta[{k}]" for i in vehicles if i != leaders[0] for k in range(6)
+            f"max_distance{i}.zeta[{k}]" for i in vehicles if i not in readers for k in range(6)
         ]
         ignore += [
             f"max_distance{i}.msg[{k}]"

@@ -13,6 +13,7 @@ from formation_blocks.faults import (
     VehicleFault,
     check_faults,
     reachability,
+    union_graph,
 )
 from formation_blocks.formation import formation_diagram
 from formation_blocks.metrics import signal
@@ -200,3 +201,46 @@ def test_a_scenario_with_network_keys_and_faults_runs_and_reports_them():
     ).run(warn=False)
     assert faulty.metrics["failed_vehicles"] == [5]
     assert faulty.metrics["J_total_excluding_failed"] < faulty.metrics["J_total"]
+
+
+def test_the_leader_link_passes_to_the_nearest_survivor_when_the_last_vl_vehicle_fails():
+    from formation_blocks.faults import leader_handover
+
+    tree = fb.THESIS_TREE  # only vehicle 1 hears the VL; its neighbours are 2 and 3
+    assert leader_handover(tree, (VehicleFault(1, 0.5),), 0.21) == (LinkAddition((0, 2), 0.71),)
+    assert leader_handover(tree, (VehicleFault(3, 0.5),), 0.21) == ()  # not linked to the VL
+    two = fb.CommunicationGraph.from_edges(6, tree.edges, vl_links=[1, 4])
+    assert leader_handover(two, (VehicleFault(1, 0.5),), 0.21) == ()  # 4 still hears the VL
+    # 2 fails first, so the nearest survivor of 1 is 3
+    assert leader_handover(tree, (VehicleFault(2, 0.2), VehicleFault(1, 0.5)), 0.1) == (
+        LinkAddition((0, 3), 0.6),
+    )
+    # a VL link can be added by hand too
+    graph = union_graph(tree, [LinkAddition((0, 4), 1.0)])
+    assert graph.leaders == [1, 4]
+    check_faults([LinkAddition((0, 4), 1.0)], tree, duration=12.0)
+
+
+def test_a_failed_leader_vehicle_hands_zeta_and_the_vl_link_over():
+    from formation_blocks.faults import VehicleFault as Fault
+
+    run = fb.run_formation(links="networked", duration=2.0, faults=[Fault(1, 0.5)], warn=False)
+    timeout = run.diagram.info["network"]["timeout_rounds"] * 0.01
+    events = {(e["time"], e["vehicle"], e["event"]) for e in run.metrics["unreachable_events"]}
+    handover = 0.5 + timeout
+    assert {(0.5, i, "unreachable") for i in range(2, 7)} <= events
+    back = sorted((i, t) for t, i, e in events if e == "reachable")
+    assert [i for i, _ in back] == [2, 6]  # 3, 4, 5 stay cut off (a tree: 1 was their path)
+    assert [t for _, t in back] == pytest.approx([handover, handover])
+    labels = run.response.output_labels
+    zeta = np.vstack([run.response.outputs[labels.index(f"zeta[{k}]")] for k in range(6)])
+    t = run.response.time
+    last, silent = int(round(0.49 / 0.01)), (t >= 0.5) & (t < handover - 0.005)
+    assert silent.sum() >= 15  # nobody linked to the VL: it holds the last zeta it heard
+    np.testing.assert_array_equal(zeta[:, silent], np.repeat(zeta[:, [last]], silent.sum(), 1))
+    plain = fb.run_formation(links="networked", duration=2.0, warn=False).response
+    zeta_plain = np.vstack(
+        [plain.outputs[plain.output_labels.index(f"zeta[{k}]")] for k in range(6)]
+    )
+    # after the hand-over the VL sees only the formation it still reaches (2 and 6)
+    assert np.abs(zeta[:, -1] - zeta_plain[:, -1]).max() > 0.5
