@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import os
 import sys
 import tomllib
@@ -58,7 +57,7 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, field, fields, replace
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BeforeValidator, ConfigDict, Field, ValidationError, create_model
@@ -742,105 +741,74 @@ class LinkSettings:
 # ``[[faults]]``: one table per fault; ``kind`` chooses the table's schema.
 
 
+class _FaultTable:
+    """What every ``[[faults]]`` schema shares: the library fault it builds."""
+
+    fault: ClassVar[type]
+
+    def build(self, duration: float):
+        """The fault object of :mod:`formation_blocks.faults`; it checks its own ranges.
+
+        Parameters
+        ----------
+        duration : float
+            The run's length [s] (how far random failures are drawn).
+
+        Returns
+        -------
+        LinkFault, LinkAddition, RandomLinkFailures or VehicleFault
+        """
+        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "kind"}
+        if self.fault is RandomLinkFailures:
+            values["horizon"] = duration
+        return self.fault(**{k: v for k, v in values.items() if v is not None})
+
+
 @_schema("faults[]")
-class LinkFaultTable:
+class LinkFaultTable(_FaultTable):
     """``kind = "link"``: edge [i, j] carries nothing from start to end ([0, i]: i's VL link)."""
 
+    fault: ClassVar[type] = LinkFault
     kind: Literal["link"] = _key("link", "An edge (both directions) fails.")
     edge: tuple[Integer, Integer] = _key(..., "The edge [i, j]; 0 is the virtual leader.")
     start: Number = _key(..., "Start of the outage, inside the run.", unit="s")
     end: Number | None = _key(None, "End of the outage (excluded); > start.", unit="s",
                               shown="never (permanent)")  # fmt: skip
 
-    def build(self, duration: float) -> LinkFault:
-        """The :class:`~formation_blocks.faults.LinkFault`.
-
-        Parameters
-        ----------
-        duration : float
-            The run's length [s] (unused: the outage has its own times).
-
-        Returns
-        -------
-        LinkFault
-        """
-        return LinkFault(self.edge, self.start, math.inf if self.end is None else self.end)
-
 
 @_schema("faults[]")
-class AddLinkTable:
-    """``kind = "add_link"``: a new edge [i, j] carries packets from time on."""
+class AddLinkTable(_FaultTable):
+    """``kind = "add_link"``: a new edge [i, j] carries packets from time on ([0, i]: a VL link)."""
 
+    fault: ClassVar[type] = LinkAddition
     kind: Literal["add_link"] = _key("add_link", "An edge appears.")
     edge: tuple[Integer, Integer] = _key(..., "Two vehicles not yet joined.")
     time: Number = _key(..., "When the edge appears, inside the run.", unit="s")
 
-    def build(self, duration: float) -> LinkAddition:
-        """The :class:`~formation_blocks.faults.LinkAddition`.
-
-        Parameters
-        ----------
-        duration : float
-            The run's length [s] (unused).
-
-        Returns
-        -------
-        LinkAddition
-        """
-        return LinkAddition(self.edge, self.time)
-
 
 @_schema("faults[]")
-class RandomLinksTable:
+class RandomLinksTable(_FaultTable):
     """``kind = "random_links"``: every edge fails and recovers at random (exponential times)."""
 
+    fault: ClassVar[type] = RandomLinkFailures
     kind: Literal["random_links"] = _key("random_links", "Random link failures.")
     mttf: Number = _key(..., "Mean time to failure of each edge.", unit="s")
     mttr: Number = _key(..., "Mean time to repair.", unit="s")
     seed: Integer = _key(0, "Seed of the up and down times (one stream per edge).")
     include_leader: Flag = _key(False, "Let the virtual-leader links fail too.")
 
-    def build(self, duration: float) -> RandomLinkFailures:
-        """The :class:`~formation_blocks.faults.RandomLinkFailures` over the run.
-
-        Parameters
-        ----------
-        duration : float
-            The run's length [s]: failures are drawn up to it.
-
-        Returns
-        -------
-        RandomLinkFailures
-        """
-        return RandomLinkFailures(
-            self.mttf, self.mttr, self.seed, self.include_leader, horizon=duration
-        )
-
 
 @_schema("faults[]")
-class VehicleFaultTable:
+class VehicleFaultTable(_FaultTable):
     """``kind = "vehicle"``: the vehicle stops taking part at time and does mode."""
 
+    fault: ClassVar[type] = VehicleFault
     kind: Literal["vehicle"] = _key("vehicle", "A vehicle fails.")
     vehicle: Integer = _key(..., "The vehicle, 1..n.")
     time: Number = _key(..., "When it fails, inside the run.", unit="s")
     mode: Literal[VEHICLE_MODES] = _key(  # type: ignore[valid-type]
         "hover", "hover: holds its position; fall: a free-fall reference to z = 0; leave: "
         "climbs away. It stops broadcasting in every mode.")  # fmt: skip
-
-    def build(self, duration: float) -> VehicleFault:
-        """The :class:`~formation_blocks.faults.VehicleFault`.
-
-        Parameters
-        ----------
-        duration : float
-            The run's length [s] (unused).
-
-        Returns
-        -------
-        VehicleFault
-        """
-        return VehicleFault(self.vehicle, self.time, self.mode)
 
 
 FAULT_TABLES: dict[str, type] = {
