@@ -711,7 +711,10 @@ def _metric_arrays(metrics: dict, n: int) -> tuple[dict, dict]:
         elif isinstance(value, int | float | np.integer | np.floating):
             scalars[key] = value
         elif isinstance(value, list | tuple | np.ndarray):
-            arr = np.asarray(value, dtype=float)
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):  # records, not numbers (a run's fault events)
+                continue
             if arr.shape == (n,):
                 per_vehicle[key] = arr
     return scalars, per_vehicle
