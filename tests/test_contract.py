@@ -91,6 +91,9 @@ FACTORIES: dict[str, Spec] = {
         lambda: {"weights": [1.0, 1.0, 2.0]}, linearize=False
     ),
     "formation_blocks.faults.failure_gate": Spec(lambda: _failure_gate_args(), linearize=False),
+    "formation_blocks.faults.zeta_select": Spec(
+        lambda: {"windows": [(0.0, 2.0), (2.3, 1e9)], "sample_period": 0.01}, linearize=False
+    ),
     "formation_blocks.reference_control.reference_controller": Spec(linearize=False),
     "formation_blocks.trajectory.reference_trajectory": Spec(),
     "formation_blocks.governors.governor_controller": Spec(
