@@ -249,13 +249,11 @@ def test_a_failed_leader_vehicle_hands_zeta_and_the_vl_link_over():
 def test_a_sweep_keeps_the_numbers_of_a_run_with_faults_and_skips_its_event_records():
     from formation_blocks.sweeps import _metric_arrays
 
-    class Run:
-        metrics = {
-            "J_total": 2.0,
-            "J_r": [1.0, 1.0],
-            "failed_vehicles": [2],
-            "unreachable_events": [{"time": 0.5, "vehicle": 1, "event": "unreachable"}],
-        }
-
-    scalars, per_vehicle = _metric_arrays(Run(), 2)
+    metrics = {
+        "J_total": 2.0,
+        "J_r": [1.0, 1.0],
+        "failed_vehicles": [2],
+        "unreachable_events": [{"time": 0.5, "vehicle": 1, "event": "unreachable"}],
+    }
+    scalars, per_vehicle = _metric_arrays(metrics, 2)
     assert scalars == {"J_total": 2.0} and list(per_vehicle) == ["J_r"]
