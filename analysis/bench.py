@@ -115,12 +115,12 @@ def thesis_benchmark(ct_horizon: float = 12.0, repeat: int = 3) -> dict:
 
     start = time.perf_counter()
     model = compile_model(sys_)
-    fb.simulate(sys_, timepts)
+    fb.simulate(sys_, timepts, initial_state=x0)
     first = time.perf_counter() - start
     engine, engine_cpu = [], []
     for _ in range(repeat):
         start, cpu = time.perf_counter(), time.process_time()
-        resp = fb.simulate(sys_, timepts)
+        resp = fb.simulate(sys_, timepts, initial_state=x0)
         engine.append(time.perf_counter() - start)
         engine_cpu.append(time.process_time() - cpu)
     t_engine = min(engine)
@@ -176,7 +176,7 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | Non
     walls, cpus = [], []
     for _ in range(2):  # best of two: the first also pays one-time loading
         start, cpu = time.perf_counter(), time.process_time()
-        resp = fb.simulate(diagram, timepts, dt=dt)
+        resp = fb.simulate(diagram, timepts, dt=dt, initial_state=diagram.info["initial_state"])
         walls.append(time.perf_counter() - start)
         cpus.append(time.process_time() - cpu)
     t_sim = min(walls)
@@ -371,12 +371,12 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     for kind in GOVERNORS:
         diagram = fb.formation_diagram(reference=kind)
         start = time.process_time()
-        fb.simulate(diagram, timepts)
+        fb.simulate(diagram, timepts, initial_state=diagram.info["initial_state"])
         first = time.process_time() - start
         best = float("inf")
         for _ in range(repeat):
             start = time.process_time()
-            fb.simulate(diagram, timepts)
+            fb.simulate(diagram, timepts, initial_state=diagram.info["initial_state"])
             best = min(best, time.process_time() - start)
         out["kinds"][kind] = {"first_call_cpu_s": first, "cpu_s": best}
     base = out["kinds"]["thesis"]["cpu_s"]
@@ -693,11 +693,12 @@ def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dic
     timepts = np.linspace(0.0, 12.0, 1201)
     diagram = fb.formation_diagram(correction=False)
     floor = cfloor.run(built, cfloor.floor_case(diagram), steps=1200, every=1, repeats=5)
-    fb.simulate(diagram, timepts)  # compile and warm up
+    x0 = diagram.info["initial_state"]
+    fb.simulate(diagram, timepts, initial_state=x0)  # compile and warm up
     cpus = []
     for _ in range(repeat):
         cpu = time.process_time()
-        resp = fb.simulate(diagram, timepts)
+        resp = fb.simulate(diagram, timepts, initial_state=x0)
         cpus.append(time.process_time() - cpu)
     diff = float(np.abs(floor.states_in(diagram) - resp.states).max())
     out = {

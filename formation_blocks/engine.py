@@ -139,6 +139,11 @@ class CompiledModel:
     output_labels: list[str]
     issiso: bool = False
     sample_period: float = 0.0
+    timebase: float | bool = 0
+    """python-control's ``dt`` of a discrete-time system (a number, or True
+    for an unspecified period): it then steps once per time point, as
+    ``ct.input_output_response`` does. 0 for continuous time and for
+    diagrams with sampled blocks beside continuous ones."""
     system: object = field(default=None, repr=False)
     """The python-control system or Diagram it was read from: its ``params``
     (and its subsystems') are read at every call, as python-control does."""
@@ -379,9 +384,13 @@ class CompiledModel:
         ``integrator(...).map(runs)`` integrates many parameter sets at once
         (:meth:`simulate_batch` does that). No checks are made here.
         """
-        timepts, delta = _even_timepts(timepts)
-        dt, ticks, steps = self._grid(delta, dt)
-        fun = self._integrator(dt, ticks, steps, method)
+        timepts, grid = self._time_grid(timepts, dt, method)
+        if grid.fun is None:
+            raise ValueError(
+                "integrator() needs evenly spaced timepts and a dt that divides their spacing "
+                "(and the sample period); use simulate() for any other grid"
+            )
+        fun = grid.fun
         n_int = timepts.size - 1
         x0 = ca.MX.sym("x0", self.nstates)
         U = ca.MX.sym("U", self.ninputs, timepts.size)
@@ -404,9 +413,8 @@ class CompiledModel:
         """See :func:`simulate`."""
         if method not in METHODS:
             raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
-        timepts, delta = _even_timepts(timepts)
-        dt, ticks, steps = self._grid(delta, dt)
-        _check_size(self, timepts, dt)
+        timepts, grid = self._time_grid(timepts, dt, method)
+        dt = grid.step
         x0 = _vector(
             0.0 if initial_state is None else initial_state, self.nstates, "initial_state"
         )
@@ -415,56 +423,18 @@ class CompiledModel:
         if check_finite and check_step:
             self._check_step(float(timepts[0]), x0, U[:, 0], P, dt, method)
 
-        fun = self._integrator(dt, ticks, steps, method)
-        X = np.empty((self.nstates, timepts.size))
-        X[:, 0] = x0
-        Y = np.empty((self.noutputs, timepts.size))  # y(t_k) from the step at t_k
-        bad_at, reason = None, ""
         bound = None
         if check_finite and max_growth is not None:
             scale = max(1.0, float(np.max(np.abs(x0), initial=0.0)),
                         float(np.max(np.abs(U), initial=0.0)))  # fmt: skip
             bound = max_growth * scale
-        state = ca.DM(x0)
         Pdm = ca.DM(P)
-        n_int = timepts.size - 1
-        for k0 in range(0, n_int, CHUNK):
-            count = min(CHUNK, n_int - k0)
-            rows = slice(k0, k0 + count)
-            args = (timepts[rows], U[:, rows], U[:, k0 + 1 : k0 + count + 1])
-            try:
-                block, y_block = self._chunk(fun, count)(state, *args, Pdm)
-            except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
-                if not check_finite:
-                    raise
-                bad_at, reason = self._locate_failure(fun, state, k0, count, timepts, U, Pdm, X)
-                reason = reason or _first_line(err)
-                break
-            state = block[:, -1]
-            block = block.full().reshape(self.nstates, count)  # DM.full: no Python floats
-            X[:, k0 + 1 : k0 + count + 1] = block
-            Y[:, rows] = y_block.full().reshape(self.noutputs, count)
-            if check_finite:
-                finite = np.all(np.isfinite(block), axis=0)
-                grown = (
-                    np.max(np.abs(np.where(np.isfinite(block), block, 0.0)), axis=0) > bound
-                    if bound is not None
-                    else np.zeros(count, dtype=bool)
-                )
-                if not np.all(finite) or np.any(grown):
-                    bad = int(np.argmax(~finite | grown))
-                    bad_at = k0 + 1 + bad
-                    reason = (
-                        "became non-finite"
-                        if not finite[bad]
-                        else f"grew past {bound:.3g} ({max_growth:g} x the largest initial "
-                        "state or input)"
-                    )
-                    break
+        run = self._run_intervals if grid.fun is not None else self._run_steps
+        X, Y, bad_at, reason = run(grid, x0, timepts, U, Pdm, check_finite, bound, max_growth)
         if bad_at is not None:
             X[:, bad_at + 1 :] = np.nan
         try:
-            if bad_at is None:  # the last instant is the start of no step
+            if bad_at is None and Y is not None:  # the last instant is the start of no step
                 Y[:, -1] = np.asarray(
                     self.block.output_p(timepts[-1], X[:, -1], U[:, -1], Pdm)
                 ).reshape(-1)
@@ -649,9 +619,8 @@ class CompiledModel:
         else:
             Pm = np.column_stack([self.param_vector(p) for p in params])
         runs = Pm.shape[1]
-        timepts, delta = _even_timepts(timepts)
-        dt, ticks, steps = self._grid(delta, dt)
-        _check_size(self, timepts, dt, runs=runs)
+        timepts, grid = self._time_grid(timepts, dt, method, runs=runs)
+        dt = grid.step
         U = _inputs(inputs, self.ninputs, timepts.size)
         if initial_state is None:
             X0 = np.zeros((self.nstates, runs))
@@ -667,7 +636,9 @@ class CompiledModel:
         if check_finite:
             for r in range(runs):
                 self._check_step(float(timepts[0]), X0[:, r], U[:, 0], Pm[:, r], dt, method)
-        fun = self._integrator(dt, ticks, steps, method)
+        if grid.fun is None:  # the general grid: one run after the other
+            return self._batch_one_by_one(timepts, Pm, U, X0, method, dt, check_finite)
+        fun = grid.fun
         n_int = timepts.size - 1
         X = np.empty((runs, self.nstates, timepts.size))
         X[:, :, 0] = X0.T
@@ -723,51 +694,304 @@ class CompiledModel:
             )
         return responses
 
-    def _grid(self, delta: float, dt: float | None) -> tuple[float, int, int]:
-        """Step, ticks per sample period and macro steps per output interval."""
-        requested = DEFAULT_DT if dt is None else float(dt)
-        if not (requested > 0 and math.isfinite(requested)):
+    def _time_grid(self, timepts, dt, method: str, runs: int = 1):
+        """The output times and how to integrate between them (a :class:`_Grid`).
+
+        * discrete time (:attr:`timebase`): one update per time point, which
+          must be evenly spaced by the sample period (any spacing for
+          ``dt=True``), exactly as ``ct.input_output_response``;
+        * evenly spaced times whose spacing (and the sample period) the step
+          divides: one compiled function per output interval, mapped over the
+          run (the thesis run; ``dt`` None takes :data:`DEFAULT_DT` shortened
+          to divide the spacing);
+        * anything else (uneven times, a ``dt`` that does not divide the
+          spacing, output instants between sample instants): the fixed grid
+          ``t0 + j dt`` (plus the sample instants), and every output instant
+          off that grid reached by one partial step from the grid point before
+          it, so the integration does not depend on the output times.
+        """
+        timepts, delta = _timepts(timepts)
+        if self.timebase:
+            _check_size(self, timepts, np.inf, runs=runs)
+            return timepts, self._discrete_grid(timepts, delta, dt)
+        requested = DEFAULT_DT if dt is None else dt
+        if not (
+            isinstance(requested, int | float | np.floating)
+            and not isinstance(requested, bool)
+            and requested > 0
+            and math.isfinite(requested)
+        ):
             raise ValueError(f"dt = {dt!r} must be a positive step in s")
+        requested = float(requested)
+        _check_size(self, timepts, requested, runs=runs)  # before anything is built
+        fast = self._fast_grid(delta, requested, exact=dt is not None)
+        if fast is not None:
+            step, ticks, steps = fast
+            return timepts, _Grid(step, self._integrator(step, ticks, steps, method))
+        return timepts, _Grid(requested, None, method)
+
+    def _fast_grid(self, delta, requested: float, exact: bool):
+        """``(step, ticks, steps)`` when one function per output interval fits, else None."""
+        if delta is None:
+            return None
+        span = self.sample_period or delta
         if self.sample_period:
-            T = self.sample_period
-            ratio = delta / T
+            ratio = delta / self.sample_period
             if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-                raise ValueError(
-                    f"the output spacing {delta:g} s must be a multiple of the sample period "
-                    f"{T:g} s of the sampled blocks"
-                )
-            ticks = max(1, math.ceil(T / requested - 1e-9))
-            step = T / ticks
-            if dt is not None and abs(step - requested) > 1e-12 * T:
-                warnings.warn(
-                    f"dt = {requested:g} s does not divide the sample period {T:g} s; "
-                    f"using dt = {step:g} s",
-                    stacklevel=3,
-                )
-            return step, ticks, int(round(ratio))
-        ticks = max(1, math.ceil(delta / requested - 1e-9))
-        step = delta / ticks
-        if dt is not None and abs(step - requested) > 1e-12 * delta:
+                return None
+        ticks = max(1, math.ceil(span / requested - 1e-9))
+        step = span / ticks
+        if exact and abs(step - requested) > 1e-12 * span:
+            return None
+        return step, ticks, int(round(delta / span))
+
+    def _discrete_grid(self, timepts, delta, dt) -> _Grid:
+        if dt is not None:
             warnings.warn(
-                f"dt = {requested:g} s does not divide the output spacing {delta:g} s; "
-                f"using dt = {step:g} s",
-                stacklevel=3,
+                f"{self.name} is a discrete-time system: it takes one update per time "
+                f"point, so dt = {dt!r} (the continuous-time integration step) is ignored",
+                stacklevel=4,
             )
-        return step, ticks, 1
+        if self.nstates and delta is None:
+            raise ValueError(
+                f"{self.name} is a discrete-time system (dt = {self.timebase}): its timepts "
+                "must be equally spaced, as ct.input_output_response requires"
+            )
+        if self.nstates and self.timebase is not True and not np.isclose(delta, self.timebase):
+            raise ValueError(
+                f"{self.name} is a discrete-time system with sample period {self.timebase} s: "
+                f"its timepts must be spaced by it, got {delta:g} s (ct.input_output_response: "
+                "'Time steps `T` must be equal to sampling time')"
+            )
+        key = ("discrete",)
+        if key not in self._cache:
+            nx, nu, blk = self.nstates, self.ninputs, self.block
+            x, t0 = ca.MX.sym("x", nx), ca.MX.sym("t0")
+            u0, u1 = ca.MX.sym("u0", nu), ca.MX.sym("u1", nu)
+            P = ca.MX.sym("P", self.nparams)
+            xn = blk.step_p(t0, x, u0, P) if blk.step_p is not None else ca.MX(nx, 1)
+            y0 = blk.output_p(t0, x, u0, P)  # y[k] = h(t_k, x[k], u[k]), as python-control
+            fun = ca.Function("interval", [x, t0, u0, u1, P], [xn, y0])
+            self._cache[key] = _try_expand(fun, cse=False) if blk.compiled else fun
+        step = delta if delta is not None else float(timepts[1] - timepts[0])
+        return _Grid(step, self._cache[key])
+
+    def _step_plan(self, timepts: np.ndarray, dt: float, U: np.ndarray) -> dict:
+        """The fixed grid of :meth:`_time_grid`'s general case and where each output lies on it.
+
+        The grid is ``t0 + j dt``, plus the sample instants and the time points
+        where the linearly interpolated inputs bend (RK4 keeps its order only
+        on smooth pieces); every other output instant is a branch: one partial
+        step from the grid point before it.
+        """
+        t0, tf = float(timepts[0]), float(timepts[-1])
+        tol = 1e-9 * dt
+        grid = t0 + dt * np.arange(int(np.floor((tf - t0) / dt + 1e-9)) + 1)
+        if U.shape[0] and timepts.size > 2:  # where the interpolated inputs bend: a step
+            slope = np.diff(U, axis=1) / np.diff(timepts)  # across a kink would lose RK4's order
+            scale = np.max(np.abs(slope), axis=1, initial=0.0)[:, None]
+            bend = np.any(np.abs(np.diff(slope, axis=1)) > 1e-12 * np.maximum(scale, 1.0), axis=0)
+            grid = np.union1d(grid, timepts[1:-1][bend])
+        period = self.sample_period
+        instants = np.zeros(0)
+        if period:  # the sampled blocks update exactly at t0 + m T
+            instants = t0 + period * np.arange(int(np.floor((tf - t0) / period + 1e-9)) + 1)
+            grid = np.union1d(grid, instants)
+        grid = grid[np.concatenate([[True], np.diff(grid) > tol])]
+        sample = np.zeros(grid.size, dtype=bool)
+        sample[np.minimum(np.searchsorted(grid, instants - tol), grid.size - 1)] = True
+        idx = np.searchsorted(grid, timepts + tol, side="right") - 1
+        off = timepts - grid[idx]
+        return {"grid": grid, "sample": sample, "idx": idx, "off": off, "branch": off > tol}
+
+    def _tick_var(self, method: str) -> ca.Function:
+        """One step of any length: ``(z, d, P) -> z`` for the general grid.
+
+        ``z`` is the state, followed (with sampled blocks) by the sampled
+        blocks' next values; ``d = [t, h, u(t), u(t+h/2), u(t+h), s, e]``:
+        ``s`` = 1 when ``t`` is a sample instant (the next values are computed
+        from the state there), ``e`` = 1 when ``t + h`` is one (they take
+        effect then), as in :meth:`_integrator`.
+        """
+        key = ("tick_var", method)
+        if key in self._cache:
+            return self._cache[key]
+        COMPILE_STATS["integrators"] += 1
+        nx, nu, blk = self.nstates, self.ninputs, self.block
+        sampled = blk.step_p is not None
+        z = ca.MX.sym("z", 2 * nx if sampled else nx)
+        d = ca.MX.sym("d", 4 + 3 * nu)
+        P = ca.MX.sym("P", self.nparams)
+        x, t, h = z[:nx], d[0], d[1]
+        ua, um, ub = d[2 : 2 + nu], d[2 + nu : 2 + 2 * nu], d[2 + 2 * nu : 2 + 3 * nu]
+        if sampled:
+            nxt = ca.if_else(d[2 + 3 * nu] > 0.5, blk.step_p(t, x, ua, P), z[nx:], True)
+
+        def f(tt, xx, uu):
+            return blk.update_p(tt, xx, uu, P) if blk.update_p is not None else ca.MX(nx, 1)
+
+        if method == "rk4":
+            k1 = f(t, x, ua)
+            k2 = f(t + h / 2, x + h / 2 * k1, um)
+            k3 = f(t + h / 2, x + h / 2 * k2, um)
+            k4 = f(t + h, x + h * k3, ub)
+            xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        else:
+            xn = x + h * f(t, x, ua)
+        if sampled:
+            sel = ca.DM(self._cache.get("sampled_mask", np.zeros(nx)))
+            jump = sel * nxt + (1 - sel) * xn
+            xn = ca.vertcat(ca.if_else(d[3 + 3 * nu] > 0.5, jump, xn), nxt)
+        fun = ca.Function("tick_var", [z, d, P], [xn])
+        sx = blk.compiled and nx <= SX_TICK_STATES
+        self._cache[key] = _try_expand(fun, cse=False) if sx else fun
+        return self._cache[key]
+
+    @staticmethod
+    def _step_data(t, h, timepts, U, s=None, e=None) -> np.ndarray:
+        """Columns ``[t, h, u(t), u(t+h/2), u(t+h), s, e]`` (inputs linear between timepts)."""
+        rows = [t, h]
+        for tq in (t, t + h / 2, t + h):
+            rows += [np.interp(tq, timepts, U[j]) for j in range(U.shape[0])]
+        zero = np.zeros(t.size)
+        rows += [zero if s is None else s.astype(float), zero if e is None else e.astype(float)]
+        return np.vstack(rows)
+
+    def _run_steps(self, grid, x0, timepts, U, P, check_finite, bound, max_growth):
+        """Integrate on the general grid (see :meth:`_time_grid`); the states at ``timepts``."""
+        plan, nx = self._step_plan(timepts, grid.step, U), self.nstates
+        ticks = plan["grid"]
+        fun = self._tick_var(grid.method)
+        nz = 2 * nx if self.block.step_p is not None else nx
+        Z = np.empty((nz, ticks.size))
+        Z[:, 0] = np.concatenate([x0, np.zeros(nz - nx)])
+        nsteps = ticks.size - 1
+        D = self._step_data(ticks[:-1], np.diff(ticks), timepts, U,
+                            plan["sample"][:-1], plan["sample"][1:])  # fmt: skip
+        bad_step, reason = None, ""
+        state = ca.DM(Z[:, 0])
+        for j0 in range(0, nsteps, CHUNK):
+            count = min(CHUNK, nsteps - j0)
+            try:
+                block = np.asarray(self._chunk(fun, count)(state, D[:, j0 : j0 + count], P))
+            except RuntimeError as err:
+                if not check_finite:
+                    raise
+                bad_step, reason = j0 + 1, "the model raised: " + _first_line(err)
+                Z[:, j0 + 1 :] = np.nan
+                break
+            block = block.reshape(nz, count)
+            Z[:, j0 + 1 : j0 + count + 1] = block
+            state = ca.DM(block[:, -1])
+            if check_finite:
+                bad, why = _diverged(block[:nx], bound, max_growth)
+                if bad is not None:
+                    bad_step, reason = j0 + 1 + bad, why
+                    Z[:, bad_step + 1 :] = np.nan
+                    break
+        idx, branch = plan["idx"], plan["branch"]
+        X = Z[:nx, idx].copy()
+        usable = branch & (idx < (nsteps + 1 if bad_step is None else bad_step))
+        if np.any(usable):
+            src = idx[usable]
+            Db = self._step_data(ticks[src], plan["off"][usable], timepts, U)
+            key = ("branches", fun, int(src.size))
+            if key not in self._cache:
+                self._cache[key] = fun.map(int(src.size))
+            try:
+                Xb = np.asarray(self._cache[key](ca.DM(Z[:, src]), Db, P))
+                X[:, usable] = Xb.reshape(nz, src.size)[:nx]
+            except RuntimeError as err:
+                if not check_finite:
+                    raise
+                X[:, usable] = np.nan
+                reason = reason or "the model raised: " + _first_line(err)
+        X[:, branch & ~usable] = np.nan
+        bad_at = None
+        if bad_step is not None:  # the first output at or after the failed grid point
+            bad_at = int(np.searchsorted(timepts, ticks[bad_step] - 1e-9 * grid.step))
+            bad_at = min(max(bad_at, 1), timepts.size - 1)
+            X[:, bad_at] = Z[:nx, bad_step]
+        if check_finite:
+            bad, why = _diverged(X, bound, max_growth)
+            if bad is not None and (bad_at is None or bad < bad_at):
+                bad_at, reason = bad, reason or why
+        return X, None, bad_at, reason  # the outputs: one mapped evaluation afterwards
+
+    def _run_intervals(self, grid, x0, timepts, U, Pdm, check_finite, bound, max_growth):
+        """Integrate with one compiled function per output interval (see :meth:`_time_grid`)."""
+        fun = grid.fun
+        X = np.empty((self.nstates, timepts.size))
+        X[:, 0] = x0
+        Y = np.empty((self.noutputs, timepts.size))  # y(t_k) from the step at t_k
+        bad_at, reason = None, ""
+        state = ca.DM(x0)
+        n_int = timepts.size - 1
+        for k0 in range(0, n_int, CHUNK):
+            count = min(CHUNK, n_int - k0)
+            rows = slice(k0, k0 + count)
+            args = (timepts[rows], U[:, rows], U[:, k0 + 1 : k0 + count + 1])
+            try:
+                block, y_block = self._chunk(fun, count)(state, *args, Pdm)
+            except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
+                if not check_finite:
+                    raise
+                bad_at, reason = self._locate_failure(fun, state, k0, count, timepts, U, Pdm, X)
+                reason = reason or _first_line(err)
+                break
+            state = block[:, -1]
+            block = block.full().reshape(self.nstates, count)  # DM.full: no Python floats
+            X[:, k0 + 1 : k0 + count + 1] = block
+            Y[:, rows] = y_block.full().reshape(self.noutputs, count)
+            if check_finite:
+                bad, why = _diverged(block, bound, max_growth)
+                if bad is not None:
+                    bad_at, reason = k0 + 1 + bad, why
+                    break
+        return X, Y, bad_at, reason
+
+@dataclass
+class _Grid:
+    """How :meth:`CompiledModel.simulate` integrates between the output times."""
+
+    step: float
+    """The integration step [s] (the spacing for discrete time)."""
+    fun: ca.Function | None
+    """``(x, t0, u0, u1, P) -> x`` per output interval, or None for the general grid."""
+    method: str = "rk4"
 
 
-def _even_timepts(timepts) -> tuple[np.ndarray, float]:
+def _diverged(block: np.ndarray, bound, max_growth):
+    """First column of ``block`` that is non-finite or past ``bound``, and why (None, "")."""
+    finite = np.all(np.isfinite(block), axis=0)
+    grown = (
+        np.max(np.abs(np.where(np.isfinite(block), block, 0.0)), axis=0, initial=0.0) > bound
+        if bound is not None
+        else np.zeros(block.shape[1], dtype=bool)
+    )
+    if np.all(finite) and not np.any(grown):
+        return None, ""
+    bad = int(np.argmax(~finite | grown))
+    if not finite[bad]:
+        return bad, "became non-finite"
+    return bad, f"grew past {bound:.3g} ({max_growth:g} x the largest initial state or input)"
+
+
+def _timepts(timepts) -> tuple[np.ndarray, float | None]:
+    """Output times (increasing) and their spacing, None when uneven."""
     timepts = np.asarray(timepts, dtype=float).reshape(-1)
     if timepts.size < 2 or not np.all(np.isfinite(timepts)):
         raise ValueError("timepts must hold at least two finite, increasing times")
     spacing = np.diff(timepts)
-    delta = float(spacing[0])
-    if delta <= 0 or not np.allclose(spacing, delta, rtol=1e-9, atol=1e-12):
+    if np.any(spacing <= 0):
         raise ValueError(
-            "timepts must be evenly spaced and increasing (the engine integrates with a "
-            "fixed step and reports every output interval)"
+            f"timepts must be increasing: timepts[{int(np.argmax(spacing <= 0)) + 1}] = "
+            f"{timepts[int(np.argmax(spacing <= 0)) + 1]:g} s follows "
+            f"{timepts[int(np.argmax(spacing <= 0))]:g} s"
         )
-    return timepts, delta
+    delta = float(spacing[0])
+    even = np.allclose(spacing, delta, rtol=1e-9, atol=1e-12)
+    return timepts, delta if even else None
 
 
 def check_run_size(nstates: int, nvalues: int, npts: float, nsteps: float, what: str) -> None:
@@ -955,8 +1179,17 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
             "(ct.nlsys, ct.ss, ct.interconnect) or a formation_blocks Diagram"
         )
     COMPILE_STATS["models"] += 1
+    timebase = 0  # python-control's discrete time: every block sampled, one timebase
+    if isinstance(sys, ct.InputOutputSystem) and sys.dt and block.update_p is None:
+        timebase = True if sys.dt is True else float(sys.dt)
     model = CompiledModel(
-        sys.name or "system", block, *labels, issiso=issiso, sample_period=block.dt, system=sys
+        sys.name or "system",
+        block,
+        *labels,
+        issiso=issiso,
+        sample_period=0.0 if timebase else block.dt,
+        timebase=timebase,
+        system=sys,
     )
     model._cache["exact_block"] = exact
     model._cache["simd"] = simd
@@ -1056,10 +1289,6 @@ def simulate(
     >>> round(float(resp.outputs[2, -1]), 3)
     1.0
     """
-    if initial_state is None:
-        initial_state = getattr(sys, "initial_state", None)
-        if initial_state is None and isinstance(sys, Diagram):
-            initial_state = sys.info.get("initial_state")
     return compile_model(sys, simd=simd).simulate(
         timepts,
         inputs,

@@ -26,20 +26,30 @@ from ._symbolic import SymbolicBlock, resolve_params, symbolic_block
 
 __all__ = ["linearize", "linearize_block", "loop_coupling", "loop_indices", "loop_poles"]
 
-# one Jacobian function per symbolic block, built once and reused
+# one Jacobian function per symbolic block (and time base), built once and reused
 _JACOBIANS: weakref.WeakKeyDictionary[SymbolicBlock, ca.Function] = weakref.WeakKeyDictionary()
+_DISCRETE_JACOBIANS: weakref.WeakKeyDictionary[SymbolicBlock, ca.Function] = (
+    weakref.WeakKeyDictionary()
+)
 
 
-def _jacobian_function(block: SymbolicBlock) -> ca.Function:
-    """``(t, x, u, p) -> (A, B, C, D)`` for ``block``, built once."""
-    jac = _JACOBIANS.get(block)
+def _jacobian_function(block: SymbolicBlock, discrete: bool = False) -> ca.Function:
+    """``(t, x, u, p) -> (A, B, C, D)`` for ``block``, built once.
+
+    ``discrete``: ``A, B`` of the update ``x[k+1] = f(t, x[k], u[k])`` (the
+    block's ``step_p``), as ``ct.linearize`` takes them of a discrete-time
+    system's update function.
+    """
+    cache = _DISCRETE_JACOBIANS if discrete else _JACOBIANS
+    jac = cache.get(block)
     if jac is not None:
         return jac
     n, m = block.nstates, block.ninputs
     t, x, u = ca.MX.sym("t"), ca.MX.sym("x", n), ca.MX.sym("u", m)
     p = ca.MX.sym("p", block.nparams)
     h = block.output_p(t, x, u, p)
-    f = block.update_p(t, x, u, p) if block.update_p is not None else ca.MX(0, 1)
+    fcn = block.step_p if discrete else block.update_p
+    f = fcn(t, x, u, p) if fcn is not None else ca.MX(0, 1)
     jac = ca.Function(
         "linearization",
         [t, x, u, p],
@@ -52,7 +62,7 @@ def _jacobian_function(block: SymbolicBlock) -> ca.Function:
             jac = jac.expand()
         except RuntimeError:  # a QP solver or callback inside: keep the MX form
             pass
-    _JACOBIANS[block] = jac
+    cache[block] = jac
     return jac
 
 
@@ -111,14 +121,17 @@ def linearize(
     -------
     control.StateSpace
         ``A = df/dx``, ``B = df/du``, ``C = dh/dx``, ``D = dh/du`` at the
-        operating point, with the sample period of ``sys``.
+        operating point, with the sample period of ``sys``. For a
+        discrete-time system (numeric ``dt`` or ``dt=True``) ``A`` and ``B``
+        are those of its update ``x[k+1] = f(t, x[k], u[k])``, and the result
+        has the same ``dt``, as ``ct.linearize`` gives.
 
     Raises
     ------
     ValueError
         If ``x0`` or ``u0`` has the wrong size or is not finite, or ``sys``
-        contains sampled blocks (a sampled state has no derivative:
-        linearize the continuous model).
+        mixes sampled and continuous blocks (a sampled state has no
+        derivative: linearize the continuous model).
 
     Examples
     --------
@@ -169,16 +182,20 @@ def linearize_block(
     ``names`` are passed to ``ct.ss`` (``name``, ``states``, ``inputs``,
     ``outputs``); ``p`` is the parameter vector (the block's defaults when None).
     """
-    if block.step_p is not None:
+    discrete = block.step_p is not None and block.update_p is None and block.nstates > 0
+    if block.step_p is not None and not discrete:
         raise ValueError(
-            f"{label}: has sampled blocks (period {block.dt} s) and no derivative "
-            "there; linearize the continuous-time model"
+            f"{label}: has sampled blocks (period {block.dt} s) beside continuous ones, and a "
+            "sampled state has no derivative; linearize the continuous-time model"
         )
+    if discrete and not dt:
+        dt = block.dt
     pvec = block.param_default if p is None else p
     n, m, p = block.nstates, block.ninputs, block.noutputs
     x0 = _vector(x0, n, "x0")
     u0 = _vector(0.0 if u0 is None else u0, m, "u0")
-    A, B, C, D = (np.array(M, dtype=float) for M in _jacobian_function(block)(t, x0, u0, pvec))
+    jac = _jacobian_function(block, discrete)
+    A, B, C, D = (np.array(M, dtype=float) for M in jac(t, x0, u0, pvec))
     # empty matrices (a static block, a system without inputs) come back as 0 x 0
     A, B, C, D = A.reshape(n, n), B.reshape(n, m), C.reshape(p, n), D.reshape(p, m)
     lin = ct.ss(A, B, C, D, dt, remove_useless_states=False)

@@ -140,8 +140,8 @@ def test_divergence_is_reported():
 
 def test_bad_arguments():
     veh = fb.closed_loop_vehicle()
-    with pytest.raises(ValueError, match="evenly spaced"):
-        simulate(veh, [0, 1, 3])
+    with pytest.raises(ValueError, match="increasing"):
+        simulate(veh, [0, 2, 1])
     with pytest.raises(ValueError, match="initial_state has 3 elements"):
         simulate(veh, np.linspace(0, 1, 11), initial_state=[0, 0, 0])
     with pytest.raises(ValueError, match="method"):
@@ -161,8 +161,8 @@ def test_simd_runs_agree_with_mapped_runs():
     graph = fb.CommunicationGraph.erdos_renyi_tree(40, rng=5)
     diagram = fb.formation_diagram(shape=fb.grid(40), graph=graph, correction=True)
     timepts = np.linspace(0, 3, 31)
-    fast = simulate(diagram, timepts, simd=True)
-    plain = simulate(diagram, timepts, simd=False)
+    fast = simulate(diagram, timepts, simd=True, initial_state=diagram.info["initial_state"])
+    plain = simulate(diagram, timepts, simd=False, initial_state=diagram.info["initial_state"])
     np.testing.assert_allclose(fast.states, plain.states, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(fast.outputs, plain.outputs, rtol=1e-9, atol=1e-9)
     # derivatives never go through the compiled C: the linearization is the exact one

@@ -31,7 +31,7 @@ def _zeta(resp):
 def test_floor_matches_the_engine_on_the_thesis_run(floor):
     diagram = fb.formation_diagram(correction=False)
     timepts = np.linspace(0.0, 12.0, 1201)
-    resp = fb.simulate(diagram, timepts)
+    resp = fb.simulate(diagram, timepts, initial_state=diagram.info["initial_state"])
     result = cfloor.run(floor, cfloor.floor_case(diagram), steps=1200, every=1, repeats=1)
     assert result.rhs_per_run == 4 * 1200
     states = result.states_in(diagram)
@@ -49,7 +49,7 @@ def test_floor_matches_the_engine_on_a_random_swarm(floor, simd):
     graph = fb.CommunicationGraph.erdos_renyi_tree(n, rng=3)
     diagram = fb.formation_diagram(shape=fb.grid(n), graph=graph, correction=False, kappa=50.0)
     timepts = np.linspace(0.0, 6.0, 61)
-    resp = fb.simulate(diagram, timepts, simd=simd)
+    resp = fb.simulate(diagram, timepts, simd=simd, initial_state=diagram.info["initial_state"])
     result = cfloor.run(floor, cfloor.floor_case(diagram), steps=600, every=10, repeats=1)
     np.testing.assert_allclose(result.states_in(diagram), resp.states, rtol=0, atol=TOL)
     np.testing.assert_allclose(result.zeta, _zeta(resp), rtol=0, atol=TOL)
@@ -59,7 +59,7 @@ def test_floor_differs_when_a_constant_differs(floor):
     """The comparison can fail: another gain gives another trajectory."""
     base = fb.formation_diagram(correction=False)
     other = fb.formation_diagram(correction=False, gains=fb.VehicleGains(k2x=1.1))
-    resp = fb.simulate(base, np.linspace(0.0, 12.0, 121))
+    resp = fb.simulate(base, np.linspace(0.0, 12.0, 121), initial_state=base.info["initial_state"])
     result = cfloor.run(floor, cfloor.floor_case(other), steps=1200, every=10, repeats=1)
     assert np.abs(result.states_in(base) - resp.states).max() > 1e-4
 

@@ -53,7 +53,7 @@ def test_n3_closed_loop_ct_and_engine_agree_with_and_without_correction():
             solve_ivp_method="RK45",
             solve_ivp_kwargs={"rtol": 1e-8, "atol": 1e-10, "max_step": 0.01},
         )
-        eng = simulate(sys, timepts, dt=0.001)
+        eng = simulate(sys, timepts, initial_state=sys.initial_state, dt=0.001)
         assert eng.output_labels == ref.output_labels
         assert eng.state_labels == ref.state_labels
         np.testing.assert_allclose(eng.states, ref.states, atol=2e-5, rtol=1e-5)
@@ -126,10 +126,11 @@ def test_own_vehicles_and_extra_outputs():
     diagram = formation_diagram(
         links="networked", vehicle_factory=mine, extra_outputs=["max_distance3.zeta[1]"]
     )
-    resp = simulate(diagram, np.linspace(0, 1, 101))
+    resp = simulate(diagram, np.linspace(0, 1, 101), initial_state=diagram.info["initial_state"])
     zeta3 = signal(resp, "max_distance3_zeta[1]")
     assert zeta3[-1] == pytest.approx(2.0)  # vehicle 3 has heard of vehicle 6 at y = +2 m
-    default = simulate(formation_diagram(links="networked"), np.linspace(0, 1, 101))
+    plain = formation_diagram(links="networked")
+    default = simulate(plain, np.linspace(0, 1, 101), initial_state=plain.info["initial_state"])
     assert not np.allclose(signal(resp, "r1", 3), signal(default, "r1", 3))
     with pytest.raises(ValueError, match="must be named vehicle1"):
         formation_diagram(vehicle_factory=lambda i, name: fb.closed_loop_vehicle(name="car"))

@@ -103,10 +103,10 @@ def test_zero_extra_delay_and_no_loss_reproduce_todays_networked_mode():
     delay 0 and loss 0 give today's broadcast links to rounding, on the thesis tree and a random tree."""
     t = np.linspace(0, 3, 301)
     for graph in (None, fb.CommunicationGraph.erdos_renyi_tree(7, rng=4)):
-        plain = fb.simulate(formation_diagram(graph=graph, links="networked"), t)
-        model = fb.simulate(
-            formation_diagram(graph=graph, links="networked", network=NetworkModel()), t
-        )
+        base = formation_diagram(graph=graph, links="networked")
+        plain = fb.simulate(base, t, initial_state=base.info["initial_state"])
+        modelled = formation_diagram(graph=graph, links="networked", network=NetworkModel())
+        model = fb.simulate(modelled, t, initial_state=modelled.info["initial_state"])
         assert plain.output_labels == model.output_labels
         np.testing.assert_allclose(model.outputs, plain.outputs, rtol=0, atol=1e-11)
 
@@ -116,7 +116,8 @@ def test_runs_are_deterministic_for_a_seed_and_differ_between_seeds():
 
     def run(seed):
         net = NetworkModel(delay=(0, 2), loss=0.3, seed=seed)
-        return fb.simulate(formation_diagram(links="networked", network=net), t).outputs
+        diagram = formation_diagram(links="networked", network=net)
+        return fb.simulate(diagram, t, initial_state=diagram.info["initial_state"]).outputs
 
     first, again, other = run(5), run(5), run(6)
     np.testing.assert_array_equal(first, again)
