@@ -1244,19 +1244,29 @@ def simulate(
         A python-control system (any mix of CasADi-backed blocks,
         ``ct.ss`` and plain ``ct.nlsys``) or a formation Diagram.
     timepts : array_like
-        Evenly spaced output times [s]; the response is reported there.
+        Increasing output times [s], evenly spaced or not; the response is
+        reported there. For a discrete-time system (``dt`` a number or
+        True) one update is taken per time point, and the points must be
+        spaced by its ``dt`` (equally, for ``dt=True``), as
+        ``ct.input_output_response`` requires.
     inputs : array_like, optional
         External inputs: a scalar, one value per input, or an array
         (ninputs, len(timepts)), interpolated linearly in between as
         ``ct.input_output_response`` does. Zero by default.
     initial_state : array_like, optional
-        Initial state; zero by default (``sys.initial_state`` for formation
-        systems, see :func:`formation_blocks.formation_system`).
+        Initial state; zero by default, as ``ct.input_output_response``. A
+        formation's own start (ERRATA C1) is ``sys.initial_state``
+        (:func:`formation_blocks.formation_system`) or
+        ``diagram.info["initial_state"]``; pass it explicitly
+        (:func:`formation_blocks.run_formation` does).
     method : {"rk4", "euler"}
         Fixed-step method.
     dt : float, optional
-        Integration step [s]; default :data:`DEFAULT_DT`, shortened so it
-        divides the output spacing (and the sample period).
+        Integration step [s] of continuous time, independent of the output
+        times: the run steps on ``t0 + j dt`` (and the sample instants of
+        sampled blocks) and reaches each output instant off that grid by one
+        partial step from the grid point before it. Default
+        :data:`DEFAULT_DT`, shortened to divide an even output spacing.
     check_finite : bool
         Watch for divergence: refuse a step past the method's stability
         limit for the linearization at the start (``check_step``) and stop

@@ -212,10 +212,9 @@ def run_formation(
     duration : float
         Simulated time [s] (thesis: 12).
     output_step : float, optional
-        Spacing of the reported samples [s]. Default: :data:`OUTPUT_STEP`
-        (0.01 s) or, for sampled links, the first multiple of their sample
-        period from 0.01 s on (``NetworkedLinks(sample_period=0.05)`` reports
-        every 0.05 s: the engine reports at multiples of the sample period).
+        Spacing of the reported samples [s]; default :data:`OUTPUT_STEP`
+        (0.01 s), whatever the links' sample period (the engine integrates on
+        its own grid and reports at any instant).
     dt : float, optional
         Integrator step (engine default when None).
     diagram : Diagram, optional
@@ -287,7 +286,7 @@ def run_timepts(diagram: Diagram, duration: float, output_step: float | None, dt
     Parameters
     ----------
     diagram : Diagram
-        The model (its sample periods decide the default output step).
+        The model.
     duration : float
         Simulated time [s].
     output_step : float or None
@@ -300,11 +299,8 @@ def run_timepts(diagram: Diagram, duration: float, output_step: float | None, dt
     numpy.ndarray
         ``0, output_step, ..., duration``.
     """
-    if output_step is None:  # OUTPUT_STEP, or the first multiple of the sample period after it
-        period = max(diagram.sample_periods, default=0.0)
-        output_step = (
-            period * max(1, math.ceil(OUTPUT_STEP / period - 1e-9)) if period else OUTPUT_STEP
-        )
+    if output_step is None:  # whatever the sample period: the engine reports at any instant
+        output_step = OUTPUT_STEP
     check_duration(duration, output_step)
     steps = int(round(duration / output_step))
     if dt is not None and not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):

@@ -81,19 +81,32 @@ def test_player_html_is_self_contained(frame_format):
 
 
 @pytest.mark.slow
-def test_networked_run_reports_at_the_sample_period():
+def test_networked_run_reports_every_output_step_whatever_the_sample_period():
     """Notebook 2, exercise 3 as written: a 0.05 s sample period with the default output step."""
     import formation_blocks as fb
 
     run = fb.run_formation(
         links="networked", network=fb.NetworkedLinks(sample_period=0.05), correction=False
     )
-    assert np.allclose(np.diff(run.response.time), 0.05)
+    assert np.allclose(np.diff(run.response.time), 0.01)
     assert run.response.time[-1] == pytest.approx(12.0)
+    coarse = fb.run_formation(
+        links="networked",
+        network=fb.NetworkedLinks(sample_period=0.05),
+        correction=False,
+        output_step=0.05,
+    )
+    np.testing.assert_allclose(
+        run.response.states[:, ::5], coarse.response.states, rtol=0, atol=1e-9
+    )  # reporting more often does not change the integration
+    # between the sample instants the links hold what they received (zero-order hold)
+    rows = [i for i, s in enumerate(run.response.state_labels) if "_rx" in s]
+    held = run.response.states[rows, :1200].reshape(len(rows), 240, 5)
+    assert np.ptp(held, axis=2).max() == 0.0 and np.ptp(held[:, :, 0], axis=1).max() > 0
     fine = fb.run_formation(
         links="networked", network=fb.NetworkedLinks(sample_period=0.001), correction=False
     )
-    assert np.allclose(np.diff(fine.response.time), 0.01)  # the default 0.01 s is a multiple
+    assert np.allclose(np.diff(fine.response.time), 0.01)
     # slower links: the vehicle farthest from the leader lags more (Figure 5.7's argument)
     assert run.metrics["J_alpha"][4] > fine.metrics["J_alpha"][4]
 
