@@ -20,6 +20,8 @@ import casadi as ca
 import control as ct
 import numpy as np
 
+from .params import ParamValues, check_param_values
+
 __all__ = [
     "SymbolicBlock",
     "casadi_nlsys",
@@ -327,6 +329,7 @@ def casadi_nlsys(
     0.9997
     """
     inputs, outputs, states = list(inputs), list(outputs), list(states)
+    checked = isinstance(params, ParamValues)  # thesis constants: their rules hold at call time
     params = dict(params or {})
     spec = tuple(
         (str(key), int(np.asarray(value, dtype=float).size)) for key, value in params.items()
@@ -387,6 +390,8 @@ def casadi_nlsys(
             params=params,
         )
     setattr(sys, _ATTR, block)
+    if checked:
+        sys._formation_blocks_checked = True
     return sys
 
 
@@ -600,6 +605,14 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
              if not np.all(np.isfinite(np.asarray(leaf._current_params.get(key, 0.0), float)))}
         )  # fmt: skip
         raise ValueError(f"{system.name}: parameters {bad} must be finite")
+    for leaf, spec, _ in leaves:  # the rules of the parameter classes (kp > 0, m > 0, ...)
+        if getattr(leaf, "_formation_blocks_checked", False):
+            values = leaf._current_params
+            mine = {k: values[k] for k, _ in spec if k in values}
+            seen = tuple(mine.items())
+            if leaf.__dict__.get("_formation_blocks_passed") != seen:  # checked once per set
+                check_param_values(mine, leaf.name)
+                leaf._formation_blocks_passed = seen
     return P
 
 

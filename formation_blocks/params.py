@@ -14,6 +14,7 @@ the fields it uses (``quadrotor().params['m']``), and
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 __all__ = [
@@ -22,7 +23,9 @@ __all__ = [
     "VehicleGains",
     "ReferenceControllerParams",
     "check_params",
+    "check_param_values",
     "param_values",
+    "ParamValues",
 ]
 
 
@@ -60,6 +63,33 @@ def _check_finite(obj) -> None:
 
 
 @dataclass(frozen=True)
+class _Rule:
+    """One rule on the values of ``fields``; an error names the last field."""
+
+    fields: tuple[str, ...]
+    ok: Callable[..., bool]
+    what: Callable[..., str]
+
+
+def _each(names, ok, what: str) -> tuple[_Rule, ...]:
+    return tuple(_Rule((name,), ok, lambda *_: what) for name in names)
+
+
+_RULES: dict[type, tuple[_Rule, ...]] = {}
+"""The rules of each parameter class, filled below its definition. The same
+rules check the dataclasses (``__post_init__``) and the values passed at call
+time (:func:`check_param_values`): one source."""
+
+
+def _check_rules(obj) -> None:
+    _check_finite(obj)
+    name = type(obj).__name__
+    for rule in _RULES[type(obj)]:
+        args = [getattr(obj, f) for f in rule.fields]
+        _require(rule.ok(*args), name, rule.fields[-1], args[-1], rule.what(*args))
+
+
+@dataclass(frozen=True)
 class QuadrotorParams:
     """Physical constants of one quadrotor (Parrot AR.Drone 2.0, Table 5.2).
 
@@ -89,36 +119,29 @@ class QuadrotorParams:
     """Largest total thrust f_t,max [N] (Table 5.2); f_t,min = 0 (Section 3.5)."""
 
     def __post_init__(self) -> None:
-        _check_finite(self)
-        name = type(self).__name__
-        for field in ("m", "g", "ft_max"):
-            value = getattr(self, field)
-            _require(value > 0, name, field, value, "must be positive")
-        for field in ("k_aer_x", "k_aer_y", "k_aer_z"):
-            value = getattr(self, field)
-            _require(value >= 0, name, field, value, "drag constants cannot be negative")
-        for field in ("theta_max", "phi_max"):
-            value = getattr(self, field)
-            _require(
-                0 < value < math.pi / 2,
-                name,
-                field,
-                value,
-                "a tilt limit must lie strictly between 0 and pi/2 rad",
-            )
-        _require(
-            self.ft_max > self.m * self.g,
-            name,
-            "ft_max",
-            self.ft_max,
-            f"must exceed the hover thrust m*g = {self.m * self.g:.4g} N, "
-            "or the vehicle cannot climb",
-        )
+        _check_rules(self)
 
     @property
     def hover_thrust(self) -> float:
         """Thrust that holds the vehicle level in hover, m g [N]."""
         return self.m * self.g
+
+
+_RULES[QuadrotorParams] = (
+    _each(("m", "g", "ft_max"), lambda v: v > 0, "must be positive")
+    + _each(("k_aer_x", "k_aer_y", "k_aer_z"), lambda v: v >= 0,
+            "drag constants cannot be negative")  # fmt: skip
+    + _each(("theta_max", "phi_max"), lambda v: 0 < v < math.pi / 2,
+            "a tilt limit must lie strictly between 0 and pi/2 rad")  # fmt: skip
+    + (
+        _Rule(
+            ("m", "g", "ft_max"),
+            lambda m, g, ft: ft > m * g,
+            lambda m, g, ft: f"must exceed the hover thrust m*g = {m * g:.4g} N, "
+            "or the vehicle cannot climb",
+        ),
+    )
+)
 
 
 @dataclass(frozen=True)
@@ -155,14 +178,14 @@ class VehicleGains:
     """y velocity gain [rad s/m] (3.60, ERRATA E3)."""
 
     def __post_init__(self) -> None:
-        _check_finite(self)
-        name = type(self).__name__
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name.startswith("k1"):
-                _require(value > 0, name, f.name, value, "must be positive")
-            else:
-                _require(value >= 0, name, f.name, value, "gains cannot be negative")
+        _check_rules(self)
+
+
+_GAINS = [f.name for f in fields(VehicleGains)]
+_RULES[VehicleGains] = _each(
+    [k for k in _GAINS if k.startswith("k1")], lambda v: v > 0, "must be positive"
+) + _each([k for k in _GAINS if not k.startswith("k1")], lambda v: v >= 0,
+          "gains cannot be negative")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -189,16 +212,17 @@ class ReferenceControllerParams:
     """Weight of the L1 penalty on limit violations when the QP is infeasible."""
 
     def __post_init__(self) -> None:
-        _check_finite(self)
-        name = type(self).__name__
-        for f in fields(self):
-            value = getattr(self, f.name)
-            _require(value > 0, name, f.name, value, "must be positive")
+        _check_rules(self)
 
     @property
     def weights(self) -> tuple[float, ...]:
         """Diagonal of H_a, (h1, ..., h6)."""
         return (self.h1, self.h2, self.h3, self.h4, self.h5, self.h6)
+
+
+_RULES[ReferenceControllerParams] = _each(
+    [f.name for f in fields(ReferenceControllerParams)], lambda v: v > 0, "must be positive"
+)
 
 
 def check_params(value, cls: type, argument: str):
@@ -218,6 +242,70 @@ def check_params(value, cls: type, argument: str):
     return value
 
 
-def param_values(obj, names) -> dict[str, float]:
-    """``{name: obj.name}``: a block's python-control params from a parameter class."""
-    return {name: float(getattr(obj, name)) for name in names}
+class ParamValues(dict):
+    """A block's python-control params taken from the parameter classes.
+
+    A block built with such a dict (:func:`formation_blocks.casadi_nlsys`)
+    has its call-time values checked by the classes' rules
+    (:func:`check_param_values`); a user's own block with a parameter of the
+    same name (its own ``kp``) is not.
+    """
+
+
+def param_values(objs, names) -> ParamValues:
+    """``{name: value}`` from the first of ``objs`` with that field: a block's params.
+
+    Parameters
+    ----------
+    objs : parameter object or tuple of them
+        QuadrotorParams, VehicleGains, ReferenceControllerParams, searched in order.
+    names : sequence of str
+        The fields the block uses.
+
+    Returns
+    -------
+    ParamValues
+    """
+    objs = objs if isinstance(objs, tuple) else (objs,)
+    out = ParamValues()
+    for name in names:
+        obj = next((o for o in objs if o is not None and hasattr(o, name)), None)
+        if obj is None:
+            raise KeyError(f"no parameter class given has a field {name!r}")
+        out[name] = float(getattr(obj, name))
+    return out
+
+
+def check_param_values(values: dict, label: str) -> None:
+    """Check call-time parameter values by the rules of the parameter classes.
+
+    Every rule whose fields are all in ``values`` is applied (so ``kp =
+    -1`` or ``m = -2`` passed as ``params=`` is refused as
+    ``ReferenceControllerParams(kp=-1)`` would be); the values must already
+    be numbers.
+
+    Parameters
+    ----------
+    values : dict
+        Parameter name -> value as one block sees them.
+    label : str
+        The block, for the message.
+
+    Raises
+    ------
+    ValueError
+        Naming the block, the parameter, its value and the rule.
+    """
+    for cls, rules in _RULES.items():
+        for rule in rules:
+            if not all(f in values for f in rule.fields):
+                continue
+            try:
+                args = [float(values[f]) for f in rule.fields]
+            except (TypeError, ValueError):
+                continue  # not a scalar: the size check names it
+            if not rule.ok(*args):
+                raise ValueError(
+                    f"{label}: parameter {rule.fields[-1]!r} = {args[-1]!r}: "
+                    f"{rule.what(*args)} (the rule of {cls.__name__}.{rule.fields[-1]})"
+                )

@@ -64,7 +64,7 @@ import control as ct
 import numpy as np
 
 from ._symbolic import casadi_nlsys, param_namespace
-from .params import QuadrotorParams, ReferenceControllerParams
+from .params import QuadrotorParams, ReferenceControllerParams, param_values
 from .rotations import euler_rate_matrix
 from .vehicle_model import LIMIT_PARAMS, _limits_expr
 
@@ -369,9 +369,7 @@ ReferenceControllerParams fields)."""
 
 
 def _param_values(quad_params, params, names) -> dict[str, float]:
-    return {
-        k: float(getattr(quad_params if hasattr(quad_params, k) else params, k)) for k in names
-    }
+    return param_values((quad_params, params), names)  # checked by their rules at call time too
 
 
 @lru_cache(maxsize=64)

@@ -25,7 +25,7 @@ import control as ct
 import numpy as np
 
 from ._symbolic import SymbolicBlock, attach, casadi_nlsys, make_function, symbolic_block
-from .params import QuadrotorParams, VehicleGains, check_params
+from .params import QuadrotorParams, VehicleGains, check_params, param_values
 from .vehicle_model import QUADROTOR_STATES, _check_disturbances, disturbance_inputs, quadrotor
 
 __all__ = [
@@ -50,7 +50,7 @@ POSITION_PARAMS = ("theta_max", "phi_max", "k1x", "k2x", "k1y", "k2y")
 
 
 def _values(params: QuadrotorParams, gains: VehicleGains, names) -> dict[str, float]:
-    return {k: float(getattr(params if hasattr(params, k) else gains, k)) for k in names}
+    return param_values((params, gains), names)  # checked by their rules at call time too
 
 
 @lru_cache(maxsize=1)

@@ -149,6 +149,37 @@ def test_bad_params_are_refused_with_their_name():
 
 
 @pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"kp": -1.0}, r"reference_controller: parameter 'kp' = -1.0: must be positive"),
+        ({"m": -2.0}, r"parameter 'm' = -2.0: must be positive \(the rule of QuadrotorParams.m"),
+        ({"k2z": -0.5}, r"'k2z' = -0.5: gains cannot be negative"),
+        ({"theta_max": 2.0}, r"'theta_max' = 2.0: a tilt limit"),
+        ({"m": 0.6}, r"'ft_max' = 5.2245: must exceed the hover thrust m\*g = 5.886 N"),
+    ],
+)
+def test_call_time_values_obey_the_dataclass_rules(params, message):
+    """Call-time params are checked by the very rules of the dataclasses, naming the value."""
+    diagram = fb.formation_diagram(correction=True)
+    T = np.linspace(0, 0.1, 11)
+    field = next(iter(params))
+    cls = next(c for c in (QuadrotorParams, VehicleGains, ReferenceControllerParams)
+               if field in c.__dataclass_fields__)  # fmt: skip
+    with pytest.raises(ValueError):  # the dataclass refuses the same value
+        cls(**params)
+    with pytest.raises(ValueError, match=message):
+        simulate(diagram, T, initial_state=diagram.info["initial_state"], params=params)
+    with pytest.raises(ValueError, match=message):
+        fb.linearize(diagram, diagram.info["initial_state"], params=params)
+    # allowed values pass, and so does a user's own block with a parameter of the same name
+    simulate(diagram, T, initial_state=diagram.info["initial_state"], params={"kp": 80.0})
+    own = ct.nlsys(lambda t, x, u, p: -p["kp"] * x + u, None, states=1, inputs=1, outputs=1,
+                   params={"kp": -1.0}, name="own")  # fmt: skip
+    resp = simulate(own, T, 0.0, initial_state=[1.0])
+    assert resp.states[0, -1] == pytest.approx(np.exp(0.1), rel=1e-8)
+
+
+@pytest.mark.parametrize(
     "call",
     [
         lambda: fb.closed_loop_vehicle({}),
