@@ -694,6 +694,21 @@ class CompiledModel:
             )
         return responses
 
+    def _batch_one_by_one(self, timepts, Pm, U, X0, method, dt, check_finite):
+        """:meth:`simulate_batch` on the general grid: the runs one after the other."""
+        responses = []
+        for r in range(Pm.shape[1]):
+            try:
+                resp = self.simulate(timepts, U, X0[:, r], method=method, dt=dt,
+                                     check_finite=check_finite, params=Pm[:, r],
+                                     check_step=False)  # fmt: skip
+            except SimulationError as err:
+                err.run = r
+                raise
+            resp.message += f" (batch run {r})"
+            responses.append(resp)
+        return responses
+
     def _time_grid(self, timepts, dt, method: str, runs: int = 1):
         """The output times and how to integrate between them (a :class:`_Grid`).
 

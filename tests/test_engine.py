@@ -169,3 +169,75 @@ def test_simd_runs_agree_with_mapped_runs():
     lin_fast = compile_model(diagram, simd=True).linearize(diagram.info["initial_state"])
     lin_plain = compile_model(diagram, simd=False).linearize(diagram.info["initial_state"])
     np.testing.assert_array_equal(lin_fast.A, lin_plain.A)
+
+
+def _lag():
+    return ct.nlsys(lambda t, x, u, p: -2.0 * x + u, None, states=1, inputs=1, outputs=1,
+                    name="lag")  # fmt: skip
+
+
+def test_dt_is_independent_of_the_output_times():
+    """dt = 0.02 with outputs every 0.01 s: the grid stays 0.02 s; off-grid outputs are branches."""
+    lag = _lag()
+    fine = np.linspace(0, 2, 201)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "dt shortened" warning any more
+        a = simulate(lag, fine, 1.0, initial_state=[1.0], dt=0.02)
+        b = simulate(lag, fine[::2], 1.0, initial_state=[1.0], dt=0.02)
+    # asking for more outputs does not change the integration on the common points
+    np.testing.assert_allclose(a.states[:, ::2], b.states, rtol=0, atol=1e-15)
+    exact = 0.5 + 0.5 * np.exp(-2.0 * fine)
+    err = np.abs(a.states[0] - exact).max()
+    assert 1e-10 < err < 1e-7  # RK4 at 0.02 s, not at 0.01 s (that would be 16x smaller)
+    assert "dt = 0.02" in a.message
+    c = simulate(lag, fine, 1.0, initial_state=[1.0], dt=0.01)
+    assert np.abs(c.states[0] - exact).max() < err / 10
+
+
+def test_uneven_timepts_agree_with_python_control():
+    rng = np.random.default_rng(1)
+    T = np.sort(np.concatenate([[0.0, 4.0], rng.uniform(0, 4, 40)]))
+    U = np.sin(3 * T)
+    lag = _lag()
+    ref = ct.input_output_response(lag, T, U, X0=[1.0],
+                                   solve_ivp_kwargs={"rtol": 1e-11, "atol": 1e-13})  # fmt: skip
+    eng = simulate(lag, T, U, initial_state=[1.0])
+    np.testing.assert_array_equal(eng.time, T)
+    np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-8)
+    with pytest.raises(ValueError, match="increasing"):
+        simulate(lag, [0.0, 1.0, 1.0, 2.0])
+
+
+def test_batch_on_an_uneven_grid_equals_single_runs():
+    lag = ct.nlsys(lambda t, x, u, p: -p["a"] * x + u, None, states=1, inputs=1, outputs=1,
+                   params={"a": 2.0}, name="lag_a")  # fmt: skip
+    model = compile_model(lag)
+    T = np.array([0.0, 0.013, 0.05, 0.31, 1.0])
+    runs = model.simulate_batch(T, [{"a": 2.0}, {"a": 3.0}], inputs=1.0, initial_state=[1.0])
+    for run, a in zip(runs, (2.0, 3.0), strict=True):
+        single = model.simulate(T, 1.0, initial_state=[1.0], params={"a": a})
+        np.testing.assert_array_equal(run.states, single.states)
+        np.testing.assert_allclose(run.states[0], 1 / a + (1 - 1 / a) * np.exp(-a * T), atol=1e-9)
+    with pytest.raises(ValueError, match="integrator\\(\\) needs evenly spaced"):
+        model.integrator(T)
+
+
+def test_sampled_blocks_between_output_instants():
+    """Outputs every 0.01 s of a block sampled every 0.05 s: held between sample instants."""
+    ramp = ct.nlsys(lambda t, x, u, p: [1.0], lambda t, x, u, p: x, states=["s"],
+                    inputs=[], outputs=["s"], name="ramp")  # fmt: skip
+    hold = fb.link(fb.NetworkedLinks(sample_period=0.05), signals=("xi",), name="hold")
+    diagram = Diagram(
+        blocks=[ramp, hold],
+        connections=[["hold.xi[0]", "ramp.s"]] + [[f"hold.xi[{k}]"] for k in range(1, 6)],
+        inplist=[],
+        outlist=["hold.xi_rx[0]", "ramp.s"],
+        inputs=[],
+        outputs=["held", "s"],
+    )
+    T = np.linspace(0, 0.5, 51)
+    held, s = simulate(diagram, T).outputs
+    np.testing.assert_allclose(s, T, atol=1e-12)
+    # during [t_k + T, t_k + 2T) the link shows what it sampled at t_k
+    expected = np.maximum(np.floor(T / 0.05 + 1e-9) - 1, 0) * 0.05
+    np.testing.assert_allclose(held, expected, atol=1e-12)
