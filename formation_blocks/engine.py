@@ -467,7 +467,11 @@ class CompiledModel:
             title="Input/output response for " + self.name,
             return_x=True,
             success=bad_at is None,
-            message=f"{method} with dt = {dt:g} s",
+            message=(
+                f"discrete time (dt = {self.timebase}): one update per time point"
+                if self.timebase
+                else f"{method} with dt = {dt:g} s"
+            ),
             params=dict(params) if isinstance(params, dict) else params,
         )
         if bad_at is not None:

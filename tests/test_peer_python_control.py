@@ -4,10 +4,12 @@ python-control itself (issue 9 item 7).
 
 Sources (python-control 0.10.2): examples/steering-gainsched.py (kinematic car with a
 gain-scheduled controller), examples/cruise-control.py (vehicle with a PI controller, as
-``nlsys`` and as a transfer function), and the fixtures of control/tests/iosys_test.py and
-interconnect_test.py (LTI blocks with feedthrough, summing junctions, MIMO, params).
-Each case says what it covers: loops of plain nlsys blocks, LTI feedthrough, summing
-junctions, interconnect params, params at call time, MIMO.
+``nlsys`` and as a transfer function), examples/pvtol-lqr.py (planar VTOL with LQR), and the
+fixtures of the installed control/tests/iosys_test.py (``pvtol_full``, ``secord_update``,
+``test_discrete``, ``test_discrete_iosys``) and interconnect_test.py (LTI blocks with
+feedthrough, summing junctions, MIMO, params). Each case says what it covers: loops of plain
+nlsys blocks, LTI feedthrough, summing junctions, interconnect params, params at call time,
+discrete time (numeric dt and dt=True), uneven timepts, MIMO. 13 distinct systems.
 """
 
 from __future__ import annotations
@@ -169,6 +171,108 @@ def vehicle_thesis():
                                            if s not in ("z", "x")])  # fmt: skip
 
 
+def discrete_nl_loop():
+    """iosys_test.py::test_discrete_iosys (dt=True, matrices as params) in a loop with a gain."""
+
+    def nlsys_update(t, x, u, params):
+        A, B = params["A"], params["B"]
+        return A @ x + B @ u
+
+    def nlsys_output(t, x, u, params):
+        return params["C"] @ x
+
+    linsys = ct.ss([[-1, 1], [0, -2]], [[0], [1]], [[1, 0]], [[0]], True)
+    plant = ct.nlsys(nlsys_update, nlsys_output, inputs="u", outputs="y", states=2, dt=True,
+                     params={"A": linsys.A, "B": linsys.B, "C": linsys.C}, name="plant")  # fmt: skip
+    gain = ct.nlsys(None, lambda t, x, u, p: [p.get("k", 0.4) * (u[0] - u[1])],
+                    inputs=["r", "y"], outputs="u", dt=True, name="gain")  # fmt: skip
+    return ct.interconnect([plant, gain], inplist="gain.r", outlist=["plant.y", "gain.u"],
+                           outputs=["y", "u"], name="discrete_nl_loop")  # fmt: skip
+
+
+def discrete_mimo_loop():
+    """iosys_test.py::test_discrete with mimo_linsys1 (c2d, dt = 0.1), MIMO unity feedback."""
+    cont = ct.ss([[-1, 1], [0, -2]], [[1, 0], [0, 1]], [[1, 0], [0, 1]], np.zeros((2, 2)))
+    plant = ct.ss(ct.c2d(cont, 0.1), inputs=["u0", "u1"], outputs=["y0", "y1"],
+                  states=["p0", "p1"], name="plant")  # fmt: skip
+    K = ct.ss([[0.5]], [[0.1, 0.0]], [[1.0], [0.0]], [[2.0, 0.5], [0.0, 1.5]], dt=0.1,
+              inputs=["e0", "e1"], outputs=["u0", "u1"], states=["k"], name="K")  # fmt: skip
+    sums = ct.summing_junction(inputs=["r", "-y"], output="e", dimension=2, name="sum")
+    return ct.interconnect([plant, K, sums], connections=[["K.e0", "sum.e[0]"],
+                           ["K.e1", "sum.e[1]"], ["plant.u0", "K.u0"], ["plant.u1", "K.u1"],
+                           ["sum.y[0]", "plant.y0"], ["sum.y[1]", "plant.y1"]],
+                           inplist=["sum.r[0]", "sum.r[1]"], outlist=["plant.y0", "plant.y1"],
+                           name="discrete_mimo")  # fmt: skip
+
+
+def discrete_tf_loop():
+    """A discrete plant and PI as transfer functions (dt = 0.05) around a summing junction."""
+    plant = ct.tf2ss(ct.tf([0.1], [1, -0.9], 0.05), inputs="u", outputs="y", name="plant")
+    pi = ct.tf2ss(ct.tf([0.8, -0.7], [1, -1], 0.05), inputs="e", outputs="u", name="pi")
+    sums = ct.summing_junction(["r", "-y"], "e", name="sum")
+    return ct.interconnect([plant, pi, sums], inplist="sum.r", outlist=["plant.y", "pi.u"],
+                           name="discrete_tf")  # fmt: skip
+
+
+def _pvtol_full(t, x, u, params):
+    """iosys_test.py's pvtol_full fixture (its ``l`` reads the key 'c', kept as it is)."""
+    from math import cos, sin
+
+    m, J, r = params.get("m", 4.0), params.get("J", 0.0475), params.get("r", 0.25)
+    g, c, l = params.get("g", 9.8), params.get("c", 0.05), params.get("c", 0.1)
+    return np.array([
+        x[3], x[4], x[5],
+        -c / m * x[3] + 1 / m * cos(x[2]) * u[0] - 1 / m * sin(x[2]) * u[1],
+        -g - c / m * x[4] + 1 / m * sin(x[2]) * u[0] + 1 / m * cos(x[2]) * u[1],
+        -l / J * sin(x[2]) + r / J * u[0],
+    ])  # fmt: skip
+
+
+def pvtol_lqr():
+    """examples/pvtol-lqr.py: pvtol_full with the LQR u = ud - K (x - xd) (a static LTI)."""
+    states = ["x", "y", "theta", "xdot", "ydot", "thetadot"]
+    plant = ct.nlsys(_pvtol_full, None, inputs=["F1", "F2"], outputs=states, states=states,
+                     params={"m": 4.0}, name="pvtol")  # fmt: skip
+    lin = ct.linearize(plant, np.zeros(6), [0, 4.0 * 9.8])
+    K, _, _ = ct.lqr(lin.A, lin.B, np.diag([1, 1, 10, 0, 0, 0]), np.diag([10, 1]))
+    D = np.hstack([K, np.eye(2), -K])
+    ctrl = ct.ss([], [], [], D, inputs=[f"xd[{i}]" for i in range(6)] + ["ud[0]", "ud[1]"]
+                 + [f"x[{i}]" for i in range(6)], outputs=["F1", "F2"], name="lqr")  # fmt: skip
+    return ct.interconnect(
+        [plant, ctrl],
+        connections=[[f"lqr.x[{i}]", f"pvtol.{s}"] for i, s in enumerate(states)]
+        + [["pvtol.F1", "lqr.F1"], ["pvtol.F2", "lqr.F2"]],
+        inplist=[f"lqr.xd[{i}]" for i in range(6)] + ["lqr.ud[0]", "lqr.ud[1]"],
+        outlist=["pvtol.x", "pvtol.y", "pvtol.theta"], name="pvtol_lqr",
+    )  # fmt: skip
+
+
+def secord_lead():
+    """iosys_test.py's secord_update/secord_output plant under a lead compensator (D != 0)."""
+
+    def secord_update(t, x, u, params):
+        omega0, zeta = params.get("omega0", 1.0), params.get("zeta", 0.5)
+        return np.array([x[1], -2 * zeta * omega0 * x[1] - omega0 * omega0 * x[0] + u[0]])
+
+    plant = ct.nlsys(secord_update, lambda t, x, u, p: np.array([x[0]]), inputs="u",
+                     outputs="y", states=2, params={"omega0": 1.0, "zeta": 0.5},
+                     name="secord")  # fmt: skip
+    lead = ct.tf2ss(ct.tf([4, 4], [1, 8]), inputs="e", outputs="u", name="lead")
+    sums = ct.summing_junction(["r", "-y"], "e", name="sum")
+    return ct.interconnect([plant, lead, sums], inplist="sum.r", outlist="secord.y",
+                           name="secord_lead")  # fmt: skip
+
+
+# uneven output times: python-control integrates between them (solve_ivp with t_eval)
+UNEVEN = np.concatenate([np.linspace(0, 1, 21), [1.13, 1.5, 1.51, 2.2, 3.0, 3.7], np.linspace(4, 6, 9)])
+
+
+def _pvtol_inputs(T):
+    xd = np.zeros((6, T.size))
+    xd[0], xd[1] = 1.0, 0.5 * np.minimum(T, 2.0)  # a step in x, a ramp then hold in y
+    return np.vstack([xd, 0 * T, 4.0 * 9.8 + 0 * T])
+
+
 CASES = {
     "steering_gainsched": (
         steering_gainsched,
@@ -215,6 +319,29 @@ CASES = {
         [1.0],
         {"a": -0.3},
     ),  # fmt: skip
+    "discrete_nl_loop": (
+        discrete_nl_loop,
+        np.arange(25) * 0.37,  # dt=True: one update per time point, whatever the spacing
+        lambda T: np.sin(T),
+        [0.5, -0.5],
+        {"k": 0.3},
+    ),  # fmt: skip
+    "discrete_mimo_loop": (
+        discrete_mimo_loop,
+        np.arange(0, 41) * 0.1,
+        lambda T: np.vstack([1 + 0 * T, np.sin(T)]),
+        None,
+        None,
+    ),  # fmt: skip
+    "discrete_tf_loop": (discrete_tf_loop, np.arange(81) * 0.05, lambda T: 1 + 0 * T, None, None),
+    "pvtol_lqr": (pvtol_lqr, UNEVEN, _pvtol_inputs, None, {"m": 4.5}),
+    "secord_lead_uneven": (
+        secord_lead,
+        UNEVEN,
+        lambda T: np.where(T < 2, 1.0, -0.5) + 0 * T,
+        [0.2, 0.0, 0.0],
+        {"zeta": 0.3},
+    ),  # fmt: skip
     "thesis_outer": (
         vehicle_thesis,
         np.linspace(0, 1.0, 11),
@@ -232,7 +359,9 @@ def test_simulate_matches_python_control(case):
     U = inputs(T)
     X0 = 0.0 if x0 is None else x0
     ref = ct.input_output_response(sys, T, U, X0, params=params, solve_ivp_kwargs=TIGHT)
-    eng = _quiet(fb.simulate, sys, T, U, initial_state=x0, params=params, dt=0.005)
+    dt = 0.005 if ct.isctime(sys) else None  # discrete time: one update per time point
+    eng = _quiet(fb.simulate, sys, T, U, initial_state=x0, params=params, dt=dt)
+    np.testing.assert_array_equal(eng.time, ref.time)
     scale = max(1.0, float(np.max(np.abs(ref.outputs))))
     np.testing.assert_allclose(eng.outputs, ref.outputs, atol=2e-5 * scale, rtol=1e-5)
     assert eng.output_labels == ref.output_labels
@@ -250,11 +379,22 @@ def test_linearize_matches_python_control(case):
     for m in "ABCD":
         np.testing.assert_allclose(getattr(mine, m), getattr(ref, m), atol=2e-4, rtol=1e-4,
                                    err_msg=f"{case}: {m}")  # fmt: skip
+    assert mine.dt == ref.dt  # the same time base (0, 0.1, True)
 
 
-@pytest.mark.parametrize("case", ["plain_loop", "lti_feedthrough_loop", "mimo_lti", "cruise_tf"])
-def test_block_diagram_draws_the_peer_systems(case):
-    sys = CASES[case][0]()
+SYSTEMS = sorted({build.__name__: build for build, *_ in CASES.values()}.items())
+
+
+def test_the_suite_has_at_least_twelve_distinct_systems():
+    assert len(SYSTEMS) >= 12
+    kinds = [CASES[c][0]() for c in CASES]
+    assert any(s.dt is True for s in kinds) and any(s.dt == 0.1 for s in kinds)
+    assert any(np.ptp(np.diff(CASES[c][1])) > 1e-9 for c in CASES)  # uneven timepts
+
+
+@pytest.mark.parametrize(("case", "build"), SYSTEMS)
+def test_block_diagram_draws_the_peer_systems(case, build):
+    sys = build()
     import matplotlib.pyplot as plt
     from matplotlib.text import Text
 
