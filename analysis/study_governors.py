@@ -130,7 +130,7 @@ def run_one(kind: str, name: str) -> dict:
     """One governor on one manoeuvre: the metrics of the study."""
     diagram = fb.formation_diagram(reference=kind, **manoeuvre(name))
     timepts = np.linspace(0.0, DURATION, int(round(DURATION / 0.01)) + 1)
-    fb.simulate(diagram, timepts[:3])  # compile outside the timing
+    fb.simulate(diagram, timepts[:3], initial_state=diagram.info["initial_state"])  # compile
     start = time.process_time()
     run = fb.run_formation(diagram=diagram, duration=DURATION, warn=False)
     cpu = time.process_time() - start

@@ -693,7 +693,12 @@ class CompiledModel:
                     sysname=self.name,
                     return_x=True,
                     title="Input/output response for " + self.name,
-                    message=f"{method} with dt = {dt:g} s (batch run {r})",
+                    message=(
+                        f"discrete time (dt = {self.timebase}): one update per time point"
+                        if self.timebase
+                        else f"{method} with dt = {dt:g} s"
+                    )
+                    + f" (batch run {r})",
                 )  # fmt: skip
             )
         return responses
@@ -968,6 +973,7 @@ class CompiledModel:
                     bad_at, reason = k0 + 1 + bad, why
                     break
         return X, Y, bad_at, reason
+
 
 @dataclass
 class _Grid:

@@ -129,16 +129,21 @@ class QuadrotorParams:
 
 _RULES[QuadrotorParams] = (
     _each(("m", "g", "ft_max"), lambda v: v > 0, "must be positive")
-    + _each(("k_aer_x", "k_aer_y", "k_aer_z"), lambda v: v >= 0,
-            "drag constants cannot be negative")  # fmt: skip
-    + _each(("theta_max", "phi_max"), lambda v: 0 < v < math.pi / 2,
-            "a tilt limit must lie strictly between 0 and pi/2 rad")  # fmt: skip
+    + _each(
+        ("k_aer_x", "k_aer_y", "k_aer_z"), lambda v: v >= 0, "drag constants cannot be negative"
+    )
+    + _each(
+        ("theta_max", "phi_max"),
+        lambda v: 0 < v < math.pi / 2,
+        "a tilt limit must lie strictly between 0 and pi/2 rad",
+    )
     + (
         _Rule(
             ("m", "g", "ft_max"),
             lambda m, g, ft: ft > m * g,
-            lambda m, g, ft: f"must exceed the hover thrust m*g = {m * g:.4g} N, "
-            "or the vehicle cannot climb",
+            lambda m, g, ft: (
+                f"must exceed the hover thrust m*g = {m * g:.4g} N, or the vehicle cannot climb"
+            ),
         ),
     )
 )

@@ -104,7 +104,9 @@ def test_networked_run_stays_bounded_and_far_vehicles_lag_most():
     """Section 5.3, Figures 5.6-5.7: J_alpha grows with the hop distance from the VL."""
     for graph in [THESIS_TREE, CommunicationGraph.erdos_renyi_tree(8, rng=11)]:
         diagram = formation_diagram(graph=graph, links="networked", correction=False)
-        resp = simulate(diagram, np.linspace(0, 12, 1201), initial_state=diagram.info["initial_state"])
+        resp = simulate(
+            diagram, np.linspace(0, 12, 1201), initial_state=diagram.info["initial_state"]
+        )
         J = np.asarray(consensus_performance(resp))
         hops = graph.hops_from_leader()
         assert np.all(np.isfinite(resp.states))

@@ -39,7 +39,9 @@ def test_a_failed_vehicles_zeta_is_forgotten_within_timeout_plus_diameter_rounds
         faults=[VehicleFault(6, time=fail_round * T, mode="hover")],
         extra_outputs=extra,
     )
-    resp = fb.simulate(diagram, np.linspace(0, 1.4, 141), initial_state=diagram.info["initial_state"])
+    resp = fb.simulate(
+        diagram, np.linspace(0, 1.4, 141), initial_state=diagram.info["initial_state"]
+    )
     ymax = np.vstack(
         [signal(resp, "zeta[1]")] + [signal(resp, s.replace(".", "_")) for s in extra]
     )

@@ -264,7 +264,9 @@ def secord_lead():
 
 
 # uneven output times: python-control integrates between them (solve_ivp with t_eval)
-UNEVEN = np.concatenate([np.linspace(0, 1, 21), [1.13, 1.5, 1.51, 2.2, 3.0, 3.7], np.linspace(4, 6, 9)])
+UNEVEN = np.concatenate(
+    [np.linspace(0, 1, 21), [1.13, 1.5, 1.51, 2.2, 3.0, 3.7], np.linspace(4, 6, 9)]
+)
 
 
 def _pvtol_inputs(T):
