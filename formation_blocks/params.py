@@ -25,7 +25,6 @@ __all__ = [
     "check_params",
     "check_param_values",
     "param_values",
-    "ParamValues",
 ]
 
 

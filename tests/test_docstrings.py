@@ -40,7 +40,6 @@ KNOWN_GAPS = {
     "engine.compile_stats",
     "linearization.linearize_block",
     "params.check_params",
-    "params.param_values",
 }
 
 
