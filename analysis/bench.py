@@ -270,7 +270,10 @@ def _steering():
     def control_output(t, x, u, params):
         longpole, latpole = -2.0, -1.0
         xd, yd, thetad, vd, phid, xp, yp, thetap = u
-        K = np.array([[-2 * longpole, 0, 0], [0, latpole**2 / vd, -2 * latpole]])
+        if vd != 0:  # the example's gain schedule: a branch on a signal value
+            K = np.array([[-2 * longpole, 0, 0], [0, latpole**2 / vd, -2 * latpole]])
+        else:
+            K = np.array([[-2 * longpole, 0, 0], [0, 0, 0]])
         return np.array([vd, phid]) - K @ np.array([xp - xd, yp - yd, thetap - thetad])
 
     controller = ct.nlsys(None, control_output, name="controller",

@@ -673,6 +673,84 @@ def _no_float():
                 setattr(ca.SX, name, method)
 
 
+MAX_PATHS = 16
+"""Most paths through branches on symbols that tracing follows (more: a callback)."""
+MAX_BRANCHES = 32
+"""Most branches on symbols in one path (a ``while`` on a symbol never ends)."""
+
+
+class _TooManyPaths(Exception):
+    pass
+
+
+class _Paths:
+    """Follow every path of a Python function through its branches on symbolic values.
+
+    While active, ``bool(symbol)`` (an ``if`` on ``vd != 0``) does not fail:
+    it answers from a script of decisions (True where the script ends) and
+    records the condition. :meth:`trace` calls the function once per path
+    (depth first: flip the last True) and joins the results with
+    ``casadi.if_else`` along the decision tree, so the traced function is the
+    Python one at every point, whichever way its branches go.
+    """
+
+    def __init__(self):
+        self.script: list[bool] = []
+        self.taken: list[bool] = []
+        self.conds: list = []
+
+    def decide(self, original, sx) -> bool:
+        try:
+            return original(sx)  # a constant: its own truth value
+        except RuntimeError:
+            pass
+        if sx.numel() != 1 or len(self.taken) >= MAX_BRANCHES:
+            raise _TooManyPaths
+        k = len(self.taken)
+        choice = self.script[k] if k < len(self.script) else True
+        self.taken.append(choice)
+        self.conds.append(sx)
+        return choice
+
+    @contextlib.contextmanager
+    def active(self):
+        original = ca.SX.__bool__
+        ca.SX.__bool__ = lambda sx: self.decide(original, sx)
+        try:
+            yield
+        finally:
+            ca.SX.__bool__ = original
+
+    def trace(self, run):
+        """``run()``'s results (tuples of SX) joined over every path; raises when too many."""
+        paths = []
+        while True:
+            self.taken, self.conds = [], []
+            with self.active():
+                result = run()
+            paths.append((tuple(self.taken), list(self.conds), result))
+            if len(paths) > MAX_PATHS:
+                raise _TooManyPaths
+            script = list(self.taken)
+            while script and not script[-1]:
+                script.pop()
+            if not script:
+                return _join(paths, 0)
+            script[-1] = False
+            self.script = script
+
+
+def _join(paths, depth: int):
+    if len(paths) == 1 and len(paths[0][0]) == depth:
+        return paths[0][2]
+    cond = paths[0][1][depth]
+    yes = _join([p for p in paths if p[0][depth]], depth + 1)
+    no = _join([p for p in paths if not p[0][depth]], depth + 1)
+    return tuple(
+        None if a is None else ca.if_else(cond, a, b) for a, b in zip(yes, no, strict=True)
+    )
+
+
 def _object_array(sym: ca.SX) -> np.ndarray:
     return np.array(ca.vertsplit(sym) if sym.numel() else [], dtype=object)
 
@@ -693,24 +771,34 @@ def _traced_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock | None:
 
     Functions written with arithmetic and NumPy ufuncs (``np.cos``,
     ``np.clip``, ``@``) then run at compiled speed and get exact AD
-    Jacobians. A function that branches on a value, converts to float or
-    writes into a float array fails on symbols; one whose symbolic form
-    disagrees with the Python function at random points is not trusted:
-    both stay Python callbacks (``compiled=False``).
+    Jacobians. A function that branches on a symbolic value (``if vd !=
+    0:``) is called once per path through its branches and the paths are
+    joined with ``casadi.if_else`` (:class:`_Paths`, at most
+    :data:`MAX_PATHS`). A function that converts to float or writes into a
+    float array fails on symbols; one whose symbolic form disagrees with the
+    Python function at random points (and at zero) is not trusted: both stay
+    Python callbacks (``compiled=False``).
     """
     import warnings
 
     n, m, nout = sys.nstates, sys.ninputs, sys.noutputs
     t, x, u = ca.SX.sym("t"), ca.SX.sym("x", n), ca.SX.sym("u", m)
-    for view in (_object_array, lambda v: v):  # NumPy-like arrays of symbols, then SX columns
+    # NumPy-like arrays of symbols, then SX columns; then both again following branches
+    attempts = [(view, paths) for paths in (False, True) for view in (_object_array, _columns)]
+    for view, paths in attempts:
         params = _SymbolicParams(dict(sys.params))
+
+        def run(view=view, params=params):
+            f = _as_sx(sys.updfcn(t, view(x), view(u), params), n) if n else None
+            h = _as_sx(sys.outfcn(t, view(x), view(u), params), nout) if sys.outfcn else x
+            return f, h
+
         try:
             with warnings.catch_warnings(), np.errstate(all="ignore"), _no_float():
                 warnings.simplefilter("ignore")
-                f = _as_sx(sys.updfcn(t, view(x), view(u), params), n) if n else None
-                h = _as_sx(sys.outfcn(t, view(x), view(u), params), nout) if sys.outfcn else x
+                f, h = _Paths().trace(run) if paths else run()
             break
-        except Exception:  # noqa: BLE001 - anything symbols cannot do: try the next view
+        except Exception:  # noqa: BLE001 - anything symbols cannot do: try the next way
             continue
     else:
         return None  # keep the Python callback
@@ -732,12 +820,16 @@ def _traced_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock | None:
     return SymbolicBlock(update, output, param_spec=(spec,), param_default=default)
 
 
+def _columns(sym: ca.SX) -> ca.SX:
+    return sym
+
+
 def _agrees(sys, update, output, default) -> bool:
-    """The traced functions equal the Python ones at random points of three scales."""
+    """The traced functions equal the Python ones at zero and random points of three scales."""
     rng = np.random.default_rng(9)
     params = dict(sys.params)
     checked = 0
-    for scale in (0.01, 1.0, 30.0):
+    for scale in (0.0, 0.01, 1.0, 30.0):
         t = float(rng.uniform(0.0, 2.0))
         x = scale * rng.standard_normal(sys.nstates)
         u = scale * rng.standard_normal(sys.ninputs)

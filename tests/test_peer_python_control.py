@@ -431,7 +431,7 @@ def test_numpy_blocks_are_traced_and_honour_params_they_only_get():
     branchy = ct.nlsys(None, lambda t, x, u, p: [u[0] if u[0] > 0 else 0.0], inputs="e",
                        outputs="y", name="branchy")  # fmt: skip
     assert symbolic_block(plant).compiled
-    assert not symbolic_block(branchy).compiled  # a branch on a value stays a callback
+    assert symbolic_block(branchy).compiled  # a branch on a value: both paths, joined by if_else
     T = np.linspace(0, 2, 21)
     ref = ct.input_output_response(plant, T, 0.1, [0.5], params={"k": -1.0},
                                    solve_ivp_kwargs=TIGHT)  # fmt: skip
@@ -439,3 +439,45 @@ def test_numpy_blocks_are_traced_and_honour_params_they_only_get():
     np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-8)
     lin = fb.linearize(plant, [0.5], [0.1], params={"k": -1.0})
     assert lin.A[0, 0] == pytest.approx(-np.cos(0.5), rel=1e-12)  # exact AD, not differences
+
+
+def test_branches_on_signal_values_are_traced_along_every_path():
+    """The steering example's ``if vd != 0`` gain schedule compiles, and both branches agree
+    with python-control: vd = 10 (the scheduled gain) and vd = 0 (the other branch)."""
+    from formation_blocks._symbolic import symbolic_block
+
+    sys = steering_gainsched()
+    assert all(symbolic_block(s).compiled for s in sys.syslist)
+    _, T, inputs, x0, _ = CASES["steering_gainsched"]
+    for vd in (10.0, 0.0):
+        U = inputs(T)
+        U[3] = vd
+        ref = ct.input_output_response(sys, T, U, x0, solve_ivp_kwargs=TIGHT)
+        eng = fb.simulate(sys, T, U, initial_state=x0, dt=0.005)
+        np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-6)
+    # the exact Jacobian differs between the branches, as the Python function's does
+    ctrl = sys.syslist[1]
+    u = np.array([0.0, 0.0, 0.0, 10.0, 0.0, 0.1, 0.2, 0.0])
+    for vd, dy in ((10.0, 0.1), (0.0, 0.0)):
+        u[3] = vd
+        lin = fb.linearize(ctrl, [], u)
+        assert lin.D[1, 6] == pytest.approx(-dy, abs=1e-12)  # d delta / d y = -latpole^2 / vd
+
+
+def test_a_loop_on_a_symbol_or_a_raise_stays_a_callback():
+    from formation_blocks._symbolic import symbolic_block
+
+    def count(t, x, u, p):
+        n, v = 0, u[0]
+        while v > 1.0:  # as many branches as halvings: no finite set of paths
+            v, n = v / 2, n + 1
+        return [n]
+
+    def guarded(t, x, u, p):
+        if u[0] > 5.0:
+            raise RuntimeError("out of range")
+        return [2 * u[0]]
+
+    for fcn in (count, guarded):
+        sys = ct.nlsys(None, fcn, inputs=1, outputs=1, name=fcn.__name__)
+        assert not symbolic_block(sys).compiled
