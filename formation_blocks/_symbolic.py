@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import re
 import types
 from collections.abc import Callable, Sequence
@@ -569,6 +570,10 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
     if params is not None and not isinstance(params, dict):
         raise TypeError(f"params must be a dict of name -> value, got {type(params).__name__}")
     cache = {} if cache is None else cache
+    if block.compiled:  # no leaf reads its dict when evaluated: look the values up directly
+        P = _lookup_params(system, block, params, cache)
+        if P is not None:
+            return P
     system._update_params(params)
     leaves = cache.get("leaves")
     if leaves is None:
@@ -613,6 +618,63 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
             if leaf.__dict__.get("_formation_blocks_passed") != seen:  # checked once per set
                 check_param_values(mine, leaf.name)
                 leaf._formation_blocks_passed = seen
+    return P
+
+
+def _leaf_chains(sys, above=()) -> list:
+    """``(leaf, ancestors)`` for every leaf of ``sys`` in :func:`leaf_systems` order;
+    ``ancestors`` from the outermost system down to the leaf's parent."""
+    from .diagram import Diagram
+
+    children = sys.blocks if isinstance(sys, Diagram) else getattr(sys, "syslist", None)
+    if children is None or not isinstance(sys, Diagram | ct.InterconnectedSystem):
+        return [(sys, above)]
+    return [chain for s in children for chain in _leaf_chains(s, (*above, sys))]
+
+
+def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndarray | None:
+    """``p`` as python-control's push would give it, without pushing (issue 15).
+
+    ``_update_params`` copies, for every leaf, the merged dicts of all its
+    ancestors: n blocks each receiving the Diagram's n-entry dict is O(n^2)
+    (a fifth of a warm n = 1000 run). The value a leaf sees for a name is the
+    first found in: the call-time ``params``, the outermost system's
+    ``params``, ..., the leaf's parent's, the leaf's own (python-control's
+    precedence). Every dict is read now. None for a non-finite value (the
+    caller then takes the general path, which names every bad parameter).
+    """
+    chains = cache.get("chains")
+    if chains is None:
+        found = _leaf_chains(system)
+        if len(found) != block.nleaves:
+            return None
+        sizes = [sum(n for _, n in spec) for spec in block.param_spec]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        chains = [
+            (leaf, ancestors, spec, int(offsets[k]))
+            for k, ((leaf, ancestors), spec) in enumerate(
+                zip(found, block.param_spec, strict=True)
+            )
+            if spec
+        ]
+        cache["chains"] = chains
+    P = block.param_default.copy()
+    call = params or {}
+    for leaf, ancestors, spec, pos in chains:
+        dicts = (call, *(a.params for a in ancestors), leaf.params)
+        for key, size in spec:
+            for d in dicts:
+                if key in d:
+                    value = d[key]
+                    if size == 1 and type(value) is float:
+                        if not math.isfinite(value):
+                            return None  # the general path names every bad parameter
+                        P[pos] = value
+                    else:
+                        P[pos : pos + size] = pack_params(((key, size),), d, P[pos : pos + size],
+                                                          leaf.name)  # fmt: skip
+                    break
+            pos += size
     return P
 
 

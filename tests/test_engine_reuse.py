@@ -69,3 +69,24 @@ def test_batch_outputs_agree_with_single_runs():
         alone = model.simulate(timepts, initial_state=sys_.initial_state, params=params)
         np.testing.assert_allclose(resp.states, alone.states, rtol=0, atol=1e-12)
         np.testing.assert_allclose(resp.outputs, alone.outputs, rtol=0, atol=1e-12)
+
+
+def test_parameter_lookup_equals_python_controls_push():
+    """The direct lookup gives the vector python-control's _update_params gives."""
+    import dataclasses
+
+    from formation_blocks._symbolic import _lookup_params, resolve_params
+
+    graph = fb.CommunicationGraph.erdos_renyi_tree(5, rng=2)
+    diagram = fb.formation_diagram(shape=fb.grid(5), graph=graph, correction=True)
+    model = compile_model(diagram, simd=False)
+    vehicle = next(b for b in diagram.blocks if b.name.startswith("vehicle"))
+    vehicle.params["k1x"] = 1.7  # an interconnect over its leaves
+    vehicle.syslist[0].params["m"] = 0.47  # a leaf's own value, below the interconnect's
+    diagram.params["kappa"] = 80.0  # the diagram over every block
+    call = {"kp": 2.5, "r_rel_2": np.array([0.5, -1.0, 0.25])}  # call time over everything
+    general = resolve_params(diagram, dataclasses.replace(model.block, compiled=False), call)
+    fast = _lookup_params(diagram, model.block, call, {})
+    np.testing.assert_array_equal(fast, general)
+    assert np.any(fast != model.block.param_default)
+    np.testing.assert_array_equal(model.param_vector(call), general)
