@@ -43,15 +43,24 @@ class AlgebraicLoopError(RuntimeError, ValueError):
     """
 
 
-_FEEDTHROUGH: dict[int, tuple[ca.Function, np.ndarray]] = {}
+_FEEDTHROUGH: dict[int, tuple[ca.Function, tuple[np.ndarray, np.ndarray]]] = {}
 
 
-def _feedthrough(block: SymbolicBlock) -> np.ndarray:
-    """Boolean (noutputs x ninputs) dependence of outputs on inputs, cached per function."""
+def _feedthrough(block: SymbolicBlock) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the outputs that depend directly on inputs, cached per function.
+
+    From the Jacobian's sparsity, never a dense (noutputs x ninputs) array: for
+    the ideal links at n = 3000 that would be 36000 x 18000 booleans.
+    """
     fcn = block.output_p
     hit = _FEEDTHROUGH.get(id(fcn))
     if hit is None or hit[0] is not fcn:
-        hit = (fcn, block.feedthrough())
+        if block.compiled and block.ninputs and block.noutputs:
+            rows, cols = fcn.jac_sparsity(0, 2).get_triplet()
+            pattern = (np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64))
+        else:
+            pattern = tuple(np.asarray(a, dtype=np.int64) for a in np.nonzero(block.feedthrough()))
+        hit = (fcn, pattern)
         _FEEDTHROUGH[id(fcn)] = hit
     return hit[1]
 
@@ -73,11 +82,13 @@ def _output_depths(blocks, connect, in_off, out_off, names=None) -> np.ndarray:
     loop that comes back into its feedthrough outputs (the reference
     controller) be evaluated in two parts without an algebraic loop.
     """
-    F = sp.block_diag(
-        [sp.csr_matrix(_feedthrough(b), shape=(b.noutputs, b.ninputs)) for b in blocks],
-        format="csr",
+    patterns = [_feedthrough(b) for b in blocks]  # block diagonal, by offsets: O(nnz)
+    rows = np.concatenate([r + out_off[k] for k, (r, _) in enumerate(patterns)] + [[]])
+    cols = np.concatenate([c + in_off[k] for k, (_, c) in enumerate(patterns)] + [[]])
+    F = sp.csr_matrix(
+        (np.ones(rows.size), (rows.astype(np.int64), cols.astype(np.int64))),
+        shape=(int(out_off[-1]), int(in_off[-1])),
     )
-    F = sp.csr_matrix(F, shape=(int(out_off[-1]), int(in_off[-1])))
     C = sp.csr_matrix(connect != 0)
     depth = np.zeros(int(out_off[-1]))
     for _ in range(int(out_off[-1]) + 2):
@@ -293,10 +304,11 @@ def compose(
     args, names = [t, x, u, p], ["t", "x", "u", "p"]
     has_continuous = any(blocks[k].update_p is not None for k in dynamic)
     both = ca.Function(f"{name}_update_output", args, [dx, y_ext], names, ["dx", "y"])
-    if compiled:  # one expansion and one cse for both: the QP and the links are shared
-        both = _try_expand(both)
-    if both.is_a("SXFunction"):
-        sx_args, (dx_sx, y_sx) = both.sx_in(), both.call(both.sx_in())
+    # one expansion and one cse for both: the QP and the links are shared
+    parts = _expanded(both) if compiled else None
+    if parts is not None:
+        sx_args, (dx_sx, y_sx) = parts
+        both = ca.Function(both.name(), sx_args, [dx_sx, y_sx], names, ["dx", "y"])
         update = ca.Function(f"{name}_update", sx_args, [dx_sx], names, ["y"])
         output = ca.Function(f"{name}_output", sx_args, [y_sx], names, ["y"])
     else:
@@ -326,15 +338,26 @@ def _try_expand(fcn: ca.Function, cse: bool = True) -> ca.Function:
     state). The engine's integration step is expanded without it: there it
     made the step slower (0.39 s against 0.27 s for a 100-vehicle run).
     """
+    if not cse:
+        try:
+            return fcn.expand()
+        except RuntimeError:
+            return fcn
+    parts = _expanded(fcn)
+    if parts is None:
+        return fcn
+    return ca.Function(fcn.name(), *parts, fcn.name_in(), fcn.name_out())
+
+
+def _expanded(fcn: ca.Function):
+    """``(inputs, outputs)`` of ``fcn`` expanded to SX with one cse over all outputs
+    (dx and y share most of the graph), or None when it does not expand."""
     try:
         sx = fcn.expand()
     except RuntimeError:
-        return fcn
-    if not cse:
-        return sx
+        return None
     args = sx.sx_in()
-    outs = ca.cse(sx.call(args))  # across the outputs too: dx and y share most of the graph
-    return ca.Function(sx.name(), args, outs, sx.name_in(), sx.name_out())
+    return args, ca.cse(sx.call(args))
 
 
 def compose_interconnect(sys: ct.InterconnectedSystem) -> SymbolicBlock:
