@@ -389,24 +389,32 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     return out
 
 
+KEY_GROUPS = ("engine", "all")
+"""``--keys``: ``engine`` measures only the engine keys (thesis, floor, swarm,
+targets: issue 15); ``all`` (default) every item."""
+
+
 def run(
     out_dir,
     sizes=SIZES,
     ct_horizon: float = 12.0,
     dt: float | None = None,
     sweep_runs: tuple[int, int] = (SWEEP_RUNS, SWEEP_RSS_RUNS),
+    keys: str = "all",
 ) -> dict:
-    """All items; writes ``bench.json`` and ``bench.md``.
+    """All items (or only the engine keys); writes ``bench.json`` and ``bench.md``.
 
     ``out_dir`` is checked before the first measurement (an unwritable folder
     fails at once) and written atomically (:func:`analysis.atomic_output_dir`).
     ``sweep_runs`` = (runs of the sweep benchmark, 0 to skip it; runs of the
-    sweep whose peak memory is measured).
+    sweep whose peak memory is measured). ``keys`` is one of :data:`KEY_GROUPS`.
     """
     from .benchmark_reference_qp import format_table, qp_benchmark
 
     if dt is not None and not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
         raise InputError(f"dt = {dt!r}: the engine step must be a positive time in s")
+    if keys not in KEY_GROUPS:
+        raise InputError(f"keys = {keys!r}: choose one of {', '.join(KEY_GROUPS)}")
     with atomic_output_dir(out_dir, products=("bench.json", "bench.md")) as tmp:
         with tempfile.TemporaryDirectory(prefix="formation_floor_") as floor_dir:
             result = {"machine": _machine(), "thesis": thesis_benchmark(ct_horizon)}
@@ -418,6 +426,12 @@ def run(
         if 100 in good and 1000 in good:
             result["time_ratio_1000_over_100"] = good[1000]["simulate_s"] / good[100]["simulate_s"]
         result["targets"] = floor_targets(result)
+        if keys == "engine":
+            text = format_report(result) + "\n\n" + format_floor_report(result)
+            write_json(Path(tmp) / "bench.json", result)
+            (Path(tmp) / "bench.md").write_text(text + "\n")
+            print(text)
+            return result
         result["params_reuse"] = params_reuse_benchmark()
         result["user_block_speed"] = user_block_speed_benchmark()
         result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
@@ -914,6 +928,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--dt", type=float, default=None, help="engine step [s]")
     parser.add_argument(
+        "--keys",
+        choices=KEY_GROUPS,
+        default="all",
+        help="engine: only the engine keys (thesis, floor, swarm, targets); all: every item",
+    )
+    parser.add_argument(
         "--sweep-runs",
         type=int,
         default=SWEEP_RUNS,
@@ -951,6 +971,7 @@ def main(args: argparse.Namespace) -> int:
         ct_horizon=args.ct_horizon,
         dt=args.dt,
         sweep_runs=(args.sweep_runs, args.sweep_rss_runs),
+        keys=getattr(args, "keys", "all"),
     )
     failed = [p["n"] for p in result["swarm"] if "error" in p]
     if failed:
