@@ -240,8 +240,11 @@ def _source(fcn: ca.Function, count: int, name: str) -> str | None:
     src += [
         f"EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
         f"  double* zero = w; double* sink = w + {zeros};",
-        f"  memset(zero, 0, {zeros} * sizeof(double));",
     ]
+    # the zero input is needed only for an absent argument: clearing it on every call
+    # was 3 % of a warm n = 3000 run (a parameter block is 20 values per vehicle)
+    absent = " || ".join(f"!arg[{i}]" for i in range(n_in)) or "0"
+    src.append(f"  if ({absent}) memset(zero, 0, {zeros} * sizeof(double));")
     for i in range(n_in):
         src.append(f"  const double* restrict in{i} = arg[{i}] ? arg[{i}] : zero;")
     for o in range(n_out):
