@@ -675,6 +675,19 @@ def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndar
                                                           leaf.name)  # fmt: skip
                     break
             pos += size
+    for leaf, ancestors, spec, _ in chains:  # the parameter classes' rules (kp > 0, ...)
+        if getattr(leaf, "_formation_blocks_checked", False):
+            dicts = (call, *(a.params for a in ancestors), leaf.params)
+            mine = {}
+            for key, _ in spec:
+                for d in dicts:
+                    if key in d:
+                        mine[key] = d[key]
+                        break
+            seen = tuple(mine.items())
+            if leaf.__dict__.get("_formation_blocks_passed") != seen:  # checked once per set
+                check_param_values(mine, leaf.name)
+                leaf._formation_blocks_passed = seen
     return P
 
 
