@@ -79,7 +79,13 @@ to these."""
 
 
 def compile_stats() -> dict:
-    """A copy of :data:`COMPILE_STATS`: compare before and after to count compiles."""
+    """A copy of :data:`COMPILE_STATS`: compare before and after to count compiles.
+
+    Returns
+    -------
+    dict
+        ``models`` (composed models) and ``integrators`` (RK4 steps built) so far.
+    """
     return dict(COMPILE_STATS)
 
 
@@ -1343,6 +1349,26 @@ def linearize(sys, x0, u0=None, t: float = 0.0, params=None, **kwargs) -> ct.Sta
     For python-control systems this is :func:`formation_blocks.linearization.linearize`
     (a drop-in for ``ct.linearize(..., params=..., copy_names=True)``); a
     Diagram is compiled first. ``params`` as for :func:`simulate`.
+
+    Parameters
+    ----------
+    sys : control.InputOutputSystem or Diagram
+        The system to linearize.
+    x0 : array_like or scalar
+        State of the operating point.
+    u0 : array_like or scalar, optional
+        Input of the operating point; zero when None.
+    t : float
+        Time of the operating point.
+    params : dict, optional
+        Parameter values at call time (python-control's precedence).
+    **kwargs
+        ``name``, ``copy_names`` and the other keywords of ``ct.linearize``.
+
+    Returns
+    -------
+    control.StateSpace
+        The linearization, with python-control's signal names and time base.
     """
     if isinstance(sys, Diagram):
         return compile_model(sys).linearize(x0, u0, t=t, name=kwargs.get("name"), params=params)

@@ -208,9 +208,27 @@ def governor_correction_function(
     always those of d_max and d_min (the signals of the thesis block);
     ``lam`` the multipliers of the rows (2 x rows).
 
+    Parameters
+    ----------
+    quad_params : QuadrotorParams, optional
+        Vehicle constants for the limits (3.61)-(3.66); Table 5.2 when None.
+    params : ReferenceControllerParams, optional
+        PD gains (4.16) and QP weights (4.19); the thesis values when None.
+    settings : GovernorSettings, optional
+        The governors' own settings; the defaults when None.
+    limits_velocity : {"point", "origin", "zero"}
+        Velocity at which the limits are evaluated (ERRATA C6).
+    solver : str
+        CasADi conic plugin for the QP (one of ``QP_SOLVERS``).
+    shape : array_like (n, 3), optional
+        The offsets r_rel,i: constrain every vehicle; None for the two extremes.
+    regularize : bool
+        Add the uncommanded-DOF weights of the ``regularized`` governor.
+
     Returns
     -------
     casadi.Function
+        The QP as one function of the inputs listed above.
     """
     _check_options(limits_velocity, solver)
     quad_params, params = _check_params(quad_params, params)
@@ -292,9 +310,34 @@ def governor_controller(
     desired offsets r_rel,i, is required for ``per_vehicle``. The kind
     ``anti_windup+regularized`` combines both (the inner controller of ``mpc``).
 
+    Parameters
+    ----------
+    kind : str
+        ``anti_windup``, ``regularized`` or ``per_vehicle``, or several joined by ``+``.
+    quad_params : QuadrotorParams, optional
+        Vehicle constants for the limits (3.61)-(3.66); Table 5.2 when None.
+    params : ReferenceControllerParams, optional
+        PD gains (4.16) and QP weights (4.19); the thesis values when None.
+    settings : GovernorSettings, optional
+        The governors' own settings; the defaults when None.
+    limits_velocity : {"point", "origin", "zero"}
+        Velocity at which the limits are evaluated (ERRATA C6).
+    solver : str
+        CasADi conic plugin for the QP (one of ``QP_SOLVERS``).
+    shape : array_like (n, 3), optional
+        The desired offsets r_rel,i of the vehicles; required for ``per_vehicle``.
+    name : str
+        Name of the block (the formation wires ``reference_controller``).
+
     Returns
     -------
     control.NonlinearIOSystem
+        The controller block, with the inputs, outputs and states of the thesis block.
+
+    Raises
+    ------
+    ValueError
+        If ``kind`` names an unknown feature, or ``per_vehicle`` lacks ``shape``.
     """
     features = set(kind.split("+"))
     known = {"anti_windup", "regularized", "per_vehicle"}
@@ -575,7 +618,9 @@ class ReferenceStage:
     """
 
     kind: str
+    """Which reference controller this is, one of :data:`GOVERNORS`."""
     blocks: list
+    """The python-control blocks of the stage (the controller, and the governor for mpc)."""
     governed_by: str | None = None
     """Name of the block that feeds the controller its reference (mpc), or None."""
     exports: list = field(default_factory=list)
@@ -611,6 +656,32 @@ def reference_stage(
 
     ``thesis`` is :func:`~formation_blocks.reference_control.reference_controller`
     unchanged (``correction=False`` gives the pure PD whatever the kind).
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`GOVERNORS`.
+    quad_params : QuadrotorParams, optional
+        Vehicle constants for the limits (3.61)-(3.66); Table 5.2 when None.
+    params : ReferenceControllerParams, optional
+        PD gains (4.16) and QP weights (4.19); the thesis values when None.
+    correction : bool
+        False gives the pure PD (4.16) whatever ``kind`` is.
+    limits_velocity : {"point", "origin", "zero"}
+        Velocity at which the limits are evaluated (ERRATA C6).
+    solver : str
+        CasADi conic plugin for the QP (one of ``QP_SOLVERS``).
+    shape : array_like (n, 3), optional
+        The offsets r_rel,i (``per_vehicle``, and the inner QP of ``mpc``).
+    trajectory : optional
+        The commanded trajectory the ``mpc`` governor plans along.
+    settings : GovernorSettings, optional
+        The governors' own settings; the defaults when None.
+
+    Returns
+    -------
+    ReferenceStage
+        The blocks and their wiring, for :func:`formation_blocks.formation_diagram`.
 
     Raises
     ------

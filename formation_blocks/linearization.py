@@ -181,6 +181,33 @@ def linearize_block(
 
     ``names`` are passed to ``ct.ss`` (``name``, ``states``, ``inputs``,
     ``outputs``); ``p`` is the parameter vector (the block's defaults when None).
+
+    Parameters
+    ----------
+    block : SymbolicBlock
+        The block (compiled from a python-control system).
+    x0, u0 : array_like or scalar
+        Operating point; ``u0`` zero when None.
+    t : float
+        Time of the operating point.
+    dt : float or True
+        Time base of the result; a discrete block's own period when 0.
+    label : str
+        Name used in error messages.
+    names : dict, optional
+        Keywords for ``ct.ss`` (``name``, ``states``, ``inputs``, ``outputs``).
+    p : array_like, optional
+        Parameter vector; the block's defaults when None.
+
+    Returns
+    -------
+    control.StateSpace
+        A, B, C, D at the operating point (of the update map for a discrete block).
+
+    Raises
+    ------
+    ValueError
+        If the block mixes sampled and continuous states, or a vector has the wrong size.
     """
     discrete = block.step_p is not None and block.update_p is None and block.nstates > 0
     if block.step_p is not None and not discrete:

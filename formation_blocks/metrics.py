@@ -499,6 +499,17 @@ def vehicle_limit_violation(
     acceleration ``ddxi_c``, against (3.65)-(3.66) at that point's velocity
     (ERRATA C6), so it cannot be passed by constraining other points.
 
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run with the signals ``xi_c``, ``dxi_c`` and ``ddxi_c``.
+    quad_params : QuadrotorParams, optional
+        Vehicle constants of the limits; Table 5.2 when None.
+    limits_velocity : {"point", "origin", "zero"}
+        Velocity at which the limits are evaluated (ERRATA C6).
+    shape : array_like (n, 3), optional
+        The offsets r_rel,i; read from ``response`` when None.
+
     Returns
     -------
     dict

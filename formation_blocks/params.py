@@ -234,6 +234,25 @@ def check_params(value, cls: type, argument: str):
 
     ``{}`` is not "defaults": a dict here is almost always a mistake
     (python-control parameters go to ``simulate(..., params=...)``).
+
+    Parameters
+    ----------
+    value : object
+        What the caller passed.
+    cls : type
+        The expected parameter class (``QuadrotorParams``, ``VehicleGains``, ...).
+    argument : str
+        The argument's name, for the error message.
+
+    Returns
+    -------
+    object
+        ``value``, or ``cls()`` when it is None.
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is neither None nor a ``cls``.
     """
     if value is None:
         return cls()

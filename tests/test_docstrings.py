@@ -28,19 +28,8 @@ import formation_blocks
 from formation_blocks.scenario import attribute_docstrings
 
 # Gaps listed strictly: a fix makes the test XPASS and fail, so the entry must then be removed.
-KNOWN_GAPS = {
-    # landed on main (issue 12) after this test; strict: documenting one makes it XPASS and fail
-    "governors.ReferenceStage",
-    "governors.governor_controller",
-    "governors.governor_correction_function",
-    "governors.reference_stage",
-    "metrics.vehicle_limit_violation",
-    # changed or added on main (issue 9) after this test
-    "engine.linearize",
-    "engine.compile_stats",
-    "linearization.linearize_block",
-    "params.check_params",
-}
+KNOWN_GAPS: set[str] = set()
+"""Public objects still without numpydoc sections (strict xfails: the list can only shrink)."""
 
 
 # the studies' modules that are library code for the docs (the others are commands)
