@@ -12,7 +12,8 @@ then draws from the store
     correction setting, and, when the correction is an axis, the paired ratio
     J_total(with) / J_total(without) of the same condition;
 
-and writes ``DIR/summary.md`` (runs, failures, axes, metric ranges, the paired
+and writes ``DIR/summary.md`` (runs, failures, axes, metric ranges, the ERRATA
+conventions the runs used and the axes that change them, the paired
 comparison). Other studies build on :func:`run_sweep` and
 :func:`add_sweep_options`.
 """
@@ -23,6 +24,7 @@ import argparse
 import json
 import math
 import re
+import tomllib
 from collections.abc import Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -572,6 +574,7 @@ def format_summary(ds, table, figures: list[str], out: Path | None = None) -> st
                         f"| `{axis}` | {label} | {len(sub)} | {100 * sub['lower'].mean():.0f} % | "
                         f"{sub['ratio'].median():.3g} |"
                     )
+    lines += conventions_section(ds, table)
     failed = table[table["status"].isin(["failed", "diverged"])]
     if len(failed):
         lines += ["", "## Failed runs", ""]
@@ -584,6 +587,72 @@ def format_summary(ds, table, figures: list[str], out: Path | None = None) -> st
         lines += ["", "## Figures", ""]
         lines += [f"- [`figures/{name}`](figures/{name})" for name in figures]
     return "\n".join(lines)
+
+
+def conventions_section(ds, table, per_axis: int = 8) -> list[str]:
+    """The ERRATA entries the runs used (:mod:`formation_blocks.conventions`), as markdown.
+
+    Each entry's text is read from the runs' own scenarios
+    (:meth:`formation_blocks.Scenario.conventions`, the one copy); an entry
+    that differs between runs says which axes change it and the settings it took.
+    A few runs stand for each axis: up to ``per_axis`` of its values, spread over
+    their range, so the section costs a few scenario reads, not one per run.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The sweep's store (variables ``scenario`` and ``done``).
+    table : pandas.DataFrame
+        :func:`runs_table` of ``ds``.
+    per_axis : int
+        Largest number of runs read per axis.
+
+    Returns
+    -------
+    list of str
+        The lines of the section; empty when no run is stored.
+    """
+    from formation_blocks.conventions import ENTRIES
+    from formation_blocks.scenario import Scenario
+
+    if not len(table):
+        return []
+    texts = ds["scenario"].values
+    cache: dict[int, dict] = {}
+
+    def conventions(run: int) -> dict:
+        if run not in cache:
+            cache[run] = Scenario.from_dict(tomllib.loads(str(texts[run]))).conventions()
+        return cache[run]
+
+    first = int(table.index[0])
+    changed_by: dict[str, list[str]] = {}
+    taken: dict[str, list[dict]] = {}
+    for axis in axes_of(ds):
+        order = table[axis].astype(str).drop_duplicates().index
+        picks = np.unique(np.linspace(0, len(order) - 1, per_axis).astype(int))
+        runs = [first] + [int(order[k]) for k in picks]
+        for key in conventions(first):
+            entries = [conventions(run)[key] for run in runs]
+            if any(entry != entries[0] for entry in entries):
+                changed_by.setdefault(key, []).append(f"`{axis}`")
+                taken.setdefault(key, []).extend(entries)
+    lines = ["", "## Conventions (ERRATA.md)", "", "| entry | in this sweep |", "|---|---|"]
+    for key, entry in conventions(first).items():
+        text = " ".join(str(entry["value"]).split())
+        text = text if len(text) <= 140 else text[:137] + "..."
+        if key in changed_by:
+            fields = [f for f in entry if len({json.dumps(e.get(f)) for e in taken[key]}) > 1]
+            setting = ENTRIES[key.split("_")[0]].setting if key.split("_")[0] in ENTRIES else ""
+            shown = [setting] if setting in fields else [f for f in fields if f != "value"]
+            shown = shown or ["value"]
+            values = "; ".join(
+                f"{f} = " + ", ".join(sorted({json.dumps(e.get(f)) for e in taken[key]}))
+                for f in shown
+            )
+            text = f"varies with {', '.join(changed_by[key])}: {values[:240]}"
+        lines.append(f"| `{key}` | {text.replace('|', chr(92) + '|')} |")
+    return lines
 
 
 def _plain(value):  # pragma: no cover - helper for studies that print tables

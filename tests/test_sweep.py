@@ -275,6 +275,16 @@ def test_figures_and_summary_of_a_paired_sweep(reference, tmp_path):
         f"the correction lowers J_total in {int(pairs['lower'].sum())} ({100 * share:.1f} %)"
         in text
     )
+    # the conventions come from formation_blocks.conventions; the swept ones say which axis
+    from formation_blocks.conventions import ENTRIES
+
+    assert f"| `E9_gravity_unit` | {ENTRIES['E9'].text} |" in text
+    assert (
+        "| `C6_limits_velocity` | varies with `correction.limits_velocity`: "
+        'limits_velocity = "point", "zero" |' in text
+    )
+    assert "| `C7_qp_timing` | varies with `correction.enabled`:" in text
+    assert "varies with `gains.k1x`" not in text  # a gain changes no convention
 
 
 @pytest.mark.slow
