@@ -1237,11 +1237,23 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
 
 
 def _sampled_mask(sys, nstates: int) -> np.ndarray:
-    blocks = sys.blocks if isinstance(sys, Diagram) else getattr(sys, "syslist", [sys])
-    mask = []
-    for b in blocks:
-        mask += [1.0 if b.dt else 0.0] * b.nstates
-    return np.asarray(mask) if len(mask) == nstates else np.zeros(nstates)
+    """1.0 for each state of a sampled (discrete-time) leaf block, 0.0 for a continuous one."""
+
+    def leaves(block):
+        subs = block.blocks if isinstance(block, Diagram) else getattr(block, "syslist", None)
+        if not subs:
+            yield block
+            return
+        for sub in subs:
+            yield from leaves(sub)
+
+    mask = [1.0 if leaf.dt else 0.0 for leaf in leaves(sys) for _ in range(leaf.nstates)]
+    if len(mask) != nstates:  # never guess: a wrong mask would mis-scale the divergence checks
+        raise RuntimeError(
+            f"formation_blocks: the blocks of {getattr(sys, 'name', sys)!r} have {len(mask)} "
+            f"states but the compiled model has {nstates}; please report this with the model"
+        )
+    return np.asarray(mask)
 
 
 def _notice_uncompiled(systems, blocks) -> None:
