@@ -51,8 +51,7 @@ in the thesis block, c = 0 is returned exactly (no solve) when it is feasible.
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 
 import casadi as ca
@@ -60,7 +59,7 @@ import control as ct
 import numpy as np
 
 from ._symbolic import casadi_nlsys
-from .params import QuadrotorParams, ReferenceControllerParams
+from .params import QuadrotorParams, ReferenceControllerParams, _check_rules, _each
 from .reference_control import (
     QP_SOLVERS,
     REFERENCE_CONTROLLER_INPUTS,
@@ -145,26 +144,21 @@ class GovernorSettings:
     """MPC: CasADi conic plugin for the plan QP."""
 
     def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
-            if name == "solver":
-                if value not in QP_SOLVERS:
-                    raise ValueError(
-                        f"GovernorSettings.solver = {value!r}: choose one of "
-                        + ", ".join(QP_SOLVERS)
-                    )
-                continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ValueError(f"GovernorSettings.{name} = {value!r}: expected a number")
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"GovernorSettings.{name} = {value!r}: must be positive")
-        if self.uncommanded_weight < 1:
+        if self.solver not in QP_SOLVERS:
             raise ValueError(
-                f"GovernorSettings.uncommanded_weight = {self.uncommanded_weight!r}: "
-                "must be >= 1 (1 = no extra penalty)"
+                f"GovernorSettings.solver = {self.solver!r}: choose one of "
+                + ", ".join(QP_SOLVERS)
             )
-        for name in ("horizon", "replan_every"):
-            if int(getattr(self, name)) != getattr(self, name):
-                raise ValueError(f"GovernorSettings.{name} must be a whole number")
+        _check_rules(self, _SETTINGS_RULES, _SETTINGS_NUMBERS)
+
+
+_SETTINGS_NUMBERS = tuple(f.name for f in fields(GovernorSettings) if f.name != "solver")
+_SETTINGS_RULES = (
+    _each(_SETTINGS_NUMBERS, lambda v: v > 0, "must be positive")
+    + _each(["uncommanded_weight"], lambda v: v >= 1, "must be >= 1 (1 = no extra penalty)")
+    + _each(["horizon", "replan_every"], lambda v: int(v) == v, "must be a whole number")
+)
+"""GovernorSettings' rules, checked by the parameter classes' own machinery (params.py)."""
 
 
 # --------------------------------------------------------------------------- PD and QP

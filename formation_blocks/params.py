@@ -53,12 +53,12 @@ def _require(ok: bool, cls: str, field: str, value: float, what: str) -> None:
         raise ParameterError(cls, field, value, what)
 
 
-def _check_finite(obj) -> None:
-    for f in fields(obj):
-        value = getattr(obj, f.name)
+def _check_finite(obj, names=None) -> None:
+    for name in [f.name for f in fields(obj)] if names is None else names:
+        value = getattr(obj, name)
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ParameterError(type(obj).__name__, f.name, value, "expected a number")
-        _require(math.isfinite(value), type(obj).__name__, f.name, value, "must be finite")
+            raise ParameterError(type(obj).__name__, name, value, "expected a number")
+        _require(math.isfinite(value), type(obj).__name__, name, value, "must be finite")
 
 
 @dataclass(frozen=True)
@@ -80,10 +80,11 @@ rules check the dataclasses (``__post_init__``) and the values passed at call
 time (:func:`check_param_values`): one source."""
 
 
-def _check_rules(obj) -> None:
-    _check_finite(obj)
+def _check_rules(obj, rules=None, names=None) -> None:
+    """Numbers in ``names`` (every field) finite, then ``rules`` (the class's :data:`_RULES`)."""
+    _check_finite(obj, names)
     name = type(obj).__name__
-    for rule in _RULES[type(obj)]:
+    for rule in _RULES[type(obj)] if rules is None else rules:
         args = [getattr(obj, f) for f in rule.fields]
         _require(rule.ok(*args), name, rule.fields[-1], args[-1], rule.what(*args))
 
