@@ -58,15 +58,24 @@ import casadi as ca
 import control as ct
 import numpy as np
 
-from ._symbolic import casadi_nlsys
-from .params import QuadrotorParams, ReferenceControllerParams, _check_rules, _each
+from ._symbolic import casadi_nlsys, param_namespace
+from .params import (
+    _RULES,
+    QuadrotorParams,
+    ReferenceControllerParams,
+    _check_rules,
+    _each,
+    param_values,
+)
 from .reference_control import (
+    CORRECTION_PARAMS,
     QP_SOLVERS,
     REFERENCE_CONTROLLER_INPUTS,
     REFERENCE_CONTROLLER_OUTPUTS,
     REFERENCE_CONTROLLER_STATES,
     _check_options,
     _check_params,
+    _limits_function,
     acceleration_constraint_function,
     correction_rows,
     pd_law,
@@ -75,7 +84,7 @@ from .reference_control import (
 )
 from .rotations import rotation_matrix
 from .trajectory import REFERENCE_OUTPUTS, Trajectory, _resolve
-from .vehicle_model import acceleration_limits_function
+from .vehicle_model import LIMIT_PARAMS, acceleration_limits_function
 
 __all__ = [
     "GOVERNORS",
@@ -149,7 +158,7 @@ class GovernorSettings:
                 f"GovernorSettings.solver = {self.solver!r}: choose one of "
                 + ", ".join(QP_SOLVERS)
             )
-        _check_rules(self, _SETTINGS_RULES, _SETTINGS_NUMBERS)
+        _check_rules(self, names=_SETTINGS_NUMBERS)
 
 
 _SETTINGS_NUMBERS = tuple(f.name for f in fields(GovernorSettings) if f.name != "solver")
@@ -158,18 +167,20 @@ _SETTINGS_RULES = (
     + _each(["uncommanded_weight"], lambda v: v >= 1, "must be >= 1 (1 = no extra penalty)")
     + _each(["horizon", "replan_every"], lambda v: int(v) == v, "must be a whole number")
 )
-"""GovernorSettings' rules, checked by the parameter classes' own machinery (params.py)."""
+_RULES[GovernorSettings] = _SETTINGS_RULES
+"""GovernorSettings' rules, in the parameter classes' table (params.py): the same rules
+check a GovernorSettings and the values a governor block gets as call-time ``params``."""
 
 
 # --------------------------------------------------------------------------- PD and QP
 
 
-def _pd(params: ReferenceControllerParams, xi_r, dxi_r, ddxi_r, xi_c, dxi_c, bound=None):
+def _pd(kp, kd, xi_r, dxi_r, ddxi_r, xi_c, dxi_c, bound=None):
     """(4.16) with ERRATA E5; with ``bound`` (6) the position error is clipped (anti-windup)."""
     e = xi_r - xi_c
     if bound is not None:
         e = ca.fmin(ca.fmax(e, -bound), bound)
-    return pd_law(params.kp, params.kd, e, dxi_r - dxi_c, ddxi_r)
+    return pd_law(kp, kd, e, dxi_r - dxi_c, ddxi_r)
 
 
 @lru_cache(maxsize=64)
@@ -179,6 +190,20 @@ def _qp(solver: str, nrows: int) -> ca.Function:
     a = ca.Sparsity.dense(2 * nrows, 7)
     options = dict(_SOLVER_OPTIONS[solver], error_on_fail=False)
     return ca.conic(f"governor_correction_{solver}_{nrows}", solver, {"h": h, "a": a}, options)
+
+
+def _correction_param_names(regularize: bool) -> tuple[str, ...]:
+    """python-control params the governors' correction QP reads, in the order of its ``p``."""
+    return (
+        CORRECTION_PARAMS + ("slack_quadratic",) + (("uncommanded_weight",) if regularize else ())
+    )
+
+
+def _controller_param_names(features: frozenset) -> tuple[str, ...]:
+    """python-control params of a governor block of these features, in the order of its ``p``."""
+    regularize = "regularized" in features or "per_vehicle" in features
+    bounds = ("error_bound_position", "error_bound_attitude") if "anti_windup" in features else ()
+    return ("kp", "kd") + _correction_param_names(regularize) + bounds
 
 
 def governor_correction_function(
@@ -200,7 +225,8 @@ def governor_correction_function(
     and, with ``regularize``, the uncommanded-DOF weights (the command enters
     through ``xi_r, dxi_r, ddxi_r``). ``a_max*``, ``a_pos*``, ``a_neg*`` are
     always those of d_max and d_min (the signals of the thesis block);
-    ``lam`` the multipliers of the rows (2 x rows).
+    ``lam`` the multipliers of the rows (2 x rows). The parameter values are
+    fixed here; the blocks read them as python-control ``params``.
 
     Parameters
     ----------
@@ -228,35 +254,44 @@ def governor_correction_function(
     quad_params, params = _check_params(quad_params, params)
     settings = settings or GovernorSettings()
     key = None if shape is None else tuple(map(tuple, np.asarray(shape, dtype=float)))
-    return _correction(quad_params, params, settings, limits_velocity, solver, key, regularize)
-
-
-def _rows(xi, dxi, points, quad_params, limits_velocity):
-    """:func:`~formation_blocks.reference_control.correction_rows` at fixed limits."""
-    limits = acceleration_limits_function(quad_params)
-    return correction_rows(xi, dxi, points, limits, limits_velocity)
+    fcn = _correction(limits_velocity, solver, key, bool(regularize))
+    values = param_values((quad_params, params, settings), _correction_param_names(regularize))
+    args = [ca.MX.sym(fcn.name_in(i), fcn.sparsity_in(i)) for i in range(8)]
+    return ca.Function(
+        "governor_correction", args, fcn(*args, ca.DM(list(values.values()))),
+        fcn.name_in()[:8], fcn.name_out(),
+    )  # fmt: skip
 
 
 @lru_cache(maxsize=64)
-def _correction(quad_params, params, settings, limits_velocity, solver, shape, regularize):
+def _correction(limits_velocity, solver, shape, regularize):
+    """``(xi, dxi, u_r, d_max, d_min, xi_r, dxi_r, ddxi_r, p) -> ...``, p symbolic."""
     xi, dxi, u_r = ca.MX.sym("xi", 6), ca.MX.sym("dxi", 6), ca.MX.sym("u_r", 6)
     d_max, d_min = ca.MX.sym("d_max", 3), ca.MX.sym("d_min", 3)
     xi_r, dxi_r, ddxi_r = ca.MX.sym("xi_r", 6), ca.MX.sym("dxi_r", 6), ca.MX.sym("ddxi_r", 6)
+    names = _correction_param_names(regularize)
+    p = ca.MX.sym("p", len(names))
+    q = param_namespace(p, dict.fromkeys(names, 1))
+    limits_p = _limits_function()  # (3.61)-(3.66) with the limits read from p
+
+    def limits(v):
+        return limits_p(v, p[: len(LIMIT_PARAMS)])
+
     if shape is None:
         points = [d_max, d_min]
     else:
         R = rotation_matrix(xi[3:6])  # W_R_R of (4.5): each vehicle's desired offset
         points = [ca.mtimes(R, ca.DM(r)) for r in shape]
-    A, a_of, upper, lower = _rows(xi, dxi, points, quad_params, limits_velocity)
+    A, a_of, upper, lower = correction_rows(xi, dxi, points, limits, limits_velocity)
     nrows = A.size1()
     a_ur = ca.mtimes(A, u_r) + a_of  # required accelerations with c_a = 0
 
-    weights = ca.DM(params.weights)
+    weights = ca.vertcat(q.h1, q.h2, q.h3, q.h4, q.h5, q.h6)
     if regularize:
         busy = ca.fabs(xi_r) + ca.fabs(dxi_r) + ca.fabs(ddxi_r) > 0
-        weights = weights * (1 + (settings.uncommanded_weight - 1) * (1 - busy))
-    H = ca.diag(ca.vertcat(weights, settings.slack_quadratic))
-    g = ca.vertcat(ca.DM.zeros(6), params.slack_weight)  # exact L-infinity penalty
+        weights = weights * (1 + (q.uncommanded_weight - 1) * (1 - busy))
+    H = ca.diag(ca.vertcat(weights, q.slack_quadratic))
+    g = ca.vertcat(ca.DM.zeros(6), q.slack_weight)  # exact L-infinity penalty
     rows = slacked_constraints(A, a_ur, lower, upper, 1)  # (4.38), E7, one slack for all
     qp = _qp(solver, nrows)
 
@@ -269,14 +304,14 @@ def _correction(quad_params, params, settings, limits_velocity, solver, shape, r
     result = ca.if_else(inside, ca.DM.zeros(8 + 2 * nrows), solve(), True)
     c_a, slack, active, lam = result[0:6], result[6], result[7], result[8:]
 
-    box = _rows(xi, dxi, [d_max, d_min], quad_params, limits_velocity)
+    box = correction_rows(xi, dxi, [d_max, d_min], limits, limits_velocity)
     a_box = ca.mtimes(box[0], u_r + c_a) + box[1]  # (4.10)-(4.11) of the corrected motion
     return ca.Function(
-        "governor_correction",
-        [xi, dxi, u_r, d_max, d_min, xi_r, dxi_r, ddxi_r],
+        "governor_correction_p",
+        [xi, dxi, u_r, d_max, d_min, xi_r, dxi_r, ddxi_r, p],
         [c_a, slack, active, a_box[0:3], a_box[3:6],
          box[2][0:3], box[3][0:3], box[2][3:6], box[3][3:6], lam],
-        ["xi", "dxi", "u_r", "d_max", "d_min", "xi_r", "dxi_r", "ddxi_r"],
+        ["xi", "dxi", "u_r", "d_max", "d_min", "xi_r", "dxi_r", "ddxi_r", "p"],
         ["c_a", "qp_slack", "active", "a_max1", "a_max2",
          "a_pos1", "a_neg1", "a_pos2", "a_neg2", "lam"],
         {"never_inline": True},
@@ -345,9 +380,9 @@ def governor_controller(
     quad_params, params = _check_params(quad_params, params)
     settings = settings or GovernorSettings()
     key = tuple(map(tuple, np.asarray(shape, dtype=float))) if "per_vehicle" in features else None
-    update, output = _governor_functions(
-        quad_params, params, settings, limits_velocity, solver, key, frozenset(features)
-    )
+    features = frozenset(features)
+    update, output = _governor_functions(limits_velocity, solver, key, features)
+    names = _controller_param_names(features)
     return casadi_nlsys(
         update,
         output,
@@ -355,37 +390,38 @@ def governor_controller(
         outputs=REFERENCE_CONTROLLER_OUTPUTS,
         states=REFERENCE_CONTROLLER_STATES,
         name=name,
+        params=param_values((quad_params, params, settings), names),
     )
 
 
 @lru_cache(maxsize=64)
-def _governor_functions(quad_params, params, settings, limits_velocity, solver, shape, features):
+def _governor_functions(limits_velocity, solver, shape, features):
     t, x, u = ca.MX.sym("t"), ca.MX.sym("x", 12), ca.MX.sym("u", 24)
+    names = _controller_param_names(features)
+    p = ca.MX.sym("p", len(names))
+    q = param_namespace(p, dict.fromkeys(names, 1))
     xi_c, dxi_c = x[0:6], x[6:12]
     xi_r, dxi_r, ddxi_r = u[0:6], u[6:12], u[12:18]
     d_max, d_min = u[18:21], u[21:24]
     bound = None
     if "anti_windup" in features:
-        bound = ca.DM([settings.error_bound_position] * 3 + [settings.error_bound_attitude] * 3)
-    u_r = _pd(params, xi_r, dxi_r, ddxi_r, xi_c, dxi_c, bound)
-    fcn = _correction(
-        quad_params,
-        params,
-        settings,
-        limits_velocity,
-        solver,
-        shape,
-        "regularized" in features or "per_vehicle" in features,
-    )
+        bound = ca.vertcat(*[q.error_bound_position] * 3, *[q.error_bound_attitude] * 3)
+    u_r = _pd(q.kp, q.kd, xi_r, dxi_r, ddxi_r, xi_c, dxi_c, bound)
+    regularize = "regularized" in features or "per_vehicle" in features
+    fcn = _correction(limits_velocity, solver, shape, regularize)
+    p_qp = ca.vertcat(*[getattr(q, k) for k in _correction_param_names(regularize)])
     c_a, slack, _, a1, a2, ap1, an1, ap2, an2, _ = fcn(
-        xi_c, dxi_c, u_r, d_max, d_min, xi_r, dxi_r, ddxi_r
+        xi_c, dxi_c, u_r, d_max, d_min, xi_r, dxi_r, ddxi_r, p_qp
     )
     ddxi_c = u_r + c_a
-    update = ca.Function("governor_update", [t, x, u], [ca.vertcat(dxi_c, ddxi_c)])
+    args = ["t", "x", "u", "p"]
+    update = ca.Function("governor_update", [t, x, u, p], [ca.vertcat(dxi_c, ddxi_c)], args, ["y"])
     output = ca.Function(
         "governor_output",
-        [t, x, u],
+        [t, x, u, p],
         [ca.vertcat(xi_c, dxi_c, ddxi_c, c_a, a1, a2, ap1, an1, ap2, an2, slack)],
+        args,
+        ["y"],
     )
     return update, output
 

@@ -164,3 +164,42 @@ def test_scenario_key_selects_the_governor():
     assert Scenario.from_dict({}).formation_kwargs()["reference"] == "thesis"
     with pytest.raises(ScenarioError, match=r"correction\.kind.*anti_windup"):
         Scenario.from_dict({"correction": {"kind": "pid"}})
+
+
+# ------------------------------------------------------------ python-control params of the blocks
+
+_CALL_TIME = [
+    ("anti_windup", {"kp": 30.0}, {"controller": fb.ReferenceControllerParams(kp=30.0)}),
+    ("anti_windup", {"error_bound_position": 0.1},
+     {"governor": GovernorSettings(error_bound_position=0.1)}),
+    ("regularized", {"uncommanded_weight": 10.0, "h3": 2.0},
+     {"governor": GovernorSettings(uncommanded_weight=10.0),
+      "controller": fb.ReferenceControllerParams(h3=2.0)}),
+    ("per_vehicle", {"theta_max": 0.2}, {"quad_params": fb.QuadrotorParams(theta_max=0.2)}),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("kind", "params", "built"), _CALL_TIME)
+def test_a_call_time_param_equals_a_block_built_with_it(kind, params, built):
+    """The governors read their gains, weights, limits and settings as python-control params:
+    a value passed at call time gives what a block built with that value gives."""
+    base = fb.formation_diagram(reference=kind)
+    assert set(params) <= set(base.block("reference_controller").params)
+    called = fb.run_formation(diagram=base, params=params, duration=3.0, warn=False)
+    rebuilt = fb.run_formation(reference=kind, duration=3.0, warn=False, **built)
+    default = fb.run_formation(diagram=base, duration=3.0, warn=False)
+    np.testing.assert_allclose(called.response.outputs, rebuilt.response.outputs,
+                               rtol=1e-9, atol=1e-9)  # fmt: skip
+    assert called.metrics["J_total"] != default.metrics["J_total"]  # the value is read
+
+
+def test_call_time_governor_values_follow_the_settings_rules():
+    diagram = fb.formation_diagram(reference="regularized")
+    with pytest.raises(ValueError, match=r"uncommanded_weight.*must be >= 1"):
+        fb.run_formation(diagram=diagram, params={"uncommanded_weight": 0.5}, duration=1.0)
+
+
+def test_a_name_no_block_reads_is_refused():
+    diagram = fb.formation_diagram(reference="anti_windup")
+    with pytest.raises(ValueError, match=r"'kpp' \(did you mean 'kp'\?\).*no block"):
+        fb.run_formation(diagram=diagram, params={"kpp": 30.0}, duration=1.0)
