@@ -10,6 +10,7 @@ definitions.
 from __future__ import annotations
 
 import contextlib
+import difflib
 import functools
 import math
 import re
@@ -571,6 +572,8 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
         raise TypeError(f"params must be a dict of name -> value, got {type(params).__name__}")
     cache = {} if cache is None else cache
     if block.compiled:  # no leaf reads its dict when evaluated: look the values up directly
+        if params:
+            _check_declared(system, block, params, cache)
         P = _lookup_params(system, block, params, cache)
         if P is not None:
             return P
@@ -630,6 +633,29 @@ def _leaf_chains(sys, above=()) -> list:
     if children is None or not isinstance(sys, Diagram | ct.InterconnectedSystem):
         return [(sys, above)]
     return [chain for s in children for chain in _leaf_chains(s, (*above, sys))]
+
+
+def _check_declared(system, block: SymbolicBlock, params: dict, cache: dict) -> None:
+    """Refuse call-time names that no block reads (python-control would pass them unread).
+
+    Every leaf of a compiled model declares the names it reads (``sys.params``,
+    or what tracing a plain ``ct.nlsys`` recorded), so a name outside them
+    cannot change the result; a misspelt ``kp`` would otherwise be ignored
+    without a word.
+    """
+    declared = cache.get("declared")
+    if declared is None:
+        declared = cache["declared"] = frozenset(k for spec in block.param_spec for k, _ in spec)
+    unknown = [k for k in params if k not in declared]
+    if unknown:
+        near = {k: difflib.get_close_matches(str(k), declared, n=1) for k in unknown}
+        hints = "; ".join(f"{k!r}" + (f" (did you mean {m[0]!r}?)" if m else "")
+                          for k, m in near.items())  # fmt: skip
+        raise ValueError(
+            f"{system.name}: params {hints}: no block of this model reads "
+            f"{'it' if len(unknown) == 1 else 'them'}, so the value would be ignored. "
+            f"The model's parameters: {', '.join(sorted(declared)) or 'none'}"
+        )
 
 
 def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndarray | None:
