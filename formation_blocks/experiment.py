@@ -24,7 +24,7 @@ import numpy as np
 from .diagram import Diagram
 from .engine import DEFAULT_DT, RunStatus, check_run_size, simulate
 from .formation import formation_diagram, formation_initial_state
-from .metrics import consensus_performance, run_metrics
+from .metrics import J_START, consensus_performance, run_metrics
 
 __all__ = [
     "FormationRun",
@@ -248,6 +248,12 @@ def run_formation(
     FormationRun
     """
     duration = check_duration(duration)
+    if duration < J_START:
+        raise DurationError(
+            "duration", duration,
+            f"{duration:g} s ends before J (5.13)-(5.14) starts at {J_START:g} s (ERRATA C9): "
+            f"run for at least {J_START:g} s, or simulate the diagram with fb.simulate",
+        )  # fmt: skip
     if diagram is None:
         graph = formation_kwargs.get("graph")
         if warn and graph is not None and formation_kwargs.get("links", "ideal") == "ideal":

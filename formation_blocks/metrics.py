@@ -137,6 +137,10 @@ def position_errors(response) -> np.ndarray:
                      for i in range(1, n + 1)])  # fmt: skip
 
 
+J_START = 0.5
+"""Start of the integrals J_ri (5.13) and J_total (5.14) [s] (ERRATA C9)."""
+
+
 def _integral(time: np.ndarray, values: np.ndarray, start: float, end: float | None) -> np.ndarray:
     """Trapezoid integral of ``values`` over time on [start, end] (the output samples)."""
     end = time[-1] if end is None else end
@@ -152,7 +156,7 @@ def _running_integral(time: np.ndarray, values: np.ndarray, start: float) -> np.
     return running
 
 
-def formation_performance(response, start: float = 0.5, end: float | None = None) -> dict:
+def formation_performance(response, start: float = J_START, end: float | None = None) -> dict:
     """J_ri (5.13) and J_total (5.14), ERRATA C9.
 
     Parameters
@@ -358,7 +362,7 @@ def _reference_errors(response, shape) -> np.ndarray:
     )
 
 
-def reference_lag(response, start: float = 0.5, end: float | None = None, shape=None) -> dict:
+def reference_lag(response, start: float = J_START, end: float | None = None, shape=None) -> dict:
     """J_ref: how far the controlled reference lags the commanded one [m s].
 
     ``J_ref = sum_i integral ||r^d_i(xi^r) - r^d_i(xi_contr)||_1 dt`` over the
@@ -461,7 +465,7 @@ def final_pose_error(response, shape=None) -> dict:
     }
 
 
-def manoeuvre_metrics(response, start: float = 0.5, end: float | None = None) -> dict:
+def manoeuvre_metrics(response, start: float = J_START, end: float | None = None) -> dict:
     """J_ref, completion_time and final_pose_error of one run (see each function).
 
     Parameters

@@ -117,3 +117,12 @@ def test_thesis_runs_report_the_manoeuvre(thesis_runs):
     assert off["completion_time"] == pytest.approx(10.0)
     assert off["final_pose_error"] < 1e-6
     assert formation_shape(thesis_runs[True].response) == pytest.approx(fb.line(6), abs=1e-9)
+
+
+def test_a_run_shorter_than_the_measure_is_refused_before_it_runs():
+    """J (5.13)-(5.14) integrates from 0.5 s (ERRATA C9): a 0.1 s run has nothing to measure."""
+    from formation_blocks.experiment import DurationError
+
+    with pytest.raises(DurationError, match=r"0.1 s ends before J .* starts at 0.5 s"):
+        fb.run_formation(duration=0.1)
+    assert fb.run_formation(duration=0.5, warn=False).metrics["J_total"] == 0.0
