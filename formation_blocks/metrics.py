@@ -320,10 +320,30 @@ def _desired_positions_function() -> ca.Function:
     return ca.Function("desired_position", [xi, r_rel], [rd], ["xi", "r_rel"], ["rd"])
 
 
+@lru_cache(maxsize=8)
+def _desired_positions_map(columns: int) -> ca.Function:
+    """(4.5) over ``columns`` samples at once (built once per size)."""
+    return _desired_positions_function().map(columns)
+
+
 def _desired_positions(xi: np.ndarray, r_rel: np.ndarray) -> np.ndarray:
-    """(4.5) for one vehicle at every sample: xi (6, N) -> r^d (3, N)."""
-    fcn = _desired_positions_function().map(xi.shape[1])
-    return np.asarray(fcn(xi, np.repeat(r_rel.reshape(3, 1), xi.shape[1], axis=1)))
+    """(4.5) at every sample: xi (6, N) and r_rel (3, N) -> r^d (3, N).
+
+    One evaluation of the block's own function for all columns (vehicles and
+    samples side by side) on numpy buffers: no conversion to CasADi matrices.
+    """
+    columns = xi.shape[1]
+    buffer, evaluate = _desired_positions_map(columns).buffer()
+    xi_in = np.ascontiguousarray(xi.T, dtype=float)  # (N, 6): the columns one after the other
+    r_in = np.ascontiguousarray(r_rel.T, dtype=float)
+    rd = np.empty((columns, 3))
+    buffer.set_arg(0, memoryview(xi_in))
+    buffer.set_arg(1, memoryview(r_in))
+    buffer.set_res(0, memoryview(rd))
+    evaluate()
+    if buffer.ret():
+        raise RuntimeError("evaluating the desired positions (4.5) failed")
+    return rd.T
 
 
 def formation_shape(response) -> np.ndarray:
@@ -353,13 +373,22 @@ def formation_shape(response) -> np.ndarray:
     return shape
 
 
-def _reference_errors(response, shape) -> np.ndarray:
-    """|r^d_i(xi^r) - r^d_i(xi_contr)| per vehicle, (n, 3, N): the formation's lag."""
+def _reference_errors(response, shape, samples=slice(None)) -> np.ndarray:
+    """|r^d_i(xi^r) - r^d_i(xi_contr)| per vehicle, (n, 3, N): the formation's lag.
+
+    ``samples`` selects the output instants (all by default).
+    """
     shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
-    xi_r, xi_c = signal(response, "xi_r", 6), signal(response, "xi_c", 6)
-    return np.stack(
-        [np.abs(_desired_positions(xi_r, r) - _desired_positions(xi_c, r)) for r in shape]
-    )
+    xi_r = signal(response, "xi_r", 6)[:, samples]
+    xi_c = signal(response, "xi_c", 6)[:, samples]
+    n, N = len(shape), xi_r.shape[1]
+    if n == 0:
+        return np.zeros((0, 3, N))
+    # every vehicle's r^d(xi^r) and r^d(xi_contr) in one evaluation: (6, 2 n N)
+    rd = _desired_positions(
+        np.tile(np.hstack([xi_r, xi_c]), n), np.repeat(shape.T, 2 * N, axis=1)
+    ).reshape(3, n, 2, N)
+    return np.ascontiguousarray(np.abs(rd[:, :, 0] - rd[:, :, 1]).transpose(1, 0, 2))
 
 
 def reference_lag(response, start: float = J_START, end: float | None = None, shape=None) -> dict:
@@ -459,7 +488,7 @@ def final_pose_error(response, shape=None) -> dict:
     """
     err = np.abs(signal(response, "xi_c", 6)[:, -1] - signal(response, "xi_r", 6)[:, -1])
     return {
-        "final_pose_error": float(_reference_errors(response, shape)[..., -1].sum()),
+        "final_pose_error": float(_reference_errors(response, shape, slice(-1, None)).sum()),
         "final_position_error": float(err[0:3].max()),
         "final_attitude_error": float(err[3:6].max()),
     }
