@@ -533,6 +533,29 @@ class CompiledModel:
             state = ca.DM(nxt)
         return k0 + count, ""
 
+    def check_step(
+        self, timepts, params=None, initial_state=None, inputs=None, method="rk4", dt=None
+    ) -> None:
+        """The check :meth:`simulate` makes before its first step, alone.
+
+        Parameters
+        ----------
+        timepts, params, initial_state, inputs, method, dt
+            As for :meth:`simulate` (``params`` a dict or a parameter vector).
+
+        Raises
+        ------
+        SimulationError
+            The message :meth:`simulate` would raise for a step past the
+            method's stability limit at the start (:meth:`_check_step`).
+        """
+        timepts, grid = self._time_grid(timepts, dt, method)
+        x0 = _vector(
+            0.0 if initial_state is None else initial_state, self.nstates, "initial_state"
+        )
+        U = _inputs(inputs, self.ninputs, timepts.size)
+        self._check_step(float(timepts[0]), x0, U[:, 0], self._P(params), grid.step, method)
+
     def _check_step(self, t0, x0, u0, P, dt: float, method: str) -> None:
         """Refuse a step past the method's stability limit for the linearization at the start.
 
@@ -648,30 +671,7 @@ class CompiledModel:
                 self._check_step(float(timepts[0]), X0[:, r], U[:, 0], Pm[:, r], dt, method)
         if grid.fun is None:  # the general grid: one run after the other
             return self._batch_one_by_one(timepts, Pm, U, X0, method, dt, check_finite)
-        fun = grid.fun
-        n_int = timepts.size - 1
-        X = np.empty((runs, self.nstates, timepts.size))
-        X[:, :, 0] = X0.T
-        Ys = np.empty((runs, self.noutputs, timepts.size))  # y(t_k) from the step at t_k
-        state = ca.DM(X0)
-        for k0 in range(0, n_int, CHUNK):
-            count = min(CHUNK, n_int - k0)
-            key = ("batch", fun, count, runs)
-            if key not in self._cache:
-                self._cache[key] = self._chunk(fun, count).map(runs)
-            rows = slice(k0, k0 + count)
-            out, y_out = self._cache[key](
-                state,
-                ca.repmat(ca.DM(timepts[rows]).T, 1, runs),
-                ca.repmat(ca.DM(U[:, rows]), 1, runs),
-                ca.repmat(ca.DM(U[:, k0 + 1 : k0 + count + 1]), 1, runs),
-                ca.DM(np.repeat(Pm, count, axis=1)),  # one column per step of each run
-            )
-            out = out.full().reshape(self.nstates, runs, count)
-            X[:, :, k0 + 1 : k0 + count + 1] = out.transpose(1, 0, 2)
-            Ys[:, :, rows] = y_out.full().reshape(self.noutputs, runs, count).transpose(1, 0, 2)
-            state = ca.DM(out[:, :, -1])
-        responses = []
+        X, Ys = self._batch_intervals(grid.fun, timepts, U, Pm, X0)
         for r in range(runs):
             bad = ~np.all(np.isfinite(X[r]), axis=0)
             if check_finite and np.any(bad):
@@ -682,10 +682,13 @@ class CompiledModel:
                 )
                 err.run = r
                 raise err
+        if ("outputs_batch", runs) not in self._cache:
+            self._cache[("outputs_batch", runs)] = self.block.output_p.map(runs)
+        last = self._cache[("outputs_batch", runs)](timepts[-1], X[:, :, -1].T, U[:, -1], Pm)
+        Ys[:, :, -1] = np.asarray(last).T  # the last instant is the start of no step
+        responses = []
+        for r in range(runs):
             Y = Ys[r]
-            Y[:, -1] = np.asarray(
-                self.block.output_p(timepts[-1], X[r, :, -1], U[:, -1], ca.DM(Pm[:, r]))
-            ).reshape(-1)
             responses.append(
                 ct.TimeResponseData(
                     timepts,
@@ -708,6 +711,51 @@ class CompiledModel:
                 )  # fmt: skip
             )
         return responses
+
+    def _batch_intervals(self, fun, timepts, U, Pm, X0) -> tuple[np.ndarray, np.ndarray]:
+        """States and outputs of ``runs`` runs, ``CHUNK`` output intervals per call.
+
+        One mapped function per chunk size takes each run's parameter vector once
+        (not once per step) and the shared time points and inputs once; it runs
+        on numpy buffers (``Function.buffer``), so nothing is converted to CasADi
+        matrices. Returns X (runs, nstates, len(timepts)) and the outputs at
+        the starts of the intervals, Y (runs, noutputs, len(timepts)), the last
+        column left to the caller.
+        """
+        nx, ny, nu, npar = self.nstates, self.noutputs, self.ninputs, self.nparams
+        runs, n_int = Pm.shape[1], timepts.size - 1
+        Xt = np.empty((runs, timepts.size, nx))  # C order: run r's states, instant by instant
+        Yt = np.empty((runs, timepts.size, ny))
+        Xt[:, 0] = X0.T
+        P_in = np.ascontiguousarray(Pm.T)  # the buffers hold column after column
+        x_in = np.ascontiguousarray(X0.T)
+        for k0 in range(0, n_int, CHUNK):
+            count = min(CHUNK, n_int - k0)
+            key = ("batch", fun, count, runs)
+            if key not in self._cache:
+                x, p = ca.MX.sym("x", nx), ca.MX.sym("P", npar)
+                t = ca.MX.sym("t", 1, count)
+                ua, ub = ca.MX.sym("ua", nu, count), ca.MX.sym("ub", nu, count)
+                X, Y = self._chunk(fun, count)(x, t, ua, ub, ca.repmat(p, 1, count))
+                one = ca.Function("run_chunk", [x, t, ua, ub, p], [X, Y])
+                self._cache[key] = one.map("batch_chunk", "serial", runs, [1, 2, 3], [])
+            buffer, evaluate = self._cache[key].buffer()
+            t_in = np.ascontiguousarray(timepts[k0 : k0 + count])
+            ua_in = np.ascontiguousarray(U[:, k0 : k0 + count].T)
+            ub_in = np.ascontiguousarray(U[:, k0 + 1 : k0 + count + 1].T)
+            x_out, y_out = np.empty((runs, count, nx)), np.empty((runs, count, ny))
+            for i, arg in enumerate((x_in, t_in, ua_in, ub_in, P_in)):
+                buffer.set_arg(i, memoryview(arg))
+            buffer.set_res(0, memoryview(x_out))
+            buffer.set_res(1, memoryview(y_out))
+            evaluate()
+            if buffer.ret():
+                raise RuntimeError(f"{self.name}: the batch failed in t = "
+                                   f"[{timepts[k0]:g}, {timepts[k0 + count]:g}] s")  # fmt: skip
+            Xt[:, k0 + 1 : k0 + count + 1] = x_out
+            Yt[:, k0 : k0 + count] = y_out
+            x_in = np.ascontiguousarray(x_out[:, -1])
+        return Xt.transpose(0, 2, 1), Yt.transpose(0, 2, 1)
 
     def _batch_one_by_one(self, timepts, Pm, U, X0, method, dt, check_finite):
         """:meth:`simulate_batch` on the general grid: the runs one after the other."""

@@ -88,7 +88,8 @@ def signal(response, name: str, size: int | None = None) -> np.ndarray:
     labels = response.output_labels
     if size is None:
         return np.asarray(response.outputs[labels.index(name)])
-    return np.vstack([response.outputs[labels.index(f"{name}[{k}]")] for k in range(size)])
+    outputs = np.asarray(response.outputs)  # the property builds a new array on every call
+    return outputs[[labels.index(f"{name}[{k}]") for k in range(size)]]
 
 
 def vehicle_count(response, require: bool = True) -> int:

@@ -877,8 +877,9 @@ def _initial_state(diagram, shape) -> np.ndarray:
 def _simulate_batch(model, timepts, dt, P: np.ndarray, X0: np.ndarray) -> list:
     """Responses (or the exception of each failed run) of runs of one compiled model.
 
-    Each run is checked up front as it would be alone (its first output interval,
-    which refuses a step past the stability limit); the others run as one batch.
+    Each run is checked up front as it would be alone (the engine's refusal of a
+    step past the stability limit, the only check before its first step); the
+    others run as one batch.
     A run whose batch result is not finite or grew past the engine's bound is run
     again alone, which gives its error exactly as an unbatched run does; if the
     batch itself raises (a QP fed inf), every run of it is run alone.
@@ -896,11 +897,11 @@ def _simulate_batch(model, timepts, dt, P: np.ndarray, X0: np.ndarray) -> list:
 
     live = []
     for r in range(runs):
-        first = alone(r, timepts[:2])
-        if isinstance(first, BaseException):
-            out[r] = first
-        else:
+        try:
+            model.check_step(timepts, P[:, r], X0[:, r], dt=dt)
             live.append(r)
+        except Exception as err:  # noqa: BLE001 - recorded per run
+            out[r] = err
     if not live:
         return out
     try:

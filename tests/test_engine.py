@@ -208,6 +208,35 @@ def test_uneven_timepts_agree_with_python_control():
         simulate(lag, [0.0, 1.0, 1.0, 2.0])
 
 
+def test_batch_with_varying_inputs_equals_single_runs_bit_for_bit():
+    """The fast grid: several chunks (a partial last one), two time-varying inputs, and a
+    model without inputs; each run's states and outputs equal a run of its own exactly."""
+    osc = ct.nlsys(
+        lambda t, x, u, p: [x[1], -p["w"] ** 2 * x[0] + u[0] - p["c"] * x[1] * u[1]],
+        lambda t, x, u, p: [x[0] + u[1], p["w"] * x[1]],
+        states=2, inputs=2, outputs=2, params={"w": 2.0, "c": 0.1}, name="osc",
+    )  # fmt: skip
+    model = compile_model(osc)
+    T = np.linspace(0.0, 1.23, 124)  # 123 intervals: chunks of 50, 50 and 23
+    U = np.vstack([np.sin(5 * T), np.cos(2 * T)])
+    sets = [{"w": 1.5, "c": 0.0}, {"w": 2.0}, {"w": 3.0, "c": 0.4}]
+    X0 = np.array([[1.0, 0.0, -0.5], [0.0, 0.3, 0.2]])
+    runs = model.simulate_batch(T, sets, inputs=U, initial_state=X0, dt=0.005)
+    for r, (run, params) in enumerate(zip(runs, sets, strict=True)):
+        single = model.simulate(T, U, initial_state=X0[:, r], params=params, dt=0.005)
+        np.testing.assert_array_equal(run.states, single.states)
+        np.testing.assert_array_equal(run.outputs, single.outputs)
+    assert not np.array_equal(runs[0].states, runs[2].states)
+    free = compile_model(ct.nlsys(lambda t, x, u, p: -p["a"] * x, None, states=1, inputs=0,
+                                  outputs=1, params={"a": 1.0}, name="decay"))  # fmt: skip
+    T = np.linspace(0.0, 1.0, 61)
+    runs = free.simulate_batch(T, [{"a": 1.0}, {"a": 2.0}], initial_state=[1.0], dt=0.01)
+    for run, a in zip(runs, (1.0, 2.0), strict=True):
+        single = free.simulate(T, initial_state=[1.0], params={"a": a}, dt=0.01)
+        np.testing.assert_array_equal(run.outputs, single.outputs)
+        np.testing.assert_allclose(run.outputs[0], np.exp(-a * T), atol=1e-8)  # RK4, dt = 0.01
+
+
 def test_batch_on_an_uneven_grid_equals_single_runs():
     lag = ct.nlsys(lambda t, x, u, p: -p["a"] * x + u, None, states=1, inputs=1, outputs=1,
                    params={"a": 2.0}, name="lag_a")  # fmt: skip
