@@ -201,7 +201,11 @@ def dask_processes(workers: int = 2, folder=None, timeout: float = 120.0):
 
     from distributed import Client
 
+    from formation_blocks.sweeps import DASK_CONFIG
+
     env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    for key, value in DASK_CONFIG.items():  # as a local cluster of a sweep runs
+        env["DASK_" + key.upper().replace(".", "__").replace("-", "_")] = str(value)
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
     dask = [sys.executable, "-m", "dask"]
     with tempfile.TemporaryDirectory() as tmp:

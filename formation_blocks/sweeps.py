@@ -1312,6 +1312,17 @@ def _machine_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+DASK_CONFIG = {
+    "distributed.worker.profile.enabled": False,  # a stack sample every 10 ms per worker
+    "distributed.admin.tick.interval": "1s",  # the event-loop health check, every 20 ms
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.scheduler.work-stealing": False,  # few chunks in flight, queued centrally
+}
+"""Dask settings of a sweep's client and local cluster: the defaults' periodic work
+cost an idle two-worker cluster 4.7 % of a core in this process and 3.5 % in each
+worker (1.4 % and 0.8 % with these), which a long sweep pays in full."""
+
+
 def _execute(
     store: _Store,
     todo: list[tuple[int, int]],
@@ -1327,6 +1338,13 @@ def _execute(
         for a, b in todo:
             on_result(run_chunk(store.task(a, b)))
         return info
+    import dask
+
+    with dask.config.set(DASK_CONFIG):  # the workers of a local cluster get it too
+        return _execute_dask(store, todo, scheduler, workers, on_result, info)
+
+
+def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
