@@ -88,6 +88,7 @@ the same dataset as an uninterrupted one.
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import itertools
 import json
@@ -487,13 +488,19 @@ def load_sweep(sweep: str | os.PathLike | Mapping | SweepSpec) -> SweepSpec:
 # --------------------------------------------------------------------------- scenarios
 
 
+@functools.lru_cache(maxsize=16)
+def _trajectory_of(table_json: str):
+    """The trajectory object of a ``[trajectory]`` table (JSON text), built once."""
+    from .scenario import Scenario
+
+    return Scenario.from_dict({"trajectory": json.loads(table_json)}).reference_trajectory
+
+
 def _scaled_trajectory(tables: dict, factor: float) -> dict:
     """``[trajectory]`` with every acceleration of the base trajectory times ``factor``."""
-    from .scenario import Scenario
     from .trajectory import COMPONENTS
 
-    base = Scenario.from_dict({"trajectory": tables.get("trajectory", {})})
-    segments = base.reference_trajectory.segments
+    segments = _trajectory_of(json.dumps(tables.get("trajectory", {}), sort_keys=True)).segments
     return {
         "segments": [
             {
@@ -721,11 +728,21 @@ def _metric_arrays(metrics: dict, n: int) -> tuple[dict, dict]:
 
 
 def _prepare(base, overrides) -> dict:
-    """Build and validate one run's scenario; a run that cannot be built is recorded."""
+    """Build and validate one run's scenario; a run that cannot be built is recorded.
+
+    A run of a ``trajectory.scale`` axis also keeps the trajectory it scales
+    and the factor (``_scaled_from``), so that :func:`batch_plan` can make the
+    factor a parameter column.
+    """
     out: dict[str, Any] = {"error": "", "scalars": {}, "per_vehicle": {}}
     try:
         scenario = build_scenario(base, overrides)
         out["scenario"] = scenario_toml(scenario.to_dict())
+        if SCALE_KEY in overrides:
+            unscaled = scenario_tables(base, {k: v for k, v in overrides.items()
+                                              if k != SCALE_KEY})  # fmt: skip
+            table = json.dumps(unscaled.get("trajectory", {}), sort_keys=True)
+            out["_scaled_from"] = (_trajectory_of(table), float(overrides[SCALE_KEY]))
     except Exception as err:  # noqa: BLE001 - a run that cannot be built is recorded
         out.update(status="failed", error=f"{type(err).__name__}: {err}", scenario="")
         return out
@@ -778,9 +795,10 @@ def _record_failure(out: dict, err: BaseException) -> None:
 # (CompiledModel.simulate_batch, docs/params.md). The parameters are the
 # python-control params of the blocks: Table 5.2's vehicle constants and gains,
 # the reference controller's kp, kd, h1-h6, slack_weight, kappa of (4.4) and
-# each vehicle's r_rel_i. The governors of issue 12 and the faults read some of
-# these when they are built, so for them only the vehicle gains and kappa are
-# columns and the rest stays part of the structure.
+# each vehicle's r_rel_i, and the factor of a trajectory.scale axis (the trajectory
+# block's trajectory_scale). The governors of issue 12 and the faults read some of
+# these (and the trajectory) when they are built, so for them only the vehicle
+# gains and kappa are columns and the rest stays part of the structure.
 
 BATCH_MODELS = 4
 """Compiled models a worker keeps (least recently used dropped): one per structure."""
@@ -798,13 +816,20 @@ def _param_names() -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
     )
 
 
-def batch_plan(scenario) -> tuple[str, dict]:
+def batch_plan(scenario, scaled_from: tuple | None = None) -> tuple[str, dict]:
     """The structure of a run and its parameter values (the batch's column).
 
     Parameters
     ----------
     scenario : Scenario
         A validated scenario.
+    scaled_from : (PiecewiseConstantTrajectory, float), optional
+        The trajectory that the scenario's trajectory scales and the factor
+        (a ``trajectory.scale`` axis). Where the trajectory reaches the model
+        only through its block (the thesis correction, no faults), the factor
+        becomes the column's ``trajectory_scale`` and the structure holds the
+        unscaled trajectory
+        (:meth:`~formation_blocks.trajectory.PiecewiseConstantTrajectory.with_scale_parameter`).
 
     Returns
     -------
@@ -814,6 +839,8 @@ def batch_plan(scenario) -> tuple[str, dict]:
     params : dict
         python-control params of the formation model for this run.
     """
+    from .trajectory import SCALE_PARAM
+
     vehicle_keys, gain_keys, controller_keys = _param_names()
     tables = copy.deepcopy(scenario.to_dict())
     correction = tables.get("correction", {})
@@ -838,6 +865,10 @@ def batch_plan(scenario) -> tuple[str, dict]:
             tables["formation"] = {"n": formation.get("n")}
             for i, r in enumerate(np.asarray(scenario.shape, dtype=float), start=1):
                 params[f"r_rel_{i}"] = r.copy()
+            if scaled_from is not None:  # the manoeuvre's aggressiveness: one more column
+                base, factor = scaled_from
+                tables["trajectory"] = {"scaled_from": _trajectory_key(base)}
+                params[SCALE_PARAM] = float(factor)
     tables.get("run", {}).pop("name", None)
     tables.get("run", {}).pop("description", None)
     if not correction.get("enabled", True):  # the QP's solver is inert without the correction
@@ -845,14 +876,24 @@ def batch_plan(scenario) -> tuple[str, dict]:
     return json.dumps(tables, sort_keys=True, default=str), params
 
 
-def _model_for(key: str, scenario, params: dict):
+def _trajectory_key(trajectory) -> list:
+    """A piecewise-constant trajectory as exact JSON-able numbers (part of a structure)."""
+    segments = [[s.component, s.t_start, s.t_end, s.value] for s in trajectory.segments]
+    return [segments, trajectory.xi0.tolist(), trajectory.xi_dot0.tolist(), trajectory.duration]
+
+
+def _model_for(key: str, scenario, params: dict, scaled_from: tuple | None = None):
     """The (diagram, model) of a structure, built once per worker (LRU of BATCH_MODELS)."""
     from .engine import compile_model
     from .formation import formation_diagram
+    from .trajectory import SCALE_PARAM
 
     entry = _MODELS.pop(key, None)
     if entry is None:
-        diagram = formation_diagram(**scenario.formation_kwargs())
+        kwargs = scenario.formation_kwargs()
+        if SCALE_PARAM in params:  # the trajectory the runs scale, its scale a parameter
+            kwargs["trajectory"] = scaled_from[0].with_scale_parameter()
+        diagram = formation_diagram(**kwargs)
         model = compile_model(diagram)
         known = set(model.params)
         baked = sorted(k for k in params if k not in known)  # values the build fixed
@@ -931,7 +972,9 @@ def _run_group(members: list[dict], trace_times, nveh: int) -> int:
     from .experiment import measure_run, run_timepts
 
     first = members[0]["_scenario"]
-    diagram, model, baked = _model_for(members[0]["_key"], first, members[0]["_params"])
+    diagram, model, baked = _model_for(
+        members[0]["_key"], first, members[0]["_params"], members[0].get("_scaled_from")
+    )
     if baked:  # a value the build fixed differs between runs: one structure per value
         split: dict[str, list] = {}
         for m in members:
@@ -1017,7 +1060,7 @@ def run_chunk(task: dict) -> dict:
             groups: dict[str, list] = {}
             for r in runs:
                 if "_scenario" in r:
-                    r["_key"], r["_params"] = batch_plan(r["_scenario"])
+                    r["_key"], r["_params"] = batch_plan(r["_scenario"], r.get("_scaled_from"))
                     groups.setdefault(r["_key"], []).append(r)
             simulated = sum(_run_group(members, times, nveh) for members in groups.values())
         else:

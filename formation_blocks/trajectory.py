@@ -45,6 +45,7 @@ __all__ = [
     "FunctionTrajectory",
     "THESIS_TRAJECTORY",
     "TRAJECTORY_PRESETS",
+    "SCALE_PARAM",
     "reference_trajectory",
 ]
 
@@ -228,14 +229,16 @@ def _check_duration(duration) -> float | None:
     return duration
 
 
-def _piecewise_constant_expr(t, segments: Sequence[Segment], xi0, xi_dot0):
+def _piecewise_constant_expr(t, segments: Sequence[Segment], xi0, xi_dot0, scale=None):
     """Closed form of xi^r, xi_dot^r, xi_ddot^r at ``t`` (ERRATA C10).
 
     The one place the integration is written. For a segment of value a on
     [t0, t0 + D) let tau = clamp(t - t0, 0, D). Its contributions are
     a 1[t0 <= t < t0 + D] to xi_ddot, a tau to xi_dot, and
     a (tau^2 / 2 + D max(t - t0 - D, 0)) to xi; the initial conditions
-    (5.4) add xi0 + xi_dot0 t and xi_dot0.
+    (5.4) add xi0 + xi_dot0 t and xi_dot0. A symbolic ``scale`` multiplies
+    every value (a = scale * value, the product :meth:`~PiecewiseConstantTrajectory.scaled`
+    rounds to, so both give the same numbers).
     """
     xi0, xi_dot0 = [float(v) for v in xi0], [float(v) for v in xi_dot0]
     xi = [xi0[k] + xi_dot0[k] * t for k in range(6)]
@@ -243,6 +246,8 @@ def _piecewise_constant_expr(t, segments: Sequence[Segment], xi0, xi_dot0):
     xi_ddot = [0 * t for _ in range(6)]
     for seg in segments:
         k, a, t0 = seg.component, seg.value, seg.t_start
+        if scale is not None:
+            a = scale * a
         span = seg.t_end - seg.t_start
         tau = ca.fmin(ca.fmax(t - t0, 0), span)
         after = ca.fmax(t - t0 - span, 0)
@@ -250,6 +255,11 @@ def _piecewise_constant_expr(t, segments: Sequence[Segment], xi0, xi_dot0):
         xi_dot[k] += a * tau
         xi[k] += a * (tau**2 / 2 + span * after)
     return ca.vertcat(*xi), ca.vertcat(*xi_dot), ca.vertcat(*xi_ddot)
+
+
+SCALE_PARAM = "trajectory_scale"
+"""python-control parameter of a :meth:`PiecewiseConstantTrajectory.with_scale_parameter`
+block: the factor on every acceleration (1: the trajectory as given)."""
 
 
 class PiecewiseConstantTrajectory(Trajectory):
@@ -288,6 +298,9 @@ class PiecewiseConstantTrajectory(Trajectory):
     >>> float(xi[0]), float(xi_dot[0]), float(xi_ddot[0])
     (2.0, 1.0, 0.0)
     """
+
+    scale_parameter: bool = False
+    """The block declares :data:`SCALE_PARAM` (:meth:`with_scale_parameter`)."""
 
     def __init__(
         self,
@@ -355,6 +368,43 @@ class PiecewiseConstantTrajectory(Trajectory):
             self._xi_dot0,
             self.duration,
         )
+
+    def with_scale_parameter(self) -> PiecewiseConstantTrajectory:
+        """This trajectory whose block takes the scale of its accelerations as a parameter.
+
+        :func:`reference_trajectory` of the result declares the python-control
+        parameter :data:`SCALE_PARAM` (default 1): with value ``f`` the block
+        gives what the block of :meth:`scaled` ``(f)`` gives, to the last bit,
+        so runs that differ only in how aggressive the manoeuvre is share one
+        compiled model (a sweep's ``trajectory.scale`` axis). The initial pose
+        and rate are not scaled.
+
+        Returns
+        -------
+        PiecewiseConstantTrajectory
+        """
+        out = PiecewiseConstantTrajectory(
+            self._segments, self._xi0, self._xi_dot0, self.duration
+        )
+        out.scale_parameter = True
+        return out
+
+    def _block_output(self) -> ca.Function:
+        if not self.scale_parameter:
+            return super()._block_output()
+        cached = getattr(self, "_block_output_cache", None)
+        if cached is None:
+            segments, xi0, xi_dot0 = self._segments, self._xi0, self._xi_dot0
+
+            def body(t, x, u, p):
+                scale = getattr(p, SCALE_PARAM)
+                return ca.vertcat(*_piecewise_constant_expr(t, segments, xi0, xi_dot0, scale))
+
+            cached = make_function(
+                "reference_trajectory_output", body, 0, 0, params={SCALE_PARAM: 1.0}
+            )
+            self._block_output_cache = cached
+        return cached
 
     def __repr__(self) -> str:
         segs = ", ".join(
@@ -656,7 +706,10 @@ def reference_trajectory(
     """
     trajectory = _resolve(trajectory)
     output = trajectory._block_output()
-    sys = casadi_nlsys(None, output, inputs=(), outputs=REFERENCE_OUTPUTS, name=name)
+    params = {SCALE_PARAM: 1.0} if getattr(trajectory, "scale_parameter", False) else None
+    sys = casadi_nlsys(
+        None, output, inputs=(), outputs=REFERENCE_OUTPUTS, name=name, params=params
+    )
     if not trajectory.compiled:
         attach(sys, SymbolicBlock(None, output, compiled=False))
     return sys

@@ -392,7 +392,8 @@ def test_a_batched_chunk_equals_run_formation_per_run():
     """Runs of one structure run as one batch of parameter columns; each equals its own run.
 
     The columns vary every kind of parameter (Table 5.2's vehicle constants and
-    gains, kp and the QP weights, kappa, the shape's r_rel_i); one run's kappa is
+    gains, kp and the QP weights, kappa, the shape's r_rel_i, the manoeuvre's
+    scale trajectory_scale); one run's kappa is
     past RK4's limit and is refused inside the batch without touching the others.
     """
     from formation_blocks import sweeps
@@ -411,6 +412,7 @@ def test_a_batched_chunk_equals_run_formation_per_run():
                 "correction.kp": {"loguniform": [30.0, 300.0]},
                 "correction.h3": {"uniform": [0.5, 2.0]},
                 "formation.s_min": {"uniform": [-3.0, -1.5]},
+                "trajectory.scale": {"uniform": [0.25, 2.0]},
             },
         }
     )

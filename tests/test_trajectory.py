@@ -283,3 +283,26 @@ def test_block_rejects_unknown_preset():
         reference_trajectory("loop")
     with pytest.raises(ValueError, match="give a Trajectory, a preset name"):
         reference_trajectory(3)
+
+
+def test_scale_parameter_block_equals_the_scaled_trajectory_bit_for_bit():
+    """with_scale_parameter(): one block whose parameter gives every scaled() trajectory."""
+    from formation_blocks.engine import compile_model
+    from formation_blocks.trajectory import SCALE_PARAM
+
+    traj = PiecewiseConstantTrajectory(
+        [("x", 0.0, 2.0, 0.5), ("z", 1.0, 3.0, -1.5), ("alpha", 4.0, 5.0, math.pi / 2)],
+        xi0=[1.0, 0, 0, 0, 0, 0.1], xi_dot0=[0, 0.2, 0, 0, 0, 0],
+    )  # fmt: skip
+    block = reference_trajectory(traj.with_scale_parameter())
+    assert block.params == {SCALE_PARAM: 1.0}
+    assert reference_trajectory(traj).params == {}  # only on request
+    model = compile_model(block)
+    T = np.linspace(0.0, 6.0, 601)
+    for factor in (0.25, 1.0, 1.7, 2.0, -0.5, 0.0):
+        mine = model.simulate(T, params={SCALE_PARAM: factor}).outputs
+        ref = compile_model(reference_trajectory(traj.scaled(factor))).simulate(T).outputs
+        np.testing.assert_array_equal(mine, ref)
+    # the start pose and rate are not scaled
+    xi0 = model.simulate(T[:2], params={SCALE_PARAM: 3.0}).outputs[:12, 0]
+    np.testing.assert_array_equal(xi0, np.r_[traj.xi0, traj.xi_dot0])
