@@ -383,9 +383,7 @@ class PiecewiseConstantTrajectory(Trajectory):
         -------
         PiecewiseConstantTrajectory
         """
-        out = PiecewiseConstantTrajectory(
-            self._segments, self._xi0, self._xi_dot0, self.duration
-        )
+        out = PiecewiseConstantTrajectory(self._segments, self._xi0, self._xi_dot0, self.duration)
         out.scale_parameter = True
         return out
 
