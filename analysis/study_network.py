@@ -1,49 +1,83 @@
 """The network study: the thesis's robustness claims, measured.
 
-``formation-blocks study network --out DIR`` runs the thesis experiment (12 s,
+``formation-blocks study network --out DIR`` flies the thesis experiment (12 s,
 line of six, trajectory (5.5)-(5.10)) over modelled networks
 (:mod:`formation_blocks.network`) and faults (:mod:`formation_blocks.faults`),
-with and without correction, on the thesis tree and on random trees:
+each condition with and without correction, on the thesis tree and on random
+trees. It is a set of ordinary sweeps (:mod:`formation_blocks.sweeps`, one
+folder each, ``DIR/<part>/results.zarr`` with its own figures and summary):
 
-* latency 10-100 ms (constant extra delay 0-9 rounds at 100 Hz; ideal links as 0 ms);
-* Bernoulli packet loss 0-50 % (and Gilbert-Elliott bursts of the same mean);
-* link failures: one edge of the leader down 4-8 s, random failure/recovery of
-  every edge, the virtual-leader link lost at 6 s;
-* vehicle failures at 6 s: a leaf (hover, fall, leave) and a cut vertex (hover);
+``ideal``       ideal links (ERRATA C4), the thesis numbers 338.7 / 79.65;
+``delay``       constant extra delay 0-9 rounds (latency 10-100 ms at T = 10 ms);
+``jitter``      per-packet delay uniform on {0..hi} rounds (``links.delay`` tables);
+``period``      per-link period ``links.send_every`` = 1, 2, 5, 10 rounds;
+``loss``        Bernoulli packet loss 0-50 %;
+``bursts``      Gilbert-Elliott loss (bursts of 10 rounds) of mean 9-50 %;
+``faults_<graph>``  one sweep per graph, a named-case axis ``fault``: an edge of
+                the leader down 4-8 s, random failure/recovery of every edge, the
+                virtual-leader link lost at 6 s, and at 6 s a leaf (hover, fall,
+                leave) and a cut vertex (hover) failing.
 
-and the delay margin of the consensus from the exact lifted map. It writes
-``fig_delay.png``, ``fig_loss.png``, ``fig_link_faults.png``,
-``fig_vehicle_faults.png``, ``fig_delay_margin.png``, ``runs.csv``,
-``summary.json`` and ``summary.md`` (what holds and what does not, with numbers).
+The graphs are a named-case axis ``graph`` (``graph.kind`` with its seed). The
+study then writes, from the stores, ``fig_delay.png``, ``fig_jitter_period.png``,
+``fig_loss.png``, ``fig_link_faults.png``, ``fig_vehicle_faults.png``,
+``fig_delay_margin.png``, ``findings.json`` and ``summary.md`` (what holds and
+what does not, with numbers). ``--resume`` continues an interrupted study; on a
+finished one it only redraws.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import os
-import time
-from concurrent.futures import ProcessPoolExecutor
+import math
 from pathlib import Path
 
 import numpy as np
 
 from . import InputError, atomic_output_dir, write_json
 
-__all__ = ["add_arguments", "main", "run", "cases"]
+__all__ = ["add_arguments", "main", "run", "specs", "graph_cases", "collect"]
 
 DELAYS = (0, 1, 2, 4, 6, 9)  # extra rounds: latency 10 .. 100 ms at T = 10 ms
+JITTER = (2, 4, 8)  # per-packet extra delay uniform on {0 .. hi} rounds
+PERIODS = (1, 2, 5, 10)  # links.send_every: the link period in rounds
 LOSSES = (0.0, 0.1, 0.2, 0.3, 0.5)
+BURSTS = (0.01, 0.05, 0.1)  # Gilbert-Elliott p_gb with p_bg = 0.1: mean loss 9 %, 33 %, 50 %
+P_BG = 0.1
 T = 0.01
+FAIL_TIME = 6.0
+PRODUCTS = (
+    "fig_delay.png",
+    "fig_jitter_period.png",
+    "fig_loss.png",
+    "fig_link_faults.png",
+    "fig_vehicle_faults.png",
+    "fig_delay_margin.png",
+    "findings.json",
+    "summary.md",
+)
+BASE = {
+    "run": {"name": "network", "duration": 12.0},
+    "links": {"mode": "networked"},
+}
 
 
-def _graphs(random_trees: int):
-    import formation_blocks as fb
-
-    out = [("thesis tree", fb.THESIS_TREE)]
+def graph_cases(random_trees: int = 2) -> dict[str, dict]:
+    """The graphs of the study as named cases: name -> scenario keys."""
+    out = {"thesis tree": {"graph.kind": "thesis"}}
     for s in range(random_trees):
-        out.append((f"random tree {s + 1}", fb.CommunicationGraph.erdos_renyi_tree(6, rng=20 + s)))
+        out[f"random tree {s + 1}"] = {
+            "graph.kind": "erdos_renyi",
+            "graph.seed": 20 + s,
+            "formation.n": 6,
+        }
     return out
+
+
+def _graph(case: dict):
+    from formation_blocks.sweeps import build_scenario
+
+    return build_scenario(BASE, case).communication_graph
 
 
 def _leaf_and_cut(graph):
@@ -57,235 +91,340 @@ def _leaf_and_cut(graph):
     return leaf, cut
 
 
-def cases(quick: bool = False, random_trees: int = 2) -> list[dict]:
-    """Every run of the study, as plain dicts (picklable, for the process pool)."""
-    delays = (0, 4) if quick else DELAYS
-    losses = (0.0, 0.3) if quick else LOSSES
-    out = []
-    for gname, graph in _graphs(0 if quick else random_trees):
-        leader = graph.leaders[0]
-        first_edge = (leader, min(graph.neighbors(leader)))
-        leaf, cut = _leaf_and_cut(graph)
-        for corr in (False, True):
-            base = {"graph": gname, "correction": corr}
-            out.append({**base, "sweep": "delay", "label": "ideal", "links": "ideal", "x": 0.0})
-            for d in delays:
-                out.append({**base, "sweep": "delay", "label": f"d={d}", "delay": d,
-                            "x": (1 + d) * T * 1e3})  # fmt: skip
-            for p in losses:
-                if p > 0:
-                    out.append({**base, "sweep": "loss", "label": f"p={p:g}", "loss": p,
-                                "x": 100 * p})  # fmt: skip
-            if not quick:
-                out.append({**base, "sweep": "loss_ge", "label": "GE 30 %", "x": 30.0,
-                            "ge": (0.3 / 7, 0.1)})  # fmt: skip  # mean 30 %, bursts of 10
-            link_cases = [
-                ("edge down 4-8 s", [("link", first_edge, 4.0, 8.0)]),
-                ("VL link lost at 6 s", [("link", (0, leader), 6.0, None)]),
-            ]
-            if not quick:
-                link_cases.insert(1, ("random failures", [("random", 3.0, 0.5, 7)]))
-            for label, spec in link_cases:
-                out.append({**base, "sweep": "link_faults", "label": label, "faults": spec})
-            vehicle_cases = [(leaf, "hover")]
-            if not quick:
-                vehicle_cases += [(leaf, "fall"), (leaf, "leave")]
-                if cut is not None:
-                    vehicle_cases.append((cut, "hover"))
-            for v, mode in vehicle_cases:
-                kind = "leaf" if v == leaf else "cut vertex"
-                out.append({**base, "sweep": "vehicle_faults", "label": f"{kind} {v} {mode}",
-                            "faults": [("vehicle", v, 6.0, mode)]})  # fmt: skip
+def fault_cases(graph, quick: bool = False) -> dict[str, tuple[str, dict]]:
+    """The fault cases of one graph: name -> (kind, scenario keys); kind "link" or "vehicle"."""
+    leader = graph.leaders[0]
+    other = min(graph.neighbors(leader))
+    leaf, cut = _leaf_and_cut(graph)
+    out = {"no fault": ("none", {})}
+    out[f"edge {leader}-{other} down 4-8 s"] = (
+        "link",
+        {"faults": [{"kind": "link", "edge": [leader, other], "start": 4.0, "end": 8.0}]},
+    )
+    if not quick:
+        out["random link failures"] = (
+            "link",
+            {"faults": [{"kind": "random_links", "mttf": 3.0, "mttr": 0.5, "seed": 7}]},
+        )
+    out[f"VL link lost at {FAIL_TIME:g} s"] = (
+        "link",
+        {"faults": [{"kind": "link", "edge": [0, leader], "start": FAIL_TIME}]},
+    )
+    vehicles = [(leaf, "leaf", "hover")]
+    if not quick:
+        vehicles += [(leaf, "leaf", "fall"), (leaf, "leaf", "leave")]
+        if cut is not None:
+            vehicles.append((cut, "cut vertex", "hover"))
+    for v, what, mode in vehicles:
+        fault = {"kind": "vehicle", "vehicle": v, "time": FAIL_TIME, "mode": mode}
+        out[f"{what} {v} {mode}"] = ("vehicle", {"faults": [fault]})
     return out
 
 
-def _build_faults(spec):
-    import formation_blocks as fb
-
-    faults = []
-    for item in spec or ():
-        if item[0] == "link":
-            _, edge, start, end = item
-            faults.append(fb.LinkFault(edge, start=start, end=end if end is not None else np.inf))
-        elif item[0] == "random":
-            _, mttf, mttr, seed = item
-            faults.append(fb.RandomLinkFailures(mttf=mttf, mttr=mttr, seed=seed))
-        else:
-            _, v, t, mode = item
-            faults.append(fb.VehicleFault(v, time=t, mode=mode))
-    return faults
+def _safe(name: str) -> str:
+    return name.replace(" ", "_")
 
 
-def run_case(case: dict) -> dict:
-    """One formation run of the study; the metrics the figures and the summary use."""
-    import formation_blocks as fb
-    from formation_blocks.engine import SimulationError
+def specs(quick: bool = False, random_trees: int = 2) -> dict[str, dict]:
+    """The study's sweeps, part name -> sweep (the form of a sweep file, as a dict).
 
-    graph = dict(_graphs(2))[case["graph"]]
-    kwargs = {"graph": graph, "correction": case["correction"]}
-    if case.get("links") == "ideal":
-        kwargs["links"] = "ideal"
-    else:
-        loss = case.get("loss", 0.0)
-        if "ge" in case:
-            loss = fb.GilbertElliott(*case["ge"])
-        kwargs["links"] = "networked"
-        kwargs["network"] = fb.NetworkModel(delay=case.get("delay", 0), loss=loss, seed=1)
-        kwargs["faults"] = _build_faults(case.get("faults"))
-    start = time.process_time()
-    row = {k: v for k, v in case.items() if k not in ("faults", "ge")}
-    try:
-        run = fb.run_formation(warn=False, **kwargs)
-    except SimulationError as err:
-        row.update(status="diverged", error=str(err)[:200])
-        return row
-    m = run.metrics
-    lag = _consensus_lag(run.response, graph.n)
-    row.update(
-        J_r=list(m["J_r"]),
-        J_xi_position=float(lag[0].sum()),
-        J_xi_angle=float(lag[1].sum()),
-        J_ref=m.get("J_ref"),
-        completion_time=m.get("completion_time"),
-    )
-    row.update(
-        status=m["status"],
-        J_total=m["J_total"],
-        J_alpha=float(np.sum(m["J_alpha"])),
-        max_position_error=m["max_position_error"],
-        J_total_excluding_failed=m.get("J_total_excluding_failed", m["J_total"]),
-        J_alpha_excluding_failed=float(np.sum(m.get("J_alpha_excluding_failed", m["J_alpha"]))),
-        failed=m.get("failed_vehicles", []),
-        unreachable=m.get("unreachable_vehicles", []),
-        unreachable_seconds=m.get("unreachable_seconds", {}),
-        cpu_seconds=time.process_time() - start,
-    )
-    return row
+    Parameters
+    ----------
+    quick : bool
+        The thesis tree only, two or three values per axis (the smoke test).
+    random_trees : int
+        Random spanning trees besides the thesis tree (ignored when quick).
 
-
-def _consensus_lag(response, n):
-    """Per vehicle, integral of ||xi_c - xi_i||_1 over 0-12 s: positions [m s], angles [rad s].
-
-    What the network is directly responsible for: how far each vehicle's frame
-    is from the controlled reference frame the leader broadcasts.
+    Returns
+    -------
+    dict
+        Part name -> sweep dict (:func:`formation_blocks.sweeps.load_sweep`).
     """
-    from formation_blocks.metrics import signal
+    graphs = graph_cases(0 if quick else random_trees)
+    corr = {"correction.enabled": [True, False]}
+    delays = (0, 4) if quick else DELAYS
+    jitter = (4,) if quick else JITTER
+    periods = (1, 5) if quick else PERIODS
+    losses = (0.3,) if quick else LOSSES
+    bursts = (0.05,) if quick else BURSTS
 
-    t = np.asarray(response.time)
-    xc = signal(response, "xi_c", 6)
-    out = np.zeros((2, n))
-    for i in range(1, n + 1):
-        err = np.abs(xc - signal(response, f"xi{i}", 6))
-        out[0, i - 1] = np.trapezoid(err[:3].sum(axis=0), t)
-        out[1, i - 1] = np.trapezoid(err[3:].sum(axis=0), t)
+    def part(name, description, grid, fixed=None, base=None):
+        many = {"graph": graphs} if len(graphs) > 1 else {}
+        fixed = dict(fixed or {})
+        if len(graphs) == 1 and "graph.kind" not in fixed:
+            fixed.update(next(iter(graphs.values())))
+        return {
+            "name": f"network-{name}",
+            "description": description,
+            "base": base or BASE,
+            "fixed": fixed,
+            "trace_step": 0.1,
+            "grid": {**many, **grid, **corr},
+        }
+
+    out = {
+        "ideal": {
+            "name": "network-ideal",
+            "description": "ideal links (ERRATA C4): the thesis numbers",
+            "base": {**BASE, "links": {"mode": "ideal"}},
+            "grid": dict(corr),
+        },
+        "delay": part(
+            "delay",
+            "constant extra delay (latency (1 + d) x 10 ms)",
+            {"links.delay": list(delays)},
+        ),  # fmt: skip
+        "jitter": part(
+            "jitter",
+            "per-packet delay uniform on {0..hi} extra rounds",
+            {"links.delay": [{"uniform": [0, h]} for h in jitter]},
+            {"links.seed": 1},
+        ),  # fmt: skip
+        "period": part(
+            "period",
+            "every link sends every k-th round (period k x 10 ms)",
+            {"links.send_every": list(periods)},
+        ),  # fmt: skip
+        "loss": part(
+            "loss",
+            "Bernoulli packet loss, the receiver holds",
+            {"links.loss": list(losses)},
+            {"links.seed": 1},
+        ),  # fmt: skip
+        "bursts": part(
+            "bursts",
+            f"Gilbert-Elliott loss, bursts of {1 / P_BG:g} rounds",
+            {"links.loss": [{"gilbert_elliott": {"p_gb": p, "p_bg": P_BG}} for p in bursts]},
+            {"links.seed": 1},
+        ),  # fmt: skip
+    }
+    for gname, case in graphs.items():
+        cases = fault_cases(_graph(case), quick)
+        out[f"faults_{_safe(gname)}"] = {
+            "name": f"network-faults-{_safe(gname)}",
+            "description": f"link and vehicle failures on the {gname}",
+            "base": BASE,
+            "fixed": {**case, "links.seed": 1},
+            "trace_step": 0.1,
+            "grid": {"fault": {k: v for k, (_, v) in cases.items()}, **corr},
+        }
     return out
+
+
+# --------------------------------------------------------------------------
+# rows from the stores
+
+
+def _x(part: str, value) -> float:
+    """The figure's x of a run: latency or period [ms], or mean loss [%]."""
+    if part == "delay":
+        return (1 + int(value)) * T * 1e3
+    if part == "jitter":
+        lo, hi = value["uniform"]
+        return (1 + (lo + hi) / 2) * T * 1e3  # mean latency
+    if part == "period":
+        return int(value) * T * 1e3
+    if part == "loss":
+        return 100 * float(value)
+    if part == "bursts":
+        p = value["gilbert_elliott"]["p_gb"]
+        return 100 * p / (p + P_BG)
+    return 0.0
+
+
+def collect(stores: dict, spec_of: dict, quick: bool, random_trees: int) -> list[dict]:
+    """One row per stored run of every part (plain dicts: the figures' and summary's input).
+
+    Parameters
+    ----------
+    stores : dict
+        Part name -> the part's dataset (``results.zarr``).
+    spec_of : dict
+        Part name -> its sweep (:func:`specs`).
+    quick : bool
+    random_trees : int
+
+    Returns
+    -------
+    list of dict
+        ``part``, ``graph``, ``correction``, ``label``, ``x``, ``kind`` (faults),
+        ``status``, ``J_total``, ``J_alpha`` (sum over vehicles [rad s]), ``J_xi``
+        (sum [m s]), ``J_r`` and ``unreachable_s`` (per vehicle), ``failed``.
+    """
+    import tomllib
+
+    from .sweep import runs_table
+
+    graphs = graph_cases(0 if quick else random_trees)
+    kinds = {}
+    for gname, case in graphs.items():
+        for label, (kind, _) in fault_cases(_graph(case), quick).items():
+            kinds[(gname, label)] = kind
+    rows = []
+    for part, ds in stores.items():
+        table = runs_table(ds)
+        n = int(ds.sizes["vehicle"])
+        per = {k: ds[k].values for k in ("J_r", "J_alpha", "J_xi", "unreachable_s",
+                                         "vehicle_failed") if k in ds}  # fmt: skip
+        fixed_graph = None
+        if part.startswith("faults_"):
+            fixed_graph = next(g for g in graphs if _safe(g) == part[len("faults_") :])
+        elif part != "ideal" and "graph" not in table:
+            fixed_graph = next(iter(graphs))
+        for run, r in table.iterrows():
+            graph = fixed_graph or r.get("graph", "thesis tree")
+            row = {
+                "part": part,
+                "graph": graph,
+                "correction": bool(r["correction.enabled"]),
+                "status": r["status"],
+            }
+            if part == "ideal":
+                row.update(label="ideal", x=0.0)
+            elif part.startswith("faults_"):
+                row.update(label=r["fault"], kind=kinds[(graph, r["fault"])])
+            else:
+                key = {"delay": "links.delay", "jitter": "links.delay",
+                       "period": "links.send_every", "loss": "links.loss",
+                       "bursts": "links.loss"}[part]  # fmt: skip
+                label = r[key]
+                value = tomllib.loads(f"v = {label}")["v"] if isinstance(label, str) else label
+                row.update(label=str(label), x=_x(part, value), value=value)
+            if r["status"] in ("finished", "limits infeasible"):
+                row.update(
+                    J_total=float(r["J_total"]),
+                    J_alpha=float(np.nansum(per["J_alpha"][run])),
+                    J_xi=float(np.nansum(per["J_xi"][run])) if "J_xi" in per else 0.0,
+                    J_r=[float(v) for v in per["J_r"][run][:n]],
+                    unreachable_s=(
+                        [float(v) for v in per["unreachable_s"][run]]
+                        if "unreachable_s" in per and np.isfinite(per["unreachable_s"][run]).all()
+                        else [0.0] * n
+                    ),
+                    failed=(
+                        [i + 1 for i, f in enumerate(per["vehicle_failed"][run]) if f == 1]
+                        if "vehicle_failed" in per
+                        else []
+                    ),
+                )
+            rows.append(row)
+    return rows
 
 
 # --------------------------------------------------------------------------
 # figures
 
-
-def _series(rows, sweep, graph, corr, key):
-    pts = sorted(
-        (r["x"], r.get(key, np.nan))
-        for r in rows
-        if r["sweep"] == sweep and r["graph"] == graph and r["correction"] == corr
-    )
-    if sweep == "loss":  # 0 % loss: the 10 ms run of the delay sweep
-        pts.insert(0, (0.0, _baseline(rows, graph, corr).get(key, np.nan)))
-    return np.array([p[0] for p in pts]), np.array([p[1] for p in pts], dtype=float)
+METRIC_AXES = (
+    ("J_total", "J_total (5.14) [m s]", "formation tracking"),
+    ("J_alpha", r"$\sum_i J_{\alpha,i}$ (5.11) [rad s]", "heading consensus"),
+    ("J_xi", r"$\sum_i \int \|\xi_c - \xi_i\|_1$, positions [m s]",
+     "lag behind the controlled reference"),
+)  # fmt: skip
 
 
-def _line_figure(rows, sweeps, xlabel, title, path):
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    graphs = sorted({r["graph"] for r in rows}, key=lambda g: (g != "thesis tree", g))
-    colors = dict(zip(graphs, ("C0", "C1", "C2", "C3"), strict=False))
-    for ax, key, ylabel in (
-        (axes[0], "J_total", "J_total [m s]"),
-        (axes[1], "J_xi_position", r"$\sum_i \int \|\xi_c - \xi_i\|_1$ (position part) [m s]"),
-    ):
-        for g in graphs:
-            for corr, style in ((False, "--"), (True, "-")):
-                xs, ys = [], []
-                for sweep in sweeps:
-                    x, y = _series(rows, sweep, g, corr, key)
-                    xs.append(x)
-                    ys.append(y)
-                x, y = np.concatenate(xs), np.concatenate(ys)
-                order = np.argsort(x, kind="stable")
-                ax.plot(x[order], y[order], style, marker="o", color=colors[g],
-                        label=f"{g}, {'with' if corr else 'without'} correction")  # fmt: skip
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
-    axes[0].set_title("formation tracking")
-    axes[1].set_title("consensus lag behind the controlled reference")
-    axes[0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _bar_figure(rows, sweep, title, path, excluding=False):
-    import matplotlib.pyplot as plt
-
-    graphs = sorted({r["graph"] for r in rows}, key=lambda g: (g != "thesis tree", g))
-    fig, axes = plt.subplots(1, len(graphs), figsize=(5.5 * len(graphs), 4.6), squeeze=False)
-    for ax, g in zip(axes[0], graphs, strict=True):
-        base = {c: _baseline(rows, g, c) for c in (False, True)}
-        sel = [r for r in rows if r["sweep"] == sweep and r["graph"] == g]
-        labels = list(dict.fromkeys(r["label"] for r in sel))
-        labels = ["no fault", *labels]
-        width = 0.2 if excluding else 0.38
-        for k, corr in enumerate((False, True)):
-            vals, excl, before = [], [], []
-            for lab in labels:
-                if lab == "no fault":
-                    r = base[corr]
-                else:
-                    r = next(r for r in sel if r["label"] == lab and r["correction"] == corr)
-                vals.append(r.get("J_total", np.nan))
-                if "J_r" in r and lab != "no fault":
-                    mine, ref = _survivors(r, base[corr])
-                else:
-                    mine, ref = np.nan, np.nan
-                excl.append(mine)
-                before.append(ref)
-            x = np.arange(len(labels))
-            off = (k - 0.5) * (2 * width if excluding else width)
-            ax.bar(x + off, vals, width, color=f"C{k}",
-                   label=f"{'with' if corr else 'without'} correction" +
-                   (", all vehicles" if excluding else ""))  # fmt: skip
-            if excluding:
-                ax.bar(x + off + width, excl, width, color=f"C{k}", alpha=0.45,
-                       hatch="//", label=f"{'with' if corr else 'without'} correction, "
-                       "survivors only")  # fmt: skip
-                ax.plot(x + off + width, before, "k_", markersize=14, mew=2,
-                        label="survivors without the fault" if k else None)  # fmt: skip
-        ax.set_xticks(np.arange(len(labels)))
-        ax.set_xticklabels(labels, rotation=25, ha="right", fontsize=8)
-        ax.set_ylabel("J_total [m s]")
-        ax.set_yscale("log")
-        ax.set_title(g)
-        ax.grid(True, axis="y", alpha=0.3)
-    handles, labels_ = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels_, loc="lower center", ncol=3, fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+def _graphs_of(rows):
+    return sorted({r["graph"] for r in rows}, key=lambda g: (g != "thesis tree", g))
 
 
 def _baseline(rows, graph, corr):
+    """The 10 ms run (delay 0) of a graph: the reference of every other condition."""
     return next(
         r
         for r in rows
-        if r["sweep"] == "delay" and r["graph"] == graph and r["correction"] == corr
-        and r.get("delay") == 0
+        if r["part"] == "delay" and r["graph"] == graph and r["correction"] == corr
+        and r["x"] == 1e3 * T and "J_total" in r
     )  # fmt: skip
+
+
+def _ideal(rows, corr):
+    return next((r for r in rows if r["part"] == "ideal" and r["correction"] == corr), None)
+
+
+def _line_figure(rows, parts, xlabel, title, path, ideal=False):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.6))
+    graphs = _graphs_of(rows)
+    colors = dict(zip(graphs, ("C0", "C1", "C2", "C3", "C4"), strict=False))
+    markers = ("o", "s", "^", "D")
+    for ax, (key, ylabel, sub) in zip(axes, METRIC_AXES, strict=True):
+        for g in graphs:
+            for corr, style in ((True, "-"), (False, "--")):
+                for k, part in enumerate(parts):
+                    pts = sorted(
+                        (r["x"], r[key])
+                        for r in rows
+                        if r["part"] == part and r["graph"] == g and r["correction"] == corr
+                        and key in r
+                    )  # fmt: skip
+                    if part == "loss" or part == "bursts":  # 0 %: the lossless 10 ms run
+                        pts.insert(0, (0.0, _baseline(rows, g, corr)[key]))
+                    if not pts:
+                        continue
+                    x, y = np.array(pts).T
+                    label = f"{g}, {'with' if corr else 'without'} correction"
+                    if len(parts) > 1:
+                        label += f" ({part})"
+                    ax.plot(x, y, style, marker=markers[k % 4], color=colors[g], label=label,
+                            alpha=0.9 if corr else 0.6)  # fmt: skip
+        if ideal:
+            for corr, m in ((True, "*"), (False, "X")):
+                r = _ideal(rows, corr)
+                if r is not None and key in r:
+                    ax.plot([0.0], [r[key]], m, color="k", markersize=10,
+                            label=f"ideal links, {'with' if corr else 'without'} correction")  # fmt: skip
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(sub)
+        ax.grid(True, alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.16 if len(labels) > 8 else 0.1, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _bar_figure(rows, kind, title, path):
+    import matplotlib.pyplot as plt
+
+    graphs = _graphs_of(rows)
+    fig, axes = plt.subplots(2, len(graphs), figsize=(5.6 * len(graphs), 8.0), squeeze=False)
+    for col, g in enumerate(graphs):
+        sel = [r for r in rows if r["part"].startswith("faults_") and r["graph"] == g]
+        labels = ["no fault"] + list(dict.fromkeys(r["label"] for r in sel if r["kind"] == kind))
+        x = np.arange(len(labels))
+        for row, (key, ylabel) in enumerate(
+            (("J_total", "J_total [m s]"), ("J_xi", r"$\sum_i \int\|\xi_c-\xi_i\|_1$ [m s]"))
+        ):
+            ax = axes[row][col]
+            for k, corr in enumerate((True, False)):
+                vals, survivors = [], []
+                for lab in labels:
+                    r = next((r for r in sel if r["label"] == lab and r["correction"] == corr), {})
+                    vals.append(r.get(key, np.nan))
+                    if key == "J_total" and r.get("failed"):
+                        survivors.append(_survivors(r)[0])
+                    else:
+                        survivors.append(np.nan)
+                off = (k - 0.5) * 0.4
+                ax.bar(x + off, vals, 0.38, color=f"C{k}",
+                       label=f"{'with' if corr else 'without'} correction")  # fmt: skip
+                if key == "J_total" and np.isfinite(survivors).any():
+                    ax.plot(x + off, survivors, "k_", markersize=16, mew=2,
+                            label="survivors only" if k == 0 else None)  # fmt: skip
+            ax.set_xticks(x)
+            ax.set_xticklabels(labels, rotation=25, ha="right", fontsize=8)
+            ax.set_ylabel(ylabel)
+            ax.set_yscale("log")
+            ax.grid(True, axis="y", alpha=0.3)
+            if row == 0:
+                ax.set_title(g)
+        axes[0][col].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _margin_figure(graphs, path):
@@ -303,9 +442,13 @@ def _margin_figure(graphs, path):
         axes[0].plot(latency, [radius_formula(graph, T, int(d)) for d in rounds], "-",
                      color=f"C{k}", alpha=0.5, label=f"{g}: max(e^-kT, |mu|^(1/(1+d)))")  # fmt: skip
         axes[1].plot(latency, m.time_constant, "o-", color=f"C{k}", label=g)
-        out[g] = {"radius": m.radius, "time_constant": m.time_constant, "margin_rounds": m.rounds}
+        out[g] = {
+            "radius": [float(v) for v in m.radius],
+            "time_constant": [float(v) for v in m.time_constant],
+            "margin_rounds": m.rounds,
+        }
     axes[0].axhline(1.0, color="k", lw=0.8)
-    axes[0].set_ylabel(r"spectral radius $\rho(F_d)$")
+    axes[0].set_ylabel(r"spectral radius $\rho(F_d)$ [-]")
     axes[0].set_title("stability of the networked consensus (< 1: stable)")
     axes[1].set_ylabel("time constant of the slowest mode [s]")
     axes[1].set_title("what a delay costs: speed")
@@ -314,7 +457,7 @@ def _margin_figure(graphs, path):
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return out
 
@@ -323,94 +466,242 @@ def _margin_figure(graphs, path):
 # the study
 
 
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from .sweep import add_sweep_options
+
+    parser.add_argument("--out", required=True, help="output folder (one sweep per part)")
+    add_sweep_options(parser)
+    parser.add_argument("--quick", action="store_true",
+                        help="the thesis tree, a few values per axis (smoke test)")  # fmt: skip
+    parser.add_argument("--random-trees", type=int, default=2, help="random trees (default 2)")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.random_trees < 0 or (args.workers is not None and args.workers < 1):
+        raise InputError("--random-trees must be >= 0 and --workers >= 1")
+    result = run(args.out, args=args, quick=args.quick, random_trees=args.random_trees)
+    print(f"{len(result['rows'])} runs in {len(result['parts'])} sweeps; see "
+          f"{Path(args.out) / 'summary.md'}")  # fmt: skip
+    return 0
+
+
 def run(
-    out_dir, quick: bool = False, random_trees: int = 2, workers: int = 2, replot: bool = False
+    out_dir,
+    args: argparse.Namespace | None = None,
+    quick: bool = False,
+    random_trees: int = 2,
+    **kw,
 ) -> dict:
-    """Run every case, write the figures, ``runs.csv``, ``summary.json`` and ``summary.md``.
+    """Run every part (a sweep each) into ``out_dir``, then the study's figures and summary.
 
-    ``replot``: read the runs from ``out_dir/summary.json`` instead of running them.
+    Parameters
+    ----------
+    out_dir : path
+        Output folder: ``<part>/`` per sweep, the figures, ``findings.json``, ``summary.md``.
+    args : argparse.Namespace, optional
+        ``--scheduler``, ``--workers``, ``--resume`` (:func:`~.sweep.add_sweep_options`).
+    quick : bool
+        The smoke-test grid (:func:`specs`).
+    random_trees : int
+        Random trees besides the thesis tree.
+    **kw
+        Passed to :func:`formation_blocks.sweep` (``workers``, ``resume``, ``scheduler``).
+
+    Returns
+    -------
+    dict
+        ``rows`` (:func:`collect`), ``findings``, ``parts`` (part -> dataset).
     """
-    import json
-
     import matplotlib
 
     matplotlib.use("Agg")
-    todo = cases(quick, random_trees)
-    started = time.perf_counter()
-    if replot:
-        try:
-            old = json.loads((Path(out_dir) / "summary.json").read_text())
-        except (OSError, ValueError) as err:
-            raise InputError(f"--replot needs {out_dir}/summary.json: {err}") from err
-        rows, wall, quick = old["runs"], old["wall_seconds"], old["quick"]
-        todo = rows
-    elif workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            rows = list(pool.map(run_case, todo))
-    else:
-        rows = [run_case(c) for c in todo]
-    if not replot:
-        wall = time.perf_counter() - started
-    graphs = _graphs(0 if quick else random_trees)
-    with atomic_output_dir(out_dir) as tmp:
-        tmp = Path(tmp)
-        _line_figure(rows, ("delay",), "latency [ms] (0: ideal links)",
-                     "J against the communication latency (constant delay)",
-                     tmp / "fig_delay.png")  # fmt: skip
-        _line_figure(rows, ("loss",) + (("delay",) if False else ()), "packet loss [%]",
-                     "J against Bernoulli packet loss (10 ms rounds, receiver holds)",
-                     tmp / "fig_loss.png")  # fmt: skip
-        _bar_figure(rows, "link_faults", "J with failed links", tmp / "fig_link_faults.png")
-        _bar_figure(rows, "vehicle_faults", "J with a failed vehicle (at 6 s)",
-                    tmp / "fig_vehicle_faults.png", excluding=True)  # fmt: skip
-        margin = _margin_figure(graphs, tmp / "fig_delay_margin.png")
-        keys = sorted({k for r in rows for k in r})
-        with open(tmp / "runs.csv", "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=keys)
-            writer.writeheader()
-            for r in rows:
-                writer.writerow({k: r.get(k, "") for k in keys})
-        summary = {"runs": rows, "delay_margin": margin, "wall_seconds": wall,
-                   "quick": quick}  # fmt: skip
-        (tmp / "summary.md").write_text(_summary_md(rows, margin, graphs, wall, len(todo)))
-        write_json(tmp / "summary.json", summary)
-    return summary
+    from formation_blocks.sweeps import SMALL_SWEEP, _machine_workers, load_sweep
+
+    from .sweep import run_sweep
+
+    options = {}
+    if args is not None:
+        options = {k: getattr(args, k, None) for k in ("scheduler", "workers", "resume")}
+    options.update(kw)
+    options = {k: v for k, v in options.items() if v is not None}
+    out = Path(out_dir)
+    spec_of = specs(quick, random_trees)
+    parsed = {name: load_sweep(spec) for name, spec in spec_of.items()}  # every error first
+    total = sum(len(s) for s in parsed.values())
+    workers = options.get("workers")
+    cluster = None
+    if "scheduler" not in options and workers != 1 and total > SMALL_SWEEP:
+        from distributed import LocalCluster
+
+        count = workers or _machine_workers()
+        cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=40)  # fmt: skip
+        options["scheduler"] = cluster.scheduler_address
+        options.pop("workers", None)
+    stores = {}
+    try:
+        with atomic_output_dir(out, PRODUCTS) as tmp:
+            for name, spec in parsed.items():
+                stores[name] = run_sweep(spec, out / name, **options)
+            rows = collect(stores, spec_of, quick, random_trees)
+            findings = _write_products(rows, Path(tmp), quick, random_trees, total)
+    finally:
+        if cluster is not None:
+            cluster.close()
+    return {"rows": rows, "findings": findings, "parts": stores}
 
 
-def _cell(r):
-    if not r:
-        return "-"
-    if "J_total" not in r:
-        return r.get("status", "-")
-    return f"{r['J_total']:.1f} / {r.get('J_xi_position', float('nan')):.2f}"
+def _write_products(rows, tmp: Path, quick, random_trees, total) -> dict:
+    graphs = [(g, _graph(c)) for g, c in graph_cases(0 if quick else random_trees).items()]
+    _line_figure(rows, ("delay",), "latency (1 + d) x 10 ms [ms] (0: ideal links)",
+                 "J against the communication latency (constant delay)",
+                 tmp / "fig_delay.png", ideal=True)  # fmt: skip
+    _line_figure(rows, ("jitter", "period"),
+                 "mean latency (jitter) or link period k x 10 ms (period) [ms]",
+                 "J against per-packet jitter and the per-link period (links.send_every)",
+                 tmp / "fig_jitter_period.png")  # fmt: skip
+    _line_figure(rows, ("loss", "bursts"), "mean packet loss [%]",
+                 "J against packet loss: Bernoulli and Gilbert-Elliott bursts (receiver holds)",
+                 tmp / "fig_loss.png")  # fmt: skip
+    _bar_figure(rows, "link", "J with failed links", tmp / "fig_link_faults.png")
+    _bar_figure(rows, "vehicle", f"J with a failed vehicle (at {FAIL_TIME:g} s)",
+                tmp / "fig_vehicle_faults.png")  # fmt: skip
+    margin = _margin_figure(graphs, tmp / "fig_delay_margin.png")
+    findings = _findings(rows, graphs, margin)
+    write_json(tmp / "findings.json", {"findings": findings, "delay_margin": margin,
+                                       "runs": total, "quick": quick})  # fmt: skip
+    (tmp / "summary.md").write_text(_summary_md(rows, graphs, margin, findings, total) + "\n")
+    return findings
+
+
+# --------------------------------------------------------------------------
+# findings and summary
 
 
 def _pct(new, old):
-    return 100.0 * (new / old - 1.0)
+    return 100.0 * (new / old - 1.0) if old else float("nan")
 
 
-def _summary_md(rows, margin, graphs, wall, count) -> str:
+def _survivors(row, base=None):
+    """J_total of the vehicles that did not fail, in the faulted run (and in ``base``)."""
+    failed = set(row.get("failed") or [])
+    keep = [k for k in range(len(row["J_r"])) if k + 1 not in failed]
+    mine = sum(row["J_r"][k] for k in keep)
+    return mine, (sum(base["J_r"][k] for k in keep) if base else float("nan"))
+
+
+def _get(rows, graph, corr, part, label=None, x=None):
+    for r in rows:
+        if (r["graph"], r["correction"], r["part"]) == (graph, corr, part) and "J_total" in r:
+            if (label is None or r["label"] == label) and (x is None or math.isclose(r["x"], x)):
+                return r
+    return None
+
+
+def _findings(rows, graphs, margin) -> dict:
+    """The numbers the verdict quotes, per graph and correction setting."""
     from formation_blocks.delay_margin import _modes
 
-    def get(graph, corr, sweep, label):
-        for r in rows:
-            if (r["graph"], r["correction"], r["sweep"], r["label"]) == (
-                graph,
-                corr,
-                sweep,
-                label,
-            ):
-                return r
-        return None
+    out: dict = {"graphs": {}}
+    for g, graph in graphs:
+        mu = float(np.max(np.abs(_modes(graph))))
+        per = {"max_abs_mu": mu, "time_constant_over_latency": 1 / -np.log(mu)}
+        for corr in (True, False):
+            base = _baseline(rows, g, corr)
+            side = {"J_total_10ms": base["J_total"], "J_alpha_10ms": base["J_alpha"],
+                    "J_xi_10ms": base["J_xi"]}  # fmt: skip
+            for part in ("delay", "jitter", "period", "loss", "bursts"):
+                sel = [r for r in rows if r["part"] == part and r["graph"] == g
+                       and r["correction"] == corr and "J_total" in r]  # fmt: skip
+                if not sel:
+                    continue
+                worst = max(sel, key=lambda r: r["x"])
+                side[part] = {
+                    "x": worst["x"], "label": worst["label"],
+                    "J_total": worst["J_total"], "J_alpha": worst["J_alpha"],
+                    "J_xi": worst["J_xi"],
+                    "J_total_change_pct": _pct(worst["J_total"], base["J_total"]),
+                    "J_alpha_change_pct": _pct(worst["J_alpha"], base["J_alpha"]),
+                    "J_xi_ratio": worst["J_xi"] / base["J_xi"] if base["J_xi"] else None,
+                }  # fmt: skip
+            faults = {}
+            nofault = _get(rows, g, corr, f"faults_{_safe(g)}", "no fault")
+            for r in rows:
+                if r["part"] != f"faults_{_safe(g)}" or r["correction"] != corr:
+                    continue
+                if r["label"] == "no fault" or "J_total" not in r:
+                    continue
+                mine, before = _survivors(r, nofault)
+                faults[r["label"]] = {
+                    "kind": r["kind"], "J_total": r["J_total"], "J_alpha": r["J_alpha"],
+                    "J_xi": r["J_xi"], "J_total_survivors": mine,
+                    "J_total_survivors_no_fault": before,
+                    "J_xi_no_fault": nofault["J_xi"],
+                    "cut_off": {str(i + 1): s for i, s in enumerate(r["unreachable_s"]) if s > 0},
+                    "failed": r["failed"],
+                }  # fmt: skip
+            side["faults"] = faults
+            per["with" if corr else "without"] = side
+        out["graphs"][g] = per
+    net = [r for r in rows if r["part"] in ("delay", "jitter", "period", "loss", "bursts")]
+    changes, bursts, ratios = [], [], []
+    for r in net:
+        if "J_total" not in r:
+            continue
+        b = _baseline(rows, r["graph"], r["correction"])
+        (bursts if r["part"] == "bursts" else changes).append(_pct(r["J_total"], b["J_total"]))
+        ratios.append(r["J_xi"] / b["J_xi"])
+    out["network_runs"] = {
+        "runs": len(net),
+        "diverged": sum(r["status"] == "diverged" for r in net),
+        "failed": sum(r["status"] == "failed" for r in net),
+        "J_total_change_pct": [min(changes), max(changes)],
+        "bursts_J_total_change_pct": [min(bursts), max(bursts)] if bursts else [0.0, 0.0],
+        "J_xi_ratio_max": max(ratios),
+    }
+    ideal = {c: _ideal(rows, c) for c in (True, False)}
+    out["ideal"] = {
+        ("with" if c else "without"): (r or {}).get("J_total") for c, r in ideal.items()
+    }
+    return out
 
-    lines = ["# Network study: the thesis's robustness claims, measured", ""]
-    lines += [
-        f"{count} runs of the 12-s thesis experiment (line of six, trajectory (5.5)-(5.10)), "
-        f"{wall:.0f} s wall time on a shared, loaded machine. Networked runs use 10 ms "
-        "rounds; a delay d adds d rounds to the one every sampled link has (latency "
-        "(1 + d) x 10 ms). Loss: the receiver holds the last value; seed 1. Faults act "
-        "by silence: receivers drop a neighbour after a 200 ms timeout "
-        "(the default, latency + 20 rounds).",
+
+def _table(rows, graphs, part, values, head) -> list[str]:
+    lines = ["| graph | correction | " + " | ".join(head) + " |",
+             "|---|---|" + "---|" * len(head)]  # fmt: skip
+    for g, _ in graphs:
+        for corr in (True, False):
+            cells = []
+            for p, v in values:
+                r = _baseline(rows, g, corr) if p == "base" else _get(rows, g, corr, p, x=v)
+                cells.append("-" if r is None else
+                             f"{r['J_total']:.1f} / {r['J_alpha']:.2f} / {r['J_xi']:.2f}")  # fmt: skip
+            lines.append(f"| {g} | {'on' if corr else 'off'} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _summary_md(rows, graphs, margin, f, total) -> str:
+    xs = {p: sorted({r["x"] for r in rows if r["part"] == p}) for p in
+          ("delay", "jitter", "period", "loss", "bursts")}  # fmt: skip
+    ideal = f["ideal"]
+    lines = [
+        "# Network study: the thesis's robustness claims, measured",
+        "",
+        f"{total} runs of the 12-s thesis experiment (line of six, trajectory (5.5)-(5.10)) "
+        "in one sweep per part (`<part>/results.zarr`, each with its own `summary.md` and "
+        "`figures/`). Networked runs use 10 ms rounds; a delay d adds d rounds to the one "
+        "every sampled link has (latency (1 + d) x 10 ms). Loss: the receiver holds the last "
+        "value; seed 1. Faults act by silence: receivers drop a neighbour after the links' "
+        "timeout (latency + 20 rounds).",
+        "",
+        "Three measures, each summed over the six vehicles: **J_total** (5.14), each vehicle "
+        "against its *own* desired position (ERRATA C9); **J_alpha** (5.11, ERRATA E8), the "
+        "heading error against the commanded alpha^r; **J_xi** = int_0.5^12 ||xi_c - xi_i||_1 "
+        "(positions), how far each vehicle's frame lags the controlled reference: what the "
+        "network is directly responsible for (zero with ideal links).",
+        "",
+        f"Ideal links (ERRATA C4): J_total {ideal['with']:.1f} with correction, "
+        f"{ideal['without']:.1f} without (the thesis numbers).",
         "",
         "## The claims",
         "",
@@ -419,189 +710,152 @@ def _summary_md(rows, margin, graphs, wall, count) -> str:
         'solution"; also: "the communication network is assumed to be free of delays, '
         'without data losses".',
         "",
+        "Table cells: J_total [m s] / J_alpha [rad s] / J_xi [m s].",
+        "",
+        "## Delay",
+        "",
     ]
-    graph_names = [g for g, _ in graphs]
-    # delay
-    lines += ["## Delay", "", "| graph | correction | ideal | " +
-              " | ".join(f"{(1 + d) * 10} ms" for d in DELAYS if get(graph_names[0], False, "delay", f"d={d}")) +
-              " |", "|---|---|---|" + "---|" * sum(1 for d in DELAYS if get(graph_names[0], False, "delay", f"d={d}"))]  # fmt: skip
-    for g in graph_names:
-        for corr in (False, True):
-            ideal = get(g, corr, "delay", "ideal")
-            cells = [_cell(ideal)]
-            for d in DELAYS:
-                r = get(g, corr, "delay", f"d={d}")
-                if r:
-                    cells.append(_cell(r))
-            lines.append(f"| {g} | {'on' if corr else 'off'} | " + " | ".join(cells) + " |")
-    lines += ["", "Each cell: J_total [m s] / consensus lag sum_i int ||xi_c - xi_i||_1, position "
-              "part [m s]. J_alpha and J_ref are in runs.csv.", ""]  # fmt: skip
-    # delay margin
-    mu = {g: float(np.max(np.abs(_modes(graph)))) for g, graph in graphs}
-    lines += ["### Delay margin (exact lifted map)", ""]
+    lines += _table(rows, graphs, "delay", [("delay", x) for x in xs["delay"]],
+                    [f"{x:.0f} ms" for x in xs["delay"]])  # fmt: skip
+    lines += ["", "### Delay margin (exact lifted map)", ""]
     for g, _ in graphs:
-        m = margin[g]
+        m, mu = margin[g], f["graphs"][g]["max_abs_mu"]
         lines.append(
-            f"* {g}: max|mu(W)| = {mu[g]:.4f}; rho(F_d) = {m['radius'][0]:.4f} at 10 ms, "
+            f"* {g}: max|mu(W)| = {mu:.4f}; rho(F_d) = {m['radius'][0]:.4f} at 10 ms, "
             f"{m['radius'][-1]:.4f} at 100 ms: stable for every delay (no finite margin). "
-            f"Slowest consensus time constant {m['time_constant'][0] * 1e3:.0f} ms at 10 ms "
-            f"latency, {m['time_constant'][-1]:.2f} s at 100 ms "
-            f"(= latency / -ln max|mu| = {1 / -np.log(mu[g]):.1f} x latency)."
+            f"Slowest consensus time constant {m['time_constant'][0] * 1e3:.0f} ms at 10 ms, "
+            f"{m['time_constant'][-1]:.2f} s at 100 ms (= latency / -ln max|mu| = "
+            f"{1 / -np.log(mu):.1f} x latency)."
         )
+    lines += ["", "## Jitter and per-link period", ""]
+    lines += _table(rows, graphs, "jitter", [("base", None)] + [("jitter", x) for x in
+                    xs["jitter"]], ["10 ms"] + [f"jitter, mean {x:.0f} ms" for x in
+                                                xs["jitter"]])  # fmt: skip
     lines += [""]
-    # loss
-    lines += ["## Packet loss", "", "| graph | correction | 0 % | " +
-              " | ".join(f"{100 * p:g} %" for p in LOSSES[1:]) + " | GE 30 % (bursts of 10) |",
-              "|---|---|---|" + "---|" * (len(LOSSES))]  # fmt: skip
-    for g in graph_names:
-        for corr in (False, True):
-            cells = [_cell(_baseline(rows, g, corr))]
-            for p in LOSSES[1:]:
-                cells.append(_cell(get(g, corr, "loss", f"p={p:g}")))
-            cells.append(_cell(get(g, corr, "loss_ge", "GE 30 %")))
-            lines.append(f"| {g} | {'on' if corr else 'off'} | " + " | ".join(cells) + " |")
-    lines += ["", "Cells as above (J_total / consensus lag).", ""]
-    # link and vehicle faults
-    for sweep, title in (("link_faults", "Link failures"), ("vehicle_faults", "Vehicle failures")):
-        lines += [f"## {title}", "", "| graph | fault | correction | J_total | "
-                  "J_total without failed | consensus lag [m s] | unreachable (vehicle: seconds) |",
+    lines += _table(rows, graphs, "period", [("period", x) for x in xs["period"]],
+                    [f"period {x:.0f} ms" for x in xs["period"]])  # fmt: skip
+    lines += ["", "Jitter: each packet's extra delay uniform on {0..hi} rounds, packets may "
+              "overtake (the receiver keeps the freshest). Period: `links.send_every` = k, "
+              "each link sends every k-th round and the receiver holds in between.", "",
+              "## Packet loss", ""]  # fmt: skip
+    lines += _table(rows, graphs, "loss", [("base", None)] + [("loss", x) for x in xs["loss"]
+                    if x > 0] + [("bursts", x) for x in xs["bursts"]],
+                    ["0 %"] + [f"{x:.0f} %" for x in xs["loss"] if x > 0] +
+                    [f"bursts, mean {x:.0f} %" for x in xs["bursts"]])  # fmt: skip
+    for title, kind in (("Link failures", "link"), ("Vehicle failures", "vehicle")):
+        lines += ["", f"## {title}", "",
+                  "| graph | fault | correction | J_total | J_total of the survivors "
+                  "(no fault) | J_xi (no fault) [m s] | cut off from the leader (vehicle: s) |",
                   "|---|---|---|---|---|---|---|"]  # fmt: skip
-        for r in rows:
-            if r["sweep"] != sweep:
-                continue
-            unreach = ", ".join(
-                f"{k}: {v:.1f}" for k, v in (r.get("unreachable_seconds") or {}).items()
-            )
-            lines.append(
-                f"| {r['graph']} | {r['label']} | {'on' if r['correction'] else 'off'} | "
-                f"{r.get('J_total', float('nan')):.1f} | {r.get('J_total_excluding_failed', float('nan')):.1f} | "
-                f"{r.get('J_xi_position', float('nan')):.2f} | {unreach or '-'} |"
-            )  # fmt: skip
-        lines += [""]
-    lines += ["## Verdict", ""] + _verdict(rows, graph_names, mu, margin) + [""]
+        for g, _ in graphs:
+            for corr in (True, False):
+                side = f["graphs"][g]["with" if corr else "without"]["faults"]
+                for label, v in side.items():
+                    if v["kind"] != kind:
+                        continue
+                    cut = ", ".join(f"{k}: {s:.1f}" for k, s in v["cut_off"].items()) or "-"
+                    surv = (f"{v['J_total_survivors']:.1f} ({v['J_total_survivors_no_fault']:.1f})"
+                            if v["failed"] else "-")  # fmt: skip
+                    lines.append(
+                        f"| {g} | {label} | {'on' if corr else 'off'} | {v['J_total']:.1f} | "
+                        f"{surv} | {v['J_xi']:.2f} ({v['J_xi_no_fault']:.2f}) | {cut} |"
+                    )
+    lines += ["", "## Verdict", ""] + _verdict(f, graphs, margin)
+    lines += ["", "## Figures", ""] + [f"![{p}]({p})" for p in PRODUCTS if p.endswith(".png")]
     return "\n".join(lines)
 
 
-def _survivors(row, base):
-    """J_total of the vehicles that did not fail, in the faulted run and in the baseline."""
-    failed = set(row.get("failed") or [])
-    keep = [k for k in range(len(base["J_r"])) if k + 1 not in failed]
-    return sum(row["J_r"][k] for k in keep), sum(base["J_r"][k] for k in keep)
-
-
-def _verdict(rows, graph_names, mu, margin) -> list[str]:
-    def find(g, corr, sweep, pred=lambda r: True):
-        return [r for r in rows if r["graph"] == g and r["correction"] == corr
-                and r["sweep"] == sweep and pred(r) and "J_total" in r]  # fmt: skip
-
+def _verdict(f, graphs, margin) -> list[str]:
     out = []
-    for g in graph_names:
+    for g, _ in graphs:
         for corr in (True, False):
-            b = _baseline(rows, g, corr)
-            delays = find(g, corr, "delay", lambda r: r.get("delay") is not None)
-            losses = find(g, corr, "loss")
-            if not delays or not losses:
-                continue
-            wd = max(delays, key=lambda r: r["delay"])
-            wl = max(losses, key=lambda r: r["loss"])
-            out.append(
-                f"* {g}, correction {'on' if corr else 'off'}: at 10 ms J_total {b['J_total']:.1f}, "
-                f"consensus lag {b['J_xi_position']:.2f} m s; at {wd['x']:.0f} ms J_total "
-                f"{wd['J_total']:.1f} ({_pct(wd['J_total'], b['J_total']):+.0f} %), lag "
-                f"{wd['J_xi_position']:.2f} ({_pct(wd['J_xi_position'], b['J_xi_position']):+.0f} %); "
-                f"at {100 * wl['loss']:.0f} % loss J_total {wl['J_total']:.1f} "
-                f"({_pct(wl['J_total'], b['J_total']):+.0f} %), lag {wl['J_xi_position']:.2f} "
-                f"({_pct(wl['J_xi_position'], b['J_xi_position']):+.0f} %)."
-            )
-    g = graph_names[0]
-    ratios = []
-    for d in DELAYS:
-        a = find(g, True, "delay", lambda r, d=d: r.get("delay") == d)
-        b = find(g, False, "delay", lambda r, d=d: r.get("delay") == d)
-        if a and b:
-            ratios.append(f"{(1 + d) * 10} ms: {b[0]['J_total'] / a[0]['J_total']:.2f}x")
-    out.append("* The correction's benefit on the thesis tree (J_total without / with): "
-               + ", ".join(ratios) + ".")  # fmt: skip
+            s = f["graphs"][g]["with" if corr else "without"]
+            parts = []
+            for part, what in (("delay", "latency"), ("jitter", "jitter (mean latency)"),
+                               ("period", "link period"), ("loss", "Bernoulli loss"),
+                               ("bursts", "burst loss")):  # fmt: skip
+                if part not in s:
+                    continue
+                w = s[part]
+                unit = "%" if part in ("loss", "bursts") else "ms"
+                ratio = f"{w['J_xi_ratio']:.1f}x" if w["J_xi_ratio"] else "-"
+                parts.append(f"{what} {w['x']:.0f} {unit}: J_total {w['J_total_change_pct']:+.0f} "
+                             f"%, J_alpha {w['J_alpha_change_pct']:+.0f} %, J_xi {ratio}")  # fmt: skip
+            out.append(f"* {g}, correction {'on' if corr else 'off'}, against lossless 10 ms "
+                       f"links (J_total {s['J_total_10ms']:.1f}, J_xi {s['J_xi_10ms']:.2f} m s): "
+                       + "; ".join(parts) + ".")  # fmt: skip
+    g = graphs[0][0]
+    th = f["graphs"][g]
+    on, off = th["with"], th["without"]
+    net = f["network_runs"]
+    stable = "no run diverged" if not net["diverged"] else f"{net['diverged']} runs diverged"
+    holds = "the claim holds" if not net["diverged"] else "see the diverged runs"
     out.append(
-        "* Read J_total with care: it measures each vehicle against its *own* desired "
-        "position r_i^d (from its own xi_i, ERRATA C9). A late or lossy network smooths and "
-        "delays xi_i, so the vehicles are asked for less and J_total can *fall* although the "
-        "formation is further from the commanded reference; the consensus lag "
-        "sum_i int ||xi_c - xi_i||_1 (position part, fig_delay.png right) is the measure of "
-        "what the network costs."
+        f"* **Delay and loss, stability: {holds}.** The networked consensus is stable "
+        "for every constant delay (rho(F_d) = max(e^-kappa T, max|mu|^(1/(1+d))) < 1 on any "
+        "graph linked to the leader; no finite delay margin), and of the "
+        f"{net['runs']} runs of the delay, jitter, period and loss sweeps {stable}. It costs "
+        "speed: the slowest mode's time constant is "
+        f"{th['time_constant_over_latency']:.1f} x the latency on the thesis tree "
+        f"({margin[g]['time_constant'][-1]:.2f} s at 100 ms)."
+    )
+    if "delay" in on and "delay" in off:
+        out.append(
+            "* **Delay and loss, performance: J_total hides most of the cost.** Over every "
+            "graph, delay, jitter, link period and Bernoulli loss change J_total by "
+            f"{net['J_total_change_pct'][0]:+.0f} % to {net['J_total_change_pct'][1]:+.0f} % "
+            f"against 10 ms lossless links, while J_xi, the vehicles' lag behind the controlled "
+            f"reference, grows up to {net['J_xi_ratio_max']:.1f}x (thesis tree at "
+            f"{on['delay']['x']:.0f} ms: {on['delay']['J_xi_ratio']:.1f}x with correction, "
+            f"{off['delay']['J_xi_ratio']:.1f}x without). J_total compares each vehicle with "
+            "its own desired position, which follows its own late xi_i: a slow network asks "
+            "the vehicles for less, and J_total can even fall. Loss in bursts is the exception "
+            f"J_total sees: {net['bursts_J_total_change_pct'][0]:+.0f} % to "
+            f"{net['bursts_J_total_change_pct'][1]:+.0f} %. Judged by J_total the thesis's "
+            "claim mostly holds; judged by how far the formation is from where the leader puts "
+            "it (J_xi) it degrades steadily with latency and loss."
+        )
+        out.append(
+            "* J_alpha (heading error against the *commanded* alpha^r) barely moves with the "
+            f"correction on ({on['J_alpha_10ms']:.2f} rad s at 10 ms, "
+            f"{on['delay']['J_alpha']:.2f} at {on['delay']['x']:.0f} ms): it is dominated by "
+            "the part of the turn the corrected reference does not fly (the feedback study), "
+            "not by the network. Without correction it grows "
+            f"{off['delay']['J_alpha_change_pct']:+.0f} % at {off['delay']['x']:.0f} ms."
+        )
+    for corr in (True, False):
+        side = th["with" if corr else "without"]["faults"]
+        for label, v in side.items():
+            cut = ", ".join(v["cut_off"]) or "none"
+            if v["kind"] == "link":
+                out.append(
+                    f"* Link fault '{label}' (thesis tree, correction {'on' if corr else 'off'}): "
+                    f"J_total {v['J_total']:.1f}, J_xi {v['J_xi']:.1f} vs {v['J_xi_no_fault']:.2f} "
+                    f"m s without the fault; cut off from the leader: {cut}."
+                )
+            else:
+                out.append(
+                    f"* Vehicle fault '{label}' (thesis tree, correction "
+                    f"{'on' if corr else 'off'}): J_total of the five survivors "
+                    f"{v['J_total_survivors']:.1f} vs {v['J_total_survivors_no_fault']:.1f} "
+                    f"without the fault ({_pct(v['J_total_survivors'], v['J_total_survivors_no_fault']):+.0f} %); "
+                    f"J_xi {v['J_xi']:.1f} vs {v['J_xi_no_fault']:.2f} m s; cut off: {cut}."
+                )  # fmt: skip
+    out.append(
+        "* **Links: the claim 'robust to changes in the communication network' does not hold "
+        "for a tree.** A tree has no redundant path: one failed edge, or the leader's only "
+        "link to the virtual leader, cuts vehicles off the reference; they hold their frame "
+        "(dxi = 0) and the formation tears (J_xi above). The virtual leader hands its link to "
+        "the nearest survivor only when a *vehicle* fails, not when the link itself does. It "
+        "needs a graph with redundant paths."
     )
     out.append(
-        "* Delay, stability: the networked consensus is stable for every constant delay "
-        "(rho(F_d) = max(e^-kappa T, max|mu|^(1/(1+d))) < 1 on any graph linked to the "
-        "leader), so there is no finite delay margin: the claim *holds for stability*. It "
-        f"costs speed: the slowest mode's time constant is {1 / -np.log(mu[g]):.1f} x the "
-        f"latency on the thesis tree ({margin[g]['time_constant'][-1]:.2f} s at 100 ms)."
-    )
-    for corr in (False, True):
-        base = _baseline(rows, g, corr)
-        for r in find(g, corr, "link_faults"):
-            cut = ", ".join(map(str, r["unreachable"])) or "none"
-            out.append(
-                f"* Link fault '{r['label']}' (thesis tree, correction {'on' if corr else 'off'}): "
-                f"J_total {r['J_total']:.1f} vs {base['J_total']:.1f}, consensus lag "
-                f"{r['J_xi_position']:.1f} vs {base['J_xi_position']:.2f} m s; cut off: {cut}."
-            )
-        for r in find(g, corr, "vehicle_faults"):
-            mine, before = _survivors(r, base)
-            cut = ", ".join(map(str, r["unreachable"])) or "none"
-            out.append(
-                f"* Vehicle fault '{r['label']}' (thesis tree, correction {'on' if corr else 'off'}): "
-                f"J of the {len(base['J_r']) - 1} survivors {mine:.1f} vs {before:.1f} without the "
-                f"fault ({_pct(mine, before):+.0f} %); all six {r['J_total']:.1f}; consensus lag "
-                f"{r['J_xi_position']:.1f} vs {base['J_xi_position']:.1f} m s; cut off: {cut}."
-            )
-    out.append(
-        "* So, for links: the thesis tree has no redundant path, so a single failed edge or the "
-        "only VL link cuts vehicles off the reference; they hold their frame (dxi = 0) and the "
-        "formation tears (see the consensus lag above): *the claim 'robust to changes in the "
-        "communication network' does not hold for a tree*; it needs a graph with redundant paths."
-    )
-    out.append(
-        "* For vehicles: a failed leaf is forgotten (its extent leaves zeta within timeout + "
-        "diameter rounds) and the survivors fly on with their consensus lag unchanged; a failed "
-        "cut vertex cuts every vehicle behind it off the reference: those hold a frozen frame, "
-        "which J_total does not see (it compares a vehicle with its own frozen r_i^d) but the "
-        "consensus lag does. *The agent-failure claim holds for leaves and fails for cut "
-        "vertices* of the communication tree. The failed vehicle's mode (hover, fall, leave) "
-        "changes only its own J: nothing in the model lets it disturb the others physically."
+        "* **Vehicles: the agent-failure claim holds for leaves and fails for cut vertices.** "
+        "A failed leaf is forgotten (its extent leaves zeta within timeout + diameter rounds) "
+        "and the survivors fly on; a failed cut vertex cuts every vehicle behind it off the "
+        "reference: those hold a frozen frame, which J_total does not see (it compares a "
+        "vehicle with its own frozen desired position) but J_xi does. The failed vehicle's mode "
+        "(hover, fall, leave) changes only its own J: nothing in the model lets it disturb the "
+        "others physically."
     )
     return out
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--quick", action="store_true", help="a small grid (the smoke test)")
-    parser.add_argument(
-        "--replot", action="store_true", help="redraw figures and summary from DIR/summary.json"
-    )
-    parser.add_argument("--random-trees", type=int, default=2, help="random trees (default 2)")
-    parser.add_argument(
-        "--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default 2)"
-    )
-
-
-def main(args: argparse.Namespace) -> int:
-    if args.random_trees < 0 or args.workers < 1:
-        raise InputError("--random-trees must be >= 0 and --workers >= 1")
-    summary = run(
-        args.out,
-        quick=args.quick,
-        random_trees=args.random_trees,
-        workers=args.workers,
-        replot=args.replot,
-    )
-    print(f"{len(summary['runs'])} runs; see {Path(args.out) / 'summary.md'}")
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    import sys
-
-    parser = argparse.ArgumentParser(prog="formation-blocks study network")
-    add_arguments(parser)
-    sys.exit(main(parser.parse_args()))

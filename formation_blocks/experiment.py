@@ -343,6 +343,10 @@ def measure_run(response, diagram: Diagram, warn: bool = True) -> tuple[dict, Ru
             warnings.simplefilter("ignore", RuntimeWarning)
         metrics = run_metrics(response, warn=warn)
     metrics["J_alpha"] = consensus_performance(response)
+    if diagram.info.get("links") == "networked":  # what the network costs (issue 11)
+        from .network import consensus_lag
+
+        metrics.update(consensus_lag(response))
     if diagram.info.get("faults"):  # who failed, who was cut off, J with and without them
         from .faults import fault_metrics
 

@@ -634,7 +634,8 @@ def fault_metrics(response, info: dict, metrics: dict) -> dict:
 
     ``J_total`` stays the sum over every vehicle (failed ones included);
     ``J_total_excluding_failed`` leaves the failed vehicles out entirely and
-    ``J_alpha_excluding_failed`` likewise.
+    ``J_alpha_excluding_failed`` likewise. ``vehicle_failed`` (1 or 0) and
+    ``unreachable_s`` (seconds cut off from the virtual leader) are per vehicle.
 
     Parameters
     ----------
@@ -664,6 +665,11 @@ def fault_metrics(response, info: dict, metrics: dict) -> dict:
             {e["vehicle"] for e in reach["events"] if e["event"] == "unreachable"}
         ),  # fmt: skip
         "unreachable_seconds": {str(k): v for k, v in reach["unreachable_time"].items()},
+        # the same per vehicle, as numbers (one column per vehicle in a sweep's store)
+        "vehicle_failed": [float(i in failed) for i in range(1, graph.n + 1)],
+        "unreachable_s": [
+            float(reach["unreachable_time"].get(i, 0.0)) for i in range(1, graph.n + 1)
+        ],
     }
     if "J_alpha" in metrics:
         out["J_alpha_excluding_failed"] = [metrics["J_alpha"][i - 1] for i in keep]

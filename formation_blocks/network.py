@@ -70,6 +70,7 @@ __all__ = [
     "network_link",
     "neighbour_mixer",
     "packet_schedule",
+    "consensus_lag",
     "NEVER",
 ]
 
@@ -666,3 +667,43 @@ def modelled_network(graph, network: NetworkModel, hops: int, faults=()) -> Netw
         wire(f"consensus{i}", mixer, "dxi_nbr", 6)
         ignore.append(f"{mixer}.heard")
     return NetworkWiring(blocks, conn, ignore, names)
+
+
+# --------------------------------------------------------------------------
+# what the network costs
+
+
+def consensus_lag(response, start: float = 0.5, end: float | None = None) -> dict:
+    """J_xi: how far each vehicle's frame lags the controlled reference frame [m s].
+
+    J_xi,i = integral over [start, end] of sum_{k = x, y, z} |xi_c,k - xi_i,k|
+    (the position part of xi; ERRATA C9's interval, as J_total). With ideal
+    links xi_i = xi_c and J_xi = 0; a late or lossy network, or a vehicle cut
+    off from the virtual leader, makes it grow. J_total (5.14) cannot show
+    this: it compares each vehicle with its *own* desired position, which
+    follows xi_i, not xi_c.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (signals ``xi_c`` and ``xi1``..``xin``).
+    start, end : float, optional
+        The interval [s]; by default 0.5 s to the last sample.
+
+    Returns
+    -------
+    dict
+        ``J_xi`` (list, per vehicle [m s]) and ``J_xi_total`` (their sum).
+    """
+    from .metrics import _integral, signal, vehicle_count
+
+    time = np.asarray(response.time)
+    xc = signal(response, "xi_c", 6)[:3]
+    lag = np.stack(
+        [
+            np.abs(xc - signal(response, f"xi{i}", 6)[:3]).sum(axis=0)
+            for i in range(1, vehicle_count(response) + 1)
+        ]
+    )
+    J = _integral(time, lag, start, end)
+    return {"J_xi": J.tolist(), "J_xi_total": float(J.sum())}

@@ -50,6 +50,21 @@ Keys are the dotted keys of a scenario file (``docs/scenarios.md``):
     linked keys: one axis that sets several keys to the same value, e.g.
     ``"vehicle.theta_max,vehicle.phi_max" = [0.05, 0.1]`` for the tilt limit.
 
+Named cases: a grid axis given as a table instead of an array. Each case is
+a table of dotted keys (and ``faults``, an array of ``[[faults]]`` tables that
+replaces the base's) set together; the coordinate holds the case names::
+
+    [grid.fault]
+    "none" = {}
+    "edge 1-2 down 4-8 s" = { faults = [{ kind = "link", edge = [1, 2], start = 4.0, end = 8.0 }] }
+    "vehicle 6 hovers at 6 s" = { faults = [{ kind = "vehicle", vehicle = 6, time = 6.0 }] }
+
+This is how faults (array tables) and several keys that only make sense
+together (a graph kind and its seed) become one axis. A value that is itself a
+table (``"links.delay" = [{ uniform = [0, 2] }, { uniform = [0, 4] }]``) is
+stored in the coordinate as its TOML inline text (``{ uniform = [0, 2] }``);
+every run's full scenario is in the store as well.
+
 When an axis selects another choice (``formation.shape = "circle"``), keys
 of the base scenario that belong only to the old choice (``formation.s_min``)
 are dropped for that run; keys the sweep itself sets are never dropped.
@@ -167,13 +182,18 @@ class Axis:
     kind : str
         ``"grid"`` or a distribution of :data:`DISTRIBUTIONS`.
     values : tuple
-        Grid values, or the choices; for uniform/loguniform/integers ``(lo, hi)``.
+        Grid values, or the choices; for uniform/loguniform/integers ``(lo, hi)``;
+        the case names of a named-case axis.
+    cases : tuple
+        A named-case axis (a ``[grid.NAME]`` table): ``(name, overrides)`` per
+        case, each a dict of dotted key (or ``faults``) -> value; else empty.
     """
 
     name: str
     keys: tuple[str, ...]
     kind: str
     values: tuple
+    cases: tuple = ()
 
     @property
     def where(self) -> str:
@@ -264,6 +284,9 @@ class SweepSpec:
         """Dotted key -> value for one run, from its axis values (fixed keys included)."""
         out = dict(self.fixed)
         for axis in self.axes:
+            if axis.cases:  # a named case sets its own keys
+                out.update(copy.deepcopy(dict(axis.cases)[values[axis.name]]))
+                continue
             for key in axis.keys:
                 out[key] = values[axis.name]
         return out
@@ -277,6 +300,8 @@ class SweepSpec:
         """The sweep as plain data (stored in the dataset's attributes)."""
 
         def axis(a: Axis):
+            if a.cases:
+                return dict(a.cases)
             return list(a.values) if a.kind == "grid" else {a.kind: list(a.values)}
 
         return {
@@ -343,8 +368,36 @@ def _read_base(base, source_dir: Path | None, source) -> tuple[dict, str]:
     return data, str(base)
 
 
+def _case_axis(name, spec: Mapping, where: str, source) -> Axis:
+    """A named-case axis: ``[grid.NAME]`` with one table of scenario keys per case."""
+    if not spec:
+        raise _fail(source, where, "a table of named cases needs at least one case")
+    cases, keys = [], []
+    for case, table in spec.items():
+        at = f'{where}."{case}"'
+        if not isinstance(table, Mapping):
+            raise _fail(source, at, "expected a table of scenario keys (dotted keys, or faults = "
+                        f"[...]) for the case, got {table!r}")  # fmt: skip
+        overrides = {}
+        for key, value in table.items():
+            if key == "faults":  # the case's [[faults]] tables, replacing the base's
+                if not isinstance(value, list | tuple):
+                    raise _fail(
+                        source, f"{at}.faults", f"expected an array of tables, got {value!r}"
+                    )
+                overrides["faults"] = [dict(f) if isinstance(f, Mapping) else f for f in value]
+                continue
+            for k in _keys_of(key, f'{at}."{key}"', source):
+                overrides[k] = value
+        cases.append((str(case), overrides))
+        keys += [k for k in overrides if k not in keys]
+    return Axis(name, tuple(keys), "grid", tuple(c for c, _ in cases), tuple(cases))
+
+
 def _parse_axis(name, spec, kind_table: str, source) -> Axis:
     where = f'{kind_table}."{name}"'
+    if kind_table == "grid" and isinstance(spec, Mapping):
+        return _case_axis(name, spec, where, source)
     keys = _keys_of(name, where, source)
     if kind_table == "grid":
         if isinstance(spec, str) or not isinstance(spec, list | tuple) or not spec:
@@ -522,6 +575,9 @@ def scenario_tables(base: Mapping, overrides: Mapping[str, Any]) -> dict:
         if key == SCALE_KEY:
             scale = value
             continue
+        if key == "faults":  # a named case's [[faults]] (named-case axes)
+            data["faults"] = copy.deepcopy(list(value))
+            continue
         table, _, rest = key.partition(".")
         target = data.setdefault(table, {})
         if not isinstance(target, dict):
@@ -568,7 +624,7 @@ def _comparable(scenario) -> dict:
 
 
 def _structural(key: str) -> bool:
-    return key.split(".")[0] in ("formation", "graph", "links", "run")
+    return key.split(".")[0] in ("formation", "graph", "links", "run", "faults")
 
 
 def _validate(spec: SweepSpec) -> None:
@@ -1172,9 +1228,12 @@ class _Store:
             "dof": list(DOFS),
         }
         for name, vals in self.values.items():
-            arr = np.asarray(vals)
-            if arr.dtype.kind in "OU":
-                arr = np.asarray([str(v) for v in vals], dtype=object)
+            if any(isinstance(v, Mapping | list | tuple) for v in vals):  # tables: their TOML text
+                arr = np.asarray([_toml_value(v) for v in vals], dtype=object)
+            else:
+                arr = np.asarray(vals)
+                if arr.dtype.kind in "OU":
+                    arr = np.asarray([str(v) for v in vals], dtype=object)
             coords[name] = ("run", arr)
         return coords
 
