@@ -71,11 +71,9 @@ from .engine import DEFAULT_DT
 from .experiment import (
     OUTPUT_STEP,
     THESIS_DURATION,
-    TIME_TOLERANCE,
     DurationError,
     FormationRun,
     check_duration,
-    is_multiple,
     run_formation,
 )
 from .faults import (
@@ -434,8 +432,9 @@ class RunSettings:
         OUTPUT_STEP, "Spacing of the reported samples (figures, response.npz, the J integrals).",
         unit="s")  # fmt: skip
     dt: Annotated[Number, Field(gt=0)] | None = _key(
-        None, "Integrator (RK4) step; must divide output_step (ideal links) or "
-        "links.sample_period (networked links).", unit="s",
+        None, "Integrator (RK4) step, any positive step: the engine also steps to every "
+        "output instant and every links.sample_period instant (python-control's time "
+        "bases); a step past RK4's stability limit is refused when the run starts.", unit="s",
         shown=f"engine default ({DEFAULT_DT:g})")  # fmt: skip
     name: Text = _key("scenario", "Name shown in the summary and figure titles.",
                       shown="the file name without .toml")  # fmt: skip
@@ -446,9 +445,6 @@ class RunSettings:
             check_duration(self.duration, self.output_step)
         except DurationError as err:
             raise _problem(err.key, err.problem) from None
-        if self.dt is not None and self.dt > self.output_step * (1 + TIME_TOLERANCE):
-            raise _problem("dt", f"{self.dt:g} s is longer than run.output_step = "
-                                 f"{self.output_step:g} s")  # fmt: skip
 
 
 _SHAPE_KEYS = {"line": ("s_min", "s_max"), "circle": ("radius",),
@@ -679,7 +675,8 @@ class LinkSettings:
         "J comparison); networked: (xi, dxi) sampled every sample_period and delivered one "
         "period later, maximum distance one hop per round.")  # fmt: skip
     sample_period: Annotated[Number, Field(gt=0)] | None = _key(
-        None, "networked: the link period T; must divide run.output_step.", unit="s",
+        None, "networked: the link period T; any positive period (the links sample at k T "
+        "whatever run.output_step and run.dt are).", unit="s",
         shown=f"{DEFAULT_SAMPLE_PERIOD:g}")  # fmt: skip
     kappa: Annotated[Number, Field(gt=0)] = _key(100.0, "Consensus gain of (4.4) (Section 5.3).",
                                                  unit="1/s")  # fmt: skip
@@ -1073,7 +1070,6 @@ class Scenario:
             n = self._resolve_n()
             _check_swarm_size(n)
             object.__setattr__(self, "formation", replace(self.formation, n=n))
-            self._check_periods()
             shape_key = {"explicit": "formation.positions", "grid": "formation.columns"}.get(
                 self.formation.shape, "formation.shape"
             )
@@ -1134,27 +1130,6 @@ class Scenario:
                 "formation.n", 'required with graph.kind = "erdos_renyi": how many vehicles?'
             )
         return n
-
-    def _check_periods(self) -> None:
-        run, links = self.run_settings, self.links
-        if links.mode == "networked":
-            if not is_multiple(run.output_step, links.sample_period):
-                raise ScenarioError(
-                    "links.sample_period",
-                    f"{links.sample_period:g} s does not divide run.output_step = "
-                    f"{run.output_step:g} s: the output step must be a whole number of "
-                    "link periods",
-                )
-            if run.dt is not None and not is_multiple(links.sample_period, run.dt):
-                raise ScenarioError(
-                    "run.dt",
-                    f"{run.dt:g} s does not divide links.sample_period = "
-                    f"{links.sample_period:g} s",
-                )
-        elif run.dt is not None and not is_multiple(run.output_step, run.dt):
-            raise ScenarioError(
-                "run.dt", f"{run.dt:g} s does not divide run.output_step = {run.output_step:g} s"
-            )
 
     # ------------------------------------------------------------------ reading
 

@@ -216,7 +216,6 @@ ERRORS = [
     ({"run": {"output_step": 0.0}}, "run.output_step", "must be positive"),
     ({"run": {"duration": 12.005}}, "run.duration", "not a whole number of output steps"),
     ({"run": {"duration": 1.0, "output_step": 2.0}}, "run.output_step", "longer than"),
-    ({"run": {"dt": 0.003}}, "run.dt", "does not divide run.output_step"),
     ({"formation": {"n": 0}}, "formation.n", "must be at least 1, got 0"),
     ({"formation": {"s_min": 1.0, "s_max": -1.0}}, "formation.s_max", "greater than"),
     ({"formation": {"shape": "circle", "radius": -2.0}}, "formation.radius", "positive"),
@@ -245,11 +244,6 @@ ERRORS = [
         {"links": {"mode": "networked", "sample_period": -0.01}},
         "links.sample_period",
         "must be positive",
-    ),
-    (
-        {"links": {"mode": "networked", "sample_period": 0.03}},
-        "links.sample_period",
-        "does not divide run.output_step",
     ),
     ({"vehicle": {"m": -1.0}}, "vehicle.m", "-1.0 must be positive"),
     ({"vehicle": {"ft_max": 4.0}}, "vehicle.ft_max", "must exceed the hover thrust"),
@@ -552,3 +546,53 @@ def test_convenient_spellings_are_accepted():
     assert scenario.communication_graph.adjacency[1, 2] == 0.5
     xi, _, _ = scenario.reference_trajectory.evaluate(1.0)
     np.testing.assert_array_equal(xi, 0.0)
+
+
+# --------------------------------------------------------------------------- time bases
+
+
+def _states_at(result, times):
+    t = np.asarray(result.response.time)
+    idx = [int(np.argmin(np.abs(t - x))) for x in times]
+    assert np.allclose(t[idx], times)
+    return np.asarray(result.response.states)[:, idx]
+
+
+def test_periods_that_do_not_divide_each_other_load_and_run():
+    """python-control's time bases (issue 9): the engine samples the links at k T and reports
+    at every output step whatever they are, so the scenario no longer refuses
+
+    * a link period that does not divide run.output_step (30 ms links, 20 ms output),
+    * a dt that does not divide the link period (7 ms steps, 10 ms links),
+    * a dt longer than run.output_step (20 ms steps, 10 ms output, ideal links).
+    """
+    slow = {"run": {"duration": 1.2, "output_step": 0.02}, "links": {"mode": "networked",
+            "sample_period": 0.03}}  # fmt: skip
+    a = Scenario.from_dict(slow).run(warn=False)
+    fine = {**slow, "run": {"duration": 1.2, "output_step": 0.01}}
+    b = Scenario.from_dict(fine).run(warn=False)
+    assert np.asarray(a.response.time).size == 61 and np.asarray(b.response.time).size == 121
+    # the same run, reported more or less often: equal at the common instants
+    common = np.arange(0.0, 1.2 + 1e-9, 0.06)
+    assert np.allclose(_states_at(a, common), _states_at(b, common), rtol=0, atol=1e-9)
+    # and the 30 ms links are not the 10 ms ones
+    ten = Scenario.from_dict({**fine, "links": {"mode": "networked"}}).run(warn=False)
+    assert abs(ten.metrics["J_total"] - b.metrics["J_total"]) > 1e-3
+
+    odd = Scenario.from_dict({"run": {"duration": 1.2, "dt": 0.007},
+                              "links": {"mode": "networked"}}).run(warn=False)  # fmt: skip
+    assert odd.metrics["J_total"] == pytest.approx(ten.metrics["J_total"], rel=1e-2)
+    assert odd.metrics["J_total"] != ten.metrics["J_total"]  # another integration grid
+
+    long_dt = Scenario.from_dict({"run": {"duration": 1.2, "dt": 0.02}}).run(warn=False)
+    ideal = Scenario.from_dict({"run": {"duration": 1.2}}).run(warn=False)
+    assert np.asarray(long_dt.response.time).size == 121  # every 10 ms output is reported
+    assert long_dt.metrics["J_total"] == pytest.approx(ideal.metrics["J_total"], rel=1e-3)
+
+
+def test_a_step_past_the_integrators_limit_is_still_refused_when_the_run_starts():
+    from formation_blocks.engine import SimulationError
+
+    scenario = Scenario.from_dict({"run": {"duration": 1.0, "output_step": 0.1, "dt": 0.05}})
+    with pytest.raises(SimulationError, match=r"dt = 0.05 s is past the stability limit"):
+        scenario.run(warn=False)
