@@ -89,6 +89,7 @@ from .formation import LINK_MODES
 from .governors import GOVERNORS
 from .graph import THESIS_TREE, CommunicationGraph
 from .network import GilbertElliott, NetworkModel
+from .network import LinkSettings as NetworkLinkSettings
 from .params import ParameterError, QuadrotorParams, ReferenceControllerParams, VehicleGains
 from .reference_control import LIMITS_VELOCITY_OPTIONS, QP_SOLVERS
 from .shapes import SHAPES, as_shape
@@ -339,7 +340,8 @@ def _scenario_error(err: ValidationError, table: str | None, cls) -> ScenarioErr
     row_error = bool(loc) and isinstance(loc[-1], int) and len(loc) >= 2 and loc[-2] in _INDEXED
     if kind == "scenario":
         if ctx.get("key"):  # relative to the table (or array entry) that raised it
-            key = ".".join([*parts, ctx["key"]])
+            sep = "" if ctx["key"].startswith("[") else "."  # an entry: per_link[2].delay
+            key = sep.join([".".join(parts), ctx["key"]]) if parts else ctx["key"]
         return ScenarioError(key, ctx["problem"])
     if kind in ("unexpected_keyword_argument", "extra_forbidden"):
         known = ", ".join(f.name for f in fields(owner))
@@ -350,6 +352,9 @@ def _scenario_error(err: ValidationError, table: str | None, cls) -> ScenarioErr
         return ScenarioError(key, f'missing: kind = "{info["kind"].default}" needs {needed}')
     if kind in ("missing", "missing_argument"):
         needed = ", ".join(f.name for f in fields(owner))
+        if owner is not TrajectorySegment:
+            needed = ", ".join(k for k, f in _fields(owner).items() if f.is_required())
+            return ScenarioError(".".join(parts[:-1]), f"missing key {name!r}; give {needed}")
         return ScenarioError(
             ".".join(parts[:-1]), f"missing key {name!r}; a segment needs {needed}"
         )
@@ -654,7 +659,79 @@ def _loss_value(value: Any) -> Any:
                    f"}} }}, got {_describe(value)}")  # fmt: skip
 
 
-_MODEL_KEYS = ("delay", "loss", "seed", "send_every", "timeout")
+@_schema("links.per_link[]")
+class PerLinkTable:
+    """One entry of ``[[links.per_link]]``: the settings of one directed link.
+
+    Keys not given are those of ``[links]``.
+    """
+
+    link: tuple[Integer, Integer] = _key(
+        ..., "The directed link [j, i], from j to i; [0, i] is the virtual leader's link to i."
+    )
+    both: Flag = _key(False, "Also the link [i, j] back (two vehicles only).")
+    delay: Annotated[Any, BeforeValidator(_delay_value)] = _key(
+        None, "Extra delay of this link, as links.delay.", kind="integer or table",
+        shown="links.delay")  # fmt: skip
+    loss: Annotated[Any, BeforeValidator(_loss_value)] = _key(
+        None, "Packet loss of this link, as links.loss.", kind="number or table",
+        shown="links.loss")  # fmt: skip
+    send_every: Integer | None = _key(
+        None, "This link sends every send_every-th round.", shown="links.send_every"
+    )
+
+    def __post_init__(self) -> None:
+        j, i = self.link
+        if i == 0:
+            raise _problem("link", f"{list(self.link)}: the virtual leader (0) only sends; "
+                           "write [0, i] for its link to vehicle i")  # fmt: skip
+        if j == i or min(j, i) < 0:
+            raise _problem("link", f"{list(self.link)} is not a link between two vehicles "
+                           "(0 is the virtual leader)")  # fmt: skip
+        if self.both and j == 0:
+            raise _problem("both", "the virtual leader's link has one direction only")
+        if all(getattr(self, k) is None for k in ("delay", "loss", "send_every")):
+            raise _problem(None, "sets nothing: give delay, loss or send_every")
+        try:  # the ranges are the link model's own checks
+            NetworkLinkSettings(**{k: getattr(self, k) for k in ("delay", "loss", "send_every")
+                                   if getattr(self, k) is not None})  # fmt: skip
+        except ParameterError as err:
+            raise _problem(err.field, f"{err.value!r} {err.problem}") from None
+
+    @property
+    def directed(self) -> list[tuple[int, int]]:
+        """The directed links this entry sets."""
+        j, i = self.link
+        return [(j, i), (i, j)] if self.both else [(j, i)]
+
+
+def _per_link_value(value: Any) -> Any:
+    """``[[links.per_link]]``: an array of :class:`PerLinkTable`, numbered from 1 in errors."""
+    if not isinstance(value, list | tuple):
+        raise _problem(None, f"expected [[links.per_link]] tables, got {_describe(value)}")
+    out, seen = [], {}
+    for k, entry in enumerate(value, start=1):
+        if isinstance(entry, PerLinkTable):
+            table = entry
+        elif not isinstance(entry, Mapping):
+            raise _problem(f"[{k}]", f"expected a table with link = [j, i], got "
+                                     f"{_describe(entry)}")  # fmt: skip
+        else:
+            try:
+                table = PerLinkTable(**entry)
+            except ScenarioError as err:
+                rest = (err.key or "").removeprefix("links.per_link[]")
+                raise _problem(f"[{k}]{rest}", err.problem) from None
+        for link in table.directed:
+            if link in seen:
+                raise _problem(f"[{k}].link", f"the link {list(link)} is already set by "
+                                              f"links.per_link[{seen[link]}]")  # fmt: skip
+            seen[link] = k
+        out.append(table)
+    return tuple(out)
+
+
+_MODEL_KEYS = ("delay", "loss", "seed", "send_every", "timeout", "per_link")
 """Keys of ``[links]`` that turn the links into the modelled network of issue 11."""
 
 
@@ -663,7 +740,7 @@ class LinkSettings:
     """``[links]`` -- how the vehicles exchange their xi_j (ERRATA C4).
 
     With ``mode = "networked"`` and none of ``delay``, ``loss``, ``seed``,
-    ``send_every``, ``timeout`` the links are today's (one period of delay, no
+    ``send_every``, ``timeout``, ``per_link`` the links are today's (one period of delay, no
     loss; every number unchanged). Any of them makes every link a modelled
     link of ``formation_blocks.network`` (the network page): extra delay
     (constant or jitter), Bernoulli or Gilbert-Elliott loss, a longer period
@@ -698,6 +775,9 @@ class LinkSettings:
     timeout: Integer | None = _key(
         None, "networked: rounds after which a receiver drops a silent neighbour.",
         shown="largest latency + 20")  # fmt: skip
+    per_link: Annotated[Any, BeforeValidator(_per_link_value)] = _key(
+        None, "networked: [[links.per_link]] tables, settings of single links "
+        "(NetworkModel.per_link); see below.", kind="array of tables", shown="none")  # fmt: skip
 
     def __post_init__(self) -> None:
         _only_with(self, "mode", {"ideal": (), "networked": ("sample_period", *_MODEL_KEYS)})
@@ -717,7 +797,20 @@ class LinkSettings:
         if not self.modelled:
             return None
         given = {key: getattr(self, key) for key in _MODEL_KEYS if getattr(self, key) is not None}
-        return NetworkModel(sample_period=self.sample_period, **given)
+        given.pop("per_link", None)
+        default = NetworkModel(sample_period=self.sample_period, **given)
+        per_link = {}
+        for entry in self.per_link or ():
+            mine = {k: getattr(entry, k) for k in ("delay", "loss", "send_every")}
+            settings = NetworkLinkSettings(
+                delay=default.delay if mine["delay"] is None else mine["delay"],
+                loss=default.loss if mine["loss"] is None else mine["loss"],
+                send_every=default.send_every
+                if mine["send_every"] is None
+                else mine["send_every"],
+            )
+            per_link.update({link: settings for link in entry.directed})
+        return replace(default, per_link=per_link) if per_link else default
 
     @property
     def network(self) -> NetworkedLinks | NetworkModel | None:
@@ -1083,6 +1176,7 @@ class Scenario:
             wind = None if self.wind is None else _build("wind", self.wind.build)
             object.__setattr__(self, "_wind", wind)
             object.__setattr__(self, "_faults", self._build_faults())
+            self._check_per_link()
         except ScenarioError as err:
             raise err.from_source(err.source or self.source) from None
 
@@ -1108,6 +1202,22 @@ class Scenario:
             raise ScenarioError(
                 f"faults[{err.index + 1}].{err.field}", f"{err.value!r} {err.problem}"
             ) from None
+
+    def _check_per_link(self) -> None:
+        """Every ``[[links.per_link]]`` link is one the run has (an edge, a VL link, an added one)."""
+        graph = self._graph
+        have = {(0, i) for i in graph.leaders}
+        added = [f.edge for f in self._faults if isinstance(f, LinkAddition)]
+        for a, b in [*graph.edges, *added]:
+            have |= {(a, b), (b, a)}
+        for k, entry in enumerate(self.links.per_link or (), start=1):
+            for link in entry.directed:
+                if link not in have:
+                    what = (f"vehicle {link[1]} has no link to the virtual leader (graph.vl_links)"
+                            if link[0] == 0 else f"the graph has no edge {sorted(link)}")  # fmt: skip
+                    if max(link) > self.n:
+                        what = f"the formation has vehicles 1..{self.n}"
+                    raise ScenarioError(f"links.per_link[{k}].link", f"{list(link)}: {what}")
 
     def _resolve_n(self) -> int:
         formation, graph = self.formation, self.graph
@@ -1341,10 +1451,16 @@ class Scenario:
         if "segments" in out["trajectory"]:
             out["trajectory"]["segments"] = [dict(s) for s in out["trajectory"]["segments"]]
         links = out["links"]
-        if isinstance(links.get("delay"), tuple):
-            links["delay"] = {"uniform": list(links["delay"])}
-        if isinstance(links.get("loss"), dict):
-            links["loss"] = {"gilbert_elliott": links["loss"]}
+        if "per_link" in links:
+            links["per_link"] = [
+                {k: v for k, v in entry.items() if v is not None} | {"link": list(entry["link"])}
+                for entry in links["per_link"]
+            ]
+        for table in [links, *links.get("per_link", ())]:
+            if isinstance(table.get("delay"), tuple):
+                table["delay"] = {"uniform": list(table["delay"])}
+            if isinstance(table.get("loss"), dict):
+                table["loss"] = {"gilbert_elliott": table["loss"]}
         if self.faults:
             out["faults"] = [plain(f) for f in self.faults]
             for f in out["faults"]:
@@ -1538,6 +1654,15 @@ def key_reference() -> str:
         if table == "correction":
             rows += _param_rows(ReferenceControllerParams)
         out += markdown_table(header, rows)
+        if table == "links":
+            out += [
+                "",
+                "Each `[[links.per_link]]` entry (numbered from 1 in error messages, "
+                "`links.per_link[1].delay`) sets one link apart from the rest; the link must be "
+                "an edge of the graph, a virtual-leader link or an `add_link` fault's edge:",
+                "",
+                *markdown_table(header, _schema_rows(PerLinkTable)),
+            ]
         if table == "trajectory":
             out += [
                 "",

@@ -596,3 +596,97 @@ def test_a_step_past_the_integrators_limit_is_still_refused_when_the_run_starts(
     scenario = Scenario.from_dict({"run": {"duration": 1.0, "output_step": 0.1, "dt": 0.05}})
     with pytest.raises(SimulationError, match=r"dt = 0.05 s is past the stability limit"):
         scenario.run(warn=False)
+
+
+# --------------------------------------------------------------------------- per-link settings
+
+PER_LINK = """
+[run]
+duration = 1.0
+[links]
+mode = "networked"
+delay = 1
+[[links.per_link]]
+link = [0, 1]
+send_every = 5
+[[links.per_link]]
+link = [1, 2]
+both = true
+delay = { uniform = [0, 3] }
+loss = { gilbert_elliott = { p_gb = 0.1, p_bg = 0.5 } }
+"""
+
+
+def test_per_link_settings_inherit_links_and_round_trip():
+    from formation_blocks.network import GilbertElliott
+    from formation_blocks.network import LinkSettings as Link
+    from formation_blocks.sweeps import scenario_toml
+
+    scenario = Scenario.from_dict(tomllib.loads(PER_LINK))
+    per = scenario.links.network.per_link
+    assert per[(0, 1)] == Link(delay=1, loss=0.0, send_every=5)  # delay from [links]
+    bursts = GilbertElliott(p_gb=0.1, p_bg=0.5)
+    assert per[(1, 2)] == per[(2, 1)] == Link(delay=(0, 3), loss=bursts, send_every=1)
+    assert set(per) == {(0, 1), (1, 2), (2, 1)}
+    tables = scenario.to_dict()
+    assert tables["links"]["per_link"][1]["delay"] == {"uniform": [0, 3]}
+    again = Scenario.from_dict(tomllib.loads(scenario_toml(tables)))
+    assert again == scenario and again.links.network == scenario.links.network
+
+
+def test_per_link_settings_change_that_link_only():
+    base = {"run": {"duration": 1.0}, "links": {"mode": "networked", "delay": 1}}
+    plain = Scenario.from_dict(base).run(warn=False).metrics["J_total"]
+    same = {**base, "links": {**base["links"], "per_link": [{"link": [0, 1], "delay": 1}]}}
+    assert Scenario.from_dict(same).run(warn=False).metrics["J_total"] == plain
+    slow = {**base, "links": {**base["links"], "per_link": [{"link": [0, 1], "send_every": 5}]}}
+    assert abs(Scenario.from_dict(slow).run(warn=False).metrics["J_total"] - plain) > 1e-3
+
+
+def _per_link(*entries, mode="networked"):
+    return {"links": {"mode": mode, "per_link": list(entries)}}
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        (
+            _per_link({"link": [1, 4], "delay": 2}),
+            "per_link[1].link: [1, 4]: the graph has no edge",
+        ),
+        (
+            _per_link({"link": [0, 1], "delay": 2}, {"link": [0, 3], "loss": 0.1}),
+            "per_link[2].link: [0, 3]: vehicle 3 has no link to the virtual leader",
+        ),
+        (_per_link({"link": [0, 1], "delay": {"uniform": [3, 1]}}), "per_link[1].delay:"),
+        (_per_link({"link": [0, 1]}), "per_link[1]: sets nothing"),
+        (_per_link({"link": [0, 1], "loss": 2.0}), "per_link[1].loss: 2.0 must be a probability"),
+        (_per_link({"link": [0, 1], "lost": 2.0}), "per_link[1].lost: unknown key"),
+        (_per_link({"delay": 2}), "per_link[1]: missing key 'link'"),
+        (
+            _per_link({"link": [1, 2], "delay": 2}, {"link": [2, 1], "both": True, "delay": 1}),
+            "per_link[2].link: the link [1, 2] is already set by links.per_link[1]",
+        ),
+        (_per_link({"link": [1, 0], "delay": 2}), "the virtual leader (0) only sends"),
+        (_per_link({"link": [1, 9], "delay": 2}), "[1, 9]: the formation has vehicles 1..6"),
+        ({"links": {"mode": "networked", "per_link": 3}}, "links.per_link: expected"),
+        (_per_link({"link": [0, 1], "delay": 2}, mode="ideal"), "per_link: only used with mode"),
+        (_per_link({"link": [0, 1], "send_every": 0}), "per_link[1].send_every: 0 must be"),
+        (
+            _per_link({"link": [0, 1], "loss": {"gilbert_elliott": {"p_gb": 2, "p_bg": 0.1}}}),
+            "links.per_link[1].loss.gilbert_elliott.p_gb: 2 must be a probability",
+        ),
+    ],
+)
+def test_bad_per_link_entries_name_the_entry(data, message):
+    with pytest.raises(ScenarioError) as err:
+        Scenario.from_dict(data)
+    assert message in str(err.value)
+
+
+def test_per_link_may_set_an_added_link():
+    data = _per_link({"link": [1, 4], "both": True, "loss": 0.5})
+    data["faults"] = [{"kind": "add_link", "edge": [1, 4], "time": 0.5}]
+    data["run"] = {"duration": 1.0}
+    per = Scenario.from_dict(data).links.network.per_link
+    assert per[(1, 4)].loss == per[(4, 1)].loss == 0.5
