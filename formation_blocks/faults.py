@@ -31,6 +31,7 @@ with and without the failed vehicles.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -57,6 +58,7 @@ __all__ = [
     "reachability",
     "failure_gate",
     "leader_handover",
+    "VirtualLeaderLinkWarning",
     "zeta_select",
     "fault_metrics",
     "FaultError",
@@ -470,6 +472,10 @@ def reachability(graph: CommunicationGraph, faults, duration: float) -> dict:
 # the vehicle linked to the virtual leader
 
 
+class VirtualLeaderLinkWarning(UserWarning):
+    """Random failures of the virtual-leader links, which the VL does not hand over."""
+
+
 def leader_handover(graph: CommunicationGraph, faults, detection: float) -> tuple:
     """The virtual-leader link passes on when the last vehicle that hears the VL fails.
 
@@ -478,6 +484,13 @@ def leader_handover(graph: CommunicationGraph, faults, detection: float) -> tupl
     to the surviving vehicle nearest (in hops) to the failed one, lowest
     number first. No hand-over while another vehicle linked to the VL is
     alive: the VL goes on with that one.
+
+    The hand-over is decided here, when the model is built, from the fault
+    schedule; it answers vehicle failures only. A VL *link* that is down
+    (``LinkFault((0, i), ...)`` or ``RandomLinkFailures(include_leader=True)``)
+    is not handed over: the vehicles behind it are cut off until it recovers.
+    For random VL-link failures, where that is easy to overlook, this warns
+    (:class:`VirtualLeaderLinkWarning`).
 
     Parameters
     ----------
@@ -495,6 +508,18 @@ def leader_handover(graph: CommunicationGraph, faults, detection: float) -> tupl
     """
     failed = {f.vehicle: f.time for f in faults if isinstance(f, VehicleFault)}
     linked = list(graph.leaders)
+    if any(isinstance(f, RandomLinkFailures) and f.include_leader for f in faults):
+        warnings.warn(
+            "random_links with include_leader = true: the virtual leader hands its link over "
+            "only when a vehicle fails, not when a VL link fails at random; while the VL "
+            f"link{'s' if len(linked) > 1 else ''} to vehicle{'s' if len(linked) > 1 else ''} "
+            f"{', '.join(map(str, linked))} {'are' if len(linked) > 1 else 'is'} down, the "
+            "vehicles behind it are cut off from the reference until it recovers (see "
+            "unreachable_events). Give the graph more VL links (graph.vl_links) to keep them "
+            "reachable.",
+            VirtualLeaderLinkWarning,
+            stacklevel=3,
+        )
     out = []
     for lost, t in sorted(failed.items(), key=lambda kv: (kv[1], kv[0])):
         if lost not in linked:

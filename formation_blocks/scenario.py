@@ -885,7 +885,9 @@ class RandomLinksTable(_FaultTable):
     mttf: Number = _key(..., "Mean time to failure of each edge.", unit="s")
     mttr: Number = _key(..., "Mean time to repair.", unit="s")
     seed: Integer = _key(0, "Seed of the up and down times (one stream per edge).")
-    include_leader: Flag = _key(False, "Let the virtual-leader links fail too.")
+    include_leader: Flag = _key(False, "Let the virtual-leader links fail too (no hand-over: "
+                                "the vehicles behind a failed VL link are cut off until it "
+                                "recovers; warns).")  # fmt: skip
 
 
 @_schema("faults[]")

@@ -259,3 +259,22 @@ def test_a_sweep_keeps_the_numbers_of_a_run_with_faults_and_skips_its_event_reco
     }
     scalars, per_vehicle = _metric_arrays(metrics, 2)
     assert scalars == {"J_total": 2.0} and list(per_vehicle) == ["J_r"]
+
+
+def test_random_vl_link_failures_warn_that_the_leader_does_not_hand_over():
+    """Item 4 of issue 11: the hand-over answers vehicle failures only; random failures of
+    the VL link itself say so when the model is built, and add no hand-over link."""
+    from formation_blocks.faults import LinkAddition, VirtualLeaderLinkWarning
+
+    random_vl = fb.RandomLinkFailures(mttf=1.0, mttr=0.5, seed=3, include_leader=True, horizon=2)
+    with pytest.warns(VirtualLeaderLinkWarning, match=r"VL link to vehicle 1 is down"):
+        diagram = formation_diagram(links="networked", faults=[random_vl])
+    assert not any(isinstance(f, LinkAddition) for f in diagram.info["faults"])
+    # the VL link does fail in that schedule: vehicle 1 (and all behind it) is cut off
+    down = random_vl.intervals([(0, 1)])[(0, 1)]
+    assert down and down[0][0] < 2.0
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", VirtualLeaderLinkWarning)
+        formation_diagram(links="networked", faults=[fb.RandomLinkFailures(1.0, 0.5, seed=3)])
