@@ -293,6 +293,7 @@ def collect(stores: dict, spec_of: dict, quick: bool, random_trees: int) -> list
             if r["status"] in ("finished", "limits infeasible"):
                 row.update(
                     J_total=float(r["J_total"]),
+                    final_alpha_lag=float(r["lag_alpha"]),
                     J_alpha=float(np.nansum(per["J_alpha"][run])),
                     J_xi=float(np.nansum(per["J_xi"][run])) if "J_xi" in per else 0.0,
                     J_r=[float(v) for v in per["J_r"][run][:n]],
@@ -365,8 +366,10 @@ def _line_figure(rows, parts, xlabel, title, path, ideal=False):
                     label = f"{g}, {'with' if corr else 'without'} correction"
                     if len(parts) > 1:
                         label += f" ({part})"
+                    wide = g == "thesis tree"  # drawn under a relabelled copy, if any
                     ax.plot(x, y, style, marker=markers[k % 4], color=colors[g], label=label,
-                            alpha=0.9 if corr else 0.6)  # fmt: skip
+                            alpha=0.9 if corr else 0.6, lw=3.5 if wide else 1.5,
+                            ms=9 if wide else 6, zorder=1 if wide else 2)  # fmt: skip
         if ideal:
             for corr, m in ((True, "*"), (False, "X")):
                 r = _ideal(rows, corr)
@@ -598,6 +601,34 @@ def _get(rows, graph, corr, part, label=None, x=None):
     return None
 
 
+def _isomorphic_to_thesis(graph) -> bool:
+    """The graph is the thesis tree relabelled (isomorphic, the virtual leader matched)."""
+    import networkx as nx
+
+    from formation_blocks import THESIS_TREE
+
+    def nx_graph(g):
+        out = g.to_networkx(include_leader=True)
+        nx.set_node_attributes(out, {node: node == "VL" for node in out.nodes}, "vl")
+        return out
+
+    return nx.is_isomorphic(nx_graph(graph), nx_graph(THESIS_TREE),
+                            node_match=lambda a, b: a["vl"] == b["vl"])  # fmt: skip
+
+
+def _condition(row) -> str:
+    """A run's condition in words (``bursts, mean 50 %``)."""
+    what = {"delay": "latency {:.0f} ms", "jitter": "jitter, mean {:.0f} ms",
+            "period": "period {:.0f} ms", "loss": "loss {:.0f} %",
+            "bursts": "bursts, mean {:.0f} %"}.get(row["part"])  # fmt: skip
+    return what.format(row["x"]) if what else row["label"]
+
+
+def _span(values, unit: str = "", fmt: str = "{:+.0f}") -> str:
+    lo, hi = (fmt.format(v) + unit for v in values)
+    return lo if lo == hi else f"{lo} to {hi}"
+
+
 def _findings(rows, graphs, margin) -> dict:
     """The numbers the verdict quotes, per graph and correction setting."""
     from formation_blocks.delay_margin import _modes
@@ -605,7 +636,9 @@ def _findings(rows, graphs, margin) -> dict:
     out: dict = {"graphs": {}}
     for g, graph in graphs:
         mu = float(np.max(np.abs(_modes(graph))))
-        per = {"max_abs_mu": mu, "time_constant_over_latency": 1 / -np.log(mu)}
+        per = {"max_abs_mu": mu, "time_constant_over_latency": 1 / -np.log(mu),
+               "edges": [list(e) for e in graph.edges], "vl_links": graph.leaders,
+               "thesis_tree_relabelled": g != "thesis tree" and _isomorphic_to_thesis(graph)}  # fmt: skip
         for corr in (True, False):
             base = _baseline(rows, g, corr)
             side = {"J_total_10ms": base["J_total"], "J_alpha_10ms": base["J_alpha"],
@@ -660,6 +693,45 @@ def _findings(rows, graphs, margin) -> dict:
         "J_xi_ratio_max": max(ratios),
     }
     ideal = {c: _ideal(rows, c) for c in (True, False)}
+    with_corr = [r for r in rows if r["correction"] and "J_alpha" in r and r["part"] != "ideal"]
+    ref = ideal[True]["J_alpha"]
+    out["J_alpha_with_correction"] = {
+        "ideal": ref,
+        "ideal_final_alpha_lag": ideal[True]["final_alpha_lag"],
+        "runs": len(with_corr),
+        "same": sum(abs(r["J_alpha"] - ref) < 0.01 for r in with_corr),
+        "lower": [f"{r['graph']}: {_condition(r)}" for r in with_corr
+                  if abs(r["J_alpha"] - ref) >= 0.01],
+    }  # fmt: skip
+    link, leaf, cut = [], [], []
+    for g in out["graphs"]:
+        for side in ("with", "without"):
+            for label, v in out["graphs"][g][side]["faults"].items():
+                ratio = v["J_xi"] / v["J_xi_no_fault"]
+                if v["kind"] == "link":
+                    link.append((ratio, len(v["cut_off"]), label, v["J_total"]))
+                elif label.startswith("leaf"):
+                    leaf.append((ratio, side, _pct(v["J_total_survivors"],
+                                                   v["J_total_survivors_no_fault"])))  # fmt: skip
+                else:
+                    cut.append((ratio, len(v["cut_off"])))
+
+    def span(values):
+        return [min(values), max(values)] if values else [float("nan")] * 2
+
+    out["link_faults"] = {
+        "J_xi_ratio": span([x[0] for x in link]),
+        "cut_off": span([x[1] for x in link]),
+        "vl_lost_J_total": span([x[3] for x in link if x[2].startswith("VL link lost")]),
+    }
+    out["vehicle_faults"] = {
+        "leaf_J_xi_ratio": span([x[0] for x in leaf]),
+        "leaf_survivors_pct": {
+            s: span([x[2] for x in leaf if x[1] == s]) for s in ("with", "without")
+        },  # fmt: skip
+        "cut_J_xi_ratio": span([x[0] for x in cut]),
+        "cut_cut_off": span([x[1] for x in cut]),
+    }
     out["ideal"] = {
         ("with" if c else "without"): (r or {}).get("J_total") for c, r in ideal.items()
     }
@@ -702,6 +774,18 @@ def _summary_md(rows, graphs, margin, f, total) -> str:
         "",
         f"Ideal links (ERRATA C4): J_total {ideal['with']:.1f} with correction, "
         f"{ideal['without']:.1f} without (the thesis numbers).",
+        "",
+        "Graphs (edges; VL link): "
+        + "; ".join(
+            f"{g}: {', '.join(f'{a}-{b}' for a, b in v['edges'])}; VL-{', '.join(map(str, v['vl_links']))}"
+            + (
+                " (the thesis tree relabelled: the same numbers up to the vehicle numbering)"
+                if v["thesis_tree_relabelled"]
+                else ""
+            )
+            for g, v in f["graphs"].items()
+        )
+        + ".",
         "",
         "## The claims",
         "",
@@ -815,13 +899,25 @@ def _verdict(f, graphs, margin) -> list[str]:
             "claim mostly holds; judged by how far the formation is from where the leader puts "
             "it (J_xi) it degrades steadily with latency and loss."
         )
+        ja = f["J_alpha_with_correction"]
+        lower = ", ".join(ja["lower"][:6]) + (" ..." if len(ja["lower"]) > 6 else "")
         out.append(
-            "* J_alpha (heading error against the *commanded* alpha^r) barely moves with the "
-            f"correction on ({on['J_alpha_10ms']:.2f} rad s at 10 ms, "
-            f"{on['delay']['J_alpha']:.2f} at {on['delay']['x']:.0f} ms): it is dominated by "
-            "the part of the turn the corrected reference does not fly (the feedback study), "
-            "not by the network. Without correction it grows "
-            f"{off['delay']['J_alpha_change_pct']:+.0f} % at {off['delay']['x']:.0f} ms."
+            "* **J_alpha cannot measure the network with the correction on.** The controlled "
+            "reference does not turn at all there (final alpha lag "
+            f"{ja['ideal_final_alpha_lag']:.4f} rad = the whole pi/2 turn, ideal links), so "
+            "J_alpha = 6 x int |alpha^r - alpha_c| dt = "
+            f"{ja['ideal']:.2f} rad s whatever the network: {ja['same']} of {ja['runs']} runs "
+            "with correction have that value to 0.01 rad s"
+            + (
+                f"; the others ({lower}) are runs where the network made vehicles turn "
+                "without the reference"
+                if ja["lower"]
+                else ""
+            )  # fmt: skip
+            + ". Without correction J_alpha grows with latency: "
+            f"{off['J_alpha_10ms']:.2f} rad s at 10 ms, {off['delay']['J_alpha']:.2f} at "
+            f"{off['delay']['x']:.0f} ms on the thesis tree "
+            f"({off['delay']['J_alpha_change_pct']:+.0f} %)."
         )
     for corr in (True, False):
         side = th["with" if corr else "without"]["faults"]
@@ -841,21 +937,30 @@ def _verdict(f, graphs, margin) -> list[str]:
                     f"without the fault ({_pct(v['J_total_survivors'], v['J_total_survivors_no_fault']):+.0f} %); "
                     f"J_xi {v['J_xi']:.1f} vs {v['J_xi_no_fault']:.2f} m s; cut off: {cut}."
                 )  # fmt: skip
+    lf, vf = f["link_faults"], f["vehicle_faults"]
     out.append(
         "* **Links: the claim 'robust to changes in the communication network' does not hold "
         "for a tree.** A tree has no redundant path: one failed edge, or the leader's only "
         "link to the virtual leader, cuts vehicles off the reference; they hold their frame "
-        "(dxi = 0) and the formation tears (J_xi above). The virtual leader hands its link to "
-        "the nearest survivor only when a *vehicle* fails, not when the link itself does. It "
-        "needs a graph with redundant paths."
+        f"(dxi = 0) and the formation tears: over every graph J_xi grows "
+        f"{_span(lf['J_xi_ratio'], 'x', '{:.1f}')}, and {_span(lf['cut_off'], '', '{:.0f}')} of the six "
+        "vehicles are cut off for a while. J_total again misleads: with the VL link lost it "
+        f"falls to {lf['vl_lost_J_total'][0]:.1f}-{lf['vl_lost_J_total'][1]:.1f} m s (nobody "
+        "flies the manoeuvre after 6 s, so nobody has anything to track). The virtual leader "
+        "hands its link to the nearest survivor only when a *vehicle* fails, not when the link "
+        "itself does (random VL-link failures warn). It needs a graph with redundant paths."
     )
     out.append(
-        "* **Vehicles: the agent-failure claim holds for leaves and fails for cut vertices.** "
-        "A failed leaf is forgotten (its extent leaves zeta within timeout + diameter rounds) "
-        "and the survivors fly on; a failed cut vertex cuts every vehicle behind it off the "
-        "reference: those hold a frozen frame, which J_total does not see (it compares a "
-        "vehicle with its own frozen desired position) but J_xi does. The failed vehicle's mode "
-        "(hover, fall, leave) changes only its own J: nothing in the model lets it disturb the "
-        "others physically."
+        "* **Vehicles: the agent-failure claim holds for leaves (at a price with the "
+        "correction) and fails for cut vertices.** A failed leaf is forgotten (its extent "
+        "leaves zeta within timeout + diameter rounds) and nobody is cut off; the survivors' "
+        f"J_total changes by {_span(vf['leaf_survivors_pct']['with'], ' %')} with correction "
+        f"and {_span(vf['leaf_survivors_pct']['without'], ' %')} without, and their J_xi "
+        f"does not grow (ratio {_span(vf['leaf_J_xi_ratio'], '', '{:.2f}')}). A failed cut "
+        f"vertex cuts {_span(vf['cut_cut_off'], '', '{:.0f}')} vehicles behind it off the "
+        f"reference: J_xi grows {_span(vf['cut_J_xi_ratio'], 'x', '{:.1f}')}, "
+        "while J_total of the survivors hardly changes or falls (the cut-off vehicles track "
+        "their own frozen frame). The failed vehicle's mode (hover, fall, leave) changes only "
+        "its own J: nothing in the model lets it disturb the others physically."
     )
     return out
