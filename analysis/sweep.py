@@ -333,7 +333,18 @@ def _groups(table, axis: str, random_axes: list[str]):
     return [_label(v) for v in uniq], [(values == v).to_numpy() for v in uniq]
 
 
+def _tick_style(labels) -> dict:
+    """Slanted tick labels when there are many, or long ones (named cases, table values)."""
+    if len(labels) > 4 or max((len(str(x)) for x in labels), default=0) > 12:
+        return {"rotation": 30, "ha": "right"}
+    return {"rotation": 0}
+
+
 def _label(value) -> str:
+    if isinstance(value, Mapping | list):  # a table value: its TOML text, as in the store
+        from formation_blocks.sweeps import _toml_value
+
+        return _toml_value(value)
     if isinstance(value, bool | np.bool_):
         return "on" if value else "off"
     if isinstance(value, float | np.floating):
@@ -397,7 +408,7 @@ def write_figures(ds, table, fig_dir) -> list[str]:
             else:
                 data = [ok[metric][m].astype(float).dropna().to_numpy() for m in masks]
                 _boxes(ax, data, pos, "tab:blue", 0.6)
-            ax.set_xticks(pos, labels, rotation=30 if len(labels) > 4 else 0, fontsize=8)
+            ax.set_xticks(pos, labels, fontsize=8, **_tick_style(labels))
             ax.set_xlabel(axis)
             ax.set_ylabel(_metric_label(metric))
             _log_scale(ax, ok[metric])
@@ -437,7 +448,7 @@ def write_figures(ds, table, fig_dir) -> list[str]:
             label = {True: "with correction", False: "without", None: "all runs"}[flag]
             ax.plot(x, q[:, 1], "o-", color=color, label=f"{label}: median")
             ax.fill_between(x, q[:, 0], q[:, 2], color=color, alpha=0.2, label=f"{label}: IQR")
-        ax.set_xticks(x, labels, rotation=30 if len(labels) > 4 else 0, fontsize=8)
+        ax.set_xticks(x, labels, fontsize=8, **_tick_style(labels))
         ax.set_xlabel(axis)
         ax.set_ylabel(_metric_label("J_total"))
         _log_scale(ax, ok["J_total"])
@@ -453,7 +464,7 @@ def write_figures(ds, table, fig_dir) -> list[str]:
             ax.set_xticks(
                 np.arange(len(plabels)),
                 plabels,
-                rotation=30 if len(plabels) > 4 else 0,
+                **_tick_style(plabels),
                 fontsize=8,
             )
             ax.set_xlabel(axis)
