@@ -533,12 +533,13 @@ def run(
     total = sum(len(s) for s in parsed.values())
     workers = options.get("workers")
     cluster = None
-    if "scheduler" not in options and workers != 1 and total > SMALL_SWEEP:
-        from distributed import LocalCluster
+    todo = _pending(parsed, out) if options.get("resume") else total
+    if "scheduler" not in options and workers != 1 and todo > SMALL_SWEEP:
+        from distributed import LocalCluster  # one cluster for every part
 
         count = workers or _machine_workers()
         cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)  # fmt: skip
+                               dashboard_address=":0", silence_logs=40)  # fmt: skip
         options["scheduler"] = cluster.scheduler_address
         options.pop("workers", None)
     stores = {}
@@ -552,6 +553,22 @@ def run(
         if cluster is not None:
             cluster.close()
     return {"rows": rows, "findings": findings, "parts": stores}
+
+
+def _pending(parsed: dict, out: Path) -> int:
+    """Runs of the parts not stored yet in ``out`` (what a resumed study still has to run)."""
+    import xarray as xr
+
+    from formation_blocks.sweeps import STORE_NAME
+
+    count = 0
+    for name, spec in parsed.items():
+        store = out / name / STORE_NAME
+        try:
+            count += int((~np.asarray(xr.open_zarr(store)["done"].values, bool)).sum())
+        except Exception:  # noqa: BLE001 - missing or unreadable: the sweep itself will say
+            count += len(spec)
+    return count
 
 
 def _write_products(rows, tmp: Path, quick, random_trees, total) -> dict:
