@@ -504,10 +504,15 @@ def _key(source: str, compiler: tuple[list[str], str, str], flags: tuple = _FLAG
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
 
 
-def _agrees(fun: ca.Function, sx: ca.Function, count: int) -> bool:
-    """Whether the loaded library gives the interpreted map's numbers at a test point."""
+def _agrees(fun: ca.Function, sx: ca.Function, count: int, probe=None) -> bool:
+    """Whether the loaded library gives the interpreted map's numbers at a test point.
+
+    The point is ``probe`` (the inputs) if given, else random in [-0.5, 0.5].
+    """
     rng = np.random.default_rng(20161)
-    args = [rng.uniform(-0.5, 0.5, (fun.size1_in(i), fun.size2_in(i))) for i in range(fun.n_in())]
+    args = probe or [
+        rng.uniform(-0.5, 0.5, (fun.size1_in(i), fun.size2_in(i))) for i in range(fun.n_in())
+    ]
     try:
         got = fun.call(args)
         want = sx.map(count, "serial").call(args)
@@ -519,7 +524,7 @@ def _agrees(fun: ca.Function, sx: ca.Function, count: int) -> bool:
     )
 
 
-def _try_load(folder: Path, name: str, key: str, sx, count: int):
+def _try_load(folder: Path, name: str, key: str, sx, count: int, probe=None):
     """(function, "") if the cached library verifies and loads, else (None, why not)."""
     record = _read_private(folder / f"{name}.json")
     if record is None:
@@ -540,7 +545,7 @@ def _try_load(folder: Path, name: str, key: str, sx, count: int):
         fun = ca.external(name, str(folder / f"{name}.so"))
     except RuntimeError as err:
         return None, f"does not load ({str(err).strip().splitlines()[0][:200]})"
-    if not _agrees(fun, sx, count):
+    if not _agrees(fun, sx, count, probe):
         return None, "gives numbers different from the interpreted function"
     return fun, ""
 
@@ -565,15 +570,18 @@ def _remove_stale(folder: Path) -> None:
 
 
 def _build(
-    folder: Path, name: str, key: str, source: str, compiler, flags: tuple = _FLAGS
+    folder: Path, name: str, key: str, source: str, compiler, flags: tuple = _FLAGS, libs=()
 ) -> str | None:
-    """Compile into the cache (temporary names, then renames); None, or why it failed."""
+    """Compile into the cache (temporary names, then renames); None, or why it failed.
+
+    ``libs``: link arguments placed after the source (static libraries), before :data:`_LIBS`.
+    """
     _remove_stale(folder)
     c_file = _private_temp(folder, name, ".c", source.encode())
     partial = _private_temp(folder, name, ".so")
     record_tmp = None
     try:
-        cmd = [*compiler[0], *flags, str(c_file), "-o", str(partial), *_LIBS]
+        cmd = [*compiler[0], *flags, str(c_file), "-o", str(partial), *libs, *_LIBS]
         failure = None
         for attempt in (cmd, [c for c in cmd if c not in _VECTOR_MATH]):
             try:
@@ -601,7 +609,7 @@ def _build(
             "sha256": hashlib.sha256(data).hexdigest(),
             "compiler": compiler[1],
             "compiler_version": compiler[2].splitlines()[0] if compiler[2] else "",
-            "command": [*compiler[0], *flags, *_LIBS],
+            "command": [*compiler[0], *flags, *libs, *_LIBS],
             "built": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }
         record_tmp = _private_temp(folder, name, ".json", json.dumps(record, indent=1).encode())
@@ -625,31 +633,42 @@ def _locked(fd: int):
 
 
 def _load_or_build(
-    sx: ca.Function, count: int, source: str, name_hint: str, flags: tuple = _FLAGS
+    sx: ca.Function,
+    count: int,
+    source: str,
+    name_hint: str,
+    flags: tuple = _FLAGS,
+    libs: tuple = (),
+    fallback=_fallback,
+    probe=None,
 ) -> ca.Function | None:
+    """The cached library of ``source``, built once; None (after ``fallback(why)``) if not.
+
+    ``probe``: the inputs at which the library is checked against ``sx`` (random if None).
+    """
     compiler = _compiler()
     if isinstance(compiler, str):
-        _fallback(compiler)
+        fallback(compiler)
         return None
-    key = _key(source, compiler, flags)
+    key = _key(source, compiler, flags + tuple(libs))
     name = f"{PREFIX}{key[:32]}"
     source = source.replace(name_hint, name)
     folder, fd = _open_cache()
     try:
-        fun, why = _try_load(folder, name, key, sx, count)
+        fun, why = _try_load(folder, name, key, sx, count, probe)
         if fun is not None:
             return fun
         with _locked(fd):  # one builder at a time; the others then load its library
-            fun, why = _try_load(folder, name, key, sx, count)
+            fun, why = _try_load(folder, name, key, sx, count, probe)
             if fun is not None:
                 return fun
-            failure = _build(folder, name, key, source, compiler, flags)
+            failure = _build(folder, name, key, source, compiler, flags, libs)
         if failure:
-            _fallback(failure)
+            fallback(failure)
             return None
-        fun, why = _try_load(folder, name, key, sx, count)
+        fun, why = _try_load(folder, name, key, sx, count, probe)
         if fun is None:
-            _fallback(f"the library {str(folder / name)!r}.so, built once more, {why}")
+            fallback(f"the library {str(folder / name)!r}.so, built once more, {why}")
         return fun
     finally:
         os.close(fd)
@@ -701,14 +720,19 @@ EXACT_FLAGS = ("-O2", "-fno-fast-math", "-ffp-contract=off", "-fPIC", "-shared")
 multiply-add, so it gives the interpreter's numbers bit for bit."""
 
 
-def compiled(sx: ca.Function, source: str, name_hint: str) -> ca.Function | None:
-    """A hand-written C kernel ``source`` for the SX function ``sx``, or None.
+def compiled(
+    sx: ca.Function, source: str, name_hint: str, flags=(), libs=(), fallback=None, probe=None
+) -> ca.Function | None:
+    """A C kernel ``source`` for the function ``sx``, or None.
 
     ``source`` defines the CasADi external-function interface under the name
     ``name_hint`` (replaced by the cache name). It is built with
-    :data:`EXACT_FLAGS` into the same private cache as :func:`batched` and
-    loaded only when it gives ``sx``'s numbers at a random point (1e-6; the
-    tests hold such kernels to bit equality). None without a C compiler.
+    :data:`EXACT_FLAGS` (plus ``flags``; ``libs`` are linked after the source)
+    into the same private cache as :func:`batched` and loaded only when it
+    gives ``sx``'s numbers at a random point (1e-6; the tests hold such
+    kernels to bit equality). None without a C compiler. ``fallback(why)``
+    is called when a build or load fails (default: a :class:`SimdFallbackWarning`);
+    ``probe`` is the check's point (the inputs) where random ones make no sense.
 
     Raises
     ------
@@ -721,7 +745,8 @@ def compiled(sx: ca.Function, source: str, name_hint: str) -> ca.Function | None
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is sx:
         return hit[1]
-    fun = _load_or_build(sx, 1, source, name_hint, EXACT_FLAGS)
+    fun = _load_or_build(sx, 1, source, name_hint, EXACT_FLAGS + tuple(flags), tuple(libs),
+                         fallback or _fallback, probe)  # fmt: skip
     if fun is not None:
         _CACHE[key] = (sx, fun)
     return fun

@@ -67,6 +67,10 @@ SX_TICK_STATES = 2000
 MX around the (SX) right-hand side: the RK4 vector arithmetic then runs as a few
 whole-vector operations instead of tens of thousands of scalar interpreter
 instructions (n = 300: 0.66 s against 0.77 s CPU, the same numbers bit for bit)."""
+CSTEP_MIN_STEPS = 500
+"""Fewest fixed steps (over all runs of a call) for which a small model's interval is
+compiled to C (:mod:`formation_blocks._cstep`): the build takes a few seconds once per
+model and machine (then it is cached); a short run is done sooner without it."""
 MAX_STEPS = 10**9
 """Most fixed steps one run may take."""
 MAX_BYTES = 4 * 2**30
@@ -305,7 +309,9 @@ class CompiledModel:
             self._cache[key] = _try_expand(fun, cse=False) if sx else fun
         return self._cache[key]
 
-    def _integrator(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
+    def _integrator(
+        self, dt: float, ticks: int, steps: int, method: str, compiled: bool = False
+    ) -> ca.Function:
         """One output interval: ``steps`` sample periods of ``ticks`` fixed steps each.
 
         ``(x, t0, u0, u1, P) -> (x(t0 + span), y(t0))``: the outputs at the
@@ -314,10 +320,20 @@ class CompiledModel:
         step function is built (and expanded to SX) once; the interval calls
         it, so its size does not grow with the number of steps (many steps:
         one ``mapaccum``).
+
+        ``compiled``: the same function written as C (:mod:`formation_blocks._cstep`),
+        where the model allows it; else the CasADi one.
         """
-        key = ("interval", dt, ticks, steps, method)
+        key = ("interval", dt, ticks, steps, method, compiled)
         if key in self._cache:
             return self._cache[key]
+        if compiled:  # small models: the whole interval as C, the QP inside, the same numbers
+            from ._cstep import compiled_step
+
+            fun = self._integrator(dt, ticks, steps, method)
+            fun = compiled_step(fun, self.block.param_default) or fun
+            self._cache[key] = fun
+            return fun
         nx, nu = self.nstates, self.ninputs
         blk = self.block
         tick = self._tick(dt, method)
@@ -805,7 +821,9 @@ class CompiledModel:
         fast = self._fast_grid(delta, requested, exact=dt is not None)
         if fast is not None:
             step, ticks, steps = fast
-            return timepts, _Grid(step, self._integrator(step, ticks, steps, method))
+            total = (timepts.size - 1) * ticks * steps * runs
+            compiled = self._cache.get("cstep", False) and total >= CSTEP_MIN_STEPS
+            return timepts, _Grid(step, self._integrator(step, ticks, steps, method, compiled))
         return timepts, _Grid(requested, None, method)
 
     def _fast_grid(self, delta, requested: float, exact: bool):
@@ -1202,18 +1220,23 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
         vectorised compiled C (``formation_blocks._simd``); default: when
         a C compiler is available. Results agree with the mapped form to
         rounding (``-ffast-math``); linearization always uses the exact
-        CasADi form.
+        CasADi form. It also switches the compiled step of small models
+        (``formation_blocks._cstep``: the output interval, correction QP
+        inside, written as C by CasADi; the same numbers bit for bit) for
+        runs of :data:`CSTEP_MIN_STEPS` steps or more; default: on, and
+        without a C compiler a ``CompiledStepWarning`` says it was not used.
 
     Returns
     -------
     CompiledModel
     """
-    from . import _simd
+    from . import _cstep, _simd
 
+    cstep = _cstep.wanted() if simd is None else bool(simd)  # says so if it has no compiler
     simd = _simd.available() if simd is None else bool(simd)
     cache = getattr(sys, "_formation_blocks_compiled", None)
-    if isinstance(cache, dict) and simd in cache:
-        return cache[simd]
+    if isinstance(cache, dict) and (simd, cstep) in cache:
+        return cache[simd, cstep]
     if isinstance(sys, Diagram):
         blocks = [symbolic_block(b) for b in sys.blocks]
         _notice_uncompiled(sys.blocks, blocks)
@@ -1272,13 +1295,14 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
     )
     model._cache["exact_block"] = exact
     model._cache["simd"] = simd
+    model._cache["cstep"] = cstep
     if block.step is not None:
         model._cache["sampled_mask"] = _sampled_mask(sys, model.nstates)
     try:
         if not isinstance(cache, dict):
             cache = {}
             sys._formation_blocks_compiled = cache
-        cache[simd] = model
+        cache[simd, cstep] = model
     except AttributeError:
         pass
     return model

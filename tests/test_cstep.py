@@ -1,0 +1,207 @@
+"""The compiled step (formation_blocks._cstep): the thesis interval as C, QP inside.
+
+Real gcc, real DAQP (the library CasADi ships), real cache. The cache tests use a private
+folder each (FORMATION_BLOCKS_CACHE) and a fresh process to load a damaged library, since a
+process never unloads a library it has loaded.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import formation_blocks as fb
+from formation_blocks import _cstep, _simd
+from formation_blocks.engine import CSTEP_MIN_STEPS, compile_model
+from formation_blocks.experiment import measure_run
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("gcc") is None or os.name != "posix", reason="needs a C compiler (gcc)"
+)
+TIMEPTS = np.linspace(0.0, 12.0, 1201)  # the thesis run: 1200 RK4 steps of 10 ms
+
+
+def _interval(model, timepts=TIMEPTS) -> ca.Function:
+    return model._time_grid(timepts, None, "rk4")[1].fun
+
+
+@pytest.fixture(scope="module")
+def thesis():
+    """The thesis run (correction on), compiled and interpreted, and their metrics."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", _cstep.CompiledStepWarning)
+        out = {}
+        for simd in (True, False):
+            diagram = fb.formation_diagram(correction=True)
+            model = compile_model(diagram, simd=simd)
+            x0 = diagram.info["initial_state"]
+            resp = model.simulate(TIMEPTS, initial_state=x0)
+            metrics, _ = measure_run(resp, diagram, False)
+            out[simd] = (model, resp, metrics, diagram)
+    return out
+
+
+def test_the_thesis_interval_is_compiled(thesis):
+    model = thesis[True][0]
+    fun = _interval(model)
+    assert fun.class_name() == "External" and fun.name().startswith(_simd.PREFIX)
+    assert _interval(thesis[False][0]).class_name() == "SXFunction"
+    classes = {g.class_name() for g in _interval(thesis[False][0]).find_functions()}
+    assert "DaqpInterface" in classes  # the QP really is inside what was compiled
+
+
+def test_compiled_run_is_the_interpreted_one_bit_for_bit(thesis):
+    (_, fast, m_fast, _), (_, slow, m_slow, _) = thesis[True], thesis[False]
+    np.testing.assert_array_equal(fast.states, slow.states)
+    np.testing.assert_array_equal(fast.outputs, slow.outputs)
+    assert m_fast["J_total"] == m_slow["J_total"]
+    assert m_fast["J_total"] == pytest.approx(79.65, abs=0.005)  # the thesis number, correction on
+    c_a = [k for k, s in enumerate(fast.output_labels) if s.startswith("c_a[")]
+    assert np.count_nonzero(fast.outputs[c_a]) > 100  # the QP was active on this run
+
+
+def test_a_parameter_change_does_not_recompile(thesis):
+    (model, base, _, _), (slow_model, *_rest) = thesis[True], thesis[False]
+    x0 = thesis[True][3].info["initial_state"]
+    before = _cstep.step_stats()
+    fun = _interval(model)
+    params = {"kp": 80.0, "h3": 2.0}
+    fast = model.simulate(TIMEPTS, initial_state=x0, params=params)
+    assert _interval(model) is fun
+    assert _cstep.step_stats() == before  # nothing generated, built or loaded again
+    assert np.abs(fast.states - base.states).max() > 1e-3  # the values were used
+    slow = slow_model.simulate(TIMEPTS, initial_state=x0, params=params)
+    np.testing.assert_array_equal(fast.states, slow.states)
+
+
+def test_batches_use_the_compiled_interval(thesis):
+    model, _, _, diagram = thesis[True]
+    P = np.column_stack([model.param_vector({"kp": kp}) for kp in (60.0, 140.0)])
+    x0 = diagram.info["initial_state"]
+    runs = model.simulate_batch(TIMEPTS, P, initial_state=x0)
+    assert _interval(model).class_name() == "External"
+    slow = thesis[False][0].simulate(TIMEPTS, initial_state=x0, params=P[:, 1])
+    np.testing.assert_array_equal(runs[1].states, slow.states)
+
+
+def test_short_runs_stay_interpreted(thesis):
+    model = thesis[True][0]
+    short = np.linspace(0.0, 1.0, 101)
+    assert 100 < CSTEP_MIN_STEPS
+    assert _interval(model, short).class_name() == "SXFunction"
+
+
+def test_a_failed_qp_gives_the_plugins_answer_not_an_error(thesis):
+    # random parameters give the QP negative weights: DAQP fails there. CasADi's C for a
+    # conic would fail the whole call; the plugin (error_on_fail=False) returns its iterate.
+    fast, slow = _interval(thesis[True][0]), _interval(thesis[False][0])
+    rng = np.random.default_rng(20161)
+    args = [rng.uniform(-0.5, 0.5, (slow.size1_in(i), slow.size2_in(i))) for i in range(5)]
+    source = _cstep._source(slow)
+    assert "error_on_fail = false: the last iterate" in source  # the patch applied
+    assert _cstep._FAIL_ON_QP not in source
+    for got, want in zip(fast.call(args), slow.call(args)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+# --- the cache and the fallbacks: a small model with the QP (Figure 4.7), own folder ---
+
+CHILD = textwrap.dedent(
+    """
+    import sys, warnings
+    import numpy as np
+    from formation_blocks import _cstep
+    from formation_blocks.engine import compile_model
+    warnings.simplefilter("always")
+    from formation_blocks.reference_control import reference_controller_structure
+    sys_ = reference_controller_structure()
+    model = compile_model(sys_)
+    t = np.linspace(0, 6, 601)
+    u = np.vstack([np.full((3, t.size), 1.5), np.full((3, t.size), -1.5)])
+    resp = model.simulate(t, u)
+    fun = model._time_grid(t, None, "rk4")[1].fun
+    np.save(sys.argv[1], resp.states)
+    print(fun.class_name(), _cstep.step_stats())
+    """
+)
+
+
+def _child(tmp_path, cache, tag: str, env: dict | None = None) -> tuple[str, np.ndarray]:
+    full = {**os.environ, _simd.CACHE_ENV: str(cache), **(env or {})}
+    out = tmp_path / f"{tag}.npy"
+    done = subprocess.run(
+        [sys.executable, "-c", CHILD, str(out)],
+        env=full,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr
+    return done.stdout + done.stderr, np.load(out)
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """The small model run once compiled (own cache) and once interpreted."""
+    tmp = tmp_path_factory.mktemp("cstep")
+    cache = tmp / "cache"
+    text, states = _child(tmp, cache, "compiled")
+    assert "External" in text and "'loaded': 1" in text, text
+    _, interpreted = _child(tmp, cache, "interpreted", {"FORMATION_BLOCKS_SIMD": "0"})
+    return tmp, cache, states, interpreted
+
+
+def test_small_model_agrees_and_the_cache_holds_one_private_library(small):
+    tmp, cache, states, interpreted = small
+    np.testing.assert_array_equal(states, interpreted)
+    entries = _simd.cache_entries(cache)
+    assert [e["verified"] for e in entries] == [True]
+    command = entries[0]["record"]["command"]
+    assert any(c.endswith("libdaqpstat.a") for c in command)  # DAQP linked in, not loaded
+    assert "-ffp-contract=off" in command
+    assert all(p.stat().st_mode & 0o077 == 0 for p in [cache, *cache.iterdir()])
+
+
+def test_tampered_library_is_refused_and_rebuilt(small):
+    tmp, cache, states, _ = small
+    (entry,) = _simd.cache_entries(cache)
+    lib = cache / f"{entry['name']}.so"
+    good = lib.read_bytes()
+    marker = b"fb_batch_"  # patch code, keep the size: only the SHA record can tell
+    bad = bytearray(good)
+    at = good.rindex(marker)
+    bad[at : at + len(marker)] = b"XX_batch_"
+    lib.write_bytes(bytes(bad))
+    text, again = _child(tmp, cache, "tampered")
+    assert "External" in text, text
+    np.testing.assert_array_equal(again, states)
+    assert lib.read_bytes() != bytes(bad)  # rebuilt, and its record matches it
+    assert [e["verified"] for e in _simd.cache_entries(cache)] == [True]
+
+
+def test_no_compiler_falls_back_and_says_what_it_did(small, tmp_path):
+    _, _, states, _ = small
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    env = {"PATH": str(empty), "CC": ""}
+    text, got = _child(tmp_path, tmp_path / "cache", "nocc", env)
+    assert "CompiledStepWarning: compiled step not used (no C compiler" in text, text
+    assert "running the interpreted CasADi step instead" in text
+    assert "SXFunction" in text and "'fallbacks': 1" in text
+    np.testing.assert_array_equal(got, states)
+    assert not (tmp_path / "cache").exists()  # nothing was built
+
+
+def test_a_broken_compiler_falls_back_with_its_reason(small, tmp_path):
+    _, _, states, _ = small
+    text, got = _child(tmp_path, tmp_path / "cache", "badcc", {"CC": "/nonexistent/gcc"})
+    assert "compiled step not used (C compiler '/nonexistent/gcc' not found)" in text, text
+    np.testing.assert_array_equal(got, states)
