@@ -1015,36 +1015,78 @@ class CompiledModel:
         return X, None, bad_at, reason  # the outputs: one mapped evaluation afterwards
 
     def _run_intervals(self, grid, x0, timepts, U, Pdm, check_finite, bound, max_growth):
-        """Integrate with one compiled function per output interval (see :meth:`_time_grid`)."""
+        """Integrate with one compiled function per output interval (see :meth:`_time_grid`).
+
+        The chunks are evaluated through CasADi's ``FunctionBuffer`` on numpy arrays: the
+        results land in place, with no DM on the way in or out (``DM.full`` of a 139 x 50
+        block goes through a list of Python floats, about 1 ms; the buffer, 10 us).
+        """
         fun = grid.fun
-        X = np.empty((self.nstates, timepts.size))
-        X[:, 0] = x0
-        Y = np.empty((self.noutputs, timepts.size))  # y(t_k) from the step at t_k
+        npts, n_int = timepts.size, timepts.size - 1
+        XT = np.empty((npts, self.nstates))  # row k = x(t_k): a chunk's result is contiguous
+        XT[0] = x0
+        YT = np.empty((npts, self.noutputs))  # y(t_k) from the step at t_k
+        UT = np.ascontiguousarray(U.T)
+        t_all = np.ascontiguousarray(timepts, dtype=float)
+        P = Pdm.full().reshape(-1)
+        X = XT.T  # a view: what _locate_failure fills
+        calls: dict[int, tuple[_Buffered, np.ndarray]] = {}
         bad_at, reason = None, ""
-        state = ca.DM(x0)
-        n_int = timepts.size - 1
         for k0 in range(0, n_int, CHUNK):
             count = min(CHUNK, n_int - k0)
-            rows = slice(k0, k0 + count)
-            args = (timepts[rows], U[:, rows], U[:, k0 + 1 : k0 + count + 1])
+            if count not in calls:  # P once per step of the chunk, as the mapaccum takes it
+                calls[count] = (_Buffered(self._chunk(fun, count)), np.tile(P, count))
+            call, Ps = calls[count]
+            ins = (XT[k0], t_all[k0 : k0 + count], UT[k0 : k0 + count].reshape(-1),
+                   UT[k0 + 1 : k0 + count + 1].reshape(-1), Ps)  # fmt: skip
+            outs = (XT[k0 + 1 : k0 + count + 1].reshape(-1), YT[k0 : k0 + count].reshape(-1))
             try:
-                block, y_block = self._chunk(fun, count)(state, *args, Pdm)
+                call(ins, outs)
             except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
                 if not check_finite:
                     raise
+                state = ca.DM(XT[k0])
                 bad_at, reason = self._locate_failure(fun, state, k0, count, timepts, U, Pdm, X)
                 reason = reason or _first_line(err)
                 break
-            state = block[:, -1]
-            block = block.full().reshape(self.nstates, count)  # DM.full: no Python floats
-            X[:, k0 + 1 : k0 + count + 1] = block
-            Y[:, rows] = y_block.full().reshape(self.noutputs, count)
             if check_finite:
-                bad, why = _diverged(block, bound, max_growth)
+                bad, why = _diverged(X[:, k0 + 1 : k0 + count + 1], bound, max_growth)
                 if bad is not None:
                     bad_at, reason = k0 + 1 + bad, why
                     break
-        return X, Y, bad_at, reason
+        return np.ascontiguousarray(X), np.ascontiguousarray(YT.T), bad_at, reason
+
+
+class _Buffered:
+    """``fun`` evaluated on contiguous float64 numpy arrays (CasADi's ``FunctionBuffer``).
+
+    Call with the inputs' and the outputs' arrays, each the dense matrix in column-major
+    order; the outputs are written in place. An output with structural zeros (a constant
+    output of the model) goes through its nonzeros and is scattered, as ``DM.full`` would.
+    Raises RuntimeError as ``fun`` does.
+    """
+
+    def __init__(self, fun: ca.Function):
+        self._buffer, self._evaluate = fun.buffer()
+        self._sparse = {}  # output -> (linear indices of its nonzeros, their buffer)
+        for i in range(fun.n_out()):
+            sp = fun.sparsity_out(i)
+            if not sp.is_dense():
+                self._sparse[i] = (np.asarray(sp.find(), dtype=np.intp), np.empty(sp.nnz()))
+        if any(not fun.sparsity_in(i).is_dense() for i in range(fun.n_in())):  # pragma: no cover
+            raise ValueError(f"{fun.name()}: a sparse input cannot be bound densely")
+
+    def __call__(self, ins, outs) -> None:
+        for i, a in enumerate(ins):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, r in enumerate(outs):
+            self._buffer.set_res(i, memoryview(self._sparse[i][1] if i in self._sparse else r))
+        self._evaluate()
+        if self._buffer.ret() != 0:  # pragma: no cover - CasADi raises first
+            raise RuntimeError(f"{self._buffer} returned {self._buffer.ret()}")
+        for i, (where, values) in self._sparse.items():
+            outs[i][:] = 0.0
+            outs[i][where] = values
 
 
 @dataclass
