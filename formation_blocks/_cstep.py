@@ -53,8 +53,9 @@ from . import _simd
 __all__ = ["MAX_INSTRUCTIONS", "CompiledStepWarning", "compiled_step", "step_stats", "wanted"]
 
 MAX_INSTRUCTIONS = 30000
-"""Largest step (SX instructions, or MX nodes) written as C: gcc takes about 2 s
-for the thesis step's 6900 instructions at -O2 and grows faster than linearly."""
+"""Largest step (SX instructions or MX nodes, its own and those of every function it
+calls) written as C: gcc takes about 2 s for the thesis step's 7200 at -O2, and
+minutes for the MPC governor's 117 000 (its plan data alone is 110 000)."""
 
 CODEGEN_CLASSES = frozenset(
     {"SXFunction", "MXFunction", "Switch", "DaqpInterface", "Map", "Mapaccum"}
@@ -124,7 +125,14 @@ def _warn_once(reason: str) -> None:
 
 
 def _size(fun: ca.Function) -> int:
-    return fun.n_instructions() if fun.is_a("SXFunction") else fun.n_nodes()
+    """Instructions (SX) or nodes (MX) of ``fun`` and of every function it calls."""
+
+    def own(g: ca.Function) -> int:
+        if g.is_a("SXFunction"):
+            return g.n_instructions()
+        return g.n_nodes() if g.is_a("MXFunction") else 0
+
+    return own(fun) + sum(own(g) for g in fun.find_functions())
 
 
 # CasADi's C for a conic fails the whole call when the solver reports no success, whatever
@@ -184,10 +192,8 @@ def compiled_step(fun: ca.Function, params=None) -> ca.Function | None:
     """
     if not wanted():
         return None
-    if _size(fun) > MAX_INSTRUCTIONS:
-        return None
     classes = {g.class_name() for g in fun.find_functions()}
-    if not classes <= CODEGEN_CLASSES:
+    if not classes <= CODEGEN_CLASSES or _size(fun) > MAX_INSTRUCTIONS:
         return None
     if not _simd.available():
         _warn_once("no C compiler: set CC or install gcc")

@@ -205,3 +205,14 @@ def test_a_broken_compiler_falls_back_with_its_reason(small, tmp_path):
     text, got = _child(tmp_path, tmp_path / "cache", "badcc", {"CC": "/nonexistent/gcc"})
     assert "compiled step not used (C compiler '/nonexistent/gcc' not found)" in text, text
     np.testing.assert_array_equal(got, states)
+
+
+def test_a_step_too_large_for_the_compiler_stays_interpreted():
+    # the MPC governor's plan data alone is 110 000 instructions: gcc takes minutes on it
+    diagram = fb.formation_diagram(correction=True, reference="mpc")
+    model = compile_model(diagram)
+    before = _cstep.step_stats()
+    fun = _interval(model)
+    assert fun.class_name() == "SXFunction"
+    assert _cstep._size(fun) > _cstep.MAX_INSTRUCTIONS > 7500  # the thesis step fits
+    assert _cstep.step_stats() == before  # not even generated
