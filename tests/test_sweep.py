@@ -325,6 +325,17 @@ def dask_cluster(tmp_path):
 
 
 @pytest.mark.slow
+def test_local_cluster_sweep_matches_the_in_process_one(reference, tmp_path):
+    """The default path of a big sweep: a LocalCluster of real worker processes, run with
+    the sweep's Dask settings, gives the dataset of this process, every run once."""
+    ds = sweep(SPEC, tmp_path, workers=2)
+    call = json.loads((tmp_path / "sweep.json").read_text())["calls"][-1]
+    assert call["mode"] == "LocalCluster" and call["workers"] == 2
+    assert call["worker_processes"] == 2  # two processes ran chunks
+    assert call["runs_this_call"] == N_RUNS
+    xr.testing.assert_identical(ds.load(), reference)
+
+
 def test_scheduler_sweep_survives_a_killed_worker_and_matches(reference, dask_cluster, tmp_path):
     address, workers = dask_cluster
     store = tmp_path / "results.zarr"
