@@ -1443,6 +1443,7 @@ def _execute(
             on_result(run_chunk(store.task(a, b)))
         return info
     import dask
+    import distributed  # noqa: F401 - its defaults first: set() restores only what it saw
 
     with dask.config.set(DASK_CONFIG):  # the workers of a local cluster get it too
         return _execute_dask(store, todo, scheduler, workers, on_result, info)

@@ -336,6 +336,24 @@ def test_local_cluster_sweep_matches_the_in_process_one(reference, tmp_path):
     xr.testing.assert_identical(ds.load(), reference)
 
 
+def test_a_sweep_leaves_dask_configured_as_it_found_it(tmp_path):
+    """In a fresh process (distributed not imported yet), a LocalCluster sweep's Dask
+    settings are undone afterwards, and Dask's own defaults are still there."""
+    code = f"""
+import dask
+from formation_blocks.sweeps import sweep
+spec = {SPEC!r}
+spec["random"] = {{}}
+sweep(spec, {str(tmp_path)!r}, workers=2)
+assert dask.config.get("distributed.worker.profile.enabled") is True
+assert dask.config.get("distributed.client.direct-to-workers") is None
+print("ok")
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, check=False)  # fmt: skip
+    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-2000:]
+
+
 def test_scheduler_sweep_survives_a_killed_worker_and_matches(reference, dask_cluster, tmp_path):
     address, workers = dask_cluster
     store = tmp_path / "results.zarr"
