@@ -62,13 +62,19 @@ BASE = {
 }
 
 
+TREE_SEEDS = (21, 22, 23, 24, 26, 28)
+"""Seeds of the random trees: spanning trees of G(6, 0.6) that differ from the thesis tree and
+from each other as rooted trees (seed 20 gives the thesis tree relabelled, 25 repeats 24)."""
+
+
 def graph_cases(random_trees: int = 2) -> dict[str, dict]:
     """The graphs of the study as named cases: name -> scenario keys."""
     out = {"thesis tree": {"graph.kind": "thesis"}}
     for s in range(random_trees):
+        seed = TREE_SEEDS[s] if s < len(TREE_SEEDS) else 100 + s
         out[f"random tree {s + 1}"] = {
             "graph.kind": "erdos_renyi",
-            "graph.seed": 20 + s,
+            "graph.seed": seed,
             "formation.n": 6,
         }
     return out
