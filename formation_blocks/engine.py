@@ -754,20 +754,18 @@ class CompiledModel:
                 ua, ub = ca.MX.sym("ua", nu, count), ca.MX.sym("ub", nu, count)
                 X, Y = self._chunk(fun, count)(x, t, ua, ub, ca.repmat(p, 1, count))
                 one = ca.Function("run_chunk", [x, t, ua, ub, p], [X, Y])
-                self._cache[key] = one.map("batch_chunk", "serial", runs, [1, 2, 3], [])
-            buffer, evaluate = self._cache[key].buffer()
+                mapped = one.map("batch_chunk", "serial", runs, [1, 2, 3], [])
+                self._cache[key] = _Buffered(mapped)  # scatters a structurally sparse output
             t_in = np.ascontiguousarray(timepts[k0 : k0 + count])
             ua_in = np.ascontiguousarray(U[:, k0 : k0 + count].T)
             ub_in = np.ascontiguousarray(U[:, k0 + 1 : k0 + count + 1].T)
             x_out, y_out = np.empty((runs, count, nx)), np.empty((runs, count, ny))
-            for i, arg in enumerate((x_in, t_in, ua_in, ub_in, P_in)):
-                buffer.set_arg(i, memoryview(arg))
-            buffer.set_res(0, memoryview(x_out))
-            buffer.set_res(1, memoryview(y_out))
-            evaluate()
-            if buffer.ret():
+            try:
+                self._cache[key]((x_in, t_in, ua_in, ub_in, P_in),
+                                 (x_out.reshape(-1), y_out.reshape(-1)))  # fmt: skip
+            except RuntimeError as err:
                 raise RuntimeError(f"{self.name}: the batch failed in t = "
-                                   f"[{timepts[k0]:g}, {timepts[k0 + count]:g}] s")  # fmt: skip
+                                   f"[{timepts[k0]:g}, {timepts[k0 + count]:g}] s") from err  # fmt: skip
             Xt[:, k0 + 1 : k0 + count + 1] = x_out
             Yt[:, k0 : k0 + count] = y_out
             x_in = np.ascontiguousarray(x_out[:, -1])

@@ -278,3 +278,21 @@ def test_random_vl_link_failures_warn_that_the_leader_does_not_hand_over():
     with warnings.catch_warnings():
         warnings.simplefilter("error", VirtualLeaderLinkWarning)
         formation_diagram(links="networked", faults=[fb.RandomLinkFailures(1.0, 0.5, seed=3)])
+
+
+def test_a_batch_of_a_model_with_constant_outputs_equals_its_single_run():
+    """A failed vehicle makes some outputs structurally constant: the batch scatters them
+    (they were left as uninitialised memory, up to 1e228, before) and equals the run."""
+    from formation_blocks.engine import compile_model
+
+    diagram = formation_diagram(
+        links="networked", trajectory="hover", network=NetworkModel(timeout=3),
+        faults=[VehicleFault(6, time=1.0, mode="hover")],
+    )  # fmt: skip
+    model = compile_model(diagram)
+    timepts, x0 = np.linspace(0, 1.4, 141), diagram.info["initial_state"]
+    single = model.simulate(timepts, initial_state=x0)
+    P = np.column_stack([model.param_vector(None)] * 2)
+    for run in model.simulate_batch(timepts, P, initial_state=x0):
+        np.testing.assert_array_equal(run.states, single.states)
+        np.testing.assert_array_equal(run.outputs, single.outputs)
