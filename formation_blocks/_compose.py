@@ -185,6 +185,168 @@ def _mapped(fcn: ca.Function, count: int, simd: bool = False) -> ca.Function:
     return fcn if count == 1 else fcn.map(count, "serial")
 
 
+def _selection(matrix: sp.csr_matrix) -> np.ndarray | None:
+    """Per row, the column of its one unit entry (-1: an empty row), or None.
+
+    None when some row sums several entries or scales one: the wiring is then
+    not a plain selection and is multiplied out instead.
+    """
+    m = sp.csr_matrix(matrix)
+    m.sum_duplicates()
+    m.eliminate_zeros()
+    counts = np.diff(m.indptr)
+    if counts.max(initial=0) > 1 or np.any(m.data != 1.0):
+        return None
+    out = np.full(m.shape[0], -1, dtype=np.int64)
+    rows = np.flatnonzero(counts)
+    out[rows] = m.indices[m.indptr[rows]]
+    return out
+
+
+def _sources(connect, input_map, nout: int) -> np.ndarray | None:
+    """Where every subsystem input comes from, as an index into ``[y; u; 0]``.
+
+    ``y`` holds the subsystem outputs, ``u`` the external inputs, and the last
+    entry a zero (an unconnected input). None when an input is not a plain copy
+    of one signal (a sum or a gain).
+    """
+    from_y, from_u = _selection(connect), _selection(input_map)
+    if from_y is None or from_u is None or np.any((from_y >= 0) & (from_u >= 0)):
+        return None
+    zero = nout + input_map.shape[1]
+    return np.where(from_y >= 0, from_y, np.where(from_u >= 0, nout + from_u, zero))
+
+
+GATHER_STATES = 2000
+"""Models with more states than this, composed with ``simd``, are wired by gathers
+into an MX graph (:class:`_Gathered`); smaller ones are expanded to one SX function
+with one cse, which is faster for them (the engine expands their step to SX too,
+``engine.SX_TICK_STATES``)."""
+
+
+class _Multiplied:
+    """Wiring as sparse matrix products, accumulated into one output vector.
+
+    Expanded to SX, each product becomes the scalar copies it stands for; the
+    general form, for gains and summed inputs.
+    """
+
+    def __init__(self, connect, input_map, u, nout: int):
+        self.connect, self.input_map, self.u = connect, input_map, u
+        self.y = ca.MX(nout, 1)
+
+    def inputs(self, rows: list[np.ndarray], final: bool = False) -> list[ca.MX]:
+        if final:  # every input of the model, then sliced per run
+            u_all = ca.mtimes(sparse_dm(self.connect), self.y) + ca.mtimes(
+                sparse_dm(self.input_map), self.u
+            )
+            self.u_all = u_all
+            return [u_all[int(r[0]) : int(r[-1]) + 1] if r.size else ca.MX(0, 1) for r in rows]
+        flat = np.concatenate(rows + [np.zeros(0)]).astype(int)
+        level = ca.mtimes(sparse_dm(self.connect[flat]), self.y) + ca.mtimes(
+            sparse_dm(self.input_map[flat]), self.u
+        )
+        bounds = np.cumsum([0] + [r.size for r in rows])
+        return [level[int(bounds[k]) : int(bounds[k + 1])] for k in range(len(rows))]
+
+    def add(self, targets: np.ndarray, values: ca.MX) -> None:
+        scatter = sp.csr_matrix(
+            (np.ones(targets.size), (targets, np.arange(targets.size))),
+            shape=(self.y.shape[0], targets.size),
+        )
+        self.y = self.y + ca.mtimes(sparse_dm(scatter), values)
+
+    def external(self, output_map) -> ca.MX:
+        if not hasattr(self, "u_all"):
+            self.inputs([], final=True)
+        return ca.mtimes(sparse_dm(output_map), ca.vertcat(self.y, self.u_all))
+
+
+class _Gathered:
+    """Wiring as index gathers from the outputs computed so far.
+
+    Each run's inputs are one ``GetNonzeros`` (a copy loop) from the
+    concatenated outputs, the external inputs and a zero: the same numbers as
+    the products (a copy of one signal), with no scalar instruction per element.
+    """
+
+    def __init__(self, source: np.ndarray, u, nout: int):
+        self.source, self.u, self.nout = source, u, nout
+        self.pieces: list[ca.MX] = []
+        self.position = np.full(nout, -1, dtype=np.int64)  # where each output is in pieces
+        self.filled = 0
+
+    def _take(self, index: np.ndarray) -> ca.MX:
+        """The signals ``index`` (into ``[y; u; 0]``) as one column.
+
+        Cut into runs read from one piece each (a block's outputs, the external
+        inputs, zeros), each run one gather: no concatenation of everything
+        computed so far. An output not computed yet feeds only inputs that the
+        outputs of this level do not depend on (the depth order): the products
+        read a zero there, and so does this.
+        """
+        if not index.size:
+            return ca.MX(0, 1)
+        nu = self.u.shape[0]
+        piece = np.full(index.size, -1, dtype=np.int64)  # -1: zero, -2: external input
+        offset = np.zeros(index.size, dtype=np.int64)
+        out = index < self.nout
+        where = np.where(out, self.position[np.minimum(index, self.nout - 1)], -1)
+        computed = out & (where >= 0)
+        starts = np.array([0] + [p.shape[0] for p in self.pieces]).cumsum()
+        owner = np.searchsorted(starts, where[computed], side="right") - 1
+        piece[computed] = owner
+        offset[computed] = where[computed] - starts[owner]
+        external = (index >= self.nout) & (index < self.nout + nu)
+        piece[external] = -2
+        offset[external] = index[external] - self.nout
+        cuts = np.flatnonzero(np.diff(piece)) + 1
+        if cuts.size > 8:  # interleaved (x, y, z from one block, psi from another): one gather
+            used = np.unique(piece)
+            srcs = [ca.MX.zeros(1, 1) if k == -1 else self.u if k == -2 else self.pieces[k]
+                    for k in used]  # fmt: skip
+            base = dict(zip(used.tolist(), np.cumsum([0] + [m.shape[0] for m in srcs])[:-1]))
+            at = np.array([base[k] for k in piece.tolist()]) + np.where(piece == -1, 0, offset)
+            return ca.vertcat(*srcs)[at.tolist()]
+        parts = []
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, index.size]):
+            k = int(piece[a])
+            if k == -1:
+                parts.append(ca.MX.zeros(int(b - a), 1))
+                continue
+            src = self.u if k == -2 else self.pieces[k]
+            nz = offset[a:b]
+            if nz.size == src.shape[0] and np.array_equal(nz, np.arange(nz.size)):
+                parts.append(src)
+            elif np.array_equal(nz, np.arange(nz[0], nz[0] + nz.size)):
+                parts.append(src[int(nz[0]) : int(nz[0]) + nz.size])
+            else:
+                parts.append(src[nz.tolist()])
+        return ca.vertcat(*parts)
+
+    def inputs(self, rows: list[np.ndarray], final: bool = False) -> list[ca.MX]:
+        return [self._take(self.source[r]) for r in rows]
+
+    def add(self, targets: np.ndarray, values: ca.MX) -> None:
+        self.pieces.append(ca.densify(values))
+        self.position[targets] = self.filled + np.arange(targets.size)
+        self.filled += targets.size
+
+    def external(self, output_map) -> ca.MX:
+        pick = _selection(output_map)
+        if pick is None:
+            y_all = self._take(np.arange(self.nout))
+            u_all = self._take(self.source)
+            return ca.mtimes(sparse_dm(output_map), ca.vertcat(y_all, u_all))
+        zero = self.nout + self.u.shape[0]
+        index = np.where(
+            pick < 0,
+            zero,
+            np.where(pick < self.nout, pick, self.source[np.maximum(pick - self.nout, 0)]),
+        )
+        return self._take(index)
+
+
 def compose(
     blocks: Sequence[SymbolicBlock],
     connect,
@@ -193,6 +355,7 @@ def compose(
     name: str = "composed",
     simd: bool = False,
     names: Sequence[str] | None = None,
+    gather: bool = True,
 ) -> SymbolicBlock:
     """One block from ``blocks`` wired as python-control wires them.
 
@@ -214,6 +377,12 @@ def compose(
         for swarms, but the result has no derivatives: for simulation only.
     names : sequence of str, optional
         The blocks' names, for error messages.
+    gather : bool
+        With ``simd``, past :data:`GATHER_STATES` states, and when every input
+        is a plain copy of one signal: wire by index gathers and keep the
+        result an MX graph of whole-vector operations (the compiled kernels
+        read their arguments as whole blocks) instead of expanding it to one
+        scalar SX instruction list (n = 1000: 13k ``OP_INPUT`` alone).
     """
     blocks = list(blocks)
     name = function_name(name)
@@ -245,7 +414,11 @@ def compose(
     # outputs, depth by depth: an output of depth d needs only outputs of depth < d
     nout = int(out_off[-1])
     depth = _output_depths(blocks, connect, in_off, out_off, names)
-    y_acc = ca.MX(nout, 1)
+    wide = int(x_off[-1]) > GATHER_STATES
+    source = _sources(connect, input_map, nout) if simd and gather and wide else None
+    wires = (
+        _Multiplied(connect, input_map, u, nout) if source is None else _Gathered(source, u, nout)
+    )
     for level in range(int(depth.max()) + 1 if nout else 0):
         at_level = [
             k for k in range(len(blocks)) if np.any(depth[out_off[k] : out_off[k + 1]] == level)
@@ -258,36 +431,26 @@ def compose(
             for run in _runs(at_level, blocks)
             for piece in _split_by(run, pattern.__getitem__)
         ]
-        rows = np.concatenate([np.arange(in_off[a], in_off[b]) for a, b in runs]).astype(int)
-        u_level = ca.mtimes(sparse_dm(connect[rows]), y_acc) + ca.mtimes(
-            sparse_dm(input_map[rows]), u
-        )
-        pos = 0
-        for a, b in runs:
+        inputs = wires.inputs([np.arange(in_off[a], in_off[b]) for a, b in runs])
+        for (a, b), us in zip(runs, inputs):
             blk, count = blocks[a], b - a
-            m = blk.ninputs * count
-            us = ca.reshape(u_level[pos : pos + m], blk.ninputs, count)
-            pos += m
+            us = ca.reshape(us, blk.ninputs, count)
             local = pattern[a]
             ys = _call(blocks, a, b, 1, t, states(a, b), us, params(a, b), rows=local, simd=simd)
             targets = np.concatenate(
                 [out_off[k] + np.asarray(local, dtype=int) for k in range(a, b)]
             )
-            scatter = sp.csr_matrix(
-                (np.ones(targets.size), (targets, np.arange(targets.size))),
-                shape=(nout, targets.size),
-            )
-            y_acc = y_acc + ca.mtimes(sparse_dm(scatter), ca.reshape(ys, -1, 1))
+            wires.add(targets, ca.reshape(ys, -1, 1))
 
     # state derivatives and sampled updates, with every input now known
-    y_all = y_acc
-    u_all = ca.mtimes(sparse_dm(connect), y_all) + ca.mtimes(sparse_dm(input_map), u)
     dynamic = [k for k in range(len(blocks)) if blocks[k].nstates]
+    dyn_runs = _runs(dynamic, blocks)
+    inputs = wires.inputs([np.arange(in_off[a], in_off[b]) for a, b in dyn_runs], final=True)
     dx_pieces, next_pieces = [], []
-    for a, b in _runs(dynamic, blocks):
+    for (a, b), us in zip(dyn_runs, inputs):
         blk, count = blocks[a], b - a
         xs, ps = states(a, b), params(a, b)
-        us = ca.reshape(u_all[int(in_off[a]) : int(in_off[b])], blk.ninputs, count)
+        us = ca.reshape(us, blk.ninputs, count)
         if blk.update_p is not None:
             dx_pieces.append(ca.reshape(_call(blocks, a, b, 0, t, xs, us, ps, simd=simd), -1, 1))
         else:
@@ -298,14 +461,14 @@ def compose(
             next_pieces.append(ca.reshape(xs, -1, 1))
     dx = ca.vertcat(*dx_pieces) if dynamic else ca.MX(0, 1)
     x_next = ca.vertcat(*next_pieces) if dynamic else ca.MX(0, 1)
-    y_ext = ca.mtimes(sparse_dm(output_map), ca.vertcat(y_all, u_all))
+    y_ext = wires.external(output_map)
 
     compiled = all(b.compiled for b in blocks)
     args, names = [t, x, u, p], ["t", "x", "u", "p"]
     has_continuous = any(blocks[k].update_p is not None for k in dynamic)
     both = ca.Function(f"{name}_update_output", args, [dx, y_ext], names, ["dx", "y"])
     # one expansion and one cse for both: the QP and the links are shared
-    parts = _expanded(both) if compiled else None
+    parts = _expanded(both) if compiled and source is None else None
     if parts is not None:
         sx_args, (dx_sx, y_sx) = parts
         both = ca.Function(both.name(), sx_args, [dx_sx, y_sx], names, ["dx", "y"])

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import difflib
 import functools
-import math
 import re
 import types
 from collections.abc import Callable, Sequence
@@ -686,35 +685,62 @@ def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndar
         cache["chains"] = chains
     P = block.param_default.copy()
     call = params or {}
+    checks = []
     for leaf, ancestors, spec, pos in chains:
-        dicts = (call, *(a.params for a in ancestors), leaf.params)
-        for key, size in spec:
-            for d in dicts:
-                if key in d:
-                    value = d[key]
-                    if size == 1 and type(value) is float:
-                        if not math.isfinite(value):
-                            return None  # the general path names every bad parameter
-                        P[pos] = value
-                    else:
-                        P[pos : pos + size] = pack_params(((key, size),), d, P[pos : pos + size],
-                                                          leaf.name)  # fmt: skip
-                    break
-            pos += size
-    for leaf, ancestors, spec, _ in chains:  # the parameter classes' rules (kp > 0, ...)
-        if getattr(leaf, "_formation_blocks_checked", False):
-            dicts = (call, *(a.params for a in ancestors), leaf.params)
+        dicts = [d for d in (call, *(a.params for a in ancestors), leaf.params) if d]
+        mine = None
+        if len(dicts) == 1:  # the common case: only the leaf's own dict holds values
+            d = dicts[0]
+            mine = {key: d[key] for key, _ in spec if key in d}
+            values = list(mine.values())
+            if len(mine) == len(spec) and all(type(v) is float for v in values):
+                if all(size == 1 for _, size in spec):
+                    P[pos : pos + len(values)] = values  # one numpy write for the leaf
+                else:
+                    mine = None
+            else:
+                mine = None
+        if mine is None:
             mine = {}
-            for key, _ in spec:
+            for key, size in spec:
                 for d in dicts:
                     if key in d:
-                        mine[key] = d[key]
+                        value = mine[key] = d[key]
+                        if size == 1 and type(value) is float:
+                            P[pos] = value
+                        else:
+                            P[pos : pos + size] = pack_params(
+                                ((key, size),), d, P[pos : pos + size], leaf.name
+                            )
                         break
-            seen = tuple(mine.items())
-            if leaf.__dict__.get("_formation_blocks_passed") != seen:  # checked once per set
-                check_param_values(mine, leaf.name)
-                leaf._formation_blocks_passed = seen
+                pos += size
+        if getattr(leaf, "_formation_blocks_checked", False):
+            checks.append((leaf, mine))
+    if not np.all(np.isfinite(P)):
+        return None  # the general path names every bad parameter
+    for leaf, mine in checks:  # the parameter classes' rules (kp > 0, ...)
+        seen = tuple(mine.items())
+        if leaf.__dict__.get("_formation_blocks_passed") != seen:  # checked once per set
+            _check_once(mine, seen, leaf.name)
+            leaf._formation_blocks_passed = seen
     return P
+
+
+_PASSED: dict = {}
+"""Value sets that passed :func:`check_param_values` (1000 identical vehicles: one check)."""
+
+
+def _check_once(values: dict, seen: tuple, label: str) -> None:
+    try:
+        if seen in _PASSED:
+            return
+    except TypeError:  # an array value: not hashable, check it every time
+        check_param_values(values, label)
+        return
+    check_param_values(values, label)
+    if len(_PASSED) > 4096:
+        _PASSED.clear()
+    _PASSED[seen] = True
 
 
 class _SymbolicParams(dict):

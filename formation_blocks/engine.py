@@ -290,10 +290,12 @@ class CompiledModel:
             P = ca.MX.sym("P", self.nparams)
 
             def f(tt, xx, uu):
-                return blk.update_p(tt, xx, uu, P) if blk.update_p is not None else ca.MX(nx, 1)
+                if blk.update_p is None:
+                    return ca.MX(nx, 1)
+                return _inline(blk.update_p, tt, xx, uu, P)
 
             if with_output:
-                k1, y = self._update_output()(t, x, ua, P)
+                k1, y = _inline(self._update_output(), t, x, ua, P)
             else:
                 k1 = f(t, x, ua)
             if method == "rk4":
@@ -304,8 +306,8 @@ class CompiledModel:
             else:
                 xn = x + dt * k1
             outs = [xn, y] if with_output else [xn]
-            fun = ca.Function("tick", [x, t, ua, um, ub, P], outs)
             sx = blk.compiled and nx <= SX_TICK_STATES
+            fun = ca.Function("tick", [x, t, ua, um, ub, P], outs if sx else ca.cse(outs))
             self._cache[key] = _try_expand(fun, cse=False) if sx else fun
         return self._cache[key]
 
@@ -1096,6 +1098,17 @@ class _Grid:
     fun: ca.Function | None
     """``(x, t0, u0, u1, P) -> x`` per output interval, or None for the general grid."""
     method: str = "rk4"
+
+
+def _inline(fcn: ca.Function, *args):
+    """``fcn(*args)``; an MX ``fcn`` is written into the caller's graph, not called.
+
+    A swarm's step is MX (past ``SX_TICK_STATES``): with its right-hand sides
+    inlined, one ``cse`` lets the four share one copy of each parameter slice
+    instead of copying 26 000 parameters per evaluation (n = 1000).
+    """
+    out = fcn.call(list(args), fcn.is_a("MXFunction"), False)
+    return out[0] if len(out) == 1 else out
 
 
 def _diverged(block: np.ndarray, bound, max_growth):

@@ -1,0 +1,112 @@
+"""Issue 15: the swarm-wide glue as index gathers in an MX graph.
+
+Past ``GATHER_STATES`` states a composed model is wired by gathers (no scalar
+SX instruction per signal) and its step is inlined and cse'd. These tests hold
+that path to the numbers of the products-and-expansion path it replaces, bit
+for bit, on the real compiler's kernels.
+"""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import formation_blocks as fb
+from formation_blocks import _compose, _simd
+from formation_blocks._compose import _selection, _sources, compose
+from formation_blocks._symbolic import symbolic_block
+from formation_blocks.diagram import sparse_wiring
+from formation_blocks.engine import compile_model
+
+pytestmark = pytest.mark.skipif(not _simd.available(), reason="needs a C compiler")
+
+N = 120  # 2172 states: past GATHER_STATES
+
+
+def _swarm(n=N, seed=4):
+    graph = fb.CommunicationGraph.erdos_renyi_tree(n, rng=seed)
+    return fb.formation_diagram(shape=fb.grid(n), graph=graph, correction=True)
+
+
+def _composed(diagram, gather):
+    blocks = [symbolic_block(b) for b in diagram.blocks]
+    return compose(blocks, *sparse_wiring(diagram), name="swarm", simd=True, gather=gather)
+
+
+def test_selection_reads_plain_copies_and_refuses_sums_and_gains():
+    copy = sp.csr_matrix(([1.0, 1.0], ([0, 2], [3, 1])), shape=(4, 5))
+    np.testing.assert_array_equal(_selection(copy), [3, -1, 1, -1])
+    summed = sp.csr_matrix(([1.0, 1.0], ([0, 0], [3, 1])), shape=(4, 5))
+    gained = sp.csr_matrix(([-1.0], ([0], [3])), shape=(4, 5))
+    assert _selection(summed) is None and _selection(gained) is None
+    # an input fed both by a subsystem and from outside is a sum too
+    assert _sources(copy, sp.csr_matrix(([1.0], ([0], [0])), shape=(4, 1)), 5) is None
+    np.testing.assert_array_equal(
+        _sources(copy, sp.csr_matrix(([1.0], ([1], [0])), shape=(4, 1)), 5), [3, 5, 1, 6]
+    )
+
+
+def test_gathered_glue_equals_the_products_bit_for_bit():
+    diagram = _swarm()
+    assert diagram.nstates > _compose.GATHER_STATES
+    wide, narrow = _composed(diagram, True), _composed(diagram, False)
+    assert wide.update_p.is_a("MXFunction") and narrow.update_p.is_a("SXFunction")
+    # the SX form reads every state and parameter with its own instruction
+    assert narrow.update_p.n_instructions() > 5 * wide.update_p.n_instructions()
+    model = compile_model(diagram)
+    rng = np.random.default_rng(7)
+    x0 = np.asarray(diagram.info["initial_state"], dtype=float)
+    P = model.param_vector()
+    for scale in (0.0, 0.3, 2.0):
+        x = x0 + rng.normal(scale=scale, size=x0.size)
+        t = float(rng.uniform(0, 10))
+        for fcn in ("update_p", "output_p"):
+            got = np.asarray(getattr(wide, fcn)(t, x, 0.0, P)).ravel()
+            want = np.asarray(getattr(narrow, fcn)(t, x, 0.0, P)).ravel()
+            np.testing.assert_array_equal(got, want)
+            assert np.all(np.isfinite(got))
+
+
+def test_wide_swarm_run_equals_the_expanded_glue(monkeypatch):
+    """The whole run (inlined, cse'd step; in-place chunks) against the former SX glue."""
+    timepts = np.linspace(0.0, 1.5, 16)
+    runs = {}
+    for gather in (True, False):
+        if not gather:  # the products path: every size counts as small for the glue
+            monkeypatch.setattr(_compose, "GATHER_STATES", 10**9)
+        diagram = _swarm()
+        model = compile_model(diagram)
+        assert model.block.update_p.is_a("MXFunction") == gather
+        runs[gather] = fb.simulate(diagram, timepts, initial_state=diagram.info["initial_state"])
+    np.testing.assert_array_equal(runs[True].states, runs[False].states)
+    np.testing.assert_array_equal(runs[True].outputs, runs[False].outputs)
+    moved = np.abs(runs[True].states[:, -1] - runs[True].states[:, 0]).max()
+    assert moved > 1e-3, "the swarm must move for the comparison to mean much"
+
+
+def test_gains_in_the_wiring_keep_the_products():
+    """A summed or scaled input is not a copy: the glue multiplies it out (and agrees)."""
+    diagram = _swarm()
+    blocks = [symbolic_block(b) for b in diagram.blocks]
+    connect, input_map, output_map = sparse_wiring(diagram)
+    connect = sp.csr_matrix(connect, copy=True)
+    connect.data[0] = 0.5  # one input now reads half a signal
+    block = compose(blocks, connect, input_map, output_map, simd=True)
+    assert block.update_p.is_a("SXFunction")
+    x = np.asarray(diagram.info["initial_state"], dtype=float)
+    P = compile_model(diagram).param_vector()
+    assert np.all(np.isfinite(np.asarray(block.update_p(0.0, x, 0.0, P))))
+
+
+def test_in_place_chunks_equal_the_mapped_integrator():
+    """The chunks evaluated on numpy buffers give what ``integrator()`` (mapaccum) gives."""
+    diagram = _swarm()
+    model = compile_model(diagram)
+    timepts = np.linspace(0.0, 1.0, 11)
+    x0 = np.asarray(diagram.info["initial_state"], dtype=float)
+    resp = model.simulate(timepts, initial_state=x0)
+    P = model.param_vector()
+    X = model.integrator(timepts)(x0, np.zeros((model.ninputs, timepts.size)), P)
+    np.testing.assert_array_equal(resp.states[:, 1:], np.asarray(X))
+    assert any(isinstance(k, tuple) and k[0] == "buffer" for k in model._cache), (
+        "simulate must have evaluated its chunks in place"
+    )
