@@ -10,6 +10,8 @@ definitions.
 from __future__ import annotations
 
 import contextlib
+import copy
+import dataclasses
 import difflib
 import functools
 import re
@@ -362,38 +364,92 @@ def casadi_nlsys(
             f"{block.nstates} states, {block.ninputs} inputs, {block.noutputs} outputs "
             f"but {len(states)}, {len(inputs)}, {len(outputs)} names were given"
         )
-    out_p = block.output_p
-    upd_p = block.step_p if dt else block.update_p
-
-    def pvec(values):
-        return pack_params(spec, values, default, name) if spec and values else default
-
-    def _outfcn(t, x, u, params):
-        return _as_vector(out_p(t, x, u, pvec(params)))
-
-    if upd_p is None:
-        sys = ct.nlsys(
-            None, _outfcn, inputs=inputs, outputs=outputs, name=name, dt=dt, params=params
-        )
-    else:
-
-        def _updfcn(t, x, u, params):
-            return _as_vector(upd_p(t, x, u, pvec(params)))
-
-        sys = ct.nlsys(
-            _updfcn,
-            _outfcn,
-            inputs=inputs,
-            outputs=outputs,
-            states=states,
-            name=name,
-            dt=dt,
-            params=params,
-        )
+    updfcn, outfcn = _callbacks(block, name)
+    sys = ct.nlsys(
+        updfcn,
+        outfcn,
+        inputs=inputs,
+        outputs=outputs,
+        **({} if updfcn is None else {"states": states}),
+        name=name,
+        dt=dt,
+        params=params,
+    )
     setattr(sys, _ATTR, block)
     if checked:
         sys._formation_blocks_checked = True
     return sys
+
+
+def _callbacks(block: SymbolicBlock, name: str):
+    """python-control's ``(updfcn, outfcn)`` evaluating ``block`` (updfcn None: static)."""
+    (spec,), default = block.param_spec, block.param_default
+    out_p = block.output_p
+    upd_p = block.step_p if block.dt else block.update_p
+
+    def pvec(values):
+        return pack_params(spec, values, default, name) if spec and values else default
+
+    def outfcn(t, x, u, params):
+        return _as_vector(out_p(t, x, u, pvec(params)))
+
+    if upd_p is None:
+        return None, outfcn
+
+    def updfcn(t, x, u, params):
+        return _as_vector(upd_p(t, x, u, pvec(params)))
+
+    return updfcn, outfcn
+
+
+def restamp(proto: ct.NonlinearIOSystem, name: str, params: dict) -> ct.NonlinearIOSystem:
+    """A copy of the :func:`casadi_nlsys` block ``proto`` with its own name and params.
+
+    What ``casadi_nlsys`` with the same functions and signals would build, at
+    once: ``ct.nlsys`` parses every signal name again for each of n blocks
+    (issue 15: 1000 consensus blocks were a third of building n = 1000). The
+    copy shares the signal tables and the CasADi functions; it has its own
+    ``params`` (the same sizes in the same order as ``proto``'s; the names may
+    differ) and callbacks bound to them.
+
+    Parameters
+    ----------
+    proto : control.NonlinearIOSystem
+        A block made by :func:`casadi_nlsys` with ``params``.
+    name : str
+        The new block's name.
+    params : dict
+        Its python-control parameters and their defaults.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        The new block.
+
+    Raises
+    ------
+    ValueError
+        If the sizes of ``params`` are not those of ``proto``'s.
+    """
+    block = getattr(proto, _ATTR)
+    params = dict(params)
+    spec = tuple(
+        (str(key), int(np.asarray(value, dtype=float).size)) for key, value in params.items()
+    )
+    if [n for _, n in spec] != [n for _, n in block.param_spec[0]]:
+        raise ValueError(
+            f"block {name!r}: params of sizes {[n for _, n in spec]}, but the block it is "
+            f"stamped from has {[n for _, n in block.param_spec[0]]}"
+        )
+    default = pack_params(spec, params, np.zeros(sum(n for _, n in spec)), name)
+    stamped = dataclasses.replace(block, param_spec=(spec,), param_default=default)
+    new = copy.copy(proto)
+    new.name = name
+    new.params, new._current_params = dict(params), dict(params)
+    new.__dict__.pop("_formation_blocks_compiled", None)  # a compiled model is cached per system
+    new.updfcn, new.outfcn = _callbacks(stamped, name)
+    setattr(new, _ATTR, stamped)
+    return new
 
 
 def _bind(fcn: ca.Function, param: np.ndarray) -> ca.Function:

@@ -43,7 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._compose import sparse_dm
-from ._symbolic import attach, casadi_nlsys, make_function, symbolic_block
+from ._symbolic import attach, casadi_nlsys, make_function, restamp, symbolic_block
 from .graph import CommunicationGraph
 from .rotations import rotation_matrix
 
@@ -170,16 +170,22 @@ def reference_consensus(
     if r_rel.shape != (3,) or not np.all(np.isfinite(r_rel)):
         raise ValueError(f"{name}: r_rel must be 3 finite numbers, got {r_rel!r}")
     kappa = _check_kappa(kappa, name)
+    return restamp(_consensus_prototype(), name, {"kappa": kappa, r_rel_name: r_rel})
+
+
+@functools.cache
+def _consensus_prototype() -> ct.NonlinearIOSystem:
+    """One consensus block; every vehicle's is stamped from it (:func:`restamp`)."""
     update, output = _consensus_functions()
     xi = vector_signal("xi", 6)
     return casadi_nlsys(
         update,
         output,
-        params={"kappa": kappa, r_rel_name: r_rel},
+        params={"kappa": 100.0, "r_rel": np.zeros(3)},
         inputs=vector_signal("xi_nbr", 6) + vector_signal("dxi_nbr", 6),
         outputs=xi + vector_signal("dxi", 6) + vector_signal("rd", 3) + vector_signal("p", 3),
         states=xi,
-        name=name,
+        name="consensus",
     )
 
 

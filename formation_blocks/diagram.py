@@ -178,26 +178,50 @@ def sparse_wiring(diagram: Diagram):
     in_off = np.concatenate([[0], np.cumsum([b.ninputs for b in blocks])]).astype(int)
     out_off = np.concatenate([[0], np.cumsum([b.noutputs for b in blocks])]).astype(int)
     nin, nout = int(in_off[-1]), int(out_off[-1])
+    start = {"input": in_off.tolist(), "output": out_off.tolist()}
 
     def as_list(spec) -> Sequence:
         return spec if isinstance(spec, list) else [spec]
 
+    def reader(kind: str):
+        """``spec -> (row or column of the map, gain)``; plain ``"block.signal"`` strings
+        without a dict of tuples per call (61 000 of them at n = 1000)."""
+        offsets = start[kind]
+        tables = {
+            b.name: (offsets[k], b.input_index if kind == "input" else b.output_index)
+            for k, b in enumerate(blocks)
+        }
+
+        def read(spec):
+            if type(spec) is str and not spec.startswith("-"):
+                block, _, signal = spec.partition(".")
+                hit = tables.get(block)
+                if hit is not None:
+                    at = hit[1].get(signal)
+                    if at is not None:
+                        return hit[0] + at, 1.0
+            k, i, g = _parse(spec, index, kind, diagram.name)  # the general form, its errors
+            return offsets[k] + i, g
+
+        return read
+
+    read_input, read_output = reader("input"), reader("output")
     rows, cols, vals = [], [], []
     for connection in diagram.connections:
         dest, *sources = connection
-        k, i, _ = _parse(dest, index, "input", diagram.name)
+        row, _ = read_input(dest)
         for src in sources:
-            j, o, g = _parse(src, index, "output", diagram.name)
-            rows.append(in_off[k] + i)
-            cols.append(out_off[j] + o)
+            col, g = read_output(src)
+            rows.append(row)
+            cols.append(col)
             vals.append(g)
     connect = sp.csr_matrix((vals, (rows, cols)), shape=(nin, nout))
 
     rows, cols, vals = [], [], []
     for ext, spec in enumerate(diagram.inplist):
         for s in as_list(spec):
-            k, i, g = _parse(s, index, "input", diagram.name)
-            rows.append(in_off[k] + i)
+            row, g = read_input(s)
+            rows.append(row)
             cols.append(ext)
             vals.append(g)
     input_map = sp.csr_matrix((vals, (rows, cols)), shape=(nin, len(diagram.inplist)))
@@ -205,9 +229,9 @@ def sparse_wiring(diagram: Diagram):
     rows, cols, vals = [], [], []
     for ext, spec in enumerate(diagram.outlist):
         for s in as_list(spec):
-            j, o, g = _parse(s, index, "output", diagram.name)
+            col, g = read_output(s)
             rows.append(ext)
-            cols.append(out_off[j] + o)
+            cols.append(col)
             vals.append(g)
     output_map = sp.csr_matrix((vals, (rows, cols)), shape=(len(diagram.outlist), nout + nin))
     return connect, input_map, output_map

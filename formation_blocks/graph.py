@@ -337,8 +337,7 @@ class CommunicationGraph:
             )
         # uniform weights in (0, 1]: csgraph reads a zero weight as a missing edge
         weights = 1.0 - rng.random(er.nnz)
-        weighted = sp.coo_matrix((weights, (er.row, er.col)), shape=(n, n))
-        tree = minimum_spanning_tree(weighted).tocoo()
+        tree = _minimum_spanning_tree(er.row, er.col, weights, n, float(p))
         ones = np.ones(2 * tree.nnz)
         A = sp.csr_matrix(
             (ones, (np.r_[tree.row, tree.col], np.r_[tree.col, tree.row])), shape=(n, n)
@@ -610,6 +609,29 @@ def _hops_from_leader(adjacency: sp.csr_matrix, vl_links: np.ndarray) -> np.ndar
     b = sp.csr_matrix((vl_links > 0).astype(float).reshape(-1, 1))
     extended = sp.bmat([[adjacency, b], [b.T, None]], format="csr")
     return _bfs_hops(extended, n)[:n]
+
+
+def _minimum_spanning_tree(rows, cols, weights, n: int, p: float) -> sp.coo_matrix:
+    """The minimum spanning tree of the weighted G(n, p) sample, from its light edges.
+
+    With distinct weights the tree is unique, and it uses no edge heavier than
+    a threshold t once the edges of weight <= t alone connect the graph (any
+    heavier edge is then the heaviest of a cycle). Those edges are a G(n, p t)
+    sample; t is chosen so that it is connected but for a chance of about
+    n^-2, and its sort is short: at n = 3000, 51 000 edges instead of 2.7
+    million (0.4 s). Ties among them, or a disconnected light graph, take the
+    whole graph, as before.
+    """
+    threshold = min(1.0, (3.0 * math.log(max(n, 2)) + 10.0) / (p * max(n, 1)))
+    if threshold < 1.0:
+        light = weights <= threshold
+        w = weights[light]
+        if np.unique(w).size == w.size:
+            sub = sp.coo_matrix((w, (rows[light], cols[light])), shape=(n, n))
+            ncomp, _ = connected_components(sub, directed=False)
+            if ncomp == 1:
+                return minimum_spanning_tree(sub).tocoo()
+    return minimum_spanning_tree(sp.coo_matrix((weights, (rows, cols)), shape=(n, n))).tocoo()
 
 
 def _gnp_edges(n: int, p: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -173,3 +173,38 @@ def test_bad_consensus_inputs():
         reference_consensus([0, np.nan, 0])
     with pytest.raises(ValueError, match="sample_period"):
         NetworkedLinks(sample_period=0)
+
+
+def test_stamped_consensus_blocks_are_what_casadi_nlsys_builds():
+    """Issue 15: each vehicle's block is stamped from one; it behaves as a fresh one."""
+    from formation_blocks._symbolic import casadi_nlsys, restamp, symbolic_block
+    from formation_blocks.consensus import _consensus_functions, vector_signal
+
+    r = np.array([1.0, -2.0, 0.5])
+    a = reference_consensus(r, 40.0, name="consensus7", r_rel_name="r_rel_7")
+    b = reference_consensus(2 * r, 40.0, name="consensus8", r_rel_name="r_rel_8")
+    update, output = _consensus_functions()
+    xi = vector_signal("xi", 6)
+    fresh = casadi_nlsys(
+        update, output, params={"kappa": 40.0, "r_rel_7": r},
+        inputs=vector_signal("xi_nbr", 6) + vector_signal("dxi_nbr", 6),
+        outputs=xi + vector_signal("dxi", 6) + vector_signal("rd", 3) + vector_signal("p", 3),
+        states=xi, name="consensus7",
+    )  # fmt: skip
+    assert (a.name, a.params.keys(), a.state_labels) == (fresh.name, fresh.params.keys(),
+                                                         fresh.state_labels)  # fmt: skip
+    sa, sf = symbolic_block(a), symbolic_block(fresh)
+    assert sa.param_spec == sf.param_spec and sa.update_p is sf.update_p
+    np.testing.assert_array_equal(sa.param_default, sf.param_default)
+    rng = np.random.default_rng(3)
+    x, u = rng.normal(size=6), rng.normal(size=12)
+    for call in ({}, {"r_rel_7": np.array([0.0, 0.0, 1.0]), "kappa": 7.0}):
+        a._update_params(call)
+        fresh._update_params(call)
+        np.testing.assert_array_equal(a._rhs(0.0, x, u), fresh._rhs(0.0, x, u))
+        np.testing.assert_array_equal(a._out(0.0, x, u), fresh._out(0.0, x, u))
+    # siblings do not share their parameters
+    assert np.array_equal(b.params["r_rel_8"], 2 * r) and "r_rel_7" not in b.params
+    assert not np.array_equal(b._out(0.0, x, u), a._out(0.0, x, u))
+    with pytest.raises(ValueError, match="sizes"):
+        restamp(a, "bad", {"kappa": 1.0, "r_rel_9": np.zeros(2)})

@@ -314,3 +314,25 @@ def test_the_same_seed_gives_the_same_tree():
     b = CommunicationGraph.erdos_renyi_tree(50, p=0.2, rng=11)
     assert a == b and hash(a) == hash(b)
     assert a != CommunicationGraph.erdos_renyi_tree(50, p=0.2, rng=12)
+
+
+@pytest.mark.parametrize("n, p, seed", [(6, 0.6, 1), (40, 0.05, 2), (300, 0.6, 3), (1200, 0.6, 4),
+                                        (800, 0.02, 5), (500, 1.0, 6)])  # fmt: skip
+def test_spanning_tree_from_the_light_edges_is_the_whole_graphs(n, p, seed):
+    """Issue 15: the tree from the edges below the threshold is scipy's tree of all edges."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    from formation_blocks.graph import _gnp_edges, _minimum_spanning_tree
+
+    rng = np.random.default_rng(seed)
+    rows, cols = _gnp_edges(n, p, rng)
+    weights = 1.0 - rng.random(rows.size)
+    fast = _minimum_spanning_tree(rows, cols, weights, n, p)
+    full = minimum_spanning_tree(sp.coo_matrix((weights, (rows, cols)), shape=(n, n)))
+    assert fast.nnz == full.nnz == n - 1 or sp.csgraph.connected_components(full)[0] > 1
+    assert (sp.csr_matrix(fast) != sp.csr_matrix(full)).nnz == 0
+    # the same seed still gives the same tree through the public constructor
+    a = CommunicationGraph.erdos_renyi_tree(n, p=max(p, 0.3), rng=seed)
+    b = CommunicationGraph.erdos_renyi_tree(n, p=max(p, 0.3), rng=seed)
+    assert (a.sparse_adjacency != b.sparse_adjacency).nnz == 0
