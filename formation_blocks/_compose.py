@@ -405,27 +405,36 @@ def compose(
     u = ca.MX.sym("u", input_map.shape[1])
     p = ca.MX.sym("p", int(p_off[-1]))
 
-    def states(a, b):
-        return ca.reshape(x[int(x_off[a]) : int(x_off[b])], blocks[a].nstates, b - a)
-
-    def params(a, b):  # the leaves' vectors one after the other: a contiguous slice per run
-        return ca.reshape(p[int(p_off[a]) : int(p_off[b])], blocks[a].nparams, b - a)
-
     # outputs, depth by depth: an output of depth d needs only outputs of depth < d
     nout = int(out_off[-1])
     depth = _output_depths(blocks, connect, in_off, out_off, names)
+    owner = np.repeat(np.arange(len(blocks)), np.diff(out_off))  # block of each output
     wide = int(x_off[-1]) > GATHER_STATES
     source = _sources(connect, input_map, nout) if simd and gather and wide else None
+    slices: dict[tuple[int, int], ca.MX] = {}  # gathered: each run's parameters, an input
+    state_of: dict[tuple[int, int], ca.MX] = {}
+
+    def states(a, b):
+        if source is None:
+            return ca.reshape(x[int(x_off[a]) : int(x_off[b])], blocks[a].nstates, b - a)
+        if (a, b) not in state_of:  # one copy per evaluation, read by every level
+            state_of[a, b] = ca.reshape(x[int(x_off[a]) : int(x_off[b])], blocks[a].nstates, b - a)
+        return state_of[a, b]
+
+    def params(a, b):  # the leaves' vectors one after the other: a contiguous slice per run
+        if source is None:
+            return ca.reshape(p[int(p_off[a]) : int(p_off[b])], blocks[a].nparams, b - a)
+        if (a, b) not in slices:
+            slices[a, b] = ca.MX.sym(f"p_{a}_{b}", blocks[a].nparams, b - a)
+        return slices[a, b]
+
     wires = (
         _Multiplied(connect, input_map, u, nout) if source is None else _Gathered(source, u, nout)
     )
     for level in range(int(depth.max()) + 1 if nout else 0):
-        at_level = [
-            k for k in range(len(blocks)) if np.any(depth[out_off[k] : out_off[k + 1]] == level)
-        ]
-        pattern = {
-            k: tuple(np.flatnonzero(depth[out_off[k] : out_off[k + 1]] == level)) for k in at_level
-        }
+        hits = depth == level
+        at_level = np.unique(owner[hits]).tolist()  # the blocks with outputs of this depth
+        pattern = {k: tuple(np.flatnonzero(hits[out_off[k] : out_off[k + 1]])) for k in at_level}
         runs = [
             piece
             for run in _runs(at_level, blocks)
@@ -466,7 +475,26 @@ def compose(
     compiled = all(b.compiled for b in blocks)
     args, names = [t, x, u, p], ["t", "x", "u", "p"]
     has_continuous = any(blocks[k].update_p is not None for k in dynamic)
-    both = ca.Function(f"{name}_update_output", args, [dx, y_ext], names, ["dx", "y"])
+    split = None
+    if source is not None:  # the same functions of the parameter slices, and those of p
+        ranges = tuple((int(p_off[a]), int(sym.shape[0]), int(sym.shape[1]))
+                       for (a, _), sym in slices.items())  # fmt: skip
+        syms = list(slices.values())
+        inner = [t, x, u, *syms]
+        update_split = ca.Function(f"{name}_update_split", inner, [dx])
+        both_split = ca.Function(f"{name}_update_output_split", inner, [dx, y_ext])
+        pieces = [ca.reshape(p[s : s + r * c], r, c) for s, r, c in ranges]
+        output_split = ca.Function(f"{name}_output_split", inner, [y_ext])
+        x_next = ca.Function(f"{name}_step_split", inner, [x_next])(t, x, u, *pieces)
+        split = (ranges, update_split, both_split)
+        both = ca.Function(f"{name}_update_output", args, both_split(t, x, u, *pieces), names,
+                           ["dx", "y"])  # fmt: skip
+        update = ca.Function(f"{name}_update", args, [update_split(t, x, u, *pieces)], names,
+                             ["y"])  # fmt: skip
+        output = ca.Function(f"{name}_output", args, [output_split(t, x, u, *pieces)], names,
+                             ["y"])  # fmt: skip
+    else:
+        both = ca.Function(f"{name}_update_output", args, [dx, y_ext], names, ["dx", "y"])
     # one expansion and one cse for both: the QP and the links are shared
     parts = _expanded(both) if compiled and source is None else None
     if parts is not None:
@@ -474,7 +502,7 @@ def compose(
         both = ca.Function(both.name(), sx_args, [dx_sx, y_sx], names, ["dx", "y"])
         update = ca.Function(f"{name}_update", sx_args, [dx_sx], names, ["y"])
         output = ca.Function(f"{name}_output", sx_args, [y_sx], names, ["y"])
-    else:
+    elif source is None:
         update = ca.Function(f"{name}_update", args, [dx], names, ["y"])
         output = ca.Function(f"{name}_output", args, [y_ext], names, ["y"])
     step = ca.Function(f"{name}_step", args, [x_next], names, ["y"]) if dts else None
@@ -490,6 +518,7 @@ def compose(
         param_default=np.concatenate([b.param_default for b in blocks] + [np.zeros(0)]),
         children=tuple(blocks),
         update_output_p=both if has_continuous else None,
+        param_split=split if has_continuous else None,
     )
 
 

@@ -98,6 +98,12 @@ class SymbolicBlock:
     """``(t, x, u, p) -> (dx/dt, y)`` from one graph, so that what both need
     (a correction QP, the links) is evaluated once; a composed block has it
     (see :func:`formation_blocks._compose.compose`), None elsewhere."""
+    param_split: tuple | None = None
+    """For a swarm composed by gathers: ``(ranges, update, update_output)``, the
+    functions of ``(t, x, u, p_1, ..., p_k)`` where ``p_j`` is the (rows x cols)
+    matrix of ``p[start : start + rows * cols]`` for ``(start, rows, cols)`` in
+    ``ranges`` (one run of identical blocks each). The engine's step slices
+    ``p`` once for its four evaluations; None elsewhere."""
 
     def __post_init__(self) -> None:
         for name in ("update_p", "output_p", "step_p"):
@@ -129,7 +135,7 @@ class SymbolicBlock:
     def noutputs(self) -> int:
         return self.output_p.size1_out(0)
 
-    @property
+    @functools.cached_property
     def nparams(self) -> int:
         """Length of ``p``."""
         return sum(size for leaf in self.param_spec for _, size in leaf)

@@ -289,13 +289,25 @@ class CompiledModel:
             ua, um, ub = (ca.MX.sym(s, nu) for s in ("ua", "um", "ub"))
             P = ca.MX.sym("P", self.nparams)
 
-            def f(tt, xx, uu):
-                if blk.update_p is None:
-                    return ca.MX(nx, 1)
-                return _inline(blk.update_p, tt, xx, uu, P)
+            split = blk.param_split if nx > SX_TICK_STATES else None
+            if split is not None:  # a swarm: P sliced once for the four evaluations
+                ranges, update, update_output = split
+                pieces = [ca.reshape(P[s : s + r * c], r, c) for s, r, c in ranges]
 
-            if with_output:
-                k1, y = _inline(self._update_output(), t, x, ua, P)
+                def f(tt, xx, uu):
+                    return update(tt, xx, uu, *pieces)
+
+            else:
+
+                def f(tt, xx, uu):
+                    return (
+                        blk.update_p(tt, xx, uu, P) if blk.update_p is not None else ca.MX(nx, 1)
+                    )
+
+            if with_output and split is not None:
+                k1, y = update_output(t, x, ua, *pieces)
+            elif with_output:
+                k1, y = self._update_output()(t, x, ua, P)
             else:
                 k1 = f(t, x, ua)
             if method == "rk4":
@@ -306,8 +318,8 @@ class CompiledModel:
             else:
                 xn = x + dt * k1
             outs = [xn, y] if with_output else [xn]
+            fun = ca.Function("tick", [x, t, ua, um, ub, P], outs)
             sx = blk.compiled and nx <= SX_TICK_STATES
-            fun = ca.Function("tick", [x, t, ua, um, ub, P], outs if sx else ca.cse(outs))
             self._cache[key] = _try_expand(fun, cse=False) if sx else fun
         return self._cache[key]
 
@@ -1098,17 +1110,6 @@ class _Grid:
     fun: ca.Function | None
     """``(x, t0, u0, u1, P) -> x`` per output interval, or None for the general grid."""
     method: str = "rk4"
-
-
-def _inline(fcn: ca.Function, *args):
-    """``fcn(*args)``; an MX ``fcn`` is written into the caller's graph, not called.
-
-    A swarm's step is MX (past ``SX_TICK_STATES``): with its right-hand sides
-    inlined, one ``cse`` lets the four share one copy of each parameter slice
-    instead of copying 26 000 parameters per evaluation (n = 1000).
-    """
-    out = fcn.call(list(args), fcn.is_a("MXFunction"), False)
-    return out[0] if len(out) == 1 else out
 
 
 def _diverged(block: np.ndarray, bound, max_growth):

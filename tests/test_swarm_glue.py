@@ -50,12 +50,17 @@ def test_gathered_glue_equals_the_products_bit_for_bit():
     assert diagram.nstates > _compose.GATHER_STATES
     wide, narrow = _composed(diagram, True), _composed(diagram, False)
     assert wide.update_p.is_a("MXFunction") and narrow.update_p.is_a("SXFunction")
+    assert narrow.param_split is None
+    ranges, update_split, _ = wide.param_split  # each run's parameters one input
+    assert sum(r * c for _, r, c in ranges) <= wide.nparams
+    assert update_split.n_in() == 3 + len(ranges)
     # the SX form reads every state and parameter with its own instruction
     assert narrow.update_p.n_instructions() > 5 * wide.update_p.n_instructions()
     model = compile_model(diagram)
     rng = np.random.default_rng(7)
     x0 = np.asarray(diagram.info["initial_state"], dtype=float)
     P = model.param_vector()
+    pieces = [P[s : s + r * c].reshape(c, r).T for s, r, c in ranges]
     for scale in (0.0, 0.3, 2.0):
         x = x0 + rng.normal(scale=scale, size=x0.size)
         t = float(rng.uniform(0, 10))
@@ -64,6 +69,8 @@ def test_gathered_glue_equals_the_products_bit_for_bit():
             want = np.asarray(getattr(narrow, fcn)(t, x, 0.0, P)).ravel()
             np.testing.assert_array_equal(got, want)
             assert np.all(np.isfinite(got))
+        split = np.asarray(update_split(t, x, 0.0, *pieces)).ravel()
+        np.testing.assert_array_equal(split, np.asarray(narrow.update_p(t, x, 0.0, P)).ravel())
 
 
 def test_wide_swarm_run_equals_the_expanded_glue(monkeypatch):
