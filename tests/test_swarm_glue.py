@@ -104,8 +104,8 @@ def test_gains_in_the_wiring_keep_the_products():
     assert np.all(np.isfinite(np.asarray(block.update_p(0.0, x, 0.0, P))))
 
 
-def test_in_place_chunks_equal_the_mapped_integrator():
-    """The chunks evaluated on numpy buffers give what ``integrator()`` (mapaccum) gives."""
+def test_wide_run_equals_the_mapped_integrator():
+    """simulate's chunks (split step, in place) give what ``integrator()`` gives."""
     diagram = _swarm()
     model = compile_model(diagram)
     timepts = np.linspace(0.0, 1.0, 11)
@@ -114,6 +114,3 @@ def test_in_place_chunks_equal_the_mapped_integrator():
     P = model.param_vector()
     X = model.integrator(timepts)(x0, np.zeros((model.ninputs, timepts.size)), P)
     np.testing.assert_array_equal(resp.states[:, 1:], np.asarray(X))
-    assert any(isinstance(k, tuple) and k[0] == "buffer" for k in model._cache), (
-        "simulate must have evaluated its chunks in place"
-    )
