@@ -167,7 +167,7 @@ def _probe(fun: ca.Function, params) -> list[np.ndarray] | None:
     return args
 
 
-def compiled_step(fun: ca.Function, params=None) -> ca.Function | None:
+def compiled_step(fun: ca.Function, params=None, build: bool = True) -> ca.Function | None:
     """``fun`` as compiled C loaded as a CasADi external, or None (see the module notes).
 
     Parameters
@@ -178,6 +178,8 @@ def compiled_step(fun: ca.Function, params=None) -> ca.Function | None:
     params : array_like, optional
         Parameter values at which the loaded library is checked against ``fun``
         (the model's defaults); None: random values.
+    build : bool, optional
+        False: only load a library built before on this machine (None if none).
 
     Returns
     -------
@@ -209,7 +211,7 @@ def compiled_step(fun: ca.Function, params=None) -> ca.Function | None:
         source = stamp + "\n" + source  # the library's bytes are part of the cache key
     STATS["generated"] += 1
     probe = _probe(fun, params)
-    step = _simd.compiled(fun, source, _HINT, flags, libs, _warn_once, probe)
+    step = _simd.compiled(fun, source, _HINT, flags, libs, _warn_once, probe, build)
     if step is None:
         return None
     STATS["loaded"] += 1

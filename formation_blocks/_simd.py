@@ -641,10 +641,12 @@ def _load_or_build(
     libs: tuple = (),
     fallback=_fallback,
     probe=None,
+    build: bool = True,
 ) -> ca.Function | None:
     """The cached library of ``source``, built once; None (after ``fallback(why)``) if not.
 
     ``probe``: the inputs at which the library is checked against ``sx`` (random if None).
+    ``build=False``: None, without a word, when no library was built before.
     """
     compiler = _compiler()
     if isinstance(compiler, str):
@@ -656,7 +658,7 @@ def _load_or_build(
     folder, fd = _open_cache()
     try:
         fun, why = _try_load(folder, name, key, sx, count, probe)
-        if fun is not None:
+        if fun is not None or not build:
             return fun
         with _locked(fd):  # one builder at a time; the others then load its library
             fun, why = _try_load(folder, name, key, sx, count, probe)
@@ -721,7 +723,14 @@ multiply-add, so it gives the interpreter's numbers bit for bit."""
 
 
 def compiled(
-    sx: ca.Function, source: str, name_hint: str, flags=(), libs=(), fallback=None, probe=None
+    sx: ca.Function,
+    source: str,
+    name_hint: str,
+    flags=(),
+    libs=(),
+    fallback=None,
+    probe=None,
+    build: bool = True,
 ) -> ca.Function | None:
     """A C kernel ``source`` for the function ``sx``, or None.
 
@@ -733,6 +742,7 @@ def compiled(
     kernels to bit equality). None without a C compiler. ``fallback(why)``
     is called when a build or load fails (default: a :class:`SimdFallbackWarning`);
     ``probe`` is the check's point (the inputs) where random ones make no sense.
+    ``build=False`` only loads a library built before (None if there is none).
 
     Raises
     ------
@@ -746,7 +756,7 @@ def compiled(
     if hit is not None and hit[0] is sx:
         return hit[1]
     fun = _load_or_build(sx, 1, source, name_hint, EXACT_FLAGS + tuple(flags), tuple(libs),
-                         fallback or _fallback, probe)  # fmt: skip
+                         fallback or _fallback, probe, build)  # fmt: skip
     if fun is not None:
         _CACHE[key] = (sx, fun)
     return fun

@@ -69,8 +69,16 @@ whole-vector operations instead of tens of thousands of scalar interpreter
 instructions (n = 300: 0.66 s against 0.77 s CPU, the same numbers bit for bit)."""
 CSTEP_MIN_STEPS = 500
 """Fewest fixed steps (over all runs of a call) for which a small model's interval is
-compiled to C (:mod:`formation_blocks._cstep`): the build takes a few seconds once per
-model and machine (then it is cached); a short run is done sooner without it."""
+compiled to C (:mod:`formation_blocks._cstep`) when its library is already in the
+cache (loading it costs about 20-60 ms); a short run is done sooner without it."""
+CSTEP_BUILD_STEPS = 40_000
+"""Fixed steps a model integrates in one process (all its calls and runs together)
+before its compiled interval is *built*, by default (``compile_model(simd=None)``).
+gcc takes 2-3 s on an idle machine for the thesis step (20-40 s for networked ones
+beside other work) and saves about 50 us per step (thesis: 0.095 -> 0.037 s CPU a
+12 s run), so the build pays for itself after about 40 000 steps, 33 thesis runs:
+a sweep builds it, a study of a few runs per structure and the test suite do not.
+``simd=True`` builds it for any call of :data:`CSTEP_MIN_STEPS` steps."""
 MAX_STEPS = 10**9
 """Most fixed steps one run may take."""
 MAX_BYTES = 4 * 2**30
@@ -335,8 +343,9 @@ class CompiledModel:
         it, so its size does not grow with the number of steps (many steps:
         one ``mapaccum``).
 
-        ``compiled``: the same function written as C (:mod:`formation_blocks._cstep`),
-        where the model allows it; else the CasADi one.
+        ``compiled``: ``"build"`` or ``"load"`` (only a library built before): the
+        same function written as C (:mod:`formation_blocks._cstep`), where the
+        model allows it; else the CasADi one.
         """
         key = ("interval", dt, ticks, steps, method, compiled)
         if key in self._cache:
@@ -344,8 +353,13 @@ class CompiledModel:
         if compiled:  # small models: the whole interval as C, the QP inside, the same numbers
             from ._cstep import compiled_step
 
+            built = self._cache.get(("interval", dt, ticks, steps, method, "build"))
             fun = self._integrator(dt, ticks, steps, method)
-            fun = compiled_step(fun, self.block.param_default) or fun
+            if built is not None:  # a build is never undone by a later "load"
+                fun = built
+            else:
+                step = compiled_step(fun, self.block.param_default, build=compiled == "build")
+                fun = step or fun
             self._cache[key] = fun
             return fun
         nx, nu = self.nstates, self.ninputs
@@ -834,9 +848,20 @@ class CompiledModel:
         if fast is not None:
             step, ticks, steps = fast
             total = (timepts.size - 1) * ticks * steps * runs
-            compiled = self._cache.get("cstep", False) and total >= CSTEP_MIN_STEPS
+            compiled = self._compiled_step_mode(total)
             return timepts, _Grid(step, self._integrator(step, ticks, steps, method, compiled))
         return timepts, _Grid(requested, None, method)
+
+    def _compiled_step_mode(self, total: int) -> str | bool:
+        """False, ``"load"`` (a library built before) or ``"build"`` for a call of ``total`` steps.
+
+        Counts the steps this model integrates (:data:`CSTEP_BUILD_STEPS`).
+        """
+        mode = self._cache.get("cstep", False)
+        if not mode or total < CSTEP_MIN_STEPS:
+            return False
+        done = self._cache["cstep_steps"] = self._cache.get("cstep_steps", 0) + total
+        return "build" if mode == "always" or done >= CSTEP_BUILD_STEPS else "load"
 
     def _fast_grid(self, delta, requested: float, exact: bool):
         """``(step, ticks, steps)`` when one function per output interval fits, else None."""
@@ -1277,8 +1302,11 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
         CasADi form. It also switches the compiled step of small models
         (``formation_blocks._cstep``: the output interval, correction QP
         inside, written as C by CasADi; the same numbers bit for bit) for
-        runs of :data:`CSTEP_MIN_STEPS` steps or more; default: on, and
-        without a C compiler a ``CompiledStepWarning`` says it was not used.
+        runs of :data:`CSTEP_MIN_STEPS` steps or more: ``True`` builds it
+        for such runs; by default it is loaded when it was built before on
+        this machine, and built once the model has integrated
+        :data:`CSTEP_BUILD_STEPS` steps in this process. Without a C
+        compiler a ``CompiledStepWarning`` says it was not used.
 
     Returns
     -------
@@ -1286,7 +1314,10 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
     """
     from . import _cstep, _simd
 
-    cstep = _cstep.wanted() if simd is None else bool(simd)  # says so if it has no compiler
+    if simd is None:  # load a compiled step built before; build it once the model is hot
+        cstep = "auto" if _cstep.wanted() else False
+    else:
+        cstep = "always" if simd else False
     simd = _simd.available() if simd is None else bool(simd)
     cache = getattr(sys, "_formation_blocks_compiled", None)
     if isinstance(cache, dict) and (simd, cstep) in cache:

@@ -123,7 +123,7 @@ CHILD = textwrap.dedent(
     warnings.simplefilter("always")
     from formation_blocks.reference_control import reference_controller_structure
     sys_ = reference_controller_structure()
-    model = compile_model(sys_)
+    model = compile_model(sys_, simd=True)
     t = np.linspace(0, 6, 601)
     u = np.vstack([np.full((3, t.size), 1.5), np.full((3, t.size), -1.5)])
     resp = model.simulate(t, u)
@@ -210,9 +210,42 @@ def test_a_broken_compiler_falls_back_with_its_reason(small, tmp_path):
 def test_a_step_too_large_for_the_compiler_stays_interpreted():
     # the MPC governor's plan data alone is 110 000 instructions: gcc takes minutes on it
     diagram = fb.formation_diagram(correction=True, reference="mpc")
-    model = compile_model(diagram)
+    model = compile_model(diagram, simd=True)
     before = _cstep.step_stats()
     fun = _interval(model)
     assert fun.class_name() == "SXFunction"
     assert _cstep._size(fun) > _cstep.MAX_INSTRUCTIONS > 7500  # the thesis step fits
     assert _cstep.step_stats() == before  # not even generated
+
+
+def test_by_default_the_step_is_loaded_when_built_before_and_built_once_the_model_is_hot(
+    tmp_path, monkeypatch
+):
+    """A fresh cache: no gcc for a few runs (CI, a study of a few runs per structure); the
+    library once the model has integrated CSTEP_BUILD_STEPS steps; a new model of the same
+    kind then loads it at once. The numbers are the same on every path."""
+    from formation_blocks import engine
+    from formation_blocks.reference_control import reference_controller_structure
+
+    monkeypatch.setenv(_simd.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setattr(engine, "CSTEP_BUILD_STEPS", 3 * 600)  # three calls of 600 steps
+    t = np.linspace(0, 6, 601)
+    u = np.vstack([np.full((3, t.size), 1.5), np.full((3, t.size), -1.5)])
+    model = compile_model(reference_controller_structure())
+    kinds, states = [], []
+
+    def used(m):  # the interval functions the calls so far chose, by mode
+        return {k[-1]: f.class_name() for k, f in m._cache.items()
+                if isinstance(k, tuple) and k[0] == "interval" and k[-1]}  # fmt: skip
+
+    for _ in range(3):
+        states.append(model.simulate(t, u).states)
+        kinds.append(used(model))
+    assert kinds[:2] == [{"load": "SXFunction"}] * 2  # nothing built before: interpreted
+    assert kinds[2] == {"load": "SXFunction", "build": "External"}  # 1800 steps: built
+    assert len(_simd.cache_entries(tmp_path / "cache")) == 1
+    again = compile_model(reference_controller_structure())  # a new model, nothing counted
+    states.append(again.simulate(t, u).states)
+    assert used(again) == {"load": "External"}  # the library built above, loaded
+    for other in states[1:]:
+        np.testing.assert_array_equal(other, states[0])
