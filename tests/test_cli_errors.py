@@ -178,7 +178,9 @@ def start_thesis(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     scratch = tmp_path / "tmpdir"  # the run's TMPDIR: the hover worker's scratch goes here
     scratch.mkdir()
     proc = subprocess.Popen(
-        [*EXE, "thesis", "--out", str(out), "--duration", "1"],
+        # the full 12 s run (tens of seconds with its figures): the signal, 0.5 s after the
+        # worker starts, lands mid-run however fast the engine gets (a 1 s run now ended first)
+        [*EXE, "thesis", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         env={**os.environ, "MPLBACKEND": "Agg", "TMPDIR": str(scratch)},
     )  # fmt: skip
