@@ -593,7 +593,7 @@ class CompiledModel:
             The message :meth:`simulate` would raise for a step past the
             method's stability limit at the start (:meth:`_check_step`).
         """
-        timepts, grid = self._time_grid(timepts, dt, method)
+        timepts, grid = self._time_grid(timepts, dt, method, integrate=False)
         x0 = _vector(
             0.0 if initial_state is None else initial_state, self.nstates, "initial_state"
         )
@@ -814,8 +814,11 @@ class CompiledModel:
             responses.append(resp)
         return responses
 
-    def _time_grid(self, timepts, dt, method: str, runs: int = 1):
+    def _time_grid(self, timepts, dt, method: str, runs: int = 1, integrate: bool = True):
         """The output times and how to integrate between them (a :class:`_Grid`).
+
+        ``integrate=False`` (a check, no run follows): the steps are not counted
+        towards :data:`CSTEP_BUILD_STEPS` and no compiled step is loaded or built.
 
         * discrete time (:attr:`timebase`): one update per time point, which
           must be evenly spaced by the sample period (any spacing for
@@ -848,7 +851,7 @@ class CompiledModel:
         if fast is not None:
             step, ticks, steps = fast
             total = (timepts.size - 1) * ticks * steps * runs
-            compiled = self._compiled_step_mode(total)
+            compiled = self._compiled_step_mode(total) if integrate else False
             return timepts, _Grid(step, self._integrator(step, ticks, steps, method, compiled))
         return timepts, _Grid(requested, None, method)
 

@@ -244,6 +244,10 @@ def test_by_default_the_step_is_loaded_when_built_before_and_built_once_the_mode
     assert kinds[:2] == [{"load": "SXFunction"}] * 2  # nothing built before: interpreted
     assert kinds[2] == {"load": "SXFunction", "build": "External"}  # 1800 steps: built
     assert len(_simd.cache_entries(tmp_path / "cache")) == 1
+    checked = compile_model(reference_controller_structure(name="checked"))
+    for _ in range(4):  # the step check of a sweep runs no steps: nothing counted or built
+        checked.check_step(t, inputs=u)
+    assert used(checked) == {} and "cstep_steps" not in checked._cache
     again = compile_model(reference_controller_structure())  # a new model, nothing counted
     states.append(again.simulate(t, u).states)
     assert used(again) == {"load": "External"}  # the library built above, loaded
