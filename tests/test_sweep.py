@@ -354,8 +354,18 @@ print("ok")
     assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-2000:]
 
 
-def test_scheduler_sweep_survives_a_killed_worker_and_matches(reference, dask_cluster, tmp_path):
+# full-length runs, one per chunk: the sweep is still under way well after its 2nd run is
+# stored, however fast the engine gets (with SPEC's 0.6 s runs it could end between two polls)
+KILL_SPEC = {**SPEC, "fixed": {"run.duration": 12.0}, "chunk_size": 1,
+             "random": {**SPEC["random"], "samples": 6}}  # fmt: skip
+KILL_RUNS = 24
+
+
+def test_scheduler_sweep_survives_a_killed_worker_and_matches(dask_cluster, tmp_path):
     address, workers = dask_cluster
+    reference = sweep(KILL_SPEC, tmp_path / "reference", workers=1).load()
+    assert reference.sizes["run"] == KILL_RUNS
+    tmp_path = tmp_path / "killed"
     store = tmp_path / "results.zarr"
     killed = {}
 
@@ -368,12 +378,12 @@ def test_scheduler_sweep_survives_a_killed_worker_and_matches(reference, dask_cl
 
     killer = threading.Thread(target=kill_one_worker_mid_sweep, daemon=True)
     killer.start()
-    ds = sweep(SPEC, tmp_path, scheduler=address)
+    ds = sweep(KILL_SPEC, tmp_path, scheduler=address)
     killer.join(30)
     assert workers[0].poll() is not None, "the worker was not killed"
-    assert killed["at"] < N_RUNS, "the worker was killed after the sweep had finished"
+    assert killed["at"] < KILL_RUNS, "the worker was killed after the sweep had finished"
     calls = json.loads((tmp_path / "sweep.json").read_text())["calls"]
-    assert calls[-1]["mode"] == "scheduler" and calls[-1]["runs_this_call"] == N_RUNS
+    assert calls[-1]["mode"] == "scheduler" and calls[-1]["runs_this_call"] == KILL_RUNS
     # every run once, none lost, and the same dataset as in this process
     xr.testing.assert_identical(ds.load(), reference)
 
