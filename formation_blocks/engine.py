@@ -425,6 +425,33 @@ class CompiledModel:
             self._cache[key] = fun.mapaccum(count)
         return self._cache[key]
 
+    def _chunk_unrolled(self, fun: ca.Function, count: int) -> ca.Function:
+        """:meth:`_chunk` written out as ``count`` calls of ``fun`` that all read one ``P``.
+
+        ``(x0, t0s, U0, U1, P) -> (X, Y)`` with ``P`` one column: what
+        ``fun.mapaccum(count)`` gives for ``count`` copies of ``P``, bit for bit (the
+        same function on the same numbers). For a swarm's MX interval it is built in
+        milliseconds, where the ``mapaccum`` takes 0.35 s (n = 1000) to 1.4 s
+        (n = 3000) per chunk size, and it needs no ``count`` copies of ``P`` (10 MB
+        a chunk at n = 1000).
+        """
+        key = ("chunk_unrolled", fun, count)
+        if key not in self._cache:
+            x0 = ca.MX.sym("x0", fun.sparsity_in(0))
+            t0 = ca.MX.sym("t0", 1, count)
+            U0 = ca.MX.sym("U0", fun.size1_in(2), count)
+            U1 = ca.MX.sym("U1", fun.size1_in(3), count)
+            P = ca.MX.sym("P", fun.sparsity_in(4))
+            x, xs, ys = x0, [], []
+            for k in range(count):
+                x, y = fun(x, t0[k], U0[:, k], U1[:, k], P)
+                xs.append(x)
+                ys.append(y)
+            self._cache[key] = ca.Function(
+                f"chunk{count}", [x0, t0, U0, U1, P], [ca.horzcat(*xs), ca.horzcat(*ys)]
+            )
+        return self._cache[key]
+
     def integrator(self, timepts, dt: float | None = None, method: str = "rk4") -> ca.Function:
         """The whole run as one CasADi function ``(x0, U, P) -> X``.
 
@@ -1074,7 +1101,9 @@ class CompiledModel:
         bad_at, reason = None, ""
         for k0 in range(0, n_int, CHUNK):
             count = min(CHUNK, n_int - k0)
-            if count not in calls:  # P once per step of the chunk, as the mapaccum takes it
+            if count not in calls and self.block.param_split is not None:  # a swarm: P once
+                calls[count] = (_Buffered(self._chunk_unrolled(fun, count)), P)
+            elif count not in calls:  # P once per step of the chunk, as the mapaccum takes it
                 calls[count] = (_Buffered(self._chunk(fun, count)), np.tile(P, count))
             call, Ps = calls[count]
             ins = (XT[k0], t_all[k0 : k0 + count], UT[k0 : k0 + count].reshape(-1),

@@ -1,0 +1,76 @@
+"""Issue 15, setup: what a swarm pays before its first step, without changing a number.
+
+The engine integrates a swarm (a model composed by gathers, ``param_split``) with
+an unrolled chunk that reads the parameters once, instead of a ``mapaccum`` whose
+construction cost most of the first call. These tests hold the unrolled chunk to
+the ``mapaccum`` bit for bit, on the real compiler's kernels.
+"""
+
+import numpy as np
+import pytest
+
+import formation_blocks as fb
+from formation_blocks import _simd
+from formation_blocks.engine import _Buffered, compile_model
+
+pytestmark = pytest.mark.skipif(not _simd.available(), reason="needs a C compiler")
+
+N = 120  # 2172 states: past GATHER_STATES, so composed by gathers (param_split)
+
+
+@pytest.fixture(scope="module")
+def swarm():
+    graph = fb.CommunicationGraph.erdos_renyi_tree(N, rng=4)
+    diagram = fb.formation_diagram(shape=fb.grid(N), graph=graph, correction=True)
+    model = compile_model(diagram)
+    assert model.block.param_split is not None
+    return diagram, model
+
+
+def _evaluate(chunk, ins, model, count):
+    X, Y = np.empty(model.nstates * count), np.empty(model.noutputs * count)
+    _Buffered(chunk)(ins, (X, Y))
+    return X.reshape(count, -1), Y.reshape(count, -1)
+
+
+@pytest.mark.parametrize("count", [1, 4])
+def test_unrolled_chunk_equals_the_mapaccum_bit_for_bit(swarm, count):
+    diagram, model = swarm
+    timepts = np.linspace(0.0, 0.1 * count, count + 1)
+    fun = model._time_grid(timepts, None, "rk4")[1].fun
+    rng = np.random.default_rng(3)
+    x0 = np.asarray(diagram.info["initial_state"], dtype=float)
+    x0 = x0 + rng.normal(scale=0.2, size=x0.size)  # off the start, so every block works
+    t0 = np.sort(rng.uniform(0.0, 5.0, count))  # uneven: a column read twice would show
+    U0 = rng.normal(size=(count, model.ninputs))
+    U1 = rng.normal(size=(count, model.ninputs))
+    P = model.param_vector()
+    unrolled = model._chunk_unrolled(fun, count)
+    mapped = model._chunk(fun, count)
+    assert unrolled.size_in(4) == (model.nparams, 1)  # P once, not once per interval
+    X, Y = _evaluate(unrolled, (x0, t0, U0.ravel(), U1.ravel(), P), model, count)
+    Xm, Ym = _evaluate(mapped, (x0, t0, U0.ravel(), U1.ravel(), np.tile(P, count)), model, count)
+    np.testing.assert_array_equal(X, Xm)
+    np.testing.assert_array_equal(Y, Ym)
+    assert np.all(np.isfinite(X)) and np.abs(X[-1] - x0).max() > 1e-4  # it integrated
+    # the intervals chain: the last state is the interval function applied count times
+    x = x0
+    for k in range(count):
+        x = np.asarray(fun(x, t0[k], U0[k], U1[k], P)[0]).ravel()
+    np.testing.assert_array_equal(X[-1], x)
+    # and it reads P: other parameters, other states
+    other = P * 1.01
+    Xo, _ = _evaluate(unrolled, (x0, t0, U0.ravel(), U1.ravel(), other), model, count)
+    assert not np.array_equal(Xo, X)
+
+
+def test_a_swarm_run_builds_no_mapaccum(swarm):
+    """simulate integrates a swarm with the unrolled chunk (the mapaccum took most of setup)."""
+    diagram, model = swarm
+    model._cache.clear()
+    timepts = np.linspace(0.0, 7.0, 71)  # 70 intervals: a full chunk and a shorter one
+    resp = model.simulate(timepts, initial_state=diagram.info["initial_state"])
+    kinds = {key[0] for key in model._cache if isinstance(key, tuple)}
+    assert "chunk_unrolled" in kinds and "chunk" not in kinds
+    X = model.integrator(timepts)(diagram.info["initial_state"], 0.0, model.param_vector())
+    np.testing.assert_array_equal(resp.states[:, 1:], np.asarray(X))  # integrator(): mapaccum
