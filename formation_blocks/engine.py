@@ -428,9 +428,11 @@ class CompiledModel:
     def _chunk_unrolled(self, fun: ca.Function, count: int) -> ca.Function:
         """:meth:`_chunk` written out as ``count`` calls of ``fun`` that all read one ``P``.
 
-        ``(x0, t0s, U0, U1, P) -> (X, Y)`` with ``P`` one column: what
-        ``fun.mapaccum(count)`` gives for ``count`` copies of ``P``, bit for bit (the
-        same function on the same numbers). For a swarm's MX interval it is built in
+        ``(x0, t0s, U0, U1, P) -> (x_1, ..., x_count, y_0, ..., y_count-1)`` with ``P``
+        one column: the columns of what ``fun.mapaccum(count)`` gives for ``count``
+        copies of ``P``, bit for bit (the same function on the same numbers), each its
+        own output so that it lands in its own row of the result (no concatenation to
+        build or to copy through). For a swarm's MX interval it is built in
         milliseconds, where the ``mapaccum`` takes 0.35 s (n = 1000) to 1.4 s
         (n = 3000) per chunk size, and it needs no ``count`` copies of ``P`` (10 MB
         a chunk at n = 1000).
@@ -447,9 +449,7 @@ class CompiledModel:
                 x, y = fun(x, t0[k], U0[:, k], U1[:, k], P)
                 xs.append(x)
                 ys.append(y)
-            self._cache[key] = ca.Function(
-                f"chunk{count}", [x0, t0, U0, U1, P], [ca.horzcat(*xs), ca.horzcat(*ys)]
-            )
+            self._cache[key] = ca.Function(f"chunk{count}", [x0, t0, U0, U1, P], xs + ys)
         return self._cache[key]
 
     def integrator(self, timepts, dt: float | None = None, method: str = "rk4") -> ca.Function:
@@ -1097,18 +1097,22 @@ class CompiledModel:
         t_all = np.ascontiguousarray(timepts, dtype=float)
         P = Pdm.full().reshape(-1)
         X = XT.T  # a view: what _locate_failure fills
+        unrolled = self.block.param_split is not None  # a swarm: P read once, row by row
         calls: dict[int, tuple[_Buffered, np.ndarray]] = {}
         bad_at, reason = None, ""
         for k0 in range(0, n_int, CHUNK):
             count = min(CHUNK, n_int - k0)
-            if count not in calls and self.block.param_split is not None:  # a swarm: P once
+            if count not in calls and unrolled:
                 calls[count] = (_Buffered(self._chunk_unrolled(fun, count)), P)
             elif count not in calls:  # P once per step of the chunk, as the mapaccum takes it
                 calls[count] = (_Buffered(self._chunk(fun, count)), np.tile(P, count))
             call, Ps = calls[count]
             ins = (XT[k0], t_all[k0 : k0 + count], UT[k0 : k0 + count].reshape(-1),
                    UT[k0 + 1 : k0 + count + 1].reshape(-1), Ps)  # fmt: skip
-            outs = (XT[k0 + 1 : k0 + count + 1].reshape(-1), YT[k0 : k0 + count].reshape(-1))
+            if unrolled:  # each state and output its own output of the chunk: its row
+                outs = (*XT[k0 + 1 : k0 + count + 1], *YT[k0 : k0 + count])
+            else:
+                outs = (XT[k0 + 1 : k0 + count + 1].reshape(-1), YT[k0 : k0 + count].reshape(-1))
             try:
                 call(ins, outs)
             except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP

@@ -27,10 +27,11 @@ def swarm():
     return diagram, model
 
 
-def _evaluate(chunk, ins, model, count):
-    X, Y = np.empty(model.nstates * count), np.empty(model.noutputs * count)
-    _Buffered(chunk)(ins, (X, Y))
-    return X.reshape(count, -1), Y.reshape(count, -1)
+def _evaluate(chunk, ins, model, count, per_row=True):
+    X, Y = np.empty((count, model.nstates)), np.empty((count, model.noutputs))
+    outs = (*X, *Y) if per_row else (X.reshape(-1), Y.reshape(-1))
+    _Buffered(chunk)(ins, outs)
+    return X, Y
 
 
 @pytest.mark.parametrize("count", [1, 4])
@@ -48,8 +49,10 @@ def test_unrolled_chunk_equals_the_mapaccum_bit_for_bit(swarm, count):
     unrolled = model._chunk_unrolled(fun, count)
     mapped = model._chunk(fun, count)
     assert unrolled.size_in(4) == (model.nparams, 1)  # P once, not once per interval
+    assert unrolled.n_out() == 2 * count  # x_1 .. x_count, y_0 .. y_count-1: one row each
     X, Y = _evaluate(unrolled, (x0, t0, U0.ravel(), U1.ravel(), P), model, count)
-    Xm, Ym = _evaluate(mapped, (x0, t0, U0.ravel(), U1.ravel(), np.tile(P, count)), model, count)
+    Pm = np.tile(P, count)
+    Xm, Ym = _evaluate(mapped, (x0, t0, U0.ravel(), U1.ravel(), Pm), model, count, per_row=False)
     np.testing.assert_array_equal(X, Xm)
     np.testing.assert_array_equal(Y, Ym)
     assert np.all(np.isfinite(X)) and np.abs(X[-1] - x0).max() > 1e-4  # it integrated
