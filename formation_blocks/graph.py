@@ -292,7 +292,11 @@ class CommunicationGraph:
            "minimum". To make the choice random but reproducible, draw i.i.d.
            uniform weights for its edges from the same ``rng`` and take the
            minimum spanning tree of those
-           (:func:`scipy.sparse.csgraph.minimum_spanning_tree`).
+           (:func:`scipy.sparse.csgraph.minimum_spanning_tree`). The tree is
+           that of the light edges once they connect the graph (which then
+           proves the sample connected without a search over all its edges);
+           the tree, and the generator's state after it, are those of the
+           full procedure, bit for bit.
         3. The result has unit weights on the n - 1 tree edges.
 
         Parameters
@@ -324,20 +328,31 @@ class CommunicationGraph:
         if isinstance(max_tries, bool) or not isinstance(max_tries, int) or max_tries < 1:
             raise ValueError(f"max_tries = {max_tries!r}: must be an integer >= 1")
         rng = np.random.default_rng(rng)
+        p = float(p)
+        threshold = _light_threshold(n, p)
         for _ in range(max_tries):
-            rows, cols = _gnp_edges(n, float(p), rng)  # G(n, p)
+            index = _gnp_pairs(n, p, rng)  # G(n, p), as pair numbers
+            if threshold < 1.0:  # light edges that span: the sample is connected, no full check
+                before = rng.bit_generator.state
+                weights = 1.0 - rng.random(index.size)  # the draws the full path makes next
+                light = weights <= threshold
+                tree = _light_tree(n, *_pair_rows_cols(n, index[light]), weights[light])
+                if tree is not None:
+                    break
+                rng.bit_generator.state = before  # the full path: connectivity, then weights
+            rows, cols = _pair_rows_cols(n, index)
             er = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
             ncomp, _labels = connected_components(er, directed=False)
             if ncomp == 1:
+                # uniform weights in (0, 1]: csgraph reads a zero weight as a missing edge
+                weights = 1.0 - rng.random(er.nnz)
+                tree = _minimum_spanning_tree(er.row, er.col, weights, n, p)
                 break
         else:
             raise ValueError(
                 f"no connected Erdős–Rényi graph G({n}, {p}) in {max_tries} tries: "
                 "increase p or max_tries"
             )
-        # uniform weights in (0, 1]: csgraph reads a zero weight as a missing edge
-        weights = 1.0 - rng.random(er.nnz)
-        tree = _minimum_spanning_tree(er.row, er.col, weights, n, float(p))
         ones = np.ones(2 * tree.nnz)
         A = sp.csr_matrix(
             (ones, (np.r_[tree.row, tree.col], np.r_[tree.col, tree.row])), shape=(n, n)
@@ -611,51 +626,72 @@ def _hops_from_leader(adjacency: sp.csr_matrix, vl_links: np.ndarray) -> np.ndar
     return _bfs_hops(extended, n)[:n]
 
 
+def _light_threshold(n: int, p: float) -> float:
+    """The weight t below which a weighted G(n, p) sample's edges span it but for a
+    chance of about n^-2 (they are a G(n, p t) sample); 1 takes every edge."""
+    return min(1.0, (3.0 * math.log(max(n, 2)) + 10.0) / (p * max(n, 1)))
+
+
+def _light_tree(n: int, rows, cols, weights) -> sp.coo_matrix | None:
+    """The minimum spanning tree of the light edges given, or None if their weights
+    tie or they do not connect the n vertices (then the whole graph decides)."""
+    if np.unique(weights).size != weights.size:
+        return None
+    sub = sp.coo_matrix((weights, (rows, cols)), shape=(n, n))
+    ncomp, _ = connected_components(sub, directed=False)
+    return minimum_spanning_tree(sub).tocoo() if ncomp == 1 else None
+
+
 def _minimum_spanning_tree(rows, cols, weights, n: int, p: float) -> sp.coo_matrix:
     """The minimum spanning tree of the weighted G(n, p) sample, from its light edges.
 
     With distinct weights the tree is unique, and it uses no edge heavier than
     a threshold t once the edges of weight <= t alone connect the graph (any
     heavier edge is then the heaviest of a cycle). Those edges are a G(n, p t)
-    sample; t is chosen so that it is connected but for a chance of about
-    n^-2, and its sort is short: at n = 3000, 51 000 edges instead of 2.7
-    million (0.4 s). Ties among them, or a disconnected light graph, take the
-    whole graph, as before.
+    sample; t (:func:`_light_threshold`) is chosen so that it is connected but
+    for a chance of about n^-2, and its sort is short: at n = 3000, 51 000
+    edges instead of 2.7 million (0.4 s). Ties among them, or a disconnected
+    light graph, take the whole graph, as before.
     """
-    threshold = min(1.0, (3.0 * math.log(max(n, 2)) + 10.0) / (p * max(n, 1)))
+    threshold = _light_threshold(n, p)
     if threshold < 1.0:
         light = weights <= threshold
-        w = weights[light]
-        if np.unique(w).size == w.size:
-            sub = sp.coo_matrix((w, (rows[light], cols[light])), shape=(n, n))
-            ncomp, _ = connected_components(sub, directed=False)
-            if ncomp == 1:
-                return minimum_spanning_tree(sub).tocoo()
+        tree = _light_tree(n, rows[light], cols[light], weights[light])
+        if tree is not None:
+            return tree
     return minimum_spanning_tree(sp.coo_matrix((weights, (rows, cols)), shape=(n, n))).tocoo()
 
 
 def _gnp_edges(n: int, p: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The edges (i < j, 0-based) of one G(n, p) sample, drawn by geometric skipping.
+    """The edges (i < j, 0-based) of one G(n, p) sample, drawn by geometric skipping."""
+    return _pair_rows_cols(n, _gnp_pairs(n, p, rng))
+
+
+def _gnp_pairs(n: int, p: float, rng: np.random.Generator) -> np.ndarray:
+    """The present pairs of one G(n, p) sample, as increasing pair numbers.
 
     The n(n-1)/2 pairs in row order are pair 0, 1, ...; the gaps between present
     pairs are i.i.d. geometric(p), so the present pairs are drawn directly
-    (expected p n(n-1)/2 draws), then mapped back to (i, j).
+    (expected p n(n-1)/2 draws); :func:`_pair_rows_cols` maps them back to (i, j).
     """
     total = n * (n - 1) // 2
     if total == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return np.zeros(0, dtype=np.int64)
     if p >= 1.0:
-        index = np.arange(total, dtype=np.int64)
-    else:
-        expected = p * total
-        chunks, last = [], -1
-        while last < total - 1:
-            size = int(expected - (last + 1) * p + 4.0 * math.sqrt(expected) + 16)
-            pos = last + np.cumsum(rng.geometric(p, size=size), dtype=np.int64)
-            chunks.append(pos)
-            last = int(pos[-1])
-        index = np.concatenate(chunks)
-        index = index[index < total]
+        return np.arange(total, dtype=np.int64)
+    expected = p * total
+    chunks, last = [], -1
+    while last < total - 1:
+        size = int(expected - (last + 1) * p + 4.0 * math.sqrt(expected) + 16)
+        pos = last + np.cumsum(rng.geometric(p, size=size), dtype=np.int64)
+        chunks.append(pos)
+        last = int(pos[-1])
+    index = np.concatenate(chunks)
+    return index[index < total]
+
+
+def _pair_rows_cols(n: int, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j), i < j, 0-based, of pair numbers in row order (pair 0 is (0, 1))."""
     # row i starts at pair s(i) = i (2n - i - 1) / 2; invert, then fix rounding
     i = np.floor(((2 * n - 1) - np.sqrt((2 * n - 1) ** 2 - 8.0 * index)) / 2).astype(np.int64)
     start = i * (2 * n - i - 1) // 2

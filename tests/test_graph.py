@@ -336,3 +336,47 @@ def test_spanning_tree_from_the_light_edges_is_the_whole_graphs(n, p, seed):
     a = CommunicationGraph.erdos_renyi_tree(n, p=max(p, 0.3), rng=seed)
     b = CommunicationGraph.erdos_renyi_tree(n, p=max(p, 0.3), rng=seed)
     assert (a.sparse_adjacency != b.sparse_adjacency).nnz == 0
+
+
+def _full_procedure_tree(n, p, rng):
+    """Section 5.2.1 step by step over the whole sample: G(n, p) until connected, then
+    uniform weights and scipy's minimum spanning tree of all its edges."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+
+    from formation_blocks.graph import _gnp_edges
+
+    while True:
+        rows, cols = _gnp_edges(n, p, rng)
+        er = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+        if connected_components(er, directed=False)[0] == 1:
+            break
+    weights = 1.0 - rng.random(er.nnz)
+    return minimum_spanning_tree(sp.coo_matrix((weights, (er.row, er.col)), shape=(n, n)))
+
+
+@pytest.mark.parametrize("n, p, seed", [(2, 0.6, 0), (6, 0.6, 1), (30, 0.08, 7), (300, 0.6, 3),
+                                        (1000, 0.6, 1), (800, 0.01, 5), (200, 1.0, 6)])  # fmt: skip
+@pytest.mark.parametrize("shortcut", [True, False])
+def test_erdos_renyi_tree_is_the_full_procedures_tree_and_leaves_the_rng_alike(
+    n, p, seed, shortcut, monkeypatch
+):
+    """Issue 15: the shortcut (no connectivity search over all edges once the light edges
+    span) gives the full procedure's tree and leaves the generator in its state. At
+    p = 0.08, n = 30 and p = 0.01, n = 800 samples are often disconnected (redrawn).
+    Without the shortcut (a threshold so low that the light edges never span) the
+    generator is rewound and the full path taken."""
+    import scipy.sparse as sp
+
+    from formation_blocks import graph as graph_module
+
+    if not shortcut:
+        monkeypatch.setattr(graph_module, "_light_threshold", lambda n, p: 0.5 / max(n, 2))
+
+    ours, theirs = np.random.default_rng(seed), np.random.default_rng(seed)
+    graph = CommunicationGraph.erdos_renyi_tree(n, p=p, rng=ours)
+    tree = sp.csr_matrix(_full_procedure_tree(n, p, theirs))
+    want = sp.csr_matrix((tree + tree.T) != 0, dtype=float)
+    assert graph.is_tree() and graph.sparse_adjacency.nnz == 2 * (n - 1)
+    assert (graph.sparse_adjacency != want).nnz == 0
+    assert ours.random() == theirs.random()  # the same draws were taken
