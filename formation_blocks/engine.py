@@ -62,6 +62,10 @@ least 1) ends the run with :class:`SimulationError`: divergence is caught long
 before inf."""
 STEP_CHECK_STATES = 2000
 """Largest model whose start linearization is checked against the step."""
+RK4_STABLE_RADIUS = 2.6
+"""RK4 keeps |R(z)| <= 1 on the half-disc |z| <= this, Re z <= 0 (the largest such
+radius is 2.6156): a step whose every eigenvalue has |lambda dt| <= it is within the
+limit for every stable mode, which a norm of the Jacobian proves without an eigenvalue."""
 SX_TICK_STATES = 2000
 """Largest model whose step is expanded to one SX function. Past it the step stays
 MX around the (SX) right-hand side: the RK4 vector arithmetic then runs as a few
@@ -659,6 +663,9 @@ class CompiledModel:
             J = jac(t0, x0, u0, P)
         except RuntimeError:
             return  # a model that cannot be differentiated here: the growth bound watches it
+        if method == "rk4" and self._within_stable_disc(J, dt):
+            return
+        self._cache["step_check_eigs"] = self._cache.get("step_check_eigs", 0) + 1
         lam, vec = _fastest_modes(J, self.nstates)
         if lam is None:
             return
@@ -682,6 +689,33 @@ class CompiledModel:
             time=t0,
             state=state,
         )
+
+    def _within_stable_disc(self, J: ca.DM, dt: float) -> bool:
+        """Whether every eigenvalue of ``J`` has |lambda dt| <= :data:`RK4_STABLE_RADIUS`.
+
+        The spectral radius is at most ||D^-1 J D||_inf for any diagonal D > 0.
+        D is LAPACK's balancing (powers of 2, so the scaling is exact) of the first
+        Jacobian checked, kept for the model's later checks and computed again for
+        a Jacobian it does not prove (thesis: ||J||_inf dt = 9.3, balanced 1.8, the
+        fastest eigenvalue -1/dt). True proves the check passes; False proves
+        nothing, and the eigenvalues decide (:meth:`_check_step`).
+        """
+        n = self.nstates
+        colind, row = J.sparsity().get_ccs()
+        a = np.abs(np.asarray(J.nonzeros(), dtype=float))
+        if not a.size or not np.all(np.isfinite(a)):
+            return False
+        row = np.asarray(row, dtype=np.intp)
+        col = np.repeat(np.arange(n), np.diff(colind))
+        limit = RK4_STABLE_RADIUS / dt
+        kept = self._cache.get("step_check_scale")
+        if kept is not None and _balanced_norm(a, row, col, kept, n) <= limit:
+            return True
+        import scipy.linalg
+
+        scale = scipy.linalg.matrix_balance(J.full(), permute=False, separate=True)[1][0]
+        self._cache["step_check_scale"] = scale
+        return bool(_balanced_norm(a, row, col, scale, n) <= limit)
 
     def simulate_batch(
         self,
@@ -1263,6 +1297,11 @@ def _fastest_modes(J: ca.DM, n: int, k: int = 8):
         return sla.eigs(A, k=k, which="LM", tol=1e-6, maxiter=20 * n, v0=v0)  # same answer
     except (sla.ArpackNoConvergence, sla.ArpackError):
         return None, None
+
+
+def _balanced_norm(a, row, col, scale, n: int) -> float:
+    """||D^-1 A D||_inf of a sparse A given as |values| ``a`` at (``row``, ``col``), D = diag(scale)."""
+    return float(np.bincount(row, a * scale[col] / scale[row], minlength=n).max())
 
 
 def _amplification(z, method: str):

@@ -110,3 +110,72 @@ def test_sizes_are_checked_before_any_allocation():
     model = compile_model(fb.closed_loop_vehicle())
     with pytest.raises(ValueError, match=r"integration steps"):
         model.simulate(np.linspace(0, 10, 11), dt=1e-12)
+
+
+def test_rk4_stable_radius_is_inside_the_stability_region():
+    """|R(z)| <= 1 on the half-disc of RK4_STABLE_RADIUS (its boundary, by the maximum
+    modulus principle), and the half-disc cannot be made much larger."""
+    from formation_blocks.engine import RK4_STABLE_RADIUS, _amplification
+
+    rho = RK4_STABLE_RADIUS
+    arc = rho * np.exp(1j * np.linspace(np.pi / 2, 3 * np.pi / 2, 100001))
+    axis = 1j * np.linspace(-rho, rho, 100001)
+    # (1 - y^6/72 + y^8/576 on the axis: 1 up to rounding near 0; the check allows 1e-9)
+    assert np.abs(_amplification(np.concatenate([arc, axis]), "rk4")).max() <= 1.0 + 1e-12
+    wider = 2.62 * np.exp(1j * np.linspace(np.pi / 2, 3 * np.pi / 2, 100001))
+    assert np.abs(_amplification(wider, "rk4")).max() > 1.0
+
+
+def _linear_model(fast: float):
+    """Eigenvalues fast, -1, -2 with a coupling of 5000 (||A||_inf = 5001)."""
+    A = np.array([[fast, 0.0, 0.0], [0.0, -1.0, 5000.0], [0.0, 0.0, -2.0]])
+    return compile_model(ct.ss(A, np.zeros((3, 1)), np.eye(3), 0))
+
+
+def test_step_check_proves_a_step_by_the_balanced_norm():
+    """lambda dt = -1 with ||A||_inf dt = 50: the balanced norm proves it, no eigenvalues."""
+    model = _linear_model(-100.0)
+    model.check_step(np.linspace(0, 1, 101), initial_state=[1, 1, 1], dt=0.01)
+    assert model._cache.get("step_check_eigs", 0) == 0
+
+
+@pytest.mark.parametrize(("fast", "refused"), [(-270.0, False), (-290.0, True)])
+def test_step_check_decides_by_eigenvalues_where_the_norm_proves_nothing(fast, refused):
+    """lambda dt = -2.7 is outside the half-disc but inside RK4's region (|R| = 0.88):
+    accepted; -2.9 (|R| = 1.19) is refused, with the eigenvalue named."""
+    model = _linear_model(fast)
+    check = lambda: model.check_step(  # noqa: E731
+        np.linspace(0, 1, 101), initial_state=[1, 1, 1], dt=0.01
+    )
+    if refused:
+        with pytest.raises(SimulationError, match=r"eigenvalue -290"):
+            check()
+    else:
+        check()
+    assert model._cache["step_check_eigs"] == 1
+
+
+def test_step_check_norm_bounds_the_thesis_eigenvalues():
+    """For the thesis model at random sweep gains the proof holds, and it is a true bound:
+    every eigenvalue (dense, all of them) has |lambda dt| <= the balanced norm times dt."""
+    from formation_blocks.engine import RK4_STABLE_RADIUS, _balanced_norm
+
+    diagram = fb.formation_diagram(correction=True)
+    model = compile_model(diagram)
+    x0 = diagram.info["initial_state"]
+    T = np.linspace(0, 1, 101)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        params = {"k1x": rng.uniform(0.2, 0.4), "k2y": rng.uniform(0.3, 0.6),
+                  "kp": float(np.exp(rng.uniform(np.log(30.0), np.log(300.0))))}  # fmt: skip
+        P = model.param_vector(params)
+        model.check_step(T, P, x0)
+        J = model._cache["jac_x"](0.0, x0, np.zeros(model.ninputs), P)
+        colind, row = J.sparsity().get_ccs()
+        col = np.repeat(np.arange(model.nstates), np.diff(colind))
+        bound = _balanced_norm(np.abs(np.asarray(J.nonzeros())), np.asarray(row), col,
+                               model._cache["step_check_scale"], model.nstates)  # fmt: skip
+        rho = np.abs(np.linalg.eigvals(J.full())).max()
+        assert rho <= bound * (1 + 1e-12)
+        assert bound * 0.01 <= RK4_STABLE_RADIUS
+    assert model._cache.get("step_check_eigs", 0) == 0
