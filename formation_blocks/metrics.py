@@ -327,23 +327,88 @@ def _desired_positions_map(columns: int) -> ca.Function:
     return _desired_positions_function().map(columns)
 
 
-def _desired_positions(xi: np.ndarray, r_rel: np.ndarray) -> np.ndarray:
-    """(4.5) at every sample: xi (6, N) and r_rel (3, N) -> r^d (3, N).
+DESIRED_BLOCK = 1024
+"""Columns of one call of the compiled (4.5) kernel (:func:`_desired_positions_kernel`)."""
+DESIRED_BUILD_CALLS = 8
+"""Large evaluations of (4.5) in one process before its kernel is built (gcc, about
+0.1 s idle); a kernel built before is loaded at once. A study builds it, a few runs do not."""
+_DESIRED_CALLS = [0]
 
-    One evaluation of the block's own function for all columns (vehicles and
-    samples side by side) on numpy buffers: no conversion to CasADi matrices.
+
+def _desired_positions_kernel(build: bool):
+    """(4.5) over :data:`DESIRED_BLOCK` columns as compiled C: its buffer, or None.
+
+    CasADi writes the block's own function, mapped, as C; it is built with the
+    exact flags of :func:`formation_blocks._simd.compiled` (IEEE arithmetic in
+    the order written), so it gives the interpreter's numbers bit for bit
+    (tested), about 7x faster: the interpreter's Map costs ~0.5 us a column,
+    most of a run's metrics. None without a C compiler or with
+    ``FORMATION_BLOCKS_SIMD=0``; ``build=False`` only loads a kernel built before.
     """
-    columns = xi.shape[1]
-    buffer, evaluate = _desired_positions_map(columns).buffer()
-    xi_in = np.ascontiguousarray(xi.T, dtype=float)  # (N, 6): the columns one after the other
-    r_in = np.ascontiguousarray(r_rel.T, dtype=float)
-    rd = np.empty((columns, 3))
+    if _KERNEL:
+        return _KERNEL[0]
+    from . import _cstep, _simd
+
+    if not (_cstep.wanted() and _simd.available()):
+        _KERNEL.append(None)
+        return None
+    fun, source = _desired_positions_source()
+    kernel = _simd.compiled(fun, source, _cstep._HINT, build=build)
+    if kernel is None and not build:
+        return None  # none built before: a later call may build it
+    _KERNEL.append(None if kernel is None else (kernel, *kernel.buffer()))
+    return _KERNEL[0]
+
+
+_KERNEL: list = []  # [None] or [(function, buffer, evaluate)] once decided
+
+
+@lru_cache(maxsize=1)
+def _desired_positions_source() -> tuple[ca.Function, str]:
+    from ._cstep import _source
+
+    fun = _desired_positions_map(DESIRED_BLOCK)
+    return fun, _source(fun)
+
+
+def _evaluate(buffer, evaluate, xi_in: np.ndarray, r_in: np.ndarray, rd: np.ndarray) -> None:
     buffer.set_arg(0, memoryview(xi_in))
     buffer.set_arg(1, memoryview(r_in))
     buffer.set_res(0, memoryview(rd))
     evaluate()
     if buffer.ret():
         raise RuntimeError("evaluating the desired positions (4.5) failed")
+
+
+def _desired_positions(xi: np.ndarray, r_rel: np.ndarray) -> np.ndarray:
+    """(4.5) at every sample: xi (6, N) and r_rel (3, N) -> r^d (3, N).
+
+    The block's own function for all columns (vehicles and samples side by
+    side) on numpy buffers, no conversion to CasADi matrices: in blocks of
+    :data:`DESIRED_BLOCK` columns through the compiled kernel where there is
+    one and the call is large, else in one interpreted evaluation.
+    """
+    columns = xi.shape[1]
+    xi_in = np.ascontiguousarray(xi.T, dtype=float)  # (N, 6): the columns one after the other
+    r_in = np.ascontiguousarray(r_rel.T, dtype=float)
+    rd = np.empty((columns, 3))
+    kernel = None
+    if columns >= DESIRED_BLOCK:
+        _DESIRED_CALLS[0] += 1
+        kernel = _desired_positions_kernel(build=_DESIRED_CALLS[0] >= DESIRED_BUILD_CALLS)
+    if kernel is None:
+        _evaluate(*_desired_positions_map(columns).buffer(), xi_in, r_in, rd)
+        return rd.T
+    full = columns - columns % DESIRED_BLOCK
+    for a in range(0, full, DESIRED_BLOCK):
+        b = a + DESIRED_BLOCK
+        _evaluate(*kernel[1:], xi_in[a:b], r_in[a:b], rd[a:b])
+    if full < columns:  # the last columns, padded with zeros
+        xi_pad, r_pad = np.zeros((DESIRED_BLOCK, 6)), np.zeros((DESIRED_BLOCK, 3))
+        xi_pad[: columns - full], r_pad[: columns - full] = xi_in[full:], r_in[full:]
+        out = np.empty((DESIRED_BLOCK, 3))
+        _evaluate(*kernel[1:], xi_pad, r_pad, out)
+        rd[full:] = out[: columns - full]
     return rd.T
 
 

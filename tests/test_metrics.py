@@ -126,3 +126,26 @@ def test_a_run_shorter_than_the_measure_is_refused_before_it_runs():
     with pytest.raises(DurationError, match=r"0.1 s ends before J .* starts at 0.5 s"):
         fb.run_formation(duration=0.1)
     assert fb.run_formation(duration=0.5, warn=False).metrics["J_total"] == 0.0
+
+
+def test_desired_positions_kernel_gives_the_interpreters_numbers_bit_for_bit():
+    """(4.5) through the compiled kernel (real gcc), in blocks with a padded last one,
+    equals one interpreted evaluation of the block's function exactly; and r^d is
+    r_c + W_R_R(delta) r_rel (the rotation of formation_blocks.rotations)."""
+    from formation_blocks import _simd, metrics
+
+    if not _simd.available():
+        pytest.skip("no C compiler")
+    assert metrics._desired_positions_kernel(build=True) is not None
+    rng = np.random.default_rng(7)
+    columns = 3 * metrics.DESIRED_BLOCK + 17
+    xi = rng.uniform(-2.0, 2.0, (6, columns))
+    r_rel = rng.uniform(-3.0, 3.0, (3, columns))
+    compiled = metrics._desired_positions(xi, r_rel)
+    rd = np.empty((columns, 3))
+    metrics._evaluate(*metrics._desired_positions_map(columns).buffer(),
+                      np.ascontiguousarray(xi.T), np.ascontiguousarray(r_rel.T), rd)  # fmt: skip
+    assert np.array_equal(compiled, rd.T)
+    k = 1234
+    expected = xi[0:3, k] + rotation_matrix(xi[3:6, k]) @ r_rel[:, k]
+    np.testing.assert_allclose(compiled[:, k], expected, rtol=1e-12, atol=1e-12)
