@@ -577,10 +577,11 @@ def manoeuvre_metrics(response, start: float = J_START, end: float | None = None
     dict
         The :data:`MANOEUVRE_KEYS`.
     """
+    shape = formation_shape(response)  # read back once for both
     return {
-        "J_ref": reference_lag(response, start, end)["J_ref"],
+        "J_ref": reference_lag(response, start, end, shape)["J_ref"],
         "completion_time": completion_time(response),
-        **final_pose_error(response),
+        **final_pose_error(response, shape),
         "completion_tolerance_m": COMPLETION_POSITION_TOL,
         "completion_tolerance_rad": COMPLETION_ATTITUDE_TOL,
     }
