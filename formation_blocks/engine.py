@@ -1208,7 +1208,20 @@ class _Grid:
 
 
 def _diverged(block: np.ndarray, bound, max_growth):
-    """First column of ``block`` that is non-finite or past ``bound``, and why (None, "")."""
+    """First column of ``block`` that is non-finite or past ``bound``, and why (None, "").
+
+    The usual answer (all finite, within the bound) comes from the column maxima and
+    minima: reductions, with no temporary of the block's size (a swarm chunk is
+    50 x 18 000 values read through a transposed view: ``isfinite``, ``where`` and
+    ``abs`` of it cost a fresh 7 MB array each, 5 % of an n = 1000 run in page clearing).
+    NaN propagates through both, inf shows in one of them, and for finite columns
+    max |x| = max(|max x|, |min x|).
+    """
+    if block.size:
+        hi, lo = block.max(axis=0), block.min(axis=0)
+        if np.all(np.isfinite(hi)) and np.all(np.isfinite(lo)):
+            if bound is None or not np.any(np.maximum(np.abs(hi), np.abs(lo)) > bound):
+                return None, ""
     finite = np.all(np.isfinite(block), axis=0)
     grown = (
         np.max(np.abs(np.where(np.isfinite(block), block, 0.0)), axis=0, initial=0.0) > bound
