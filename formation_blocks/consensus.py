@@ -412,7 +412,52 @@ def ideal_max_distance(n: int, name: str = "max_distance") -> ct.NonlinearIOSyst
 
     inputs = [s for i in range(1, n + 1) for s in vector_signal(f"p{i}", 3)]
     fcn = make_function("ideal_max_distance", law, 0, 3 * n)
-    return casadi_nlsys(None, fcn, inputs=inputs, outputs=vector_signal("zeta", 6), name=name)
+    sys = casadi_nlsys(None, fcn, inputs=inputs, outputs=vector_signal("zeta", 6), name=name)
+    if n >= LINKS_KERNEL_MIN:
+        block = symbolic_block(sys)
+
+        @functools.cache
+        def kernel():
+            return _max_distance_kernel(block.output_p, n)
+
+        attach(sys, dataclasses.replace(block, kernel=kernel))
+    return sys
+
+
+def _max_distance_kernel(sx: ca.Function, n: int) -> ca.Function | None:
+    """zeta^r of (4.6) as a C loop over the vehicles, not 6 (n - 1) SX instructions.
+
+    ``ca.mmax`` and ``ca.mmin`` of a row are the chains fmax(...fmax(p_1, p_2)..., p_n);
+    the loop takes the same chain in the same order, each step written out as CasADi
+    evaluates it: fmax(a, v) is v if v > a or a is NaN, else a (a tie, such as -0 and
+    +0, keeps a; the C library's fmax returns +0 for fmax(-0, +0) here, so it is not
+    called). It gives the interpreted function's numbers bit for bit (tested, signed
+    zeros and NaN included). At n = 1000 the SX form was 17 us of a 160 us right-hand
+    side.
+    """
+    from . import _simd
+
+    hint = "fb_batch_NAME"
+    body = [
+        "const double* u = arg[2];",
+        "double* y = res[0];",
+        "if (!y) return 0;",
+        f"if (!u) {{ memset(w, 0, {3 * n} * sizeof(double)); u = w; }}",
+        "for (int k = 0; k < 3; ++k) {  /* (4.6): the maxima, then the minima */",
+        "  double hi = u[k], lo = u[k];",
+        f"  for (casadi_int j = 1; j < {n}; ++j) {{",
+        "    const double v = u[3*j + k];",
+        "    hi = (v > hi || hi != hi) ? v : hi;  /* CasADi's fmax(hi, v) */",
+        "    lo = (v < lo || lo != lo) ? v : lo;  /* CasADi's fmin(lo, v) */",
+        "  }",
+        "  y[k] = hi;",
+        "  y[3 + k] = lo;",
+        "}",
+    ]
+    source = _simd.external_source(
+        hint, [(1, 1), (0, 1), (3 * n, 1), (0, 1)], [(6, 1)], 3 * n, body
+    )
+    return _simd.compiled(sx, source, hint)
 
 
 @lru_cache(maxsize=256)

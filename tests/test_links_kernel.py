@@ -13,7 +13,7 @@ import formation_blocks as fb
 from formation_blocks import _simd
 from formation_blocks._compose import compose
 from formation_blocks._symbolic import symbolic_block
-from formation_blocks.consensus import LINKS_KERNEL_MIN, ideal_links
+from formation_blocks.consensus import LINKS_KERNEL_MIN, ideal_links, ideal_max_distance
 from formation_blocks.diagram import sparse_wiring
 from formation_blocks.engine import compile_model
 
@@ -87,3 +87,29 @@ def _without_kernel(block):
     import dataclasses
 
     return dataclasses.replace(block, kernel=None)
+
+
+@pytest.mark.parametrize("n", [LINKS_KERNEL_MIN, 301])
+def test_max_distance_kernel_agrees_bit_for_bit_signed_zeros_and_nan_included(n):
+    """zeta^r (4.6) from the C loop: the same fmax/fmin chain as ca.mmax/ca.mmin."""
+    block = symbolic_block(ideal_max_distance(n))
+    kernel = block.kernel()
+    assert kernel is not None and kernel.class_name() == "External"
+    rng = np.random.default_rng(n)
+    empty = ca.DM(0, 1)
+    cases = [rng.normal(scale=3.0, size=3 * n) for _ in range(3)]
+    cases.append(rng.choice([0.0, -0.0], size=3 * n))  # fmax(-0, +0): order decides
+    cases.append(np.r_[np.zeros(3), -np.zeros(3 * n - 3)])  # +0 first, then -0 ties
+    cases.append(np.r_[-np.zeros(3), np.zeros(3 * n - 3)])  # and the other way
+    with_nan = rng.normal(size=3 * n)
+    with_nan[rng.integers(0, 3 * n, size=7)] = np.nan
+    with_nan[:3] = np.nan  # the chain's first operand
+    cases.append(with_nan)
+    for u in cases:
+        want = np.asarray(block.output_p(0.0, empty, u, empty)).ravel()
+        got = np.asarray(kernel(0.0, empty, u, empty)).ravel()
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
+        p = u.reshape(n, 3)
+        np.testing.assert_array_equal(got, np.r_[np.nanmax(p, axis=0), np.nanmin(p, axis=0)])
+    assert symbolic_block(ideal_max_distance(LINKS_KERNEL_MIN - 1)).kernel is None
