@@ -11,6 +11,7 @@ compiled engine use it.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import casadi as ca
 import control as ct
@@ -217,6 +218,24 @@ def _sources(connect, input_map, nout: int) -> np.ndarray | None:
     return np.where(from_y >= 0, from_y, np.where(from_u >= 0, nout + from_u, zero))
 
 
+class Split(NamedTuple):
+    """A swarm composed by gathers as functions of its state and parameter slices.
+
+    ``update`` is ``(t, x_1, ..., x_m, u, p_1, ..., p_k) -> (dx_1, ..., dx_m)`` and
+    ``update_output`` the same with ``y`` last, where ``x_i`` is the (rows x cols)
+    matrix of ``x[start : start + rows * cols]`` for ``(start, rows, cols)`` in
+    ``states`` (one run of identical blocks each, together all of x in order) and
+    ``dx_i`` its rates, and ``p_j`` likewise from ``params``. When ``states`` is None
+    (some run has no rates), the functions take and give the whole ``x`` and
+    ``dx/dt`` instead: ``(t, x, u, p_1, ..., p_k) -> dx`` (and ``y``).
+    """
+
+    states: tuple[tuple[int, int, int], ...] | None
+    params: tuple[tuple[int, int, int], ...]
+    update: ca.Function
+    update_output: ca.Function
+
+
 GATHER_STATES = 2000
 """Models with more states than this, composed with ``simd``, are wired by gathers
 into an MX graph (:class:`_Gathered`); smaller ones are expanded to one SX function
@@ -413,12 +432,26 @@ def compose(
     source = _sources(connect, input_map, nout) if simd and gather and wide else None
     slices: dict[tuple[int, int], ca.MX] = {}  # gathered: each run's parameters, an input
     state_of: dict[tuple[int, int], ca.MX] = {}
+    dynamic = [k for k in range(len(blocks)) if blocks[k].nstates]
+    dyn_runs = _runs(dynamic, blocks)
+    # gathered and all continuous: each run's states an input too, each run's rates an output
+    # (no slice of x, no concatenation of dx/dt per evaluation; the engine's step keeps them
+    # apart). A run without a rate keeps the one x: x + h * (a structural zero) must stay
+    # the sum it is in the whole-vector step (-0 + 0 = +0).
+    by_run = source is not None and all(blocks[a].update_p is not None for a, _ in dyn_runs)
+    runs_x = {run: ca.MX.sym(f"x_{run[0]}_{run[1]}", blocks[run[0]].nstates, run[1] - run[0])
+              for run in dyn_runs} if by_run else {}  # fmt: skip
 
     def states(a, b):
         if source is None:
             return ca.reshape(x[int(x_off[a]) : int(x_off[b])], blocks[a].nstates, b - a)
         if (a, b) not in state_of:  # one copy per evaluation, read by every level
-            state_of[a, b] = ca.reshape(x[int(x_off[a]) : int(x_off[b])], blocks[a].nstates, b - a)
+            if not blocks[a].nstates or not by_run:
+                state_of[a, b] = ca.reshape(x[int(x_off[a]) : int(x_off[b])],
+                                            blocks[a].nstates, b - a)  # fmt: skip
+            else:  # part of one run of identical blocks (identical blocks have equal sizes)
+                (c, e), sym = next(((r, m) for r, m in runs_x.items() if r[0] <= a and b <= r[1]))
+                state_of[a, b] = sym if (c, e) == (a, b) else sym[:, a - c : b - c]
         return state_of[a, b]
 
     def params(a, b):  # the leaves' vectors one after the other: a contiguous slice per run
@@ -452,8 +485,6 @@ def compose(
             wires.add(targets, ca.reshape(ys, -1, 1))
 
     # state derivatives and sampled updates, with every input now known
-    dynamic = [k for k in range(len(blocks)) if blocks[k].nstates]
-    dyn_runs = _runs(dynamic, blocks)
     inputs = wires.inputs([np.arange(in_off[a], in_off[b]) for a, b in dyn_runs], final=True)
     dx_pieces, next_pieces = [], []
     for (a, b), us in zip(dyn_runs, inputs):
@@ -461,13 +492,17 @@ def compose(
         xs, ps = states(a, b), params(a, b)
         us = ca.reshape(us, blk.ninputs, count)
         if blk.update_p is not None:
-            dx_pieces.append(ca.reshape(_call(blocks, a, b, 0, t, xs, us, ps, simd=simd), -1, 1))
+            rate = _call(blocks, a, b, 0, t, xs, us, ps, simd=simd)
+            dx_pieces.append(ca.reshape(rate, -1, 1) if not by_run else rate)
         else:
             dx_pieces.append(ca.MX(blk.nstates * count, 1))
         if blk.step_p is not None:
             next_pieces.append(ca.reshape(_call(blocks, a, b, 2, t, xs, us, ps, simd=simd), -1, 1))
         else:
             next_pieces.append(ca.reshape(xs, -1, 1))
+    rates = dx_pieces
+    if by_run:
+        dx_pieces = [ca.reshape(d, -1, 1) for d in dx_pieces]
     dx = ca.vertcat(*dx_pieces) if dynamic else ca.MX(0, 1)
     x_next = ca.vertcat(*next_pieces) if dynamic else ca.MX(0, 1)
     y_ext = wires.external(output_map)
@@ -476,22 +511,36 @@ def compose(
     args, names = [t, x, u, p], ["t", "x", "u", "p"]
     has_continuous = any(blocks[k].update_p is not None for k in dynamic)
     split = None
-    if source is not None:  # the same functions of the parameter slices, and those of p
+    if source is not None:  # the same functions of the slices, and those of x and p
         ranges = tuple((int(p_off[a]), int(sym.shape[0]), int(sym.shape[1]))
                        for (a, _), sym in slices.items())  # fmt: skip
+        x_ranges = tuple((int(x_off[a]), int(sym.shape[0]), int(sym.shape[1]))
+                         for (a, _), sym in runs_x.items())  # fmt: skip
         syms = list(slices.values())
-        inner = [t, x, u, *syms]
-        update_split = ca.Function(f"{name}_update_split", inner, [dx])
-        both_split = ca.Function(f"{name}_update_output_split", inner, [dx, y_ext])
+        x_in = list(runs_x.values()) if by_run else [x]
+        inner = [t, *x_in, u, *syms]
+        if by_run:  # the rates of each run, as the states come: (rows x blocks) each
+            update_split = ca.Function(f"{name}_update_split", inner, rates)
+            both_split = ca.Function(f"{name}_update_output_split", inner, [*rates, y_ext])
+        else:
+            update_split = ca.Function(f"{name}_update_split", inner, [dx])
+            both_split = ca.Function(f"{name}_update_output_split", inner, [dx, y_ext])
         pieces = [ca.reshape(p[s : s + r * c], r, c) for s, r, c in ranges]
+        x_pieces = [ca.reshape(x[s : s + r * c], r, c) for s, r, c in x_ranges] if by_run else [x]
+        outer = [t, *x_pieces, u, *pieces]
+
+        def whole(outs):  # the split rates as one dx/dt
+            return ca.vertcat(*[ca.reshape(d, -1, 1) for d in outs]) if by_run else outs[0]
+
         output_split = ca.Function(f"{name}_output_split", inner, [y_ext])
-        x_next = ca.Function(f"{name}_step_split", inner, [x_next])(t, x, u, *pieces)
-        split = (ranges, update_split, both_split)
-        both = ca.Function(f"{name}_update_output", args, both_split(t, x, u, *pieces), names,
-                           ["dx", "y"])  # fmt: skip
-        update = ca.Function(f"{name}_update", args, [update_split(t, x, u, *pieces)], names,
+        x_next = ca.Function(f"{name}_step_split", inner, [x_next])(*outer)
+        split = Split(x_ranges if by_run else None, ranges, update_split, both_split)
+        both_out = both_split.call(outer)
+        both = ca.Function(f"{name}_update_output", args, [whole(both_out[:-1]), both_out[-1]],
+                           names, ["dx", "y"])  # fmt: skip
+        update = ca.Function(f"{name}_update", args, [whole(update_split.call(outer))], names,
                              ["y"])  # fmt: skip
-        output = ca.Function(f"{name}_output", args, [output_split(t, x, u, *pieces)], names,
+        output = ca.Function(f"{name}_output", args, [output_split(*outer)], names,
                              ["y"])  # fmt: skip
     else:
         both = ca.Function(f"{name}_update_output", args, [dx, y_ext], names, ["dx", "y"])

@@ -99,11 +99,11 @@ class SymbolicBlock:
     (a correction QP, the links) is evaluated once; a composed block has it
     (see :func:`formation_blocks._compose.compose`), None elsewhere."""
     param_split: tuple | None = None
-    """For a swarm composed by gathers: ``(ranges, update, update_output)``, the
-    functions of ``(t, x, u, p_1, ..., p_k)`` where ``p_j`` is the (rows x cols)
-    matrix of ``p[start : start + rows * cols]`` for ``(start, rows, cols)`` in
-    ``ranges`` (one run of identical blocks each). The engine's step slices
-    ``p`` once for its four evaluations; None elsewhere."""
+    """For a swarm composed by gathers: a :class:`formation_blocks._compose.Split`,
+    its functions of the state and parameter slices of each run of identical
+    blocks (``(t, x_1, ..., x_m, u, p_1, ..., p_k) -> (dx_1, ..., dx_m)``). The
+    engine cuts x and p once per output interval and keeps the runs apart
+    through the steps; None elsewhere."""
 
     def __post_init__(self) -> None:
         for name in ("update_p", "output_p", "step_p"):

@@ -300,40 +300,71 @@ class CompiledModel:
             x, t = ca.MX.sym("x", nx), ca.MX.sym("t")
             ua, um, ub = (ca.MX.sym(s, nu) for s in ("ua", "um", "ub"))
             P = ca.MX.sym("P", self.nparams)
-
-            split = blk.param_split if nx > SX_TICK_STATES else None
+            split = self._split()
             if split is not None:  # a swarm: P sliced once for the four evaluations
-                ranges, update, update_output = split
-                pieces = [ca.reshape(P[s : s + r * c], r, c) for s, r, c in ranges]
-
-                def f(tt, xx, uu):
-                    return update(tt, xx, uu, *pieces)
-
+                xn, y = self._split_step(
+                    dt, method, self._slices(x, P), t, ua, um, ub, with_output
+                )
+                xn = self._whole(xn)
             else:
 
                 def f(tt, xx, uu):
-                    return (
-                        blk.update_p(tt, xx, uu, P) if blk.update_p is not None else ca.MX(nx, 1)
-                    )
+                    return [
+                        blk.update_p(tt, xx[0], uu, P)
+                        if blk.update_p is not None
+                        else ca.MX(nx, 1)
+                    ]
 
-            if with_output and split is not None:
-                k1, y = update_output(t, x, ua, *pieces)
-            elif with_output:
-                k1, y = self._update_output()(t, x, ua, P)
-            else:
-                k1 = f(t, x, ua)
-            if method == "rk4":
-                k2 = f(t + dt / 2, x + dt / 2 * k1, um)
-                k3 = f(t + dt / 2, x + dt / 2 * k2, um)
-                k4 = f(t + dt, x + dt * k3, ub)
-                xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            else:
-                xn = x + dt * k1
+                first = None
+                if with_output:
+                    k1, y = self._update_output()(t, x, ua, P)
+                    first = [k1]
+                (xn,) = _step(f, dt, method, [x], t, ua, um, ub, first)
             outs = [xn, y] if with_output else [xn]
             fun = ca.Function("tick", [x, t, ua, um, ub, P], outs)
             sx = blk.compiled and nx <= SX_TICK_STATES
             self._cache[key] = _try_expand(fun, cse=False) if sx else fun
         return self._cache[key]
+
+    def _split(self):
+        """The swarm's :class:`~formation_blocks._compose.Split`, or None (not a swarm)."""
+        return self.block.param_split if self.nstates > SX_TICK_STATES else None
+
+    def _slices(self, x, P) -> tuple[list, list]:
+        """``x`` and ``P`` cut into the swarm's runs (:class:`~formation_blocks._compose.Split`)."""
+        split = self._split()
+        ps = [ca.reshape(P[s : s + r * c], r, c) for s, r, c in split.params]
+        if split.states is None:
+            return [x], ps
+        return [ca.reshape(x[s : s + r * c], r, c) for s, r, c in split.states], ps
+
+    def _split_step(self, dt, method, slices, t, ua, um, ub, with_output=False):
+        """One step of a swarm on its runs' states: ``(x_1..x_m, y or None)``, x whole.
+
+        The rates are the split functions' (:class:`~formation_blocks._compose.Split`)
+        written into the caller's graph (inlined), so each stage's states go to the
+        kernels as they are computed, and each run's rates come back on their own: no
+        slice of x, no concatenation of dx/dt, no copy of the functions' outputs per
+        evaluation (36 000 doubles of 150 000 at n = 1000). The arithmetic of each run is
+        the whole-vector step's, element by element, so the numbers are the same.
+        """
+        split = self._split()
+        xs, ps = slices
+
+        def f(tt, xx, uu):
+            return split.update.call([tt, *xx, uu, *ps], True, False)
+
+        first, y = None, None
+        if with_output:
+            *first, y = split.update_output.call([t, *xs, ua, *ps], True, False)
+        return _step(f, dt, method, xs, t, ua, um, ub, first), y
+
+    @staticmethod
+    def _whole(pieces: list) -> ca.MX:
+        """The runs' states as the one state vector."""
+        return (
+            pieces[0] if len(pieces) == 1 else ca.vertcat(*[ca.reshape(v, -1, 1) for v in pieces])
+        )
 
     def _integrator(
         self, dt: float, ticks: int, steps: int, method: str, compiled: bool = False
@@ -368,6 +399,9 @@ class CompiledModel:
             return fun
         nx, nu = self.nstates, self.ninputs
         blk = self.block
+        if self._split() is not None and blk.step_p is None and ticks <= UNROLL:
+            self._cache[key] = self._split_interval(dt, ticks, steps, method)
+            return self._cache[key]
         tick = self._tick(dt, method)
         first = self._tick(dt, method, with_output=True)
         x = ca.MX.sym("x", nx)
@@ -422,6 +456,37 @@ class CompiledModel:
             fun = _try_expand(fun, cse=False)
         self._cache[key] = fun
         return fun
+
+    def _split_interval(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
+        """:meth:`_integrator`'s interval for a swarm: x and P cut into runs once, not per step.
+
+        The steps are written into one graph on the runs' states (:meth:`_split_step`),
+        so between the first and the last step no state vector is sliced, concatenated
+        or copied out of a function; the numbers are those of the chained ticks.
+        """
+        COMPILE_STATS["integrators"] += 1
+        nx, nu = self.nstates, self.ninputs
+        x, t0 = ca.MX.sym("x", nx), ca.MX.sym("t0")
+        u0, u1 = ca.MX.sym("u0", nu), ca.MX.sym("u1", nu)
+        P = ca.MX.sym("P", self.nparams)
+        span = dt * ticks * steps
+
+        def u_at(t):  # inputs interpolated linearly over the interval, as python-control does
+            return u0 + (t - t0) / span * (u1 - u0) if nu else u0
+
+        xr, ps = self._slices(x, P)
+        y0 = None
+        for m in range(steps):
+            tm = t0 + m * ticks * dt
+            for j in range(ticks):
+                if m == 0 and j == 0:  # the first step also gives the outputs at t0
+                    u_first = [u_at(tm + shift) for shift in (0.0, dt / 2, dt)]
+                    xr, y0 = self._split_step(dt, method, (xr, ps), tm, *u_first, True)
+                else:
+                    t = tm + j * dt
+                    u_t = (u_at(t), u_at(t + dt / 2), u_at(t + dt))
+                    xr, _ = self._split_step(dt, method, (xr, ps), t, *u_t)
+        return ca.Function("interval", [x, t0, u0, u1, P], [self._whole(xr), y0])
 
     def _chunk(self, fun: ca.Function, count: int) -> ca.Function:
         key = ("chunk", fun, count)
@@ -1162,6 +1227,23 @@ class CompiledModel:
                     bad_at, reason = k0 + 1 + bad, why
                     break
         return np.ascontiguousarray(X), np.ascontiguousarray(YT.T), bad_at, reason
+
+
+def _step(f, dt: float, method: str, x: list, t, ua, um, ub, first=None) -> list:
+    """One fixed step of ``dx/dt = f(t, x, u)`` over the state pieces ``x`` (a list).
+
+    ``f(t, pieces, u)`` gives the pieces' rates; ``first``: the rates at ``(t, x, ua)``
+    when already known. ``x`` is one whole vector or a swarm's runs: the arithmetic is
+    elementwise, so the pieces give the whole vector's numbers.
+    """
+    k1 = first if first is not None else f(t, x, ua)
+    if method == "rk4":  # the classical Runge-Kutta step
+        k2 = f(t + dt / 2, [xi + dt / 2 * ki for xi, ki in zip(x, k1)], um)
+        k3 = f(t + dt / 2, [xi + dt / 2 * ki for xi, ki in zip(x, k2)], um)
+        k4 = f(t + dt, [xi + dt * ki for xi, ki in zip(x, k3)], ub)
+        return [xi + dt / 6 * (a + 2 * b + 2 * c + d)
+                for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]  # fmt: skip
+    return [xi + dt * ki for xi, ki in zip(x, k1)]  # Euler
 
 
 class _Buffered:

@@ -51,9 +51,14 @@ def test_gathered_glue_equals_the_products_bit_for_bit():
     wide, narrow = _composed(diagram, True), _composed(diagram, False)
     assert wide.update_p.is_a("MXFunction") and narrow.update_p.is_a("SXFunction")
     assert narrow.param_split is None
-    ranges, update_split, _ = wide.param_split  # each run's parameters one input
+    split = wide.param_split  # each run's states and parameters one input
+    ranges, update_split = split.params, split.update
     assert sum(r * c for _, r, c in ranges) <= wide.nparams
-    assert update_split.n_in() == 3 + len(ranges)
+    # the runs' states cover x in order, and each run's rates are their own output
+    starts = np.cumsum([0] + [r * c for _, r, c in split.states])
+    assert [s for s, _, _ in split.states] == starts[:-1].tolist() and starts[-1] == wide.nstates
+    assert update_split.n_in() == 2 + len(split.states) + len(ranges)
+    assert update_split.n_out() == len(split.states)
     # the SX form reads every state and parameter with its own instruction
     assert narrow.update_p.n_instructions() > 5 * wide.update_p.n_instructions()
     model = compile_model(diagram)
@@ -61,6 +66,10 @@ def test_gathered_glue_equals_the_products_bit_for_bit():
     x0 = np.asarray(diagram.info["initial_state"], dtype=float)
     P = model.param_vector()
     pieces = [P[s : s + r * c].reshape(c, r).T for s, r, c in ranges]
+
+    def runs(x):
+        return [x[s : s + r * c].reshape(c, r).T for s, r, c in split.states]
+
     for scale in (0.0, 0.3, 2.0):
         x = x0 + rng.normal(scale=scale, size=x0.size)
         t = float(rng.uniform(0, 10))
@@ -69,8 +78,9 @@ def test_gathered_glue_equals_the_products_bit_for_bit():
             want = np.asarray(getattr(narrow, fcn)(t, x, 0.0, P)).ravel()
             np.testing.assert_array_equal(got, want)
             assert np.all(np.isfinite(got))
-        split = np.asarray(update_split(t, x, 0.0, *pieces)).ravel()
-        np.testing.assert_array_equal(split, np.asarray(narrow.update_p(t, x, 0.0, P)).ravel())
+        rates = update_split(t, *runs(x), 0.0, *pieces)
+        rates = np.concatenate([np.asarray(d).T.ravel() for d in rates])
+        np.testing.assert_array_equal(rates, np.asarray(narrow.update_p(t, x, 0.0, P)).ravel())
 
 
 def test_wide_swarm_run_equals_the_expanded_glue(monkeypatch):
