@@ -475,7 +475,10 @@ def sweep_breakdown(duration: float = 12.0, repeat: int = 3) -> dict:
     Per setting, best of ``repeat``: building and compiling the model; the
     integration alone (``CompiledModel.integrator``: RK4, four right-hand
     sides a step, each solving the correction QP when it is on); the outputs
-    at the output instants (one more QP each); the metrics (``measure_run``).
+    at the output instants (one more QP each); the metrics (``measure_run``);
+    the step check that every run makes before its first step
+    (``CompiledModel.check_step``: the Jacobian at the start, and the proof
+    that the step is within RK4's stability region).
 
     Parameters
     ----------
@@ -520,6 +523,7 @@ def sweep_breakdown(duration: float = 12.0, repeat: int = 3) -> dict:
             "integrate_cpu_s": best(lambda f=trajectory, x=x0, u=U, p=P: f(x, u, p)),
             "simulate_cpu_s": best(lambda m=model, x=x0: m.simulate(timepts, initial_state=x)),
             "metrics_cpu_s": best(lambda r=response, d=diagram: measure_run(r, d, warn=False)),
+            "step_check_cpu_s": best(lambda m=model, x=x0, p=P: m.check_step(timepts, p, x)),
         }
         entry["outputs_cpu_s"] = entry["simulate_cpu_s"] - entry["integrate_cpu_s"]
         out["correction_on" if correction else "correction_off"] = entry
@@ -633,19 +637,25 @@ def sweep_rss_point(runs: int) -> dict:
 
 def format_sweep(s: dict) -> str:
     """The ``sweep`` key as markdown."""
+    load = s.get("load_average")
     lines = [
         f"Sweep of the thesis run with random gains ({s['runs']} runs, n = 6, 12 s, "
-        f"correction on; {s['mode']}, {s['workers']} workers):",
+        f"correction on; {s['mode']}, {s['workers']} workers"
+        + (f"; load average {load:.1f} at the end" if load is not None else "")
+        + "):",
         "",
         "| measure | value | target |",
         "|---|---|---|",
         f"| wall | {s['wall_s']:.1f} s | <= {s['target_wall_s']:g} s |",
         f"| one run_formation (wall / CPU) | {s['run_formation_s']:.3f} s / "
         f"{s['run_formation_cpu_s']:.3f} s | |",
-        f"| per run in the sweep, wall / run_formation | "
-        f"{s['per_run_wall_over_run_formation']:.2f} | <= {s['target_per_run_share']:g} |",
+        f"| per run in the sweep, CPU (workers + driver) | {1e3 * s['per_run_cpu_s']:.1f} ms "
+        f"({1e3 * s['per_run_worker_cpu_s']:.1f} + "
+        f"{1e3 * s['driver_cpu_s'] / s['runs']:.1f}) | |",
         f"| per run in the sweep, CPU / run_formation CPU | "
-        f"{s['per_run_cpu_over_run_formation']:.2f} | |",
+        f"{s['per_run_cpu_over_run_formation']:.2f} | <= {s['target_per_run_share']:g} |",
+        f"| per run in the sweep, wall / run_formation wall | "
+        f"{s['per_run_wall_over_run_formation']:.2f} | |",
         f"| store writes / wall | {100 * s['store_share']:.1f} % | < "
         f"{100 * s['target_store_share']:.0f} % |",
     ]
@@ -654,6 +664,16 @@ def format_sweep(s: dict) -> str:
             f"| same sweep via --scheduler (real dask scheduler + workers) | "
             f"{s['scheduler_wall_s']:.1f} s, dataset "
             f"{'identical' if s['scheduler_identical'] else 'DIFFERENT'} | identical |"
+        )
+    rss = s.get("rss", {})
+    if "error" in rss:
+        lines.append(f"| peak RSS, big sweep | failed: {rss['error']} | |")
+    elif rss:
+        lines.append(
+            f"| peak RSS, {rss['runs']}-run sweep of {rss['duration_s']:g} s runs (driver / "
+            f"largest worker) | {rss['driver_peak_rss_mib']:.0f} / "
+            f"{rss['largest_worker_peak_rss_mib']:.0f} MiB (store {rss['store_mib']:.0f} MiB, "
+            f"{rss['wall_s']:.0f} s) | < 2048 MiB |"
         )
     b = s.get("breakdown")
     if b:
@@ -670,23 +690,15 @@ def format_sweep(s: dict) -> str:
         ]
         for key, label in (
             ("build_compile_cpu_s", "build + compile the model"),
+            ("step_check_cpu_s", "step check (CompiledModel.check_step)"),
             ("integrate_cpu_s", "integration (RK4)"),
             ("outputs_cpu_s", "outputs at the output instants"),
             ("metrics_cpu_s", "metrics (measure_run)"),
         ):
-            lines.append(f"| {label} | {on[key]:.3f} s | {off[key]:.3f} s |")
+            if key in on:
+                lines.append(f"| {label} | {1e3 * on[key]:.1f} ms | {1e3 * off[key]:.1f} ms |")
         lines.append(
-            f"| per run in the sweep (worker CPU) | {s['per_run_worker_cpu_s']:.3f} s | |"
-        )
-    rss = s.get("rss", {})
-    if "error" in rss:
-        lines.append(f"| peak RSS, big sweep | failed: {rss['error']} | |")
-    elif rss:
-        lines.append(
-            f"| peak RSS, {rss['runs']}-run sweep of {rss['duration_s']:g} s runs (driver / "
-            f"largest worker) | {rss['driver_peak_rss_mib']:.0f} / "
-            f"{rss['largest_worker_peak_rss_mib']:.0f} MiB (store {rss['store_mib']:.0f} MiB, "
-            f"{rss['wall_s']:.0f} s) | < 2048 MiB |"
+            f"| per run in the sweep (worker CPU) | {1e3 * s['per_run_worker_cpu_s']:.1f} ms | |"
         )
     return "\n".join(lines)
 
