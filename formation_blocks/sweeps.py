@@ -852,9 +852,13 @@ def _record_failure(out: dict, err: BaseException) -> None:
 # python-control params of the blocks: Table 5.2's vehicle constants and gains,
 # the reference controller's kp, kd, h1-h6, slack_weight, kappa of (4.4) and
 # each vehicle's r_rel_i, and the factor of a trajectory.scale axis (the trajectory
-# block's trajectory_scale). The governors of issue 12 and the faults read some of
-# these (and the trajectory) when they are built, so for them only the vehicle
-# gains and kappa are columns and the rest stays part of the structure.
+# block's trajectory_scale). The governors of issue 12 declare the limits' vehicle
+# constants and kp, kd, h1-h6, slack_weight as params too, so those are columns
+# for them as well, except the vehicle constants of the mpc governor, whose plan
+# reads them (and the trajectory) when it is built; a governor's shape, the
+# trajectory, and every value a build fixes stay part of the structure (a value
+# a model does not declare splits the batch by value, _run_group). Faults read
+# the shape and the trajectory when they are built.
 
 BATCH_MODELS = 4
 """Compiled models a worker keeps (least recently used dropped): one per structure."""
@@ -902,6 +906,7 @@ def batch_plan(scenario, scaled_from: tuple | None = None) -> tuple[str, dict]:
     correction = tables.get("correction", {})
     kwargs = scenario.formation_kwargs()
     thesis_qp = correction.get("kind", "thesis") == "thesis" or not correction.get("enabled")
+    governor = "" if thesis_qp else correction.get("kind")
     params: dict[str, Any] = {}
 
     def take(table: str, names) -> None:
@@ -925,6 +930,11 @@ def batch_plan(scenario, scaled_from: tuple | None = None) -> tuple[str, dict]:
                 base, factor = scaled_from
                 tables["trajectory"] = {"scaled_from": _trajectory_key(base)}
                 params[SCALE_PARAM] = float(factor)
+    elif governor == "mpc":  # the plan reads the vehicle constants when it is built
+        take("correction", controller_keys)
+    else:  # anti_windup, regularized, per_vehicle: the limits and gains are block params
+        take("vehicle", vehicle_keys)
+        take("correction", controller_keys)
     tables.get("run", {}).pop("name", None)
     tables.get("run", {}).pop("description", None)
     if not correction.get("enabled", True):  # the QP's solver is inert without the correction

@@ -503,3 +503,43 @@ def test_identical_runs_of_a_chunk_run_once():
     assert J[0] == J[1] and J[2] == J[3] and len(set(J[4:])) == 1
     alone = Scenario.from_dict(tomllib.loads(out["scenario"][7])).run(warn=False)
     assert "h1 = 3.0" in out["scenario"][7] and J[7] == alone.metrics["J_total"]
+
+
+def test_governor_runs_batch_their_gains_and_limits_and_equal_their_own_runs():
+    """The governors declare kp, kd, the QP weights and the limits' vehicle constants as
+    params: runs of one governor differing in them share one compiled model, and each
+    equals its own Scenario.run. The mpc governor's plan reads the vehicle constants
+    when it is built, so a vehicle.theta_max axis splits its runs by value."""
+    from formation_blocks import sweeps
+    from formation_blocks.engine import compile_stats
+
+    spec = load_sweep(
+        {
+            "fixed": {"run.duration": 0.6},
+            "grid": {"correction.kind": ["anti_windup", "per_vehicle", "mpc"]},
+            "random": {
+                "samples": 2,
+                "seed": 4,
+                "correction.kp": {"loguniform": [30.0, 300.0]},
+                "correction.h3": {"uniform": [0.5, 2.0]},
+                "vehicle.theta_max": {"uniform": [0.05, 0.1]},
+            },
+        }
+    )
+    store = sweeps._Store(Path("unused.zarr"), spec, resume=False)
+    sweeps._MODELS.clear()
+    before = compile_stats()["models"]
+    out = run_chunk(store.task(0, len(spec)))
+    assert out["simulated"] == len(spec)
+    # anti_windup and per_vehicle: one model each; mpc: one per theta_max value
+    assert compile_stats()["models"] - before == 4
+    for i, text in enumerate(out["scenario"]):
+        alone = Scenario.from_dict(tomllib.loads(text)).run(warn=False).metrics
+        assert out["status"][i] == alone["status"]
+        for key in ("J_total", "max_position_error", "max_limit_violation", "J_ref"):
+            assert out["scalars"][key][i] == pytest.approx(alone[key], rel=1e-12, abs=1e-14)
+        assert out["scalars"]["qp_infeasible_steps"][i] == alone["qp_infeasible_steps"]
+    kinds = spec.axis_values()["correction.kind"]
+    for kind in ("anti_windup", "per_vehicle", "mpc"):  # the columns did change the runs
+        J = [out["scalars"]["J_total"][i] for i in range(len(spec)) if kinds[i] == kind]
+        assert len(set(J)) == 2
