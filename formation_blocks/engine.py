@@ -28,6 +28,7 @@ import control as ct
 import numpy as np
 
 from ._compose import _try_expand, compose
+from ._gc import without_gc
 from ._symbolic import SymbolicBlock, pack_params, resolve_params, symbolic_block
 from .diagram import Diagram, sparse_wiring
 from .linearization import _vector, linearize_block
@@ -1454,6 +1455,7 @@ def _input_array(inputs, nu: int, npts: int) -> np.ndarray:
     )
 
 
+@without_gc
 def compile_model(sys, simd: bool | None = None) -> CompiledModel:
     """Read a model once: a ``ct`` system, or a :class:`Diagram`.
 

@@ -28,6 +28,7 @@ import warnings
 
 import numpy as np
 
+from ._gc import without_gc
 from .consensus import (
     NetworkedLinks,
     ideal_links,
@@ -66,6 +67,7 @@ def _resolve_graph(graph, n: int | None) -> CommunicationGraph:
     return graph
 
 
+@without_gc
 def formation_diagram(
     n: int | None = None,
     shape=None,

@@ -77,3 +77,37 @@ def test_a_swarm_run_builds_no_mapaccum(swarm):
     assert "chunk_unrolled" in kinds and "chunk" not in kinds
     X = model.integrator(timepts)(diagram.info["initial_state"], 0.0, model.param_vector())
     np.testing.assert_array_equal(resp.states[:, 1:], np.asarray(X))  # integrator(): mapaccum
+
+
+def test_builders_pause_the_cyclic_collector_and_restore_it():
+    """formation_diagram and compile_model run without the collector (its full passes
+    walk the whole heap of a swarm being built), and leave it as they found it."""
+    import gc
+
+    from formation_blocks._gc import without_gc
+    from formation_blocks.vehicle_control import closed_loop_vehicle
+
+    seen = []
+
+    def vehicle(i, name):
+        seen.append(gc.isenabled())
+        return closed_loop_vehicle(name=name)
+
+    assert gc.isenabled()
+    diagram = fb.formation_diagram(vehicle_factory=vehicle, correction=False)  # the thesis's 6
+    assert seen == [False] * 6 and gc.isenabled()
+
+    @without_gc
+    def fails():
+        seen.append(gc.isenabled())
+        raise KeyError("boom")
+
+    with pytest.raises(KeyError, match="boom"):
+        fails()
+    assert seen[-1] is False and gc.isenabled()  # restored on an error too
+    gc.disable()
+    try:
+        compile_model(diagram)
+        assert not gc.isenabled()  # a caller's own pause is left alone
+    finally:
+        gc.enable()
