@@ -184,54 +184,52 @@ def sparse_wiring(diagram: Diagram):
         return spec if isinstance(spec, list) else [spec]
 
     def reader(kind: str):
-        """``spec -> (row or column of the map, gain)``; plain ``"block.signal"`` strings
-        without a dict of tuples per call (61 000 of them at n = 1000)."""
+        """``specs -> (rows or columns of the map, gains)``. Plain ``"block.signal"``
+        strings are looked up through per-block tables in one loop without a call per
+        spec (183 000 of them at n = 3000); anything else goes through ``_parse``."""
         offsets = start[kind]
         tables = {
             b.name: (offsets[k], b.input_index if kind == "input" else b.output_index)
             for k, b in enumerate(blocks)
         }
 
-        def read(spec):
-            if type(spec) is str and not spec.startswith("-"):
-                block, _, signal = spec.partition(".")
-                hit = tables.get(block)
-                if hit is not None:
-                    at = hit[1].get(signal)
-                    if at is not None:
-                        return hit[0] + at, 1.0
-            k, i, g = _parse(spec, index, kind, diagram.name)  # the general form, its errors
-            return offsets[k] + i, g
+        def read(specs) -> tuple[list[int], list[float]]:
+            at, gains = [], []
+            for spec in specs:
+                if type(spec) is str and spec[:1] != "-":
+                    block, _, signal = spec.partition(".")
+                    hit = tables.get(block)
+                    if hit is not None:
+                        i = hit[1].get(signal)
+                        if i is not None:
+                            at.append(hit[0] + i)
+                            gains.append(1.0)
+                            continue
+                k, i, g = _parse(spec, index, kind, diagram.name)  # the general form, its errors
+                at.append(offsets[k] + i)
+                gains.append(g)
+            return at, gains
 
         return read
 
+    def matrix(rows, cols, gains, shape):
+        return sp.csr_matrix((np.asarray(gains, dtype=float), (rows, cols)), shape=shape)
+
     read_input, read_output = reader("input"), reader("output")
-    rows, cols, vals = [], [], []
-    for connection in diagram.connections:
-        dest, *sources = connection
-        row, _ = read_input(dest)
-        for src in sources:
-            col, g = read_output(src)
-            rows.append(row)
-            cols.append(col)
-            vals.append(g)
-    connect = sp.csr_matrix((vals, (rows, cols)), shape=(nin, nout))
+    conns = diagram.connections
+    dest_rows, _ = read_input([c[0] for c in conns])  # a destination's sign is not a gain
+    counts = [len(c) - 1 for c in conns]
+    cols, gains = read_output([src for c in conns for src in c[1:]])
+    rows = np.repeat(np.asarray(dest_rows, dtype=np.int64), counts)
+    connect = matrix(rows, cols, gains, (nin, nout))
 
-    rows, cols, vals = [], [], []
-    for ext, spec in enumerate(diagram.inplist):
-        for s in as_list(spec):
-            row, g = read_input(s)
-            rows.append(row)
-            cols.append(ext)
-            vals.append(g)
-    input_map = sp.csr_matrix((vals, (rows, cols)), shape=(nin, len(diagram.inplist)))
+    specs = [as_list(spec) for spec in diagram.inplist]
+    rows, gains = read_input([s for group in specs for s in group])
+    cols = np.repeat(np.arange(len(specs), dtype=np.int64), [len(g) for g in specs])
+    input_map = matrix(rows, cols, gains, (nin, len(diagram.inplist)))
 
-    rows, cols, vals = [], [], []
-    for ext, spec in enumerate(diagram.outlist):
-        for s in as_list(spec):
-            col, g = read_output(s)
-            rows.append(ext)
-            cols.append(col)
-            vals.append(g)
-    output_map = sp.csr_matrix((vals, (rows, cols)), shape=(len(diagram.outlist), nout + nin))
+    specs = [as_list(spec) for spec in diagram.outlist]
+    cols, gains = read_output([s for group in specs for s in group])
+    rows = np.repeat(np.arange(len(specs), dtype=np.int64), [len(g) for g in specs])
+    output_map = matrix(rows, cols, gains, (len(diagram.outlist), nout + nin))
     return connect, input_map, output_map
