@@ -374,17 +374,35 @@ def casadi_nlsys(
     sys = ct.nlsys(
         updfcn,
         outfcn,
-        inputs=inputs,
-        outputs=outputs,
+        inputs=len(inputs),  # the names below: ct.nlsys matches a regex per name (54 000
+        outputs=len(outputs),  # for the ideal links at n = 3000, 0.15 s)
         **({} if updfcn is None else {"states": states}),
         name=name,
         dt=dt,
         params=params,
     )
+    sys.input_index = _signal_index(inputs, name, "input")
+    sys.output_index = _signal_index(outputs, name, "output")
     setattr(sys, _ATTR, block)
     if checked:
         sys._formation_blocks_checked = True
     return sys
+
+
+def _signal_index(names: list, block: str, kind: str) -> dict[str, int]:
+    """``{name: position}``, the table ``ct.nlsys`` builds from a list of signal names
+    (a repeated name keeps its last position, as there), with its check that no name
+    holds a ``.``, done without a regex per name."""
+    for signal in names:
+        if type(signal) is not str:
+            raise TypeError(f"block {block!r}: {kind} names must be strings, got {signal!r}")
+    if any("." in signal for signal in names):
+        bad = next(signal for signal in names if "." in signal)
+        raise ValueError(
+            f"block {block!r}: invalid {kind} name {bad!r} ('.' not allowed: it separates "
+            "the block from the signal in a spec)"
+        )
+    return {signal: k for k, signal in enumerate(names)}
 
 
 def _callbacks(block: SymbolicBlock, name: str):

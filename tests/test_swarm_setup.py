@@ -111,3 +111,26 @@ def test_builders_pause_the_cyclic_collector_and_restore_it():
         assert not gc.isenabled()  # a caller's own pause is left alone
     finally:
         gc.enable()
+
+
+def test_casadi_nlsys_signal_tables_are_nlsys_own():
+    """casadi_nlsys builds the signal tables itself (no regex per name); they are the
+    ones ct.nlsys builds from the same names, and a '.' in a name is refused as there."""
+    import casadi as ca
+    import control as ct
+
+    from formation_blocks._symbolic import casadi_nlsys
+
+    inputs, outputs = ["a[0]", "b", "a[0]"], ["y[0]", "y[1]"]  # a repeated name, as ct allows
+    t, x, u = ca.SX.sym("t"), ca.SX.sym("x", 0), ca.SX.sym("u", 3)
+    out = ca.Function("out", [t, x, u], [ca.vertcat(u[0] + u[2], u[1])])
+    ours = casadi_nlsys(None, out, inputs=inputs, outputs=outputs, name="blk")
+    theirs = ct.nlsys(None, lambda t, x, u, p: u[:2], inputs=inputs, outputs=outputs, name="blk")
+    assert ours.input_index == theirs.input_index and ours.output_index == theirs.output_index
+    assert (ours.ninputs, ours.noutputs) == (3, 2) and ours.input_labels == theirs.input_labels
+    with pytest.raises(ValueError, match=r"invalid output name 'y\.1'"):
+        casadi_nlsys(None, out, inputs=inputs, outputs=["y[0]", "y.1"], name="blk")
+    with pytest.raises(ValueError, match=r"'\.' not allowed"):
+        ct.nlsys(None, lambda t, x, u, p: u[:2], inputs=inputs, outputs=["y[0]", "y.1"])
+    with pytest.raises(TypeError, match="input names must be strings"):
+        casadi_nlsys(None, out, inputs=["a", 3, "c"], outputs=outputs, name="blk")
