@@ -44,7 +44,7 @@ from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from .reference_control import REFERENCE_CONTROLLER_OUTPUTS
 from .shapes import as_shape, line
 from .trajectory import reference_trajectory
-from .vehicle_control import closed_loop_vehicle
+from .vehicle_control import vehicle_stamper
 from .vehicle_model import QUADROTOR_STATES, VEHICLE_DISTURBANCES, disturbance_inputs
 
 __all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
@@ -204,10 +204,11 @@ def formation_diagram(
     blocks = [reference_trajectory(trajectory), *stage.blocks]
     disturbances = dict(disturbances or {})
     extra_inputs = disturbance_inputs(tuple(disturbances))  # checks the names
-    if vehicle_factory is None:
+    if vehicle_factory is None:  # closed_loop_vehicle(quad_params, gains, ...), checked once
+        stamp = vehicle_stamper(quad_params, gains, disturbances)
 
         def vehicle_factory(i, name):
-            return closed_loop_vehicle(quad_params, gains, name=name, disturbances=disturbances)
+            return stamp(name)
 
     fleet = [vehicle_factory(i, f"vehicle{i}") for i in vehicles]
     for i, veh in zip(vehicles, fleet, strict=True):

@@ -16,15 +16,22 @@ Wiring (:func:`closed_loop_vehicle`)::
 
 from __future__ import annotations
 
-import copy
 import dataclasses
+import functools
 from functools import lru_cache
 
 import casadi as ca
 import control as ct
 import numpy as np
 
-from ._symbolic import SymbolicBlock, attach, casadi_nlsys, make_function, symbolic_block
+from ._symbolic import (
+    SymbolicBlock,
+    _shallow_copy,
+    attach,
+    casadi_nlsys,
+    make_function,
+    symbolic_block,
+)
 from .params import QuadrotorParams, VehicleGains, check_params, param_values
 from .vehicle_model import QUADROTOR_STATES, _check_disturbances, disturbance_inputs, quadrotor
 
@@ -283,11 +290,31 @@ def closed_loop_vehicle(
     >>> bool(np.all(lin.poles().real < 0))
     True
     """
-    params = check_params(params, QuadrotorParams, "params")
-    gains = check_params(gains, VehicleGains, "gains")
     if not isinstance(name, str):
         raise TypeError(f"name must be a str, got {type(name).__name__} {name!r}")
-    return _stamp(_vehicle_prototype(params, gains, _check_disturbances(disturbances)), name)
+    return vehicle_stamper(params, gains, disturbances)(name)
+
+
+def vehicle_stamper(params=None, gains=None, disturbances=()):
+    """``name -> closed_loop_vehicle(params, gains, name, disturbances)``, checked once.
+
+    A fleet of n vehicles checks the parameters and finds the wired prototype once,
+    then stamps each vehicle from it (:func:`formation_blocks.formation_diagram`).
+
+    Parameters
+    ----------
+    params, gains, disturbances : optional
+        As for :func:`closed_loop_vehicle`.
+
+    Returns
+    -------
+    callable
+        ``stamp(name)``, the vehicle called ``name``: a new system each call.
+    """
+    params = check_params(params, QuadrotorParams, "params")
+    gains = check_params(gains, VehicleGains, "gains")
+    proto = _vehicle_prototype(params, gains, _check_disturbances(disturbances))
+    return functools.partial(_stamp, proto)
 
 
 @lru_cache(maxsize=16)
@@ -312,8 +339,8 @@ def _stamp(proto: ct.InterconnectedSystem, name: str) -> ct.InterconnectedSystem
     output callbacks bound to itself, so a parameter changed on one vehicle
     reaches that vehicle only.
     """
-    new = copy.copy(proto)
-    new.syslist = [copy.copy(s) for s in proto.syslist]
+    new = _shallow_copy(proto)
+    new.syslist = [_shallow_copy(s) for s in proto.syslist]
     for sub, old in zip(new.syslist, proto.syslist, strict=True):
         sub.params, sub._current_params = dict(old.params), dict(old._current_params)
     new.params, new._current_params = dict(proto.params), dict(proto._current_params)

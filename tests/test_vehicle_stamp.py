@@ -47,3 +47,35 @@ def test_stamped_siblings_do_not_share_parameters():
     x_one = ct.input_output_response(one, timepts, u, np.zeros(12), solve_ivp_kwargs=tight)
     eng_one = fb.simulate(one, timepts, u, dt=0.001).outputs[0]  # the engine reads it too
     np.testing.assert_allclose(eng_one, x_one.outputs[0], atol=1e-5)
+
+
+def test_a_fleet_stamper_checks_once_and_gives_independent_vehicles():
+    """formation_diagram's vehicles come from vehicle_stamper: each what closed_loop_vehicle
+    gives for its name, with its own systems and params (issue 15: checked once per fleet)."""
+    import copy
+
+    import pytest
+
+    from formation_blocks._symbolic import _shallow_copy
+    from formation_blocks.vehicle_control import vehicle_stamper
+
+    params = QuadrotorParams(m=0.5)
+    stamp = vehicle_stamper(params)
+    a, b = stamp("vehicle1"), stamp("vehicle2")
+    ref = fb.closed_loop_vehicle(params, name="vehicle2")
+    assert (a.name, b.name) == ("vehicle1", "vehicle2")
+    for attr in ("state_labels", "input_labels", "output_labels", "params"):
+        assert getattr(b, attr) == getattr(ref, attr), attr
+    np.testing.assert_array_equal(b.connect_map, ref.connect_map)
+    assert a.params is not b.params and a.syslist[1] is not b.syslist[1]
+    assert a.syslist[1].params is not b.syslist[1].params
+    with pytest.raises(ValueError, match="wind, wind|each at most once"):
+        vehicle_stamper(params, disturbances=("wind", "wind"))
+    # the copy the stamps are made with is copy.copy's
+    for obj in (ref, ref.syslist[0]):
+        mine, theirs = _shallow_copy(obj), copy.copy(obj)
+        assert type(mine) is type(theirs) and mine.__dict__ == theirs.__dict__ and mine is not obj
+    diagram = fb.formation_diagram(quad_params=params)
+    vehicles = [blk for blk in diagram.blocks if blk.name.startswith("vehicle")]
+    assert [v.name for v in vehicles] == [f"vehicle{i}" for i in range(1, 7)]
+    assert len({id(v.params) for v in vehicles}) == 6
