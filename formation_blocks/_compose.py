@@ -465,9 +465,12 @@ def compose(
         _Multiplied(connect, input_map, u, nout) if source is None else _Gathered(source, u, nout)
     )
     for level in range(int(depth.max()) + 1 if nout else 0):
-        hits = depth == level
-        at_level = np.unique(owner[hits]).tolist()  # the blocks with outputs of this depth
-        pattern = {k: tuple(np.flatnonzero(hits[out_off[k] : out_off[k + 1]])) for k in at_level}
+        hit = np.flatnonzero(depth == level)
+        own = owner[hit]  # ascending, as hit is
+        starts = np.flatnonzero(np.r_[True, own[1:] != own[:-1]])
+        at_level = own[starts].tolist()  # the blocks with outputs of this depth
+        rows_of = np.split(hit - out_off[own], starts[1:]) if hit.size else []
+        pattern = {k: tuple(rows.tolist()) for k, rows in zip(at_level, rows_of, strict=True)}
         runs = [
             piece
             for run in _runs(at_level, blocks)
@@ -479,9 +482,7 @@ def compose(
             us = ca.reshape(us, blk.ninputs, count)
             local = pattern[a]
             ys = _call(blocks, a, b, 1, t, states(a, b), us, params(a, b), rows=local, simd=simd)
-            targets = np.concatenate(
-                [out_off[k] + np.asarray(local, dtype=int) for k in range(a, b)]
-            )
+            targets = (out_off[a:b, None] + np.asarray(local, dtype=int)[None, :]).reshape(-1)
             wires.add(targets, ca.reshape(ys, -1, 1))
 
     # state derivatives and sampled updates, with every input now known
