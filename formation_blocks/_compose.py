@@ -163,6 +163,15 @@ def _call(blocks, a: int, b: int, which: int, t, xs, us, ps, rows=None, simd=Fal
     return _mapped(fcn, count, simd)(t, xs, us, ps)
 
 
+def _reader_order(source: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """Outputs ``start..stop-1`` of ``[y; u; 0]`` (less ``start``), in the order the inputs
+    read them (``source``, :func:`_sources`): by the first input reading each, unread last."""
+    first = np.full(stop - start, source.size, dtype=np.int64)
+    reads = np.flatnonzero((source >= start) & (source < stop))
+    np.minimum.at(first, source[reads] - start, reads)
+    return np.argsort(first, kind="stable")
+
+
 def _split_by(run: tuple[int, int], key) -> list[tuple[int, int]]:
     """Split a run where ``key`` changes."""
     a, b = run
@@ -320,13 +329,8 @@ class _Gathered:
         piece[external] = -2
         offset[external] = index[external] - self.nout
         cuts = np.flatnonzero(np.diff(piece)) + 1
-        if cuts.size > 8:  # interleaved (x, y, z from one block, psi from another): one gather
-            used = np.unique(piece)
-            srcs = [ca.MX.zeros(1, 1) if k == -1 else self.u if k == -2 else self.pieces[k]
-                    for k in used]  # fmt: skip
-            base = dict(zip(used.tolist(), np.cumsum([0] + [m.shape[0] for m in srcs])[:-1]))
-            at = np.array([base[k] for k in piece.tolist()]) + np.where(piece == -1, 0, offset)
-            return ca.vertcat(*srcs)[at.tolist()]
+        if cuts.size > 8:  # interleaved (x, y, z from one block, psi from another)
+            return self._interleave(piece, np.where(piece == -1, 0, offset))
         parts = []
         for a, b in zip(np.r_[0, cuts], np.r_[cuts, index.size]):
             k = int(piece[a])
@@ -342,6 +346,27 @@ class _Gathered:
             else:
                 parts.append(src[nz.tolist()])
         return ca.vertcat(*parts)
+
+    def _interleave(self, piece: np.ndarray, offset: np.ndarray) -> ca.MX:
+        """Entry k is ``offset[k]`` of piece ``piece[k]`` (-1: zero, -2: external input).
+
+        One gather from the piece read most (the others' entries read its first
+        element), then each other piece's entries set in place: not a concatenation
+        of every piece read (the vehicles' commands: 12 000 consensus outputs copied
+        to pick 3000 of them, and psi_des beside them) before the gather.
+        """
+        used, counts = np.unique(piece, return_counts=True)
+
+        def source(k):
+            return ca.MX.zeros(1, 1) if k == -1 else self.u if k == -2 else self.pieces[k]
+
+        most = int(used[np.argmax(counts)])
+        out = source(most)[np.where(piece == most, offset, 0).tolist()]
+        for k in used.tolist():
+            if k != most:
+                where = np.flatnonzero(piece == k)
+                out.nz[where.tolist()] = ca.vec(source(k)[offset[where].tolist()])
+        return out
 
     def inputs(self, rows: list[np.ndarray], final: bool = False) -> list[ca.MX]:
         return [self._take(self.source[r]) for r in rows]
@@ -481,7 +506,21 @@ def compose(
             blk, count = blocks[a], b - a
             us = ca.reshape(us, blk.ninputs, count)
             local = pattern[a]
-            ys = _call(blocks, a, b, 1, t, states(a, b), us, params(a, b), rows=local, simd=simd)
+            ys = None
+            if (
+                source is not None
+                and count == 1
+                and blk.kernel is not None
+                and (len(local) == blk.noutputs)
+            ):  # a swarm-wide block: its kernel writes its outputs as they are read
+                order = _reader_order(source, int(out_off[a]), int(out_off[a + 1]))
+                kernel = blk.kernel(order)
+                if kernel is not None:
+                    ys = kernel(t, states(a, b), us, params(a, b))
+                    local = tuple(order.tolist())
+            if ys is None:
+                ys = _call(blocks, a, b, 1, t, states(a, b), us, params(a, b), rows=local,
+                           simd=simd)  # fmt: skip
             targets = (out_off[a:b, None] + np.asarray(local, dtype=int)[None, :]).reshape(-1)
             wires.add(targets, ca.reshape(ys, -1, 1))
 

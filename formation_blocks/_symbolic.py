@@ -88,11 +88,13 @@ class SymbolicBlock:
     """For a block CasADi cannot see into (a Python callback): which outputs
     depend directly on which inputs, (noutputs x ninputs) booleans; None:
     assume all do."""
-    kernel: Callable[[], ca.Function | None] | None = None
+    kernel: Callable[..., ca.Function | None] | None = None
     """For simulation only: a factory of compiled C that computes exactly what
     :attr:`output_p` computes (same inputs and outputs, no derivatives), or
     None when it cannot be built; the engine's SIMD path uses it in place of
-    the interpreted function (the ideal links, issue 15)."""
+    the interpreted function (the ideal links, issue 15). ``kernel(order)``
+    asks for the outputs permuted (output j is the block's output
+    ``order[j]``, the order its readers take them); None if it cannot."""
     update_output_p: ca.Function | None = None
     """``(t, x, u, p) -> (dx/dt, y)`` from one graph, so that what both need
     (a correction QP, the links) is evaluated once; a composed block has it

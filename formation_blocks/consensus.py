@@ -251,11 +251,25 @@ def ideal_links(
     if n >= LINKS_KERNEL_MIN:
 
         @functools.cache
-        def kernel():
-            return _links_kernel(block.output_p, W, w_vl)
+        def links_kernel(interleaved: bool):
+            return _links_kernel(block.output_p, W, w_vl, interleaved)
+
+        def kernel(order=None):
+            """The kernel; with ``order``, one whose output j is the block's output order[j]."""
+            if order is None or np.array_equal(order, np.arange(12 * n)):
+                return links_kernel(False)
+            if np.array_equal(order, _interleaved(n)):  # as the consensus blocks read them
+                return links_kernel(True)
+            return None
 
         attach(sys, dataclasses.replace(block, kernel=kernel))
     return sys
+
+
+def _interleaved(n: int) -> np.ndarray:
+    """The links' outputs vehicle by vehicle: xi_nbr_i[0..5], then dxi_nbr_i[0..5]."""
+    own = np.arange(6 * n).reshape(n, 6)
+    return np.hstack([own, own + 6 * n]).reshape(-1)
 
 
 LINKS_KERNEL_MIN = 32
@@ -263,14 +277,22 @@ LINKS_KERNEL_MIN = 32
 (:func:`_links_kernel`) when the engine runs its SIMD path."""
 
 
-def _links_kernel(sx: ca.Function, W: sp.csr_matrix, w_vl: np.ndarray) -> ca.Function | None:
+def _links_kernel(
+    sx: ca.Function, W: sp.csr_matrix, w_vl: np.ndarray, interleaved: bool = False
+) -> ca.Function | None:
     """The ideal links' law as a CSR loop in C: O(nnz) work, not an expanded instruction list.
 
     The same arithmetic as ``law`` in :func:`ideal_links`, in the same order
     (each row's products summed in ascending neighbour order, then the
     leader's term), compiled without fast-math or fused multiply-adds, so it
     gives the interpreted function's numbers bit for bit (tested). The graph
-    (W in CSR, w_VL) is data in the source; kappa stays a parameter.
+    (W in CSR, w_VL) is data in the source; kappa stays a parameter. A row's
+    neighbours are read once for all six components (six independent sums,
+    each in the same order as before).
+
+    ``interleaved``: the outputs vehicle by vehicle (:func:`_interleaved`), the
+    order in which the consensus blocks read them, so the swarm's glue passes
+    them on without a 12 n gather per evaluation.
     """
     from . import _simd
 
@@ -304,18 +326,27 @@ def _links_kernel(sx: ca.Function, W: sp.csr_matrix, w_vl: np.ndarray) -> ca.Fun
         "  for (int k = 0; k < 6; ++k)",
         "    dxi[6*j + k] = dxc[k] - kappa * (u[6*j + k] - xc[k]);",
         f"for (casadi_int i = 0; i < {n}; ++i) {{",
+        "  double a[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, d[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};",
+        "  for (casadi_int q = indptr[i]; q < indptr[i + 1]; ++q) {",
+        "    const double wq = wij[q];",
+        "    const double* uj = u + 6*indices[q];",
+        "    const double* dj = dxi + 6*indices[q];",
+        "    for (int k = 0; k < 6; ++k) { a[k] += wq * uj[k]; d[k] += wq * dj[k]; }",
+        "  }",
+        "  if (wvl[i] != 0.0)",
+        "    for (int k = 0; k < 6; ++k) { a[k] += wvl[i] * xc[k]; d[k] += wvl[i] * dxc[k]; }",
         "  for (int k = 0; k < 6; ++k) {",
-        "    double a = 0.0, d = 0.0;",
-        "    for (casadi_int q = indptr[i]; q < indptr[i + 1]; ++q) {",
-        "      a += wij[q] * u[6*indices[q] + k];",
-        "      d += wij[q] * dxi[6*indices[q] + k];",
-        "    }",
-        "    if (wvl[i] != 0.0) { a += wvl[i] * xc[k]; d += wvl[i] * dxc[k]; }",
-        "    y[6*i + k] = a;",
-        f"    y[{6 * n} + 6*i + k] = d;",
+        (
+            "    y[12*i + k] = a[k]; y[12*i + 6 + k] = d[k];"
+            if interleaved
+            else f"    y[6*i + k] = a[k]; y[{6 * n} + 6*i + k] = d[k];"
+        ),
         "  }",
         "}",
     ]
+    if interleaved:  # checked on load against the interpreted law in the same order
+        args = sx.mx_in()
+        sx = ca.Function(f"{sx.name()}_interleaved", args, [sx.call(args)[0][_interleaved(n)]])
     source = _simd.external_source(
         hint, [(1, 1), (0, 1), (6 * n + 12, 1), (1, 1)], [(12 * n, 1)], 12 * n + 12, body
     )
@@ -417,8 +448,12 @@ def ideal_max_distance(n: int, name: str = "max_distance") -> ct.NonlinearIOSyst
         block = symbolic_block(sys)
 
         @functools.cache
-        def kernel():
+        def max_kernel():
             return _max_distance_kernel(block.output_p, n)
+
+        def kernel(order=None):
+            """The kernel (outputs in the block's order only)."""
+            return max_kernel() if order is None or np.array_equal(order, np.arange(6)) else None
 
         attach(sys, dataclasses.replace(block, kernel=kernel))
     return sys
@@ -443,16 +478,14 @@ def _max_distance_kernel(sx: ca.Function, n: int) -> ca.Function | None:
         "double* y = res[0];",
         "if (!y) return 0;",
         f"if (!u) {{ memset(w, 0, {3 * n} * sizeof(double)); u = w; }}",
-        "for (int k = 0; k < 3; ++k) {  /* (4.6): the maxima, then the minima */",
-        "  double hi = u[k], lo = u[k];",
-        f"  for (casadi_int j = 1; j < {n}; ++j) {{",
+        "double hi[3] = {u[0], u[1], u[2]}, lo[3] = {u[0], u[1], u[2]};",
+        f"for (casadi_int j = 1; j < {n}; ++j)  /* six chains side by side */",
+        "  for (int k = 0; k < 3; ++k) {  /* (4.6): the maxima and the minima */",
         "    const double v = u[3*j + k];",
-        "    hi = (v > hi || hi != hi) ? v : hi;  /* CasADi's fmax(hi, v) */",
-        "    lo = (v < lo || lo != lo) ? v : lo;  /* CasADi's fmin(lo, v) */",
+        "    hi[k] = (v > hi[k] || hi[k] != hi[k]) ? v : hi[k];  /* CasADi's fmax(hi, v) */",
+        "    lo[k] = (v < lo[k] || lo[k] != lo[k]) ? v : lo[k];  /* CasADi's fmin(lo, v) */",
         "  }",
-        "  y[k] = hi;",
-        "  y[3 + k] = lo;",
-        "}",
+        "for (int k = 0; k < 3; ++k) { y[k] = hi[k]; y[3 + k] = lo[k]; }",
     ]
     source = _simd.external_source(
         hint, [(1, 1), (0, 1), (3 * n, 1), (0, 1)], [(6, 1)], 3 * n, body

@@ -13,7 +13,12 @@ import formation_blocks as fb
 from formation_blocks import _simd
 from formation_blocks._compose import compose
 from formation_blocks._symbolic import symbolic_block
-from formation_blocks.consensus import LINKS_KERNEL_MIN, ideal_links, ideal_max_distance
+from formation_blocks.consensus import (
+    LINKS_KERNEL_MIN,
+    _interleaved,
+    ideal_links,
+    ideal_max_distance,
+)
 from formation_blocks.diagram import sparse_wiring
 from formation_blocks.engine import compile_model
 
@@ -48,6 +53,12 @@ def test_kernel_agrees_bit_for_bit_with_the_sx_expansion(n, seed):
             want = np.asarray(block.output_p(0.0, ca.DM(0, 1), u, kappa)).ravel()
             got = np.asarray(kernel(0.0, ca.DM(0, 1), u, kappa)).ravel()
             np.testing.assert_array_equal(got, want)
+        # as the consensus blocks read them: the same numbers, vehicle by vehicle
+        interleaved = block.kernel(_interleaved(n))
+        np.testing.assert_array_equal(
+            np.asarray(interleaved(0.0, ca.DM(0, 1), u, kappa)).ravel(), want[_interleaved(n)]
+        )
+        assert block.kernel(rng.permutation(12 * n)) is None  # any other order: not offered
         # and the law itself: every follower gets the weighted average of what it hears
         xi = u[: 6 * n].reshape(n, 6)
         W = np.diag(1 / graph.eta) @ graph.adjacency

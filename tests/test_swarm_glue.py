@@ -45,6 +45,24 @@ def test_selection_reads_plain_copies_and_refuses_sums_and_gains():
     )
 
 
+def test_reader_order_sorts_outputs_by_their_first_reader():
+    # outputs 10..13 of [y; u; 0]: 12 is read first (input 0), 10 by inputs 1 and 4, 11 never
+    source = np.array([12, 10, 13, 2, 10, 99])
+    np.testing.assert_array_equal(_compose._reader_order(source, 10, 14), [2, 0, 3, 1])
+
+
+def test_swarm_links_write_their_outputs_as_the_consensus_blocks_read_them():
+    """The links kernel's interleaved form is in the step: no 12 n gather per evaluation."""
+    from formation_blocks.consensus import _interleaved
+
+    diagram = _swarm()
+    wide = _composed(diagram, True)
+    links = next(b for b in wide.children if b.kernel is not None and b.noutputs == 12 * N)
+    called = {g.name() for g in wide.param_split.update.find_functions()}
+    assert links.kernel(_interleaved(N)).name() in called
+    assert links.kernel().name() not in called
+
+
 def test_gathered_glue_equals_the_products_bit_for_bit():
     diagram = _swarm()
     assert diagram.nstates > _compose.GATHER_STATES
