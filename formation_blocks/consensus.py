@@ -478,14 +478,18 @@ def _max_distance_kernel(sx: ca.Function, n: int) -> ca.Function | None:
         "double* y = res[0];",
         "if (!y) return 0;",
         f"if (!u) {{ memset(w, 0, {3 * n} * sizeof(double)); u = w; }}",
-        "double hi[3] = {u[0], u[1], u[2]}, lo[3] = {u[0], u[1], u[2]};",
-        f"for (casadi_int j = 1; j < {n}; ++j)  /* six chains side by side */",
-        "  for (int k = 0; k < 3; ++k) {  /* (4.6): the maxima and the minima */",
-        "    const double v = u[3*j + k];",
-        "    hi[k] = (v > hi[k] || hi[k] != hi[k]) ? v : hi[k];  /* CasADi's fmax(hi, v) */",
-        "    lo[k] = (v < lo[k] || lo[k] != lo[k]) ? v : lo[k];  /* CasADi's fmin(lo, v) */",
-        "  }",
-        "for (int k = 0; k < 3; ++k) { y[k] = hi[k]; y[3 + k] = lo[k]; }",
+        "double hx = u[0], hy = u[1], hz = u[2], lx = u[0], ly = u[1], lz = u[2];",
+        "/* CasADi's fmax(h, v): v if v > h (a maxsd, no branch on the data) or h is NaN */",
+        "#define FB_MAX(h, v) do { const double m_ = (v) > (h) ? (v) : (h); "
+        "(h) = (h) != (h) ? (v) : m_; } while (0)",
+        "#define FB_MIN(l, v) do { const double m_ = (v) < (l) ? (v) : (l); "
+        "(l) = (l) != (l) ? (v) : m_; } while (0)",
+        f"for (casadi_int j = 1; j < {n}; ++j) {{  /* (4.6): six chains side by side */",
+        "  const double vx = u[3*j], vy = u[3*j + 1], vz = u[3*j + 2];",
+        "  FB_MAX(hx, vx); FB_MAX(hy, vy); FB_MAX(hz, vz);",
+        "  FB_MIN(lx, vx); FB_MIN(ly, vy); FB_MIN(lz, vz);",
+        "}",
+        "y[0] = hx; y[1] = hy; y[2] = hz; y[3] = lx; y[4] = ly; y[5] = lz;",
     ]
     source = _simd.external_source(
         hint, [(1, 1), (0, 1), (3 * n, 1), (0, 1)], [(6, 1)], 3 * n, body
