@@ -1203,7 +1203,7 @@ class CompiledModel:
         for k0 in range(0, n_int, CHUNK):
             count = min(CHUNK, n_int - k0)
             if count not in calls and unrolled:
-                calls[count] = (_Buffered(self._chunk_unrolled(fun, count)), P)
+                calls[count] = (_Buffered.take(self._cache, self._chunk_unrolled(fun, count)), P)
             elif count not in calls:  # P once per step of the chunk, as the mapaccum takes it
                 calls[count] = (_Buffered(self._chunk(fun, count)), np.tile(P, count))
             call, Ps = calls[count]
@@ -1227,6 +1227,7 @@ class CompiledModel:
                 if bad is not None:
                     bad_at, reason = k0 + 1 + bad, why
                     break
+        _Buffered.give_back(self._cache, [call for call, _ in calls.values()])
         return np.ascontiguousarray(X), np.ascontiguousarray(YT.T), bad_at, reason
 
 
@@ -1257,6 +1258,7 @@ class _Buffered:
     """
 
     def __init__(self, fun: ca.Function):
+        self.fun = fun
         self._buffer, self._evaluate = fun.buffer()
         self._sparse = {}  # output -> (linear indices of its nonzeros, their buffer)
         for i in range(fun.n_out()):
@@ -1265,6 +1267,25 @@ class _Buffered:
                 self._sparse[i] = (np.asarray(sp.find(), dtype=np.intp), np.empty(sp.nnz()))
         if any(not fun.sparsity_in(i).is_dense() for i in range(fun.n_in())):  # pragma: no cover
             raise ValueError(f"{fun.name()}: a sparse input cannot be bound densely")
+
+    @classmethod
+    def take(cls, cache: dict, fun: ca.Function) -> _Buffered:
+        """A buffer of ``fun`` from a model's pool (:meth:`give_back`), else a new one.
+
+        A buffer zeroes its work vector when made: for a swarm's chunk that is 11 MB
+        (n = 1000) to 32 MB (n = 3000) of fresh pages, most of the page faults of a
+        run. Taken out of the pool while in use, so two threads never share one.
+        """
+        free = cache.get(("buffers", fun))
+        return free.pop() if free else cls(fun)
+
+    @staticmethod
+    def give_back(cache: dict, buffers) -> None:
+        """Return buffers taken with :meth:`take` (one kept per function)."""
+        for buffer in buffers:
+            free = cache.setdefault(("buffers", buffer.fun), [])
+            if not free:
+                free.append(buffer)
 
     def __call__(self, ins, outs) -> None:
         for i, a in enumerate(ins):

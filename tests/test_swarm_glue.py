@@ -142,3 +142,26 @@ def test_wide_run_equals_the_mapped_integrator():
     P = model.param_vector()
     X = model.integrator(timepts)(x0, np.zeros((model.ninputs, timepts.size)), P)
     np.testing.assert_array_equal(resp.states[:, 1:], np.asarray(X))
+
+
+def test_chunk_buffers_are_reused_between_runs_and_never_shared():
+    """A swarm's chunk buffers (tens of MB of work vector) are made once per model."""
+    from formation_blocks.engine import _Buffered
+
+    diagram = _swarm()
+    model = compile_model(diagram)
+    timepts = np.linspace(0.0, 1.0, 11)
+    x0 = np.asarray(diagram.info["initial_state"], dtype=float)
+    first = model.simulate(timepts, initial_state=x0)
+    pooled = {key: list(free) for key, free in model._cache.items()
+              if isinstance(key, tuple) and key[0] == "buffers"}  # fmt: skip
+    assert pooled and all(len(free) == 1 for free in pooled.values())
+    second = model.simulate(timepts, initial_state=x0)
+    for key, free in pooled.items():
+        assert model._cache[key][0] is free[0]  # the same buffer served the second run
+    np.testing.assert_array_equal(first.states, second.states)
+    np.testing.assert_array_equal(first.outputs, second.outputs)
+    # while one is taken, another caller gets a new one
+    fun = next(iter(pooled))[1]
+    taken = _Buffered.take(model._cache, fun)
+    assert _Buffered.take(model._cache, fun) is not taken
