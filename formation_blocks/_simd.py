@@ -504,18 +504,39 @@ def _key(source: str, compiler: tuple[list[str], str, str], flags: tuple = _FLAG
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
 
 
+CHECK_COLUMNS = 8
+"""A loaded batch library is checked on the first and the last ``CHECK_COLUMNS`` of its
+columns (where the vector loop starts and where its scalar tail ends) and on as many
+drawn between them, against the interpreter on those columns (:func:`_agrees`)."""
+
+
 def _agrees(fun: ca.Function, sx: ca.Function, count: int, probe=None) -> bool:
     """Whether the loaded library gives the interpreted map's numbers at a test point.
 
-    The point is ``probe`` (the inputs) if given, else random in [-0.5, 0.5].
+    The point is ``probe`` (the inputs) if given, else random in [-0.5, 0.5]. The
+    library computes all ``count`` columns; past ``3 * CHECK_COLUMNS`` of them the
+    interpreter checks only :data:`CHECK_COLUMNS`' columns (interpreting all 3000
+    vehicles of a swarm took 0.1 s of its setup).
     """
     rng = np.random.default_rng(20161)
     args = probe or [
         rng.uniform(-0.5, 0.5, (fun.size1_in(i), fun.size2_in(i))) for i in range(fun.n_in())
     ]
+    cols = None
+    if count > 3 * CHECK_COLUMNS:
+        inner = rng.choice(np.arange(CHECK_COLUMNS, count - CHECK_COLUMNS), CHECK_COLUMNS,
+                           replace=False)  # fmt: skip
+        ends = np.r_[0:CHECK_COLUMNS, count - CHECK_COLUMNS : count]
+        cols = np.unique(np.r_[ends, inner])
     try:
         got = fun.call(args)
-        want = sx.map(count, "serial").call(args)
+        if cols is None:
+            want = sx.map(count, "serial").call(args)
+        else:
+            arrays = [np.asarray(a, dtype=float) for a in args]
+            some = [a[:, cols] if a.shape[1] == count else a for a in arrays]
+            want = sx.map(cols.size, "serial").call(some)
+            got = [np.asarray(g)[:, cols] for g in got]
     except RuntimeError:
         return False
     return all(

@@ -134,3 +134,25 @@ def test_casadi_nlsys_signal_tables_are_nlsys_own():
         ct.nlsys(None, lambda t, x, u, p: u[:2], inputs=inputs, outputs=["y[0]", "y.1"])
     with pytest.raises(TypeError, match="input names must be strings"):
         casadi_nlsys(None, out, inputs=["a", 3, "c"], outputs=outputs, name="blk")
+
+
+@pytest.mark.parametrize("count", [10, 3000])
+def test_a_batch_library_wrong_in_one_checked_column_is_refused(count):
+    """The load check (_simd._agrees) interprets a swarm's batch on some columns only:
+    the first and last CHECK_COLUMNS (vector loop start, scalar tail) and drawn ones.
+    A library off in any of them is refused; the right one passes."""
+    import casadi as ca
+
+    t, x, u = ca.SX.sym("t"), ca.SX.sym("x", 3), ca.SX.sym("u", 2)
+    sx = ca.Function("f", [t, x, u], [ca.vertcat(ca.sin(x) * u[0] + t, u[1] * x[0])])
+    T, X, U = ca.MX.sym("t"), ca.MX.sym("x", 3, count), ca.MX.sym("u", 2, count)
+    (Y,) = sx.map(count, "serial").call([T, X, U])
+    right = ca.Function("lib", [T, X, U], [Y])
+    assert _simd._agrees(right, sx, count)
+    k = _simd.CHECK_COLUMNS
+    checked = [0, count - 1] if count > 3 * k else list(range(count))
+    for col in checked:
+        bump = np.zeros((4, count))
+        bump[3, col] = 1e-3
+        wrong = ca.Function("lib", [T, X, U], [Y + ca.DM(bump)])
+        assert not _simd._agrees(wrong, sx, count), col
