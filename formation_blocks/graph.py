@@ -334,7 +334,8 @@ class CommunicationGraph:
             index = _gnp_pairs(n, p, rng)  # G(n, p), as pair numbers
             if threshold < 1.0:  # light edges that span: the sample is connected, no full check
                 before = rng.bit_generator.state
-                weights = 1.0 - rng.random(index.size)  # the draws the full path makes next
+                weights = rng.random(index.size)  # the draws the full path makes next ...
+                np.subtract(1.0, weights, out=weights)  # ... as 1 - u, in place
                 light = weights <= threshold
                 tree = _light_tree(n, *_pair_rows_cols(n, index[light]), weights[light])
                 if tree is not None:
@@ -681,13 +682,15 @@ def _gnp_pairs(n: int, p: float, rng: np.random.Generator) -> np.ndarray:
         return np.arange(total, dtype=np.int64)
     expected = p * total
     chunks, last = [], -1
-    while last < total - 1:
+    while last < total - 1:  # nearly always one chunk: its size is the mean plus 4 sigma
         size = int(expected - (last + 1) * p + 4.0 * math.sqrt(expected) + 16)
-        pos = last + np.cumsum(rng.geometric(p, size=size), dtype=np.int64)
+        pos = rng.geometric(p, size=size).astype(np.int64, copy=False)
+        np.cumsum(pos, out=pos)  # in place: 2.7 million pairs at n = 3000, 21 MB an array
+        pos += last
         chunks.append(pos)
         last = int(pos[-1])
-    index = np.concatenate(chunks)
-    return index[index < total]
+    index = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+    return index[: np.searchsorted(index, total)]  # increasing: the pairs < total lead
 
 
 def _pair_rows_cols(n: int, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
