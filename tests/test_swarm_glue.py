@@ -132,13 +132,18 @@ def test_gains_in_the_wiring_keep_the_products():
     assert np.all(np.isfinite(np.asarray(block.update_p(0.0, x, 0.0, P))))
 
 
-def test_wide_run_equals_the_mapped_integrator():
-    """simulate's chunks (split step, in place) give what ``integrator()`` gives."""
+def _one_second_run():
+    """A compiled swarm, its output times over 1 s, its start state and one run."""
     diagram = _swarm()
     model = compile_model(diagram)
     timepts = np.linspace(0.0, 1.0, 11)
     x0 = np.asarray(diagram.info["initial_state"], dtype=float)
-    resp = model.simulate(timepts, initial_state=x0)
+    return model, timepts, x0, model.simulate(timepts, initial_state=x0)
+
+
+def test_wide_run_equals_the_mapped_integrator():
+    """simulate's chunks (split step, in place) give what ``integrator()`` gives."""
+    model, timepts, x0, resp = _one_second_run()
     P = model.param_vector()
     X = model.integrator(timepts)(x0, np.zeros((model.ninputs, timepts.size)), P)
     np.testing.assert_array_equal(resp.states[:, 1:], np.asarray(X))
@@ -148,11 +153,7 @@ def test_chunk_buffers_are_reused_between_runs_and_never_shared():
     """A swarm's chunk buffers (tens of MB of work vector) are made once per model."""
     from formation_blocks.engine import _Buffered
 
-    diagram = _swarm()
-    model = compile_model(diagram)
-    timepts = np.linspace(0.0, 1.0, 11)
-    x0 = np.asarray(diagram.info["initial_state"], dtype=float)
-    first = model.simulate(timepts, initial_state=x0)
+    model, timepts, x0, first = _one_second_run()
     pooled = {key: list(free) for key, free in model._cache.items()
               if isinstance(key, tuple) and key[0] == "buffers"}  # fmt: skip
     assert pooled and all(len(free) == 1 for free in pooled.values())
