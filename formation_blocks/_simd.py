@@ -783,6 +783,70 @@ def compiled(
     return fun
 
 
+RK4_MIN = 1024
+"""Smallest state piece whose RK4 stages go through :func:`rk4_kernels`."""
+
+
+def rk4_kernels(rows: int, cols: int) -> tuple[ca.Function, ca.Function] | None:
+    """One RK4 stage and the RK4 sum over a (rows x cols) state piece, as exact C.
+
+    ``stage(x, k, h) = x + h k`` and ``combine(x, k1, k2, k3, k4, h) = x + h (k1 +
+    2 k2 + 2 k3 + k4)``, element by element in the order the engine's MX step
+    writes them (the sum left to right), built with :data:`EXACT_FLAGS`: the same
+    numbers bit for bit, in one pass over memory instead of one per operation
+    (a swarm's step made 13 passes of 18 000 values at n = 1000). None without a
+    C compiler or below :data:`RK4_MIN` values.
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder (:func:`cache_dir`) could be written by someone else.
+    """
+    size = rows * cols
+    if size < RK4_MIN or not available():
+        return None
+    key = ("rk4", rows, cols)
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit
+    shape, scalar = (rows, cols), (1, 1)
+    x, h = ca.SX.sym("x", rows, cols), ca.SX.sym("h")
+    k = [ca.SX.sym(f"k{i}", rows, cols) for i in range(1, 5)]
+    stage_sx = ca.Function("rk4_stage", [x, k[0], h], [x + h * k[0]])
+    combine_sx = ca.Function(
+        "rk4_combine", [x, *k, h], [x + h * (k[0] + 2 * k[1] + 2 * k[2] + k[3])]
+    )
+    hint = "fb_batch_NAME"
+    zeros = f"if (absent) {{ memset(w, 0, {size} * sizeof(double)); }}"  # CasADi: NULL is 0
+    stage_src = external_source(hint, [shape, shape, scalar], [shape], size, [
+        "double* y = res[0];",
+        "if (!y) return 0;",
+        "const int absent = !arg[0] || !arg[1];",
+        zeros,
+        "const double* x = arg[0] ? arg[0] : w; const double* k = arg[1] ? arg[1] : w;",
+        "const double h = arg[2] ? arg[2][0] : 0.0;",
+        f"for (casadi_int j = 0; j < {size}; ++j) y[j] = x[j] + h * k[j];",
+    ])  # fmt: skip
+    combine_src = external_source(hint, [shape] * 5 + [scalar], [shape], size, [
+        "double* y = res[0];",
+        "if (!y) return 0;",
+        "const int absent = !arg[0] || !arg[1] || !arg[2] || !arg[3] || !arg[4];",
+        zeros,
+        "const double* x = arg[0] ? arg[0] : w; const double* a = arg[1] ? arg[1] : w;",
+        "const double* b = arg[2] ? arg[2] : w; const double* c = arg[3] ? arg[3] : w;",
+        "const double* d = arg[4] ? arg[4] : w;",
+        "const double h = arg[5] ? arg[5][0] : 0.0;",
+        f"for (casadi_int j = 0; j < {size}; ++j)",
+        "  y[j] = x[j] + h * (((a[j] + 2.0 * b[j]) + 2.0 * c[j]) + d[j]);",
+    ])  # fmt: skip
+    stage = compiled(stage_sx, stage_src, hint)
+    combine = compiled(combine_sx, combine_src, hint) if stage is not None else None
+    if stage is None or combine is None:
+        return None
+    _CACHE[key] = (stage, combine)
+    return _CACHE[key]
+
+
 def cache_entries(folder: Path) -> list[dict]:
     """The libraries in ``folder``: name, size in bytes, whether it verifies, its record."""
     entries = []

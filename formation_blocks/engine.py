@@ -358,7 +358,12 @@ class CompiledModel:
         first, y = None, None
         if with_output:
             *first, y = split.update_output.call([t, *xs, ua, *ps], True, False)
-        return _step(f, dt, method, xs, t, ua, um, ub, first), y
+        fused = None
+        if self._cache.get("simd") and split.states is not None:
+            from ._simd import rk4_kernels
+
+            fused = [rk4_kernels(r, c) for _, r, c in split.states]
+        return _step(f, dt, method, xs, t, ua, um, ub, first, fused), y
 
     @staticmethod
     def _whole(pieces: list) -> ca.MX:
@@ -1231,21 +1236,30 @@ class CompiledModel:
         return np.ascontiguousarray(X), np.ascontiguousarray(YT.T), bad_at, reason
 
 
-def _step(f, dt: float, method: str, x: list, t, ua, um, ub, first=None) -> list:
+def _step(f, dt: float, method: str, x: list, t, ua, um, ub, first=None, fused=None) -> list:
     """One fixed step of ``dx/dt = f(t, x, u)`` over the state pieces ``x`` (a list).
 
     ``f(t, pieces, u)`` gives the pieces' rates; ``first``: the rates at ``(t, x, ua)``
     when already known. ``x`` is one whole vector or a swarm's runs: the arithmetic is
-    elementwise, so the pieces give the whole vector's numbers.
+    elementwise, so the pieces give the whole vector's numbers. ``fused``: per piece
+    None or the compiled ``(stage, combine)`` of :func:`formation_blocks._simd.rk4_kernels`,
+    which compute the same expressions in one pass.
     """
+    fused = fused or [None] * len(x)
+
+    def stage(h, ks):  # x + h k
+        return [xi + h * ki if kern is None else kern[0](xi, ki, h)
+                for xi, ki, kern in zip(x, ks, fused)]  # fmt: skip
+
     k1 = first if first is not None else f(t, x, ua)
     if method == "rk4":  # the classical Runge-Kutta step
-        k2 = f(t + dt / 2, [xi + dt / 2 * ki for xi, ki in zip(x, k1)], um)
-        k3 = f(t + dt / 2, [xi + dt / 2 * ki for xi, ki in zip(x, k2)], um)
-        k4 = f(t + dt, [xi + dt * ki for xi, ki in zip(x, k3)], ub)
-        return [xi + dt / 6 * (a + 2 * b + 2 * c + d)
-                for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]  # fmt: skip
-    return [xi + dt * ki for xi, ki in zip(x, k1)]  # Euler
+        k2 = f(t + dt / 2, stage(dt / 2, k1), um)
+        k3 = f(t + dt / 2, stage(dt / 2, k2), um)
+        k4 = f(t + dt, stage(dt, k3), ub)
+        return [xi + dt / 6 * (a + 2 * b + 2 * c + d) if kern is None
+                else kern[1](xi, a, b, c, d, dt / 6)
+                for xi, a, b, c, d, kern in zip(x, k1, k2, k3, k4, fused)]  # fmt: skip
+    return stage(dt, k1)  # Euler
 
 
 class _Buffered:

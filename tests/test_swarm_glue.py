@@ -6,6 +6,7 @@ that path to the numbers of the products-and-expansion path it replaces, bit
 for bit, on the real compiler's kernels.
 """
 
+import casadi as ca
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -166,3 +167,35 @@ def test_chunk_buffers_are_reused_between_runs_and_never_shared():
     fun = next(iter(pooled))[1]
     taken = _Buffered.take(model._cache, fun)
     assert _Buffered.take(model._cache, fun) is not taken
+
+
+def test_rk4_kernels_give_the_mx_step_bit_for_bit():
+    """The fused stage and sum are the MX step's expressions, special values included."""
+    rows, cols = 6, _simd.RK4_MIN  # at the threshold
+    stage, combine = _simd.rk4_kernels(rows, cols)
+    assert _simd.rk4_kernels(rows, _simd.RK4_MIN // rows - 1) is None  # too small: MX
+    rng = np.random.default_rng(3)
+    x, *k = (rng.normal(scale=10.0, size=(rows, cols)) for _ in range(5))
+    x.flat[:4] = [-0.0, 0.0, np.inf, np.nan]
+    k[0].flat[:4] = [0.0, -0.0, 1.0, 2.0]
+    h = 0.01 / 6
+    xs, ks = ca.MX.sym("x", rows, cols), [ca.MX.sym(f"k{i}", rows, cols) for i in range(4)]
+    mx_stage = ca.Function("s", [xs, ks[0]], [xs + h * ks[0]])
+    mx_sum = ca.Function("c", [xs, *ks], [xs + h * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])])
+    for got, want in ((stage(x, k[0], h), mx_stage(x, k[0])), (combine(x, *k, h), mx_sum(x, *k))):
+        got, want = np.asarray(got), np.asarray(want)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
+    # an absent argument is a zero, as CasADi passes it
+    empty = ca.DM(rows, cols)  # structurally zero
+    np.testing.assert_array_equal(
+        np.asarray(stage(x, empty, h)), np.asarray(mx_stage(x, np.zeros_like(x)))
+    )
+
+
+def test_swarm_steps_use_the_fused_rk4_kernels():
+    model = compile_model(_swarm())
+    fun = model._integrator(0.01, 10, 1, "rk4")
+    called = {g.name() for g in fun.find_functions()}
+    big = [(r, c) for _, r, c in model.block.param_split.states if r * c >= _simd.RK4_MIN]
+    assert big and all({f.name() for f in _simd.rk4_kernels(r, c)} <= called for r, c in big)
