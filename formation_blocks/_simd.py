@@ -810,8 +810,10 @@ def rk4_kernels(rows: int, cols: int) -> tuple[ca.Function, ca.Function] | None:
     if hit is not None:
         return hit
     shape, scalar = (rows, cols), (1, 1)
-    x, h = ca.SX.sym("x", rows, cols), ca.SX.sym("h")
-    k = [ca.SX.sym(f"k{i}", rows, cols) for i in range(1, 5)]
+    # the reference the loaded kernels are checked against, as whole-matrix MX: in SX, one
+    # node per element made building it 0.36 s of the first call at n = 3000
+    x, h = ca.MX.sym("x", rows, cols), ca.MX.sym("h")
+    k = [ca.MX.sym(f"k{i}", rows, cols) for i in range(1, 5)]
     stage_sx = ca.Function("rk4_stage", [x, k[0], h], [x + h * k[0]])
     combine_sx = ca.Function(
         "rk4_combine", [x, *k, h], [x + h * (k[0] + 2 * k[1] + 2 * k[2] + k[3])]
