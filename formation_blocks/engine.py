@@ -905,6 +905,7 @@ class CompiledModel:
         Xt[:, 0] = X0.T
         P_in = np.ascontiguousarray(Pm.T)  # the buffers hold column after column
         x_in = np.ascontiguousarray(X0.T)
+        taken: dict = {}  # this call's buffers (a buffer is not shared between threads)
         for k0 in range(0, n_int, CHUNK):
             count = min(CHUNK, n_int - k0)
             key = ("batch", fun, count, runs)
@@ -914,21 +915,24 @@ class CompiledModel:
                 ua, ub = ca.MX.sym("ua", nu, count), ca.MX.sym("ub", nu, count)
                 X, Y = self._chunk(fun, count)(x, t, ua, ub, ca.repmat(p, 1, count))
                 one = ca.Function("run_chunk", [x, t, ua, ub, p], [X, Y])
-                mapped = one.map("batch_chunk", "serial", runs, [1, 2, 3], [])
-                self._cache[key] = _Buffered(mapped)  # scatters a structurally sparse output
+                self._cache[key] = one.map("batch_chunk", "serial", runs, [1, 2, 3], [])
+            call = taken.get(key)
+            if call is None:  # one buffer per chunk size, out of the pool while this call has it
+                call = taken[key] = _Buffered.take(self._cache, self._cache[key])
             t_in = np.ascontiguousarray(timepts[k0 : k0 + count])
             ua_in = np.ascontiguousarray(U[:, k0 : k0 + count].T)
             ub_in = np.ascontiguousarray(U[:, k0 + 1 : k0 + count + 1].T)
             x_out, y_out = np.empty((runs, count, nx)), np.empty((runs, count, ny))
             try:
-                self._cache[key]((x_in, t_in, ua_in, ub_in, P_in),
-                                 (x_out.reshape(-1), y_out.reshape(-1)))  # fmt: skip
+                call((x_in, t_in, ua_in, ub_in, P_in), (x_out.reshape(-1), y_out.reshape(-1)))
             except RuntimeError as err:
+                _Buffered.give_back(self._cache, taken.values())
                 raise RuntimeError(f"{self.name}: the batch failed in t = "
                                    f"[{timepts[k0]:g}, {timepts[k0 + count]:g}] s") from err  # fmt: skip
             Xt[:, k0 + 1 : k0 + count + 1] = x_out
             Yt[:, k0 : k0 + count] = y_out
             x_in = np.ascontiguousarray(x_out[:, -1])
+        _Buffered.give_back(self._cache, taken.values())
         return Xt.transpose(0, 2, 1), Yt.transpose(0, 2, 1)
 
     def _batch_one_by_one(self, timepts, Pm, U, X0, method, dt, check_finite):

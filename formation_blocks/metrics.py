@@ -7,6 +7,7 @@ All functions read the named outputs of :func:`formation_blocks.formation_system
 from __future__ import annotations
 
 import math
+import threading
 import warnings
 from functools import lru_cache
 
@@ -356,11 +357,20 @@ def _desired_positions_kernel(build: bool):
     kernel = _simd.compiled(fun, source, _cstep._HINT, build=build)
     if kernel is None and not build:
         return None  # none built before: a later call may build it
-    _KERNEL.append(None if kernel is None else (kernel, *kernel.buffer()))
-    return _KERNEL[0]
+    _KERNEL.append(kernel)
+    return kernel
 
 
-_KERNEL: list = []  # [None] or [(function, buffer, evaluate)] once decided
+_KERNEL: list = []  # [None] or [function] once decided
+_BUFFERS = threading.local()  # the kernel's buffer, one per thread (a buffer is not shareable)
+
+
+def _kernel_buffer(kernel: ca.Function):
+    """This thread's ``(buffer, evaluate)`` of the compiled (4.5) kernel."""
+    held = getattr(_BUFFERS, "held", None)
+    if held is None or held[0] is not kernel:
+        held = _BUFFERS.held = (kernel, *kernel.buffer())
+    return held[1:]
 
 
 @lru_cache(maxsize=1)
@@ -399,15 +409,16 @@ def _desired_positions(xi: np.ndarray, r_rel: np.ndarray) -> np.ndarray:
     if kernel is None:
         _evaluate(*_desired_positions_map(columns).buffer(), xi_in, r_in, rd)
         return rd.T
+    buffer = _kernel_buffer(kernel)
     full = columns - columns % DESIRED_BLOCK
     for a in range(0, full, DESIRED_BLOCK):
         b = a + DESIRED_BLOCK
-        _evaluate(*kernel[1:], xi_in[a:b], r_in[a:b], rd[a:b])
+        _evaluate(*buffer, xi_in[a:b], r_in[a:b], rd[a:b])
     if full < columns:  # the last columns, padded with zeros
         xi_pad, r_pad = np.zeros((DESIRED_BLOCK, 6)), np.zeros((DESIRED_BLOCK, 3))
         xi_pad[: columns - full], r_pad[: columns - full] = xi_in[full:], r_in[full:]
         out = np.empty((DESIRED_BLOCK, 3))
-        _evaluate(*kernel[1:], xi_pad, r_pad, out)
+        _evaluate(*buffer, xi_pad, r_pad, out)
         rd[full:] = out[: columns - full]
     return rd.T
 
