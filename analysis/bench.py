@@ -10,7 +10,7 @@ by a test):
    retypes no equation).
 2. Swarm scaling, n = 10, 100, 1000: grid formation, seeded Erdos-Renyi
    spanning tree, full framework with correction, 12 s simulated with the
-   default step, outputs reported every 0.1 s, best of two runs. Each size
+   default step, outputs reported every 0.1 s, best of three warm runs. Each size
    runs in its own process so its peak memory is its own.
 3. The correction QP: microseconds per solve by CasADi plugin.
 4. The C floor (:mod:`formation_blocks.analysis.cfloor`): a hand-written C
@@ -55,6 +55,9 @@ __all__ = [
 ]
 
 SIZES = (10, 100, 1000, 3000)
+SWARM_REPEATS = 3
+"""Warm runs of each swarm size and of its floor; the best counts (issue 15: best of 3).
+A single run at n = 1000 or 3000 moves by 20-30 % on a 2-core machine between runs."""
 SWEEP_RUNS = 1000
 SWEEP_RSS_RUNS = 10000
 
@@ -177,7 +180,7 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | Non
     t_compile, cpu_compile = time.perf_counter() - start, time.process_time() - cpu
     timepts = np.linspace(0.0, 12.0, 121)  # reported every 0.1 s; integrated every dt
     walls, cpus = [], []
-    for _ in range(2):  # best of two: the first also pays one-time loading
+    for _ in range(1 + SWARM_REPEATS):  # the first also pays one-time loading
         start, cpu = time.perf_counter(), time.process_time()
         resp = fb.simulate(diagram, timepts, dt=dt, initial_state=diagram.info["initial_state"])
         walls.append(time.perf_counter() - start)
@@ -195,8 +198,8 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | Non
         "simulate_s": t_sim,
         "simulate_cpu_s": min(cpus),
         # build + compile + what the first call pays beyond a warm one (the integrator)
-        "setup_s": t_build + t_compile + max(walls[0] - walls[1], 0.0),
-        "setup_cpu_s": cpu_build + cpu_compile + max(cpus[0] - cpus[1], 0.0),
+        "setup_s": t_build + t_compile + max(walls[0] - min(walls[1:]), 0.0),
+        "setup_cpu_s": cpu_build + cpu_compile + max(cpus[0] - min(cpus[1:]), 0.0),
         "real_time_factor": 12.0 / t_sim,
         "us_per_vehicle_step": t_sim / (n * steps) * 1e6,
         "dt": step,
@@ -757,8 +760,9 @@ def _floor_beside(exe: str, diagram, resp, engine_cpu: float, steps: int, nout: 
 
     built = {"exe": exe}
     floor = cfloor.run(
-        built, cfloor.floor_case(diagram), steps=steps, every=steps // nout, repeats=2
-    )
+        built, cfloor.floor_case(diagram), steps=steps, every=steps // nout,
+        repeats=SWARM_REPEATS,
+    )  # fmt: skip
     c_a = [k for k, label in enumerate(resp.output_labels) if label.startswith("c_a[")]
     return {
         "floor_cpu_s": floor.cpu_s,
