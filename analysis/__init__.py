@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._signals import Terminated, note_signal, raise_if_signalled, signalled
+
 try:
     import fcntl
 except ImportError:  # pragma: no cover - not POSIX: no lock, renames only
@@ -48,12 +50,16 @@ __all__ = [
     "EXIT_SIMULATION",
     "InputError",
     "OutputError",
+    "Terminated",
     "atomic_output_dir",
     "check_output_dir",
     "deferred_signals",
     "die_with_parent",
     "start_worker",
     "jsonable",
+    "note_signal",
+    "raise_if_signalled",
+    "signalled",
     "write_json",
 ]
 
@@ -282,6 +288,7 @@ def atomic_output_dir(out_dir: str | os.PathLike, products: Iterable[str] = ()) 
         raise InputError(f"cannot write output folder {str(out_dir)!r}: {err}") from err
     try:
         yield tmp
+        raise_if_signalled()  # a signal whose exception the run lost: no products
         with deferred_signals(), _locked(out.parent):
             _commit(tmp, out, staging)
     except BaseException:

@@ -35,6 +35,8 @@ import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from ._signals import _SIGNALLED, Terminated, note_signal, raise_if_signalled, signalled
+
 __all__ = ["SUBCOMMANDS", "Subcommand", "Terminated", "add_subcommands", "build_parser", "main"]
 
 PROG = "formation-blocks"
@@ -102,12 +104,14 @@ EXIT_TERMINATED = 143
 """SIGTERM, 128 + 15."""
 
 
-class Terminated(BaseException):
-    """SIGTERM, raised in the main thread so that every ``finally`` and ``with`` runs."""
-
-
 def _raise_terminated(signum, frame):
+    note_signal(signum)
     raise Terminated
+
+
+def _raise_interrupt(signum, frame):
+    note_signal(signum)
+    signal.default_int_handler(signum, frame)
 
 
 def build_parser(subcommands: Sequence[Subcommand] = SUBCOMMANDS) -> argparse.ArgumentParser:
@@ -192,11 +196,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
+    _SIGNALLED.clear()  # this run's signals only (main may run more than once in a process)
     name = PROG
     handlers = {}
     if threading.current_thread() is threading.main_thread():
         handlers = {
-            signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler),
+            signal.SIGINT: signal.signal(signal.SIGINT, _raise_interrupt),
             signal.SIGTERM: signal.signal(signal.SIGTERM, _raise_terminated),
         }
 
@@ -219,7 +224,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return int(exit_.code or 0)
         name = f"{PROG} {args.command}"
         try:
-            return int(args._run(args) or 0)
+            status = int(args._run(args) or 0)
+            raise_if_signalled()  # a signal whose exception was lost in the run
+            return status
         except InputError as err:
             return report(f"error: {_one_line(err)}", EXIT_USAGE)
         except SimulationError as err:
@@ -235,6 +242,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Terminated:
         return report("terminated", EXIT_TERMINATED)
     except Exception as err:  # noqa: BLE001 - the one place that turns any error into a line
+        if signalled() == signal.SIGTERM:  # e.g. a SystemError around the lost Terminated
+            return report("terminated", EXIT_TERMINATED)
+        if signalled() == signal.SIGINT:
+            return report("interrupted", EXIT_INTERRUPTED)
         hint = "" if debug else " (--debug shows the traceback)"
         return report(f"error: {type(err).__name__}: {_one_line(err)}{hint}", EXIT_FAILED)
     finally:

@@ -251,3 +251,49 @@ def test_sigint_during_import_prints_no_traceback(tmp_path):
         _, stderr = proc.communicate(timeout=120)
         assert proc.returncode == cli.EXIT_INTERRUPTED, stderr
         assert "Traceback" not in stderr and stderr.strip().endswith("interrupted"), stderr
+
+
+SWALLOWING_STUDY = """
+import os, signal, time
+from formation_blocks.analysis import atomic_output_dir
+
+
+def add_arguments(parser):
+    parser.add_argument("--out")
+    parser.add_argument("--wrap", action="store_true")
+
+
+def main(args):
+    with atomic_output_dir(args.out) as tmp:
+        (tmp / "summary.json").write_text("{}")
+        try:  # what a signal inside CasADi looks like to the run: its exception lost
+            os.kill(os.getpid(), signal.{sig})
+            time.sleep(1.0)
+        except BaseException as err:
+            if args.wrap:
+                raise SystemError("<class 'list'> returned a result with an exception set") from err
+        return 0
+"""
+
+
+@pytest.mark.parametrize("sig,status,word", [("SIGTERM", 143, "terminated"),
+                                             ("SIGINT", 130, "interrupted")])  # fmt: skip
+@pytest.mark.parametrize("wrap", [False, True])
+def test_a_signal_whose_exception_the_run_lost_still_ends_it(tmp_path, sig, status, word, wrap):
+    """CasADi checks signals itself: a SIGTERM landing inside it reached the run as a
+    RuntimeError a fallback caught (the run went on and exited 0, outputs written) or as
+    a SystemError ("error: SystemError", exit 1). The handlers record the signal: the run
+    ends as terminated / interrupted and writes nothing."""
+    (tmp_path / "fb_swallow_study.py").write_text(SWALLOWING_STUDY.replace("{sig}", sig))
+    code = (
+        "import sys; from formation_blocks.analysis import cli; "
+        "cli.SUBCOMMANDS = (*cli.SUBCOMMANDS, cli.Subcommand('swallow', 'fb_swallow_study', 'x')); "
+        "sys.exit(cli.main(sys.argv[1:]))"
+    )
+    out = tmp_path / "o"
+    argv = [sys.executable, "-c", code, "swallow", "--out", str(out)] + ["--wrap"] * wrap
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(tmp_path)})  # fmt: skip
+    assert done.returncode == status, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == f"formation-blocks swallow: {word}"
+    assert not out.exists() and not list(tmp_path.glob(".o.partial-*"))
