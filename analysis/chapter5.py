@@ -75,7 +75,7 @@ from formation_blocks.metrics import (
 )
 from formation_blocks.trajectory import THESIS_TRAJECTORY
 
-from . import InputError, atomic_output_dir, jsonable, write_json
+from . import InputError, atomic_output_dir, jsonable, raise_if_signalled, write_json
 from . import figures as fig
 
 __all__ = [
@@ -966,6 +966,7 @@ def run_chapter5(
 
     def step(label: str) -> None:
         nonlocal count
+        raise_if_signalled()  # a signal whose exception was lost inside CasADi: stop here
         count += 1
         if progress is not None:
             progress(count, total, label)
