@@ -906,33 +906,36 @@ class CompiledModel:
         P_in = np.ascontiguousarray(Pm.T)  # the buffers hold column after column
         x_in = np.ascontiguousarray(X0.T)
         taken: dict = {}  # this call's buffers (a buffer is not shared between threads)
-        for k0 in range(0, n_int, CHUNK):
-            count = min(CHUNK, n_int - k0)
-            key = ("batch", fun, count, runs)
-            if key not in self._cache:
-                x, p = ca.MX.sym("x", nx), ca.MX.sym("P", npar)
-                t = ca.MX.sym("t", 1, count)
-                ua, ub = ca.MX.sym("ua", nu, count), ca.MX.sym("ub", nu, count)
-                X, Y = self._chunk(fun, count)(x, t, ua, ub, ca.repmat(p, 1, count))
-                one = ca.Function("run_chunk", [x, t, ua, ub, p], [X, Y])
-                self._cache[key] = one.map("batch_chunk", "serial", runs, [1, 2, 3], [])
-            call = taken.get(key)
-            if call is None:  # one buffer per chunk size, out of the pool while this call has it
-                call = taken[key] = _Buffered.take(self._cache, self._cache[key])
-            t_in = np.ascontiguousarray(timepts[k0 : k0 + count])
-            ua_in = np.ascontiguousarray(U[:, k0 : k0 + count].T)
-            ub_in = np.ascontiguousarray(U[:, k0 + 1 : k0 + count + 1].T)
-            x_out, y_out = np.empty((runs, count, nx)), np.empty((runs, count, ny))
-            try:
-                call((x_in, t_in, ua_in, ub_in, P_in), (x_out.reshape(-1), y_out.reshape(-1)))
-            except RuntimeError as err:
-                _Buffered.give_back(self._cache, taken.values())
-                raise RuntimeError(f"{self.name}: the batch failed in t = "
-                                   f"[{timepts[k0]:g}, {timepts[k0 + count]:g}] s") from err  # fmt: skip
-            Xt[:, k0 + 1 : k0 + count + 1] = x_out
-            Yt[:, k0 : k0 + count] = y_out
-            x_in = np.ascontiguousarray(x_out[:, -1])
-        _Buffered.give_back(self._cache, taken.values())
+        try:
+            for k0 in range(0, n_int, CHUNK):
+                count = min(CHUNK, n_int - k0)
+                key = ("batch", fun, count, runs)
+                if key not in self._cache:
+                    x, p = ca.MX.sym("x", nx), ca.MX.sym("P", npar)
+                    t = ca.MX.sym("t", 1, count)
+                    ua, ub = ca.MX.sym("ua", nu, count), ca.MX.sym("ub", nu, count)
+                    X, Y = self._chunk(fun, count)(x, t, ua, ub, ca.repmat(p, 1, count))
+                    one = ca.Function("run_chunk", [x, t, ua, ub, p], [X, Y])
+                    self._cache[key] = one.map("batch_chunk", "serial", runs, [1, 2, 3], [])
+                call = taken.get(key)
+                if (
+                    call is None
+                ):  # one buffer per chunk size, out of the pool while this call has it
+                    call = taken[key] = _Buffered.take(self._cache, self._cache[key])
+                t_in = np.ascontiguousarray(timepts[k0 : k0 + count])
+                ua_in = np.ascontiguousarray(U[:, k0 : k0 + count].T)
+                ub_in = np.ascontiguousarray(U[:, k0 + 1 : k0 + count + 1].T)
+                x_out, y_out = np.empty((runs, count, nx)), np.empty((runs, count, ny))
+                try:
+                    call((x_in, t_in, ua_in, ub_in, P_in), (x_out.reshape(-1), y_out.reshape(-1)))
+                except RuntimeError as err:
+                    raise RuntimeError(f"{self.name}: the batch failed in t = "
+                                       f"[{timepts[k0]:g}, {timepts[k0 + count]:g}] s") from err  # fmt: skip
+                Xt[:, k0 + 1 : k0 + count + 1] = x_out
+                Yt[:, k0 : k0 + count] = y_out
+                x_in = np.ascontiguousarray(x_out[:, -1])
+        finally:
+            _Buffered.give_back(self._cache, taken.values())
         return Xt.transpose(0, 2, 1), Yt.transpose(0, 2, 1)
 
     def _batch_one_by_one(self, timepts, Pm, U, X0, method, dt, check_finite):
@@ -1209,34 +1212,45 @@ class CompiledModel:
         unrolled = self.block.param_split is not None  # a swarm: P read once, row by row
         calls: dict[int, tuple[_Buffered, np.ndarray]] = {}
         bad_at, reason = None, ""
-        for k0 in range(0, n_int, CHUNK):
-            count = min(CHUNK, n_int - k0)
-            if count not in calls and unrolled:
-                calls[count] = (_Buffered.take(self._cache, self._chunk_unrolled(fun, count)), P)
-            elif count not in calls:  # P once per step of the chunk, as the mapaccum takes it
-                calls[count] = (_Buffered(self._chunk(fun, count)), np.tile(P, count))
-            call, Ps = calls[count]
-            ins = (XT[k0], t_all[k0 : k0 + count], UT[k0 : k0 + count].reshape(-1),
-                   UT[k0 + 1 : k0 + count + 1].reshape(-1), Ps)  # fmt: skip
-            if unrolled:  # each state and output its own output of the chunk: its row
-                outs = (*XT[k0 + 1 : k0 + count + 1], *YT[k0 : k0 + count])
-            else:
-                outs = (XT[k0 + 1 : k0 + count + 1].reshape(-1), YT[k0 : k0 + count].reshape(-1))
-            try:
-                call(ins, outs)
-            except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
-                if not check_finite:
-                    raise
-                state = ca.DM(XT[k0])
-                bad_at, reason = self._locate_failure(fun, state, k0, count, timepts, U, Pdm, X)
-                reason = reason or _first_line(err)
-                break
-            if check_finite:
-                bad, why = _diverged(X[:, k0 + 1 : k0 + count + 1], bound, max_growth)
-                if bad is not None:
-                    bad_at, reason = k0 + 1 + bad, why
+        try:
+            for k0 in range(0, n_int, CHUNK):
+                count = min(CHUNK, n_int - k0)
+                if count not in calls and unrolled:
+                    calls[count] = (
+                        _Buffered.take(self._cache, self._chunk_unrolled(fun, count)),
+                        P,
+                    )
+                elif count not in calls:  # P once per step of the chunk, as the mapaccum takes it
+                    calls[count] = (_Buffered.take(self._cache, self._chunk(fun, count)),
+                                    np.tile(P, count))  # fmt: skip
+                call, Ps = calls[count]
+                ins = (XT[k0], t_all[k0 : k0 + count], UT[k0 : k0 + count].reshape(-1),
+                       UT[k0 + 1 : k0 + count + 1].reshape(-1), Ps)  # fmt: skip
+                if unrolled:  # each state and output its own output of the chunk: its row
+                    outs = (*XT[k0 + 1 : k0 + count + 1], *YT[k0 : k0 + count])
+                else:
+                    outs = (
+                        XT[k0 + 1 : k0 + count + 1].reshape(-1),
+                        YT[k0 : k0 + count].reshape(-1),
+                    )
+                try:
+                    call(ins, outs)
+                except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
+                    if not check_finite:
+                        raise
+                    state = ca.DM(XT[k0])
+                    bad_at, reason = self._locate_failure(
+                        fun, state, k0, count, timepts, U, Pdm, X
+                    )
+                    reason = reason or _first_line(err)
                     break
-        _Buffered.give_back(self._cache, [call for call, _ in calls.values()])
+                if check_finite:
+                    bad, why = _diverged(X[:, k0 + 1 : k0 + count + 1], bound, max_growth)
+                    if bad is not None:
+                        bad_at, reason = k0 + 1 + bad, why
+                        break
+        finally:  # the buffers back to the model, also after an error
+            _Buffered.give_back(self._cache, [call for call, _ in calls.values()])
         return np.ascontiguousarray(X), np.ascontiguousarray(YT.T), bad_at, reason
 
 

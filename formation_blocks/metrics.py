@@ -337,7 +337,7 @@ _DESIRED_CALLS = [0]
 
 
 def _desired_positions_kernel(build: bool):
-    """(4.5) over :data:`DESIRED_BLOCK` columns as compiled C: its buffer, or None.
+    """(4.5) over :data:`DESIRED_BLOCK` columns as compiled C: the kernel, or None.
 
     CasADi writes the block's own function, mapped, as C; it is built with the
     exact flags of :func:`formation_blocks._simd.compiled` (IEEE arithmetic in
