@@ -45,6 +45,15 @@ difference ``a_1 - a_2`` along ``d_max - d_min`` is the centripetal term
 changes. At a large rate ``omega`` no correction fits the corridor; the QP
 then returns the least violation and ``qp_slack > 0`` reports it.
 
+With DAQP (the default) the QP is solved first without slack, as (4.19)-(4.38)
+print it: H_a is positive definite there, so DAQP needs none of the proximal
+iterations the singular slacked Hessian needs. Its answer is taken when it
+meets the slacked QP's optimality conditions at s = 0 (the rows met,
+``H_a c + A' lam = 0``, complementarity, ``|lam_i| < w``); otherwise, and
+where the corridor is empty (a_neg > a_pos), the slacked QP is solved. The
+minimiser in c is unique, so both give the same c_a (to 1e-14 against
+qpOASES on the slacked QP, against 4e-10 from DAQP's proximal iterations).
+
 When ``c = 0`` already satisfies the limits, c_a is *exactly* zero: the QP
 (whose unique minimiser is then c = 0) is skipped by a short-circuit
 ``ca.if_else`` and no solver round-off leaks into the reference. The QP
@@ -278,6 +287,113 @@ def _qp_solver(solver: str, a_sparsity: str, nc: int) -> ca.Function:
     )
 
 
+@lru_cache(maxsize=64)
+def _hard_qp_solver(solver: str, a_sparsity: str, nc: int) -> ca.Function:
+    """The conic solver of (4.19)-(4.38) without slack: H_a positive definite, no
+    proximal iterations (:data:`_HARD_SOLVER_OPTIONS`)."""
+    options = dict(_HARD_SOLVER_OPTIONS[solver], error_on_fail=False)
+    sparsity = {"h": ca.Sparsity.diag(nc), "a": ca.Sparsity.deserialize(a_sparsity)}
+    return ca.conic(f"reference_correction_hard_{solver}", solver, sparsity, options)
+
+
+# The plugins that solve the QP without slack first. DAQP needs proximal iterations
+# on the slacked QP (its Hessian is singular in s): 10.5 of them a solve on the thesis
+# run, against 3.5 active-set iterations without slack, where H_a is positive definite
+# and DAQP solves it directly (analysis/benchmark_reference_qp.py). qpOASES raises on
+# an infeasible QP instead of returning, OSQP and HiGHS gain nothing: they solve the
+# slacked QP only.
+_HARD_SOLVER_OPTIONS: dict[str, dict] = {"daqp": {}}
+
+# How closely the hard QP's answer must satisfy its optimality conditions to be taken
+# (see _exact_penalty_optimum): the rows to DAQP's own primal tolerance [m/s^2], the
+# stationarity and complementarity relative to the sizes involved.
+_KKT_PRIMAL_TOL = 1e-6
+_KKT_RELATIVE_TOL = 1e-9
+
+
+@lru_cache(maxsize=8)
+def _exact_penalty_optimum(a_sparsity: str) -> ca.Function:
+    """``(weights, A, c, lam, lo, hi, w) -> 1`` where (c, s = 0) solves the slacked QP.
+
+    ``c`` and ``lam`` come from the QP without slack, ``min 1/2 c' H_a c`` s.t.
+    ``lo <= A c <= hi``. They solve it when the KKT conditions hold: the rows
+    are met, ``H_a c + A' lam = 0``, and ``lam_i`` is nonzero only at the bound
+    its sign names (CasADi's convention: positive at hi). (c, s = 0) then also
+    solves the slacked QP when ``|lam_i| < w`` (the KKT condition of slack
+    ``s_i``: ``w - |lam_i| = mu_i >= 0``). ``c`` is that QP's unique minimiser
+    (H_a is positive definite in c): the same correction, found without the
+    slack variables and the proximal iterations they need. NaN or inf give 0.
+    """
+    A = ca.SX.sym("A", ca.Sparsity.deserialize(a_sparsity))
+    nc, nrows = A.size2(), A.size1()
+    weights, c, w = ca.SX.sym("weights", nc), ca.SX.sym("c", nc), ca.SX.sym("w")
+    lam, lo, hi = ca.SX.sym("lam", nrows), ca.SX.sym("lo", nrows), ca.SX.sym("hi", nrows)
+    rows = ca.mtimes(A, c)
+    finite = ca.sum1(ca.fabs(c)) + ca.sum1(ca.fabs(lam)) < ca.inf  # NaN and inf fail
+    primal = ca.mmax(ca.vertcat(lo - rows, rows - hi)) <= _KKT_PRIMAL_TOL
+    scale = 1 + ca.mmax(ca.fabs(weights * c))
+    stationary = ca.mmax(ca.fabs(weights * c + ca.mtimes(A.T, lam))) <= _KKT_RELATIVE_TOL * scale
+    gap = ca.fmax(lam, 0) * (hi - rows) + ca.fmax(-lam, 0) * (rows - lo)
+    complementary = ca.mmax(gap) <= _KKT_PRIMAL_TOL * (1 + ca.mmax(ca.fabs(lam)))
+    penalty = ca.mmax(ca.fabs(lam)) < w
+    optimal = ca.logic_and(ca.logic_and(stationary, complementary), penalty)
+    return ca.Function(
+        "exact_penalty_optimum",
+        [weights, A, c, lam, lo, hi, w],
+        [ca.logic_and(ca.logic_and(finite, primal), optimal)],
+        ["weights", "A", "c", "lam", "lo", "hi", "w"],
+        ["exact"],
+    )
+
+
+def _slacked_solution(qp: ca.Function, weights, A, lo, hi, w, nc: int):
+    """``(c, lam, qp_slack, 1)`` from the slacked QP: (4.19) with (4.38) per ERRATA E7."""
+    rows = slacked_constraints(A, 0, lo, hi, nc)  # (4.38), E7, one slack a row
+    H = ca.diagcat(ca.diag(weights), ca.MX(nc, nc))  # (4.19) H_a, none on s
+    g = ca.vertcat(ca.DM.zeros(nc), w * ca.DM.ones(nc))  # L1 exact penalty
+    sol = qp(h=H, g=g, **rows)
+    z, lam_a = sol["x"], sol["lam_a"]
+    slack = ca.fmax(ca.mmax(z[nc:]), 0)
+    return ca.vertcat(z[:nc], lam_a[:nc] + lam_a[nc:], slack, ca.MX(1))
+
+
+@lru_cache(maxsize=64)
+def _hard_then_slacked(solver: str, a_sparsity: str, nc: int) -> ca.Function:
+    """``(weights, A, lo, hi, w) -> (c, lam, qp_slack, 1)``: the QP without slack first.
+
+    (4.19)-(4.38) as printed, without slack (H_a positive definite: no proximal
+    iterations); the slacked QP only when that answer is not the slacked QP's
+    minimiser (:func:`_exact_penalty_optimum`: infeasible, or a multiplier above
+    the penalty weight) or the corridor is empty somewhere (a_neg > a_pos: no QP
+    without slack, the plugins refuse it). The QP without slack is solved once;
+    its answer enters the choice as an argument of the short-circuit.
+    """
+    A = ca.MX.sym("A", ca.Sparsity.deserialize(a_sparsity))
+    nrows = A.size1()
+    weights, c, w = ca.MX.sym("weights", nc), ca.MX.sym("c", nc), ca.MX.sym("w")
+    lam, lo, hi = ca.MX.sym("lam", nrows), ca.MX.sym("lo", nrows), ca.MX.sym("hi", nrows)
+    slacked_qp = _qp_solver(solver, _slacked_sparsity(a_sparsity, nc), nc)
+    slacked = _slacked_solution(slacked_qp, weights, A, lo, hi, w, nc)
+    exact = _exact_penalty_optimum(a_sparsity)(weights, A, c, lam, lo, hi, w)
+    choose = ca.Function(
+        "take_or_slacked",
+        [c, lam, weights, A, lo, hi, w],
+        [ca.if_else(exact, ca.vertcat(c, lam, 0, 1), slacked, True)],
+    )
+    hard_qp = _hard_qp_solver(solver, a_sparsity, nc)
+    sol = hard_qp(h=ca.diag(weights), g=ca.DM.zeros(nc), a=A, lba=lo, uba=hi)
+    hard = choose(sol["x"], sol["lam_a"], weights, A, lo, hi, w)
+    result = ca.if_else(ca.mmin(hi - lo) >= 0, hard, slacked, True)
+    return ca.Function("hard_then_slacked", [weights, A, lo, hi, w], [result])
+
+
+def _slacked_sparsity(a_sparsity: str, nc: int) -> str:
+    """The serialized sparsity of the slacked QP's rows for rows of ``a_sparsity``."""
+    A = ca.MX.sym("A", ca.Sparsity.deserialize(a_sparsity))
+    bound = ca.MX(A.size1(), 1)
+    return slacked_constraints(A, 0, bound, bound, nc)["a"].sparsity().serialize()
+
+
 class _WithoutBanner:
     """sys.stdout, less qpOASES's licence banner (and nothing else)."""
 
@@ -488,17 +604,17 @@ def _correction_function(limits_velocity: str, solver: str, correction: bool) ->
     zero6 = ca.DM.zeros(6)
     if correction:
         nc = 6
-        rows = slacked_constraints(A, a_ur, lower, upper, nc)  # (4.38), E7, one slack a row
-        qp = _qp_solver(solver, rows["a"].sparsity().serialize(), nc)
-        weights = ca.vertcat(q.h1, q.h2, q.h3, q.h4, q.h5, q.h6)
-        H = ca.diagcat(ca.diag(weights), ca.MX(nc, nc))  # (4.19) H_a
-        g = ca.vertcat(zero6, q.slack_weight * ca.DM.ones(nc))  # L1 exact penalty
+        weights = ca.vertcat(q.h1, q.h2, q.h3, q.h4, q.h5, q.h6)  # (4.19) H_a = diag
+        lo, hi = lower - a_ur, upper - a_ur  # the rows lo <= A c <= hi of (4.38)
 
         def solve():
-            sol = qp(h=H, g=g, **rows)
-            z, lam_a = sol["x"], sol["lam_a"]
-            slack = ca.fmax(ca.mmax(z[nc:]), 0)
-            return ca.vertcat(z[:nc], lam_a[:nc] + lam_a[nc:], slack, ca.MX(1))
+            if solver in _HARD_SOLVER_OPTIONS:
+                qp = _hard_then_slacked(solver, A.sparsity().serialize(), nc)
+                return qp(weights, A, lo, hi, q.slack_weight)
+            sparsity = _slacked_sparsity(A.sparsity().serialize(), nc)
+            return _slacked_solution(
+                _qp_solver(solver, sparsity, nc), weights, A, lo, hi, q.slack_weight, nc
+            )
 
         # c = 0 feasible <=> it is the unique minimiser: return exact zeros, skip the QP
         inside = ca.logic_and(ca.mmin(a_ur - lower) >= 0, ca.mmin(upper - a_ur) >= 0)

@@ -99,14 +99,29 @@ def test_short_runs_stay_interpreted(thesis):
     assert _interval(model, short).class_name() == "SXFunction"
 
 
+def _random_params(model, rng) -> np.ndarray:
+    """Random limits and slack weight, positive QP weights (the hard QP needs them; the
+    parameter rules reject any other)."""
+    P = rng.uniform(-0.5, 0.5, model.nparams)
+    names = [name for spec in model.block.param_spec for name, n in spec for _ in range(n)]
+    assert len(names) == P.size
+    weights = [k for k, name in enumerate(names) if name in ("h1", "h2", "h3", "h4", "h5", "h6")]
+    assert len(weights) == 6
+    P[weights] = np.abs(P[weights]) + 0.1
+    return P
+
+
 def test_a_failed_qp_gives_the_plugins_answer_not_an_error(thesis):
-    # random parameters give the QP negative weights: DAQP fails there. CasADi's C for a
-    # conic would fail the whole call; the plugin (error_on_fail=False) returns its iterate.
+    # random limits give corridors that nothing fits (the QP without slack is infeasible)
+    # and a negative slack weight (the slacked QP is unbounded): DAQP fails in both. CasADi's
+    # C for a conic would fail the whole call; the plugin (error_on_fail=False) returns its
+    # iterate.
     fast, slow = _interval(thesis[True][0]), _interval(thesis[False][0])
     rng = np.random.default_rng(20161)
-    args = [rng.uniform(-0.5, 0.5, (slow.size1_in(i), slow.size2_in(i))) for i in range(5)]
+    args = [rng.uniform(-0.5, 0.5, (slow.size1_in(i), slow.size2_in(i))) for i in range(4)]
+    args.append(_random_params(thesis[False][0], rng).reshape(-1, 1))
     source = _cstep._source(slow)
-    assert "error_on_fail = false: the last iterate" in source  # the patch applied
+    assert source.count("error_on_fail = false: the last iterate") == 2  # both QPs patched
     assert _cstep._FAIL_ON_QP not in source
     for got, want in zip(fast.call(args), slow.call(args)):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))

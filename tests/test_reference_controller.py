@@ -286,6 +286,53 @@ def test_solvers_agree():
         np.testing.assert_allclose(c_a, ref, atol=1e-2)
 
 
+def test_daqp_takes_the_qp_without_slack_where_it_is_the_minimiser():
+    # DAQP solves (4.19)-(4.38) without slack first: no proximal iterations, so c_a is
+    # the exact minimiser (DAQP on the slacked QP was 4e-10 off qpOASES, analysis/
+    # benchmark_reference_qp.py), and the certificate that took it holds at qpOASES's
+    rng = np.random.default_rng(7)
+    params = ReferenceControllerParams(h2=0.4, h5=2.5)
+    exact = rc._exact_penalty_optimum(ca.Sparsity.dense(6, 6).serialize())
+    for xi, dxi, u_r in random_active_cases(rng, 8):
+        ref = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver="qpoases")
+        got = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver="daqp")
+        assert got.active and got.qp_slack == 0.0
+        np.testing.assert_allclose(got.c_a, ref.c_a, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(got.lam, ref.lam, rtol=0, atol=1e-8)
+        A, a_ur = constraint_matrices(xi, dxi, u_r)
+        lo = np.r_[ref.a_neg1, ref.a_neg2] - a_ur
+        hi = np.r_[ref.a_pos1, ref.a_pos2] - a_ur
+        w = params.slack_weight
+
+        def certified(c, lam, weight=w, A=A, lo=lo, hi=hi):
+            return float(exact(params.weights, A, c, lam, lo, hi, weight))
+
+        assert certified(got.c_a, got.lam) == 1.0
+        # what it must refuse: a multiplier at the penalty weight, a point off the
+        # stationarity or outside the rows, a wrong sign, NaN
+        assert certified(got.c_a, got.lam, np.abs(got.lam).max()) == 0.0
+        assert certified(got.c_a * (1 + 1e-6), got.lam) == 0.0
+        assert certified(got.c_a, -got.lam) == 0.0
+        assert certified(np.zeros(6), np.zeros(6)) == 0.0  # c = 0 violates the rows
+        assert certified(np.full(6, np.nan), got.lam) == 0.0
+
+
+def test_daqp_falls_back_to_the_slacked_qp_above_the_penalty_weight():
+    # a small slack weight: the QP without slack is feasible, but its multipliers exceed
+    # the weight, so the slacked QP's minimiser trades violation for correction
+    rng = np.random.default_rng(8)
+    params = ReferenceControllerParams(slack_weight=0.05)
+    fell_back = 0
+    for xi, dxi, u_r in random_active_cases(rng, 6):
+        ref = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver="qpoases")
+        got = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver="daqp")
+        np.testing.assert_allclose(got.c_a, ref.c_a, rtol=0, atol=1e-7)
+        assert got.qp_slack == pytest.approx(ref.qp_slack, abs=1e-7)
+        fell_back += got.qp_slack > 1e-6
+        assert np.abs(got.lam).max() <= params.slack_weight * (1 + 1e-6)
+    assert fell_back >= 4  # the slack was used: the answer is the slacked QP's
+
+
 @pytest.mark.parametrize("solver", EXACT_SOLVERS)
 def test_infeasible_instant_returns_finite_correction_and_positive_slack(solver):
     # a fast roll: the centripetal difference along d_max - d_min cannot be corrected
