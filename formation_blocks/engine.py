@@ -27,6 +27,7 @@ import casadi as ca
 import control as ct
 import numpy as np
 
+from . import _memory
 from ._compose import _try_expand, compose
 from ._gc import without_gc
 from ._symbolic import SymbolicBlock, pack_params, resolve_params, symbolic_block
@@ -608,8 +609,8 @@ class CompiledModel:
 
         response = ct.TimeResponseData(
             timepts,
-            Y,
-            X,
+            _memory.Handover(Y),  # made by this call and held nowhere else: not copied again
+            _memory.Handover(X),
             U,
             issiso=self.issiso,
             output_labels=self.output_labels,
@@ -1199,18 +1200,26 @@ class CompiledModel:
         The chunks are evaluated through CasADi's ``FunctionBuffer`` on numpy arrays: the
         results land in place, with no DM on the way in or out (``DM.full`` of a 139 x 50
         block goes through a list of Python floats, about 1 ms; the buffer, 10 us).
+        A chunk writes its states and outputs row by row into a scratch block kept
+        with the model (:meth:`_scratch`), and each block is copied, transposed, into
+        the columns of the result: the only fresh memory of a run is the result itself
+        (:func:`formation_blocks._memory.empty`), which the response then holds without
+        a copy. Before, a whole row-major copy of the run came first (87 MB at
+        n = 3000, transposed afterwards).
         """
         fun = grid.fun
         npts, n_int = timepts.size, timepts.size - 1
-        XT = np.empty((npts, self.nstates))  # row k = x(t_k): a chunk's result is contiguous
-        XT[0] = x0
-        YT = np.empty((npts, self.noutputs))  # y(t_k) from the step at t_k
+        X = _memory.empty((self.nstates, npts))  # the result, column k = x(t_k)
+        X[:, 0] = x0
+        Y = _memory.empty((self.noutputs, npts))  # y(t_k) from the step at t_k
         UT = np.ascontiguousarray(U.T)
         t_all = np.ascontiguousarray(timepts, dtype=float)
         P = Pdm.full().reshape(-1)
-        X = XT.T  # a view: what _locate_failure fills
         unrolled = self.block.param_split is not None  # a swarm: P read once, row by row
         calls: dict[int, tuple[_Buffered, np.ndarray]] = {}
+        scratch = self._scratch(min(CHUNK, n_int))
+        XS, YS = scratch  # row j = x(t_k0+j+1), y(t_k0+j) of the chunk at k0
+        x_start = np.array(x0, dtype=float)  # a chunk's start, apart from what it writes
         bad_at, reason = None, ""
         try:
             for k0 in range(0, n_int, CHUNK):
@@ -1224,34 +1233,49 @@ class CompiledModel:
                     calls[count] = (_Buffered.take(self._cache, self._chunk(fun, count)),
                                     np.tile(P, count))  # fmt: skip
                 call, Ps = calls[count]
-                ins = (XT[k0], t_all[k0 : k0 + count], UT[k0 : k0 + count].reshape(-1),
+                ins = (x_start, t_all[k0 : k0 + count], UT[k0 : k0 + count].reshape(-1),
                        UT[k0 + 1 : k0 + count + 1].reshape(-1), Ps)  # fmt: skip
                 if unrolled:  # each state and output its own output of the chunk: its row
-                    outs = (*XT[k0 + 1 : k0 + count + 1], *YT[k0 : k0 + count])
+                    outs = (*XS[:count], *YS[:count])
                 else:
-                    outs = (
-                        XT[k0 + 1 : k0 + count + 1].reshape(-1),
-                        YT[k0 : k0 + count].reshape(-1),
-                    )
+                    outs = (XS[:count].reshape(-1), YS[:count].reshape(-1))
                 try:
                     call(ins, outs)
                 except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
                     if not check_finite:
                         raise
-                    state = ca.DM(XT[k0])
                     bad_at, reason = self._locate_failure(
-                        fun, state, k0, count, timepts, U, Pdm, X
+                        fun, ca.DM(x_start), k0, count, timepts, U, Pdm, X
                     )
                     reason = reason or _first_line(err)
                     break
+                X[:, k0 + 1 : k0 + count + 1] = XS[:count].T
+                Y[:, k0 : k0 + count] = YS[:count].T
+                x_start[:] = XS[count - 1]
                 if check_finite:
-                    bad, why = _diverged(X[:, k0 + 1 : k0 + count + 1], bound, max_growth)
+                    bad, why = _diverged(XS[:count].T, bound, max_growth)
                     if bad is not None:
                         bad_at, reason = k0 + 1 + bad, why
                         break
-        finally:  # the buffers back to the model, also after an error
+        finally:  # the buffers and the scratch back to the model, also after an error
             _Buffered.give_back(self._cache, [call for call, _ in calls.values()])
-        return np.ascontiguousarray(X), np.ascontiguousarray(YT.T), bad_at, reason
+            free = self._cache.setdefault(("scratch", scratch[0].shape[0]), [])
+            if not free:  # one kept, as with the buffers
+                free.append(scratch)
+        return X, Y, bad_at, reason
+
+    def _scratch(self, rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """A chunk's row-major states and outputs, ``rows`` x nstates and ``rows`` x noutputs.
+
+        Kept with the model between runs (``("scratch", rows)`` in its cache) and taken
+        out while in use, as :meth:`_Buffered.take` does with the chunk buffers: a run
+        writes the same 12 MB (n = 1000; 36 MB at n = 3000) every time, without new
+        pages, and two threads never share a block.
+        """
+        free = self._cache.get(("scratch", rows))
+        if free:
+            return free.pop()
+        return np.empty((rows, self.nstates)), np.empty((rows, self.noutputs))
 
 
 def _step(f, dt: float, method: str, x: list, t, ua, um, ub, first=None, fused=None) -> list:
