@@ -467,9 +467,10 @@ class CompiledModel:
     def _split_interval(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
         """:meth:`_integrator`'s interval for a swarm: x and P cut into runs once, not per step.
 
-        The steps are written into one graph on the runs' states (:meth:`_split_step`),
-        so between the first and the last step no state vector is sliced, concatenated
-        or copied out of a function; the numbers are those of the chained ticks.
+        The steps are calls of one step function on the runs' states
+        (:meth:`_split_step_function`), so between the first and the last step no state
+        vector is sliced, concatenated or copied out of a function; the numbers are
+        those of the chained ticks.
         """
         COMPILE_STATS["integrators"] += 1
         nx, nu = self.nstates, self.ninputs
@@ -486,14 +487,38 @@ class CompiledModel:
         for m in range(steps):
             tm = t0 + m * ticks * dt
             for j in range(ticks):
+                t = tm + j * dt
+                u_t = [u_at(t + shift) for shift in (0.0, dt / 2, dt)]
                 if m == 0 and j == 0:  # the first step also gives the outputs at t0
-                    u_first = [u_at(tm + shift) for shift in (0.0, dt / 2, dt)]
-                    xr, y0 = self._split_step(dt, method, (xr, ps), tm, *u_first, True)
+                    *xr, y0 = self._split_step_function(dt, method, True).call([t, *u_t, *xr, *ps])
                 else:
-                    t = tm + j * dt
-                    u_t = (u_at(t), u_at(t + dt / 2), u_at(t + dt))
-                    xr, _ = self._split_step(dt, method, (xr, ps), t, *u_t)
+                    xr = self._split_step_function(dt, method).call([t, *u_t, *xr, *ps])
         return ca.Function("interval", [x, t0, u0, u1, P], [self._whole(xr), y0])
+
+    def _split_step_function(self, dt: float, method: str, with_output: bool = False):
+        """:meth:`_split_step` as one function ``(t, u_t, u_mid, u_end, x_1..x_m, p_1..p_k)``.
+
+        Gives ``(x_1..x_m)`` at ``t + dt`` (and ``y`` at ``t`` with ``with_output``). The
+        interval calls it once per step: its four evaluations of the model are written
+        into it once (inlined), not once per step. Writing them in costs about 2 ms each
+        (their gathers' index lists are copied), so an interval of ten steps with all 40
+        inlined took 0.1 s to build at n = 1000 (0.25 s at n = 3000); called, the steps
+        are the same operations in the same order, evaluated as fast (the callee's work
+        vector is shared by its calls: half the interval's).
+        """
+        key = ("split_step", dt, method, with_output)
+        if key not in self._cache:
+            split = self._split()
+            runs = split.states or ((0, self.nstates, 1),)
+            xs = [ca.MX.sym(f"x{i}", r, c) for i, (_, r, c) in enumerate(runs)]
+            ps = [ca.MX.sym(f"p{i}", r, c) for i, (_, r, c) in enumerate(split.params)]
+            t = ca.MX.sym("t")
+            us = [ca.MX.sym(s, self.ninputs) for s in ("ua", "um", "ub")]
+            xn, y = self._split_step(dt, method, (xs, ps), t, *us, with_output)
+            self._cache[key] = ca.Function(
+                "split_step", [t, *us, *xs, *ps], xn + ([y] if with_output else [])
+            )
+        return self._cache[key]
 
     def _chunk(self, fun: ca.Function, count: int) -> ca.Function:
         key = ("chunk", fun, count)
@@ -1275,7 +1300,7 @@ class CompiledModel:
         free = self._cache.get(("scratch", rows))
         if free:
             return free.pop()
-        return np.empty((rows, self.nstates)), np.empty((rows, self.noutputs))
+        return _memory.empty((rows, self.nstates)), _memory.empty((rows, self.noutputs))
 
 
 def _step(f, dt: float, method: str, x: list, t, ua, um, ub, first=None, fused=None) -> list:
