@@ -1424,6 +1424,16 @@ def _machine_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+_DASK_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
+"""Dask starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536`` (to hand freed memory
+back to the system at once). That also fixes glibc's mmap threshold at 128 KiB, so
+every array of a batch is mapped fresh and faulted in page by page: 3.1 times the page
+faults and 4 ms more CPU a run (27.8 against 23.6 ms, the thesis sweep's chunks in one
+process with and without it). The local cluster's workers keep glibc's own adaptive
+thresholds; a batch's arrays are bounded (:data:`MAX_CHUNK` runs), and so is what a
+worker keeps. Workers started by hand (``--scheduler``) keep their own setting."""
+
+
 DASK_CONFIG = {
     "distributed.worker.profile.enabled": False,  # a stack sample every 10 ms per worker
     "distributed.admin.tick.interval": "1s",  # the event-loop health check, every 20 ms
@@ -1431,10 +1441,12 @@ DASK_CONFIG = {
     "distributed.scheduler.work-stealing": False,  # few chunks in flight, queued centrally
     "distributed.scheduler.active-memory-manager.start": False,  # no replicas to manage
     "distributed.worker.memory.monitor-interval": "1s",  # was 100 ms; results stream out
+    _DASK_TRIM: None,  # glibc's own malloc thresholds in the local workers (_DASK_TRIM)
 }
 """Dask settings of a sweep's client and local cluster: the defaults' periodic work
 cost an idle two-worker cluster 4.7 % of a core in this process and 3.5 % in each
-worker (1.1 % and 0.45 % with these), which a long sweep pays in full."""
+worker (1.1 % and 0.45 % with these), which a long sweep pays in full; and the local
+workers start without Dask's malloc setting (:data:`_DASK_TRIM`)."""
 
 
 def _execute(
@@ -1459,20 +1471,28 @@ def _execute(
         return _execute_dask(store, todo, scheduler, workers, on_result, info)
 
 
+def _local_cluster(count: int):
+    """A ``distributed.LocalCluster`` of ``count`` single-threaded worker processes.
+
+    Made inside ``dask.config.set(DASK_CONFIG)``: its workers are spawned with it."""
+    from distributed import LocalCluster
+
+    return LocalCluster(
+        n_workers=count,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        silence_logs=40,
+    )
+
+
 def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
 
     cluster = None
     if scheduler is None:
         count = workers or _machine_workers()
-        count = max(1, min(count, len(todo)))
-        cluster = LocalCluster(
-            n_workers=count,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=40,
-        )
+        cluster = _local_cluster(max(1, min(count, len(todo))))
         client = Client(cluster)
         info.update(mode="LocalCluster", workers=count)
     else:

@@ -354,6 +354,34 @@ print("ok")
     assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-2000:]
 
 
+def test_local_workers_keep_glibcs_malloc_thresholds():
+    """Dask spawns workers with MALLOC_TRIM_THRESHOLD_=65536 (a fresh mapping and page
+    faults for every array of a batch); a sweep's local cluster does not. A fresh process,
+    so that no earlier cluster left the variable in this one's environment."""
+    code = """
+import os, dask
+from distributed import Client
+from formation_blocks import sweeps
+def env():
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+with dask.config.set(sweeps.DASK_CONFIG):
+    cluster = sweeps._local_cluster(1)
+with Client(cluster) as client:
+    print("sweep", set(client.run(env).values()))
+cluster.close()
+cluster = sweeps._local_cluster(1)  # Dask's defaults: the variable is set
+with Client(cluster) as client:
+    print("dask", set(client.run(env).values()))
+cluster.close()
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.strip().splitlines()
+    assert lines[-2:] == ["sweep {None}", "dask {'65536'}"], done.stdout
+
+
 # full-length runs, one per chunk: the sweep is still under way well after its 2nd run is
 # stored, however fast the engine gets (with SPEC's 0.6 s runs it could end between two polls)
 KILL_SPEC = {**SPEC, "fixed": {"run.duration": 12.0}, "chunk_size": 1,
