@@ -741,21 +741,9 @@ class CompiledModel:
         """
         if not self.nstates or self.nstates > STEP_CHECK_STATES:
             return
-        jac = self._cache.get("jac_x")
+        jac = self._state_jacobian()
         if jac is None:
-            exact = self._cache.get("exact_block")
-            blk = exact() if exact is not None else self.block
-            if blk.update_p is None:
-                return
-            t, x = ca.MX.sym("t"), ca.MX.sym("x", self.nstates)
-            u, p = ca.MX.sym("u", self.ninputs), ca.MX.sym("p", self.nparams)
-            jac = ca.Function("jac_x", [t, x, u, p], [ca.jacobian(blk.update_p(t, x, u, p), x)])
-            if blk.compiled:
-                try:
-                    jac = jac.expand()
-                except RuntimeError:
-                    pass
-            self._cache["jac_x"] = jac
+            return
         try:
             J = jac(t0, x0, u0, P)
         except RuntimeError:
@@ -786,6 +774,41 @@ class CompiledModel:
             time=t0,
             state=state,
         )
+
+    def _state_jacobian(self) -> ca.Function | None:
+        """``(t, x, u, p) -> df/dx`` for the step check, None for a model without one.
+
+        Compiled C (:mod:`formation_blocks._cstep`) once the model's step is: loaded
+        from the cache while the step is, built when the step is built (thesis run,
+        0.94 ms a check interpreted; it is once a run of a sweep).
+        """
+        jac = self._cache.get("jac_x")
+        if jac is None:
+            exact = self._cache.get("exact_block")
+            blk = exact() if exact is not None else self.block
+            if blk.update_p is None:
+                return None
+            t, x = ca.MX.sym("t"), ca.MX.sym("x", self.nstates)
+            u, p = ca.MX.sym("u", self.ninputs), ca.MX.sym("p", self.nparams)
+            jac = ca.Function("jac_x", [t, x, u, p], [ca.jacobian(blk.update_p(t, x, u, p), x)])
+            if blk.compiled:
+                try:
+                    jac = jac.expand()
+                except RuntimeError:
+                    pass
+            self._cache["jac_x"] = jac
+        mode = self._cache.get("cstep", False)
+        if not mode:
+            return jac
+        hot = mode == "always" or self._cache.get("cstep_steps", 0) >= CSTEP_BUILD_STEPS
+        want = "build" if hot else "load"
+        if ("jac_x", want) not in self._cache:
+            from ._cstep import compiled_step
+
+            self._cache[("jac_x", want)] = compiled_step(
+                jac, self.block.param_default, build=want == "build"
+            )
+        return self._cache.get(("jac_x", "build")) or self._cache[("jac_x", want)] or jac
 
     def _within_stable_disc(self, J: ca.DM, dt: float) -> bool:
         """Whether every eigenvalue of ``J`` has |lambda dt| <= :data:`RK4_STABLE_RADIUS`.

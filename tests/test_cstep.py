@@ -68,6 +68,25 @@ def test_compiled_run_is_the_interpreted_one_bit_for_bit(thesis):
     assert np.count_nonzero(fast.outputs[c_a]) > 100  # the QP was active on this run
 
 
+def test_the_step_check_uses_the_jacobian_compiled_with_the_step(thesis):
+    (fast, _, _, diagram), slow = thesis[True], thesis[False][0]
+    jac = fast._state_jacobian()
+    assert jac.class_name() == "External"  # built with the step (simd=True)
+    assert slow._state_jacobian().class_name() == "SXFunction"
+    x0, u0 = diagram.info["initial_state"], np.zeros(fast.ninputs)
+    for params in ({}, {"kp": 80.0, "h3": 2.0}):
+        P = fast.param_vector(params)
+        want = slow._state_jacobian()(0.0, x0, u0, P)
+        got = jac(0.0, x0, u0, P)
+        assert got.sparsity() == want.sparsity()
+        np.testing.assert_array_equal(np.asarray(got.nonzeros()), np.asarray(want.nonzeros()))
+    # and both refuse the same step: the thesis's fastest mode is -100 1/s, RK4's limit 0.0279 s
+    for model in (fast, slow):
+        model.check_step(TIMEPTS, initial_state=x0, dt=0.02)
+        with pytest.raises(fb.SimulationError, match=r"eigenvalue -100\+0j .* 0\.0279 s"):
+            model.check_step(TIMEPTS, initial_state=x0, dt=0.03)
+
+
 def test_a_parameter_change_does_not_recompile(thesis):
     (model, base, _, _), (slow_model, *_rest) = thesis[True], thesis[False]
     x0 = thesis[True][3].info["initial_state"]
@@ -169,37 +188,41 @@ def small(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cstep")
     cache = tmp / "cache"
     text, states = _child(tmp, cache, "compiled")
-    assert "External" in text and "'loaded': 1" in text, text
+    assert "External" in text and "'loaded': 2" in text, text  # the step and its Jacobian
     _, interpreted = _child(tmp, cache, "interpreted", {"FORMATION_BLOCKS_SIMD": "0"})
     return tmp, cache, states, interpreted
 
 
-def test_small_model_agrees_and_the_cache_holds_one_private_library(small):
+def test_small_model_agrees_and_the_cache_holds_its_private_libraries(small):
     tmp, cache, states, interpreted = small
     np.testing.assert_array_equal(states, interpreted)
     entries = _simd.cache_entries(cache)
-    assert [e["verified"] for e in entries] == [True]
-    command = entries[0]["record"]["command"]
-    assert any(c.endswith("libdaqpstat.a") for c in command)  # DAQP linked in, not loaded
-    assert "-ffp-contract=off" in command
+    assert [e["verified"] for e in entries] == [True, True]  # the step, the step check's df/dx
+    for entry in entries:
+        command = entry["record"]["command"]
+        assert any(c.endswith("libdaqpstat.a") for c in command)  # DAQP linked in, not loaded
+        assert "-ffp-contract=off" in command
     assert all(p.stat().st_mode & 0o077 == 0 for p in [cache, *cache.iterdir()])
 
 
 def test_tampered_library_is_refused_and_rebuilt(small):
     tmp, cache, states, _ = small
-    (entry,) = _simd.cache_entries(cache)
-    lib = cache / f"{entry['name']}.so"
-    good = lib.read_bytes()
-    marker = b"fb_batch_"  # patch code, keep the size: only the SHA record can tell
-    bad = bytearray(good)
-    at = good.rindex(marker)
-    bad[at : at + len(marker)] = b"XX_batch_"
-    lib.write_bytes(bytes(bad))
+    libs = [cache / f"{entry['name']}.so" for entry in _simd.cache_entries(cache)]
+    tampered = []
+    for lib in libs:
+        good = lib.read_bytes()
+        marker = b"fb_batch_"  # patch code, keep the size: only the SHA record can tell
+        bad = bytearray(good)
+        at = good.rindex(marker)
+        bad[at : at + len(marker)] = b"XX_batch_"
+        lib.write_bytes(bytes(bad))
+        tampered.append(bytes(bad))
     text, again = _child(tmp, cache, "tampered")
-    assert "External" in text, text
+    assert "External" in text and "'loaded': 2" in text, text
     np.testing.assert_array_equal(again, states)
-    assert lib.read_bytes() != bytes(bad)  # rebuilt, and its record matches it
-    assert [e["verified"] for e in _simd.cache_entries(cache)] == [True]
+    for lib, bad in zip(libs, tampered):
+        assert lib.read_bytes() != bad  # rebuilt, and its record matches it
+    assert [e["verified"] for e in _simd.cache_entries(cache)] == [True, True]
 
 
 def test_no_compiler_falls_back_and_says_what_it_did(small, tmp_path):
@@ -210,7 +233,7 @@ def test_no_compiler_falls_back_and_says_what_it_did(small, tmp_path):
     text, got = _child(tmp_path, tmp_path / "cache", "nocc", env)
     assert "CompiledStepWarning: compiled step not used (no C compiler" in text, text
     assert "running the interpreted CasADi step instead" in text
-    assert "SXFunction" in text and "'fallbacks': 1" in text
+    assert "SXFunction" in text and "'fallbacks': 2" in text  # the step and its Jacobian
     np.testing.assert_array_equal(got, states)
     assert not (tmp_path / "cache").exists()  # nothing was built
 
@@ -258,7 +281,8 @@ def test_by_default_the_step_is_loaded_when_built_before_and_built_once_the_mode
         kinds.append(used(model))
     assert kinds[:2] == [{"load": "SXFunction"}] * 2  # nothing built before: interpreted
     assert kinds[2] == {"load": "SXFunction", "build": "External"}  # 1800 steps: built
-    assert len(_simd.cache_entries(tmp_path / "cache")) == 1
+    assert model._state_jacobian().class_name() == "External"  # and the step check's df/dx
+    assert len(_simd.cache_entries(tmp_path / "cache")) == 2
     checked = compile_model(reference_controller_structure(name="checked"))
     for _ in range(4):  # the step check of a sweep runs no steps: nothing counted or built
         checked.check_step(t, inputs=u)
