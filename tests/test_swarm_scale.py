@@ -127,3 +127,23 @@ def test_swarm_runs_from_threads_equal_one_thread(swarm):
     for a, b in zip(alone, together, strict=True):
         np.testing.assert_array_equal(a.states, b.states)
         np.testing.assert_array_equal(a.outputs, b.outputs)
+
+
+def test_a_swarm_diverging_in_a_later_chunk_keeps_the_run_up_to_there(swarm):
+    """The chunk that diverges is copied in before the check: the states up to the bad
+    instant are the integrator's, NaN after, and the scratch goes back to the model."""
+    model, x0 = swarm
+    timepts = np.linspace(0.0, 2.4, 121)  # chunks of 50, 50 and 20 intervals
+    x0 = x0.copy()
+    x0[model.state_labels.index("consensus1_xi[0]")] += 1.0
+    params = {"kappa": 295.0}  # |R(-2.95)| = 1.28 per RK4 step: past the bound near 1.1 s
+    with pytest.raises(fb.SimulationError, match="grew past") as err:
+        model.simulate(timepts, initial_state=x0, params=params, check_step=False)
+    resp = err.value.response
+    bad = int(np.argmin(np.abs(timepts - err.value.time)))
+    assert CHUNK < bad < 2 * CHUNK  # in the second chunk
+    X = np.asarray(model.integrator(timepts)(x0, np.zeros((model.ninputs, timepts.size)),
+                                             model.param_vector(params)))  # fmt: skip
+    np.testing.assert_array_equal(resp.states[:, 1 : bad + 1], X[:, :bad])
+    assert np.all(np.isnan(resp.states[:, bad + 1 :]))
+    assert len(model._cache[("scratch", CHUNK)]) == 1
