@@ -1307,22 +1307,25 @@ class CompiledModel:
                         break
         finally:  # the buffers and the scratch back to the model, also after an error
             _Buffered.give_back(self._cache, [call for call, _ in calls.values()])
-            free = self._cache.setdefault(("scratch", scratch[0].shape[0]), [])
-            if not free:  # one kept, as with the buffers
-                free.append(scratch)
+            free = self._cache.get(("scratch",))
+            if free is None or free[0].shape[0] < XS.shape[0]:  # one kept: the largest
+                self._cache[("scratch",)] = scratch
         return X, Y, bad_at, reason
 
     def _scratch(self, rows: int) -> tuple[np.ndarray, np.ndarray]:
-        """A chunk's row-major states and outputs, ``rows`` x nstates and ``rows`` x noutputs.
+        """A chunk's row-major states and outputs, at least ``rows`` x nstates and x noutputs.
 
-        Kept with the model between runs (``("scratch", rows)`` in its cache) and taken
-        out while in use, as :meth:`_Buffered.take` does with the chunk buffers: a run
-        writes the same 12 MB (n = 1000; 36 MB at n = 3000) every time, without new
-        pages, and two threads never share a block.
+        One block is kept with the model between runs (``("scratch",)`` in its cache, the
+        largest used, at most :data:`CHUNK` rows) and taken out while in use, as
+        :meth:`_Buffered.take` does with the chunk buffers: a run writes the same 12 MB
+        (n = 1000; 36 MB at n = 3000) every time, without new pages, and two threads
+        never share a block.
         """
-        free = self._cache.get(("scratch", rows))
-        if free:
-            return free.pop()
+        free = self._cache.pop(("scratch",), None)
+        if free is not None and free[0].shape[0] >= rows:
+            return free
+        if free is not None:  # too small for this run: the new one replaces it
+            rows = max(rows, free[0].shape[0])
         return _memory.empty((rows, self.nstates)), _memory.empty((rows, self.noutputs))
 
 

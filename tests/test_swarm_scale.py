@@ -99,14 +99,18 @@ def test_swarm_run_over_two_chunk_sizes_equals_the_integrator(swarm):
 def test_runs_share_no_memory_with_each_other_or_the_scratch(swarm):
     model, x0 = swarm
     first = model.simulate(TIMEPTS, initial_state=x0)
-    (scratch,) = model._cache[("scratch", CHUNK)]
+    scratch = model._cache[("scratch",)]
+    assert scratch[0].shape == (CHUNK, model.nstates)
     second = model.simulate(TIMEPTS, initial_state=x0)
-    assert model._cache[("scratch", CHUNK)] == [scratch]  # the same block served both runs
+    assert model._cache[("scratch",)] is scratch  # the same block served both runs
+    short = model.simulate(TIMEPTS[:6], initial_state=x0)  # 5 intervals: still that block
+    assert model._cache[("scratch",)] is scratch
+    np.testing.assert_array_equal(short.states, first.states[:, :6])
     np.testing.assert_array_equal(first.states, second.states)
     np.testing.assert_array_equal(first.outputs, second.outputs)
     mine = [first.states, first.outputs, second.states, second.outputs]
     for i, a in enumerate(mine):
-        assert not any(np.shares_memory(a, s) for s in scratch)
+        assert not any(np.shares_memory(a, s) for s in scratch)  # nor with the pool
         assert not any(np.shares_memory(a, b) for b in mine[i + 1 :])
     second.states[:] = np.nan  # a user writing into one response changes nothing else
     third = model.simulate(TIMEPTS, initial_state=x0)
@@ -146,4 +150,17 @@ def test_a_swarm_diverging_in_a_later_chunk_keeps_the_run_up_to_there(swarm):
                                              model.param_vector(params)))  # fmt: skip
     np.testing.assert_array_equal(resp.states[:, 1 : bad + 1], X[:, :bad])
     assert np.all(np.isnan(resp.states[:, bad + 1 :]))
-    assert len(model._cache[("scratch", CHUNK)]) == 1
+    assert model._cache[("scratch",)][0].shape[0] == CHUNK
+
+
+def test_one_scratch_block_is_kept_per_model_the_largest(swarm):
+    """Runs of many lengths keep one block, not one per length (36 MB each at n = 3000)."""
+    model, x0 = swarm
+    model._cache.pop(("scratch",), None)
+    kept = []
+    for npts in (3, 8, 5, 30):  # 2, 7, 4 and 29 intervals
+        model.simulate(TIMEPTS[:npts], initial_state=x0)
+        kept.append(model._cache[("scratch",)][0].shape[0])
+    assert kept == [2, 7, 7, 29]
+    assert not any(isinstance(k, tuple) and k[:1] == ("scratch",) and k != ("scratch",)
+                   for k in model._cache)  # fmt: skip
