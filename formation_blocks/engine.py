@@ -864,6 +864,8 @@ class CompiledModel:
         list of control.TimeResponseData
             One per run, in order. A run that diverged raises
             :class:`SimulationError` naming the run (``.run`` its index).
+            Each run's states and outputs are its own C-order block of one
+            (runs, n, len(timepts)) array, handed to the response without a copy.
         """
         if method not in METHODS:
             raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
@@ -913,12 +915,11 @@ class CompiledModel:
         Ys[:, :, -1] = np.asarray(last).T  # the last instant is the start of no step
         responses = []
         for r in range(runs):
-            Y = Ys[r]
             responses.append(
                 ct.TimeResponseData(
                     timepts,
-                    Y,
-                    X[r],
+                    _memory.Handover(Ys[r]),  # run r's own block of this call's result
+                    _memory.Handover(X[r]),
                     U,
                     issiso=self.issiso,
                     output_labels=self.output_labels,
@@ -949,9 +950,10 @@ class CompiledModel:
         """
         nx, ny, nu, npar = self.nstates, self.noutputs, self.ninputs, self.nparams
         runs, n_int = Pm.shape[1], timepts.size - 1
-        Xt = np.empty((runs, timepts.size, nx))  # C order: run r's states, instant by instant
-        Yt = np.empty((runs, timepts.size, ny))
-        Xt[:, 0] = X0.T
+        # run r's states and outputs, each one C-order block: what its response holds
+        Xr = _memory.empty((runs, nx, timepts.size))
+        Yr = _memory.empty((runs, ny, timepts.size))
+        Xr[:, :, 0] = X0.T
         P_in = np.ascontiguousarray(Pm.T)  # the buffers hold column after column
         x_in = np.ascontiguousarray(X0.T)
         taken: dict = {}  # this call's buffers (a buffer is not shared between threads)
@@ -980,12 +982,12 @@ class CompiledModel:
                 except RuntimeError as err:
                     raise RuntimeError(f"{self.name}: the batch failed in t = "
                                        f"[{timepts[k0]:g}, {timepts[k0 + count]:g}] s") from err  # fmt: skip
-                Xt[:, k0 + 1 : k0 + count + 1] = x_out
-                Yt[:, k0 : k0 + count] = y_out
+                Xr[:, :, k0 + 1 : k0 + count + 1] = x_out.transpose(0, 2, 1)
+                Yr[:, :, k0 : k0 + count] = y_out.transpose(0, 2, 1)
                 x_in = np.ascontiguousarray(x_out[:, -1])
         finally:
             _Buffered.give_back(self._cache, taken.values())
-        return Xt.transpose(0, 2, 1), Yt.transpose(0, 2, 1)
+        return Xr, Yr
 
     def _batch_one_by_one(self, timepts, Pm, U, X0, method, dt, check_finite):
         """:meth:`simulate_batch` on the general grid: the runs one after the other."""

@@ -227,6 +227,14 @@ def test_batch_with_varying_inputs_equals_single_runs_bit_for_bit():
         np.testing.assert_array_equal(run.states, single.states)
         np.testing.assert_array_equal(run.outputs, single.outputs)
     assert not np.array_equal(runs[0].states, runs[2].states)
+    # each run holds its own block of the batch's result (no copy): writing one run's
+    # arrays changes no other run, and a copy taken from a response is its own
+    kept = [(run.states.copy(), run.outputs.copy()) for run in runs]
+    runs[1].x[:] = np.nan
+    runs[1].y[:] = np.nan
+    for r in (0, 2):
+        np.testing.assert_array_equal(runs[r].states, kept[r][0])
+        np.testing.assert_array_equal(runs[r].outputs, kept[r][1])
     free = compile_model(ct.nlsys(lambda t, x, u, p: -p["a"] * x, None, states=1, inputs=0,
                                   outputs=1, params={"a": 1.0}, name="decay"))  # fmt: skip
     T = np.linspace(0.0, 1.0, 61)
