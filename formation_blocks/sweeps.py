@@ -27,7 +27,8 @@ Top-level keys
     ``trace_step``  float > 0 [s], default 0.1: spacing of the thinned traces.
     ``chunk_size``  integer >= 1: runs per Dask task (and per zarr chunk; the
                     runs of a chunk that share a structure run as one batch);
-                    default a sixteenth of the runs, at most 20.
+                    default a sixteenth of the runs, at most 50 and at most
+                    300 vehicles (runs times the largest formation).
     ``name``, ``description``  strings for the summary.
 ``[fixed]``    dotted keys set in every run (``"links.mode" = "networked"``).
 ``[grid]``     dotted key = array of values; every combination is run.
@@ -138,11 +139,15 @@ DOFS = ("x", "y", "z", "alpha", "beta", "gamma")
 
 SMALL_SWEEP = 40
 """Sweeps of at most this many runs (and no scheduler) run in this process."""
-MAX_CHUNK = 20
+MAX_CHUNK = 50
+MAX_CHUNK_VEHICLES = 300
 CHUNKS = 16
-"""A sweep is cut into about this many chunks (Dask tasks, batches), each of at
-most :data:`MAX_CHUNK` runs: larger batches share more, smaller ones lose less
-to an interruption."""
+"""A sweep is cut into about this many chunks (Dask tasks, batches, zarr chunks), each
+of at most :data:`MAX_CHUNK` runs and :data:`MAX_CHUNK_VEHICLES` vehicles (runs times
+the sweep's largest formation: 50 runs of the thesis's 6, 10 of 30): larger batches
+share more and write the store less often (a chunk's write costs about the same
+whatever its size, ~20 arrays of 1-2 ms), smaller ones lose less to an interruption
+and hold less memory (a batch's result: about 125 MB at the limit)."""
 DISTRIBUTIONS = ("uniform", "loguniform", "integers", "choice")
 TOP_KEYS = (
     "base",
@@ -1179,11 +1184,12 @@ class _Store:
         self.spec = spec
         self.resume = resume
         self.N = len(spec)
-        self.chunk = spec.chunk_size or max(1, min(MAX_CHUNK, math.ceil(self.N / CHUNKS)))
         self.fingerprint = spec.fingerprint()
         self.values = spec.axis_values()
         self.trace_times = np.round(np.arange(0.0, self._duration() + 1e-9, spec.trace_step), 9)
         self.vehicles = self._vehicles()
+        limit = min(MAX_CHUNK, MAX_CHUNK_VEHICLES // self.vehicles)
+        self.chunk = spec.chunk_size or max(1, min(limit, math.ceil(self.N / CHUNKS)))
         self.known: set[str] = set()
 
     # -------------------------------------------------------------- layout
@@ -1430,7 +1436,7 @@ back to the system at once). That also fixes glibc's mmap threshold at 128 KiB, 
 every array of a batch is mapped fresh and faulted in page by page: 3.1 times the page
 faults and 4 ms more CPU a run (27.8 against 23.6 ms, the thesis sweep's chunks in one
 process with and without it). The local cluster's workers keep glibc's own adaptive
-thresholds; a batch's arrays are bounded (:data:`MAX_CHUNK` runs), and so is what a
+thresholds; a batch's arrays are bounded (:data:`MAX_CHUNK_VEHICLES`), and so is what a
 worker keeps. Workers started by hand (``--scheduler``) keep their own setting."""
 
 

@@ -134,6 +134,23 @@ def test_bad_sweeps_are_refused_with_the_reason(spec, message):
         load_sweep(spec)
 
 
+def test_chunks_are_bounded_in_runs_and_in_vehicles(tmp_path):
+    """Default chunks: a sixteenth of the runs, at most 50 runs and 300 vehicles (the
+    largest formation of the sweep decides); a chunk_size given is taken as it is."""
+    from formation_blocks.sweeps import _Store
+
+    def chunk(spec):
+        return _Store(tmp_path / "s", load_sweep(spec), resume=False).chunk
+
+    random = {"samples": 1000, "seed": 1, "gains.k1x": {"uniform": [0.2, 0.4]}}
+    assert chunk({"base": "thesis", "random": random}) == 50  # 6 vehicles
+    assert chunk({"base": "thesis", "random": {**random, "samples": 160}}) == 10
+    from formation_blocks.analysis.study_feedback import SPEC as FEEDBACK  # n = 3 ... 30
+
+    assert chunk(FEEDBACK) == 10
+    assert chunk({"base": "thesis", "chunk_size": 7, "random": random}) == 7
+
+
 def test_graph_axis_is_accepted_with_networked_links():
     spec = load_sweep(
         {
