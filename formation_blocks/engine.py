@@ -85,6 +85,9 @@ beside other work) and saves about 50 us per step (thesis: 0.095 -> 0.037 s CPU 
 12 s run), so the build pays for itself after about 40 000 steps, 33 thesis runs:
 a sweep builds it, a study of a few runs per structure and the test suite do not.
 ``simd=True`` builds it for any call of :data:`CSTEP_MIN_STEPS` steps."""
+POOLED_BUFFERS = 4
+"""Chunk functions whose evaluation buffer a model keeps between runs (a swarm run uses
+two: full chunks and the last one; see :meth:`_Buffered.give_back`)."""
 MAX_STEPS = 10**9
 """Most fixed steps one run may take."""
 MAX_BYTES = 4 * 2**30
@@ -1385,16 +1388,22 @@ class _Buffered:
         (n = 1000) to 32 MB (n = 3000) of fresh pages, most of the page faults of a
         run. Taken out of the pool while in use, so two threads never share one.
         """
-        free = cache.get(("buffers", fun))
-        return free.pop() if free else cls(fun)
+        pool = cache.get(("buffers",))
+        buffer = pool.pop(fun, None) if pool else None
+        return buffer if buffer is not None else cls(fun)
 
     @staticmethod
     def give_back(cache: dict, buffers) -> None:
-        """Return buffers taken with :meth:`take` (one kept per function)."""
+        """Return buffers taken with :meth:`take`: one kept per function, for the
+        :data:`POOLED_BUFFERS` functions returned last (a run of another length has
+        another last chunk: without the bound, each length would keep its 32 MB at
+        n = 3000)."""
+        pool = cache.setdefault(("buffers",), {})
         for buffer in buffers:
-            free = cache.setdefault(("buffers", buffer.fun), [])
-            if not free:
-                free.append(buffer)
+            kept = pool.pop(buffer.fun, None)
+            pool[buffer.fun] = kept if kept is not None else buffer  # now the newest
+        while len(pool) > POOLED_BUFFERS:
+            pool.pop(next(iter(pool), None), None)  # the oldest
 
     def __call__(self, ins, outs) -> None:
         for i, a in enumerate(ins):

@@ -155,18 +155,32 @@ def test_chunk_buffers_are_reused_between_runs_and_never_shared():
     from formation_blocks.engine import _Buffered
 
     model, timepts, x0, first = _one_second_run()
-    pooled = {key: list(free) for key, free in model._cache.items()
-              if isinstance(key, tuple) and key[0] == "buffers"}  # fmt: skip
-    assert pooled and all(len(free) == 1 for free in pooled.values())
+    pooled = dict(model._cache[("buffers",)])  # chunk function -> its one buffer
+    assert pooled
     second = model.simulate(timepts, initial_state=x0)
-    for key, free in pooled.items():
-        assert model._cache[key][0] is free[0]  # the same buffer served the second run
+    for fun, buffer in pooled.items():
+        assert model._cache[("buffers",)][fun] is buffer  # the same buffer served the second run
     np.testing.assert_array_equal(first.states, second.states)
     np.testing.assert_array_equal(first.outputs, second.outputs)
     # while one is taken, another caller gets a new one
-    fun = next(iter(pooled))[1]
+    fun = next(iter(pooled))
     taken = _Buffered.take(model._cache, fun)
     assert _Buffered.take(model._cache, fun) is not taken
+
+
+def test_chunk_buffers_kept_are_bounded_across_run_lengths():
+    """Runs of many lengths (each its own last chunk) keep POOLED_BUFFERS buffers, the newest."""
+    from formation_blocks.engine import POOLED_BUFFERS
+
+    model, timepts, x0, _ = _one_second_run()
+    lengths = range(3, 3 + POOLED_BUFFERS + 3)  # 2 .. intervals: one chunk function each
+    for npts in lengths:
+        model.simulate(timepts[:npts], initial_state=x0)
+    pool = model._cache[("buffers",)]
+    assert len(pool) == POOLED_BUFFERS
+    newest = [model._chunk_unrolled(model._time_grid(timepts[:npts], None, "rk4")[1].fun, npts - 1)
+              for npts in lengths[-POOLED_BUFFERS:]]  # fmt: skip
+    assert list(pool) == newest
 
 
 def test_rk4_kernels_give_the_mx_step_bit_for_bit():
