@@ -531,7 +531,8 @@ def sweep_breakdown(duration: float = 12.0, repeat: int = 3) -> dict:
         entry["outputs_cpu_s"] = entry["simulate_cpu_s"] - entry["integrate_cpu_s"]
         out["correction_on" if correction else "correction_off"] = entry
     on, off = out["correction_on"], out["correction_off"]
-    out["qp_solves_per_run"] = 4 * steps + timepts.size  # RK4 stages + output instants
+    # the RK4 stages; an instant's outputs reuse its step's first stage, the last one solves
+    out["qp_solves_per_run"] = 4 * steps + 1
     qp = (on["simulate_cpu_s"] - off["simulate_cpu_s"]) / out["qp_solves_per_run"]
     out["qp_us_per_solve_in_run"] = 1e6 * qp
     out["qp_share_of_simulate"] = 1.0 - off["simulate_cpu_s"] / on["simulate_cpu_s"]
