@@ -382,7 +382,7 @@ def _hard_then_slacked(solver: str, a_sparsity: str, nc: int) -> ca.Function:
     )
     hard_qp = _hard_qp_solver(solver, a_sparsity, nc)
     sol = hard_qp(h=ca.diag(weights), g=ca.DM.zeros(nc), a=A, lba=lo, uba=hi)
-    hard = choose(sol["x"], sol["lam_a"], weights, A, lo, hi, w)
+    (hard,) = choose.call([sol["x"], sol["lam_a"], weights, A, lo, hi, w], True, False)
     result = ca.if_else(ca.mmin(hi - lo) >= 0, hard, slacked, True)
     return ca.Function("hard_then_slacked", [weights, A, lo, hi, w], [result])
 
@@ -610,7 +610,7 @@ def _correction_function(limits_velocity: str, solver: str, correction: bool) ->
         def solve():
             if solver in _HARD_SOLVER_OPTIONS:
                 qp = _hard_then_slacked(solver, A.sparsity().serialize(), nc)
-                return qp(weights, A, lo, hi, q.slack_weight)
+                return qp.call([weights, A, lo, hi, q.slack_weight], True, False)[0]
             sparsity = _slacked_sparsity(A.sparsity().serialize(), nc)
             return _slacked_solution(
                 _qp_solver(solver, sparsity, nc), weights, A, lo, hi, q.slack_weight, nc
