@@ -685,7 +685,8 @@ def format_sweep(s: dict) -> str:
         lines += [
             "",
             f"Where one thesis run's CPU goes (correction on / off; {b['qp_solves_per_run']} "
-            f"QP solves a run: 4 per RK4 step + 1 per output instant, "
+            f"QP solves a run: 4 per RK4 step, whose first also gives the outputs, + 1 for the "
+            f"last instant, "
             f"{b['qp_us_per_solve_in_run']:.1f} us each; the QP is "
             f"{100 * b['qp_share_of_simulate']:.0f} % of the simulation):",
             "",
