@@ -811,7 +811,10 @@ class CompiledModel:
             self._cache[("jac_x", want)] = compiled_step(
                 jac, self.block.param_default, build=want == "build"
             )
-        return self._cache.get(("jac_x", "build")) or self._cache[("jac_x", want)] or jac
+        for compiled in (self._cache.get(("jac_x", "build")), self._cache[("jac_x", want)]):
+            if compiled is not None:
+                return compiled
+        return jac
 
     def _within_stable_disc(self, J: ca.DM, dt: float) -> bool:
         """Whether every eigenvalue of ``J`` has |lambda dt| <= :data:`RK4_STABLE_RADIUS`.
@@ -1402,8 +1405,8 @@ class _Buffered:
         for buffer in buffers:
             kept = pool.pop(buffer.fun, None)
             pool[buffer.fun] = kept if kept is not None else buffer  # now the newest
-        while len(pool) > POOLED_BUFFERS:
-            pool.pop(next(iter(pool), None), None)  # the oldest
+        for oldest in list(pool)[:-POOLED_BUFFERS]:  # list(): one step, safe beside threads
+            pool.pop(oldest, None)
 
     def __call__(self, ins, outs) -> None:
         for i, a in enumerate(ins):

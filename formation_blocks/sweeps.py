@@ -1497,8 +1497,8 @@ def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
 
     cluster = None
     if scheduler is None:
-        count = workers or _machine_workers()
-        cluster = _local_cluster(max(1, min(count, len(todo))))
+        count = max(1, min(workers or _machine_workers(), len(todo)))
+        cluster = _local_cluster(count)
         client = Client(cluster)
         info.update(mode="LocalCluster", workers=count)
     else:
