@@ -59,10 +59,20 @@ nb_merge_streams = True
 nb_render_image_options = {"align": "center"}
 
 # A lecturer who publishes the site without the worked solutions builds it with
-# FORMATION_BLOCKS_DOCS_SOLUTIONS=0 (the toctree entry is then dropped silently).
-if os.environ.get("FORMATION_BLOCKS_DOCS_SOLUTIONS", "1") == "0":
+# FORMATION_BLOCKS_DOCS_SOLUTIONS=0: solutions/ is not read, and every page drops what
+# it writes between <!-- solutions --> and <!-- /solutions --> (the front page's
+# paragraph and toctree that point there), so nothing links to pages that are not built.
+WITH_SOLUTIONS = os.environ.get("FORMATION_BLOCKS_DOCS_SOLUTIONS", "1") != "0"
+if not WITH_SOLUTIONS:
     exclude_patterns.append("solutions")
-    suppress_warnings = ["toc.excluded"]
+_SOLUTIONS_ONLY = re.compile(r"<!-- solutions -->\n.*?<!-- /solutions -->\n", re.S)
+
+
+def _drop_solutions_text(app, docname, source):
+    """Without the solutions, remove the marked passages that mention or link them."""
+    if not WITH_SOLUTIONS:
+        source[0] = _SOLUTIONS_ONLY.sub("", source[0])
+
 
 # ---------------------------------------------------------------- API reference
 autosummary_generate = False  # api.md writes its autodoc directives itself
@@ -158,6 +168,7 @@ def _copy_mathjax(app, exception):
 
 def setup(app):
     app.connect("autodoc-process-docstring", _escape_plain_text_bars)
+    app.connect("source-read", _drop_solutions_text)
     app.connect("builder-inited", _check_api_page)
     app.connect("build-finished", _copy_mathjax)
 

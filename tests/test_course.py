@@ -1,4 +1,4 @@
-"""What a course relies on: notebooks that install safely anywhere."""
+"""What a course relies on: notebooks that install safely anywhere, a site without solutions."""
 
 import json
 import os
@@ -73,3 +73,21 @@ def test_setup_cell_installs_from_the_source_and_says_when_pip_cannot(tmp_path):
     out = _run_setup(tmp_path, source_value=str(wheel))
     assert out.startswith(f"installing formation-blocks from {wheel}\n")
     assert f"pip could not install formation-blocks from {wheel}: check the path or URL" in out
+
+
+def test_no_page_links_the_solutions_outside_the_passages_a_student_build_drops():
+    """FORMATION_BLOCKS_DOCS_SOLUTIONS=0 drops solutions/ and the marked passages (docs/conf.py)."""
+    import re
+
+    marked = re.compile(r"<!-- solutions -->\n.*?<!-- /solutions -->\n", re.S)
+    pages = [p for p in DOCS.rglob("*.md") if "_build" not in p.parts]
+    pages += [p for p in NOTEBOOKS if p.parent.name == "notebooks"]
+    for path in pages:
+        if path.parent.name == "solutions" or path.name == "README.md":
+            continue
+        text = marked.sub("", path.read_text(encoding="utf-8"))
+        assert not re.search(r"solutions/|\bSolutions\b", text), (
+            f"{path.name} mentions the solutions"
+        )
+    assert "<!-- solutions -->" in (DOCS / "index.md").read_text(encoding="utf-8")
+    assert marked.pattern in (DOCS / "conf.py").read_text(encoding="utf-8")
