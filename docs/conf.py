@@ -25,6 +25,9 @@ os.environ["FORMATION_BLOCKS_DOCS_BUILD"] = "1"
 
 import formation_blocks  # noqa: E402
 
+sys.path.insert(0, str(HERE))
+import prose_check  # noqa: E402  (docs/prose_check.py)
+
 project = "formation-blocks"
 author = "formation-blocks developers"
 copyright = "formation-blocks developers (BSD-3-Clause). The thesis: J. Petit, 2016"
@@ -72,6 +75,12 @@ def _drop_solutions_text(app, docname, source):
     """Without the solutions, remove the marked passages that mention or link them."""
     if not WITH_SOLUTIONS:
         source[0] = _SOLUTIONS_ONLY.sub("", source[0])
+
+
+def _insert_prose_checks(app, docname, source):
+    """Assert, in the executed notebook, every number its prose states (docs/prose_check.py)."""
+    if (HERE / f"{docname}.ipynb").is_file():
+        source[0] = prose_check.with_checks_json(source[0], f"{docname}.ipynb")
 
 
 # ---------------------------------------------------------------- API reference
@@ -169,6 +178,7 @@ def _copy_mathjax(app, exception):
 def setup(app):
     app.connect("autodoc-process-docstring", _escape_plain_text_bars)
     app.connect("source-read", _drop_solutions_text)
+    app.connect("source-read", _insert_prose_checks)
     app.connect("builder-inited", _check_api_page)
     app.connect("build-finished", _copy_mathjax)
 

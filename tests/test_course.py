@@ -1,10 +1,13 @@
-"""What a course relies on: notebooks that install safely anywhere, a site without solutions."""
+"""What a course relies on: notebooks that install safely, a site without solutions, true prose."""
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 NOTEBOOKS = sorted((DOCS / "notebooks").glob("*.ipynb")) + sorted(
@@ -91,3 +94,105 @@ def test_no_page_links_the_solutions_outside_the_passages_a_student_build_drops(
         )
     assert "<!-- solutions -->" in (DOCS / "index.md").read_text(encoding="utf-8")
     assert marked.pattern in (DOCS / "conf.py").read_text(encoding="utf-8")
+
+
+def _prose_check():
+    sys.path.insert(0, str(DOCS))
+    try:
+        import prose_check
+    finally:
+        sys.path.remove(str(DOCS))
+    return prose_check
+
+
+def _markdown(source, checks=None):
+    return {"cell_type": "markdown", "metadata": {"check": checks or {}}, "source": source}
+
+
+def _code(source):
+    return {"cell_type": "code", "metadata": {}, "outputs": [], "source": source}
+
+
+def _execute(notebook):
+    """Run a notebook's code cells in order in one namespace, as a kernel would."""
+    namespace = {}
+    for cell in notebook["cells"]:
+        if cell["cell_type"] == "code":
+            exec("".join(cell["source"]), namespace)
+    return namespace
+
+
+def test_prose_check_passes_numbers_the_code_prints_and_fails_one_it_does_not():
+    """The stated digits are the precision; the check runs after the exercise's code."""
+    prose_check = _prose_check()
+    notebook = {
+        "cells": [
+            _markdown(
+                "**Expected result.** J is 79.65 m s, 4 times less.", {"79.65": "J", "4": "q"}
+            ),
+            _code("J = 79.6549\n"),
+            _code("q = 338.7 / J\n"),
+            _markdown("## Next"),
+            _code("J = 0.0  # later cells may reuse a name\n"),
+        ]
+    }
+    checked = prose_check.with_checks(notebook, "nb.ipynb")
+    assert [c["cell_type"] for c in checked["cells"]] == [
+        "markdown",
+        "code",
+        "code",
+        "code",
+        "markdown",
+        "code",
+    ]
+    assert checked["cells"][3]["metadata"]["tags"] == ["remove-cell"]
+    _execute(checked)  # 79.6549 rounds to 79.65, 4.252 to 4
+
+    notebook["cells"][1] = _code("J = 79.66\n")  # off by more than half a unit of 79.65
+    with pytest.raises(
+        AssertionError, match=r"nb.ipynb, markdown cell 0 states 79.65, but J is 79.66"
+    ):
+        _execute(prose_check.with_checks(notebook, "nb.ipynb"))
+
+
+def test_prose_check_refuses_a_number_the_prose_does_not_state():
+    prose_check = _prose_check()
+    cell = _markdown(
+        "falls from 157 to 48 rad/s² (1157 in total)", {"58": "a", "115": "b", "1.5.": "c"}
+    )
+    problems = prose_check.problems(cell)
+    assert "'58' is checked but the prose does not state it" in problems
+    assert "'115' is checked but the prose does not state it" in problems  # not inside 1157
+    assert any("'1.5.' is not a number" in p for p in problems)
+    assert prose_check.tolerance("157") == 0.5 and prose_check.tolerance("2e-10") == 5e-11
+    assert prose_check.tolerance("1.55") == pytest.approx(0.005)
+
+
+def test_solutions_state_only_checked_numbers_in_the_exercises_that_were_wrong():
+    """Every checked cell is well formed; these exercises' results are all checked."""
+    prose_check = _prose_check()
+    for path in NOTEBOOKS:
+        for cell in _cells(path):
+            if cell["cell_type"] == "markdown":
+                assert prose_check.problems(cell) == [], path.name
+    required = {
+        "04_reference_controller_qp_solutions.ipynb": ["## Exercise 2"],
+        "06_build_your_own_solutions.ipynb": ["## Exercise 4", "## Exercise 5"],
+    }
+    for name, headings in required.items():
+        cells = _cells(DOCS / "solutions" / name)
+        for heading in headings:
+            (cell,) = [c for c in cells if "".join(c["source"]).startswith(heading)]
+            result = "".join(cell["source"]).split("**Expected result.**")[1]
+            stated = set(re.findall(r"(?<![\w.^{-])\d+(?:\.\d+)?(?![\w.])", result))
+            settings = {
+                "0",
+                "1",
+                "1.5",
+                "2",
+                "3",
+                "12",
+                "24",
+            }  # the exercise's inputs, not results
+            unchecked = stated - set(cell["metadata"]["check"]) - settings
+            assert not unchecked, f"{name} {heading}: {sorted(unchecked)} not checked"
