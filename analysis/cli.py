@@ -85,6 +85,11 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "RK4 step-size study on the thesis run (how the engine's default step was chosen)",
     ),
     Subcommand(
+        "course-kit",
+        "formation_blocks.analysis.course_kit",
+        "what a lecturer hands out: the wheel, student notebooks, the offline site, solutions",
+    ),
+    Subcommand(
         "cache",
         "formation_blocks.analysis.cache",
         "the compile cache of the vectorised C: --info shows it, --clear empties it",

@@ -1,0 +1,84 @@
+"""The course kit end to end: build it, then use it as a student on a bare Python would."""
+
+import json
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Executes the kit's notebooks in order in one environment, the way a student opens
+# them one after the other; prints, per notebook, the setup cell's output and errors.
+RUNNER = r"""
+import json, sys
+from pathlib import Path
+import nbformat
+from nbclient import NotebookClient
+
+folder = Path(sys.argv[1])
+report = {}
+for path in sorted(folder.glob("*.ipynb")):
+    nb = nbformat.read(path, as_version=4)
+    NotebookClient(nb, timeout=600, kernel_name="python3", allow_errors=True,
+                   resources={"metadata": {"path": str(folder)}}).execute()
+    setup = "".join(o.get("text", "") for o in nb.cells[1].outputs)
+    errors = [f"{o['ename']}: {o['evalue']}" for c in nb.cells if c.cell_type == "code"
+              for o in c.outputs if o.output_type == "error"]
+    report[path.name] = {"setup": setup, "errors": errors}
+print(json.dumps(report))
+"""
+
+
+@pytest.mark.slow
+def test_a_kit_installs_from_its_wheel_on_a_bare_python_and_every_notebook_runs(tmp_path):
+    """No formation-blocks, no checkout: the first notebook's setup cell installs the wheel."""
+    kit = tmp_path / "kit"
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("FORMATION_BLOCKS_SOURCE", "PYTHONPATH")
+    }
+    env.pop("MPLBACKEND", None)
+    built = subprocess.run(
+        [sys.executable, "-m", "formation_blocks.analysis.cli", "course-kit", "--out", str(kit),
+         "--no-site"],
+        capture_output=True, text=True, env=env,
+    )  # fmt: skip
+    assert built.returncode == 0, built.stderr
+    wheel = sorted((kit / "notebooks").glob("formation_blocks-*.whl"))
+    assert len(wheel) == 1
+    wheel = wheel[0].name
+    students = sorted(p.name for p in (kit / "notebooks").glob("*.ipynb"))
+    assert students == sorted(p.name for p in (ROOT / "docs" / "notebooks").glob("*.ipynb"))
+    assert not any("solutions" in name for name in students)
+    assert len(list((kit / "instructor" / "solutions").glob("*.ipynb"))) == len(students)
+    readme = (kit / "README.md").read_text(encoding="utf-8")
+    for needed in (wheel, ".venv\\Scripts\\Activate.ps1", ". .venv/bin/activate", "3.11"):
+        assert needed in readme
+    for name in students:
+        cells = json.loads((kit / "notebooks" / name).read_text(encoding="utf-8"))["cells"]
+        assert f'FORMATION_BLOCKS_SOURCE = "{wheel}"' in "".join(cells[1]["source"])
+        assert all(not c.get("outputs") for c in cells if c["cell_type"] == "code")
+
+    python = tmp_path / "venv" / "bin" / "python"
+    venv.create(tmp_path / "venv", with_pip=True)
+    pip = [str(python), "-m", "pip", "install", "-q", "ipykernel", "nbclient"]
+    subprocess.run(pip, check=True, capture_output=True, env=env)
+    kernel = [str(python), "-m", "ipykernel", "install", "--prefix", str(tmp_path / "venv")]
+    subprocess.run([*kernel, "--name", "python3"], check=True, capture_output=True, env=env)
+    assert subprocess.run([str(python), "-c", "import formation_blocks"], env=env).returncode
+
+    env["JUPYTER_PATH"] = str(tmp_path / "venv" / "share" / "jupyter")
+    run = subprocess.run(
+        [str(python), "-c", RUNNER, str(kit / "notebooks")],
+        capture_output=True, text=True, env=env, cwd=tmp_path,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads(run.stdout.splitlines()[-1])
+    first, *others = students
+    assert report[first]["setup"] == f"installing formation-blocks from {wheel}\n"
+    for name in others:
+        assert report[name]["setup"] == "", name  # installed by the first: nothing to do
+    assert {name: r["errors"] for name, r in report.items() if r["errors"]} == {}
