@@ -110,7 +110,7 @@ def thesis_benchmark(ct_horizon: float = 12.0, repeat: int = 3) -> dict:
     import control as ct
 
     import formation_blocks as fb
-    from formation_blocks.engine import DEFAULT_DT, compile_model
+    from formation_blocks.engine.model import DEFAULT_DT, compile_model
 
     timepts = np.linspace(0.0, 12.0, 1201)
     sys_ = fb.formation_system(correction=True)
@@ -169,7 +169,7 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | Non
     (item 4); its child process does not count in this process's peak RSS.
     """
     import formation_blocks as fb
-    from formation_blocks.engine import DEFAULT_DT, compile_model
+    from formation_blocks.engine.model import DEFAULT_DT, compile_model
 
     start, cpu = time.perf_counter(), time.process_time()
     graph = fb.CommunicationGraph.erdos_renyi_tree(n, rng=seed)
@@ -220,7 +220,7 @@ def params_reuse_benchmark(sets: int = 50, duration: float = 12.0) -> dict:
     the first: the parameters are inputs of the compiled functions).
     """
     import formation_blocks as fb
-    from formation_blocks.engine import compile_model, compile_stats
+    from formation_blocks.engine.model import compile_model, compile_stats
 
     diagram = fb.formation_diagram(correction=True)
     x0 = diagram.info["initial_state"]
@@ -373,7 +373,7 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     ``repeat`` runs in ``time.process_time``; ``ratio`` is against ``thesis``.
     """
     import formation_blocks as fb
-    from formation_blocks.governors import GOVERNORS
+    from formation_blocks.blocks.governors import GOVERNORS
 
     timepts = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
     out: dict = {"duration_s": duration, "kinds": {}}
@@ -497,8 +497,8 @@ def sweep_breakdown(duration: float = 12.0, repeat: int = 3) -> dict:
         ``qp_solves_per_run``, ``qp_us_per_solve_in_run``, ``qp_share_of_simulate``.
     """
     import formation_blocks as fb
-    from formation_blocks.engine import compile_model
-    from formation_blocks.experiment import measure_run
+    from formation_blocks.engine.model import compile_model
+    from formation_blocks.run import measure_run
 
     def best(fun):
         times = []
@@ -559,7 +559,7 @@ def sweep_benchmark(
     import xarray as xr
 
     import formation_blocks as fb
-    from formation_blocks.sweeps import sweep
+    from formation_blocks.sweeps.runner import sweep
 
     from .sweep import dask_processes
 
@@ -620,7 +620,7 @@ def sweep_rss_point(runs: int) -> dict:
     """Peak RSS of a ``runs``-run sweep (1 s runs), this process and its largest worker."""
     import tempfile
 
-    from formation_blocks.sweeps import sweep
+    from formation_blocks.sweeps.runner import sweep
 
     with tempfile.TemporaryDirectory() as tmp:
         w = time.perf_counter()
@@ -975,7 +975,7 @@ def main(args: argparse.Namespace) -> int:
         raise InputError(f"--sizes {args.sizes!r}: expected integers like 10,100,1000") from None
     if not sizes or min(sizes) < 1:
         raise InputError("--sizes: give at least one positive swarm size")
-    from formation_blocks.scenario import MAX_VEHICLES
+    from formation_blocks.run import MAX_VEHICLES
 
     if max(sizes) > MAX_VEHICLES:
         raise InputError(

@@ -1,7 +1,7 @@
 """Benchmark: microseconds per evaluation of the reference-controller correction QP.
 
 Run ``python -m analysis.benchmark_reference_qp [--cases N]``. For each CasADi
-conic plugin it evaluates :func:`formation_blocks.reference_control.correction_function`
+conic plugin it evaluates :func:`formation_blocks.blocks.reference.correction_function`
 (the same function the block calls) on three sets of random instants, all
 inside one mapped CasADi call so Python overhead is not counted:
 
@@ -22,7 +22,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from formation_blocks.reference_control import correction_function
+from formation_blocks.blocks.reference import correction_function
 
 PLUGINS = ("daqp", "qpoases", "osqp", "highs")
 D_MAX = np.array([1.5, 1.0, 0.5])

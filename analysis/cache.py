@@ -1,7 +1,7 @@
 """The compile cache of the vectorised C: ``formation-blocks cache --info`` / ``--clear``.
 
 Swarm runs of 32 or more identical blocks are compiled to C once and the
-libraries kept in a per-user cache (:mod:`formation_blocks._simd`):
+libraries kept in a per-user cache (:mod:`formation_blocks.engine.codegen.simd`):
 ``$FORMATION_BLOCKS_CACHE`` if set, else ``<user cache dir>/formation-blocks/simd``
 (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux). ``--info`` prints the folder,
 whether it is private to you, the compiler and every library with its size
@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from formation_blocks import _simd
+from formation_blocks.engine.codegen import simd as _simd
 
 from . import InputError
 

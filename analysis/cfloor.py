@@ -140,7 +140,7 @@ def floor_case(diagram, trajectory=None) -> FloorCase:
     ValueError
         For networked links or a trajectory that is not piecewise constant.
     """
-    from formation_blocks.trajectory import THESIS_TRAJECTORY, PiecewiseConstantTrajectory
+    from formation_blocks.blocks.trajectory import THESIS_TRAJECTORY, PiecewiseConstantTrajectory
 
     info = diagram.info
     if info.get("links") != "ideal":

@@ -52,20 +52,13 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_blocks._tables import markdown_table
-from formation_blocks.consensus import NetworkedLinks, true_max_distance
-from formation_blocks.conventions import conventions_summary, summary_entry
-from formation_blocks.engine import DEFAULT_DT
-from formation_blocks.experiment import (
-    OUTPUT_STEP,
-    THESIS_DURATION,
-    DurationError,
-    FormationRun,
-    check_duration,
-    run_formation,
-)
+from formation_blocks.blocks.consensus import NetworkedLinks, true_max_distance
+from formation_blocks.blocks.graph import THESIS_TREE
+from formation_blocks.blocks.trajectory import THESIS_TRAJECTORY
+from formation_blocks.core.conventions import conventions_summary, summary_entry
+from formation_blocks.core.tables import markdown_table
+from formation_blocks.engine.model import DEFAULT_DT
 from formation_blocks.formation import formation_diagram
-from formation_blocks.graph import THESIS_TREE
 from formation_blocks.metrics import (
     MANOEUVRE_KEYS,
     MANOEUVRE_UNITS,
@@ -73,7 +66,14 @@ from formation_blocks.metrics import (
     limit_violation,
     signal,
 )
-from formation_blocks.trajectory import THESIS_TRAJECTORY
+from formation_blocks.run import (
+    OUTPUT_STEP,
+    THESIS_DURATION,
+    DurationError,
+    FormationRun,
+    check_duration,
+    run_formation,
+)
 
 from . import InputError, atomic_output_dir, jsonable, raise_if_signalled, write_json
 from . import figures as fig
@@ -251,7 +251,7 @@ def thesis_runs(
     duration : float, optional
         Simulated time [s] (thesis: 12).
     dt : float, optional
-        Integrator step [s] (engine default :data:`formation_blocks.engine.DEFAULT_DT`).
+        Integrator step [s] (engine default :data:`formation_blocks.engine.model.DEFAULT_DT`).
     output_step : float, optional
         Spacing of the reported samples [s].
     progress : callable, optional
@@ -562,7 +562,7 @@ def _run_summary(run: FormationRun) -> dict:
 
 
 def _conventions(runs: Chapter5Runs, overrides: dict) -> dict:
-    """ERRATA E1-E10 and C1-C10 (:mod:`formation_blocks.conventions`) with the values used."""
+    """ERRATA E1-E10 and C1-C10 (:mod:`formation_blocks.core.conventions`) with the values used."""
     info = runs.with_correction.diagram.info
     net_info = runs.networked.diagram.info
     quad, gains, ctrl, graph = (

@@ -121,7 +121,7 @@ def _raise_interrupt(signum, frame):
 
 def build_parser(subcommands: Sequence[Subcommand] = SUBCOMMANDS) -> argparse.ArgumentParser:
     """The argument parser, with one subparser per entry of ``subcommands``."""
-    from formation_blocks import __version__
+    from formation_blocks._version import __version__
 
     parser = argparse.ArgumentParser(
         prog=PROG,
@@ -217,8 +217,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return status
 
     try:
-        from formation_blocks._simd import UnsafeCacheError
-        from formation_blocks.engine import SimulationError
+        from formation_blocks.engine.codegen.simd import UnsafeCacheError
+        from formation_blocks.engine.model import SimulationError
 
         from . import InputError
 

@@ -4,7 +4,7 @@ The thesis run (n = 6, 12 s, ideal links) with and without correction is
 simulated with fixed-step RK4 at steps from 10 ms down to a fine reference.
 For every step it reports the error against the finest run in J_total, in
 the vehicle positions r_i (max over time and vehicles) and in the required
-accelerations, and the wall time. :data:`formation_blocks.engine.DEFAULT_DT`
+accelerations, and the wall time. :data:`formation_blocks.engine.model.DEFAULT_DT`
 is the largest step whose J_total error is below 1e-5 (relative) and whose
 position error is below 1 cm in both runs; the table is in
 ``docs/engine.md``.
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_blocks._tables import markdown_table
+from formation_blocks.core.tables import markdown_table
 
 from . import atomic_output_dir, write_json
 

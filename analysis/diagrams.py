@@ -1,9 +1,9 @@
 """The documentation's block diagrams: Figures 3.4, 4.3, 4.7 and a plain loop.
 
 ``python -m formation_blocks.analysis.diagrams [folder]`` (or ``python -m
-formation_blocks.diagram_view [folder]``) redraws them into
+formation_blocks.viz.diagram_view [folder]``) redraws them into
 ``docs/_static/diagrams``. The drawing itself is :func:`formation_blocks.block_diagram`;
-the Figure 4.7 models are in :mod:`formation_blocks.reference_control`.
+the Figure 4.7 models are in :mod:`formation_blocks.blocks.reference`.
 """
 
 from __future__ import annotations
@@ -13,13 +13,13 @@ from pathlib import Path
 
 import control as ct
 
-from formation_blocks.diagram_view import block_diagram
-from formation_blocks.formation import formation_system
-from formation_blocks.reference_control import (
+from formation_blocks.blocks.control import closed_loop_vehicle
+from formation_blocks.blocks.reference import (
     reference_controller_internals,
     reference_controller_structure,
 )
-from formation_blocks.vehicle_control import closed_loop_vehicle
+from formation_blocks.formation import formation_system
+from formation_blocks.viz.diagram_view import block_diagram
 
 __all__ = ["plain_feedback_example", "save_thesis_diagrams"]
 

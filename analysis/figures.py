@@ -1,14 +1,14 @@
 """Figures of thesis Chapter 5 (Figures 5.4-5.20), drawn from formation responses.
 
 Every function takes the python-control ``TimeResponseData`` of a formation
-run (:func:`formation_blocks.experiment.run_formation`), reads its named
+run (:func:`formation_blocks.run.run_formation`), reads its named
 outputs with :func:`formation_blocks.metrics.signal` and returns a
 :class:`matplotlib.figure.Figure` (no pyplot: safe in scripts, tests and
 worker processes). Nothing here computes a model equation: the curves are the
 model's own outputs, the performance integrals come from
 :mod:`formation_blocks.metrics`, the frame orientation of the 3-D snapshots from
-:func:`formation_blocks.rotations.rotation_matrix` and the true maximum
-distances from :func:`formation_blocks.consensus.true_max_distance`.
+:func:`formation_blocks.core.rotations.rotation_matrix` and the true maximum
+distances from :func:`formation_blocks.blocks.consensus.true_max_distance`.
 
 Each figure has a title naming the thesis figure, axis labels with units and a
 legend. :func:`save_figure` writes one at the resolution the study uses.
@@ -25,16 +25,16 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-from formation_blocks.animation import vehicle_colors
-from formation_blocks.consensus import true_max_distance
-from formation_blocks.graph import CommunicationGraph
+from formation_blocks.blocks.consensus import true_max_distance
+from formation_blocks.blocks.graph import CommunicationGraph
+from formation_blocks.core.rotations import rotation_matrix
 from formation_blocks.metrics import (
     formation_performance,
     limit_violation,
     signal,
     vehicle_count,
 )
-from formation_blocks.rotations import rotation_matrix
+from formation_blocks.viz.animation import vehicle_colors
 
 __all__ = [
     "plain_text",

@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_blocks.experiment import THESIS_DURATION
 from formation_blocks.metrics import signal
+from formation_blocks.run import THESIS_DURATION
 
 from . import jsonable, write_json
 from .chapter5 import thesis_runs

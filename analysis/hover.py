@@ -4,7 +4,7 @@ What it does, in order:
 
 1. **Hover equilibrium** of :func:`formation_blocks.closed_loop_vehicle`, found by
    ``ct.find_operating_point`` (not assumed), and its **exact linearization**
-   (:func:`formation_blocks.linearization.linearize`, CasADi AD).
+   (:func:`formation_blocks.core.linearization.linearize`, CasADi AD).
 2. **Loop poles**: the diagonal block of ``A`` on the states of each loop of
    Figure 3.4 -- altitude (z, zdot), yaw (psi, psidot), x (x, xdot, theta,
    thetadot), y (y, ydot, phi, phidot) -- with damping ratio and natural
@@ -39,8 +39,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import formation_blocks as fb
-from formation_blocks.conventions import conventions_summary, summary_entry
-from formation_blocks.linearization import linearize, loop_coupling, loop_poles
+from formation_blocks.core.conventions import conventions_summary, summary_entry
+from formation_blocks.core.linearization import linearize, loop_coupling, loop_poles
 
 from . import InputError, atomic_output_dir, jsonable, write_json
 
@@ -183,7 +183,7 @@ class LoopAnalysis:
     characteristic_polynomial : ndarray
         Coefficients of det(sI - A_loop), highest power first.
     coupling : dict
-        :func:`formation_blocks.linearization.loop_coupling` of the loop.
+        :func:`formation_blocks.core.linearization.loop_coupling` of the loop.
     """
 
     name: str

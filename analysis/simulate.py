@@ -1,6 +1,6 @@
 """Run one scenario file: ``formation-blocks simulate SCENARIO.toml --out DIR`` (issue 4).
 
-The scenario format is :mod:`formation_blocks.scenario` (guide:
+The scenario format is :mod:`formation_blocks.scenario.model` (guide:
 ``docs/scenarios.md``). ``SCENARIO`` is a TOML file or the name of a shipped
 example (``thesis``, ``no_correction``, ``circle_networked``,
 ``random_graph_grid``, ``slow_trajectory``; ``--list`` shows them).
@@ -50,17 +50,17 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from formation_blocks._tables import markdown_table
-from formation_blocks.animation import vehicle_colors
-from formation_blocks.engine import SimulationError
-from formation_blocks.experiment import FormationRun
+from formation_blocks.core.tables import markdown_table
+from formation_blocks.engine.model import SimulationError
 from formation_blocks.metrics import (
     MANOEUVRE_UNITS,
     formation_performance,
     position_errors,
     signal,
 )
-from formation_blocks.scenario import Scenario, ScenarioError, list_scenarios, load_scenario
+from formation_blocks.run import FormationRun
+from formation_blocks.scenario.model import Scenario, ScenarioError, list_scenarios, load_scenario
+from formation_blocks.viz.animation import vehicle_colors
 
 from . import EXIT_SIMULATION, InputError, atomic_output_dir, jsonable, write_json
 from .figures import plain_text

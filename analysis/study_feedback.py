@@ -55,7 +55,7 @@ SPEC = {
         "correction.enabled": [True, False],
     },
 }
-"""The sweep (the form of a sweep file, see :mod:`formation_blocks.sweeps`)."""
+"""The sweep (the form of a sweep file, see :mod:`formation_blocks.sweeps.runner`)."""
 
 QUICK_SPEC = {
     **SPEC,

@@ -1,6 +1,6 @@
 """Reference governors compared: ``formation-blocks study governors --out DIR``.
 
-Every governor of :mod:`formation_blocks.governors` (``thesis``, ``anti_windup``,
+Every governor of :mod:`formation_blocks.blocks.governors` (``thesis``, ``anti_windup``,
 ``regularized``, ``per_vehicle``, ``mpc``) flies a set of manoeuvres:
 
 ``thesis_20s``   the Chapter 5 run (5.5)-(5.10) extended to 20 s, so the turn can finish;
@@ -31,8 +31,10 @@ from pathlib import Path
 import numpy as np
 
 import formation_blocks as fb
-from formation_blocks._symbolic import symbolic_block
-from formation_blocks.governors import GOVERNORS
+from formation_blocks.blocks.governors import GOVERNORS
+from formation_blocks.blocks.shapes import circle, grid
+from formation_blocks.blocks.trajectory import THESIS_TRAJECTORY, PiecewiseConstantTrajectory
+from formation_blocks.core.adapt import symbolic_block
 from formation_blocks.metrics import (
     MANOEUVRE_UNITS,
     formation_performance,
@@ -40,8 +42,6 @@ from formation_blocks.metrics import (
     signal,
     vehicle_limit_violation,
 )
-from formation_blocks.shapes import circle, grid
-from formation_blocks.trajectory import THESIS_TRAJECTORY, PiecewiseConstantTrajectory
 
 from . import InputError, atomic_output_dir, write_json
 

@@ -2,9 +2,9 @@
 
 ``formation-blocks study network --out DIR`` flies the thesis experiment (12 s,
 line of six, trajectory (5.5)-(5.10)) over modelled networks
-(:mod:`formation_blocks.network`) and faults (:mod:`formation_blocks.faults`),
+(:mod:`formation_blocks.network.model`) and faults (:mod:`formation_blocks.network.faults`),
 each condition with and without correction, on the thesis tree and on random
-trees. It is a set of ordinary sweeps (:mod:`formation_blocks.sweeps`, one
+trees. It is a set of ordinary sweeps (:mod:`formation_blocks.sweeps.runner`, one
 folder each, ``DIR/<part>/results.zarr`` with its own figures and summary):
 
 ``ideal``       ideal links (ERRATA C4), the thesis numbers 338.7 / 79.65;
@@ -81,7 +81,7 @@ def graph_cases(random_trees: int = 2) -> dict[str, dict]:
 
 
 def _graph(case: dict):
-    from formation_blocks.sweeps import build_scenario
+    from formation_blocks.sweeps.runner import build_scenario
 
     return build_scenario(BASE, case).communication_graph
 
@@ -144,7 +144,7 @@ def specs(quick: bool = False, random_trees: int = 2) -> dict[str, dict]:
     Returns
     -------
     dict
-        Part name -> sweep dict (:func:`formation_blocks.sweeps.load_sweep`).
+        Part name -> sweep dict (:func:`formation_blocks.sweeps.runner.load_sweep`).
     """
     graphs = graph_cases(0 if quick else random_trees)
     corr = {"correction.enabled": [True, False]}
@@ -439,7 +439,7 @@ def _bar_figure(rows, kind, title, path):
 def _margin_figure(graphs, path):
     import matplotlib.pyplot as plt
 
-    from formation_blocks.delay_margin import delay_margin, radius_formula
+    from formation_blocks.network.delay_margin import delay_margin, radius_formula
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     rounds = np.arange(0, 10)
@@ -524,7 +524,7 @@ def run(
     import matplotlib
 
     matplotlib.use("Agg")
-    from formation_blocks.sweeps import SMALL_SWEEP, _machine_workers, load_sweep
+    from formation_blocks.sweeps.runner import SMALL_SWEEP, _machine_workers, load_sweep
 
     from .sweep import run_sweep
 
@@ -565,7 +565,7 @@ def _pending(parsed: dict, out: Path) -> int:
     """Runs of the parts not stored yet in ``out`` (what a resumed study still has to run)."""
     import xarray as xr
 
-    from formation_blocks.sweeps import STORE_NAME
+    from formation_blocks.sweeps.runner import STORE_NAME
 
     count = 0
     for name, spec in parsed.items():
@@ -654,7 +654,7 @@ def _span(values, unit: str = "", fmt: str = "{:+.0f}") -> str:
 
 def _findings(rows, graphs, margin) -> dict:
     """The numbers the verdict quotes, per graph and correction setting."""
-    from formation_blocks.delay_margin import _modes
+    from formation_blocks.network.delay_margin import _modes
 
     out: dict = {"graphs": {}}
     for g, graph in graphs:

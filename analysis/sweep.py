@@ -134,7 +134,7 @@ def run_sweep(
     -------
     xarray.Dataset
     """
-    from formation_blocks.sweeps import SweepError, sweep
+    from formation_blocks.sweeps.runner import SweepError, sweep
 
     options = {}
     if args is not None:
@@ -201,7 +201,7 @@ def dask_processes(workers: int = 2, folder=None, timeout: float = 120.0):
 
     from distributed import Client
 
-    from formation_blocks.sweeps import DASK_CONFIG
+    from formation_blocks.sweeps.runner import DASK_CONFIG
 
     env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
     for key, value in DASK_CONFIG.items():  # as a local cluster of a sweep runs
@@ -342,7 +342,7 @@ def _tick_style(labels) -> dict:
 
 def _label(value) -> str:
     if isinstance(value, Mapping | list):  # a table value: its TOML text, as in the store
-        from formation_blocks.sweeps import _toml_value
+        from formation_blocks.sweeps.runner import _toml_value
 
         return _toml_value(value)
     if isinstance(value, bool | np.bool_):
@@ -605,7 +605,7 @@ def format_summary(ds, table, figures: list[str], out: Path | None = None) -> st
 
 
 def conventions_section(ds, table, per_axis: int = 8) -> list[str]:
-    """The ERRATA entries the runs used (:mod:`formation_blocks.conventions`), as markdown.
+    """The ERRATA entries the runs used (:mod:`formation_blocks.core.conventions`), as markdown.
 
     Each entry's text is read from the runs' own scenarios
     (:meth:`formation_blocks.Scenario.conventions`, the one copy); an entry
@@ -627,8 +627,8 @@ def conventions_section(ds, table, per_axis: int = 8) -> list[str]:
     list of str
         The lines of the section; empty when no run is stored.
     """
-    from formation_blocks.conventions import ENTRIES
-    from formation_blocks.scenario import Scenario
+    from formation_blocks.core.conventions import ENTRIES
+    from formation_blocks.scenario.model import Scenario
 
     if not len(table):
         return []

@@ -4,10 +4,12 @@ The public API is re-exported here; the implementation modules are listed in
 ``docs/`` and each one's docstring says what belongs in it.
 """
 
-from . import _quiet_start  # noqa: F401  first: Ctrl-C while the command imports is quiet
-from ._symbolic import casadi_nlsys, make_function
-from .animation import animate_formation, to_html
-from .consensus import (
+from formation_blocks import (
+    _compat,
+    _quiet_start,  # noqa: F401  first: Ctrl-C while the command imports is quiet
+)
+from formation_blocks._version import __version__
+from formation_blocks.blocks.consensus import (
     NetworkedLinks,
     ideal_links,
     ideal_max_distance,
@@ -16,54 +18,30 @@ from .consensus import (
     reference_consensus,
     true_max_distance,
 )
-from .diagram import Diagram
-from .diagram_view import block_diagram
-from .engine import (
-    CompiledModel,
-    RunStatus,
-    SimulationError,
-    compile_model,
-    linearize,
-    simulate,
+from formation_blocks.blocks.control import (
+    altitude_yaw_controller,
+    attitude_controller,
+    closed_loop_vehicle,
+    position_controller,
 )
-from .experiment import FormationRun, run_formation
-from .faults import LinkAddition, LinkFault, RandomLinkFailures, VehicleFault
-from .figure_style import slide_style, use_slide_style
-from .formation import formation_diagram, formation_initial_state, formation_system
-from .graph import THESIS_TREE, CommunicationGraph
-from .linearization import loop_coupling, loop_poles
-from .metrics import (
-    consensus_performance,
-    formation_performance,
-    limit_violation,
-    run_metrics,
-    signal,
-)
-from .network import GilbertElliott, LinkSettings, NetworkModel
-from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
-from .reference_control import (
+from formation_blocks.blocks.disturbances.wind import WindSettings, wind_disturbance
+from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
+from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
+from formation_blocks.blocks.reference import (
     acceleration_constraint_function,
     reference_controller,
     required_acceleration,
     solve_correction,
 )
-from .rotations import rotation_matrix
-from .shapes import as_shape, circle, grid, line
-from .sweeps import SweepError, load_sweep, sweep
-from .trajectory import (
+from formation_blocks.blocks.shapes import as_shape, circle, grid, line
+from formation_blocks.blocks.trajectory import (
     THESIS_TRAJECTORY,
     TRAJECTORY_PRESETS,
     FunctionTrajectory,
     PiecewiseConstantTrajectory,
     reference_trajectory,
 )
-from .vehicle_control import (
-    altitude_yaw_controller,
-    attitude_controller,
-    closed_loop_vehicle,
-    position_controller,
-)
-from .vehicle_model import (
+from formation_blocks.blocks.vehicle import (
     QUADROTOR_INPUTS,
     QUADROTOR_STATES,
     VEHICLE_DISTURBANCES,
@@ -71,11 +49,43 @@ from .vehicle_model import (
     quadrotor,
     terminal_velocities,
 )
-from .wind import WindSettings, wind_disturbance
+from formation_blocks.core.block import casadi_nlsys, make_function
+from formation_blocks.core.diagram import Diagram
+from formation_blocks.core.linearization import loop_coupling, loop_poles
+from formation_blocks.core.rotations import rotation_matrix
+from formation_blocks.engine.model import (
+    CompiledModel,
+    RunStatus,
+    SimulationError,
+    compile_model,
+    linearize,
+    simulate,
+)
+from formation_blocks.formation import formation_diagram, formation_initial_state, formation_system
+from formation_blocks.metrics import (
+    consensus_performance,
+    formation_performance,
+    limit_violation,
+    run_metrics,
+    signal,
+)
+from formation_blocks.network.faults import (
+    LinkAddition,
+    LinkFault,
+    RandomLinkFailures,
+    VehicleFault,
+)
+from formation_blocks.network.model import GilbertElliott, LinkSettings, NetworkModel
+from formation_blocks.run import FormationRun, run_formation
+from formation_blocks.sweeps.runner import SweepError, load_sweep, sweep
+from formation_blocks.viz.animation import animate_formation, to_html
+from formation_blocks.viz.diagram_view import block_diagram
+from formation_blocks.viz.style import slide_style, use_slide_style
 
-__version__ = "0.1.0"
+_compat.install()  # the flat layout's module paths still import
 
 __all__ = [
+    "__version__",
     "CommunicationGraph",
     "CompiledModel",
     "Diagram",

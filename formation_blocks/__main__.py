@@ -2,6 +2,6 @@
 
 import sys
 
-from .analysis.cli import main
+from formation_blocks.analysis.cli import main
 
 sys.exit(main())

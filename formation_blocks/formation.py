@@ -16,20 +16,20 @@
                                                  [vehicle1..n]  (closed loop of Figure 3.4)
 
 Every block is a python-control I/O system. :func:`formation_diagram` returns
-the blocks and wiring (a :class:`~formation_blocks.diagram.Diagram`);
+the blocks and wiring (a :class:`~formation_blocks.core.diagram.Diagram`);
 :func:`formation_system` returns ``ct.interconnect`` of it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 import warnings
 
 import numpy as np
 
-from ._gc import without_gc
-from .consensus import (
+from formation_blocks.blocks.consensus import (
     NetworkedLinks,
     ideal_links,
     ideal_max_distance,
@@ -37,15 +37,20 @@ from .consensus import (
     max_distance_consensus,
     reference_consensus,
 )
-from .diagram import Diagram
-from .governors import GovernorSettings, reference_stage
-from .graph import THESIS_TREE, CommunicationGraph
-from .params import QuadrotorParams, ReferenceControllerParams, VehicleGains
-from .reference_control import REFERENCE_CONTROLLER_OUTPUTS
-from .shapes import as_shape, line
-from .trajectory import reference_trajectory
-from .vehicle_control import vehicle_stamper
-from .vehicle_model import QUADROTOR_STATES, VEHICLE_DISTURBANCES, disturbance_inputs
+from formation_blocks.blocks.control import vehicle_stamper
+from formation_blocks.blocks.governors import BUILD_READS, GovernorSettings, reference_stage
+from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
+from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
+from formation_blocks.blocks.reference import REFERENCE_CONTROLLER_OUTPUTS
+from formation_blocks.blocks.shapes import as_shape, line
+from formation_blocks.blocks.trajectory import SCALE_PARAM, reference_trajectory
+from formation_blocks.blocks.vehicle import (
+    QUADROTOR_STATES,
+    VEHICLE_DISTURBANCES,
+    disturbance_inputs,
+)
+from formation_blocks.core.diagram import Diagram
+from formation_blocks.engine.nogc import without_gc
 
 __all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
 
@@ -120,10 +125,10 @@ def formation_diagram(
         CasADi QP plugin for the correction.
     network : NetworkedLinks or NetworkModel, optional
         Link sample period for ``links="networked"``; a
-        :class:`~formation_blocks.network.NetworkModel` adds delay, jitter,
+        :class:`~formation_blocks.network.model.NetworkModel` adds delay, jitter,
         loss and per-link periods (one modelled link per directed edge).
     faults : sequence, optional
-        Link and vehicle faults (:mod:`formation_blocks.faults`); they need
+        Link and vehicle faults (:mod:`formation_blocks.network.faults`); they need
         ``links="networked"``.
     vehicle_factory : callable, optional
         ``vehicle_factory(i, name)`` returns vehicle i's closed loop: any
@@ -139,14 +144,14 @@ def formation_diagram(
         Name of the system.
     reference : str
         Reference controller kind, one of
-        :data:`formation_blocks.governors.GOVERNORS`: ``thesis`` (Figure 4.7,
+        :data:`formation_blocks.blocks.governors.GOVERNORS`: ``thesis`` (Figure 4.7,
         default) or a governor of issue 12. ``mpc`` adds a sampled block,
         so its diagram is simulated with :func:`formation_blocks.simulate`.
     governor : GovernorSettings, optional
         Settings of the governors (ignored by ``thesis``).
     disturbances : dict, optional
         Disturbances acting on every vehicle, by name of
-        :data:`~formation_blocks.vehicle_model.VEHICLE_DISTURBANCES`: each
+        :data:`~formation_blocks.blocks.vehicle.VEHICLE_DISTURBANCES`: each
         value is a settings object with a ``block(i, name)`` method (such as
         :class:`~formation_blocks.WindSettings`) or a callable
         ``f(i, name)``, giving vehicle i's source block ``<name><i>``
@@ -166,7 +171,7 @@ def formation_diagram(
     graph = _resolve_graph(graph, n)
     faults = tuple(faults or ())
     if faults:
-        from .faults import check_faults, union_graph
+        from formation_blocks.network.faults import check_faults, union_graph
 
         if links != "networked":
             raise ValueError('faults need links="networked": ideal links cannot fail')
@@ -178,14 +183,14 @@ def formation_diagram(
     gains = gains or VehicleGains()
     controller = controller or ReferenceControllerParams()
     network = network or NetworkedLinks()
-    from .network import NetworkModel
+    from formation_blocks.network.model import NetworkModel
 
     if faults and not isinstance(network, NetworkModel):
         network = NetworkModel(sample_period=network.sample_period)
     modelled = isinstance(network, NetworkModel)
     zeta_windows = None  # a vehicle linked to the VL fails: the VL reads zeta elsewhere
     if faults:
-        from .faults import leader_handover, union_graph
+        from formation_blocks.network.faults import leader_handover, union_graph
 
         detection = network.timeout_rounds * network.sample_period
         handover = leader_handover(graph, faults, detection)
@@ -245,7 +250,7 @@ def formation_diagram(
     failing = {f.vehicle: f for f in faults if type(f).__name__ == "VehicleFault"}
     for i in vehicles:
         if i in failing:  # the failed vehicle's reference: rd until it fails, then its mode
-            from .faults import failure_gate
+            from formation_blocks.network.faults import failure_gate
 
             blocks.append(failure_gate(failing[i], network.sample_period, f"failure_gate{i}"))
             for k, axis in enumerate(("x_des", "y_des", "z_des")):
@@ -280,7 +285,7 @@ def formation_diagram(
             for i in vehicles
         ]
     if links == "networked" and modelled:
-        from .network import modelled_network
+        from formation_blocks.network.model import modelled_network
 
         wiring = modelled_network(graph, network, hops, faults)
         blocks += max_distance + wiring.blocks
@@ -313,7 +318,7 @@ def formation_diagram(
         zeta_source = f"max_distance{leaders[0]}"
         readers = [leaders[0]]
         if zeta_windows is not None:  # from the first VL-linked vehicle still there (faults)
-            from .faults import zeta_select
+            from formation_blocks.network.faults import zeta_select
 
             blocks.append(zeta_select(zeta_windows, network.sample_period, "zeta_select"))
             for slot, i in enumerate(leaders):
@@ -387,8 +392,40 @@ def formation_diagram(
         ignore_outputs=ignore,
         info=info,
     )
+    diagram.info["fixed_params"] = fixed_params(stage.kind, n, bool(faults))
     diagram.info["initial_state"] = formation_initial_state(diagram)
     return diagram
+
+
+def fixed_params(kind: str, n: int, faults: bool) -> frozenset[str]:
+    """The params whose values a formation's build reads and so fixes in the model.
+
+    A block that declares such a param still runs with a call-time value, but the
+    parts of the model built from the value (a governor's plan, a fault's
+    schedule) do not follow it: a run with another value needs its own model.
+
+    Parameters
+    ----------
+    kind : str
+        The reference controller (:data:`~formation_blocks.blocks.governors.BUILD_READS`).
+    n : int
+        Number of vehicles.
+    faults : bool
+        Whether the formation has faults (they read the shape and the trajectory).
+
+    Returns
+    -------
+    frozenset of str
+    """
+    reads = set(BUILD_READS[kind]) | ({"shape", "trajectory"} if faults else set())
+    names = set()
+    if "shape" in reads:
+        names |= {f"r_rel_{i}" for i in range(1, n + 1)}
+    if "trajectory" in reads:
+        names.add(SCALE_PARAM)
+    if "vehicle" in reads:
+        names |= {f.name for f in dataclasses.fields(QuadrotorParams)}
+    return frozenset(names)
 
 
 def formation_system(*args, **kwargs):
@@ -481,8 +518,9 @@ def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.
         A model from :func:`formation_diagram`.
     params : dict, optional
         Parameter values of the run (python-control params, as for
-        :func:`formation_blocks.simulate`); they matter only for added
-        states (a thrust lag's equilibrium is m g at this run's m).
+        :func:`formation_blocks.simulate`): ``r_rel_i`` places vehicle i, and
+        the values set the added states' equilibrium (a thrust lag's is m g
+        at this run's m).
 
     Returns
     -------
@@ -509,8 +547,9 @@ def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.
     where = {b.name: (b, int(start)) for b, start in zip(diagram.blocks, offsets, strict=False)}
     values = diagram.params | dict(params or {})
     solved: list[np.ndarray] = []  # earlier vehicles' added states: the first guess
+    given = dict(params or {})
     for i in range(1, diagram.info["n"] + 1):
-        r = np.asarray(shape[i - 1], dtype=float)
+        r = np.asarray(given.get(f"r_rel_{i}", shape[i - 1]), dtype=float)  # this run's r_rel,i
         veh, start = where[f"vehicle{i}"]
         local = veh.state_index  # the vehicle's own labels, a dict built once per vehicle
         placed = [local.get(f"quadrotor_{axis}") for axis in ("x", "y", "z")]

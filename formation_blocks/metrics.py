@@ -313,7 +313,7 @@ def run_metrics(response, warn: bool = True) -> dict:
 @lru_cache(maxsize=1)
 def _desired_positions_function() -> ca.Function:
     """``(xi, r_rel) -> r^d``, (4.5), taken from the reference consensus block itself."""
-    from .consensus import _consensus_functions
+    from formation_blocks.blocks.consensus import _consensus_functions
 
     output = _consensus_functions()[1]  # p = (kappa, r_rel); rd does not depend on kappa
     xi, r_rel = ca.SX.sym("xi", 6), ca.SX.sym("r_rel", 3)
@@ -340,7 +340,7 @@ def _desired_positions_kernel(build: bool):
     """(4.5) over :data:`DESIRED_BLOCK` columns as compiled C: the kernel, or None.
 
     CasADi writes the block's own function, mapped, as C; it is built with the
-    exact flags of :func:`formation_blocks._simd.compiled` (IEEE arithmetic in
+    exact flags of :func:`formation_blocks.engine.codegen.simd.compiled` (IEEE arithmetic in
     the order written), so it gives the interpreter's numbers bit for bit
     (tested), about 7x faster: the interpreter's Map costs ~0.5 us a column,
     most of a run's metrics. None without a C compiler or with
@@ -348,7 +348,8 @@ def _desired_positions_kernel(build: bool):
     """
     if _KERNEL:
         return _KERNEL[0]
-    from . import _cstep, _simd
+    from formation_blocks.engine.codegen import cstep as _cstep
+    from formation_blocks.engine.codegen import simd as _simd
 
     if not (_cstep.wanted() and _simd.available()):
         _KERNEL.append(None)
@@ -375,7 +376,7 @@ def _kernel_buffer(kernel: ca.Function):
 
 @lru_cache(maxsize=1)
 def _desired_positions_source() -> tuple[ca.Function, str]:
-    from ._cstep import _source
+    from formation_blocks.engine.codegen.cstep import _source
 
     fun = _desired_positions_map(DESIRED_BLOCK)
     return fun, _source(fun)
@@ -439,7 +440,7 @@ def formation_shape(response) -> np.ndarray:
     numpy.ndarray
         Shaped (n, 3) [m].
     """
-    from .rotations import rotation_matrix
+    from formation_blocks.core.rotations import rotation_matrix
 
     n = vehicle_count(response)
     shape = np.zeros((n, 3))
@@ -626,10 +627,10 @@ def vehicle_limit_violation(
     dict
         ``max`` [m/s^2] and ``over_time`` (per sample, the largest amount).
     """
-    from .params import QuadrotorParams
-    from .reference_control import required_acceleration_function
-    from .rotations import rotation_matrix
-    from .vehicle_model import acceleration_limits_function
+    from formation_blocks.blocks.params import QuadrotorParams
+    from formation_blocks.blocks.reference import required_acceleration_function
+    from formation_blocks.blocks.vehicle import acceleration_limits_function
+    from formation_blocks.core.rotations import rotation_matrix
 
     quad_params = quad_params or QuadrotorParams()
     shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)

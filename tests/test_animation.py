@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.animation import (
+from formation_blocks.core.rotations import rotation_matrix
+from formation_blocks.viz.animation import (
     animate_formation,
     formation_frames,
     save_frames,
     to_html,
 )
-from formation_blocks.rotations import rotation_matrix
 
 matplotlib.use("Agg")
 
@@ -108,7 +108,7 @@ def test_bad_arguments_are_rejected(run):
 def test_one_colour_per_vehicle_from_matplotlibs_own_cycles():
     from matplotlib.colors import to_rgba
 
-    from formation_blocks.animation import vehicle_colors
+    from formation_blocks.viz.animation import vehicle_colors
 
     six = vehicle_colors(6)
     assert [to_rgba(c) for c in six] == [to_rgba(f"C{k}") for k in range(6)]  # default cycle

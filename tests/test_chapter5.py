@@ -19,7 +19,7 @@ from matplotlib.image import imread
 
 from formation_blocks.analysis import InputError
 from formation_blocks.analysis import chapter5 as ch5
-from formation_blocks.conventions import ENTRIES
+from formation_blocks.core.conventions import ENTRIES
 
 SHORT = 2.0
 QP_TOLERANCE = 1e-6  # [m/s^2], the with-correction run must stay inside the corridor

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from formation_blocks.analysis import cli
-from formation_blocks.scenario import SCENARIO_DIR
+from formation_blocks.scenario.model import SCENARIO_DIR
 
 EXE = [sys.executable, "-m", "formation_blocks"]
 

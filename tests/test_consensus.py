@@ -6,7 +6,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from formation_blocks.consensus import (
+from formation_blocks.blocks.consensus import (
     NetworkedLinks,
     ideal_links,
     ideal_max_distance,
@@ -14,11 +14,11 @@ from formation_blocks.consensus import (
     reference_consensus,
     true_max_distance,
 )
-from formation_blocks.engine import simulate
+from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
+from formation_blocks.core.rotations import rotation_matrix
+from formation_blocks.engine.model import simulate
 from formation_blocks.formation import formation_diagram
-from formation_blocks.graph import THESIS_TREE, CommunicationGraph
 from formation_blocks.metrics import consensus_performance, signal
-from formation_blocks.rotations import rotation_matrix
 
 KAPPA = 100.0
 SEEDS = range(40)
@@ -177,8 +177,9 @@ def test_bad_consensus_inputs():
 
 def test_stamped_consensus_blocks_are_what_casadi_nlsys_builds():
     """Issue 15: each vehicle's block is stamped from one; it behaves as a fresh one."""
-    from formation_blocks._symbolic import casadi_nlsys, restamp, symbolic_block
-    from formation_blocks.consensus import _consensus_functions, vector_signal
+    from formation_blocks.blocks.consensus import _consensus_functions, vector_signal
+    from formation_blocks.core.adapt import symbolic_block
+    from formation_blocks.core.block import casadi_nlsys, restamp
 
     r = np.array([1.0, -2.0, 0.5])
     a = reference_consensus(r, 40.0, name="consensus7", r_rel_name="r_rel_7")

@@ -31,8 +31,8 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks._symbolic import symbolic_block
-from formation_blocks.linearization import linearize
+from formation_blocks.core.adapt import symbolic_block
+from formation_blocks.core.linearization import linearize
 
 
 @dataclass(frozen=True)
@@ -46,19 +46,19 @@ class Spec:
 
 
 def _graph():
-    from formation_blocks.graph import THESIS_TREE
+    from formation_blocks.blocks.graph import THESIS_TREE
 
     return THESIS_TREE
 
 
 def _links():
-    from formation_blocks.consensus import NetworkedLinks
+    from formation_blocks.blocks.consensus import NetworkedLinks
 
     return NetworkedLinks(0.01)
 
 
 def _network_link_args():
-    from formation_blocks.network import LinkSettings, NetworkModel
+    from formation_blocks.network.model import LinkSettings, NetworkModel
 
     net = NetworkModel(seed=3)
     settings = LinkSettings(delay=(0, 2), loss=0.2)
@@ -67,57 +67,64 @@ def _network_link_args():
 
 
 def _failure_gate_args():
-    from formation_blocks.faults import VehicleFault
+    from formation_blocks.network.faults import VehicleFault
 
     return {"fault": VehicleFault(2, time=2.5, mode="fall"), "sample_period": 0.01}
 
 
 # qualified factory name -> Spec. Add one line per new factory that needs arguments.
 FACTORIES: dict[str, Spec] = {
-    "formation_blocks.vehicle_model.quadrotor": Spec(),
-    "formation_blocks.vehicle_control.altitude_yaw_controller": Spec(),
-    "formation_blocks.vehicle_control.attitude_controller": Spec(),
-    "formation_blocks.vehicle_control.position_controller": Spec(),
-    "formation_blocks.vehicle_control.closed_loop_vehicle": Spec(),
-    "formation_blocks.consensus.reference_consensus": Spec(lambda: {"r_rel": [1.0, -0.5, 0.2]}),
-    "formation_blocks.consensus.ideal_links": Spec(lambda: {"graph": _graph()}),
-    "formation_blocks.consensus.link": Spec(lambda: {"links": _links()}, linearize=False),
-    "formation_blocks.consensus.ideal_max_distance": Spec(lambda: {"n": 3}),
-    "formation_blocks.consensus.max_distance_consensus": Spec(
+    "formation_blocks.blocks.vehicle.quadrotor": Spec(),
+    "formation_blocks.blocks.control.altitude_yaw_controller": Spec(),
+    "formation_blocks.blocks.control.attitude_controller": Spec(),
+    "formation_blocks.blocks.control.position_controller": Spec(),
+    "formation_blocks.blocks.control.closed_loop_vehicle": Spec(),
+    "formation_blocks.blocks.consensus.reference_consensus": Spec(
+        lambda: {"r_rel": [1.0, -0.5, 0.2]}
+    ),
+    "formation_blocks.blocks.consensus.ideal_links": Spec(lambda: {"graph": _graph()}),
+    "formation_blocks.blocks.consensus.link": Spec(lambda: {"links": _links()}, linearize=False),
+    "formation_blocks.blocks.consensus.ideal_max_distance": Spec(lambda: {"n": 3}),
+    "formation_blocks.blocks.consensus.max_distance_consensus": Spec(
         lambda: {"degree": 2, "hops": 3, "links": _links()}, linearize=False
     ),
-    "formation_blocks.network.network_link": Spec(lambda: _network_link_args(), linearize=False),
-    "formation_blocks.network.neighbour_mixer": Spec(
+    "formation_blocks.network.model.network_link": Spec(
+        lambda: _network_link_args(), linearize=False
+    ),
+    "formation_blocks.network.model.neighbour_mixer": Spec(
         lambda: {"weights": [1.0, 1.0, 2.0]}, linearize=False
     ),
-    "formation_blocks.faults.failure_gate": Spec(lambda: _failure_gate_args(), linearize=False),
-    "formation_blocks.faults.zeta_select": Spec(
+    "formation_blocks.network.faults.failure_gate": Spec(
+        lambda: _failure_gate_args(), linearize=False
+    ),
+    "formation_blocks.network.faults.zeta_select": Spec(
         lambda: {"windows": [(0.0, 2.0), (2.3, 1e9)], "sample_period": 0.01}, linearize=False
     ),
-    "formation_blocks.reference_control.reference_controller": Spec(linearize=False),
-    "formation_blocks.trajectory.reference_trajectory": Spec(),
-    "formation_blocks.governors.governor_controller": Spec(
+    "formation_blocks.blocks.reference.reference_controller": Spec(linearize=False),
+    "formation_blocks.blocks.trajectory.reference_trajectory": Spec(),
+    "formation_blocks.blocks.governors.governor_controller": Spec(
         lambda: {"kind": "anti_windup+regularized"}, linearize=False
     ),
-    "formation_blocks.governors.mpc_governor": Spec(linearize=False),
+    "formation_blocks.blocks.governors.mpc_governor": Spec(linearize=False),
     # the example systems the documentation draws (a QP inside: no FD comparison)
-    "formation_blocks.reference_control.reference_controller_structure": Spec(linearize=False),
+    "formation_blocks.blocks.reference.reference_controller_structure": Spec(linearize=False),
     # its NumPy blocks are traced into CasADi: exact AD through the QP's active set, which
     # ct.linearize's finite differences only approximate there
-    "formation_blocks.reference_control.reference_controller_internals": Spec(linearize=False),
+    "formation_blocks.blocks.reference.reference_controller_internals": Spec(linearize=False),
     "formation_blocks.analysis.diagrams.plain_feedback_example": Spec(),
 }
 
 # the blocks of issue 2: these must always be found
 REQUIRED = {
-    "formation_blocks.vehicle_model.quadrotor",
-    "formation_blocks.vehicle_control.altitude_yaw_controller",
-    "formation_blocks.vehicle_control.attitude_controller",
-    "formation_blocks.vehicle_control.position_controller",
-    "formation_blocks.vehicle_control.closed_loop_vehicle",
+    "formation_blocks.blocks.vehicle.quadrotor",
+    "formation_blocks.blocks.control.altitude_yaw_controller",
+    "formation_blocks.blocks.control.attitude_controller",
+    "formation_blocks.blocks.control.position_controller",
+    "formation_blocks.blocks.control.closed_loop_vehicle",
 }
 
 SKIP_MODULES = {"cli"}
+SKIP_PACKAGES = {"core", "engine"}  # the block framework and the engine, not blocks
 EXTRA_MODULES = ("analysis.diagrams",)  # the example loop the documentation draws
 GENERIC_LABEL = re.compile(r"^[uyx]\[\d+\]$")
 
@@ -125,9 +132,18 @@ GENERIC_LABEL = re.compile(r"^[uyx]\[\d+\]$")
 def discover_factories() -> dict[str, Callable]:
     """Public functions of formation_blocks modules that return an I/O system."""
     found = {}
-    names = [i.name for i in pkgutil.iter_modules(fb.__path__)] + list(EXTRA_MODULES)
+    names = [
+        i.name.removeprefix(f"{fb.__name__}.")
+        for i in pkgutil.walk_packages(fb.__path__, f"{fb.__name__}.")
+    ]
+    names = [n for n in names if n.split(".")[0] != "analysis"] + list(EXTRA_MODULES)
     for module_name in names:
-        if module_name.startswith("_") or module_name in SKIP_MODULES:
+        parts = module_name.split(".")
+        if (
+            any(p.startswith("_") for p in parts)
+            or parts[-1] in SKIP_MODULES
+            or parts[0] in SKIP_PACKAGES
+        ):
             continue
         module = importlib.import_module(f"{fb.__name__}.{module_name}")
         for name, obj in vars(module).items():

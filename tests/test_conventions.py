@@ -1,4 +1,4 @@
-"""One typed source for the ERRATA entries (formation_blocks.conventions), read by every summary."""
+"""One typed source for the ERRATA entries (formation_blocks.core.conventions), read by every summary."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from formation_blocks.conventions import (
+from formation_blocks.core.conventions import (
     CONVENTION_IDS,
     ENTRIES,
     ERRATA_IDS,
     conventions_summary,
     summary_entry,
 )
-from formation_blocks.scenario import Scenario
+from formation_blocks.scenario.model import Scenario
 
 ERRATA_PAGE = Path(__file__).resolve().parents[1] / "docs" / "errata.md"
 

@@ -1,4 +1,4 @@
-"""The compiled step (formation_blocks._cstep): the thesis interval as C, QP inside.
+"""The compiled step (formation_blocks.engine.codegen.cstep): the thesis interval as C, QP inside.
 
 Real gcc, real DAQP (the library CasADi ships), real cache. The cache tests use a private
 folder each (FORMATION_BLOCKS_CACHE) and a fresh process to load a damaged library, since a
@@ -19,9 +19,10 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks import _cstep, _simd
-from formation_blocks.engine import CSTEP_MIN_STEPS, compile_model
-from formation_blocks.experiment import measure_run
+from formation_blocks.engine.codegen import cstep as _cstep
+from formation_blocks.engine.codegen import simd as _simd
+from formation_blocks.engine.model import CSTEP_MIN_STEPS, compile_model
+from formation_blocks.run import measure_run
 
 pytestmark = pytest.mark.skipif(
     shutil.which("gcc") is None or os.name != "posix", reason="needs a C compiler (gcc)"
@@ -152,10 +153,10 @@ CHILD = textwrap.dedent(
     """
     import sys, warnings
     import numpy as np
-    from formation_blocks import _cstep
-    from formation_blocks.engine import compile_model
+    from formation_blocks.engine.codegen import cstep as _cstep
+    from formation_blocks.engine.model import compile_model
     warnings.simplefilter("always")
-    from formation_blocks.reference_control import reference_controller_structure
+    from formation_blocks.blocks.reference import reference_controller_structure
     sys_ = reference_controller_structure()
     model = compile_model(sys_, simd=True)
     t = np.linspace(0, 6, 601)
@@ -262,8 +263,8 @@ def test_by_default_the_step_is_loaded_when_built_before_and_built_once_the_mode
     """A fresh cache: no gcc for a few runs (CI, a study of a few runs per structure); the
     library once the model has integrated CSTEP_BUILD_STEPS steps; a new model of the same
     kind then loads it at once. The numbers are the same on every path."""
-    from formation_blocks import engine
-    from formation_blocks.reference_control import reference_controller_structure
+    from formation_blocks.blocks.reference import reference_controller_structure
+    from formation_blocks.engine import model as engine
 
     monkeypatch.setenv(_simd.CACHE_ENV, str(tmp_path / "cache"))
     monkeypatch.setattr(engine, "CSTEP_BUILD_STEPS", 3 * 600)  # three calls of 600 steps

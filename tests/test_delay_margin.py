@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.delay_margin import (
+from formation_blocks.network.delay_margin import (
     consensus_network,
     delay_margin,
     lifted_map,
@@ -12,7 +12,7 @@ from formation_blocks.delay_margin import (
     radius_formula,
     spectral_radius,
 )
-from formation_blocks.network import NetworkModel
+from formation_blocks.network.model import NetworkModel
 
 T = 0.01
 
@@ -82,7 +82,7 @@ def test_bad_arguments_are_named():
 
 
 def test_largest_mode_of_a_swarm_from_the_sparse_matrix_agrees_with_the_dense_one():
-    from formation_blocks import delay_margin as dm
+    from formation_blocks.network import delay_margin as dm
 
     graph = fb.CommunicationGraph.erdos_renyi_tree(dm._DENSE_MODES + 100, rng=3)
     dense = float(np.max(np.abs(dm._modes(graph))))  # eigvalsh of the n x n matrix

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.diagram import Diagram, sparse_wiring
+from formation_blocks.core.diagram import Diagram, sparse_wiring
 
 
 def _static(name, inputs, outputs):

@@ -7,13 +7,13 @@ import pytest
 
 import formation_blocks as fb
 from formation_blocks.analysis.diagrams import plain_feedback_example
-from formation_blocks.diagram_view import (
+from formation_blocks.blocks.reference import reference_controller_structure
+from formation_blocks.viz.diagram_view import (
     BlockDiagramFigure,
     block_diagram,
     compact_signals,
     signal_label,
 )
-from formation_blocks.reference_control import reference_controller_structure
 
 matplotlib.use("Agg")
 

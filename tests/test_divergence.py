@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.engine import MAX_GROWTH, SimulationError, compile_model, simulate
+from formation_blocks.engine.model import MAX_GROWTH, SimulationError, compile_model, simulate
 
 
 def test_kappa_past_the_rk4_limit_is_refused_up_front():
@@ -115,7 +115,7 @@ def test_sizes_are_checked_before_any_allocation():
 def test_rk4_stable_radius_is_inside_the_stability_region():
     """|R(z)| <= 1 on the half-disc of RK4_STABLE_RADIUS (its boundary, by the maximum
     modulus principle), and the half-disc cannot be made much larger."""
-    from formation_blocks.engine import RK4_STABLE_RADIUS, _amplification
+    from formation_blocks.engine.model import RK4_STABLE_RADIUS, _amplification
 
     rho = RK4_STABLE_RADIUS
     arc = rho * np.exp(1j * np.linspace(np.pi / 2, 3 * np.pi / 2, 100001))
@@ -158,7 +158,7 @@ def test_step_check_decides_by_eigenvalues_where_the_norm_proves_nothing(fast, r
 def test_step_check_norm_bounds_the_thesis_eigenvalues():
     """For the thesis model at random sweep gains the proof holds, and it is a true bound:
     every eigenvalue (dense, all of them) has |lambda dt| <= the balanced norm times dt."""
-    from formation_blocks.engine import RK4_STABLE_RADIUS, _balanced_norm
+    from formation_blocks.engine.model import RK4_STABLE_RADIUS, _balanced_norm
 
     diagram = fb.formation_diagram(correction=True)
     model = compile_model(diagram)

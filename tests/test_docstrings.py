@@ -25,7 +25,7 @@ import pytest
 from numpydoc.docscrape import NumpyDocString
 
 import formation_blocks
-from formation_blocks.scenario import attribute_docstrings
+from formation_blocks.scenario.model import attribute_docstrings
 
 # Gaps listed strictly: a fix makes the test XPASS and fail, so the entry must then be removed.
 KNOWN_GAPS: set[str] = set()
@@ -42,7 +42,8 @@ def _module_names():
     for info in pkgutil.walk_packages(formation_blocks.__path__, prefix):
         name = info.name.removeprefix(prefix)
         studies = name.split(".")[0] == "analysis"  # commands; the library part is listed below
-        if not studies and not any(part.startswith("_") for part in name.split(".")):
+        generated = name.startswith("engine.codegen")  # the engine's C generators: internal
+        if not studies and not generated and not any(p.startswith("_") for p in name.split(".")):
             yield name
     yield from EXTRA_MODULES
 
@@ -111,9 +112,13 @@ def _returns_value(fn) -> bool:
 
 def test_the_public_api_is_found():
     names = {p.id for p in PUBLIC}
-    assert {"formation.formation_system", "engine.simulate", "graph.CommunicationGraph"} <= names
     assert {
-        "diagram_view.drawing.block_diagram",
+        "formation.formation_system",
+        "engine.model.simulate",
+        "blocks.graph.CommunicationGraph",
+    } <= names
+    assert {
+        "viz.diagram_view.drawing.block_diagram",
         "analysis.diagrams.save_thesis_diagrams",
     } <= names
     assert len(PUBLIC) > 60

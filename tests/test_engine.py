@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks._symbolic import symbolic_block
-from formation_blocks.diagram import Diagram
-from formation_blocks.engine import SimulationError, compile_model, linearize, simulate
-from formation_blocks.experiment import run_formation
+from formation_blocks.core.adapt import symbolic_block
+from formation_blocks.core.diagram import Diagram
+from formation_blocks.engine.model import SimulationError, compile_model, linearize, simulate
+from formation_blocks.run import run_formation
 
 
 def _ct_response(sys, timepts, u, x0=None):
@@ -154,7 +154,7 @@ def test_bad_arguments():
 
 def test_simd_runs_agree_with_mapped_runs():
     """A 40-vehicle swarm: vectorised C for the vehicle and consensus runs vs Function.map."""
-    from formation_blocks import _simd
+    from formation_blocks.engine.codegen import simd as _simd
 
     if not _simd.available():
         pytest.skip("no C compiler on this machine")

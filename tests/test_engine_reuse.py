@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.engine import compile_model
+from formation_blocks.engine.model import compile_model
 
 
 def _calls(fcn: ca.Function, name: str) -> int:
@@ -75,7 +75,7 @@ def test_parameter_lookup_equals_python_controls_push():
     """The direct lookup gives the vector python-control's _update_params gives."""
     import dataclasses
 
-    from formation_blocks._symbolic import _lookup_params, resolve_params
+    from formation_blocks.core.resolve import _lookup_params, resolve_params
 
     graph = fb.CommunicationGraph.erdos_renyi_tree(5, rng=2)
     diagram = fb.formation_diagram(shape=fb.grid(5), graph=graph, correction=True)

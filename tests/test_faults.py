@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.faults import (
+from formation_blocks.formation import formation_diagram
+from formation_blocks.metrics import signal
+from formation_blocks.network.faults import (
     LinkAddition,
     LinkFault,
     RandomLinkFailures,
@@ -15,9 +17,7 @@ from formation_blocks.faults import (
     reachability,
     union_graph,
 )
-from formation_blocks.formation import formation_diagram
-from formation_blocks.metrics import signal
-from formation_blocks.network import NetworkModel
+from formation_blocks.network.model import NetworkModel
 
 T = 0.01
 
@@ -105,7 +105,7 @@ def test_reachability_of_random_failures_and_additions():
     assert first == reachability(graph, [random], 10.0)  # deterministic for a seed
     assert first["events"], "some edge of the tree fails in 10 s at mttf = 2 s"
     # a new edge 2-5 keeps 3, 4 and 5 reachable when 1-3 fails after it appeared, not before
-    from formation_blocks.faults import union_graph
+    from formation_blocks.network.faults import union_graph
 
     faults = [
         LinkAddition((2, 5), time=1.0),
@@ -160,21 +160,21 @@ def test_invalid_fault_fields_name_the_field():
     ],
 )  # fmt: skip
 def test_fault_tables_of_a_scenario_name_the_key(tables, message):
-    from formation_blocks.scenario import Scenario, ScenarioError
+    from formation_blocks.scenario.model import Scenario, ScenarioError
 
     with pytest.raises(ScenarioError, match="^" + re.escape(message)):
         Scenario.from_dict({"links": {"mode": "networked"}, "faults": tables})
 
 
 def test_faults_need_networked_links_in_a_scenario():
-    from formation_blocks.scenario import Scenario, ScenarioError
+    from formation_blocks.scenario.model import Scenario, ScenarioError
 
     with pytest.raises(ScenarioError, match='^faults: need links.mode = "networked"'):
         Scenario.from_dict({"faults": [{"kind": "vehicle", "vehicle": 2, "time": 1.0}]})
 
 
 def test_fault_tables_build_the_faults_of_the_issue():
-    from formation_blocks.scenario import Scenario
+    from formation_blocks.scenario.model import Scenario
 
     scenario = Scenario.from_dict(
         {
@@ -191,7 +191,7 @@ def test_fault_tables_build_the_faults_of_the_issue():
 
 
 def test_a_scenario_with_network_keys_and_faults_runs_and_reports_them():
-    from formation_blocks.scenario import Scenario
+    from formation_blocks.scenario.model import Scenario
 
     base = {"run": {"duration": 1.0}, "links": {"mode": "networked"}}
     plain = Scenario.from_dict(base).run(warn=False)
@@ -206,7 +206,7 @@ def test_a_scenario_with_network_keys_and_faults_runs_and_reports_them():
 
 
 def test_the_leader_link_passes_to_the_nearest_survivor_when_the_last_vl_vehicle_fails():
-    from formation_blocks.faults import leader_handover
+    from formation_blocks.network.faults import leader_handover
 
     tree = fb.THESIS_TREE  # only vehicle 1 hears the VL; its neighbours are 2 and 3
     assert leader_handover(tree, (VehicleFault(1, 0.5),), 0.21) == (LinkAddition((0, 2), 0.71),)
@@ -224,7 +224,7 @@ def test_the_leader_link_passes_to_the_nearest_survivor_when_the_last_vl_vehicle
 
 
 def test_a_failed_leader_vehicle_hands_zeta_and_the_vl_link_over():
-    from formation_blocks.faults import VehicleFault as Fault
+    from formation_blocks.network.faults import VehicleFault as Fault
 
     run = fb.run_formation(links="networked", duration=2.0, faults=[Fault(1, 0.5)], warn=False)
     timeout = run.diagram.info["network"]["timeout_rounds"] * 0.01
@@ -249,7 +249,7 @@ def test_a_failed_leader_vehicle_hands_zeta_and_the_vl_link_over():
 
 
 def test_a_sweep_keeps_the_numbers_of_a_run_with_faults_and_skips_its_event_records():
-    from formation_blocks.sweeps import _metric_arrays
+    from formation_blocks.sweeps.runner import _metric_arrays
 
     metrics = {
         "J_total": 2.0,
@@ -264,7 +264,7 @@ def test_a_sweep_keeps_the_numbers_of_a_run_with_faults_and_skips_its_event_reco
 def test_random_vl_link_failures_warn_that_the_leader_does_not_hand_over():
     """Item 4 of issue 11: the hand-over answers vehicle failures only; random failures of
     the VL link itself say so when the model is built, and add no hand-over link."""
-    from formation_blocks.faults import LinkAddition, VirtualLeaderLinkWarning
+    from formation_blocks.network.faults import LinkAddition, VirtualLeaderLinkWarning
 
     random_vl = fb.RandomLinkFailures(mttf=1.0, mttr=0.5, seed=3, include_leader=True, horizon=2)
     with pytest.warns(VirtualLeaderLinkWarning, match=r"VL link to vehicle 1 is down"):
@@ -283,7 +283,7 @@ def test_random_vl_link_failures_warn_that_the_leader_does_not_hand_over():
 def test_a_batch_of_a_model_with_constant_outputs_equals_its_single_run():
     """A failed vehicle makes some outputs structurally constant: the batch scatters them
     (they were left as uninitialised memory, up to 1e228, before) and equals the run."""
-    from formation_blocks.engine import compile_model
+    from formation_blocks.engine.model import compile_model
 
     diagram = formation_diagram(
         links="networked", trajectory="hover", network=NetworkModel(timeout=3),

@@ -12,7 +12,7 @@ import pytest
 
 import formation_blocks as fb
 from formation_blocks.analysis import cfloor
-from formation_blocks.trajectory import FunctionTrajectory
+from formation_blocks.blocks.trajectory import FunctionTrajectory
 
 TOL = 1e-9  # [m, rad, m/s, ...]: the two agree to ~1e-13; a wrong term differs by > 1e-3
 

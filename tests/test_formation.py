@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.engine import compile_model, simulate
+from formation_blocks.blocks.graph import CommunicationGraph
+from formation_blocks.blocks.shapes import circle, line
+from formation_blocks.engine.model import compile_model, simulate
 from formation_blocks.formation import formation_diagram, formation_system
-from formation_blocks.graph import CommunicationGraph
 from formation_blocks.metrics import run_metrics, signal
-from formation_blocks.shapes import circle, line
 
 
 def test_thesis_system_labels_and_names():

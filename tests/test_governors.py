@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.governors import (
+from formation_blocks.blocks.governors import (
     GOVERNORS,
     GovernorSettings,
     governor_controller,
@@ -156,7 +156,7 @@ def test_bad_requests_name_the_choice():
 
 
 def test_scenario_key_selects_the_governor():
-    from formation_blocks.scenario import Scenario, ScenarioError
+    from formation_blocks.scenario.model import Scenario, ScenarioError
 
     s = Scenario.from_dict({"correction": {"kind": "anti_windup"}})
     assert s.formation_kwargs()["reference"] == "anti_windup"

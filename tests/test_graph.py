@@ -6,7 +6,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from formation_blocks.graph import THESIS_TREE, CommunicationGraph
+from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
 
 # (2.1): the five-vehicle example of Figure 2.1
 A_EXAMPLE = np.array(
@@ -280,7 +280,7 @@ def test_diameter_agrees_with_networkx(seed):
 
 
 def test_gnp_edges_are_a_fair_sample():
-    from formation_blocks.graph import _gnp_edges
+    from formation_blocks.blocks.graph import _gnp_edges
 
     n, p = 400, 0.05
     rows, cols = _gnp_edges(n, p, np.random.default_rng(3))
@@ -299,7 +299,7 @@ def test_gnp_edges_are_a_fair_sample():
 
 
 def test_a_swarm_graph_never_builds_a_dense_matrix():
-    from formation_blocks.consensus import ideal_links
+    from formation_blocks.blocks.consensus import ideal_links
 
     g = CommunicationGraph.erdos_renyi_tree(2000, p=0.003, rng=0)
     assert g.is_tree() and g.diameter > 0 and g.hops_from_leader().max() > 1
@@ -323,7 +323,7 @@ def test_spanning_tree_from_the_light_edges_is_the_whole_graphs(n, p, seed):
     import scipy.sparse as sp
     from scipy.sparse.csgraph import minimum_spanning_tree
 
-    from formation_blocks.graph import _gnp_edges, _minimum_spanning_tree
+    from formation_blocks.blocks.graph import _gnp_edges, _minimum_spanning_tree
 
     rng = np.random.default_rng(seed)
     rows, cols = _gnp_edges(n, p, rng)
@@ -344,7 +344,7 @@ def _full_procedure_tree(n, p, rng):
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 
-    from formation_blocks.graph import _gnp_edges
+    from formation_blocks.blocks.graph import _gnp_edges
 
     while True:
         rows, cols = _gnp_edges(n, p, rng)
@@ -368,7 +368,7 @@ def test_erdos_renyi_tree_is_the_full_procedures_tree_and_leaves_the_rng_alike(
     generator is rewound and the full path taken."""
     import scipy.sparse as sp
 
-    from formation_blocks import graph as graph_module
+    from formation_blocks.blocks import graph as graph_module
 
     if not shortcut:
         monkeypatch.setattr(graph_module, "_light_threshold", lambda n, p: 0.5 / max(n, 2))

@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks import _simd
-from formation_blocks._compose import compose
-from formation_blocks._symbolic import symbolic_block
-from formation_blocks.consensus import (
+from formation_blocks.blocks.consensus import (
     LINKS_KERNEL_MIN,
     _interleaved,
     ideal_links,
     ideal_max_distance,
 )
-from formation_blocks.diagram import sparse_wiring
-from formation_blocks.engine import compile_model
+from formation_blocks.core.adapt import symbolic_block
+from formation_blocks.core.compose import compose
+from formation_blocks.core.diagram import sparse_wiring
+from formation_blocks.engine.codegen import simd as _simd
+from formation_blocks.engine.model import compile_model
 
 pytestmark = pytest.mark.skipif(not _simd.available(), reason="needs a C compiler")
 
@@ -78,7 +78,7 @@ def test_the_swarm_path_uses_the_kernel_and_gives_the_same_run():
     diagram = fb.formation_diagram(shape=fb.grid(n), graph=graph, correction=True)
     blocks = [symbolic_block(b) for b in diagram.blocks]
     wiring = sparse_wiring(diagram)
-    fast = compose(blocks, *wiring, simd=True)
+    fast = compose(blocks, *wiring, simd=_simd.batched)
     links = next(b for b in blocks if b.kernel is not None)
     plain_links = compose([b if b is not links else _without_kernel(b) for b in blocks],
                           *wiring, simd=True)  # fmt: skip

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
+from formation_blocks.core.rotations import rotation_matrix
 from formation_blocks.metrics import (
     COMPLETION_ATTITUDE_TOL,
     MANOEUVRE_KEYS,
@@ -17,7 +18,6 @@ from formation_blocks.metrics import (
     formation_shape,
     reference_lag,
 )
-from formation_blocks.rotations import rotation_matrix
 
 
 def _response(time, xi_r, xi_c, shape, ddxi_r=None):
@@ -121,7 +121,7 @@ def test_thesis_runs_report_the_manoeuvre(thesis_runs):
 
 def test_a_run_shorter_than_the_measure_is_refused_before_it_runs():
     """J (5.13)-(5.14) integrates from 0.5 s (ERRATA C9): a 0.1 s run has nothing to measure."""
-    from formation_blocks.experiment import DurationError
+    from formation_blocks.run import DurationError
 
     with pytest.raises(DurationError, match=r"0.1 s ends before J .* starts at 0.5 s"):
         fb.run_formation(duration=0.1)
@@ -131,8 +131,9 @@ def test_a_run_shorter_than_the_measure_is_refused_before_it_runs():
 def test_desired_positions_kernel_gives_the_interpreters_numbers_bit_for_bit():
     """(4.5) through the compiled kernel (real gcc), in blocks with a padded last one,
     equals one interpreted evaluation of the block's function exactly; and r^d is
-    r_c + W_R_R(delta) r_rel (the rotation of formation_blocks.rotations)."""
-    from formation_blocks import _simd, metrics
+    r_c + W_R_R(delta) r_rel (the rotation of formation_blocks.core.rotations)."""
+    from formation_blocks import metrics
+    from formation_blocks.engine.codegen import simd as _simd
 
     if not _simd.available():
         pytest.skip("no C compiler")

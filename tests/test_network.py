@@ -1,4 +1,4 @@
-"""Modelled links (formation_blocks.network): delay, jitter, loss, per-link periods."""
+"""Modelled links (formation_blocks.network.model): delay, jitter, loss, per-link periods."""
 
 import re
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks._symbolic import symbolic_block
+from formation_blocks.core.adapt import symbolic_block
 from formation_blocks.formation import formation_diagram
-from formation_blocks.network import (
+from formation_blocks.network.model import (
     NEVER,
     GilbertElliott,
     LinkSettings,
@@ -139,8 +139,8 @@ def test_bad_network_settings_name_the_setting():
 
 
 def test_links_table_keys_build_the_model_and_name_bad_keys():
-    from formation_blocks.consensus import NetworkedLinks
-    from formation_blocks.scenario import Scenario, ScenarioError
+    from formation_blocks.blocks.consensus import NetworkedLinks
+    from formation_blocks.scenario.model import Scenario, ScenarioError
 
     def links(**keys):
         return Scenario.from_dict({"links": {"mode": "networked", **keys}}).links.network

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.engine import compile_model, compile_stats, simulate
-from formation_blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
+from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
+from formation_blocks.engine.model import compile_model, compile_stats, simulate
 
 
 def test_blocks_expose_thesis_values_as_params():
@@ -55,7 +55,7 @@ def test_precedence_call_over_interconnect_over_block(kind):
     else:
         import casadi as ca
 
-        from formation_blocks._symbolic import casadi_nlsys, make_function
+        from formation_blocks.core.block import casadi_nlsys, make_function
 
         upd = make_function("s1_update", lambda t, x, u, q: q.a * x + u, 1, 1, params=["a"])
         out = make_function("s1_output", lambda t, x, u, q: x, 1, 1, params=["a"])

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks._compose import AlgebraicLoopError
+from formation_blocks.core.compose import AlgebraicLoopError
 
 TIGHT = {"rtol": 1e-9, "atol": 1e-11}
 
@@ -424,7 +424,7 @@ def test_a_genuine_algebraic_loop_raises_what_python_control_raises():
 
 def test_numpy_blocks_are_traced_and_honour_params_they_only_get():
     """A plain nlsys written with NumPy is compiled by tracing; params reach it at call time."""
-    from formation_blocks._symbolic import symbolic_block
+    from formation_blocks.core.adapt import symbolic_block
 
     plant = ct.nlsys(lambda t, x, u, p: [p.get("k", 2.0) * np.sin(x[0]) + u[0]], None,
                      states=1, inputs="u", outputs="y", name="plant")  # fmt: skip
@@ -444,7 +444,7 @@ def test_numpy_blocks_are_traced_and_honour_params_they_only_get():
 def test_branches_on_signal_values_are_traced_along_every_path():
     """The steering example's ``if vd != 0`` gain schedule compiles, and both branches agree
     with python-control: vd = 10 (the scheduled gain) and vd = 0 (the other branch)."""
-    from formation_blocks._symbolic import symbolic_block
+    from formation_blocks.core.adapt import symbolic_block
 
     sys = steering_gainsched()
     assert all(symbolic_block(s).compiled for s in sys.syslist)
@@ -465,7 +465,7 @@ def test_branches_on_signal_values_are_traced_along_every_path():
 
 
 def test_a_loop_on_a_symbol_or_a_raise_stays_a_callback():
-    from formation_blocks._symbolic import symbolic_block
+    from formation_blocks.core.adapt import symbolic_block
 
     def count(t, x, u, p):
         n, v = 0, u[0]

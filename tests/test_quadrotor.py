@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.vehicle_model import QUADROTOR_STATES
+from formation_blocks.blocks.vehicle import QUADROTOR_STATES
 
 STATES = [
     "x", "y", "z", "phi", "theta", "psi",

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-import formation_blocks.reference_control as rc
+import formation_blocks.blocks.reference as rc
 from formation_blocks import QuadrotorParams, ReferenceControllerParams, acceleration_limits
-from formation_blocks._symbolic import symbolic_block
-from formation_blocks.rotations import rotation_matrix
+from formation_blocks.core.adapt import symbolic_block
+from formation_blocks.core.rotations import rotation_matrix
 
 EXACT_SOLVERS = ("daqp", "qpoases", "highs")
 D_MAX = np.array([1.5, 1.0, 0.5])

@@ -1,4 +1,4 @@
-"""Scenario files (formation_blocks.scenario) and `formation-blocks simulate`."""
+"""Scenario files (formation_blocks.scenario.model) and `formation-blocks simulate`."""
 
 import json
 import re
@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import formation_blocks.scenario as scenario_module
+import formation_blocks.scenario.model as scenario_module
 from formation_blocks.analysis import simulate
-from formation_blocks.experiment import run_formation
-from formation_blocks.graph import THESIS_TREE
-from formation_blocks.scenario import (
+from formation_blocks.blocks.graph import THESIS_TREE
+from formation_blocks.blocks.shapes import line
+from formation_blocks.blocks.trajectory import THESIS_TRAJECTORY, TRAJECTORY_PRESETS
+from formation_blocks.run import run_formation
+from formation_blocks.scenario.model import (
     SCENARIO_DIR,
     TABLES,
     Scenario,
@@ -23,8 +25,6 @@ from formation_blocks.scenario import (
     load_scenario,
     scenario_path,
 )
-from formation_blocks.shapes import line
-from formation_blocks.trajectory import THESIS_TRAJECTORY, TRAJECTORY_PRESETS
 
 SHIPPED = list_scenarios()
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
@@ -128,7 +128,7 @@ def test_the_key_reference_is_generated_from_the_schema():
     """docs/scenarios.md carries the reference that key_reference() makes (one source)."""
     docs = DOCS.read_text(encoding="utf-8")
     assert docs == scenario_module.docs_with_reference(docs), (
-        "docs/scenarios.md is out of date: run python -m formation_blocks.scenario --docs"
+        "docs/scenarios.md is out of date: run python -m formation_blocks.scenario.model --docs"
     )
     for table, keys in TABLES.items():
         assert f"`[{table}]`" in docs, table
@@ -591,7 +591,7 @@ def test_periods_that_do_not_divide_each_other_load_and_run():
 
 
 def test_a_step_past_the_integrators_limit_is_still_refused_when_the_run_starts():
-    from formation_blocks.engine import SimulationError
+    from formation_blocks.engine.model import SimulationError
 
     scenario = Scenario.from_dict({"run": {"duration": 1.0, "output_step": 0.1, "dt": 0.05}})
     with pytest.raises(SimulationError, match=r"dt = 0.05 s is past the stability limit"):
@@ -618,9 +618,9 @@ loss = { gilbert_elliott = { p_gb = 0.1, p_bg = 0.5 } }
 
 
 def test_per_link_settings_inherit_links_and_round_trip():
-    from formation_blocks.network import GilbertElliott
-    from formation_blocks.network import LinkSettings as Link
-    from formation_blocks.sweeps import scenario_toml
+    from formation_blocks.network.model import GilbertElliott
+    from formation_blocks.network.model import LinkSettings as Link
+    from formation_blocks.sweeps.runner import scenario_toml
 
     scenario = Scenario.from_dict(tomllib.loads(PER_LINK))
     per = scenario.links.network.per_link

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import pdist
 
-from formation_blocks.shapes import SHAPES, as_shape, circle, grid, line
+from formation_blocks.blocks.shapes import SHAPES, as_shape, circle, grid, line
 
 
 def test_line_matches_5_2():

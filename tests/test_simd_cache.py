@@ -1,4 +1,4 @@
-"""The compile cache of the vectorised C (formation_blocks._simd) with a real C compiler.
+"""The compile cache of the vectorised C (formation_blocks.engine.codegen.simd) with a real C compiler.
 
 Each test has its own cache folder (FORMATION_BLOCKS_CACHE); a second temporary folder stands
 in for another user's planted cache. Damaged libraries are loaded by fresh processes, since a
@@ -20,7 +20,8 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from formation_blocks import __version__, _simd
+from formation_blocks._version import __version__
+from formation_blocks.engine.codegen import simd as _simd
 
 pytestmark = pytest.mark.skipif(
     shutil.which("gcc") is None or os.name != "posix", reason="needs a C compiler (gcc)"
@@ -28,7 +29,7 @@ pytestmark = pytest.mark.skipif(
 OTHER_UID = 54321  # stands in for another local user (the tests run as root in CI)
 
 # A small block with trigonometry, like a vehicle's: 40 of them are compiled. The child loads
-# the real formation_blocks/_simd.py under a bare package (no __init__: python-control and
+# the real formation_blocks/engine/codegen/simd.py under a bare package (no __init__: python-control and
 # matplotlib are not needed, and the import time dominated these multi-process tests).
 CHILD = (
     textwrap.dedent(
@@ -40,7 +41,7 @@ CHILD = (
     package.__path__ = [PACKAGE_DIR]
     package.__version__ = VERSION
     sys.modules["formation_blocks"] = package
-    from formation_blocks import _simd
+    from formation_blocks.engine.codegen import simd as _simd
     warnings.simplefilter("error", _simd.SimdFallbackWarning)
     barrier = sys.argv[1] if len(sys.argv) > 1 else ""
     while barrier and not Path(barrier).exists():

@@ -1,6 +1,6 @@
 """The vectorised runs really vectorise: checked on the compiled object, not assumed.
 
-The closed-loop vehicle is compiled by ``formation_blocks._simd`` (the real system
+The closed-loop vehicle is compiled by ``formation_blocks.engine.codegen.simd`` (the real system
 compiler, its own cache folder per test) and the shared object is inspected with
 binutils: it must call glibc's vector sine (``_ZGV...sin``) and hold packed
 double-precision instructions; its numbers must equal ``Function.map``'s,
@@ -15,9 +15,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from formation_blocks import _simd
-from formation_blocks.params import QuadrotorParams, VehicleGains
-from formation_blocks.vehicle_control import _vehicle_block
+from formation_blocks.blocks.control import _vehicle_block
+from formation_blocks.blocks.params import QuadrotorParams, VehicleGains
+from formation_blocks.engine.codegen import simd as _simd
 
 
 @pytest.fixture

@@ -12,11 +12,12 @@ import pytest
 import scipy.sparse as sp
 
 import formation_blocks as fb
-from formation_blocks import _compose, _simd
-from formation_blocks._compose import _selection, _sources, compose
-from formation_blocks._symbolic import symbolic_block
-from formation_blocks.diagram import sparse_wiring
-from formation_blocks.engine import compile_model
+from formation_blocks.core import compose as _compose
+from formation_blocks.core.adapt import symbolic_block
+from formation_blocks.core.compose import _selection, _sources, compose
+from formation_blocks.core.diagram import sparse_wiring
+from formation_blocks.engine.codegen import simd as _simd
+from formation_blocks.engine.model import compile_model
 
 pytestmark = pytest.mark.skipif(not _simd.available(), reason="needs a C compiler")
 
@@ -30,7 +31,9 @@ def _swarm(n=N, seed=4):
 
 def _composed(diagram, gather):
     blocks = [symbolic_block(b) for b in diagram.blocks]
-    return compose(blocks, *sparse_wiring(diagram), name="swarm", simd=True, gather=gather)
+    return compose(
+        blocks, *sparse_wiring(diagram), name="swarm", simd=_simd.batched, gather=gather
+    )
 
 
 def test_selection_reads_plain_copies_and_refuses_sums_and_gains():
@@ -54,7 +57,7 @@ def test_reader_order_sorts_outputs_by_their_first_reader():
 
 def test_swarm_links_write_their_outputs_as_the_consensus_blocks_read_them():
     """The links kernel's interleaved form is in the step: no 12 n gather per evaluation."""
-    from formation_blocks.consensus import _interleaved
+    from formation_blocks.blocks.consensus import _interleaved
 
     diagram = _swarm()
     wide = _composed(diagram, True)
@@ -126,7 +129,7 @@ def test_gains_in_the_wiring_keep_the_products():
     connect, input_map, output_map = sparse_wiring(diagram)
     connect = sp.csr_matrix(connect, copy=True)
     connect.data[0] = 0.5  # one input now reads half a signal
-    block = compose(blocks, connect, input_map, output_map, simd=True)
+    block = compose(blocks, connect, input_map, output_map, simd=_simd.batched)
     assert block.update_p.is_a("SXFunction")
     x = np.asarray(diagram.info["initial_state"], dtype=float)
     P = compile_model(diagram).param_vector()
@@ -152,7 +155,7 @@ def test_wide_run_equals_the_mapped_integrator():
 
 def test_chunk_buffers_are_reused_between_runs_and_never_shared():
     """A swarm's chunk buffers (tens of MB of work vector) are made once per model."""
-    from formation_blocks.engine import _Buffered
+    from formation_blocks.engine.model import _Buffered
 
     model, timepts, x0, first = _one_second_run()
     pooled = dict(model._cache[("buffers",)])  # chunk function -> its one buffer
@@ -170,7 +173,7 @@ def test_chunk_buffers_are_reused_between_runs_and_never_shared():
 
 def test_chunk_buffers_kept_are_bounded_across_run_lengths():
     """Runs of many lengths (each its own last chunk) keep POOLED_BUFFERS buffers, the newest."""
-    from formation_blocks.engine import POOLED_BUFFERS
+    from formation_blocks.engine.model import POOLED_BUFFERS
 
     model, timepts, x0, _ = _one_second_run()
     lengths = range(3, 3 + POOLED_BUFFERS + 3)  # 2 .. intervals: one chunk function each

@@ -2,8 +2,8 @@
 
 A run's chunks write into a scratch block kept with the model and copied into the
 result's columns; the result is the only fresh memory of a run, backed by small pages
-(:func:`formation_blocks._memory.empty`) and held by the response without a copy
-(:class:`formation_blocks._memory.Handover`). These tests hold that path to the
+(:func:`formation_blocks.engine.memory.empty`) and held by the response without a copy
+(:class:`formation_blocks.engine.memory.Handover`). These tests hold that path to the
 integrator's numbers and check that nothing of one run reaches another.
 """
 
@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks import _memory, _simd
-from formation_blocks.engine import CHUNK, compile_model
+from formation_blocks.engine import memory as _memory
+from formation_blocks.engine.codegen import simd as _simd
+from formation_blocks.engine.model import CHUNK, compile_model
 
 N = 120  # 2172 states: the swarm path (past SX_TICK_STATES)
 TIMEPTS = np.linspace(0.0, 1.2, 61)  # 60 intervals: a chunk of CHUNK and one of 10

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks import _simd
-from formation_blocks.engine import _Buffered, compile_model
+from formation_blocks.engine.codegen import simd as _simd
+from formation_blocks.engine.model import _Buffered, compile_model
 
 pytestmark = pytest.mark.skipif(not _simd.available(), reason="needs a C compiler")
 
@@ -84,8 +84,8 @@ def test_builders_pause_the_cyclic_collector_and_restore_it():
     walk the whole heap of a swarm being built), and leave it as they found it."""
     import gc
 
-    from formation_blocks._gc import without_gc
-    from formation_blocks.vehicle_control import closed_loop_vehicle
+    from formation_blocks.blocks.control import closed_loop_vehicle
+    from formation_blocks.engine.nogc import without_gc
 
     seen = []
 
@@ -119,7 +119,7 @@ def test_casadi_nlsys_signal_tables_are_nlsys_own():
     import casadi as ca
     import control as ct
 
-    from formation_blocks._symbolic import casadi_nlsys
+    from formation_blocks.core.block import casadi_nlsys
 
     inputs, outputs = ["a[0]", "b", "a[0]"], ["y[0]", "y[1]"]  # a repeated name, as ct allows
     t, x, u = ca.SX.sym("t"), ca.SX.sym("x", 0), ca.SX.sym("u", 3)

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_blocks.scenario import Scenario
-from formation_blocks.sweeps import SweepError, build_scenario, load_sweep, run_chunk, sweep
+from formation_blocks.scenario.model import Scenario
+from formation_blocks.sweeps.runner import SweepError, build_scenario, load_sweep, run_chunk, sweep
 
 xr = pytest.importorskip("xarray")
 
@@ -37,7 +37,7 @@ N_RUNS = 8
 
 
 def _toml(spec: dict) -> str:
-    from formation_blocks.sweeps import _toml_value
+    from formation_blocks.sweeps.runner import _toml_value
 
     lines = [f"{k} = {_toml_value(v)}" for k, v in spec.items() if not isinstance(v, dict)]
     for table in ("fixed", "grid", "random"):
@@ -137,7 +137,7 @@ def test_bad_sweeps_are_refused_with_the_reason(spec, message):
 def test_chunks_are_bounded_in_runs_and_in_vehicles(tmp_path):
     """Default chunks: a sixteenth of the runs, at most 50 runs and 300 vehicles (the
     largest formation of the sweep decides); a chunk_size given is taken as it is."""
-    from formation_blocks.sweeps import _Store
+    from formation_blocks.sweeps.runner import _Store
 
     def chunk(spec):
         return _Store(tmp_path / "s", load_sweep(spec), resume=False).chunk
@@ -292,8 +292,8 @@ def test_figures_and_summary_of_a_paired_sweep(reference, tmp_path):
         f"the correction lowers J_total in {int(pairs['lower'].sum())} ({100 * share:.1f} %)"
         in text
     )
-    # the conventions come from formation_blocks.conventions; the swept ones say which axis
-    from formation_blocks.conventions import ENTRIES
+    # the conventions come from formation_blocks.core.conventions; the swept ones say which axis
+    from formation_blocks.core.conventions import ENTRIES
 
     assert f"| `E9_gravity_unit` | {ENTRIES['E9'].text} |" in text
     assert (
@@ -358,7 +358,7 @@ def test_a_sweep_leaves_dask_configured_as_it_found_it(tmp_path):
     settings are undone afterwards, and Dask's own defaults are still there."""
     code = f"""
 import dask
-from formation_blocks.sweeps import sweep
+from formation_blocks.sweeps.runner import sweep
 spec = {SPEC!r}
 spec["random"] = {{}}
 sweep(spec, {str(tmp_path)!r}, workers=2)
@@ -378,7 +378,7 @@ def test_local_workers_keep_glibcs_malloc_thresholds():
     code = """
 import os, dask
 from distributed import Client
-from formation_blocks import sweeps
+from formation_blocks.sweeps import runner as sweeps
 def env():
     return os.environ.get("MALLOC_TRIM_THRESHOLD_")
 os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
@@ -480,8 +480,8 @@ def test_a_batched_chunk_equals_run_formation_per_run():
     scale trajectory_scale); one run's kappa is
     past RK4's limit and is refused inside the batch without touching the others.
     """
-    from formation_blocks import sweeps
-    from formation_blocks.engine import compile_stats
+    from formation_blocks.engine.model import compile_stats
+    from formation_blocks.sweeps import runner as sweeps
 
     spec = load_sweep(
         {
@@ -532,7 +532,7 @@ def test_a_batched_chunk_equals_run_formation_per_run():
 
 def test_identical_runs_of_a_chunk_run_once():
     """Replicates, and QP weights of runs without the correction (inert), are simulated once."""
-    from formation_blocks import sweeps
+    from formation_blocks.sweeps import runner as sweeps
 
     spec = load_sweep(
         {
@@ -555,8 +555,8 @@ def test_governor_runs_batch_their_gains_and_limits_and_equal_their_own_runs():
     params: runs of one governor differing in them share one compiled model, and each
     equals its own Scenario.run. The mpc governor's plan reads the vehicle constants
     when it is built, so a vehicle.theta_max axis splits its runs by value."""
-    from formation_blocks import sweeps
-    from formation_blocks.engine import compile_stats
+    from formation_blocks.engine.model import compile_stats
+    from formation_blocks.sweeps import runner as sweeps
 
     spec = load_sweep(
         {

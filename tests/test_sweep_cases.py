@@ -8,8 +8,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from formation_blocks.scenario import Scenario
-from formation_blocks.sweeps import SweepError, load_sweep, sweep
+from formation_blocks.scenario.model import Scenario
+from formation_blocks.sweeps.runner import SweepError, load_sweep, sweep
 
 xr = pytest.importorskip("xarray")
 

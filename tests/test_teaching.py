@@ -178,7 +178,7 @@ def test_diagram_svg_labels_are_text_elements(tmp_path):
 
 
 def test_figure_4_7_is_drawn_with_its_inner_structure():
-    from formation_blocks.reference_control import reference_controller_internals
+    from formation_blocks.blocks.reference import reference_controller_internals
 
     system = reference_controller_internals()
     names = [s.name for s in system.syslist]
@@ -201,7 +201,7 @@ def test_figure_4_7_draws_the_pd_the_controller_uses():
     """The drawn PD block and the reference controller agree: with the correction off the
     controller's ddxi_c is its PD output u_r (4.16), and the PD block must give the same."""
     import formation_blocks as fb
-    from formation_blocks.reference_control import reference_controller_internals
+    from formation_blocks.blocks.reference import reference_controller_internals
 
     pd = reference_controller_internals().syslist[1]
     controller = fb.reference_controller(correction=False)

@@ -15,7 +15,7 @@ import pytest
 
 import formation_blocks as fb
 from formation_blocks import metrics
-from formation_blocks.engine import compile_model
+from formation_blocks.engine.model import compile_model
 
 
 @pytest.fixture

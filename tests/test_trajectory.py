@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import cumulative_trapezoid, quad
 
-from formation_blocks._symbolic import symbolic_block
-from formation_blocks.trajectory import (
+from formation_blocks.blocks.trajectory import (
     COMPONENTS,
     REFERENCE_OUTPUTS,
     THESIS_TRAJECTORY,
@@ -18,6 +17,7 @@ from formation_blocks.trajectory import (
     PiecewiseConstantTrajectory,
     reference_trajectory,
 )
+from formation_blocks.core.adapt import symbolic_block
 
 X, Z, ALPHA = 0, 2, 3
 
@@ -287,8 +287,8 @@ def test_block_rejects_unknown_preset():
 
 def test_scale_parameter_block_equals_the_scaled_trajectory_bit_for_bit():
     """with_scale_parameter(): one block whose parameter gives every scaled() trajectory."""
-    from formation_blocks.engine import compile_model
-    from formation_blocks.trajectory import SCALE_PARAM
+    from formation_blocks.blocks.trajectory import SCALE_PARAM
+    from formation_blocks.engine.model import compile_model
 
     traj = PiecewiseConstantTrajectory(
         [("x", 0.0, 2.0, 0.5), ("z", 1.0, 3.0, -1.5), ("alpha", 4.0, 5.0, math.pi / 2)],

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.linearization import linearize
+from formation_blocks.core.linearization import linearize
 
 STATES = [
     "x", "y", "z", "phi", "theta", "psi",

@@ -9,8 +9,8 @@ import control as ct
 import numpy as np
 
 import formation_blocks as fb
-from formation_blocks.params import QuadrotorParams, VehicleGains
-from formation_blocks.vehicle_control import _wire_vehicle
+from formation_blocks.blocks.control import _wire_vehicle
+from formation_blocks.blocks.params import QuadrotorParams, VehicleGains
 
 
 def test_a_stamped_vehicle_is_what_interconnect_wires():
@@ -56,8 +56,8 @@ def test_a_fleet_stamper_checks_once_and_gives_independent_vehicles():
 
     import pytest
 
-    from formation_blocks._symbolic import _shallow_copy
-    from formation_blocks.vehicle_control import vehicle_stamper
+    from formation_blocks.blocks.control import vehicle_stamper
+    from formation_blocks.core.block import _shallow_copy
 
     params = QuadrotorParams(m=0.5)
     stamp = vehicle_stamper(params)

@@ -5,7 +5,7 @@ import pytest
 
 import formation_blocks as fb
 from formation_blocks.metrics import signal
-from formation_blocks.scenario import Scenario, ScenarioError
+from formation_blocks.scenario.model import Scenario, ScenarioError
 
 P, GAINS = fb.QuadrotorParams(), fb.VehicleGains()
 

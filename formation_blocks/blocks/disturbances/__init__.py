@@ -1,0 +1,1 @@
+"""Disturbances of the vehicles: one module per kind (``wind``)."""

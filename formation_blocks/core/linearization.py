@@ -1,0 +1,326 @@
+"""Exact linearization of any python-control system by CasADi automatic differentiation.
+
+:func:`linearize` is a drop-in for ``ct.linearize(sys, x0, u0, copy_names=True)``:
+the same ``StateSpace`` with the same signal labels and the same system name
+(``<name>$linearized`` by default), but the Jacobians come from automatic
+differentiation of the block's CasADi definition (:func:`symbolic_block`)
+instead of forward differences, so they are exact to rounding at any
+operating point. Nothing is retyped: the Jacobians are taken of the very
+functions that the python-control callbacks evaluate.
+
+:func:`loop_poles` and :func:`loop_coupling` read one loop (a set of named
+states) out of a linearization: the poles of its diagonal block of ``A`` and
+how strongly it is wired to the other states.
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Sequence
+
+import casadi as ca
+import control as ct
+import numpy as np
+
+from formation_blocks.core.adapt import symbolic_block
+from formation_blocks.core.block import SymbolicBlock
+from formation_blocks.core.resolve import resolve_params
+
+__all__ = ["linearize", "linearize_block", "loop_coupling", "loop_indices", "loop_poles"]
+
+# one Jacobian function per symbolic block (and time base), built once and reused
+_JACOBIANS: weakref.WeakKeyDictionary[SymbolicBlock, ca.Function] = weakref.WeakKeyDictionary()
+_DISCRETE_JACOBIANS: weakref.WeakKeyDictionary[SymbolicBlock, ca.Function] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _jacobian_function(block: SymbolicBlock, discrete: bool = False) -> ca.Function:
+    """``(t, x, u, p) -> (A, B, C, D)`` for ``block``, built once.
+
+    ``discrete``: ``A, B`` of the update ``x[k+1] = f(t, x[k], u[k])`` (the
+    block's ``step_p``), as ``ct.linearize`` takes them of a discrete-time
+    system's update function.
+    """
+    cache = _DISCRETE_JACOBIANS if discrete else _JACOBIANS
+    jac = cache.get(block)
+    if jac is not None:
+        return jac
+    n, m = block.nstates, block.ninputs
+    t, x, u = ca.MX.sym("t"), ca.MX.sym("x", n), ca.MX.sym("u", m)
+    p = ca.MX.sym("p", block.nparams)
+    h = block.output_p(t, x, u, p)
+    fcn = block.step_p if discrete else block.update_p
+    f = fcn(t, x, u, p) if fcn is not None else ca.MX(0, 1)
+    jac = ca.Function(
+        "linearization",
+        [t, x, u, p],
+        [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(h, x), ca.jacobian(h, u)],
+        ["t", "x", "u", "p"],
+        ["A", "B", "C", "D"],
+    )
+    if block.compiled:
+        try:
+            jac = jac.expand()
+        except RuntimeError:  # a QP solver or callback inside: keep the MX form
+            pass
+    cache[block] = jac
+    return jac
+
+
+def _vector(value, size: int, what: str) -> np.ndarray:
+    vec = np.asarray(value, dtype=float).reshape(-1)
+    if vec.size == 1 and size != 1:
+        vec = np.full(size, float(vec[0]))
+    if vec.size != size:
+        raise ValueError(f"{what} has {vec.size} elements; the system has {size}")
+    if not np.all(np.isfinite(vec)):
+        raise ValueError(f"{what} must be finite, got {vec}")
+    return vec
+
+
+def linearize(
+    sys: ct.InputOutputSystem,
+    x0,
+    u0=None,
+    t: float = 0.0,
+    params: dict | None = None,
+    *,
+    copy_names: bool = True,
+    **kwargs,
+) -> ct.StateSpace:
+    """Exact linearization of ``sys`` at ``(x0, u0)`` by automatic differentiation.
+
+    Parameters
+    ----------
+    sys : control.InputOutputSystem
+        Any system :func:`formation_blocks.core.adapt.symbolic_block` accepts:
+        a CasADi-backed block, an interconnection of them, a ``StateSpace``,
+        or any ``ct.nlsys`` (differentiated by finite differences inside
+        CasADi then, since its callbacks are plain Python).
+    x0 : array_like or control.OperatingPoint
+        State of the operating point; an ``OperatingPoint`` (the result of
+        ``ct.find_operating_point``) also supplies ``u0``.
+    u0 : array_like, optional
+        Input of the operating point; 0 by default. A scalar is broadcast.
+    t : float, optional
+        Time of the operating point [s].
+    params : dict, optional
+        Parameter values, as ``ct.linearize(..., params=...)`` takes them
+        (call time over interconnect over block, ``sys.params`` read now).
+    copy_names : bool, optional
+        Copy the state, input and output labels of ``sys`` and name the
+        result ``<prefix><sys.name><suffix>`` from
+        ``ct.config.defaults['iosys.linearized_system_name_prefix'/'_suffix']``
+        (default ``'$linearized'``), exactly as ``ct.linearize(...,
+        copy_names=True)``. True by default here: a linearization that
+        forgets which state is which is of little use.
+    **kwargs
+        ``name``, ``inputs``, ``outputs``, ``states`` override the copied
+        names, as in ``ct.linearize``.
+
+    Returns
+    -------
+    control.StateSpace
+        ``A = df/dx``, ``B = df/du``, ``C = dh/dx``, ``D = dh/du`` at the
+        operating point, with the sample period of ``sys``. For a
+        discrete-time system (numeric ``dt`` or ``dt=True``) ``A`` and ``B``
+        are those of its update ``x[k+1] = f(t, x[k], u[k])``, and the result
+        has the same ``dt``, as ``ct.linearize`` gives.
+
+    Raises
+    ------
+    ValueError
+        If ``x0`` or ``u0`` has the wrong size or is not finite, or ``sys``
+        mixes sampled and continuous blocks (a sampled state has no
+        derivative: linearize the continuous model).
+
+    Examples
+    --------
+    >>> import control as ct, numpy as np
+    >>> import formation_blocks as fb
+    >>> from formation_blocks.core.linearization import linearize, loop_poles
+    >>> veh = fb.closed_loop_vehicle()
+    >>> hover = ct.find_operating_point(veh, np.zeros(12), np.zeros(4))
+    >>> lin = linearize(veh, hover)
+    >>> lin.name
+    'vehicle$linearized'
+    >>> np.sort(loop_poles(lin, ["quadrotor_psi", "quadrotor_psidot"]).imag).round(3)
+    array([-6.614,  6.614])
+    """
+    if isinstance(x0, ct.OperatingPoint):
+        u0 = x0.inputs if u0 is None else u0
+        x0 = x0.states
+    names = {}
+    if copy_names:
+        names = {
+            "name": ct.config.defaults["iosys.linearized_system_name_prefix"]
+            + sys.name
+            + ct.config.defaults["iosys.linearized_system_name_suffix"],
+            "inputs": sys.input_labels,
+            "outputs": sys.output_labels,
+        }
+        if sys.nstates:
+            names["states"] = sys.state_labels
+    names.update(kwargs)
+    block = symbolic_block(sys)
+    p = resolve_params(sys, block, params)
+    return linearize_block(block, x0, u0, t, dt=sys.dt, label=sys.name, names=names, p=p)
+
+
+def linearize_block(
+    block: SymbolicBlock,
+    x0,
+    u0=None,
+    t: float = 0.0,
+    *,
+    dt=0,
+    label: str = "system",
+    names: dict | None = None,
+    p=None,
+) -> ct.StateSpace:
+    """The AD linearization of one :class:`SymbolicBlock` (see :func:`linearize`).
+
+    ``names`` are passed to ``ct.ss`` (``name``, ``states``, ``inputs``,
+    ``outputs``); ``p`` is the parameter vector (the block's defaults when None).
+
+    Parameters
+    ----------
+    block : SymbolicBlock
+        The block (compiled from a python-control system).
+    x0, u0 : array_like or scalar
+        Operating point; ``u0`` zero when None.
+    t : float
+        Time of the operating point.
+    dt : float or True
+        Time base of the result; a discrete block's own period when 0.
+    label : str
+        Name used in error messages.
+    names : dict, optional
+        Keywords for ``ct.ss`` (``name``, ``states``, ``inputs``, ``outputs``).
+    p : array_like, optional
+        Parameter vector; the block's defaults when None.
+
+    Returns
+    -------
+    control.StateSpace
+        A, B, C, D at the operating point (of the update map for a discrete block).
+
+    Raises
+    ------
+    ValueError
+        If the block mixes sampled and continuous states, or a vector has the wrong size.
+    """
+    discrete = block.step_p is not None and block.update_p is None and block.nstates > 0
+    if block.step_p is not None and not discrete:
+        raise ValueError(
+            f"{label}: has sampled blocks (period {block.dt} s) beside continuous ones, and a "
+            "sampled state has no derivative; linearize the continuous-time model"
+        )
+    if discrete and not dt:
+        dt = block.dt
+    pvec = block.param_default if p is None else p
+    n, m, p = block.nstates, block.ninputs, block.noutputs
+    x0 = _vector(x0, n, "x0")
+    u0 = _vector(0.0 if u0 is None else u0, m, "u0")
+    jac = _jacobian_function(block, discrete)
+    A, B, C, D = (np.array(M, dtype=float) for M in jac(t, x0, u0, pvec))
+    # empty matrices (a static block, a system without inputs) come back as 0 x 0
+    A, B, C, D = A.reshape(n, n), B.reshape(n, m), C.reshape(p, n), D.reshape(p, m)
+    lin = ct.ss(A, B, C, D, dt, remove_useless_states=False)
+    return ct.ss(lin, **names) if names else lin
+
+
+def loop_indices(lin: ct.InputOutputSystem, states: Sequence[str]) -> list[int]:
+    """Indices of the named ``states`` of ``lin``, in the order given.
+
+    Parameters
+    ----------
+    lin : control.InputOutputSystem
+        A linearization with state labels (e.g. from :func:`linearize`).
+    states : sequence of str
+        The loop's state labels.
+
+    Returns
+    -------
+    list of int
+
+    Raises
+    ------
+    ValueError
+        If a name is not a state of ``lin``; the message lists the states.
+    """
+    index = lin.state_index
+    missing = [s for s in states if s not in index]
+    if missing:
+        raise ValueError(
+            f"{lin.name}: no state named {', '.join(map(repr, missing))}; "
+            f"its states are {', '.join(lin.state_labels)}"
+        )
+    return [index[s] for s in states]
+
+
+def loop_poles(lin: ct.StateSpace, states: Sequence[str]) -> np.ndarray:
+    """Poles of one loop: eigenvalues of the diagonal block of ``A`` on ``states``.
+
+    They are poles of the whole system when the loop is decoupled from the
+    other states (check with :func:`loop_coupling`).
+
+    Parameters
+    ----------
+    lin : control.StateSpace
+        A linearization with state names, e.g. from
+        :func:`formation_blocks.linearize` (``copy_names=True``).
+    states : sequence of str
+        The loop's states, e.g. ``["quadrotor_z", "quadrotor_zdot"]``.
+
+    Returns
+    -------
+    numpy.ndarray
+        The eigenvalues, sorted by decreasing real part, then by imaginary part.
+
+    Raises
+    ------
+    ValueError
+        If a name is not a state of ``lin`` (the message lists its states).
+
+    Examples
+    --------
+    >>> import numpy as np, formation_blocks as fb
+    >>> lin = fb.linearize(fb.closed_loop_vehicle(), np.zeros(12), np.zeros(4))
+    >>> fb.loop_poles(lin, ["quadrotor_psi", "quadrotor_psidot"]).round(3)
+    array([-7.5-6.614j, -7.5+6.614j])
+    """
+    idx = loop_indices(lin, states)
+    poles = np.linalg.eigvals(np.asarray(lin.A)[np.ix_(idx, idx)])
+    return poles[np.lexsort((poles.imag, -poles.real))]
+
+
+def loop_coupling(lin: ct.StateSpace, states: Sequence[str]) -> dict[str, float]:
+    """How strongly one loop is wired to the other states of ``lin``.
+
+    Parameters
+    ----------
+    lin : control.StateSpace
+        A linearization with state names.
+    states : sequence of str
+        The loop's states.
+
+    Returns
+    -------
+    dict
+        ``from_others``: largest ``|A[i, j]|`` with ``i`` in the loop and
+        ``j`` outside (the other states drive the loop); ``to_others``: the
+        same with ``i`` outside and ``j`` in the loop. Both are 0 when the
+        loop is decoupled; either being 0 already makes the loop's poles
+        exact poles of ``lin``.
+    """
+    idx = loop_indices(lin, states)
+    others = [k for k in range(lin.nstates) if k not in idx]
+    A = np.asarray(lin.A)
+    if not others:
+        return {"from_others": 0.0, "to_others": 0.0}
+    return {
+        "from_others": float(np.max(np.abs(A[np.ix_(idx, others)]))),
+        "to_others": float(np.max(np.abs(A[np.ix_(others, idx)]))),
+    }

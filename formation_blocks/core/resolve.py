@@ -1,0 +1,208 @@
+"""The parameter vector of a model: python-control's params pushed down to each leaf."""
+
+from __future__ import annotations
+
+import difflib
+
+import control as ct
+import numpy as np
+
+from formation_blocks.core.block import SymbolicBlock, pack_params
+from formation_blocks.core.params import check_param_values
+
+__all__ = ["leaf_systems", "resolve_params"]
+
+
+def leaf_systems(sys) -> list:
+    """The leaf systems (no subsystems) of ``sys``, depth first, as python-control lists them."""
+    from formation_blocks.core.diagram import Diagram
+
+    if isinstance(sys, Diagram):
+        return [leaf for b in sys.blocks for leaf in leaf_systems(b)]
+    if isinstance(sys, ct.InterconnectedSystem):
+        return [leaf for s in sys.syslist for leaf in leaf_systems(s)]
+    return [sys]
+
+
+def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None = None):
+    """The parameter vector ``p`` of ``block`` for ``system`` and call-time ``params``.
+
+    python-control's own ``_update_params`` pushes the values down
+    (call time over interconnect over block, every ``params`` read now); ``p``
+    stacks, leaf by leaf, the values of the names each CasADi-backed leaf
+    declares. Plain ``ct.nlsys`` leaves read their updated dict when evaluated.
+    """
+    if params is not None and not isinstance(params, dict):
+        raise TypeError(f"params must be a dict of name -> value, got {type(params).__name__}")
+    cache = {} if cache is None else cache
+    if block.compiled:  # no leaf reads its dict when evaluated: look the values up directly
+        if params:
+            _check_declared(system, block, params, cache)
+        P = _lookup_params(system, block, params, cache)
+        if P is not None:
+            return P
+    system._update_params(params)
+    leaves = cache.get("leaves")
+    if leaves is None:
+        found = leaf_systems(system)
+        if len(found) != block.nleaves:
+            raise RuntimeError(
+                f"{system.name}: {len(found)} leaf systems but its CasADi definition has "
+                f"{block.nleaves}; rebuild the model"
+            )
+        sizes = [sum(n for _, n in spec) for spec in block.param_spec]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        leaves = [
+            (leaf, spec, int(offsets[k]))
+            for k, (leaf, spec) in enumerate(zip(found, block.param_spec, strict=True))
+            if spec
+        ]
+        cache["leaves"] = leaves
+    P = block.param_default.copy()
+    for leaf, spec, pos in leaves:
+        values = leaf._current_params
+        for key, size in spec:
+            value = values.get(key)
+            if value is not None:
+                if size == 1 and type(value) is float:  # the common case, fast
+                    P[pos] = value
+                else:
+                    P[pos : pos + size] = pack_params(
+                        ((key, size),), values, np.zeros(size), leaf.name
+                    )
+            pos += size
+    if not np.all(np.isfinite(P)):
+        bad = sorted(
+            {key for leaf, spec, _ in leaves for key, _ in spec
+             if not np.all(np.isfinite(np.asarray(leaf._current_params.get(key, 0.0), float)))}
+        )  # fmt: skip
+        raise ValueError(f"{system.name}: parameters {bad} must be finite")
+    for leaf, spec, _ in leaves:  # the rules of the parameter classes (kp > 0, m > 0, ...)
+        if getattr(leaf, "_formation_blocks_checked", False):
+            values = leaf._current_params
+            mine = {k: values[k] for k, _ in spec if k in values}
+            seen = tuple(mine.items())
+            if leaf.__dict__.get("_formation_blocks_passed") != seen:  # checked once per set
+                check_param_values(mine, leaf.name)
+                leaf._formation_blocks_passed = seen
+    return P
+
+
+def _leaf_chains(sys, above=()) -> list:
+    """``(leaf, ancestors)`` for every leaf of ``sys`` in :func:`leaf_systems` order;
+    ``ancestors`` from the outermost system down to the leaf's parent."""
+    from formation_blocks.core.diagram import Diagram
+
+    children = sys.blocks if isinstance(sys, Diagram) else getattr(sys, "syslist", None)
+    if children is None or not isinstance(sys, Diagram | ct.InterconnectedSystem):
+        return [(sys, above)]
+    return [chain for s in children for chain in _leaf_chains(s, (*above, sys))]
+
+
+def _check_declared(system, block: SymbolicBlock, params: dict, cache: dict) -> None:
+    """Refuse call-time names that no block reads (python-control would pass them unread).
+
+    Every leaf of a compiled model declares the names it reads (``sys.params``,
+    or what tracing a plain ``ct.nlsys`` recorded), so a name outside them
+    cannot change the result; a misspelt ``kp`` would otherwise be ignored
+    without a word.
+    """
+    declared = cache.get("declared")
+    if declared is None:
+        declared = cache["declared"] = frozenset(k for spec in block.param_spec for k, _ in spec)
+    unknown = [k for k in params if k not in declared]
+    if unknown:
+        near = {k: difflib.get_close_matches(str(k), declared, n=1) for k in unknown}
+        hints = "; ".join(f"{k!r}" + (f" (did you mean {m[0]!r}?)" if m else "")
+                          for k, m in near.items())  # fmt: skip
+        raise ValueError(
+            f"{system.name}: params {hints}: no block of this model reads "
+            f"{'it' if len(unknown) == 1 else 'them'}, so the value would be ignored. "
+            f"The model's parameters: {', '.join(sorted(declared)) or 'none'}"
+        )
+
+
+def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndarray | None:
+    """``p`` as python-control's push would give it, without pushing (issue 15).
+
+    ``_update_params`` copies, for every leaf, the merged dicts of all its
+    ancestors: n blocks each receiving the Diagram's n-entry dict is O(n^2)
+    (a fifth of a warm n = 1000 run). The value a leaf sees for a name is the
+    first found in: the call-time ``params``, the outermost system's
+    ``params``, ..., the leaf's parent's, the leaf's own (python-control's
+    precedence). Every dict is read now. None for a non-finite value (the
+    caller then takes the general path, which names every bad parameter).
+    """
+    chains = cache.get("chains")
+    if chains is None:
+        found = _leaf_chains(system)
+        if len(found) != block.nleaves:
+            return None
+        sizes = [sum(n for _, n in spec) for spec in block.param_spec]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        chains = [
+            (leaf, ancestors, spec, int(offsets[k]))
+            for k, ((leaf, ancestors), spec) in enumerate(
+                zip(found, block.param_spec, strict=True)
+            )
+            if spec
+        ]
+        cache["chains"] = chains
+    P = block.param_default.copy()
+    call = params or {}
+    checks = []
+    for leaf, ancestors, spec, pos in chains:
+        dicts = [d for d in (call, *(a.params for a in ancestors), leaf.params) if d]
+        mine = None
+        if len(dicts) == 1:  # the common case: only the leaf's own dict holds values
+            d = dicts[0]
+            mine = {key: d[key] for key, _ in spec if key in d}
+            values = list(mine.values())
+            if len(mine) == len(spec) and all(type(v) is float for v in values):
+                if all(size == 1 for _, size in spec):
+                    P[pos : pos + len(values)] = values  # one numpy write for the leaf
+                else:
+                    mine = None
+            else:
+                mine = None
+        if mine is None:
+            mine = {}
+            for key, size in spec:
+                for d in dicts:
+                    if key in d:
+                        value = mine[key] = d[key]
+                        if size == 1 and type(value) is float:
+                            P[pos] = value
+                        else:
+                            P[pos : pos + size] = pack_params(
+                                ((key, size),), d, P[pos : pos + size], leaf.name
+                            )
+                        break
+                pos += size
+        if getattr(leaf, "_formation_blocks_checked", False):
+            checks.append((leaf, mine))
+    if not np.all(np.isfinite(P)):
+        return None  # the general path names every bad parameter
+    for leaf, mine in checks:  # the parameter classes' rules (kp > 0, ...)
+        seen = tuple(mine.items())
+        if leaf.__dict__.get("_formation_blocks_passed") != seen:  # checked once per set
+            _check_once(mine, seen, leaf.name)
+            leaf._formation_blocks_passed = seen
+    return P
+
+
+_PASSED: dict = {}
+"""Value sets that passed :func:`check_param_values` (1000 identical vehicles: one check)."""
+
+
+def _check_once(values: dict, seen: tuple, label: str) -> None:
+    try:
+        if seen in _PASSED:
+            return
+    except TypeError:  # an array value: not hashable, check it every time
+        check_param_values(values, label)
+        return
+    check_param_values(values, label)
+    if len(_PASSED) > 4096:
+        _PASSED.clear()
+    _PASSED[seen] = True

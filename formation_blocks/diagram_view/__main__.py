@@ -1,8 +1,0 @@
-"""``python -m formation_blocks.diagram_view [folder]``: redraw the documentation's diagrams."""
-
-import sys
-
-from ..analysis.diagrams import save_thesis_diagrams
-
-for path in save_thesis_diagrams(*sys.argv[1:2]):
-    print(path)

@@ -1,0 +1,889 @@
+"""Vectorised C for a run of identical blocks: one SIMD loop across the vehicles.
+
+``Function.map(n)`` evaluates a block n times through CasADi's scalar virtual
+machine, about 1 us per vehicle for the closed loop (it is trigonometry-
+bound). :func:`batched` translates the block's SX instruction list into one
+C loop over the vehicles, compiles it with the machine's C compiler
+(``-O3 -march=native -ffast-math``, so glibc's vector math library evaluates
+sin and cos several vehicles at a time) and loads it back as a CasADi
+``external`` function with the same inputs and outputs as the map. Only the
+simulation uses it: derivatives (linearization) keep the mapped form.
+
+It falls back (returns None) when there is no compiler, the function holds a
+call to another function (a QP solver, a Python callback), or an operation is
+not translated; the caller then uses ``Function.map``. A compiler that is
+named (``CC``) but fails, or a library that does not verify even after one
+rebuild, also falls back, with a :class:`SimdFallbackWarning`.
+
+The compiled libraries are kept in a per-user cache, :func:`cache_dir`:
+``$FORMATION_BLOCKS_CACHE`` if set, else ``<user cache dir>/formation-blocks/simd``
+(``~/.cache/formation-blocks/simd`` on Linux). The folder is created with mode
+0700 whatever the umask, and refused (:class:`UnsafeCacheError`) when it, or a
+folder above it, could be written by another user; no symbolic link in it is
+followed; every file is written under a unique temporary name and renamed into
+place while the builder holds a lock on the folder; a library's name is the
+SHA-256 of its C source, the compiler (resolved path, ``--version``, extra
+arguments), the flags, the CPU (``-march=native``) and the package and CasADi
+versions; and a library is loaded only if its SHA-256 matches the record the
+build wrote beside it and its numbers then agree with the interpreted function.
+``formation-blocks cache --info`` / ``--clear`` show and empty the cache.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import platform
+import shlex
+import shutil
+import stat
+import subprocess
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: available() is False
+    fcntl = None
+
+__all__ = [
+    "MIN_BATCH",
+    "SimdFallbackWarning",
+    "UnsafeCacheError",
+    "available",
+    "batched",
+    "cache_dir",
+    "clear_cache",
+]
+
+MIN_BATCH = 32
+"""Runs shorter than this stay ``Function.map`` (compiling would not pay off)."""
+
+_UNARY = {
+    "OP_ASSIGN": "{0}",
+    "OP_NEG": "(-{0})",
+    "OP_EXP": "exp({0})",
+    "OP_LOG": "log({0})",
+    "OP_SQRT": "sqrt({0})",
+    "OP_SQ": "({0}*{0})",
+    "OP_TWICE": "(2.0*{0})",
+    "OP_SIN": "sin({0})",
+    "OP_COS": "cos({0})",
+    "OP_TAN": "tan({0})",
+    "OP_ASIN": "asin({0})",
+    "OP_ACOS": "acos({0})",
+    "OP_ATAN": "atan({0})",
+    "OP_SINH": "sinh({0})",
+    "OP_COSH": "cosh({0})",
+    "OP_TANH": "tanh({0})",
+    "OP_FABS": "fabs({0})",
+    "OP_FLOOR": "floor({0})",
+    "OP_CEIL": "ceil({0})",
+    "OP_NOT": "((double)(!({0})))",
+    "OP_SIGN": "((double)(({0})>0) - (double)(({0})<0))",
+    "OP_INV": "(1.0/{0})",
+    "OP_ERF": "erf({0})",
+}
+_BINARY = {
+    "OP_ADD": "({0}+{1})",
+    "OP_SUB": "({0}-{1})",
+    "OP_MUL": "({0}*{1})",
+    "OP_DIV": "({0}/{1})",
+    "OP_POW": "pow({0},{1})",
+    "OP_CONSTPOW": "pow({0},{1})",
+    "OP_LT": "((double)({0}<{1}))",
+    "OP_LE": "((double)({0}<={1}))",
+    "OP_EQ": "((double)({0}=={1}))",
+    "OP_NE": "((double)({0}!={1}))",
+    "OP_AND": "((double)({0}&&{1}))",
+    "OP_OR": "((double)({0}||{1}))",
+    "OP_FMIN": "fmin({0},{1})",
+    "OP_FMAX": "fmax({0},{1})",
+    "OP_IF_ELSE_ZERO": "(({0})?({1}):0.0)",
+    "OP_ATAN2": "atan2({0},{1})",
+    "OP_FMOD": "fmod({0},{1})",
+    "OP_COPYSIGN": "copysign({0},{1})",
+    "OP_HYPOT": "hypot({0},{1})",
+}
+
+
+def _table(names: dict) -> dict[int, str]:
+    return {getattr(ca, k): v for k, v in names.items() if hasattr(ca, k)}
+
+
+UNARY, BINARY = _table(_UNARY), _table(_BINARY)
+_CACHE: dict[tuple, ca.Function] = {}
+
+
+TILE = 32
+"""Vehicles per tile: the kernel copies a tile's inputs into structure-of-arrays
+buffers (one row of TILE values per signal), runs the vector loop over them, and
+copies the outputs back into CasADi's interleaved (vehicle-major) layout."""
+
+_HALF_PI = 1.5707963267948966
+
+
+def _body(fcn: ca.Function) -> list[str] | None:
+    """C statements for vehicle ``jj`` of a tile, or None if an op is not translated.
+
+    Two things keep gcc from vectorising the loop, both checked on the compiled
+    object (issue 15): interleaved loads and stores (stride = the block's signal
+    count; read from the tile's SoA buffers instead), and ``sin(x)``, ``cos(x)`` of
+    one value, which gcc fuses into ``sincos``, a call without a vector variant
+    that leaves the whole loop scalar. So ``cos(x)`` is written ``sin(x + pi/2)``
+    (equal to rounding; the kernels run with -ffast-math anyway).
+    """
+    lines = []
+    for k in range(fcn.n_instructions()):
+        op = fcn.instruction_id(k)
+        ins, outs = fcn.instruction_input(k), fcn.instruction_output(k)
+        if op == ca.OP_INPUT:
+            i, nz = ins
+            src = "in0[0]" if i == 0 else f"tin{i}[{nz * TILE} + jj]"
+            lines.append(f"w{outs[0]} = {src};")
+        elif op == ca.OP_OUTPUT:
+            o, nz = outs
+            lines.append(f"tout{o}[{nz * TILE} + jj] = w{ins[0]};")
+        elif op == ca.OP_CONST:
+            lines.append(f"w{outs[0]} = {float(fcn.instruction_constant(k))!r};")
+        elif op == ca.OP_COS:
+            lines.append(f"w{outs[0]} = sin(w{ins[0]} + {_HALF_PI!r});")
+        elif op in UNARY and len(ins) >= 1:
+            lines.append(f"w{outs[0]} = " + UNARY[op].format(f"w{ins[0]}") + ";")
+        elif op in BINARY and len(ins) >= 2:
+            lines.append(f"w{outs[0]} = " + BINARY[op].format(f"w{ins[0]}", f"w{ins[1]}") + ";")
+        else:
+            return None
+    return lines
+
+
+def _preamble(sp_in, sp_out) -> list[str]:
+    """Includes and the dense (rows, cols) sparsity patterns of a CasADi external."""
+    src = [
+        "#include <math.h>",
+        "#include <string.h>",
+        "typedef long long int casadi_int;",
+        '#define EXPORT __attribute__ ((visibility ("default")))',
+    ]
+    for k, (r, c) in enumerate(sp_in):
+        src.append(f"static const casadi_int sp_in{k}[3] = {{{r}, {c}, 1}};")
+    for k, (r, c) in enumerate(sp_out):
+        src.append(f"static const casadi_int sp_out{k}[3] = {{{r}, {c}, 1}};")
+    return src
+
+
+def _interface(name: str, n_in: int, n_out: int, sz_w: int) -> list[str]:
+    """The entry points CasADi's ``external`` looks up beside the kernel ``name``."""
+    return [
+        f"EXPORT casadi_int {name}_n_in(void) {{ return {n_in}; }}",
+        f"EXPORT casadi_int {name}_n_out(void) {{ return {n_out}; }}",
+        f"EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{",
+        "  switch (i) {",
+        *[f"    case {k}: return sp_in{k};" for k in range(n_in)],
+        "    default: return 0;",
+        "  }",
+        "}",
+        f"EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{",
+        "  switch (i) {",
+        *[f"    case {k}: return sp_out{k};" for k in range(n_out)],
+        "    default: return 0;",
+        "  }",
+        "}",
+        f"EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw,"
+        " casadi_int* sz_w) {",
+        f"  if (sz_arg) *sz_arg = {n_in};",
+        f"  if (sz_res) *sz_res = {n_out};",
+        "  if (sz_iw) *sz_iw = 0;",
+        f"  if (sz_w) *sz_w = {sz_w};",
+        "  return 0;",
+        "}",
+    ]
+
+
+def external_source(name: str, sp_in, sp_out, sz_w: int, body: list[str]) -> str:
+    """C source of a CasADi external ``name`` around ``body`` (the kernel's statements).
+
+    ``body`` sees ``arg``, ``res`` (CasADi's pointers, possibly NULL) and a
+    work vector ``w`` of ``sz_w`` doubles; ``sp_in``/``sp_out`` are the dense
+    shapes of the inputs and outputs.
+    """
+    src = _preamble(sp_in, sp_out)
+    src.append(
+        f"EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{"
+    )
+    src += [f"  {line}" for line in body]
+    src += ["  return 0;", "}"]
+    src += _interface(name, len(sp_in), len(sp_out), sz_w)
+    return "\n".join(src) + "\n"
+
+
+def _source(fcn: ca.Function, count: int, name: str) -> str | None:
+    body = _body(fcn)
+    if body is None:
+        return None
+    n_in, n_out = fcn.n_in(), fcn.n_out()
+    rows_in = [fcn.size1_in(i) for i in range(n_in)]
+    rows_out = [fcn.size1_out(i) for i in range(n_out)]
+    zeros = max([rows_in[i] * count for i in range(1, n_in)] + [1])
+    sink = max([r * count for r in rows_out] + [1])
+    sp_in = [(1, 1) if i == 0 else (rows_in[i], count) for i in range(n_in)]
+    sp_out = [(r, count) for r in rows_out]
+    decl = ", ".join(f"w{k}" for k in range(max(fcn.sz_w(), 1)))
+    src = _preamble(sp_in, sp_out)
+    src += [
+        f"EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
+        f"  double* zero = w; double* sink = w + {zeros};",
+    ]
+    # the zero input is needed only for an absent argument: clearing it on every call
+    # was 3 % of a warm n = 3000 run (a parameter block is 20 values per vehicle)
+    absent = " || ".join(f"!arg[{i}]" for i in range(n_in)) or "0"
+    src.append(f"  if ({absent}) memset(zero, 0, {zeros} * sizeof(double));")
+    for i in range(n_in):
+        src.append(f"  const double* restrict in{i} = arg[{i}] ? arg[{i}] : zero;")
+    for o in range(n_out):
+        src.append(f"  double* restrict out{o} = res[{o}] ? res[{o}] : sink;")
+    T = TILE
+    src += [f"  double tin{i}[{rows_in[i] * T}];" for i in range(1, n_in)]
+    src += [f"  double tout{o}[{max(rows_out[o], 1) * T}];" for o in range(n_out)]
+    src += [
+        f"  for (casadi_int jb = 0; jb < {count}; jb += {T}) {{",
+        f"    const casadi_int m = {count} - jb < {T} ? {count} - jb : {T};",
+    ]
+    for i in range(1, n_in):  # gather the tile into rows (zeros past the last vehicle)
+        src += [
+            f"    for (casadi_int jj = 0; jj < {T}; ++jj)",
+            f"      for (casadi_int r = 0; r < {rows_in[i]}; ++r)",
+            f"        tin{i}[r*{T} + jj] = jj < m ? in{i}[r + {rows_in[i]}*(jb + jj)] : 0.0;",
+        ]
+    src += [
+        "    #pragma omp simd",
+        f"    for (casadi_int jj = 0; jj < {T}; ++jj) {{",
+        f"      double {decl};",
+        *[f"      {line}" for line in body],
+        "    }",
+    ]
+    for o in range(n_out):  # scatter the tile back, vehicle-major
+        src += [
+            "    for (casadi_int jj = 0; jj < m; ++jj)",
+            f"      for (casadi_int r = 0; r < {rows_out[o]}; ++r)",
+            f"        out{o}[r + {rows_out[o]}*(jb + jj)] = tout{o}[r*{T} + jj];",
+        ]
+    src += [
+        "  }",
+        "  return 0;",
+        "}",
+    ]
+    src += _interface(name, n_in, n_out, zeros + sink)
+    return "\n".join(src) + "\n"
+
+
+# --- the compile cache ------------------------------------------------------------------
+#
+# Compiled libraries are loaded into the process, so the cache is treated like code the user
+# runs: a folder private to the user (0700, owned by them, every folder above it writable
+# only by them or root, or sticky like /tmp), no symbolic links followed, every file written
+# under a unique temporary name and renamed into place, and a library loaded only when its
+# SHA-256 matches the record written beside it by the build and its results agree with the
+# interpreted function.
+
+CACHE_ENV = "FORMATION_BLOCKS_CACHE"
+"""Environment variable naming the cache folder (overrides the platform's user cache)."""
+PREFIX = "fb_batch_"
+"""Every file of the cache starts with this (temporary files with ``.`` + this)."""
+_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp-simd", "-fPIC", "-shared")
+_LIBS = ("-lmvec", "-lm")
+_VECTOR_MATH = ("-fopenmp-simd", "-lmvec")  # left out in a second attempt (no libmvec)
+_TIMEOUT = 600.0  # seconds for one compiler call
+_STALE = 3600.0  # temporary files older than this (a killed build) are removed
+_COMPILERS: dict[tuple[str, ...], tuple[list[str], str, str] | str] = {}
+
+
+class UnsafeCacheError(RuntimeError):
+    """The compile cache folder could be changed by someone else, so it is not used."""
+
+
+class SimdFallbackWarning(RuntimeWarning):
+    """A vectorised run could not be built or loaded; it runs through ``Function.map``."""
+
+
+def _fallback(reason: str) -> None:
+    warnings.warn(
+        f"vectorised C not used ({reason}); running the interpreted (Function.map) path",
+        SimdFallbackWarning,
+        stacklevel=4,
+    )
+
+
+def cache_dir() -> Path:
+    """The folder of compiled libraries: ``$FORMATION_BLOCKS_CACHE``, else the user cache.
+
+    The default is ``<user cache dir>/formation-blocks/simd``, where the user cache dir
+    comes from platformdirs (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux).
+    """
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser().absolute()
+    try:
+        import platformdirs
+
+        root = Path(platformdirs.user_cache_dir("formation-blocks", appauthor=False))
+    except ImportError:  # pragma: no cover - platformdirs is a dependency
+        xdg = os.environ.get("XDG_CACHE_HOME", "")
+        root = (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "formation-blocks"
+    return root / "simd"
+
+
+def _why_not_private(st: os.stat_result) -> str | None:
+    """Why a folder with this (l)stat is not private to this user, or None."""
+    if stat.S_ISLNK(st.st_mode):
+        return "is a symbolic link"
+    if not stat.S_ISDIR(st.st_mode):
+        return "is not a folder"
+    if st.st_uid != os.geteuid():
+        return f"is owned by uid {st.st_uid}, not by you (uid {os.geteuid()})"
+    if st.st_mode & 0o022:
+        return f"is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def _why_not_safe_parent(st: os.stat_result) -> str | None:
+    """Why a folder above the cache would let someone else replace it, or None."""
+    if st.st_uid not in (0, os.geteuid()):
+        return f"is owned by uid {st.st_uid}"
+    if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
+        return f"is writable by group or others without the sticky bit (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def _unsafe(folder: Path, what: Path, reason: str) -> UnsafeCacheError:
+    where = "the cache folder" if what == folder else f"its parent {str(what)!r}"
+    return UnsafeCacheError(
+        f"refusing the compile cache {str(folder)!r}: {where} {reason}, so someone else could "
+        f"plant code there; remove it, fix its owner/mode (chmod 700), or set {CACHE_ENV} "
+        "to a folder of your own"
+    )
+
+
+def _open_cache() -> tuple[Path, int]:
+    """Create (mode 0700) or check the cache folder; return it and a descriptor on it."""
+    folder = cache_dir()
+    missing = [p for p in [folder.parent, *folder.parent.parents] if not os.path.lexists(p)]
+    for parent in reversed(missing):  # created private whatever the umask
+        try:
+            os.mkdir(parent, 0o700)
+            os.chmod(parent, 0o700)
+        except FileExistsError:
+            pass
+        except OSError as err:
+            raise UnsafeCacheError(
+                f"cannot create the compile cache {str(folder)!r}: {err}"
+            ) from err
+    real = Path(os.path.realpath(folder.parent))
+    for parent in {folder.parent, *folder.parent.parents, real, *real.parents}:
+        reason = _why_not_safe_parent(os.stat(parent))
+        if reason:
+            raise _unsafe(folder, parent, reason)
+    try:
+        os.mkdir(folder, 0o700)
+        created = True
+    except FileExistsError:
+        created = False
+    except OSError as err:
+        raise UnsafeCacheError(f"cannot create the compile cache {str(folder)!r}: {err}") from err
+    reason = _why_not_private(os.lstat(folder))
+    if reason:
+        raise _unsafe(folder, folder, reason)
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+    if created:
+        os.fchmod(fd, 0o700)  # mkdir's mode went through the umask
+    reason = _why_not_private(os.fstat(fd))  # the folder opened is the folder checked
+    if reason:
+        os.close(fd)
+        raise _unsafe(folder, folder, reason)
+    return folder, fd
+
+
+def _read_private(path: Path) -> bytes | None:
+    """The bytes of a regular file of ours not writable by others; None otherwise."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0))
+    except OSError:  # missing, or a symbolic link (ELOOP)
+        return None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o022:
+            return None
+        with os.fdopen(os.dup(fd), "rb") as handle:
+            return handle.read()
+    finally:
+        os.close(fd)
+
+
+def _compiler_command() -> list[str] | None:
+    cc = os.environ.get("CC")
+    if cc:
+        return shlex.split(cc)
+    found = shutil.which("gcc") or shutil.which("cc")
+    return [found] if found else None
+
+
+def _compiler() -> tuple[list[str], str, str] | str:
+    """(command, resolved path, version text) of the C compiler, or why there is none."""
+    argv = _compiler_command()
+    if not argv:
+        return "no C compiler"
+    hit = _COMPILERS.get(tuple(argv))
+    if hit is not None:
+        return hit
+    found = shutil.which(argv[0])
+    if found is None:
+        result: tuple[list[str], str, str] | str = f"C compiler {argv[0]!r} not found"
+    else:
+        command = [os.path.realpath(found), *argv[1:]]
+        try:
+            done = subprocess.run(
+                [*command, "--version"], capture_output=True, text=True, timeout=60, check=False
+            )
+        except (OSError, subprocess.SubprocessError) as err:
+            result = f"C compiler {argv[0]!r} does not run: {err}"
+        else:
+            if done.returncode != 0:
+                result = f"'{' '.join(argv)} --version' exited with status {done.returncode}"
+            else:
+                result = (command, command[0], done.stdout.strip())
+    _COMPILERS[tuple(argv)] = result
+    return result
+
+
+def available() -> bool:
+    """Whether vectorised runs are tried (a C compiler is named or found, POSIX, not disabled).
+
+    A named compiler that turns out not to work falls back with a warning at build time.
+    """
+    return (
+        os.name == "posix"
+        and _compiler_command() is not None
+        and os.environ.get("FORMATION_BLOCKS_SIMD", "1") != "0"
+    )
+
+
+def _cpu() -> str:
+    """What ``-march=native`` depends on: the CPU's model and feature flags."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return platform.processor()
+    keep = [ln for ln in text.splitlines() if ln.split(":")[0].strip() in ("model name", "flags")]
+    return "\n".join(sorted(set(keep)))
+
+
+def _key(source: str, compiler: tuple[list[str], str, str], flags: tuple = _FLAGS) -> str:
+    """SHA-256 over everything the library depends on."""
+    from formation_blocks._version import __version__
+
+    parts = {
+        "source": hashlib.sha256(source.encode()).hexdigest(),
+        "compiler": compiler[1],
+        "compiler_version": compiler[2],
+        "compiler_args": compiler[0][1:],
+        "flags": list(flags),
+        "libs": list(_LIBS),
+        "fallback_without": list(_VECTOR_MATH),
+        "formation_blocks": __version__,
+        "casadi": ca.__version__,
+        "machine": platform.machine(),
+        "cpu": _cpu(),
+    }
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+
+
+CHECK_COLUMNS = 8
+"""A loaded batch library is checked on the first and the last ``CHECK_COLUMNS`` of its
+columns (where the vector loop starts and where its scalar tail ends) and on as many
+drawn between them, against the interpreter on those columns (:func:`_agrees`)."""
+
+
+def _agrees(fun: ca.Function, sx: ca.Function, count: int, probe=None) -> bool:
+    """Whether the loaded library gives the interpreted map's numbers at a test point.
+
+    The point is ``probe`` (the inputs) if given, else random in [-0.5, 0.5]. The
+    library computes all ``count`` columns; past ``3 * CHECK_COLUMNS`` of them the
+    interpreter checks only :data:`CHECK_COLUMNS`' columns (interpreting all 3000
+    vehicles of a swarm took 0.1 s of its setup).
+    """
+    rng = np.random.default_rng(20161)
+    args = probe or [
+        rng.uniform(-0.5, 0.5, (fun.size1_in(i), fun.size2_in(i))) for i in range(fun.n_in())
+    ]
+    cols = None
+    if count > 3 * CHECK_COLUMNS:
+        inner = rng.choice(np.arange(CHECK_COLUMNS, count - CHECK_COLUMNS), CHECK_COLUMNS,
+                           replace=False)  # fmt: skip
+        ends = np.r_[0:CHECK_COLUMNS, count - CHECK_COLUMNS : count]
+        cols = np.unique(np.r_[ends, inner])
+    try:
+        got = fun.call(args)
+        if cols is None:
+            want = sx.map(count, "serial").call(args)
+        else:
+            arrays = [np.asarray(a, dtype=float) for a in args]
+            some = [a[:, cols] if a.shape[1] == count else a for a in arrays]
+            want = sx.map(cols.size, "serial").call(some)
+            got = [np.asarray(g)[:, cols] for g in got]
+    except RuntimeError:
+        return False
+    return all(
+        np.allclose(np.asarray(g), np.asarray(w), rtol=1e-6, atol=1e-9, equal_nan=True)
+        for g, w in zip(got, want)
+    )
+
+
+def _try_load(folder: Path, name: str, key: str, sx, count: int, probe=None):
+    """(function, "") if the cached library verifies and loads, else (None, why not)."""
+    record = _read_private(folder / f"{name}.json")
+    if record is None:
+        return None, "is not in the cache"
+    try:
+        meta = json.loads(record)
+        expected = meta["sha256"]
+        if meta["key"] != key:
+            return None, "has a record for another key"
+    except (ValueError, KeyError, TypeError):
+        return None, "has a damaged record"
+    data = _read_private(folder / f"{name}.so")
+    if data is None:
+        return None, "is missing or not a private regular file"
+    if hashlib.sha256(data).hexdigest() != expected:
+        return None, f"is damaged ({len(data)} bytes, SHA-256 does not match its record)"
+    try:
+        fun = ca.external(name, str(folder / f"{name}.so"))
+    except RuntimeError as err:
+        return None, f"does not load ({str(err).strip().splitlines()[0][:200]})"
+    if not _agrees(fun, sx, count, probe):
+        return None, "gives numbers different from the interpreted function"
+    return fun, ""
+
+
+def _private_temp(folder: Path, name: str, suffix: str, data: bytes = b"") -> Path:
+    fd, path = tempfile.mkstemp(prefix=f".{name}.", suffix=suffix, dir=folder)  # 0600, O_EXCL
+    with os.fdopen(fd, "wb") as handle:
+        handle.write(data)
+    return Path(path)
+
+
+def _remove_stale(folder: Path) -> None:
+    """Remove temporary files left by builds that were killed (older than an hour)."""
+    now = time.time()
+    for entry in os.scandir(folder):
+        if entry.name.startswith("." + PREFIX):
+            try:
+                if now - entry.stat(follow_symlinks=False).st_mtime > _STALE:
+                    os.unlink(entry.path)
+            except OSError:
+                pass
+
+
+def _build(
+    folder: Path, name: str, key: str, source: str, compiler, flags: tuple = _FLAGS, libs=()
+) -> str | None:
+    """Compile into the cache (temporary names, then renames); None, or why it failed.
+
+    ``libs``: link arguments placed after the source (static libraries), before :data:`_LIBS`.
+    """
+    _remove_stale(folder)
+    c_file = _private_temp(folder, name, ".c", source.encode())
+    partial = _private_temp(folder, name, ".so")
+    record_tmp = None
+    try:
+        cmd = [*compiler[0], *flags, str(c_file), "-o", str(partial), *libs, *_LIBS]
+        failure = None
+        for attempt in (cmd, [c for c in cmd if c not in _VECTOR_MATH]):
+            try:
+                done = subprocess.run(
+                    attempt, capture_output=True, text=True, timeout=_TIMEOUT, check=False
+                )
+            except (OSError, subprocess.SubprocessError) as err:
+                return f"the C compiler failed to run: {err}"
+            if done.returncode == 0:
+                failure = None
+                break
+            last = (done.stderr.strip().splitlines() or [""])[-1][:200]
+            failure = f"the C compiler exited with status {done.returncode}: {last}"
+        if failure:
+            return failure
+        fd = os.open(partial, os.O_RDONLY | os.O_NOFOLLOW)
+        try:
+            os.fchmod(fd, 0o700)  # the linker's mode went through the umask
+            with os.fdopen(os.dup(fd), "rb") as handle:
+                data = handle.read()
+        finally:
+            os.close(fd)
+        record = {
+            "key": key,
+            "sha256": hashlib.sha256(data).hexdigest(),
+            "compiler": compiler[1],
+            "compiler_version": compiler[2].splitlines()[0] if compiler[2] else "",
+            "command": [*compiler[0], *flags, *libs, *_LIBS],
+            "built": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        record_tmp = _private_temp(folder, name, ".json", json.dumps(record, indent=1).encode())
+        os.replace(partial, folder / f"{name}.so")
+        os.replace(record_tmp, folder / f"{name}.json")
+        return None
+    finally:
+        for path in (c_file, partial, record_tmp):
+            if path is not None:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(path)
+
+
+@contextlib.contextmanager
+def _locked(fd: int):
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+
+
+def _load_or_build(
+    sx: ca.Function,
+    count: int,
+    source: str,
+    name_hint: str,
+    flags: tuple = _FLAGS,
+    libs: tuple = (),
+    fallback=_fallback,
+    probe=None,
+    build: bool = True,
+) -> ca.Function | None:
+    """The cached library of ``source``, built once; None (after ``fallback(why)``) if not.
+
+    ``probe``: the inputs at which the library is checked against ``sx`` (random if None).
+    ``build=False``: None, without a word, when no library was built before.
+    """
+    compiler = _compiler()
+    if isinstance(compiler, str):
+        fallback(compiler)
+        return None
+    key = _key(source, compiler, flags + tuple(libs))
+    name = f"{PREFIX}{key[:32]}"
+    source = source.replace(name_hint, name)
+    folder, fd = _open_cache()
+    try:
+        fun, why = _try_load(folder, name, key, sx, count, probe)
+        if fun is not None or not build:
+            return fun
+        with _locked(fd):  # one builder at a time; the others then load its library
+            fun, why = _try_load(folder, name, key, sx, count, probe)
+            if fun is not None:
+                return fun
+            failure = _build(folder, name, key, source, compiler, flags, libs)
+        if failure:
+            fallback(failure)
+            return None
+        fun, why = _try_load(folder, name, key, sx, count, probe)
+        if fun is None:
+            fallback(f"the library {str(folder / name)!r}.so, built once more, {why}")
+        return fun
+    finally:
+        os.close(fd)
+
+
+def batched(fcn: ca.Function, count: int) -> ca.Function | None:
+    """``fcn.map(count)`` as vectorised compiled C, or None when that is not possible.
+
+    The first input (``t``) is shared by all vehicles; every other input and
+    output is a (rows x count) matrix, as for ``Function.map``. (A single
+    swarm-wide block, such as the ideal links at n = 1000, is not compiled:
+    gcc takes minutes over 50 000 lines of straight-line code.)
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder (:func:`cache_dir`) could be written by someone else.
+    """
+    if count < MIN_BATCH or not available():
+        return None
+    key = (id(fcn), count)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is fcn:
+        return hit[1]
+    try:
+        sx = fcn if fcn.is_a("SXFunction") else fcn.expand()
+    except RuntimeError:
+        return None
+    if any(sx.sparsity_in(i).nnz() != sx.size1_in(i) * sx.size2_in(i) for i in range(sx.n_in())):
+        return None
+    if (
+        sx.n_in() == 0
+        or sx.size1_in(0) * sx.size2_in(0) != 1
+        or any(sx.size2_in(i) != 1 for i in range(sx.n_in()))
+    ):
+        return None
+    hint = "fb_batch_NAME"
+    source = _source(sx, count, hint)
+    if source is None:
+        return None
+    fun = _load_or_build(sx, count, source, hint)
+    if fun is not None:
+        _CACHE[key] = (fcn, fun)
+    return fun
+
+
+EXACT_FLAGS = ("-O2", "-fno-fast-math", "-ffp-contract=off", "-fPIC", "-shared")
+"""Flags of a :func:`compiled` kernel: IEEE arithmetic in the order written, no fused
+multiply-add, so it gives the interpreter's numbers bit for bit."""
+
+
+def compiled(
+    sx: ca.Function,
+    source: str,
+    name_hint: str,
+    flags=(),
+    libs=(),
+    fallback=None,
+    probe=None,
+    build: bool = True,
+) -> ca.Function | None:
+    """A C kernel ``source`` for the function ``sx``, or None.
+
+    ``source`` defines the CasADi external-function interface under the name
+    ``name_hint`` (replaced by the cache name). It is built with
+    :data:`EXACT_FLAGS` (plus ``flags``; ``libs`` are linked after the source)
+    into the same private cache as :func:`batched` and loaded only when it
+    gives ``sx``'s numbers at a random point (1e-6; the tests hold such
+    kernels to bit equality). None without a C compiler. ``fallback(why)``
+    is called when a build or load fails (default: a :class:`SimdFallbackWarning`);
+    ``probe`` is the check's point (the inputs) where random ones make no sense.
+    ``build=False`` only loads a library built before (None if there is none).
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder (:func:`cache_dir`) could be written by someone else.
+    """
+    if not available():
+        return None
+    key = (id(sx), source)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is sx:
+        return hit[1]
+    fun = _load_or_build(sx, 1, source, name_hint, EXACT_FLAGS + tuple(flags), tuple(libs),
+                         fallback or _fallback, probe, build)  # fmt: skip
+    if fun is not None:
+        _CACHE[key] = (sx, fun)
+    return fun
+
+
+RK4_MIN = 1024
+"""Smallest state piece whose RK4 stages go through :func:`rk4_kernels`."""
+
+
+def rk4_kernels(rows: int, cols: int) -> tuple[ca.Function, ca.Function] | None:
+    """One RK4 stage and the RK4 sum over a (rows x cols) state piece, as exact C.
+
+    ``stage(x, k, h) = x + h k`` and ``combine(x, k1, k2, k3, k4, h) = x + h (k1 +
+    2 k2 + 2 k3 + k4)``, element by element in the order the engine's MX step
+    writes them (the sum left to right), built with :data:`EXACT_FLAGS`: the same
+    numbers bit for bit, in one pass over memory instead of one per operation
+    (a swarm's step made 13 passes of 18 000 values at n = 1000). None without a
+    C compiler or below :data:`RK4_MIN` values.
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder (:func:`cache_dir`) could be written by someone else.
+    """
+    size = rows * cols
+    if size < RK4_MIN or not available():
+        return None
+    key = ("rk4", rows, cols)
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit
+    shape, scalar = (rows, cols), (1, 1)
+    # the reference the loaded kernels are checked against, as whole-matrix MX: in SX, one
+    # node per element made building it 0.36 s of the first call at n = 3000
+    x, h = ca.MX.sym("x", rows, cols), ca.MX.sym("h")
+    k = [ca.MX.sym(f"k{i}", rows, cols) for i in range(1, 5)]
+    stage_sx = ca.Function("rk4_stage", [x, k[0], h], [x + h * k[0]])
+    combine_sx = ca.Function(
+        "rk4_combine", [x, *k, h], [x + h * (k[0] + 2 * k[1] + 2 * k[2] + k[3])]
+    )
+    hint = "fb_batch_NAME"
+    zeros = f"if (absent) {{ memset(w, 0, {size} * sizeof(double)); }}"  # CasADi: NULL is 0
+    stage_src = external_source(hint, [shape, shape, scalar], [shape], size, [
+        "double* y = res[0];",
+        "if (!y) return 0;",
+        "const int absent = !arg[0] || !arg[1];",
+        zeros,
+        "const double* x = arg[0] ? arg[0] : w; const double* k = arg[1] ? arg[1] : w;",
+        "const double h = arg[2] ? arg[2][0] : 0.0;",
+        f"for (casadi_int j = 0; j < {size}; ++j) y[j] = x[j] + h * k[j];",
+    ])  # fmt: skip
+    combine_src = external_source(hint, [shape] * 5 + [scalar], [shape], size, [
+        "double* y = res[0];",
+        "if (!y) return 0;",
+        "const int absent = !arg[0] || !arg[1] || !arg[2] || !arg[3] || !arg[4];",
+        zeros,
+        "const double* x = arg[0] ? arg[0] : w; const double* a = arg[1] ? arg[1] : w;",
+        "const double* b = arg[2] ? arg[2] : w; const double* c = arg[3] ? arg[3] : w;",
+        "const double* d = arg[4] ? arg[4] : w;",
+        "const double h = arg[5] ? arg[5][0] : 0.0;",
+        f"for (casadi_int j = 0; j < {size}; ++j)",
+        "  y[j] = x[j] + h * (((a[j] + 2.0 * b[j]) + 2.0 * c[j]) + d[j]);",
+    ])  # fmt: skip
+    stage = compiled(stage_sx, stage_src, hint)
+    combine = compiled(combine_sx, combine_src, hint) if stage is not None else None
+    if stage is None or combine is None:
+        return None
+    _CACHE[key] = (stage, combine)
+    return _CACHE[key]
+
+
+def cache_entries(folder: Path) -> list[dict]:
+    """The libraries in ``folder``: name, size in bytes, whether it verifies, its record."""
+    entries = []
+    for entry in sorted(os.scandir(folder), key=lambda e: e.name):
+        if not (entry.name.startswith(PREFIX) and entry.name.endswith(".so")):
+            continue
+        name = entry.name[: -len(".so")]
+        data = _read_private(folder / entry.name)
+        raw = _read_private(folder / f"{name}.json")
+        try:
+            meta = json.loads(raw) if raw is not None else {}
+        except ValueError:
+            meta = {}
+        ok = data is not None and hashlib.sha256(data).hexdigest() == meta.get("sha256")
+        size = entry.stat(follow_symlinks=False).st_size
+        entries.append({"name": name, "bytes": size, "verified": ok, "record": meta})
+    return entries
+
+
+def clear_cache() -> int:
+    """Remove every library, record and temporary file from the cache; return how many.
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the cache folder is not private to this user (it is then left alone).
+    """
+    folder, fd = _open_cache()
+    removed = 0
+    try:
+        with _locked(fd):
+            for entry in os.scandir(folder):
+                if entry.name.startswith((PREFIX, "." + PREFIX)):
+                    os.unlink(entry.path)  # a symbolic link is removed, not its target
+                    removed += 1
+    finally:
+        os.close(fd)
+    return removed

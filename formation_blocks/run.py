@@ -1,0 +1,698 @@
+"""One call per formation run: build, simulate with the engine, measure.
+
+>>> import formation_blocks as fb
+>>> run = fb.run_formation(correction=True, duration=1.0)
+>>> run.response.outputs.shape[1]
+101
+>>> {"J_total", "J_r", "J_alpha"} <= set(run.metrics)
+True
+>>> run.status.value
+'finished'
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import time
+import warnings
+from collections.abc import Mapping, MutableMapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import control as ct
+import numpy as np
+
+from formation_blocks.core.diagram import Diagram
+from formation_blocks.engine.model import (
+    DEFAULT_DT,
+    MAX_GROWTH,
+    RunStatus,
+    check_run_size,
+    compile_model,
+    simulate,
+)
+from formation_blocks.formation import formation_diagram, formation_initial_state
+from formation_blocks.metrics import J_START, consensus_performance, run_metrics
+
+__all__ = [
+    "FormationRun",
+    "RunPlan",
+    "execute",
+    "run_formation",
+    "check_duration",
+    "DurationError",
+    "run_timepts",
+    "measure_run",
+    "THESIS_DURATION",
+    "OUTPUT_STEP",
+]
+
+THESIS_DURATION = 12.0
+"""t_sim of Section 5.2.3 [s]."""
+OUTPUT_STEP = 0.01
+"""Spacing of the reported samples [s] (the integrator's step is finer)."""
+
+TIME_TOLERANCE = 1e-9
+"""Relative tolerance when one time must be a whole number of another."""
+
+
+class DurationError(ValueError):
+    """A run length or output step that cannot be simulated.
+
+    Parameters
+    ----------
+    key : str
+        ``"duration"`` or ``"output_step"``: the value that is wrong.
+    value : object
+        The value given.
+    problem : str
+        What is wrong, starting with the value (``"12.005 s is not ..."``).
+    """
+
+    def __init__(self, key: str, value, problem: str):
+        self.key, self.value, self.problem = key, value, problem
+        super().__init__(f"{key} = {problem}")
+
+
+MAX_VEHICLES = 5000
+"""Largest swarm a run may ask for (n = 1000 runs in ~650 MiB; see docs/benchmarks.md)."""
+
+
+class SwarmSizeError(ValueError):
+    """A swarm too large to build on a workstation, refused before anything is built.
+
+    Parameters
+    ----------
+    n : int
+        The number of vehicles asked for.
+    """
+
+    def __init__(self, n: int):
+        states = 20 * n  # 12 vehicle + 8 consensus states per vehicle (n = 6: 120)
+        gib = 0.5 * n / 1024  # measured: about 0.5 MiB of peak memory per vehicle at n = 1000
+        self.n = n
+        self.problem = (
+            f"n = {n} vehicles would be a model of about {states:,} states needing about "
+            f"{gib:,.0f} GiB to build; at most {MAX_VEHICLES} vehicles are supported"
+        )
+        super().__init__(self.problem)
+
+
+def check_swarm_size(n) -> None:
+    """Raise :class:`SwarmSizeError` for more than :data:`MAX_VEHICLES` vehicles.
+
+    Parameters
+    ----------
+    n : int or None
+        The number of vehicles (None: the default formation).
+    """
+    if isinstance(n, int) and n > MAX_VEHICLES:
+        raise SwarmSizeError(n)
+
+
+def is_multiple(big: float, small: float) -> bool:
+    """True if ``big`` is a whole number (>= 1) of ``small``, to :data:`TIME_TOLERANCE`.
+
+    Parameters
+    ----------
+    big, small : float
+        Positive times [s].
+
+    Returns
+    -------
+    bool
+    """
+    ratio = big / small
+    whole = round(ratio)
+    return whole >= 1 and abs(ratio - whole) <= TIME_TOLERANCE * max(1.0, ratio)
+
+
+def check_duration(
+    duration,
+    output_step: float | None = None,
+    *,
+    shortest: float = 0.0,
+    longest: float = math.inf,
+) -> float:
+    """Check a run length (and its output step); the one check every entry point uses.
+
+    :func:`run_formation`, the scenario's ``[run]`` table, the Chapter 5 study
+    and its ``--duration`` option all call this.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s]: finite and positive (or in ``[shortest, longest]``).
+    output_step : float, optional
+        Spacing of the reported samples [s]; if given, it must be positive, at
+        most ``duration``, and ``duration`` a whole number of it.
+    shortest, longest : float, optional
+        Range the caller accepts [s]; by default any positive time.
+
+    Returns
+    -------
+    float
+        ``duration`` as a float.
+
+    Raises
+    ------
+    DurationError
+        Naming ``duration`` or ``output_step`` and the problem.
+
+    Examples
+    --------
+    >>> check_duration(12.0, 0.01)
+    12.0
+    >>> try:
+    ...     check_duration(1.005, 0.01)
+    ... except DurationError as err:
+    ...     print(err.key, "-", err.problem)
+    duration - 1.005 s is not a whole number of output steps of 0.01 s: round it to 1 s
+    """
+    if isinstance(duration, bool) or not isinstance(duration, numbers.Real):
+        raise DurationError("duration", duration, f"{duration!r} is not a number of seconds")
+    value = float(duration)
+    if not (math.isfinite(value) and value > 0):
+        raise DurationError("duration", duration, f"{duration!r}: must be a positive time in s")
+    if not shortest <= value <= longest:
+        raise DurationError(
+            "duration", duration, f"{value:g} s: must lie in [{shortest:g}, {longest:g}] s"
+        )
+    if output_step is None:
+        return value
+    if isinstance(output_step, bool) or not (
+        isinstance(output_step, int | float) and math.isfinite(output_step) and output_step > 0
+    ):
+        raise DurationError(
+            "output_step", output_step, f"{output_step!r}: must be a positive time in s"
+        )
+    if output_step > value * (1 + TIME_TOLERANCE):
+        raise DurationError(
+            "output_step",
+            output_step,
+            f"{output_step:g} s is longer than the duration {value:g} s",
+        )
+    if not is_multiple(value, output_step):
+        raise DurationError(
+            "duration",
+            duration,
+            f"{value:g} s is not a whole number of output steps of {output_step:g} s: "
+            f"round it to {max(1, round(value / output_step)) * output_step:g} s",
+        )
+    return value
+
+
+@dataclass
+class FormationRun:
+    """The result of :func:`run_formation`.
+
+    Attributes
+    ----------
+    response : control.TimeResponseData
+        Every named output of the formation model over time.
+    metrics : dict
+        ``J_total``, ``J_r``, ``max_position_error``, ``max_limit_violation``,
+        ``qp_infeasible_steps`` and, for every run, ``J_alpha``.
+    diagram : Diagram
+        The model that ran (blocks, wiring, options in ``diagram.info``).
+    wall_time : float
+        Seconds spent simulating (compilation included on a first run).
+    status : RunStatus
+        ``FINISHED``, or ``LIMITS_INFEASIBLE`` when the correction QP could
+        not keep the limits at some instants (it then applied the
+        least-violation correction). A diverged run raises
+        :class:`~formation_blocks.engine.model.SimulationError` instead.
+    """
+
+    response: ct.TimeResponseData
+    metrics: dict
+    diagram: Diagram
+    wall_time: float
+    status: RunStatus = RunStatus.FINISHED
+
+
+def _is_thesis_tree(graph) -> bool:
+    from formation_blocks.blocks.graph import THESIS_TREE
+
+    return (
+        getattr(graph, "n", None) == THESIS_TREE.n
+        and (graph.sparse_adjacency != THESIS_TREE.sparse_adjacency).nnz == 0
+        and np.array_equal(graph.vl_links, THESIS_TREE.vl_links)
+    )
+
+
+def check_run_duration(duration) -> float:
+    """:func:`check_duration`, and long enough for J (5.13)-(5.14) to be measured.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s].
+
+    Returns
+    -------
+    float
+        ``duration``, checked.
+
+    Raises
+    ------
+    DurationError
+        If the run ends before J starts (ERRATA C9) or is not a valid duration.
+    """
+    duration = check_duration(duration)
+    if duration < J_START:
+        raise DurationError(
+            "duration", duration,
+            f"{duration:g} s ends before J (5.13)-(5.14) starts at {J_START:g} s (ERRATA C9): "
+            f"run for at least {J_START:g} s, or simulate the diagram with fb.simulate",
+        )  # fmt: skip
+    return duration
+
+
+def warn_ideal_graph(stacklevel: int = 2) -> None:
+    """Warn that ideal links make the graph irrelevant (a graph other than the thesis tree).
+
+    Parameters
+    ----------
+    stacklevel : int
+        As for :func:`warnings.warn`, counted from the caller.
+    """
+    warnings.warn(
+        "links='ideal' solves the consensus loop (4.4) exactly: every vehicle's "
+        "error decays like exp(-kappa t) whatever the graph, so this graph gives "
+        "the same result as any other linked to the virtual leader. Pass "
+        "links='networked' to see the effect of the graph.",
+        UserWarning,
+        stacklevel=stacklevel + 1,
+    )
+
+
+def run_formation(
+    duration: float = THESIS_DURATION,
+    output_step: float | None = None,
+    dt: float | None = None,
+    diagram: Diagram | None = None,
+    warn: bool = True,
+    initial_state=None,
+    params: dict | None = None,
+    **formation_kwargs,
+) -> FormationRun:
+    """Build the Figure 4.3 model, simulate it with the engine and measure it.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s] (thesis: 12).
+    output_step : float, optional
+        Spacing of the reported samples [s]; default :data:`OUTPUT_STEP`
+        (0.01 s), whatever the links' sample period (the engine integrates on
+        its own grid and reports at any instant).
+    dt : float, optional
+        Integrator step (engine default when None).
+    diagram : Diagram, optional
+        A model already built; otherwise ``formation_diagram(**formation_kwargs)``.
+    warn : bool
+        Warn once if the correction QP was infeasible at some instants.
+    initial_state : array_like, optional
+        Start state; the formation's own (ERRATA C1, ``diagram.info
+        ["initial_state"]``) by default: vehicles hovering at r_rel,i and the
+        states of blocks added to a vehicle at their equilibrium there
+        (:func:`formation_blocks.formation_initial_state`; recomputed with
+        ``params`` when they are given). It is passed to the engine
+        explicitly: :func:`formation_blocks.simulate`, like python-control,
+        starts from zero when it is not given.
+    params : dict, optional
+        Parameter values for this run (python-control params, e.g.
+        ``{"kappa": 50.0, "kp": 80.0}``), without rebuilding the model.
+    **formation_kwargs
+        Arguments of :func:`formation_blocks.formation_diagram` (``n``,
+        ``shape``, ``graph``, ``links``, ``correction``, ``trajectory`` ...).
+
+        With the default ``links="ideal"`` the consensus loop (4.4) is solved
+        exactly and every vehicle's consensus error decays like
+        ``exp(-kappa t)`` on *any* graph linked to the virtual leader, so the
+        ``graph`` does not change the result (notebook 2 shows why). Passing a
+        ``graph`` other than the thesis tree with ideal links therefore warns; use
+        ``links="networked"`` to see the graph's effect.
+
+    Returns
+    -------
+    FormationRun
+    """
+    duration = check_run_duration(duration)
+    if diagram is None:
+        graph = formation_kwargs.get("graph")
+        if warn and graph is not None and formation_kwargs.get("links", "ideal") == "ideal":
+            if not _is_thesis_tree(graph):
+                warn_ideal_graph(stacklevel=3)
+        check_swarm_size(formation_kwargs.get("n"))  # refuse n = 100000 before building
+        diagram = formation_diagram(**formation_kwargs)
+    elif formation_kwargs:
+        raise ValueError("give either a diagram or formation arguments, not both")
+    elif not isinstance(diagram, Diagram):
+        raise TypeError(f"diagram must be a Diagram, got {type(diagram).__name__}")
+    plan = RunPlan(
+        diagram=diagram,
+        call_params=dict(params or {}),
+        duration=duration,
+        output_step=output_step,
+        dt=dt,
+        initial_state=initial_state,
+    )
+    result = execute([plan], warn=warn)[0]
+    if isinstance(result, BaseException):
+        raise result
+    return result
+
+
+def run_timepts(diagram: Diagram, duration: float, output_step: float | None, dt) -> np.ndarray:
+    """The output times of a run of ``diagram`` (checked), as :func:`run_formation` uses them.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        The model.
+    duration : float
+        Simulated time [s].
+    output_step : float or None
+        Spacing of the reported samples [s]; see :func:`run_formation`.
+    dt : float or None
+        Integrator step [s] (checked here, used by the engine).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``0, output_step, ..., duration``.
+    """
+    if output_step is None:  # whatever the sample period: the engine reports at any instant
+        output_step = OUTPUT_STEP
+    check_duration(duration, output_step)
+    steps = int(round(duration / output_step))
+    if dt is not None and not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt = {dt!r} must be a positive step in s")
+    nvalues = diagram.nstates + len(diagram.outputs) + len(diagram.inputs)
+    check_run_size(
+        diagram.nstates, nvalues, steps + 1, duration / (dt or DEFAULT_DT), diagram.name
+    )  # before anything is allocated
+    timepts = np.linspace(0.0, duration, steps + 1)
+    return timepts
+
+
+def measure_run(response, diagram: Diagram, warn: bool = True) -> tuple[dict, RunStatus]:
+    """The metrics and status of one formation run, as :func:`run_formation` reports them.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        The engine's response of ``diagram`` (or of a model of the same structure).
+    diagram : Diagram
+        The model that ran (its ``info`` names faults).
+    warn : bool
+        Warn once if the correction QP was infeasible at some instants.
+
+    Returns
+    -------
+    metrics : dict
+        :func:`~formation_blocks.metrics.run_metrics`, ``J_alpha``, the fault
+        metrics of a run with faults, and ``status``.
+    status : RunStatus
+    """
+    with warnings.catch_warnings():
+        if not warn:
+            warnings.simplefilter("ignore", RuntimeWarning)
+        metrics = run_metrics(response, warn=warn)
+    metrics["J_alpha"] = consensus_performance(response)
+    if diagram.info.get("links") == "networked":  # what the network costs (issue 11)
+        from formation_blocks.network.model import consensus_lag
+
+        metrics.update(consensus_lag(response))
+    if diagram.info.get("faults"):  # who failed, who was cut off, J with and without them
+        from formation_blocks.network.faults import fault_metrics
+
+        metrics.update(fault_metrics(response, diagram.info, metrics))
+    status = RunStatus.LIMITS_INFEASIBLE if metrics["qp_infeasible_steps"] else RunStatus.FINISHED
+    metrics["status"] = status.value
+    return metrics, status
+
+
+# --------------------------------------------------------------------------- the run path
+#
+# Every run -- run_formation, Scenario.run, each run of a sweep -- is a RunPlan
+# given to execute(). A plan names the model (a diagram, or the arguments of
+# formation_diagram), the values it runs with and how it is simulated. Plans
+# with the same ``structure`` share one compiled model: the values the model
+# declares as python-control params become the columns of one batch, and any
+# other value a plan carries splits the group by that value, so that a value a
+# build fixes is never taken from another run.
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """One formation run: which model, with which values, simulated how.
+
+    Attributes
+    ----------
+    build : mapping
+        Arguments of :func:`~formation_blocks.formation_diagram` (ignored when
+        ``diagram`` is given).
+    diagram : Diagram, optional
+        A model already built.
+    params : mapping
+        Values that may be passed as python-control params of the model built
+        from ``build`` (a sweep's columns: the vehicle constants, gains, r_rel,i,
+        ...). Each is a call-time param where the built model declares it and its
+        build did not fix it (``diagram.info["fixed_params"]``); otherwise it is
+        part of the structure, and plans that differ in it do not share a model.
+    call_params : mapping
+        python-control params always passed at call time (``run_formation(params=)``).
+    duration, output_step, dt : float
+        As for :func:`run_formation`.
+    options : mapping
+        Further keyword arguments of :func:`~formation_blocks.simulate` (a
+        scenario's ``[run]`` keys beyond these), passed unchanged.
+    initial_state : array_like, optional
+        Start state; ERRATA C1's start of the model at this run's values when None.
+    structure : str, optional
+        Equal for plans whose models are equal up to ``params`` (a sweep's key);
+        None: a model of its own.
+    """
+
+    build: Mapping[str, Any] = field(default_factory=dict)
+    diagram: Diagram | None = None
+    params: Mapping[str, Any] = field(default_factory=dict)
+    call_params: Mapping[str, Any] = field(default_factory=dict)
+    duration: float = THESIS_DURATION
+    output_step: float | None = None
+    dt: float | None = None
+    options: Mapping[str, Any] = field(default_factory=dict)
+    initial_state: Any = None
+    structure: str | None = None
+
+
+def _json(value) -> str:
+    return json.dumps(value, sort_keys=True, default=lambda a: np.asarray(a, dtype=float).tolist())
+
+
+def _model(plan: RunPlan, models: MutableMapping | None, key) -> tuple[Diagram, Any]:
+    """The (diagram, compiled model) of a plan's structure: from ``models`` or built."""
+    entry = None if models is None or key is None else models.pop(key, None)
+    if entry is None:
+        diagram = plan.diagram if plan.diagram is not None else formation_diagram(**plan.build)
+        entry = (diagram, compile_model(diagram) if models is not None else None)
+    if models is not None and key is not None:
+        models[key] = entry  # most recently used last: the caller bounds the size
+    return entry
+
+
+def _fixed(plan: RunPlan, diagram: Diagram, model) -> list[str]:
+    """The plan's ``params`` that are not call-time params of this model (sorted)."""
+    declared = model.params if model is not None else diagram.params
+    fixed = set(diagram.info.get("fixed_params", ()))
+    return sorted(k for k in plan.params if k not in declared or k in fixed)
+
+
+def execute(
+    plans: Sequence[RunPlan], warn: bool = True, models: MutableMapping | None = None
+) -> list:
+    """Run ``plans``: the one definition of a formation run.
+
+    :func:`run_formation`, :meth:`Scenario.run <formation_blocks.scenario.Scenario.run>`
+    and every run of a sweep come here. Plans with the same ``structure`` are
+    simulated as one batch of one compiled model (identical runs once); each
+    run is measured by :func:`measure_run`.
+
+    Parameters
+    ----------
+    plans : sequence of RunPlan
+        The runs.
+    warn : bool
+        Warn once per run if the correction QP was infeasible at some instants.
+    models : dict, optional
+        A cache of compiled models by structure, kept by the caller across
+        calls (a sweep worker's); without it each structure is built afresh.
+
+    Returns
+    -------
+    list
+        Per plan, its :class:`FormationRun`, or the exception that run raised
+        (a run that fails does not stop the others).
+    """
+    out: list[Any] = [None] * len(plans)
+    groups: dict[Any, list[int]] = {}
+    for i, plan in enumerate(plans):
+        key = ("own", i) if plan.structure is None else plan.structure
+        groups.setdefault(key, []).append(i)
+    for key, members in groups.items():
+        _run_group(plans, members, key if isinstance(key, str) else None, warn, models, out)
+    return out
+
+
+def _run_group(plans, members, key, warn, models, out) -> None:
+    first = plans[members[0]]
+    try:
+        diagram, model = _model(first, models, key)
+        fixed = _fixed(first, diagram, model)
+    except Exception as err:  # noqa: BLE001 - recorded per run
+        for i in members:
+            out[i] = err
+        return
+    parts: dict[str, list[int]] = {}
+    for i in members:
+        parts.setdefault(_json([plans[i].params.get(k) for k in fixed]), []).append(i)
+    if len(parts) > 1:  # a value the model does not take at call time: a model per value
+        for value, part in parts.items():
+            _run_group(plans, part, f"{key}|{value}", warn, models, out)
+        return
+    _simulate_group(plans, members, diagram, model, fixed, warn, out)
+
+
+def _call_params(plan: RunPlan, fixed) -> dict:
+    params = {k: v for k, v in plan.params.items() if k not in fixed}
+    return params | dict(plan.call_params)
+
+
+def _start(plan: RunPlan, diagram: Diagram, params: dict):
+    if plan.initial_state is not None:
+        return plan.initial_state
+    if params and "shape" in diagram.info:
+        return formation_initial_state(diagram, params)  # at this run's m and r_rel,i
+    return diagram.info.get("initial_state")
+
+
+def _simulate_group(plans, members, diagram, model, fixed, warn, out) -> None:
+    first = plans[members[0]]
+    try:
+        check_run_duration(first.duration)
+        timepts = run_timepts(diagram, first.duration, first.output_step, first.dt)
+        columns = [_call_params(plans[i], fixed) for i in members]
+        starts = [_start(plans[i], diagram, c) for i, c in zip(members, columns, strict=True)]
+    except Exception as err:  # noqa: BLE001 - recorded per run
+        for i in members:
+            out[i] = err
+        return
+    if len(members) == 1 or model is None:
+        for i, params, x0 in zip(members, columns, starts, strict=True):
+            plan = plans[i]
+            start = time.perf_counter()
+            try:
+                run = simulate if model is None else _bound(model)
+                response = run(
+                    diagram,
+                    timepts,
+                    initial_state=x0,
+                    dt=plan.dt,
+                    params=params or None,
+                    **plan.options,
+                )
+            except Exception as err:  # noqa: BLE001 - recorded per run
+                out[i] = err
+                continue
+            out[i] = _measured(response, diagram, time.perf_counter() - start, warn)
+        return
+    unique: dict[str, int] = {}
+    order = [
+        unique.setdefault(_json([c, x0]), len(unique))
+        for c, x0 in zip(columns, starts, strict=True)
+    ]
+    picks = [order.index(k) for k in range(len(unique))]
+    start = time.perf_counter()
+    try:
+        P = np.column_stack([model.param_vector(columns[k]) for k in picks])
+        X0 = np.column_stack([np.asarray(starts[k], dtype=float) for k in picks])
+        results = _simulate_batch(model, timepts, first.dt, P, X0, first.options)
+    except Exception as err:  # noqa: BLE001 - recorded per run
+        results = [err] * len(picks)
+    wall = (time.perf_counter() - start) / max(1, len(picks))
+    for i, k in zip(members, order, strict=True):
+        result = results[k]
+        out[i] = (
+            result if isinstance(result, BaseException) else _measured(result, diagram, wall, warn)
+        )
+
+
+def _bound(model):
+    """``simulate(diagram, ...)`` on a model compiled already (a sweep worker's)."""
+
+    def run(_diagram, timepts, **kwargs):
+        return model.simulate(timepts, **kwargs)
+
+    return run
+
+
+def _measured(response, diagram, wall, warn):
+    try:
+        metrics, status = measure_run(response, diagram, warn)
+    except Exception as err:  # noqa: BLE001 - recorded per run
+        return err
+    return FormationRun(response, metrics, diagram, wall, status)
+
+
+def _simulate_batch(model, timepts, dt, P: np.ndarray, X0: np.ndarray, options) -> list:
+    """Responses (or the exception of each failed run) of runs of one compiled model.
+
+    Each run is checked up front as it would be alone (the engine's refusal of a
+    step past the stability limit, the only check before its first step); the
+    others run as one batch. A run whose batch result is not finite or grew past
+    the engine's bound is run again alone, which gives its error exactly as an
+    unbatched run does; if the batch itself raises (a QP fed inf), every run of
+    it is run alone.
+    """
+    runs = P.shape[1]
+    out: list[Any] = [None] * runs
+
+    def alone(r: int) -> Any:
+        try:
+            return model.simulate(
+                timepts, initial_state=X0[:, r], dt=dt, params=P[:, r], **options
+            )
+        except Exception as err:  # noqa: BLE001 - recorded per run
+            return err
+
+    live = []
+    for r in range(runs):
+        try:
+            model.check_step(timepts, P[:, r], X0[:, r], dt=dt, **options)
+            live.append(r)
+        except Exception as err:  # noqa: BLE001 - recorded per run
+            out[r] = err
+    if not live:
+        return out
+    try:
+        batch = model.simulate_batch(
+            timepts, P[:, live], initial_state=X0[:, live], dt=dt, check_finite=False, **options
+        )
+    except Exception:  # noqa: BLE001 - one run broke the batch: each alone
+        batch = [None] * len(live)
+    for r, response in zip(live, batch, strict=True):
+        if response is not None:
+            X = np.asarray(response.states)
+            scale = max(1.0, float(np.max(np.abs(X0[:, r]), initial=0.0)),
+                        float(np.max(np.abs(response.inputs), initial=0.0)))  # fmt: skip
+            finite = np.all(np.isfinite(X)) and np.all(np.isfinite(response.outputs))
+            if finite and float(np.max(np.abs(X), initial=0.0)) <= 0.5 * MAX_GROWTH * scale:
+                out[r] = response
+                continue
+        out[r] = alone(r)
+    return out

@@ -1,0 +1,41 @@
+"""Scenario files: a TOML description of one run, validated, documented and run."""
+
+from formation_blocks.scenario.model import (
+    SCENARIO_DIR,
+    TABLES,
+    CorrectionSettings,
+    FormationSettings,
+    GraphSettings,
+    LinkSettings,
+    RunSettings,
+    Scenario,
+    ScenarioError,
+    TrajectorySegment,
+    TrajectorySettings,
+    attribute_docstrings,
+    docs_with_reference,
+    key_reference,
+    list_scenarios,
+    load_scenario,
+    scenario_path,
+)
+
+__all__ = [
+    "ScenarioError",
+    "Scenario",
+    "RunSettings",
+    "FormationSettings",
+    "GraphSettings",
+    "LinkSettings",
+    "TrajectorySettings",
+    "TrajectorySegment",
+    "CorrectionSettings",
+    "TABLES",
+    "SCENARIO_DIR",
+    "attribute_docstrings",
+    "docs_with_reference",
+    "key_reference",
+    "load_scenario",
+    "list_scenarios",
+    "scenario_path",
+]

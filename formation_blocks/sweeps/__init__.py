@@ -1,0 +1,23 @@
+"""Parameter sweeps on Dask into Zarr: many runs of one scenario, resumable."""
+
+from formation_blocks.sweeps.runner import (
+    DOFS,
+    STORE_NAME,
+    Axis,
+    SweepError,
+    SweepSpec,
+    load_sweep,
+    run_chunk,
+    sweep,
+)
+
+__all__ = [
+    "SweepError",
+    "Axis",
+    "SweepSpec",
+    "load_sweep",
+    "sweep",
+    "run_chunk",
+    "STORE_NAME",
+    "DOFS",
+]

@@ -1,0 +1,1 @@
+"""Figures, block diagrams and animation: ``style``, ``diagram_view``, ``animation``."""
