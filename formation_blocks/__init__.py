@@ -84,6 +84,12 @@ from formation_blocks.viz.style import slide_style, use_slide_style
 
 _compat.install()  # the flat layout's module paths still import
 
+
+def __getattr__(name: str):
+    """``fb.shapes`` and the other modules of the flat layout, as attributes (deprecated)."""
+    return _compat.moved_module(__name__, name)
+
+
 __all__ = [
     "__version__",
     "CommunicationGraph",

@@ -82,7 +82,32 @@ class _Finder(importlib.abc.MetaPathFinder):
         return importlib.util.spec_from_loader(fullname, _Alias(new))
 
 
+def moved_module(package: str, name: str):
+    """The module an old attribute ``fb.<name>`` named (warning), or AttributeError.
+
+    Parameters
+    ----------
+    package : str
+        ``"formation_blocks"``.
+    name : str
+        The attribute asked for.
+
+    Returns
+    -------
+    module
+    """
+    if name not in MOVED:
+        raise AttributeError(f"module {package!r} has no attribute {name!r}")
+    new = f"{package}.{MOVED[name]}"
+    warnings.warn(
+        f"{package}.{name} is now {new}: import it from there (or use formation_blocks.*)",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+    return importlib.import_module(new)
+
+
 def install() -> None:
     """Put the alias finder on ``sys.meta_path`` (once)."""
     if not any(isinstance(f, _Finder) for f in sys.meta_path):
-        sys.meta_path.append(_Finder())
+        sys.meta_path.insert(0, _Finder())  # before the path finder: no second copy of a module

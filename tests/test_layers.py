@@ -166,3 +166,40 @@ def test_the_checker_sees_an_upward_import():
             test_no_upward_import("formation_blocks.core.diagram")
     finally:
         GRAPH["formation_blocks.core.diagram"].discard("formation_blocks.blocks.vehicle")
+
+
+@pytest.mark.parametrize(
+    "old", ["vehicle_model", "_symbolic", "experiment", "diagram_view.drawing"]
+)
+def test_the_flat_layout_still_imports_with_a_warning(old):
+    import importlib
+    import subprocess
+    import sys
+
+    from formation_blocks._compat import new_name
+
+    new = new_name(f"formation_blocks.{old}")
+    code = (
+        "import warnings, importlib\n"
+        "warnings.simplefilter('error', DeprecationWarning)\n"
+        "import formation_blocks\n"
+        "try:\n"
+        f"    importlib.import_module('formation_blocks.{old}')\n"
+        "except DeprecationWarning as w:\n"
+        "    print(w)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert new_name(f"formation_blocks.{old.split('.')[0]}") in out.stdout  # the first moved part
+    with pytest.warns(DeprecationWarning, match="is now formation_blocks"):
+        sys.modules.pop(f"formation_blocks.{old}", None)
+        module = importlib.import_module(f"formation_blocks.{old}")
+    assert module is importlib.import_module(new)
+
+
+def test_old_attributes_of_the_package_are_the_moved_modules():
+    import formation_blocks as fb
+
+    with pytest.warns(DeprecationWarning, match="blocks.shapes"):
+        assert fb.shapes.circle is fb.circle
+    with pytest.raises(AttributeError, match="no_such_module"):
+        fb.no_such_module  # noqa: B018
