@@ -20,7 +20,7 @@ by a test):
    engine, ``CLOCK_PROCESS_CPUTIME_ID`` inside the floor), so load from other
    processes on a shared machine distorts the ratio far less than wall time.
 5. ``governors``: the thesis run extended to 20 s with every reference
-   governor, engine CPU time against the thesis controller's (issue 12: the
+   governor, engine CPU time against the thesis controller's (the
    MPC within 3x).
 
 Writes ``bench.json`` and ``bench.md`` into DIR.
@@ -56,7 +56,7 @@ __all__ = [
 
 SIZES = (10, 100, 1000, 3000)
 SWARM_REPEATS = 3
-"""Warm runs of each swarm size and of its floor; the best counts (issue 15: best of 3).
+"""Warm runs of each swarm size and of its floor; the best counts (best of 3).
 A single run at n = 1000 or 3000 moves by 20-30 % on a 2-core machine between runs."""
 SWEEP_RUNS = 1000
 SWEEP_RSS_RUNS = 10000
@@ -213,7 +213,7 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | Non
 
 
 def params_reuse_benchmark(sets: int = 50, duration: float = 12.0) -> dict:
-    """Issue 9: ``sets`` gain sets on one compiled thesis model (correction on).
+    """``sets`` gain sets on one compiled thesis model (correction on).
 
     Per-run CPU time with new parameter values against a repeated run with
     the same values, and how many compiles the new values caused (0 after
@@ -318,7 +318,7 @@ def _cruise_pi():
 
 
 def user_block_speed_benchmark(repeat: int = 3) -> dict:
-    """Issue 9: plain-nlsys loops, engine vs ``ct.input_output_response`` (ratio >= 1 wanted).
+    """Plain-nlsys loops, engine vs ``ct.input_output_response`` (ratio >= 1 wanted).
 
     Both get the same time points, inputs and start; python-control with its
     default solver settings, the engine with its default step. CPU time,
@@ -397,7 +397,7 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
 
 KEY_GROUPS = ("engine", "all")
 """``--keys``: ``engine`` measures only the engine keys (thesis, floor, swarm,
-targets: issue 15); ``all`` (default) every item."""
+targets); ``all`` (default) every item."""
 
 
 def run(
@@ -542,7 +542,7 @@ def sweep_breakdown(duration: float = 12.0, repeat: int = 3) -> dict:
 def sweep_benchmark(
     runs: int = SWEEP_RUNS, rss_runs: int = SWEEP_RSS_RUNS, scheduler: bool = True
 ) -> dict:
-    """Key ``sweep`` (issue 10): a sweep of the thesis run with random gains.
+    """Key ``sweep``: a sweep of the thesis run with random gains.
 
     Measures, in one bench run: one ``run_formation`` (best of three, wall and
     CPU); where a run's CPU goes (:func:`sweep_breakdown`); a ``runs``-run
@@ -778,7 +778,7 @@ def _floor_beside(exe: str, diagram, resp, engine_cpu: float, steps: int, nout: 
     }
 
 
-TARGETS = {  # issue 15: (what, limit)
+TARGETS = {  # (what, limit)
     "thesis_engine_over_floor": ("thesis run (n = 6, correction) CPU / floor", 30.0),
     "n1000_simulate_over_floor": ("n = 1000 simulate CPU / floor", 3.0),
     "n3000_simulate_over_floor": ("n = 3000 simulate CPU / floor", 3.5),
@@ -790,7 +790,7 @@ TARGETS = {  # issue 15: (what, limit)
 
 
 def floor_targets(result: dict) -> dict:
-    """Each target of issue 15 beside what this run measured (absent when not measured)."""
+    """Each target beside what this run measured (absent when not measured)."""
     good = {p["n"]: p for p in result.get("swarm", []) if "error" not in p}
     measured = {}
     if "engine_over_floor" in result.get("thesis", {}):
@@ -849,7 +849,7 @@ def format_floor_report(result: dict) -> str:
     if "exponent_1000_3000" in floor:
         lines += ["", f"Floor exponent n = 1000 -> 3000: {floor['exponent_1000_3000']:.2f}."]
     if result.get("targets"):
-        lines += ["", "| target (issue 15) | limit | measured | met |", "|---|---|---|---|"]
+        lines += ["", "| target | limit | measured | met |", "|---|---|---|---|"]
         for v in result["targets"].values():
             lines.append(
                 f"| {v['what']} | {v['target']:g} | {v['measured']:.3g} | "
@@ -912,7 +912,7 @@ def format_governors(result: dict) -> str:
 
 
 def _params_report(result: dict) -> list[str]:
-    """Lines for the issue-9 keys (parameter reuse, user blocks), when measured."""
+    """Lines for the parameter-reuse keys (parameter reuse, user blocks), when measured."""
     lines = []
     if "params_reuse" in result:
         p = result["params_reuse"]

@@ -1,6 +1,6 @@
 """Thesis Chapter 5 end to end: the runs, Figures 5.1-5.20, ``summary.json`` and ``summary.md``.
 
-``formation-blocks thesis --out DIR [--duration S]`` (issue 4) runs
+``formation-blocks thesis --out DIR [--duration S]`` runs
 
 (a) the formation with **ideal links and reference correction** (Section 5.5.2),
 (b) the same **without correction** (Section 5.5.1; with (a) the J comparison of
@@ -538,7 +538,7 @@ def _zeta_error(response, zeta: np.ndarray, settle: float = 0.1) -> dict:
 
 
 def _run_summary(run: FormationRun) -> dict:
-    """The issue-4 keys of one run, plus what the figures report about it."""
+    """The summary keys of one run, plus what the figures report about it."""
     m, r = run.metrics, run.response
     violation = limit_violation(r)
     c_a = signal(r, "c_a", 6)
@@ -638,7 +638,7 @@ def chapter5_summary(
     figure_stats: dict | None = None,
     overrides: dict | None = None,
 ) -> dict:
-    """The JSON-ready summary of Chapter 5 (the keys of issue 4, plain types).
+    """The JSON-ready summary of Chapter 5 (plain types).
 
     Returns
     -------

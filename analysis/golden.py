@@ -75,7 +75,7 @@ class Tolerance:
     why: str
 
 
-# Measured on the thesis run when this file was written (issue 14):
+# Measured on the thesis run when this file was written:
 # the engine is deterministic (two runs agree bit for bit), and a rounding-level
 # perturbation (1e-12 on every initial state) moves J_total by 1.3e-14 relative,
 # xi_c by 1.5e-12 and the positions by 3e-12 m. The tolerances below leave two

@@ -1,4 +1,4 @@
-"""Hover study of one closed-loop vehicle: thesis Section 5.1 (issue 2).
+"""Hover study of one closed-loop vehicle: thesis Section 5.1.
 
 What it does, in order:
 

@@ -1,4 +1,4 @@
-"""Run one scenario file: ``formation-blocks simulate SCENARIO.toml --out DIR`` (issue 4).
+"""Run one scenario file: ``formation-blocks simulate SCENARIO.toml --out DIR``.
 
 The scenario format is :mod:`formation_blocks.scenario.model` (guide:
 ``docs/scenarios.md``). ``SCENARIO`` is a TOML file or the name of a shipped

@@ -75,7 +75,7 @@ X_CLIP = 2.0
 TURN_TOL = 0.01
 """The turn counts as flown when the final alpha lag is at most 1 % of the commanded turn."""
 POSITION_TOL = 0.1
-"""... and the final position lag |r^r - r_c| at most 0.1 m (the tolerance of issue 12)."""
+"""... and the final position lag |r^r - r_c| at most 0.1 m (the completion tolerance)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

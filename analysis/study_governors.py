@@ -16,7 +16,7 @@ over the whole run, J_ref (the lag of xi_contr behind xi^r, weighted as J),
 the completion time, the largest limit violation (bounding-box extremes and
 every vehicle), and the CPU time per integration step; for the MPC also the
 plan QP's solve time per replan (measured by replaying its sampled step on
-the run's own inputs) and its failed solves. The issue-12 goal is checked on
+the run's own inputs) and its failed solves. The completion goal is checked on
 ``thesis_20s``. Writes ``summary.json``, ``summary.md``, ``pareto.png``
 (formation error against manoeuvre lag) and ``thesis_20s_reference.png``.
 The machine's load distorts the times; compare them as ratios within one run.
@@ -52,7 +52,7 @@ DURATION = 20.0
 
 GOAL = {"time_s": 16.0, "alpha_fraction": 0.99, "z_m": 24.0, "z_tol_m": 0.1,
         "max_violation": 1e-6, "J_total_12s_max": 100.0, "cost_ratio_max": 3.0}  # fmt: skip
-"""Issue 12's goal on the thesis run extended to 20 s."""
+"""The goal on the thesis run extended to 20 s."""
 
 MANOEUVRES = (
     "thesis_20s", "slow_climb", "fast_climb", "turn_beta", "turn_gamma", "circle_12", "grid_30",
@@ -167,7 +167,7 @@ def run_one(kind: str, name: str) -> dict:
 
 
 def _goal(rows: list[dict]) -> dict:
-    """Issue 12's goal per governor on thesis_20s."""
+    """The goal per governor on thesis_20s."""
     base = next(r for r in rows if r["manoeuvre"] == "thesis_20s" and r["governor"] == "thesis")
     out = {}
     for r in rows:
@@ -264,7 +264,7 @@ def _md(summary: dict) -> str:
             return str(v)
         return f"{v:.3g}" if abs(v) >= 1e-3 or v == 0 else f"{v:.1e}"
 
-    lines = ["# Reference governors (issue 12)", "", summary["note"], ""]
+    lines = ["# Reference governors", "", summary["note"], ""]
     lines += ["## Goal on the thesis run extended to 20 s", "",
               "| governor | completes by 16 s | within limits | J_total 0.5-12 s <= 100 | "
               "cost <= 3x thesis (ratio) | goal met |", "|---|---|---|---|---|---|"]  # fmt: skip

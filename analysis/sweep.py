@@ -60,7 +60,7 @@ METRICS = {
     "qp_infeasible_steps": ("QP infeasible instants", "", "instants the QP missed the limits"),
     "lag_alpha": ("final alpha lag |alpha^r - alpha_c|", "rad", "turn not flown at the end"),
     "lag_position": ("final position lag |r^r - r_c|", "m", "distance not flown at the end"),
-    "J_ref": ("J_ref", "m s", "tracking of the commanded reference (issue 12)"),
+    "J_ref": ("J_ref", "m s", "tracking of the commanded reference"),
     "completion_time": ("completion time", "s", "when xi_contr reaches the final pose"),
     "final_pose_error": ("final pose error", "", "distance to the commanded final pose"),
 }

@@ -145,7 +145,7 @@ def formation_diagram(
     reference : str
         Reference controller kind, one of
         :data:`formation_blocks.blocks.governors.GOVERNORS`: ``thesis`` (Figure 4.7,
-        default) or a governor of issue 12. ``mpc`` adds a sampled block,
+        default) or a governor. ``mpc`` adds a sampled block,
         so its diagram is simulated with :func:`formation_blocks.simulate`.
     governor : GovernorSettings, optional
         Settings of the governors (ignored by ``thesis``).

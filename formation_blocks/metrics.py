@@ -42,9 +42,9 @@ QP_SLACK_TOL = 1e-6
 
 COMPLETION_POSITION_TOL = 0.1
 """A manoeuvre counts as complete when the reference origin r_c is this close
-to the commanded one on every axis [m] (issue 12: |z_c - 24 m| <= 0.1 m)."""
+to the commanded one on every axis [m] (|z_c - 24 m| <= 0.1 m)."""
 COMPLETION_ATTITUDE_TOL = 0.01 * math.pi / 2
-"""... and every Euler angle this close [rad] (issue 12: alpha >= 0.99 pi/2)."""
+"""... and every Euler angle this close [rad] (alpha >= 0.99 pi/2)."""
 
 
 MANOEUVRE_KEYS = (
@@ -342,8 +342,8 @@ def _desired_positions_kernel(build: bool):
     CasADi writes the block's own function, mapped, as C; it is built with the
     exact flags of :func:`formation_blocks.engine.codegen.simd.compiled` (IEEE arithmetic in
     the order written), so it gives the interpreter's numbers bit for bit
-    (tested), about 7x faster: the interpreter's Map costs ~0.5 us a column,
-    most of a run's metrics. None without a C compiler or with
+    (tested), several times faster: the interpreter's Map is most of a run's
+    metrics (docs/benchmarks.md). None without a C compiler or with
     ``FORMATION_BLOCKS_SIMD=0``; ``build=False`` only loads a kernel built before.
     """
     if _KERNEL:

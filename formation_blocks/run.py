@@ -424,7 +424,7 @@ def measure_run(response, diagram: Diagram, warn: bool = True) -> tuple[dict, Ru
             warnings.simplefilter("ignore", RuntimeWarning)
         metrics = run_metrics(response, warn=warn)
     metrics["J_alpha"] = consensus_performance(response)
-    if diagram.info.get("links") == "networked":  # what the network costs (issue 11)
+    if diagram.info.get("links") == "networked":  # what the network costs
         from formation_blocks.network.model import consensus_lag
 
         metrics.update(consensus_lag(response))

@@ -1,4 +1,4 @@
-"""End-to-end tests of the Chapter 5 study (analysis.chapter5, issue 4).
+"""End-to-end tests of the Chapter 5 study (analysis.chapter5).
 
 A short run (2 s) is written once per module into a folder that already holds
 a stale product and a user's file; the full 12-s thesis run goes through the

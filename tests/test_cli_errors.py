@@ -1,4 +1,4 @@
-"""The command line: one line per error, a status per kind, no traceback; signals (issue 16).
+"""The command line: one line per error, a status per kind, no traceback; signals.
 
 These run the real ``formation-blocks`` command in a subprocess, and the signal tests send
 real SIGINT/SIGTERM to a real ``formation-blocks thesis`` run.

@@ -176,7 +176,7 @@ def test_bad_consensus_inputs():
 
 
 def test_stamped_consensus_blocks_are_what_casadi_nlsys_builds():
-    """Issue 15: each vehicle's block is stamped from one; it behaves as a fresh one."""
+    """Each vehicle's block is stamped from one; it behaves as a fresh one."""
     from formation_blocks.blocks.consensus import _consensus_functions, vector_signal
     from formation_blocks.core.adapt import symbolic_block
     from formation_blocks.core.block import casadi_nlsys, restamp

@@ -114,7 +114,7 @@ FACTORIES: dict[str, Spec] = {
     "formation_blocks.analysis.diagrams.plain_feedback_example": Spec(),
 }
 
-# the blocks of issue 2: these must always be found
+# the thesis's blocks: these must always be found
 REQUIRED = {
     "formation_blocks.blocks.vehicle.quadrotor",
     "formation_blocks.blocks.control.altitude_yaw_controller",

@@ -1,4 +1,4 @@
-"""Numerical blow-ups never look like results (issue 9 item 5, issue 16 section 2)."""
+"""Numerical blow-ups never look like results."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def test_a_stable_step_is_accepted_close_to_the_limit():
 
 
 def test_thesis_dt_too_large_is_refused():
-    """issue 9: dt = 0.04 is past the stability limit of the consensus pole -kappa."""
+    """dt = 0.04 is past the stability limit of the consensus pole -kappa."""
     with pytest.raises(SimulationError, match="dt = 0.04 s is past"):
         fb.run_formation(correction=False, dt=0.04, output_step=0.04, duration=1.2)
 

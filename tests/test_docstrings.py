@@ -1,4 +1,4 @@
-"""Every public function and class documents its interface in numpydoc form (issue 14).
+"""Every public function and class documents its interface in numpydoc form.
 
 In the way of python-control's ``docstrings_test.py``: the docstring of each public
 function names every parameter of its signature under ``Parameters`` and has a
@@ -60,7 +60,9 @@ def _public_objects():
                 inspect.isfunction(obj) or inspect.isclass(obj)
             ) and obj.__module__ == module.__name__:
                 ident = f"{module_name}.{name}"
-                marks = [pytest.mark.xfail(strict=True, reason="issue 14")] * (ident in KNOWN_GAPS)
+                marks = [pytest.mark.xfail(strict=True, reason="documentation gap")] * (
+                    ident in KNOWN_GAPS
+                )
                 yield pytest.param(obj, id=ident, marks=marks)
 
 

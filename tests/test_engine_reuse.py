@@ -1,4 +1,4 @@
-"""Issue 15: the engine does not evaluate twice what one evaluation gives.
+"""The engine does not evaluate twice what one evaluation gives.
 
 The outputs at the output instants come from the first step's own evaluation
 of the model (one correction QP for both), not from a second output map.

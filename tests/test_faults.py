@@ -262,7 +262,7 @@ def test_a_sweep_keeps_the_numbers_of_a_run_with_faults_and_skips_its_event_reco
 
 
 def test_random_vl_link_failures_warn_that_the_leader_does_not_hand_over():
-    """Item 4 of issue 11: the hand-over answers vehicle failures only; random failures of
+    """The hand-over answers vehicle failures only; random failures of
     the VL link itself say so when the model is built, and add no hand-over link."""
     from formation_blocks.network.faults import LinkAddition, VirtualLeaderLinkWarning
 

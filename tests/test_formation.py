@@ -136,7 +136,7 @@ def test_own_vehicles_and_extra_outputs():
         formation_diagram(vehicle_factory=lambda i, name: fb.closed_loop_vehicle(name="car"))
 
 
-# --- blocks added to a vehicle start at their equilibrium (issue 13 item 7) ---------------------
+# --- blocks added to a vehicle start at their equilibrium ---------------------
 
 
 def _vehicle_with(thrust_block, name, quad_params=None):
@@ -191,7 +191,7 @@ def _thrust_lag(tau=0.05):
 
 
 def test_a_thrust_lag_starts_at_m_g_and_gives_the_thesis_J():
-    """Issue 13: a lag starting at 0 N dropped the vehicles and gave J = 93.0, not 79.65."""
+    """A lag starting at 0 N dropped the vehicles and gave J = 93.0, not 79.65."""
     run = fb.run_formation(
         correction=True, vehicle_factory=lambda i, name: _vehicle_with(_thrust_lag(), name)
     )

@@ -1,4 +1,4 @@
-"""Golden results: fresh thesis and hover runs against tests/golden/ (issue 14, item 1).
+"""Golden results: fresh thesis and hover runs against tests/golden/.
 
 The tolerances and their reasons are in
 :data:`formation_blocks.analysis.golden.TOLERANCES`; a deliberate change rewrites

@@ -1,4 +1,4 @@
-"""Reference governors (issue 12): limits held, unique QP, bounded PD error, the MPC flies."""
+"""Reference governors: limits held, unique QP, bounded PD error, the MPC flies."""
 
 from __future__ import annotations
 

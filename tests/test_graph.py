@@ -262,7 +262,7 @@ def test_other_constructor_errors():
         CommunicationGraph.from_networkx(G)
 
 
-# --------------------------------------------------------------------------- sparse, scipy (issue 14)
+# --------------------------------------------------------------------------- sparse, scipy
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -319,7 +319,7 @@ def test_the_same_seed_gives_the_same_tree():
 @pytest.mark.parametrize("n, p, seed", [(6, 0.6, 1), (40, 0.05, 2), (300, 0.6, 3), (1200, 0.6, 4),
                                         (800, 0.02, 5), (500, 1.0, 6)])  # fmt: skip
 def test_spanning_tree_from_the_light_edges_is_the_whole_graphs(n, p, seed):
-    """Issue 15: the tree from the edges below the threshold is scipy's tree of all edges."""
+    """The tree from the edges below the threshold is scipy's tree of all edges."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import minimum_spanning_tree
 
@@ -361,7 +361,7 @@ def _full_procedure_tree(n, p, rng):
 def test_erdos_renyi_tree_is_the_full_procedures_tree_and_leaves_the_rng_alike(
     n, p, seed, shortcut, monkeypatch
 ):
-    """Issue 15: the shortcut (no connectivity search over all edges once the light edges
+    """The shortcut (no connectivity search over all edges once the light edges
     span) gives the full procedure's tree and leaves the generator in its state. At
     p = 0.08, n = 30 and p = 0.01, n = 800 samples are often disconnected (redrawn).
     Without the shortcut (a threshold so low that the light edges never span) the

@@ -1,4 +1,4 @@
-"""Issue 15: the ideal links (4.4, ERRATA C4) as a compiled CSR kernel.
+"""The ideal links (4.4, ERRATA C4) as a compiled CSR kernel.
 
 The kernel is hand-written C built with the real compiler. It must give the
 numbers of the SX expansion it replaces bit for bit, on any graph: random

@@ -1,4 +1,4 @@
-"""The manoeuvre metrics of issue 12: J_ref, completion_time, final_pose_error."""
+"""The manoeuvre metrics: J_ref, completion_time, final_pose_error."""
 
 from __future__ import annotations
 

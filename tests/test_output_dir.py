@@ -1,4 +1,4 @@
-"""analysis.atomic_output_dir: DIR is left exactly as it was when a run fails (issue 16)."""
+"""analysis.atomic_output_dir: DIR is left exactly as it was when a run fails."""
 
 from __future__ import annotations
 
@@ -92,7 +92,7 @@ def test_real_sigint_in_the_body(existing):
 
 
 def test_failed_merge_changes_nothing(existing):
-    """Issue 16: ``mkdir -p X/positions.png/d`` made two figures new and summary.json old."""
+    """``mkdir -p X/positions.png/d`` made two figures new and summary.json old."""
     (existing / "positions.png").unlink()
     (existing / "positions.png" / "d").mkdir(parents=True)
     before = snapshot(existing)
@@ -202,7 +202,7 @@ WRITER = textwrap.dedent(
 @pytest.mark.slow
 @pytest.mark.parametrize("start", ["new", "existing"])
 def test_two_concurrent_writers(tmp_path, start):
-    """Issue 16: 39 of 200 pairs failed with 'Directory not empty', 2 of 200 mixed files."""
+    """39 of 200 pairs failed with 'Directory not empty', 2 of 200 mixed files."""
     trials = 40
     if start == "existing":
         for k in range(trials):

@@ -1,4 +1,4 @@
-"""Parameters as python-control params and as inputs of the compiled model (issue 9).
+"""Parameters as python-control params and as inputs of the compiled model.
 
 Every block's constants are ``sys.params`` with the thesis values, resolved
 exactly as python-control resolves them (call time over interconnect over
@@ -48,7 +48,7 @@ def test_simulate_and_ct_agree_with_call_time_params():
 
 @pytest.mark.parametrize("kind", ["plain", "casadi"])
 def test_precedence_call_over_interconnect_over_block(kind):
-    """issue 9 item 2: interconnect params are used, and call-time params win."""
+    """Interconnect params are used, and call-time params win."""
     if kind == "plain":
         s1 = ct.nlsys(lambda t, x, u, p: p["a"] * x + u, None, states=1, inputs="u",
                       outputs="y", params={"a": 2.0}, name="s1")  # fmt: skip
@@ -191,6 +191,6 @@ def test_call_time_values_obey_the_dataclass_rules(params, message):
     ],
 )
 def test_wrong_argument_types_raise_type_error_naming_it(call):
-    """issue 16 section 4: closed_loop_vehicle({}) is not 'defaults'."""
+    """``closed_loop_vehicle({})`` is not 'defaults'."""
     with pytest.raises(TypeError, match=r"params|gains|kappa|name"):
         call()

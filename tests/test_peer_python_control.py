@@ -1,6 +1,6 @@
 """Peer suite: systems rebuilt from python-control's documented examples and test fixtures,
 run through ``fb.simulate``, ``fb.linearize`` and ``fb.block_diagram`` and compared with
-python-control itself (issue 9 item 7).
+python-control itself.
 
 Sources (python-control 0.10.2): examples/steering-gainsched.py (kinematic car with a
 gain-scheduled controller), examples/cruise-control.py (vehicle with a PI controller, as
@@ -121,7 +121,7 @@ def cruise_tf():
 
 
 def plain_loop():
-    """issue 9's reproducer: a plain nlsys plant and a static nlsys controller."""
+    """A plain nlsys plant and a static nlsys controller."""
     P = ct.nlsys(lambda t, x, u, p: -x + u, None, states=1, inputs="u", outputs="y", name="P")
     K = ct.nlsys(None, lambda t, x, u, p: 2 * (u[0] - u[1]), inputs=["r", "y"], outputs="u",
                  name="K")  # fmt: skip
@@ -150,7 +150,7 @@ def mimo_lti():
 
 
 def interconnect_params():
-    """issue 9 item 2: interconnect params (a = -1) override the block's a = 2."""
+    """Interconnect params (a = -1) override the block's a = 2."""
     s1 = ct.nlsys(lambda t, x, u, p: p["a"] * x + u, None, states=1, inputs="u", outputs="y",
                   params={"a": 2.0}, name="s1")  # fmt: skip
     s2 = ct.nlsys(None, lambda t, x, u, p: 3 * u, inputs="v", outputs="w", name="s2")

@@ -559,7 +559,7 @@ def _states_at(result, times):
 
 
 def test_periods_that_do_not_divide_each_other_load_and_run():
-    """python-control's time bases (issue 9): the engine samples the links at k T and reports
+    """python-control's time bases: the engine samples the links at k T and reports
     at every output step whatever they are, so the scenario no longer refuses
 
     * a link period that does not divide run.output_step (30 ms links, 20 ms output),

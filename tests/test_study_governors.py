@@ -1,4 +1,4 @@
-"""End to end: ``formation-blocks study governors`` (issue 12)."""
+"""End to end: ``formation-blocks study governors``."""
 
 from __future__ import annotations
 

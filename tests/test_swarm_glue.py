@@ -1,4 +1,4 @@
-"""Issue 15: the swarm-wide glue as index gathers in an MX graph.
+"""The swarm-wide glue as index gathers in an MX graph.
 
 Past ``GATHER_STATES`` states a composed model is wired by gathers (no scalar
 SX instruction per signal) and its step is inlined and cse'd. These tests hold

@@ -1,4 +1,4 @@
-"""Issue 15: a swarm run's memory, from the chunks' scratch to the response.
+"""A swarm run's memory, from the chunks' scratch to the response.
 
 A run's chunks write into a scratch block kept with the model and copied into the
 result's columns; the result is the only fresh memory of a run, backed by small pages

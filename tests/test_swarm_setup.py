@@ -1,4 +1,4 @@
-"""Issue 15, setup: what a swarm pays before its first step, without changing a number.
+"""Setup: what a swarm pays before its first step, without changing a number.
 
 The engine integrates a swarm (a model composed by gathers, ``param_split``) with
 an unrolled chunk that reads the parameters once, instead of a ``mapaccum`` whose

@@ -1,4 +1,4 @@
-"""Parameter sweeps (issue 10): sweep files, the zarr store, resume, real Dask processes."""
+"""Parameter sweeps: sweep files, the zarr store, resume, real Dask processes."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Sweep axes the network study needs (issue 11): named cases ([[faults]], graph + seed) and
+"""Sweep axes the network study needs: named cases ([[faults]], graph + seed) and
 table-valued values (jitter) in the zarr coordinates."""
 
 from __future__ import annotations

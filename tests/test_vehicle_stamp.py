@@ -1,4 +1,4 @@
-"""Issue 15: vehicles are stamped from one wired closed loop, not wired n times.
+"""Vehicles are stamped from one wired closed loop, not wired n times.
 
 A stamped vehicle must be what ``ct.interconnect`` builds (the same wiring,
 signals, parameters and python-control behaviour), and independent of its
@@ -51,7 +51,7 @@ def test_stamped_siblings_do_not_share_parameters():
 
 def test_a_fleet_stamper_checks_once_and_gives_independent_vehicles():
     """formation_diagram's vehicles come from vehicle_stamper: each what closed_loop_vehicle
-    gives for its name, with its own systems and params (issue 15: checked once per fleet)."""
+    gives for its name, with its own systems and params (checked once per fleet)."""
     import copy
 
     import pytest

@@ -1,5 +1,5 @@
 /*
- * formation_floor.c -- the C floor of the engine benchmark (issue 15).
+ * formation_floor.c -- the C floor of the engine benchmark.
  *
  * A hand-written C implementation of the formation framework with ideal
  * links and no correction QP: the same equations as the project's blocks,

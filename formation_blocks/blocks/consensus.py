@@ -468,8 +468,8 @@ def _max_distance_kernel(sx: ca.Function, n: int) -> ca.Function | None:
     evaluates it: fmax(a, v) is v if v > a or a is NaN, else a (a tie, such as -0 and
     +0, keeps a; the C library's fmax returns +0 for fmax(-0, +0) here, so it is not
     called). It gives the interpreted function's numbers bit for bit (tested, signed
-    zeros and NaN included). At n = 1000 the SX form was 17 us of a 160 us right-hand
-    side.
+    zeros and NaN included), at a fraction of the SX form's cost in a large swarm's
+    right-hand side.
     """
     from formation_blocks.engine.codegen import simd as _simd
 

@@ -343,7 +343,7 @@ def _stamp(proto: ct.InterconnectedSystem, name: str) -> ct.InterconnectedSystem
     """A vehicle from the wired prototype: what ``_wire_vehicle`` would build, at once.
 
     ``ct.interconnect`` parses every connection again for each of n vehicles
-    (issue 15: a third of building n = 1000). The copy shares what is never
+    (a third of building n = 1000). The copy shares what is never
     changed (the wiring matrices, the signal indices, the CasADi functions)
     and has its own subsystem objects and ``params`` dicts, and update and
     output callbacks bound to itself, so a parameter changed on one vehicle

@@ -82,7 +82,7 @@ class SymbolicBlock:
     """For simulation only: a factory of compiled C that computes exactly what
     :attr:`output_p` computes (same inputs and outputs, no derivatives), or
     None when it cannot be built; the engine's SIMD path uses it in place of
-    the interpreted function (the ideal links, issue 15). ``kernel(order)``
+    the interpreted function (the ideal links). ``kernel(order)``
     asks for the outputs permuted (output j is the block's output
     ``order[j]``, the order its readers take them); None if it cannot."""
     update_output_p: ca.Function | None = None
@@ -447,7 +447,7 @@ def restamp(proto: ct.NonlinearIOSystem, name: str, params: dict) -> ct.Nonlinea
 
     What ``casadi_nlsys`` with the same functions and signals would build, at
     once: ``ct.nlsys`` parses every signal name again for each of n blocks
-    (issue 15: 1000 consensus blocks were a third of building n = 1000). The
+    (1000 consensus blocks were a third of building n = 1000). The
     copy shares the signal tables and the CasADi functions; it has its own
     ``params`` (the same sizes in the same order as ``proto``'s; the names may
     differ) and callbacks bound to them.
@@ -497,7 +497,7 @@ def restamp(proto: ct.NonlinearIOSystem, name: str, params: dict) -> ct.Nonlinea
 def _shallow_copy(obj):
     """``copy.copy(obj)`` for an object with a plain instance dict and no copy hooks (a
     python-control system, a :class:`SymbolicBlock`): the same new object, without the
-    pickle protocol's detour (n = 3000: 6 ms instead of 30 ms over the vehicles)."""
+    pickle protocol's detour (several times cheaper over a large fleet)."""
     cls = type(obj)
     if hasattr(cls, "__copy__") or hasattr(cls, "__slots__") or not hasattr(obj, "__dict__"):
         return copy.copy(obj)

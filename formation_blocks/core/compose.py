@@ -620,7 +620,7 @@ def _try_expand(fcn: ca.Function, cse: bool = True) -> ca.Function:
     With ``cse`` the expanded function is rebuilt with common subexpressions
     eliminated (wiring makes several blocks compute sin/cos of the same
     state). The engine's integration step is expanded without it: there it
-    made the step slower (0.39 s against 0.27 s for a 100-vehicle run).
+    made the step slower (measured on a 100-vehicle run).
     """
     if not cse:
         try:

@@ -123,7 +123,7 @@ def _check_declared(system, block: SymbolicBlock, params: dict, cache: dict) -> 
 
 
 def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndarray | None:
-    """``p`` as python-control's push would give it, without pushing (issue 15).
+    """``p`` as python-control's push would give it, without pushing.
 
     ``_update_params`` copies, for every leaf, the merged dicts of all its
     ancestors: n blocks each receiving the Diagram's n-entry dict is O(n^2)

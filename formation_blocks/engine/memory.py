@@ -6,10 +6,8 @@ at 121 instants, 87 MB at n = 3000. Two costs of those arrays are not arithmetic
 * numpy advises the kernel to back every array of 4 MiB or more with transparent huge
   pages (``madvise(MADV_HUGEPAGE)``). On a virtual machine whose balloon hands free
   memory back to the host (free page reporting: Firecracker, many cloud VMs), the
-  first touch of such a page makes the host back 2 MiB at once. Measured on this
-  project's 2-core VM, in fresh processes: 8-10 ms per MB with huge pages, 0.5 ms per
-  MB with small ones (a fresh 52 MB array: 0.26-0.55 s against 0.02-0.05 s of system
-  time). A result array is written once, row block by row block, and read by the
+  first touch of such a page makes the host back 2 MiB at once, an order of
+  magnitude more system time per MB than small pages (docs/benchmarks.md). A result array is written once, row block by row block, and read by the
   caller: it gains nothing from huge pages. :func:`empty` asks for small ones.
 * ``ct.TimeResponseData`` copies each array it is given (``np.array``): one more fresh
   87 MB at n = 3000. :class:`Handover` gives it an array nobody else holds, through the

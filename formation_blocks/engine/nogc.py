@@ -3,8 +3,8 @@
 Building a swarm allocates about a million objects (n = 3000: signal tables,
 connection specs, CasADi nodes), none of them garbage. Each full collection in
 between walks the whole heap, about 0.1 s at n = 3000, and there are more of
-them the more is allocated, so the collector's share grows like n^2 (issue 15:
-15 % of building and compiling n = 3000). Reference counting frees as usual
+them the more is allocated, so the collector's share grows like n^2
+(15 % of building and compiling n = 3000). Reference counting frees as usual
 while the collector is paused; a reference cycle left behind waits for the next
 collection after it.
 """

@@ -748,7 +748,7 @@ def _per_link_value(value: Any) -> Any:
 
 
 _MODEL_KEYS = ("delay", "loss", "seed", "send_every", "timeout", "per_link")
-"""Keys of ``[links]`` that turn the links into the modelled network of issue 11."""
+"""Keys of ``[links]`` that turn the links into the modelled network (:mod:`formation_blocks.network`)."""
 
 
 @_schema("links")
@@ -1019,7 +1019,7 @@ class CorrectionSettings:
     solver: Literal[QP_SOLVERS] = _key("daqp", "CasADi QP plugin.")  # type: ignore[valid-type]
     kind: Literal[GOVERNORS] = _key(  # type: ignore[valid-type]
         "thesis", "Reference controller: thesis (Section 4.4) or a governor of "
-        "formation_blocks.blocks.governors (issue 12).")  # fmt: skip
+        "formation_blocks.blocks.governors.")  # fmt: skip
 
 
 @_schema("wind")
@@ -1771,7 +1771,7 @@ def key_reference() -> str:
             ]
         out.append("")
     out += [
-        "### `[[faults]]` — links and vehicles that fail (issue 11)",
+        "### `[[faults]]` — links and vehicles that fail",
         "",
         "An array of tables, one per fault, in any order; they need `links.mode = "
         '"networked"`. `kind` chooses the keys. Times must lie inside the run; vehicles and '

@@ -134,7 +134,7 @@ def _body(fcn: ca.Function) -> list[str] | None:
     """C statements for vehicle ``jj`` of a tile, or None if an op is not translated.
 
     Two things keep gcc from vectorising the loop, both checked on the compiled
-    object (issue 15): interleaved loads and stores (stride = the block's signal
+    object: interleaved loads and stores (stride = the block's signal
     count; read from the tile's SoA buffers instead), and ``sin(x)``, ``cos(x)`` of
     one value, which gcc fuses into ``sincos``, a call without a vector variant
     that leaves the whole loop scalar. So ``cos(x)`` is written ``sin(x + pi/2)``
