@@ -203,3 +203,16 @@ def test_old_attributes_of_the_package_are_the_moved_modules():
         assert fb.shapes.circle is fb.circle
     with pytest.raises(AttributeError, match="no_such_module"):
         fb.no_such_module  # noqa: B018
+
+
+def test_every_class_name_is_unique():
+    """Two classes of one name (two ``LinkSettings``) make errors and docs ambiguous."""
+    seen: dict[str, str] = {}
+    twice = []
+    for module, path in MODULES.items():
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            if isinstance(node, ast.ClassDef):
+                if node.name in seen:
+                    twice.append(f"{node.name}: {seen[node.name]} and {module}")
+                seen[node.name] = module
+    assert not twice, "; ".join(twice)

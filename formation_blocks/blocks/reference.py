@@ -72,7 +72,12 @@ import casadi as ca
 import control as ct
 import numpy as np
 
-from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, param_values
+from formation_blocks.blocks.params import (
+    QuadrotorParams,
+    ReferenceControllerParams,
+    check_params,
+    param_values,
+)
 from formation_blocks.blocks.vehicle import LIMIT_PARAMS, _limits_expr
 from formation_blocks.core.block import casadi_nlsys, param_namespace
 from formation_blocks.core.rotations import euler_rate_matrix
@@ -930,7 +935,11 @@ def reference_controller_structure(
 
 
 def reference_controller_internals(
-    name: str = "reference_controller_internals", **controller_kwargs
+    name: str = "reference_controller_internals",
+    quad_params: QuadrotorParams | None = None,
+    params: ReferenceControllerParams | None = None,
+    limits_velocity: str = "point",
+    solver: str = "daqp",
 ) -> ct.InterconnectedSystem:
     """Figure 4.7 with the inside of the reference controller drawn as blocks.
 
@@ -955,9 +964,9 @@ def reference_controller_internals(
     ----------
     name : str
         Name of the interconnection.
-    **controller_kwargs
-        ``quad_params``, ``params`` (:class:`ReferenceControllerParams`),
-        ``limits_velocity``, ``solver`` as for :func:`formation_blocks.reference_controller`.
+    quad_params, params, limits_velocity, solver
+        As for :func:`formation_blocks.reference_controller` (``params`` is its
+        :class:`ReferenceControllerParams`).
 
     Returns
     -------
@@ -966,8 +975,8 @@ def reference_controller_internals(
     from formation_blocks.blocks.trajectory import reference_trajectory
     from formation_blocks.blocks.vehicle import acceleration_limits
 
-    quad = controller_kwargs.get("quad_params") or QuadrotorParams()
-    gains = controller_kwargs.get("params") or ReferenceControllerParams()
+    quad = check_params(quad_params, QuadrotorParams, "quad_params")
+    gains = check_params(params, ReferenceControllerParams, "params")
     vec = _labels
     trajectory = reference_trajectory()
     pd = ct.nlsys(
@@ -1013,9 +1022,7 @@ def reference_controller_internals(
         outputs=vec("a_pos1", 3) + vec("a_neg1", 3) + vec("a_pos2", 3) + vec("a_neg2", 3),
         name="limits_3_61_3_66",
     )
-    options = {
-        k: controller_kwargs[k] for k in ("limits_velocity", "solver") if k in controller_kwargs
-    }
+    options = {"limits_velocity": limits_velocity, "solver": solver}
     qp = ct.nlsys(
         None,
         lambda t, x, u, p: (

@@ -6,7 +6,7 @@ from formation_blocks.scenario.model import (
     CorrectionSettings,
     FormationSettings,
     GraphSettings,
-    LinkSettings,
+    LinksSettings,
     RunSettings,
     Scenario,
     ScenarioError,
@@ -26,7 +26,7 @@ __all__ = [
     "RunSettings",
     "FormationSettings",
     "GraphSettings",
-    "LinkSettings",
+    "LinksSettings",
     "TrajectorySettings",
     "TrajectorySegment",
     "CorrectionSettings",
@@ -39,3 +39,19 @@ __all__ = [
     "list_scenarios",
     "scenario_path",
 ]
+
+
+def __getattr__(name: str):
+    """``LinkSettings``, the old name of :class:`LinksSettings` (deprecated: it was also
+    the name of :class:`formation_blocks.network.LinkSettings`)."""
+    if name == "LinkSettings":
+        import warnings
+
+        warnings.warn(
+            "formation_blocks.scenario.LinkSettings is now LinksSettings (the [links] table); "
+            "formation_blocks.LinkSettings is the network's per-link settings",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return LinksSettings
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

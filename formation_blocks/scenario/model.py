@@ -7,7 +7,7 @@ with reference correction (6 vehicles, line formation, thesis tree, trajectory
 
 The format is defined once, here, as a schema: one frozen pydantic dataclass
 per table (:class:`RunSettings`, :class:`FormationSettings`,
-:class:`GraphSettings`, :class:`LinkSettings`, :class:`TrajectorySettings`,
+:class:`GraphSettings`, :class:`LinksSettings`, :class:`TrajectorySettings`,
 :class:`CorrectionSettings`, :class:`WindTable`), unknown keys forbidden, choices as ``Literal``
 types, each key with its type, range, default and a one-line description;
 tables ``[vehicle]``, ``[gains]`` and the weights in ``[correction]`` are the
@@ -118,7 +118,7 @@ __all__ = [
     "RunSettings",
     "FormationSettings",
     "GraphSettings",
-    "LinkSettings",
+    "LinksSettings",
     "TrajectorySettings",
     "TrajectorySegment",
     "CorrectionSettings",
@@ -752,7 +752,7 @@ _MODEL_KEYS = ("delay", "loss", "seed", "send_every", "timeout", "per_link")
 
 
 @_schema("links")
-class LinkSettings:
+class LinksSettings:
     """``[links]`` -- how the vehicles exchange their xi_j (ERRATA C4).
 
     With ``mode = "networked"`` and none of ``delay``, ``loss``, ``seed``,
@@ -1074,7 +1074,7 @@ _SCHEMAS: dict[str, type] = {
     "run": RunSettings,
     "formation": FormationSettings,
     "graph": GraphSettings,
-    "links": LinkSettings,
+    "links": LinksSettings,
     "trajectory": TrajectorySettings,
     "correction": CorrectionSettings,
     "wind": WindTable,
@@ -1084,7 +1084,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "run": tuple(f.name for f in fields(RunSettings)),
     "formation": tuple(f.name for f in fields(FormationSettings)),
     "graph": tuple(f.name for f in fields(GraphSettings)),
-    "links": tuple(f.name for f in fields(LinkSettings)),
+    "links": tuple(f.name for f in fields(LinksSettings)),
     "trajectory": tuple(f.name for f in fields(TrajectorySettings)),
     "vehicle": tuple(f.name for f in fields(QuadrotorParams)),
     "gains": tuple(f.name for f in fields(VehicleGains)),
@@ -1137,7 +1137,7 @@ class Scenario:
         With ``n`` resolved.
     graph : GraphSettings
         Table ``[graph]``.
-    links : LinkSettings
+    links : LinksSettings
         Table ``[links]``.
     trajectory : TrajectorySettings
         Table ``[trajectory]``.
@@ -1166,7 +1166,7 @@ class Scenario:
     run_settings: RunSettings = field(default_factory=RunSettings)
     formation: FormationSettings = field(default_factory=FormationSettings)
     graph: GraphSettings = field(default_factory=GraphSettings)
-    links: LinkSettings = field(default_factory=LinkSettings)
+    links: LinksSettings = field(default_factory=LinksSettings)
     trajectory: TrajectorySettings = field(default_factory=TrajectorySettings)
     vehicle: QuadrotorParams = field(default_factory=QuadrotorParams)
     gains: VehicleGains = field(default_factory=VehicleGains)
@@ -1328,7 +1328,7 @@ class Scenario:
             run_settings=RunSettings(**run),
             formation=FormationSettings(**table("formation")),
             graph=GraphSettings(**table("graph")),
-            links=LinkSettings(**table("links")),
+            links=LinksSettings(**table("links")),
             trajectory=TrajectorySettings(**table("trajectory")),
             vehicle=_params("vehicle", table("vehicle")),
             gains=_params("gains", table("gains")),
