@@ -524,7 +524,13 @@ def run(
     import matplotlib
 
     matplotlib.use("Agg")
-    from formation_blocks.sweeps.runner import SMALL_SWEEP, _machine_workers, load_sweep
+    from formation_blocks.sweeps.runner import (
+        DASK_CONFIG,
+        SMALL_SWEEP,
+        _local_cluster,
+        _machine_workers,
+        load_sweep,
+    )
 
     from .sweep import run_sweep
 
@@ -541,12 +547,13 @@ def run(
     cluster = None
     todo = _pending(parsed, out) if options.get("resume") else total
     if "scheduler" not in options and workers != 1 and todo > SMALL_SWEEP:
-        from distributed import LocalCluster  # one cluster for every part
+        import dask
+        import distributed  # noqa: F401 - its defaults first: set() restores only what it saw
 
         count = workers or _machine_workers()
-        cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=40)  # fmt: skip
-        options["scheduler"] = cluster.scheduler_address
+        with dask.config.set(DASK_CONFIG):  # one cluster for every part, only ours to reach
+            cluster = _local_cluster(count)
+        options["scheduler"] = cluster
         options.pop("workers", None)
     stores = {}
     try:

@@ -6,6 +6,7 @@ from formation_blocks.sweeps.runner import (
     Axis,
     SweepError,
     SweepSpec,
+    UnauthenticatedSchedulerWarning,
     load_sweep,
     run_chunk,
     sweep,
@@ -13,6 +14,7 @@ from formation_blocks.sweeps.runner import (
 
 __all__ = [
     "SweepError",
+    "UnauthenticatedSchedulerWarning",
     "Axis",
     "SweepSpec",
     "load_sweep",

@@ -126,6 +126,7 @@ from formation_blocks.run import _json, execute
 
 __all__ = [
     "SweepError",
+    "UnauthenticatedSchedulerWarning",
     "Axis",
     "SweepSpec",
     "load_sweep",
@@ -170,6 +171,10 @@ _STORE_FORMAT = 1
 
 class SweepError(ValueError):
     """A sweep that cannot be run; the message names the sweep key and the problem."""
+
+
+class UnauthenticatedSchedulerWarning(UserWarning):
+    """The sweep connects to a Dask scheduler on another machine without TLS."""
 
 
 # --------------------------------------------------------------------------- spec
@@ -1225,13 +1230,16 @@ workers start without Dask's malloc setting (:data:`_DASK_TRIM`)."""
 def _execute(
     store: _Store,
     todo: list[tuple[int, int]],
-    scheduler: str | None,
+    scheduler,
     workers: int | None,
     on_result: Callable[[dict], None],
 ) -> dict:
     """Run the chunks ``todo`` in this process or on Dask; call ``on_result`` as each ends."""
     runs = sum(b - a for a, b in todo)
-    info: dict[str, Any] = {"scheduler": scheduler or "local", "chunks": len(todo)}
+    where = scheduler
+    if scheduler is not None and not isinstance(scheduler, str):
+        where = scheduler.scheduler_address  # a cluster object
+    info: dict[str, Any] = {"scheduler": where or "local", "chunks": len(todo)}
     if scheduler is None and (workers == 1 or (workers is None and runs <= SMALL_SWEEP)):
         info["mode"] = "in-process"
         for a, b in todo:
@@ -1245,17 +1253,62 @@ def _execute(
 
 
 def _local_cluster(count: int):
-    """A ``distributed.LocalCluster`` of ``count`` single-threaded worker processes.
+    """A ``distributed.LocalCluster`` of ``count`` single-threaded worker processes that only
+    this process can reach.
 
-    Made inside ``dask.config.set(DASK_CONFIG)``: its workers are spawned with it."""
+    Its scheduler, nannies and workers listen on 127.0.0.1 over TLS with a key and a
+    self-signed certificate made for this cluster alone (``Security.temporary()``: held in
+    memory, handed to the workers through the pipe that starts them), and each side asks
+    the other for a certificate signed by that key: a client without it, another local
+    user's, cannot connect, let alone run code in the workers. No dashboard, and the HTTP
+    servers Dask starts anyway (on a free port of 127.0.0.1) serve no pages. Made inside
+    ``dask.config.set(DASK_CONFIG)``: its workers are spawned with it."""
+    import dask
     from distributed import LocalCluster
+    from distributed.security import Security
 
-    return LocalCluster(
-        n_workers=count,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-        silence_logs=40,
+    no_pages = {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
+    with dask.config.set(no_pages):
+        return LocalCluster(
+            n_workers=count,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            security=Security.temporary(),
+            dashboard_address=None,
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+            silence_logs=40,
+        )
+
+
+_WARNED_SCHEDULERS: set[str] = set()
+
+
+def _warn_if_unauthenticated(address: str) -> None:
+    """Warn once per address when a scheduler on another machine is reached without TLS."""
+    import ipaddress
+    from urllib.parse import urlsplit
+
+    scheme = address.split("://", 1)[0] if "://" in address else "tcp"
+    if scheme in ("tls", "inproc") or address in _WARNED_SCHEDULERS:
+        return
+    try:
+        host = urlsplit(address if "://" in address else f"tcp://{address}").hostname or ""
+    except ValueError:
+        host = ""
+    try:
+        local = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        local = host == "localhost"
+    if local:
+        return
+    _WARNED_SCHEDULERS.add(address)
+    warnings.warn(
+        f"the Dask scheduler {address!r} is reached without TLS: anyone who can reach its "
+        "port can run code in its workers and read the runs; start it with TLS and "
+        "connect to tls://... with a Security configuration (see 'Security' in docs/sweeps.md)",
+        UnauthenticatedSchedulerWarning,
+        stacklevel=2,
     )
 
 
@@ -1268,8 +1321,12 @@ def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
         cluster = _local_cluster(count)
         client = Client(cluster)
         info.update(mode="LocalCluster", workers=count)
-    else:
+    elif isinstance(scheduler, str):
+        _warn_if_unauthenticated(scheduler)
         client = Client(scheduler, timeout=30)
+        info.update(mode="scheduler", workers=len(client.scheduler_info()["workers"]))
+    else:  # a cluster object (a study's shared local cluster): its own security
+        client = Client(scheduler)
         info.update(mode="scheduler", workers=len(client.scheduler_info()["workers"]))
     try:
         in_flight = max(4, 3 * max(1, info["workers"]))
@@ -1294,7 +1351,7 @@ def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
 def sweep(
     spec: str | os.PathLike | Mapping | SweepSpec,
     out: str | os.PathLike,
-    scheduler: str | None = None,
+    scheduler=None,
     workers: int | None = None,
     resume: bool = False,
     progress: bool | None = None,
@@ -1309,10 +1366,14 @@ def sweep(
     out : path
         Output folder; the store is ``out/results.zarr``, timings go to
         ``out/sweep.json``.
-    scheduler : str, optional
-        Address of a running Dask scheduler (``tcp://host:8786``). By default a
-        ``distributed.LocalCluster`` with one single-threaded worker process
-        per core, or this process alone for at most :data:`SMALL_SWEEP` runs.
+    scheduler : str or distributed cluster, optional
+        Address of a running Dask scheduler (``tls://host:8786``, with the TLS
+        settings in Dask's configuration; a ``tcp://`` address on another machine
+        gets an :class:`UnauthenticatedSchedulerWarning`), or a cluster object such
+        as a ``LocalCluster`` (connected with its own security). By default a
+        ``distributed.LocalCluster`` with one single-threaded worker process per
+        core that only this process can reach (TLS with credentials of its own),
+        or this process alone for at most :data:`SMALL_SWEEP` runs.
     workers : int, optional
         Worker processes of the local cluster (1: run in this process).
     resume : bool
