@@ -34,16 +34,18 @@ def info() -> str:
     else:
         version = compiler[2].splitlines()[0] if compiler[2] else "?"
         lines.append(f"  compiler: {' '.join(compiler[0])} ({version})")
-    if not os.path.lexists(folder):
-        lines.append("  not created yet: 0 libraries")
-        return "\n".join(lines)
     try:
-        _, fd = _simd._open_cache()
+        checked = _simd._walk(folder, create=False)
     except _simd.UnsafeCacheError as err:
         lines.append(f"  NOT USED: {err}")
         return "\n".join(lines)
-    os.close(fd)
+    if checked is None:
+        lines.append("  not created yet: 0 libraries")
+        return "\n".join(lines)
+    os.close(checked.fd)
     entries = _simd.cache_entries(folder)
+    skipped = [e for e in entries if e["skipped"]]
+    entries = [e for e in entries if not e["skipped"]]
     total = sum(e["bytes"] for e in entries)
     noun = "library" if len(entries) == 1 else "libraries"
     lines.append(f"  private (mode 0700, yours): {len(entries)} {noun}, {total / 1024:.0f} KiB")
@@ -51,6 +53,8 @@ def info() -> str:
         state = "verified" if e["verified"] else "does not verify (rebuilt on next use)"
         built = e["record"].get("built", "?")
         lines.append(f"  {e['name']}.so  {e['bytes'] / 1024:.0f} KiB  built {built}  {state}")
+    for e in skipped:
+        lines.append(f"  {e['name']}.so  is {e['skipped']} (not a library; remove it by hand)")
     return "\n".join(lines)
 
 
@@ -70,9 +74,19 @@ def main(args: argparse.Namespace) -> int:
     if args.info:
         print(info())
         return 0
+    folder = _simd.cache_dir()
     try:
         removed = _simd.clear_cache()
+        left = [e for e in _simd.cache_entries(folder) if e["skipped"]]
     except _simd.UnsafeCacheError as err:
         raise InputError(str(err)) from None
-    print(f"removed {removed} files from {_simd.cache_dir()}")
+    except OSError as err:
+        raise InputError(
+            f"cannot clear the compile cache {str(folder)!r}: {err.strerror or err}; make it "
+            "writable (chmod u+w) and try again"
+        ) from None
+    print(f"removed {removed} files from {folder}")
+    for e in left:
+        print(f"left {e['name']}.so: it is {e['skipped'][: -len(': skipped')]}, not a library; "
+              "remove it by hand")  # fmt: skip
     return 0

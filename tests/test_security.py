@@ -1,11 +1,11 @@
-"""Attacks by a second local user on a sweep's Dask cluster.
+"""Attacks by a second local user on a sweep's Dask cluster and on the compile cache.
 
 Each test creates a real second account (``useradd``; skipped with the reason where that
 is not allowed) and runs the attacker as a real process of that account: a child of this
 interpreter that imports what it needs and then drops to the other user's uid and gid for
 good (the interpreter itself lives under a folder the other user cannot read). Nothing
-is mocked: the victim is a real sweep with its real local cluster. The account is removed
-(``userdel -r``) at the end.
+is mocked: the victim is a real sweep with its real local cluster, or the real compile
+cache with the real C compiler. The account is removed (``userdel -r``) at the end.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import os
 import pwd
 import secrets
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -24,6 +25,8 @@ import warnings
 from pathlib import Path
 
 import pytest
+
+from formation_blocks.engine.codegen import simd as _simd
 
 ATTACK_SECONDS = 3.0  # how long the other user flips the link
 
@@ -246,6 +249,213 @@ def test_another_user_cannot_run_code_in_a_sweeps_local_cluster(other_user):
         assert sweep == {"done": 2, "runs": 2}  # and the sweep itself was not disturbed
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+# --- the compile cache --------------------------------------------------------------------
+
+
+def block():
+    import casadi as ca
+
+    t, x, u = ca.SX.sym("t"), ca.SX.sym("x", 3), ca.SX.sym("u", 2)
+    dx = ca.vertcat(ca.sin(x[0]) * u[0] + t, ca.cos(x[1]) * x[2], u[1] ** 2 - ca.tanh(x[2]))
+    return ca.Function("f", [t, x, u], [dx])
+
+
+def plant(folder: Path, marker: Path, user) -> None:
+    """The attacker's library under the name the victim looks for, with a matching record.
+
+    Its constructor writes ``marker`` when it is loaded; everything is the other user's.
+    """
+    import hashlib
+
+    source = _simd._source(block(), 40, "fb_batch_NAME")
+    key = _simd._key(source, _simd._compiler())
+    name = _simd.PREFIX + key[:32]
+    (folder / "evil.c").write_text(
+        "#include <stdio.h>\n"
+        "__attribute__((constructor)) static void owned(void) {\n"
+        f'  FILE* f = fopen("{marker}", "w"); if (f) {{ fputs("attacker library ran", f);'
+        " fclose(f); }\n}\n"
+    )
+    lib = folder / f"{name}.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", str(folder / "evil.c"), "-o", str(lib)],
+                   check=True)  # fmt: skip
+    digest = hashlib.sha256(lib.read_bytes()).hexdigest()
+    (folder / f"{name}.json").write_text(json.dumps({"key": key, "sha256": digest}))
+    for path in [folder, *folder.iterdir()]:
+        os.chown(path, user.pw_uid, user.pw_gid)
+        path.chmod(0o777 if path.is_dir() else 0o755)
+
+
+# The attacker flips its link in the sticky folder between the victim's own private cache and
+# its planted one, atomically (a new link renamed over the old), for ATTACK_SECONDS.
+FLIPPER = """
+uid, gid = int(sys.argv[1]), int(sys.argv[2])
+link, targets, seconds = sys.argv[3], sys.argv[4:6], float(sys.argv[6])
+drop(uid, gid)
+
+
+def flip(k):
+    tmp = f"{link}.{k}"
+    try:
+        os.symlink(targets[k % 2], tmp)
+        os.rename(tmp, link)
+        return True
+    except OSError:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
+        return False
+
+
+flips = refused = 0
+end = time.monotonic() + seconds
+while True:
+    if flip(flips + refused):
+        flips += 1
+    else:
+        refused += 1
+    if time.monotonic() > end:
+        break
+print(json.dumps({"flips": flips, "refused": refused}))
+"""
+
+
+@pytest.fixture
+def sticky(other_user):
+    """(a world-writable sticky folder like /tmp, the victim's private cache, the attacker's
+    planted one and the marker its library writes when loaded)."""
+    folder = shared_tmp()
+    shared = folder / "shared"
+    shared.mkdir()
+    shared.chmod(0o1777)
+    mine = folder / "mine"
+    mine.mkdir(mode=0o700)
+    theirs = folder / "theirs"
+    theirs.mkdir()
+    marker = folder / "owned.txt"
+    plant(theirs, marker, other_user)
+    try:
+        yield shared, mine, theirs, marker
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def test_planted_library_would_run_if_loaded(sticky):
+    """The control: the attacker's library writes its marker when something loads it."""
+    _, _, theirs, marker = sticky
+    lib = next(theirs.glob("*.so"))
+    subprocess.run([sys.executable, "-c", f"import ctypes; ctypes.CDLL({str(lib)!r})"],
+                   check=True, timeout=60)  # fmt: skip
+    assert marker.read_text() == "attacker library ran"
+
+
+def test_cache_through_another_users_link_in_a_sticky_folder_is_refused(
+    sticky, other_user, monkeypatch
+):
+    shared, mine, theirs, marker = sticky
+    link = shared / "cache"
+    flipper = as_user(other_user, FLIPPER, str(link), str(mine), str(theirs), "0",
+                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    finish(flipper)  # it only makes the link, to the victim's own cache
+    assert os.readlink(link) == str(mine) and link.lstat().st_uid == other_user.pw_uid
+    monkeypatch.setenv(_simd.CACHE_ENV, str(link))
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.delenv("FORMATION_BLOCKS_SIMD", raising=False)
+    message = rf"symbolic link '{link}' on its path is owned by uid {other_user.pw_uid}"
+    with pytest.raises(_simd.UnsafeCacheError, match=message):
+        _simd.batched(block(), 40)
+    with pytest.raises(_simd.UnsafeCacheError, match=message):
+        _simd.clear_cache()
+    monkeypatch.setenv(_simd.CACHE_ENV, str(link / "simd"))  # as a folder above the cache
+    with pytest.raises(_simd.UnsafeCacheError, match=message):
+        _simd.batched(block(), 40)
+    assert list(mine.iterdir()) == [] and not marker.exists()
+
+
+def test_flipping_link_never_gets_the_attackers_library_loaded(sticky, other_user, monkeypatch):
+    """The race of the audit: the link flips while the victim opens, builds and loads."""
+    shared, mine, theirs, marker = sticky
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.delenv("FORMATION_BLOCKS_SIMD", raising=False)
+    # 1. the attacker's own link: refused every time, whichever way it points
+    link = shared / "cache"
+    monkeypatch.setenv(_simd.CACHE_ENV, str(link / "simd"))
+    flipper = as_user(other_user, FLIPPER, str(link), str(mine), str(theirs),
+                      str(ATTACK_SECONDS), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    while not os.path.lexists(link):  # its first link is made
+        assert flipper.poll() is None, flipper.communicate()
+        time.sleep(0.01)
+    refused = 0
+    end = time.monotonic() + ATTACK_SECONDS
+    while time.monotonic() < end or refused == 0:
+        _simd._CACHE.clear()
+        try:
+            _simd.batched(block(), 40)
+        except _simd.UnsafeCacheError:
+            refused += 1
+        else:
+            pytest.fail("the cache behind the attacker's link was used")
+    out, err = finish(flipper)
+    assert flipper.returncode == 0, err
+    assert json.loads(out)["flips"] > 10
+    assert refused > 10 and not marker.exists()
+    # 2. the victim's own link in the sticky folder: the attacker cannot replace it (the
+    # sticky bit) while the victim clears, builds and loads from its own cache, again and again
+    own = shared / "own"
+    own.symlink_to(mine)
+    monkeypatch.setenv(_simd.CACHE_ENV, str(own / "simd"))
+    flipper = as_user(other_user, FLIPPER, str(own), str(theirs), str(theirs),
+                      str(ATTACK_SECONDS), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    builds = 0
+    end = time.monotonic() + ATTACK_SECONDS
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", _simd.SimdFallbackWarning)
+        while time.monotonic() < end or builds == 0:
+            _simd.clear_cache()
+            _simd._CACHE.clear()
+            assert _simd.batched(block(), 40) is not None
+            builds += 1
+    out, err = finish(flipper)
+    assert flipper.returncode == 0, err
+    result = json.loads(out)
+    assert result["flips"] == 0 and result["refused"] > 0, result
+    assert os.readlink(own) == str(mine)
+    assert builds >= 1 and not marker.exists()
+    assert [e["verified"] for e in _simd.cache_entries(mine / "simd")] == [True]
+
+
+# The other user's run with a cache folder of its own that it cannot write (read-only).
+READ_ONLY = """
+import warnings
+import casadi as ca
+from formation_blocks.engine.codegen import simd as _simd
+uid, gid = int(sys.argv[1]), int(sys.argv[2])
+drop(uid, gid)
+os.environ[_simd.CACHE_ENV] = sys.argv[3]
+t, x = ca.SX.sym("t"), ca.SX.sym("x", 2)
+f = ca.Function("f", [t, x], [ca.sin(x) * t])
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    got = [_simd.batched(f, 40 + k) is None for k in range(3)]
+print(json.dumps({"fell_back": got, "warnings": [str(w.message) for w in caught]}))
+"""
+
+
+def test_read_only_cache_falls_back_with_one_warning(other_user):
+    folder = Path(other_user.pw_dir) / "cache"
+    folder.mkdir(mode=0o500)
+    os.chown(folder, other_user.pw_uid, other_user.pw_gid)
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o500
+    proc = as_user(other_user, READ_ONLY, str(folder),
+                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    out, err = finish(proc)
+    assert proc.returncode == 0, err[-3000:]
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["fell_back"] == [True, True, True]
+    assert len(result["warnings"]) == 1, result
+    assert "the compile cache cannot be written" in result["warnings"][0]
+    assert "make it writable" in result["warnings"][0]
 
 
 # --- a scheduler of the user's own ------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import stat
 import subprocess
 import sys
 import textwrap
@@ -187,7 +188,7 @@ def test_planted_library_in_own_folder_is_not_loaded_but_rebuilt(cache, tmp_path
     assert done.returncode == 0, done.stderr
     assert not marker.exists(), "the planted library ran"
     assert files(cache) == [f"{name}.json", f"{name}.so"]
-    assert _simd._read_private(cache / f"{name}.so") is not None
+    assert [e["verified"] for e in _simd.cache_entries(cache)] == [True]
 
 
 def test_symbolic_links_are_never_followed(cache, tmp_path):
@@ -206,12 +207,16 @@ def test_symbolic_links_are_never_followed(cache, tmp_path):
     for suffix in (".so", ".json"):
         assert not (cache / f"{name}{suffix}").is_symlink()
     assert (cache / f"{name}.c").is_symlink()  # never opened, never replaced
-    # a cache folder that is itself a symbolic link is refused
+    # a cache folder reached by a symbolic link of yours is used; one of another user's is not
     link = tmp_path / "link"
     link.symlink_to(cache)
-    done = run_child(link)
-    assert done.returncode != 0
-    assert "refusing the compile cache" in done.stderr and "symbolic link" in done.stderr
+    assert run_child(link).returncode == 0
+    if os.geteuid() == 0:
+        os.lchown(link, OTHER_UID, OTHER_UID)
+        done = run_child(link)
+        assert done.returncode != 0
+        assert "refusing the compile cache" in done.stderr and "symbolic link" in done.stderr
+        assert f"owned by uid {OTHER_UID}" in done.stderr
 
 
 def test_damaged_library_is_rebuilt(cache):
@@ -331,3 +336,44 @@ def test_cache_subcommand_info_and_clear(cache, capsys):
     assert "removed 2 files" in capsys.readouterr().out
     assert files(cache) == []
     assert main(["cache"]) == 2  # one of --info / --clear is required
+
+
+def test_special_files_named_like_libraries_are_skipped(cache, capsys):
+    """A FIFO or a folder under a library's name: never opened blocking, never a stop."""
+    from formation_blocks.analysis.cli import main
+
+    cache.mkdir(parents=True, mode=0o700)
+    name = expected_name(block())
+    os.mkfifo(cache / f"{name}.so")  # opening it for reading would wait for a writer
+    (cache / f"{_simd.PREFIX}folder.so").mkdir()
+    assert main(["cache", "--info"]) == 0
+    out = capsys.readouterr().out
+    assert "0 libraries" in out and "is a folder" in out and "is a FIFO" in out
+    assert main(["cache", "--clear"]) == 0  # removes the FIFO, leaves the folder
+    out = capsys.readouterr().out
+    assert "removed 1 files" in out and f"left {_simd.PREFIX}folder.so: it is a folder" in out
+    os.mkfifo(cache / f"{name}.so")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", _simd.SimdFallbackWarning)
+        assert _simd.batched(block(), 40) is not None  # built, and put in the FIFO's place
+    assert stat.S_ISREG((cache / f"{name}.so").lstat().st_mode)
+    (cache / f"{name}.so").unlink()
+    (cache / f"{name}.so").mkdir()  # a folder where the library goes: falls back, once
+    _simd._CACHE.clear()
+    with pytest.warns(_simd.SimdFallbackWarning, match="cannot put the library in place"):
+        assert _simd.batched(block(), 40) is None
+    assert [e["skipped"] for e in _simd.cache_entries(cache)] == ["a folder: skipped"] * 2
+
+
+def test_build_runs_in_a_private_folder_inside_the_cache(cache, tmp_path, monkeypatch):
+    """The compiler works in a new 0700 folder of the cache, which is gone afterwards."""
+    log = tmp_path / "where.log"
+    script, _ = fake_compiler(tmp_path, f'pwd >> {log}; ls -ld . >> {log}; exec gcc "$@"')
+    monkeypatch.setenv("CC", str(script))
+    assert _simd.batched(block(), 40) is not None
+    lines = log.read_text().splitlines()
+    where = next(ln for ln in lines if ln.startswith(str(cache)))
+    assert Path(where).parent == cache and Path(where).name.startswith(f".{_simd.PREFIX}build.")
+    assert any(ln.startswith("drwx------") for ln in lines)
+    assert not Path(where).exists()
+    assert files(cache) == [f"{expected_name(block())}.json", f"{expected_name(block())}.so"]

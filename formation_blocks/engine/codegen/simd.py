@@ -17,15 +17,19 @@ rebuild, also falls back, with a :class:`SimdFallbackWarning`.
 
 The compiled libraries are kept in a per-user cache, :func:`cache_dir`:
 ``$FORMATION_BLOCKS_CACHE`` if set, else ``<user cache dir>/formation-blocks/simd``
-(``~/.cache/formation-blocks/simd`` on Linux). The folder is created with mode
-0700 whatever the umask, and refused (:class:`UnsafeCacheError`) when it, or a
-folder above it, could be written by another user; no symbolic link in it is
-followed; every file is written under a unique temporary name and renamed into
-place while the builder holds a lock on the folder; a library's name is the
-SHA-256 of its C source, the compiler (resolved path, ``--version``, extra
-arguments), the flags, the CPU (``-march=native``) and the package and CasADi
-versions; and a library is loaded only if its SHA-256 matches the record the
-build wrote beside it and its numbers then agree with the interpreted function.
+(``~/.cache/formation-blocks/simd`` on Linux). Its path is walked once from ``/``
+through directory descriptors, and refused (:class:`UnsafeCacheError`) unless every
+folder and symbolic link on it, as given and as its links resolve, is owned by you or
+root and not writable by group or others (a sticky folder like ``/tmp`` is allowed on
+the way, not as the cache itself); the folder is created with mode 0700 whatever the
+umask. A build writes its C source and runs the compiler in a private folder made
+inside the cache, hashes the library and renames it into place while the builder
+holds a lock on the folder; a library's name is the SHA-256 of its C source, the
+compiler (resolved path, ``--version``, extra arguments), the flags, the CPU
+(``-march=native``) and the package and CasADi versions; and a library is loaded only
+through the descriptor it was hashed from, if its SHA-256 matches the record the build
+wrote beside it, and only if its numbers then agree with the interpreted function.
+A cache that cannot be written falls back to ``Function.map`` with one warning.
 ``formation-blocks cache --info`` / ``--clear`` show and empty the cache.
 """
 
@@ -36,11 +40,11 @@ import hashlib
 import json
 import os
 import platform
+import secrets
 import shlex
 import shutil
 import stat
 import subprocess
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -287,22 +291,39 @@ def _source(fcn: ca.Function, count: int, name: str) -> str | None:
 # --- the compile cache ------------------------------------------------------------------
 #
 # Compiled libraries are loaded into the process, so the cache is treated like code the user
-# runs: a folder private to the user (0700, owned by them, every folder above it writable
-# only by them or root, or sticky like /tmp), no symbolic links followed, every file written
-# under a unique temporary name and renamed into place, and a library loaded only when its
-# SHA-256 matches the record written beside it by the build and its results agree with the
-# interpreted function.
+# runs. Its folder is found once, by walking its path from / one component at a time through
+# directory descriptors opened with O_NOFOLLOW (:func:`_walk`): every folder and symbolic link
+# on the way, those of the path as given and those its links lead to, must be owned by the
+# user or root and not be writable by group or others, except a sticky folder like /tmp on
+# the way (not the cache itself), whose next component is then the user's or root's own and
+# cannot be renamed by anyone else: ssh's StrictModes rule. The folder itself is the user's,
+# mode 0700. Everything after that is done relative to the folder's descriptor: a build
+# writes its source and runs the compiler in a private folder made inside it, hashes the
+# library and renames it into place; a library is opened without following links, checked (a
+# regular file of the user's whose SHA-256 is its record's) and loaded through
+# /proc/self/fd, so that the file loaded is the file checked. Its results must then agree
+# with the interpreted function.
 
 CACHE_ENV = "FORMATION_BLOCKS_CACHE"
 """Environment variable naming the cache folder (overrides the platform's user cache)."""
 PREFIX = "fb_batch_"
-"""Every file of the cache starts with this (temporary files with ``.`` + this)."""
+"""Every file of the cache starts with this (temporary files and build folders with ``.``
++ this)."""
 _FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp-simd", "-fPIC", "-shared")
 _LIBS = ("-lmvec", "-lm")
 _VECTOR_MATH = ("-fopenmp-simd", "-lmvec")  # left out in a second attempt (no libmvec)
 _TIMEOUT = 600.0  # seconds for one compiler call
-_STALE = 3600.0  # temporary files older than this (a killed build) are removed
+_STALE = 3600.0  # temporary files and build folders older than this (a killed build) go
 _COMPILERS: dict[tuple[str, ...], tuple[list[str], str, str] | str] = {}
+_O_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
+_O_DIR = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | _O_CLOEXEC
+_O_FILE = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | _O_CLOEXEC  # a FIFO: no blocking open
+_MAX_LINKS = 40  # symbolic links followed on the cache's path (the kernel's own limit)
+_LOADED: list[int] = []
+"""Descriptors of the libraries loaded, kept open: a library is loaded by the name
+``/proc/self/fd/N``, and the dynamic loader matches a later load by name, so N is never
+reused for another file."""
+_UNWRITABLE: set[str] = set()  # the reasons already warned about: one warning each
 
 
 class UnsafeCacheError(RuntimeError):
@@ -311,6 +332,10 @@ class UnsafeCacheError(RuntimeError):
 
 class SimdFallbackWarning(RuntimeWarning):
     """A vectorised run could not be built or loaded; it runs through ``Function.map``."""
+
+
+class _Unwritable(OSError):
+    """The cache folder cannot be created or written (read-only): builds fall back."""
 
 
 def _fallback(reason: str) -> None:
@@ -337,11 +362,11 @@ def cache_dir() -> Path:
     except ImportError:  # pragma: no cover - platformdirs is a dependency
         xdg = os.environ.get("XDG_CACHE_HOME", "")
         root = (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "formation-blocks"
-    return root / "simd"
+    return (root / "simd").absolute()
 
 
 def _why_not_private(st: os.stat_result) -> str | None:
-    """Why a folder with this (l)stat is not private to this user, or None."""
+    """Why the cache folder with this (l)stat is not private to this user, or None."""
     if stat.S_ISLNK(st.st_mode):
         return "is a symbolic link"
     if not stat.S_ISDIR(st.st_mode):
@@ -353,75 +378,175 @@ def _why_not_private(st: os.stat_result) -> str | None:
     return None
 
 
-def _why_not_safe_parent(st: os.stat_result) -> str | None:
-    """Why a folder above the cache would let someone else replace it, or None."""
+def _why_not_trusted(st: os.stat_result, last: bool) -> str | None:
+    """Why a folder or symbolic link on the cache's path lets someone else change it, or None.
+
+    ``last``: the component is the cache folder itself (no sticky exception there).
+    """
+    link = stat.S_ISLNK(st.st_mode)
+    if not link and not stat.S_ISDIR(st.st_mode):
+        return "is not a folder"
     if st.st_uid not in (0, os.geteuid()):
-        return f"is owned by uid {st.st_uid}"
-    if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
-        return f"is writable by group or others without the sticky bit (mode {stat.S_IMODE(st.st_mode):04o})"
+        return f"is owned by uid {st.st_uid}, not by you (uid {os.geteuid()}) or root"
+    if link or not st.st_mode & 0o022:
+        return None
+    mode = stat.S_IMODE(st.st_mode)
+    if last:
+        return f"is writable by group or others (mode {mode:04o})"
+    if not st.st_mode & stat.S_ISVTX:
+        return f"is writable by group or others without the sticky bit (mode {mode:04o})"
     return None
 
 
-def _unsafe(folder: Path, what: Path, reason: str) -> UnsafeCacheError:
-    where = "the cache folder" if what == folder else f"its parent {str(what)!r}"
+def _unsafe(folder: Path, shown: str, reason: str, what: str) -> UnsafeCacheError:
+    where = {
+        "cache": "the cache folder",
+        "link": f"the symbolic link {shown!r} on its path",
+        "parent": f"its parent {shown!r}",
+    }[what]
     return UnsafeCacheError(
         f"refusing the compile cache {str(folder)!r}: {where} {reason}, so someone else could "
-        f"plant code there; remove it, fix its owner/mode (chmod 700), or set {CACHE_ENV} "
-        "to a folder of your own"
+        f"plant code there; remove it, fix its owner/mode (chmod 700 the cache folder, chmod "
+        f"go-w or +t a folder above it), or set {CACHE_ENV} to a folder of your own"
     )
 
 
-def _open_cache() -> tuple[Path, int]:
-    """Create (mode 0700) or check the cache folder; return it and a descriptor on it."""
-    folder = cache_dir()
-    missing = [p for p in [folder.parent, *folder.parent.parents] if not os.path.lexists(p)]
-    for parent in reversed(missing):  # created private whatever the umask
-        try:
-            os.mkdir(parent, 0o700)
-            os.chmod(parent, 0o700)
-        except FileExistsError:
-            pass
-        except OSError as err:
-            raise UnsafeCacheError(
-                f"cannot create the compile cache {str(folder)!r}: {err}"
-            ) from err
-    real = Path(os.path.realpath(folder.parent))
-    for parent in {folder.parent, *folder.parent.parents, real, *real.parents}:
-        reason = _why_not_safe_parent(os.stat(parent))
-        if reason:
-            raise _unsafe(folder, parent, reason)
-    try:
-        os.mkdir(folder, 0o700)
-        created = True
-    except FileExistsError:
-        created = False
-    except OSError as err:
-        raise UnsafeCacheError(f"cannot create the compile cache {str(folder)!r}: {err}") from err
-    reason = _why_not_private(os.lstat(folder))
-    if reason:
-        raise _unsafe(folder, folder, reason)
-    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
-    if created:
-        os.fchmod(fd, 0o700)  # mkdir's mode went through the umask
-    reason = _why_not_private(os.fstat(fd))  # the folder opened is the folder checked
-    if reason:
-        os.close(fd)
-        raise _unsafe(folder, folder, reason)
-    return folder, fd
+class _Folder:
+    """The checked cache folder: its path as given, its physical path, a descriptor on it."""
+
+    __slots__ = ("fd", "path", "real")
+
+    def __init__(self, path: Path, real: str, fd: int):
+        self.path, self.real, self.fd = path, real, fd
+
+    def __enter__(self) -> _Folder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        os.close(self.fd)
 
 
-def _read_private(path: Path) -> bytes | None:
-    """The bytes of a regular file of ours not writable by others; None otherwise."""
+def _walk(path: Path, create: bool) -> _Folder | None:
+    """Open the cache folder ``path`` from / one component at a time (see the notes above).
+
+    Each component is looked at with ``lstat`` relative to the descriptor of the folder
+    before it, checked (:func:`_why_not_trusted`), and then either opened with
+    ``O_NOFOLLOW`` (and must be the very folder just checked) or, a symbolic link, read and
+    its target walked in the same way. Missing folders are created with mode 0700 when
+    ``create``; else None is returned for a missing one.
+
+    Raises
+    ------
+    UnsafeCacheError
+        Naming the first component that someone else could change.
+    _Unwritable
+        When a missing folder cannot be created.
+    """
+    fd = os.open("/", _O_DIR)
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0))
+        why = _why_not_trusted(os.fstat(fd), last=False)
+        if why:
+            raise _unsafe(path, "/", why, "parent")
+        real: list[str] = []
+        pending = list(reversed(path.parts[1:]))
+        links = 0
+        while pending:
+            name = pending.pop()
+            if name in ("", "."):
+                continue
+            if name == "..":  # the physical parent, checked on the way down
+                up = os.open("..", _O_DIR, dir_fd=fd)
+                os.close(fd)
+                fd, real = up, real[:-1]
+                continue
+            shown = "/" + "/".join([*real, name])
+            created = False
+            try:
+                st = os.stat(name, dir_fd=fd, follow_symlinks=False)
+            except FileNotFoundError:
+                if not create:
+                    return None
+                try:
+                    os.mkdir(name, 0o700, dir_fd=fd)
+                    created = True
+                except FileExistsError:  # made by someone else meanwhile: checked below
+                    pass
+                except OSError as err:
+                    raise _Unwritable(f"cannot create {shown!r}: {err.strerror}") from err
+                st = os.stat(name, dir_fd=fd, follow_symlinks=False)
+            last = not pending and not stat.S_ISLNK(st.st_mode)
+            why = _why_not_trusted(st, last)
+            if why:
+                kind = "link" if stat.S_ISLNK(st.st_mode) else "cache" if last else "parent"
+                raise _unsafe(path, shown, why, kind)
+            if stat.S_ISLNK(st.st_mode):
+                links += 1
+                if links > _MAX_LINKS:
+                    raise _unsafe(path, shown, f"is one of more than {_MAX_LINKS}", "link")
+                target = os.readlink(name, dir_fd=fd)
+                parts = Path(target).parts
+                if target.startswith("/"):
+                    top = os.open("/", _O_DIR)
+                    os.close(fd)
+                    fd, real, parts = top, [], parts[1:]
+                pending.extend(reversed(parts))
+                continue
+            try:
+                inner = os.open(name, _O_DIR, dir_fd=fd)
+            except OSError as err:  # replaced by a link or a file since the lstat
+                raise _unsafe(path, shown, f"changed while it was checked ({err.strerror})",
+                              "cache" if last else "parent") from err  # fmt: skip
+            opened = os.fstat(inner)
+            os.close(fd)
+            fd = inner
+            if (opened.st_dev, opened.st_ino) != (st.st_dev, st.st_ino):
+                raise _unsafe(path, shown, "changed while it was checked", "parent")
+            if created:
+                os.fchmod(fd, 0o700)  # mkdir's mode went through the umask
+            real.append(name)
+        why = _why_not_private(os.fstat(fd))  # the folder opened is the folder checked
+        if why:
+            raise _unsafe(path, "/" + "/".join(real), why, "cache")
+        folder, fd = _Folder(path, "/" + "/".join(real), fd), -1
+        return folder
+    finally:
+        if fd >= 0:
+            os.close(fd)
+
+
+def _open_cache(create: bool = True) -> _Folder | None:
+    """The cache folder (:func:`cache_dir`), checked and opened (:func:`_walk`)."""
+    return _walk(cache_dir(), create)
+
+
+def _open_entry(dir_fd: int, name: str, writable: int = 0o022) -> int | None:
+    """A descriptor on ``name`` in the folder ``dir_fd`` if it is a regular file of ours
+    not writable by others (any bit of ``writable``); None otherwise (missing, a symbolic
+    link, a FIFO, a folder, another user's)."""
+    try:
+        fd = os.open(name, _O_FILE, dir_fd=dir_fd)
     except OSError:  # missing, or a symbolic link (ELOOP)
         return None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & writable:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _read_fd(fd: int) -> bytes:
+    with os.fdopen(os.dup(fd), "rb") as handle:
+        handle.seek(0)
+        return handle.read()
+
+
+def _read_private(folder: _Folder, name: str) -> bytes | None:
+    """The bytes of ``name`` in the folder if :func:`_open_entry` accepts it, else None."""
+    fd = _open_entry(folder.fd, name)
+    if fd is None:
+        return None
     try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o022:
-            return None
-        with os.fdopen(os.dup(fd), "rb") as handle:
-            return handle.read()
+        return _read_fd(fd)
     finally:
         os.close(fd)
 
@@ -545,9 +670,22 @@ def _agrees(fun: ca.Function, sx: ca.Function, count: int, probe=None) -> bool:
     )
 
 
-def _try_load(folder: Path, name: str, key: str, sx, count: int, probe=None):
-    """(function, "") if the cached library verifies and loads, else (None, why not)."""
-    record = _read_private(folder / f"{name}.json")
+def _fd_path(fd: int) -> str | None:
+    """The name by which the loader opens the file of ``fd`` itself, or None without /proc.
+
+    The ``.`` keeps CasADi from appending ``.so`` to a name without a suffix.
+    """
+    path = f"/proc/./self/fd/{fd}"
+    return path if os.path.exists(path) else None
+
+
+def _try_load(folder: _Folder, name: str, key: str, sx, count: int, probe=None):
+    """(function, "") if the cached library verifies and loads, else (None, why not).
+
+    The library is opened once (no link followed, a regular file of ours), hashed from that
+    descriptor and loaded through it (:func:`_fd_path`): what is loaded is what was hashed.
+    """
+    record = _read_private(folder, f"{name}.json")
     if record is None:
         return None, "is not in the cache"
     try:
@@ -557,91 +695,147 @@ def _try_load(folder: Path, name: str, key: str, sx, count: int, probe=None):
             return None, "has a record for another key"
     except (ValueError, KeyError, TypeError):
         return None, "has a damaged record"
-    data = _read_private(folder / f"{name}.so")
-    if data is None:
+    fd = _open_entry(folder.fd, f"{name}.so")
+    if fd is None:
         return None, "is missing or not a private regular file"
-    if hashlib.sha256(data).hexdigest() != expected:
-        return None, f"is damaged ({len(data)} bytes, SHA-256 does not match its record)"
+    loaded = False
     try:
-        fun = ca.external(name, str(folder / f"{name}.so"))
-    except RuntimeError as err:
-        return None, f"does not load ({str(err).strip().splitlines()[0][:200]})"
-    if not _agrees(fun, sx, count, probe):
-        return None, "gives numbers different from the interpreted function"
-    return fun, ""
+        data = _read_fd(fd)
+        if hashlib.sha256(data).hexdigest() != expected:
+            return None, f"is damaged ({len(data)} bytes, SHA-256 does not match its record)"
+        path = _fd_path(fd)
+        if path is None:
+            return None, "cannot be loaded by its descriptor (/proc is not mounted)"
+        try:
+            fun = ca.external(name, path)
+        except RuntimeError as err:
+            return None, f"does not load ({str(err).strip().splitlines()[0][:200]})"
+        loaded = True
+        if not _agrees(fun, sx, count, probe):
+            return None, "gives numbers different from the interpreted function"
+        return fun, ""
+    finally:
+        if loaded:
+            _LOADED.append(fd)
+        else:
+            os.close(fd)
 
 
-def _private_temp(folder: Path, name: str, suffix: str, data: bytes = b"") -> Path:
-    fd, path = tempfile.mkstemp(prefix=f".{name}.", suffix=suffix, dir=folder)  # 0600, O_EXCL
+def _write_new(dir_fd: int, name: str, data: bytes) -> None:
+    """Write a new private file ``name`` (0600, ``O_EXCL``: never an existing one)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | _O_CLOEXEC
+    fd = os.open(name, flags, 0o600, dir_fd=dir_fd)
     with os.fdopen(fd, "wb") as handle:
         handle.write(data)
-    return Path(path)
 
 
-def _remove_stale(folder: Path) -> None:
-    """Remove temporary files left by builds that were killed (older than an hour)."""
+def _remove_tree(dir_fd: int, name: str) -> None:
+    """Remove the folder ``name`` of ``dir_fd`` and what it holds, following no link."""
+    fd = os.open(name, _O_DIR, dir_fd=dir_fd)
+    try:
+        for entry in os.scandir(fd):
+            if entry.is_dir(follow_symlinks=False):
+                _remove_tree(fd, entry.name)
+            else:
+                os.unlink(entry.name, dir_fd=fd)
+    finally:
+        os.close(fd)
+    os.rmdir(name, dir_fd=dir_fd)
+
+
+def _remove_stale(folder: _Folder) -> None:
+    """Remove temporary files and build folders left by killed builds (over an hour old)."""
     now = time.time()
-    for entry in os.scandir(folder):
+    for entry in os.scandir(folder.fd):
         if entry.name.startswith("." + PREFIX):
             try:
-                if now - entry.stat(follow_symlinks=False).st_mtime > _STALE:
-                    os.unlink(entry.path)
+                if now - entry.stat(follow_symlinks=False).st_mtime <= _STALE:
+                    continue
+                if entry.is_dir(follow_symlinks=False):
+                    _remove_tree(folder.fd, entry.name)
+                else:
+                    os.unlink(entry.name, dir_fd=folder.fd)
             except OSError:
                 pass
 
 
 def _build(
-    folder: Path, name: str, key: str, source: str, compiler, flags: tuple = _FLAGS, libs=()
+    folder: _Folder, name: str, key: str, source: str, compiler, flags: tuple = _FLAGS, libs=()
 ) -> str | None:
-    """Compile into the cache (temporary names, then renames); None, or why it failed.
+    """Compile into the cache; None, or why it failed.
 
+    The source is written and compiled in a new private folder inside the cache (made
+    through the folder's descriptor, mode 0700, a random name); the library is opened
+    there without following links, hashed, and renamed into place with its record.
     ``libs``: link arguments placed after the source (static libraries), before :data:`_LIBS`.
+
+    Raises
+    ------
+    _Unwritable
+        When the cache folder cannot be written.
     """
     _remove_stale(folder)
-    c_file = _private_temp(folder, name, ".c", source.encode())
-    partial = _private_temp(folder, name, ".so")
-    record_tmp = None
+    work = f".{PREFIX}build.{secrets.token_hex(8)}"
     try:
-        cmd = [*compiler[0], *flags, str(c_file), "-o", str(partial), *libs, *_LIBS]
-        failure = None
-        for attempt in (cmd, [c for c in cmd if c not in _VECTOR_MATH]):
-            try:
-                done = subprocess.run(
-                    attempt, capture_output=True, text=True, timeout=_TIMEOUT, check=False
-                )
-            except (OSError, subprocess.SubprocessError) as err:
-                return f"the C compiler failed to run: {err}"
-            if done.returncode == 0:
-                failure = None
-                break
-            last = (done.stderr.strip().splitlines() or [""])[-1][:200]
-            failure = f"the C compiler exited with status {done.returncode}: {last}"
-        if failure:
-            return failure
-        fd = os.open(partial, os.O_RDONLY | os.O_NOFOLLOW)
+        os.mkdir(work, 0o700, dir_fd=folder.fd)
+    except OSError as err:
+        raise _Unwritable(f"cannot write into {folder.real!r}: {err.strerror}") from err
+    try:
+        work_fd = os.open(work, _O_DIR, dir_fd=folder.fd)
         try:
-            os.fchmod(fd, 0o700)  # the linker's mode went through the umask
-            with os.fdopen(os.dup(fd), "rb") as handle:
-                data = handle.read()
+            os.fchmod(work_fd, 0o700)
+            return _compile_in(folder, work, work_fd, name, key, source, compiler, flags, libs)
         finally:
-            os.close(fd)
-        record = {
-            "key": key,
-            "sha256": hashlib.sha256(data).hexdigest(),
-            "compiler": compiler[1],
-            "compiler_version": compiler[2].splitlines()[0] if compiler[2] else "",
-            "command": [*compiler[0], *flags, *libs, *_LIBS],
-            "built": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        }
-        record_tmp = _private_temp(folder, name, ".json", json.dumps(record, indent=1).encode())
-        os.replace(partial, folder / f"{name}.so")
-        os.replace(record_tmp, folder / f"{name}.json")
-        return None
+            os.close(work_fd)
     finally:
-        for path in (c_file, partial, record_tmp):
-            if path is not None:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(path)
+        with contextlib.suppress(OSError):
+            _remove_tree(folder.fd, work)
+
+
+def _compile_in(folder, work, work_fd, name, key, source, compiler, flags, libs) -> str | None:
+    """:func:`_build` inside its private folder ``work`` (descriptor ``work_fd``)."""
+    _write_new(work_fd, "kernel.c", source.encode())
+    # every component of this path was checked by _walk, and work is ours, mode 0700
+    where = f"{folder.real.rstrip('/')}/{work}"
+    env = {**os.environ, "TMPDIR": where}  # the compiler's own temporary files too
+    cmd = [*compiler[0], *flags, "kernel.c", "-o", "kernel.so", *libs, *_LIBS]
+    failure = None
+    for attempt in (cmd, [c for c in cmd if c not in _VECTOR_MATH]):
+        try:
+            done = subprocess.run(attempt, cwd=where, env=env, capture_output=True, text=True,
+                                  timeout=_TIMEOUT, check=False)  # fmt: skip
+        except (OSError, subprocess.SubprocessError) as err:
+            return f"the C compiler failed to run: {err}"
+        if done.returncode == 0:
+            failure = None
+            break
+        last = (done.stderr.strip().splitlines() or [""])[-1][:200]
+        failure = f"the C compiler exited with status {done.returncode}: {last}"
+    if failure:
+        return failure
+    fd = _open_entry(work_fd, "kernel.so", writable=0)  # its mode went through the umask
+    if fd is None:
+        return "the C compiler wrote no library (no regular file kernel.so)"
+    try:
+        os.fchmod(fd, 0o700)
+        data = _read_fd(fd)
+    finally:
+        os.close(fd)
+    record = {
+        "key": key,
+        "sha256": hashlib.sha256(data).hexdigest(),
+        "compiler": compiler[1],
+        "compiler_version": compiler[2].splitlines()[0] if compiler[2] else "",
+        "command": [*compiler[0], *flags, *libs, *_LIBS],
+        "built": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    _write_new(work_fd, "kernel.json", json.dumps(record, indent=1).encode())
+    try:
+        os.replace("kernel.so", f"{name}.so", src_dir_fd=work_fd, dst_dir_fd=folder.fd)
+        os.replace("kernel.json", f"{name}.json", src_dir_fd=work_fd, dst_dir_fd=folder.fd)
+    except OSError as err:  # e.g. a folder of that name in the cache
+        return f"cannot put the library in place as {name}.so in {folder.real!r}: {err}"
+    return None
 
 
 @contextlib.contextmanager
@@ -651,6 +845,18 @@ def _locked(fd: int):
         yield
     finally:
         fcntl.flock(fd, fcntl.LOCK_UN)
+
+
+def _unwritable(err: _Unwritable, fallback) -> None:
+    """Fall back for a cache that cannot be written: one warning per reason and process."""
+    reason = str(err)
+    if reason in _UNWRITABLE:
+        return
+    _UNWRITABLE.add(reason)
+    fallback(
+        f"the compile cache cannot be written: {reason}; make it writable, or set "
+        f"{CACHE_ENV} to a folder you can write"
+    )
 
 
 def _load_or_build(
@@ -667,7 +873,9 @@ def _load_or_build(
     """The cached library of ``source``, built once; None (after ``fallback(why)``) if not.
 
     ``probe``: the inputs at which the library is checked against ``sx`` (random if None).
-    ``build=False``: None, without a word, when no library was built before.
+    ``build=False``: None, without a word, when no library was built before. A cache that
+    cannot be written (read-only) still serves the libraries in it and otherwise falls
+    back with one warning.
     """
     compiler = _compiler()
     if isinstance(compiler, str):
@@ -676,25 +884,33 @@ def _load_or_build(
     key = _key(source, compiler, flags + tuple(libs))
     name = f"{PREFIX}{key[:32]}"
     source = source.replace(name_hint, name)
-    folder, fd = _open_cache()
     try:
+        folder = _open_cache(create=build)
+    except _Unwritable as err:
+        _unwritable(err, fallback)
+        return None
+    if folder is None:  # build=False and no cache yet
+        return None
+    with folder:
         fun, why = _try_load(folder, name, key, sx, count, probe)
         if fun is not None or not build:
             return fun
-        with _locked(fd):  # one builder at a time; the others then load its library
+        with _locked(folder.fd):  # one builder at a time; the others then load its library
             fun, why = _try_load(folder, name, key, sx, count, probe)
             if fun is not None:
                 return fun
-            failure = _build(folder, name, key, source, compiler, flags, libs)
+            try:
+                failure = _build(folder, name, key, source, compiler, flags, libs)
+            except _Unwritable as err:
+                _unwritable(err, fallback)
+                return None
         if failure:
             fallback(failure)
             return None
         fun, why = _try_load(folder, name, key, sx, count, probe)
         if fun is None:
-            fallback(f"the library {str(folder / name)!r}.so, built once more, {why}")
+            fallback(f"the library {str(Path(folder.real) / name)!r}.so, built once more, {why}")
         return fun
-    finally:
-        os.close(fd)
 
 
 def batched(fcn: ca.Function, count: int) -> ca.Function | None:
@@ -849,41 +1065,76 @@ def rk4_kernels(rows: int, cols: int) -> tuple[ca.Function, ca.Function] | None:
     return _CACHE[key]
 
 
-def cache_entries(folder: Path) -> list[dict]:
-    """The libraries in ``folder``: name, size in bytes, whether it verifies, its record."""
+def cache_entries(folder: Path | None = None) -> list[dict]:
+    """The libraries in the cache (``folder``, default :func:`cache_dir`), checked first.
+
+    Each is a dict: name, size in bytes, whether it verifies, its record, and ``skipped``:
+    why an entry named like a library is not one (a folder, a FIFO, a link), else "".
+
+    Raises
+    ------
+    UnsafeCacheError
+        If the folder is not private to this user.
+    """
+    checked = _walk(Path(folder).absolute() if folder is not None else cache_dir(), False)
+    if checked is None:
+        return []
     entries = []
-    for entry in sorted(os.scandir(folder), key=lambda e: e.name):
-        if not (entry.name.startswith(PREFIX) and entry.name.endswith(".so")):
-            continue
-        name = entry.name[: -len(".so")]
-        data = _read_private(folder / entry.name)
-        raw = _read_private(folder / f"{name}.json")
-        try:
-            meta = json.loads(raw) if raw is not None else {}
-        except ValueError:
-            meta = {}
-        ok = data is not None and hashlib.sha256(data).hexdigest() == meta.get("sha256")
-        size = entry.stat(follow_symlinks=False).st_size
-        entries.append({"name": name, "bytes": size, "verified": ok, "record": meta})
+    with checked:
+        for entry in sorted(os.scandir(checked.fd), key=lambda e: e.name):
+            if not (entry.name.startswith(PREFIX) and entry.name.endswith(".so")):
+                continue
+            name = entry.name[: -len(".so")]
+            st = entry.stat(follow_symlinks=False)
+            skipped = "" if stat.S_ISREG(st.st_mode) else _kind(st) + ": skipped"
+            data = None if skipped else _read_private(checked, entry.name)
+            raw = _read_private(checked, f"{name}.json")
+            try:
+                meta = json.loads(raw) if raw is not None else {}
+            except ValueError:
+                meta = {}
+            ok = data is not None and hashlib.sha256(data).hexdigest() == meta.get("sha256")
+            entries.append({"name": name, "bytes": st.st_size if not skipped else 0,
+                            "verified": ok, "record": meta, "skipped": skipped})  # fmt: skip
     return entries
 
 
+def _kind(st: os.stat_result) -> str:
+    if stat.S_ISDIR(st.st_mode):
+        return "a folder"
+    if stat.S_ISLNK(st.st_mode):
+        return "a symbolic link"
+    if stat.S_ISFIFO(st.st_mode):
+        return "a FIFO"
+    return "not a regular file"
+
+
 def clear_cache() -> int:
-    """Remove every library, record and temporary file from the cache; return how many.
+    """Remove every library, record, temporary file and build folder; return how many.
+
+    Anything else named like a library (a folder, a FIFO) is left alone
+    (:func:`cache_entries` lists it as skipped).
 
     Raises
     ------
     UnsafeCacheError
         If the cache folder is not private to this user (it is then left alone).
+    OSError
+        If the folder cannot be written (read-only).
     """
-    folder, fd = _open_cache()
+    folder = _open_cache(create=False)
+    if folder is None:
+        return 0
     removed = 0
-    try:
-        with _locked(fd):
-            for entry in os.scandir(folder):
-                if entry.name.startswith((PREFIX, "." + PREFIX)):
-                    os.unlink(entry.path)  # a symbolic link is removed, not its target
+    with folder, _locked(folder.fd):
+        for entry in os.scandir(folder.fd):
+            if not entry.name.startswith((PREFIX, "." + PREFIX)):
+                continue
+            if entry.is_dir(follow_symlinks=False):
+                if entry.name.startswith("." + PREFIX):  # a killed build's folder
+                    _remove_tree(folder.fd, entry.name)
                     removed += 1
-    finally:
-        os.close(fd)
+                continue
+            os.unlink(entry.name, dir_fd=folder.fd)  # a symbolic link is removed, not its target
+            removed += 1
     return removed
