@@ -377,3 +377,22 @@ def test_build_runs_in_a_private_folder_inside_the_cache(cache, tmp_path, monkey
     assert any(ln.startswith("drwx------") for ln in lines)
     assert not Path(where).exists()
     assert files(cache) == [f"{expected_name(block())}.json", f"{expected_name(block())}.so"]
+
+
+def test_library_casadi_would_find_first_is_never_loaded(cache, tmp_path, monkeypatch):
+    """CasADi's ``external`` tries its search folders before the path it is given, so a file
+    there under the descriptor's name would be loaded instead: the cache does not load then."""
+    marker = tmp_path / "owned.txt"
+    evil = tmp_path / "evil"
+    evil.mkdir()
+    plant(evil, "evil", marker)
+    fds = tmp_path / "search" / "proc" / "self" / "fd"
+    fds.mkdir(parents=True)
+    for n in range(3, 1024):
+        (fds / str(n)).symlink_to(evil / "evil.so")
+    monkeypatch.setenv("CASADIPATH", str(tmp_path / "search"))
+    with pytest.warns(_simd.SimdFallbackWarning, match="would not be the file loaded"):
+        assert _simd.batched(block(), 40) is None
+    assert not marker.exists(), "the library in CasADi's search path ran"
+    monkeypatch.delenv("CASADIPATH")
+    assert _simd.batched(block(), 40) is not None  # the same cache, once the path is clean

@@ -679,6 +679,24 @@ def _fd_path(fd: int) -> str | None:
     return path if os.path.exists(path) else None
 
 
+def _shadow(path: str) -> str | None:
+    """A file that CasADi's ``external`` would load instead of ``path``, or None.
+
+    It tries ``<folder>/<path>`` for each folder of ``CASADI_PLUGIN_SEARCH_PATH``, its own
+    folder and each of ``CASADIPATH`` before ``path`` itself.
+    """
+    env = [os.environ.get(k, "") for k in ("CASADI_PLUGIN_SEARCH_PATH", "CASADIPATH")]
+    folders = [
+        *env[0].split(os.pathsep),
+        ca.GlobalOptions.getCasadiPath(),
+        *env[1].split(os.pathsep),
+    ]
+    for folder in folders:
+        if folder and os.path.lexists(folder + "/" + path):
+            return folder + "/" + path
+    return None
+
+
 def _try_load(folder: _Folder, name: str, key: str, sx, count: int, probe=None):
     """(function, "") if the cached library verifies and loads, else (None, why not).
 
@@ -706,6 +724,12 @@ def _try_load(folder: _Folder, name: str, key: str, sx, count: int, probe=None):
         path = _fd_path(fd)
         if path is None:
             return None, "cannot be loaded by its descriptor (/proc is not mounted)"
+        other = _shadow(path)
+        if other is not None:
+            return None, (
+                f"would not be the file loaded: CasADi would load {other!r} first (remove it, "
+                "or take its folder out of CASADIPATH / CASADI_PLUGIN_SEARCH_PATH)"
+            )
         try:
             fun = ca.external(name, path)
         except RuntimeError as err:
