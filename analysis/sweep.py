@@ -73,8 +73,9 @@ def add_sweep_options(parser: argparse.ArgumentParser) -> None:
         "--scheduler",
         metavar="ADDRESS",
         default=None,
-        help="a running Dask scheduler, e.g. tcp://host:8786 (default: a local cluster "
-        "sized to this machine, or this process for small sweeps)",
+        help="a running Dask scheduler, e.g. tls://host:8786 with TLS in Dask's configuration "
+        "(default: a local cluster sized to this machine that only this process can reach, "
+        "or this process for small sweeps)",
     )
     parser.add_argument(
         "--workers",
