@@ -28,6 +28,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 from . import InputError, atomic_output_dir
@@ -51,11 +52,35 @@ def repository_root() -> Path:
     return root
 
 
+_NOT_SOURCE = shutil.ignore_patterns(
+    ".git", ".venv", "build", "dist", "*.egg-info", "__pycache__", "_build", "jupyter_execute"
+)
+
+
+def _source_copy(root: Path, dest: Path) -> Path:
+    """The checkout's source files in ``dest``: git's tracked files, else all but build output.
+
+    A wheel built in the checkout itself would take in what an earlier build left in
+    ``build/`` (modules since moved or deleted).
+    """
+    listed = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True)
+    names = listed.stdout.split() if listed.returncode == 0 else []
+    if not names:
+        return Path(shutil.copytree(root, dest, ignore=_NOT_SOURCE))
+    for name in names:
+        if (root / name).is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(root / name, dest / name)
+    return dest
+
+
 def build_wheel(root: Path, dest: Path) -> Path:
-    """``pip wheel --no-deps`` of the checkout into ``dest``; the wheel's path."""
+    """``pip wheel --no-deps`` of the checkout's source files into ``dest``; the wheel's path."""
     dest.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dest), str(root)]
-    out = subprocess.run(cmd, capture_output=True, text=True)
+    with tempfile.TemporaryDirectory(prefix="fb-kit-") as tmp:
+        source = _source_copy(root, Path(tmp) / "src")
+        cmd = [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dest)]
+        out = subprocess.run([*cmd, str(source)], capture_output=True, text=True)
     wheels = sorted(dest.glob("formation_blocks-*.whl"))
     if out.returncode or len(wheels) != 1:
         said = (out.stderr.strip().splitlines() or ["no wheel written"])[-1]
