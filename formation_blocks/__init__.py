@@ -25,6 +25,7 @@ from formation_blocks.blocks.control import (
     position_controller,
 )
 from formation_blocks.blocks.disturbances.wind import WindSettings, wind_disturbance
+from formation_blocks.blocks.governors import GovernorSettings
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
 from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from formation_blocks.blocks.reference import (
@@ -68,6 +69,7 @@ from formation_blocks.metrics import (
     limit_violation,
     run_metrics,
     signal,
+    vehicle_limit_violation,
 )
 from formation_blocks.network.faults import (
     LinkAddition,
@@ -170,3 +172,5 @@ __all__ += [
 __all__ += ["VEHICLE_DISTURBANCES", "WindSettings", "wind_disturbance"]
 # Figures for slides and print (docs/api.md, "Drawing and animation").
 __all__ += ["slide_style", "use_slide_style"]
+# Reference governors and the check of every vehicle's limits (notebook 7; docs/governors.md).
+__all__ += ["GovernorSettings", "vehicle_limit_violation"]

@@ -178,21 +178,19 @@ def test_solutions_state_only_checked_numbers_in_the_exercises_that_were_wrong()
     required = {
         "04_reference_controller_qp_solutions.ipynb": ["## Exercise 2"],
         "06_build_your_own_solutions.ipynb": ["## Exercise 4", "## Exercise 5"],
+        "07_reference_governors_solutions.ipynb": [
+            "## Exercise 1",
+            "## Exercise 2",
+            "## Exercise 3",
+        ],
     }
     for name, headings in required.items():
         cells = _cells(DOCS / "solutions" / name)
         for heading in headings:
             (cell,) = [c for c in cells if "".join(c["source"]).startswith(heading)]
             result = "".join(cell["source"]).split("**Expected result.**")[1]
+            result = re.sub(r"\(\d\.\d+\)|10\^\{-?\d+\}", "", result)  # (4.9), 10^{-9}
             stated = set(re.findall(r"(?<![\w.^{-])\d+(?:\.\d+)?(?![\w.])", result))
-            settings = {
-                "0",
-                "1",
-                "1.5",
-                "2",
-                "3",
-                "12",
-                "24",
-            }  # the exercise's inputs, not results
-            unchecked = stated - set(cell["metadata"]["check"]) - settings
+            inputs = {"0", "0.5", "1", "1.5", "2", "3", "12", "24"}  # the exercises' settings
+            unchecked = stated - set(cell["metadata"]["check"]) - inputs
             assert not unchecked, f"{name} {heading}: {sorted(unchecked)} not checked"
