@@ -396,3 +396,14 @@ def test_library_casadi_would_find_first_is_never_loaded(cache, tmp_path, monkey
     assert not marker.exists(), "the library in CasADi's search path ran"
     monkeypatch.delenv("CASADIPATH")
     assert _simd.batched(block(), 40) is not None  # the same cache, once the path is clean
+
+
+def test_loading_a_library_again_keeps_one_descriptor(cache):
+    """A library stays loaded by its descriptor's name; loading it again reuses that one, so
+    a process that builds many models does not run out of descriptors."""
+    assert _simd.batched(block(), 40) is not None
+    before = len(os.listdir("/proc/self/fd"))
+    for _ in range(50):
+        _simd._CACHE.clear()
+        assert _simd.batched(block(), 40) is not None
+    assert len(os.listdir("/proc/self/fd")) <= before

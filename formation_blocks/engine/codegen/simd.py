@@ -319,10 +319,11 @@ _O_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
 _O_DIR = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | _O_CLOEXEC
 _O_FILE = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | _O_CLOEXEC  # a FIFO: no blocking open
 _MAX_LINKS = 40  # symbolic links followed on the cache's path (the kernel's own limit)
-_LOADED: list[int] = []
-"""Descriptors of the libraries loaded, kept open: a library is loaded by the name
-``/proc/self/fd/N``, and the dynamic loader matches a later load by name, so N is never
-reused for another file."""
+_LOADED: dict[tuple[int, int], int] = {}
+"""A descriptor kept open for each library file loaded ((st_dev, st_ino) -> fd): a library
+is loaded by the name ``/proc/self/fd/N`` and the dynamic loader matches a later load by
+name, so N must never be reused for another file; a file loaded again is loaded through
+the descriptor kept for it (one per library, however many models load it)."""
 _UNWRITABLE: set[str] = set()  # the reasons already warned about: one warning each
 
 
@@ -721,9 +722,11 @@ def _try_load(folder: _Folder, name: str, key: str, sx, count: int, probe=None):
         data = _read_fd(fd)
         if hashlib.sha256(data).hexdigest() != expected:
             return None, f"is damaged ({len(data)} bytes, SHA-256 does not match its record)"
-        path = _fd_path(fd)
+        st = os.fstat(fd)
+        kept = _LOADED.get((st.st_dev, st.st_ino))  # the same file: it cannot have changed
+        path = _fd_path(fd if kept is None else kept)
         if path is None:
-            return None, "cannot be loaded by its descriptor (/proc is not mounted)"
+            return None, "cannot be loaded by its descriptor (/proc is not mounted: mount it)"
         other = _shadow(path)
         if other is not None:
             return None, (
@@ -734,14 +737,14 @@ def _try_load(folder: _Folder, name: str, key: str, sx, count: int, probe=None):
             fun = ca.external(name, path)
         except RuntimeError as err:
             return None, f"does not load ({str(err).strip().splitlines()[0][:200]})"
-        loaded = True
+        if kept is None:
+            _LOADED[(st.st_dev, st.st_ino)] = fd
+            loaded = True
         if not _agrees(fun, sx, count, probe):
             return None, "gives numbers different from the interpreted function"
         return fun, ""
     finally:
-        if loaded:
-            _LOADED.append(fd)
-        else:
+        if not loaded:
             os.close(fd)
 
 
