@@ -588,3 +588,27 @@ def test_governor_runs_batch_their_gains_and_limits_and_equal_their_own_runs():
     for kind in ("anti_windup", "per_vehicle", "mpc"):  # the columns did change the runs
         J = [out["scalars"]["J_total"][i] for i in range(len(spec)) if kinds[i] == kind]
         assert len(set(J)) == 2
+
+
+@pytest.mark.slow
+def test_sweep_on_a_cluster_object_connects_with_its_security(reference, tmp_path):
+    """A study's shared local cluster is passed as the object and reached with its own TLS
+    credentials; its bare address, without them, is refused in one line."""
+    import dask
+    import distributed  # noqa: F401 - its defaults first
+
+    from formation_blocks.sweeps.runner import DASK_CONFIG, _local_cluster
+
+    with dask.config.set(DASK_CONFIG):
+        cluster = _local_cluster(2)
+    try:
+        address = cluster.scheduler_address
+        assert address.startswith("tls://127.0.0.1:")
+        ds = sweep(SPEC, tmp_path / "a", scheduler=cluster)
+        call = json.loads((tmp_path / "a" / "sweep.json").read_text())["calls"][-1]
+        assert call["mode"] == "scheduler" and call["scheduler"] == address
+        xr.testing.assert_identical(ds.load(), reference)
+        with pytest.raises(SweepError, match="names no CA file and client certificate"):
+            sweep(SPEC, tmp_path / "b", scheduler=address)
+    finally:
+        cluster.close()

@@ -1312,6 +1312,21 @@ def _warn_if_unauthenticated(address: str) -> None:
     )
 
 
+def _check_tls_settings(address: str) -> None:
+    """Refuse a ``tls://`` scheduler when Dask's configuration holds no client certificate."""
+    if not address.startswith("tls://"):
+        return
+    from distributed.security import Security
+
+    security = Security()  # from Dask's configuration, as Client(address) reads it
+    if not (security.tls_ca_file and security.tls_client_cert):
+        raise SweepError(
+            f"scheduler {address!r} is TLS, but Dask's configuration names no CA file and "
+            "client certificate: set distributed.comm.tls.ca-file and "
+            "distributed.comm.tls.client.cert/key (see 'Security' in docs/sweeps.md)"
+        )
+
+
 def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
     from distributed import Client, as_completed
 
@@ -1323,6 +1338,7 @@ def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
         info.update(mode="LocalCluster", workers=count)
     elif isinstance(scheduler, str):
         _warn_if_unauthenticated(scheduler)
+        _check_tls_settings(scheduler)
         client = Client(scheduler, timeout=30)
         info.update(mode="scheduler", workers=len(client.scheduler_info()["workers"]))
     else:  # a cluster object (a study's shared local cluster): its own security
