@@ -151,8 +151,9 @@ def test_a_failed_qp_gives_the_plugins_answer_not_an_error(thesis):
 
 CHILD = textwrap.dedent(
     """
-    import sys, warnings
+    import logging, sys, warnings
     import numpy as np
+    logging.basicConfig(level=logging.INFO, format="INFO %(message)s")
     from formation_blocks.engine.codegen import cstep as _cstep
     from formation_blocks.engine.model import compile_model
     warnings.simplefilter("always")
@@ -232,8 +233,8 @@ def test_no_compiler_falls_back_and_says_what_it_did(small, tmp_path):
     empty.mkdir()
     env = {"PATH": str(empty), "CC": ""}
     text, got = _child(tmp_path, tmp_path / "cache", "nocc", env)
-    assert "CompiledStepWarning: compiled step not used (no C compiler" in text, text
-    assert "running the interpreted CasADi step instead" in text
+    assert "Warning" not in text, text  # no compiler is a normal set-up, not a problem
+    assert text.count(f"INFO {_cstep.NO_COMPILER}") == 1, text  # one line per process
     assert "SXFunction" in text and "'fallbacks': 2" in text  # the step and its Jacobian
     np.testing.assert_array_equal(got, states)
     assert not (tmp_path / "cache").exists()  # nothing was built

@@ -1622,7 +1622,8 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
         for such runs; by default it is loaded when it was built before on
         this machine, and built once the model has integrated
         :data:`CSTEP_BUILD_STEPS` steps in this process. Without a C
-        compiler a ``CompiledStepWarning`` says it was not used.
+        compiler the interpreted step runs (the same numbers), with one INFO
+        log record and no warning.
 
     Returns
     -------

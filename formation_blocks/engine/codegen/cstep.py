@@ -25,8 +25,8 @@ It falls back to the interpreted step (returns None) when:
 
 * compiled C is switched off (``FORMATION_BLOCKS_SIMD=0`` or
   ``compile_model(..., simd=False)``): silently, that was asked for;
-* there is no C compiler: with one :class:`CompiledStepWarning` per process
-  saying so and what runs instead;
+* there is no C compiler: with one INFO record per process on this module's
+  logger and no warning (a normal set-up: the same results, only slower);
 * the step calls something CasADi cannot write as C (another QP plugin, a
   Python callback, a vectorised kernel of :mod:`formation_blocks.engine.codegen.simd`), or
   is larger than :data:`MAX_INSTRUCTIONS`: silently (swarms have their own
@@ -40,6 +40,7 @@ integration step (linearization uses the model's own functions).
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import tempfile
 import warnings
@@ -68,6 +69,14 @@ STATS = {"generated": 0, "loaded": 0, "fallbacks": 0}
 """Steps written as C, steps loaded from the cache (or built), steps left interpreted
 because a compiler or a library was missing or failed (since import)."""
 _WARNED: set[str] = set()
+_LOG = logging.getLogger(__name__)
+
+
+NO_COMPILER = (
+    "formation-blocks: no C compiler, so long runs use the interpreted CasADi step "
+    "(the same results; with gcc, or CC set, they run faster)"
+)
+"""The INFO record of a process without a C compiler (``logging``; silent by default)."""
 
 
 class CompiledStepWarning(RuntimeWarning):
@@ -122,6 +131,15 @@ def _warn_once(reason: str) -> None:
         CompiledStepWarning,
         stacklevel=3,
     )
+
+
+def _no_compiler() -> None:
+    """No C compiler: one INFO record per process, not a warning (the numbers are the same)."""
+    STATS["fallbacks"] += 1
+    if NO_COMPILER in _WARNED:
+        return
+    _WARNED.add(NO_COMPILER)
+    _LOG.info(NO_COMPILER)
 
 
 def _size(fun: ca.Function) -> int:
@@ -198,7 +216,7 @@ def compiled_step(fun: ca.Function, params=None, build: bool = True) -> ca.Funct
     if not classes <= CODEGEN_CLASSES or _size(fun) > MAX_INSTRUCTIONS:
         return None
     if not _simd.available():
-        _warn_once("no C compiler: set CC or install gcc")
+        _no_compiler()
         return None
     source = _source(fun)
     flags, libs = (), ()
