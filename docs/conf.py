@@ -124,7 +124,8 @@ def _check_api_page(app):
 
     text = (HERE / "api.md").read_text(encoding="utf-8")
     documented = set(re.findall(r"^\.\. auto\w+:: (?:formation_blocks\.)?(\w+)", text, re.M))
-    missing = sorted(set(formation_blocks.__all__) - documented)
+    public = {name for name in formation_blocks.__all__ if not name.startswith("__")}
+    missing = sorted(public - documented)  # __version__ is the release above, not an API entry
     if missing:
         logging.getLogger(__name__).warning(
             "api.md does not document %s from formation_blocks.__all__: add an autodoc "
