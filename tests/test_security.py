@@ -174,14 +174,14 @@ def payload():
 
 
 async def attempt(address, security):
-    async with Client(address, asynchronous=True, timeout=3, security=security) as client:
+    async with Client(address, asynchronous=True, timeout=2, security=security) as client:
         await client.run(payload)
         await client.run_on_scheduler(payload)
 
 
 async def attack(address, security):
     try:  # bounded: a client to a port that is not Dask's (an HTTP one) would hang
-        await asyncio.wait_for(attempt(address, security), 8)
+        await asyncio.wait_for(attempt(address, security), 5)
         return "ran"
     except BaseException as err:
         return f"{type(err).__name__}: {str(err)[:120]}"
@@ -199,8 +199,11 @@ print(json.dumps({"uid": os.getuid(), "results": results}))
 """
 
 
-def attack_sweep(user, folder: Path, plain: bool) -> tuple[dict, dict, Path]:
-    """Run a victim sweep, attack its cluster as ``user``; (attack results, sweep, marker)."""
+def attack_sweep(user, folder: Path, plain: bool) -> tuple[dict, dict | None, Path]:
+    """Run a victim sweep, attack its cluster as ``user``; (attack results, sweep, marker).
+
+    The control (``plain``) is stopped after the attack; the real one runs to its end.
+    """
     report, go, marker = folder / "cluster.json", folder / "go", folder / "owned.txt"
     mode = "plain" if plain else "tls"
     victim = subprocess.Popen(
@@ -224,8 +227,12 @@ def attack_sweep(user, folder: Path, plain: bool) -> tuple[dict, dict, Path]:
         attack = json.loads(out.strip().splitlines()[-1])
         attack["address"] = cluster["address"]
     finally:
+        if plain:
+            victim.kill()
         go.touch()
         out, err = finish(victim, 300)
+    if plain:
+        return attack, None, marker
     assert victim.returncode == 0, err[-3000:]
     return attack, json.loads(out.strip().splitlines()[-1]), marker
 
