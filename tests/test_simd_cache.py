@@ -407,3 +407,25 @@ def test_loading_a_library_again_keeps_one_descriptor(cache):
         _simd._CACHE.clear()
         assert _simd.batched(block(), 40) is not None
     assert len(os.listdir("/proc/self/fd")) <= before
+
+
+def test_cache_path_through_a_file_is_refused_naming_it(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("not a folder\n")
+    monkeypatch.setenv(_simd.CACHE_ENV, str(tmp_path / "file" / "cache"))
+    with pytest.raises(_simd.UnsafeCacheError, match=r"its parent '.*/file' is not a folder; set"):
+        _simd.batched(block(), 40)
+
+
+def test_relative_links_and_dot_dot_on_the_path_resolve_like_the_kernel(tmp_path, monkeypatch):
+    """The walk follows a relative link from the folder that holds it, and ``..`` from the
+    folder reached (the link's target's parent), as the kernel does."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b" / "deep").mkdir(parents=True)
+    (tmp_path / "a" / "link").symlink_to("../b/deep")
+    monkeypatch.setenv(_simd.CACHE_ENV, str(tmp_path / "a" / "link" / ".." / "cache"))
+    monkeypatch.delenv("CC", raising=False)
+    assert _simd.batched(block(), 40) is not None
+    assert files(tmp_path / "b" / "cache") == [
+        f"{expected_name(block())}.{s}" for s in ("json", "so")
+    ]
+    assert not (tmp_path / "a" / "cache").exists()

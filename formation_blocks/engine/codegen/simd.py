@@ -405,6 +405,11 @@ def _unsafe(folder: Path, shown: str, reason: str, what: str) -> UnsafeCacheErro
         "link": f"the symbolic link {shown!r} on its path",
         "parent": f"its parent {shown!r}",
     }[what]
+    if reason == "is not a folder":
+        return UnsafeCacheError(
+            f"refusing the compile cache {str(folder)!r}: {where} {reason}; set {CACHE_ENV} "
+            "to a folder of your own"
+        )
     return UnsafeCacheError(
         f"refusing the compile cache {str(folder)!r}: {where} {reason}, so someone else could "
         f"plant code there; remove it, fix its owner/mode (chmod 700 the cache folder, chmod "
