@@ -204,6 +204,7 @@ def attack_sweep(user, folder: Path, plain: bool) -> tuple[dict, dict | None, Pa
 
     The control (``plain``) is stopped after the attack; the real one runs to its end.
     """
+    folder.mkdir(parents=True)
     report, go, marker = folder / "cluster.json", folder / "go", folder / "owned.txt"
     mode = "plain" if plain else "tls"
     victim = subprocess.Popen(
