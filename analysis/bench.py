@@ -373,11 +373,11 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     ``repeat`` runs in ``time.process_time``; ``ratio`` is against ``thesis``.
     """
     import formation_blocks as fb
-    from formation_blocks.blocks.governors import GOVERNORS
+    from formation_blocks.blocks.governors import GOVERNOR_KINDS
 
     timepts = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
     out: dict = {"duration_s": duration, "kinds": {}}
-    for kind in GOVERNORS:
+    for kind in GOVERNOR_KINDS:
         diagram = fb.formation_diagram(reference=kind)
         start = time.process_time()
         fb.simulate(diagram, timepts, initial_state=diagram.info["initial_state"])

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import formation_blocks as fb
-from formation_blocks.blocks.governors import GOVERNORS
+from formation_blocks.blocks.governors import GOVERNOR_KINDS
 from formation_blocks.blocks.shapes import circle, grid
 from formation_blocks.blocks.trajectory import THESIS_TRAJECTORY, PiecewiseConstantTrajectory
 from formation_blocks.core.adapt import symbolic_block
@@ -191,7 +191,8 @@ def pareto_figure(rows: list[dict]):
 
     fig = Figure(figsize=(11, 4.6), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
-    markers = dict(zip(GOVERNORS, "osD^v", strict=True))
+    markers = {name: kind.marker for name, kind in GOVERNOR_KINDS.items()}
+    drawn = [g for g in GOVERNOR_KINDS if any(r["governor"] == g for r in rows)]
     for r in rows:
         if r["manoeuvre"] == "thesis_20s":
             ax1.scatter(r["J_ref"], r["J_total"], marker=markers[r["governor"]], s=60,
@@ -211,7 +212,7 @@ def pareto_figure(rows: list[dict]):
         )
         ax2.scatter(r["J_ref"] / max(ref["J_ref"], 1e-9), r["J_total"] / ref["J_total"],
                     marker=markers[r["governor"]], color=colors[r["manoeuvre"]], s=40)  # fmt: skip
-    handles = [ax2.scatter([], [], marker=markers[g], color="gray", label=g) for g in GOVERNORS]
+    handles = [ax2.scatter([], [], marker=markers[g], color="gray", label=g) for g in drawn]
     handles += [ax2.scatter([], [], marker="s", color=colors[m], label=m) for m in names]
     ax2.legend(handles=handles, fontsize=7, ncol=2)
     ax2.set_xlabel(r"$J_{ref}$ / $J_{ref}$ of the thesis controller [-]")
@@ -291,8 +292,13 @@ def _md(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def run(out_dir, manoeuvres=MANOEUVRES, governors=GOVERNORS, quiet: bool = False) -> dict:
-    """Every governor on every manoeuvre; writes the products into ``out_dir``."""
+def run(out_dir, manoeuvres=MANOEUVRES, governors=None, quiet: bool = False) -> dict:
+    """Every governor on every manoeuvre; writes the products into ``out_dir``.
+
+    ``governors`` defaults to every registered kind (``GOVERNOR_KINDS``), those
+    registered after import included.
+    """
+    governors = tuple(GOVERNOR_KINDS) if governors is None else tuple(governors)
     if "thesis_20s" not in manoeuvres or "thesis" not in governors:
         raise InputError("the study needs the thesis_20s manoeuvre and the thesis governor")
     from .figures import save_figure

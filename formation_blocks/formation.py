@@ -38,7 +38,7 @@ from formation_blocks.blocks.consensus import (
     reference_consensus,
 )
 from formation_blocks.blocks.control import vehicle_stamper
-from formation_blocks.blocks.governors import BUILD_READS, GovernorSettings, reference_stage
+from formation_blocks.blocks.governors import GovernorSettings, build_reads, reference_stage
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
 from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from formation_blocks.blocks.reference import REFERENCE_CONTROLLER_OUTPUTS
@@ -407,7 +407,7 @@ def fixed_params(kind: str, n: int, faults: bool) -> frozenset[str]:
     Parameters
     ----------
     kind : str
-        The reference controller (:data:`~formation_blocks.blocks.governors.BUILD_READS`).
+        The reference controller (:func:`~formation_blocks.blocks.governors.build_reads`).
     n : int
         Number of vehicles.
     faults : bool
@@ -417,7 +417,7 @@ def fixed_params(kind: str, n: int, faults: bool) -> frozenset[str]:
     -------
     frozenset of str
     """
-    reads = set(BUILD_READS[kind]) | ({"shape", "trajectory"} if faults else set())
+    reads = set(build_reads(kind)) | ({"shape", "trajectory"} if faults else set())
     names = set()
     if "shape" in reads:
         names |= {f"r_rel_{i}" for i in range(1, n + 1)}

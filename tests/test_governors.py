@@ -9,7 +9,6 @@ import pytest
 
 import formation_blocks as fb
 from formation_blocks.blocks.governors import (
-    GOVERNORS,
     GovernorSettings,
     governor_controller,
     governor_correction_function,
@@ -151,7 +150,6 @@ def test_bad_requests_name_the_choice():
         GovernorSettings(horizon=0)
     with pytest.raises(ValueError, match="GovernorSettings.solver"):
         GovernorSettings(solver="gurobi")
-    assert set(GOVERNORS) == {"thesis", "anti_windup", "regularized", "per_vehicle", "mpc"}
     assert reference_stage("mpc", correction=False).kind == "thesis"
 
 

@@ -17,7 +17,7 @@ def test_study_on_the_thesis_run_writes_products_and_checks_the_goal(tmp_path):
     for name in ("summary.json", "summary.md", "pareto.png", "thesis_20s_reference.png"):
         assert (out / name).stat().st_size > 1000, name
     saved = json.loads((out / "summary.json").read_text())
-    assert {r["governor"] for r in saved["runs"]} == set(study.GOVERNORS)
+    assert {r["governor"] for r in saved["runs"]} == set(study.GOVERNOR_KINDS)
     goal = summary["goal"]
     assert not goal["thesis"]["completes_by_16s"]  # the thesis controller never turns in time
     assert goal["mpc"]["completes_by_16s"] and goal["mpc"]["within_limits"]

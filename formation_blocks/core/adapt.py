@@ -176,7 +176,17 @@ def _probe_feedthrough(sys: ct.NonlinearIOSystem) -> np.ndarray:
 
 
 def compose_interconnect(sys: ct.InterconnectedSystem) -> SymbolicBlock:
-    """The CasADi definition of a ``ct.interconnect`` result."""
+    """The CasADi definition of a ``ct.interconnect`` result.
+
+    Parameters
+    ----------
+    sys : control.InterconnectedSystem
+        The interconnection; its subsystems are adapted one by one.
+
+    Returns
+    -------
+    SymbolicBlock
+    """
     blocks = [symbolic_block(s) for s in sys.syslist]
     return compose(
         blocks,

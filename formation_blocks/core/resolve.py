@@ -14,7 +14,18 @@ __all__ = ["leaf_systems", "resolve_params"]
 
 
 def leaf_systems(sys) -> list:
-    """The leaf systems (no subsystems) of ``sys``, depth first, as python-control lists them."""
+    """The leaf systems (no subsystems) of ``sys``, depth first, as python-control lists them.
+
+    Parameters
+    ----------
+    sys : control.InputOutputSystem or Diagram
+        Any system.
+
+    Returns
+    -------
+    list
+        The leaves, in the order of python-control's state vector.
+    """
     from formation_blocks.core.diagram import Diagram
 
     if isinstance(sys, Diagram):
@@ -31,6 +42,22 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
     (call time over interconnect over block, every ``params`` read now); ``p``
     stacks, leaf by leaf, the values of the names each CasADi-backed leaf
     declares. Plain ``ct.nlsys`` leaves read their updated dict when evaluated.
+
+    Parameters
+    ----------
+    system : control.InputOutputSystem or Diagram
+        The system whose leaves ``block`` composes.
+    block : SymbolicBlock
+        Its CasADi definition.
+    params : dict, optional
+        Call-time params (python-control's).
+    cache : dict, optional
+        Lookups kept between calls on the same system.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        The parameter vector, or None when the block has no parameters.
     """
     if params is not None and not isinstance(params, dict):
         raise TypeError(f"params must be a dict of name -> value, got {type(params).__name__}")

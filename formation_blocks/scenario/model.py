@@ -61,13 +61,20 @@ from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BeforeValidator, ConfigDict, Field, ValidationError, create_model
+from pydantic import (
+    AfterValidator,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+)
 from pydantic import dataclasses as pydantic_dataclasses
 from pydantic_core import PydanticCustomError
 
 from formation_blocks.blocks.consensus import NetworkedLinks
 from formation_blocks.blocks.disturbances.wind import WindSettings
-from formation_blocks.blocks.governors import BUILD_READS, GOVERNORS
+from formation_blocks.blocks.governors import GOVERNOR_KINDS, build_reads
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
 from formation_blocks.blocks.params import (
     ParameterError,
@@ -324,8 +331,29 @@ def _rules(annotation) -> dict[str, float]:
     return found
 
 
-def _choices(annotation) -> tuple:
-    """The options of a ``Literal`` (or ``Literal | None``) annotation."""
+@dataclasses.dataclass(frozen=True)
+class _Registered:
+    """Marks a string key whose values are a registry's names at the time of validation."""
+
+    options: Callable[[], tuple[str, ...]]
+
+
+def _registered(options: Callable[[], tuple[str, ...]]):
+    """A string annotation whose value must be one of ``options()`` when it is checked."""
+
+    def check(value: str) -> str:
+        if value not in options():
+            raise _problem(None, f'unknown value "{value}"; choose one of {_quoted(options())}')
+        return value
+
+    return Annotated[Text, AfterValidator(check), _Registered(options)]
+
+
+def _choices(annotation, metadata=()) -> tuple:
+    """The options of a ``Literal`` (or ``Literal | None``) annotation, or of a registry."""
+    for meta in metadata:
+        if isinstance(meta, _Registered):
+            return tuple(meta.options())
     for arg in (annotation, *typing.get_args(annotation)):
         if typing.get_origin(arg) is Literal:
             return typing.get_args(arg)
@@ -1017,7 +1045,7 @@ class CorrectionSettings:
         "point", "Velocity at which the limits (3.61)-(3.64) are evaluated (ERRATA C6)."
     )
     solver: Literal[QP_SOLVERS] = _key("daqp", "CasADi QP plugin.")  # type: ignore[valid-type]
-    kind: Literal[GOVERNORS] = _key(  # type: ignore[valid-type]
+    kind: _registered(lambda: tuple(GOVERNOR_KINDS)) = _key(  # type: ignore[valid-type]
         "thesis", "Reference controller: thesis (Section 4.4) or a governor of "
         "formation_blocks.blocks.governors.")  # fmt: skip
 
@@ -1426,7 +1454,7 @@ class Scenario:
         correction = tables.get("correction", {})
         enabled = correction.get("enabled", True)
         kind = correction.get("kind", "thesis") if enabled else "thesis"
-        reads = set(BUILD_READS[kind]) | ({"shape", "trajectory"} if self._faults else set())
+        reads = set(build_reads(kind)) | ({"shape", "trajectory"} if self._faults else set())
         params: dict[str, Any] = {}
 
         def take(table: str, cls) -> None:
@@ -1631,7 +1659,7 @@ class Scenario:
 
 
 def _type_text(info, cls) -> str:
-    choices = _choices(info.annotation)
+    choices = _choices(info.annotation, info.metadata)
     if choices:
         return ", ".join(f'`"{c}"`' for c in choices)
     kind = (info.json_schema_extra or {}).get("kind") or _base_kind(info.annotation)

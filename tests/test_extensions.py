@@ -1,0 +1,97 @@
+"""Extensions flow through everything: a governor written in a module of its own.
+
+The recipe of ``docs/add_a_block.md``: one file that builds the blocks and
+registers them. Nothing else in the library is edited, and the new kind runs
+through ``fb.run_formation``, a scenario file, a sweep, the generated key
+reference and the governors study's figure.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import formation_blocks as fb
+from formation_blocks.blocks.governors import GOVERNOR_KINDS
+
+TOY = textwrap.dedent(
+    '''
+    """A toy governor: the PD (4.16) alone, the correction switched off."""
+    from formation_blocks.blocks.governors import GovernorKind, register_governor
+    from formation_blocks.blocks.reference import reference_controller
+
+
+    def _build(quad_params, params, settings, limits_velocity, solver, shape, trajectory):
+        block = reference_controller(
+            quad_params, params, correction=False, limits_velocity=limits_velocity, solver=solver
+        )
+        return [block], None, []
+
+
+    TOY = register_governor(GovernorKind("toy_pd", _build, frozenset(), marker="*",
+                                         description="the PD (4.16) alone"))
+    '''
+)
+
+
+@pytest.fixture
+def toy(tmp_path, monkeypatch):
+    (tmp_path / "toy_governor.py").write_text(TOY)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("toy_governor")
+    try:
+        yield module.TOY
+    finally:
+        GOVERNOR_KINDS.pop("toy_pd", None)
+        sys.modules.pop("toy_governor", None)
+
+
+def test_a_registered_governor_runs_through_run_formation_and_scenarios(toy):
+    from formation_blocks.scenario import Scenario
+
+    none = fb.run_formation(correction=False, duration=1.0, warn=False).metrics["J_total"]
+    mine = fb.run_formation(reference="toy_pd", duration=1.0, warn=False)
+    assert mine.diagram.info["reference"] == "toy_pd"
+    assert mine.metrics["J_total"] == pytest.approx(none, rel=1e-12)
+    scenario = Scenario.from_dict({"run": {"duration": 1.0}, "correction": {"kind": "toy_pd"}})
+    assert scenario.run(warn=False).metrics["J_total"] == pytest.approx(none, rel=1e-12)
+
+
+def test_a_registered_governor_runs_in_a_sweep_and_is_documented(toy, tmp_path):
+    from formation_blocks.scenario import key_reference
+    from formation_blocks.sweeps import sweep
+
+    spec = {"base": {"run": {"duration": 1.0}}, "grid": {"correction.kind": ["thesis", "toy_pd"]}}
+    ds = sweep(spec, tmp_path / "s", workers=1, progress=False)
+    none = fb.run_formation(correction=False, duration=1.0, warn=False).metrics["J_total"]
+    j = {str(k): float(v) for k, v in zip(ds["correction.kind"].values, ds["J_total"].values)}
+    assert j["toy_pd"] == pytest.approx(none, rel=1e-12) and j["thesis"] != j["toy_pd"]
+    assert '"toy_pd"' in key_reference()
+
+
+def test_a_registered_governor_is_drawn_by_the_study(toy):
+    from formation_blocks.analysis.study_governors import pareto_figure
+
+    rows = [
+        {"manoeuvre": "thesis_20s", "governor": g, "J_ref": 10.0 + k, "J_total": 80.0 + k}
+        for k, g in enumerate(("thesis", "toy_pd"))
+    ]
+    fig = pareto_figure(rows)
+    labels = [t.get_text() for t in fig.axes[1].get_legend().get_texts()]
+    assert "toy_pd" in labels
+
+
+def test_a_governor_name_is_checked():
+    from formation_blocks.blocks.governors import GovernorKind, register_governor
+
+    with pytest.raises(ValueError, match="identifier"):
+        GovernorKind("my mpc", lambda *a: None)
+    with pytest.raises(ValueError, match="registered already"):
+        register_governor(GovernorKind("mpc", lambda *a: None))
+    with pytest.raises(ValueError, match="reads"):
+        GovernorKind("x", lambda *a: None, frozenset({"weather"}))
+    assert np.all([k in GOVERNOR_KINDS for k in ("thesis", "mpc")])
