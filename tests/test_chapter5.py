@@ -48,6 +48,7 @@ def short_run(tmp_path_factory):
 # --------------------------------------------------------------------------- products
 
 
+@pytest.mark.slow  # over 10 s
 def test_every_figure_is_written_and_shows_something(short_run):
     out, _, _ = short_run
     names = sorted(p.name for p in out.glob("fig5_*.png"))
@@ -61,6 +62,7 @@ def test_every_figure_is_written_and_shows_something(short_run):
         assert np.std(image[..., :3]) > 0.05, f"{name} is (nearly) blank"
 
 
+@pytest.mark.slow  # over 10 s
 def test_hover_products_kept_beside_the_figures(short_run):
     out, _, _ = short_run
     for name in ("fig5_01.png", "fig5_02.png", "fig5_03.png", "summary.json"):
@@ -68,6 +70,7 @@ def test_hover_products_kept_beside_the_figures(short_run):
     assert (out / "fig5_01.png").read_bytes() == (out / "hover" / "fig5_01.png").read_bytes()
 
 
+@pytest.mark.slow  # over 10 s
 def test_existing_folder_products_replaced_other_files_kept(short_run):
     out, _, _ = short_run
     assert (out / "fig5_01.png").read_bytes().startswith(PNG_MAGIC)  # stale one replaced
@@ -75,6 +78,7 @@ def test_existing_folder_products_replaced_other_files_kept(short_run):
     assert _partials(out) == []
 
 
+@pytest.mark.slow  # over 10 s
 def test_summary_json_has_the_issue_keys(short_run):
     out, returned, _ = short_run
     summary = json.loads((out / "summary.json").read_text())
@@ -111,6 +115,7 @@ def test_summary_json_has_the_issue_keys(short_run):
     assert summary["duration"] == SHORT
 
 
+@pytest.mark.slow  # over 10 s
 def test_summary_md_reads_as_tables(short_run):
     out, summary, _ = short_run
     text = (out / "summary.md").read_text()
@@ -121,6 +126,7 @@ def test_summary_md_reads_as_tables(short_run):
         assert heading in text
 
 
+@pytest.mark.slow  # over 10 s
 def test_short_run_physics(short_run):
     _, summary, _ = short_run
     on, off = summary["with_correction"], summary["without_correction"]
@@ -132,6 +138,7 @@ def test_short_run_physics(short_run):
     assert ideal["max_error"] < 1e-9  # zeta_3 = zeta^r at once (Section 5.4)
 
 
+@pytest.mark.slow  # over 10 s
 def test_progress_reports_every_step(short_run):
     _, _, calls = short_run
     totals = {total for _, total, _ in calls}

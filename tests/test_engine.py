@@ -23,6 +23,7 @@ def _ct_response(sys, timepts, u, x0=None):
     )
 
 
+@pytest.mark.slow  # over 10 s
 def test_vehicle_matches_input_output_response():
     veh = fb.closed_loop_vehicle()
     timepts = np.linspace(0, 6, 601)
@@ -37,6 +38,7 @@ def test_vehicle_matches_input_output_response():
     np.testing.assert_allclose(eng.states, ref.states, atol=1e-5)
 
 
+@pytest.mark.slow  # over 10 s
 def test_time_varying_inputs_are_interpolated_like_python_control():
     veh = fb.closed_loop_vehicle()
     timepts = np.linspace(0, 3, 31)

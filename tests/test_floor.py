@@ -44,6 +44,7 @@ def test_floor_matches_the_engine_on_the_thesis_run(floor):
 
 
 @pytest.mark.parametrize("simd", [False, True])
+@pytest.mark.slow  # over 10 s
 def test_floor_matches_the_engine_on_a_random_swarm(floor, simd):
     n = 40  # above the engine's SIMD batch size, so simd=True runs its vectorised kernels
     graph = fb.CommunicationGraph.erdos_renyi_tree(n, rng=3)

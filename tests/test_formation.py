@@ -40,6 +40,7 @@ def test_initial_state_is_an_equilibrium_of_the_hover_trajectory():
     np.testing.assert_allclose(rd.reshape(6, 3), line(6), atol=1e-12)
 
 
+@pytest.mark.slow  # over 10 s
 def test_n3_closed_loop_ct_and_engine_agree_with_and_without_correction():
     graph = CommunicationGraph.from_edges(3, [(1, 2), (2, 3)], vl_links=(1,))
     timepts = np.linspace(0, 1.5, 151)

@@ -353,6 +353,7 @@ def test_local_cluster_sweep_matches_the_in_process_one(reference, tmp_path):
     xr.testing.assert_identical(ds.load(), reference)
 
 
+@pytest.mark.slow  # over 10 s
 def test_a_sweep_leaves_dask_configured_as_it_found_it(tmp_path):
     """In a fresh process (distributed not imported yet), a LocalCluster sweep's Dask
     settings are undone afterwards, and Dask's own defaults are still there."""
@@ -406,6 +407,7 @@ KILL_SPEC = {**SPEC, "fixed": {"run.duration": 12.0}, "chunk_size": 1,
 KILL_RUNS = 24
 
 
+@pytest.mark.slow  # over 10 s
 def test_scheduler_sweep_survives_a_killed_worker_and_matches(dask_cluster, tmp_path):
     address, workers = dask_cluster
     reference = sweep(KILL_SPEC, tmp_path / "reference", workers=1).load()

@@ -7,6 +7,7 @@ siblings: a parameter set on one reaches that vehicle only.
 
 import control as ct
 import numpy as np
+import pytest
 
 import formation_blocks as fb
 from formation_blocks.blocks.control import _wire_vehicle
@@ -32,6 +33,7 @@ def test_a_stamped_vehicle_is_what_interconnect_wires():
                                   fb.simulate(wired, timepts, u).states)  # fmt: skip
 
 
+@pytest.mark.slow  # over 10 s
 def test_stamped_siblings_do_not_share_parameters():
     one, two = fb.closed_loop_vehicle(name="one"), fb.closed_loop_vehicle(name="two")
     assert one.syslist[0] is not two.syslist[0] and one.params is not two.params
