@@ -19,9 +19,9 @@ from pathlib import Path
 import nbformat
 from nbclient import NotebookClient
 
-folder = Path(sys.argv[1])
+folder, prefix = Path(sys.argv[1]), (sys.argv[2] if len(sys.argv) > 2 else "")
 report = {}
-for path in sorted(folder.glob("*.ipynb")):
+for path in sorted(folder.glob(prefix + "*.ipynb")):
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", allow_errors=True,
                    resources={"metadata": {"path": str(folder)}}).execute()
@@ -82,3 +82,40 @@ def test_a_kit_installs_from_its_wheel_on_a_bare_python_and_every_notebook_runs(
     for name in others:
         assert report[name]["setup"] == "", name  # installed by the first: nothing to do
     assert {name: r["errors"] for name, r in report.items() if r["errors"]} == {}
+
+
+@pytest.mark.slow
+def test_binder_requirements_install_what_the_notebooks_need(tmp_path):
+    """As repo2docker reads them: pip install -r binder/requirements.txt at the repository root."""
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.split()
+    if not tracked:
+        pytest.skip("not a git checkout: cannot tell the source files from build leftovers")
+    repo = tmp_path / "repo"  # a fresh clone's files: no build/ from another build
+    for name in tracked:
+        (repo / name).parent.mkdir(parents=True, exist_ok=True)
+        (repo / name).write_bytes((ROOT / name).read_bytes())
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("FORMATION_BLOCKS_SOURCE", "PYTHONPATH")
+    }
+    env.pop("MPLBACKEND", None)
+    venv.create(tmp_path / "venv", with_pip=True)
+    python = str(tmp_path / "venv" / "bin" / "python")
+    pip = [python, "-m", "pip", "install", "-q", "-r", "binder/requirements.txt"]
+    subprocess.run(pip, check=True, capture_output=True, cwd=repo, env=env)
+    where = subprocess.run(
+        [python, "-c", "import formation_blocks, ipywidgets, jupyterlab; print(formation_blocks.__file__)"],
+        check=True, capture_output=True, text=True, cwd=tmp_path, env=env,
+    ).stdout  # fmt: skip
+    assert "site-packages" in where  # installed, not read from the checkout
+    kernel = [python, "-m", "ipykernel", "install", "--prefix", str(tmp_path / "venv")]
+    subprocess.run([*kernel, "--name", "python3"], check=True, capture_output=True, env=env)
+    env["JUPYTER_PATH"] = str(tmp_path / "venv" / "share" / "jupyter")
+    run = subprocess.run(
+        [python, "-c", RUNNER, str(repo / "docs" / "notebooks"), "01_"],
+        capture_output=True, text=True, cwd=tmp_path, env=env,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads(run.stdout.splitlines()[-1])
+    assert report == {"01_one_quadrotor.ipynb": {"setup": "", "errors": []}}
