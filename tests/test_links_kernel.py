@@ -81,7 +81,7 @@ def test_the_swarm_path_uses_the_kernel_and_gives_the_same_run():
     fast = compose(blocks, *wiring, simd=_simd.batched)
     links = next(b for b in blocks if b.kernel is not None)
     plain_links = compose([b if b is not links else _without_kernel(b) for b in blocks],
-                          *wiring, simd=True)  # fmt: skip
+                          *wiring, simd=_simd.batched)  # fmt: skip
     # the kernel replaces the expansion: a multiply and an add per nonzero, xi and dxi
     nnz = graph.sparse_adjacency.nnz
     assert plain_links.update_p.n_instructions() - fast.update_p.n_instructions() > 3 * 6 * nnz

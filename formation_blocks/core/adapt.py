@@ -99,7 +99,10 @@ class _NumericCallback(ca.Callback):
         ca.Callback.__init__(self)
         # the system's current params are read at every evaluation, as python-control does
         self._fcn, self._sizes, self._sys = fcn, (nstates, ninputs, nout), sys
-        self.construct(name, {"enable_fd": True})
+        # derivatives as ct.linearize takes them: forward differences of 1e-6 (a piecewise
+        # function, int(gear), then has the derivative python-control gives it)
+        self.construct(name, {"enable_fd": True, "fd_method": "forward",
+                              "fd_options": {"h": 1e-6, "h_iter": False}})  # fmt: skip
 
     def get_n_in(self):
         return 3

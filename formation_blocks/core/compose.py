@@ -431,6 +431,11 @@ def compose(
         read their arguments as whole blocks) instead of expanding it to one
         scalar SX instruction list (n = 1000: 13k ``OP_INPUT`` alone).
     """
+    if simd is not None and not callable(simd):
+        raise TypeError(
+            f"simd = {simd!r}: give a batcher function (the engine's "
+            "formation_blocks.engine.codegen.simd.batched) or None"
+        )
     blocks = list(blocks)
     name = function_name(name)
     dts = {b.dt for b in blocks if b.step_p is not None}
