@@ -119,3 +119,27 @@ def test_binder_requirements_install_what_the_notebooks_need(tmp_path):
     assert run.returncode == 0, run.stderr[-3000:]
     report = json.loads(run.stdout.splitlines()[-1])
     assert report == {"01_one_quadrotor.ipynb": {"setup": "", "errors": []}}
+
+
+def test_student_notebooks_point_at_the_wheel_without_outputs_or_solution_cells():
+    from formation_blocks.analysis import InputError
+    from formation_blocks.analysis.course_kit import student_notebook
+
+    notebook = json.loads(
+        (ROOT / "docs" / "notebooks" / "01_one_quadrotor.ipynb").read_text("utf-8")
+    )
+    notebook["cells"][2]["outputs"] = [{"output_type": "stream", "name": "stdout", "text": "x"}]
+    notebook["cells"][2]["execution_count"] = 3
+    notebook["cells"].append(
+        {"cell_type": "code", "metadata": {"tags": ["solution"]}, "source": "1"}
+    )
+    student = student_notebook(notebook, "formation_blocks-0.1.0-py3-none-any.whl")
+    setup = "".join(student["cells"][1]["source"])
+    assert 'FORMATION_BLOCKS_SOURCE = "formation_blocks-0.1.0-py3-none-any.whl"' in setup
+    assert setup.replace("formation_blocks-0.1.0-py3-none-any.whl", "") == "".join(
+        notebook["cells"][1]["source"]
+    )  # nothing else of the cell changes
+    assert student["cells"][2]["outputs"] == [] and student["cells"][2]["execution_count"] is None
+    assert len(student["cells"]) == len(notebook["cells"]) - 1  # the solution cell is gone
+    with pytest.raises(InputError, match="no setup cell"):
+        student_notebook({"cells": notebook["cells"][2:]}, "x.whl")
