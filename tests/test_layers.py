@@ -216,3 +216,16 @@ def test_every_class_name_is_unique():
                     twice.append(f"{node.name}: {seen[node.name]} and {module}")
                 seen[node.name] = module
     assert not twice, "; ".join(twice)
+
+
+def test_python_control_private_attributes_are_used_in_one_module():
+    from formation_blocks.core.ctcompat import PRIVATE
+
+    users = sorted(
+        f"{module}: .{node.attr}"
+        for module, path in MODULES.items()
+        if module != "formation_blocks.core.ctcompat"
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+        if isinstance(node, ast.Attribute) and node.attr in PRIVATE
+    )
+    assert not users, f"go through formation_blocks.core.ctcompat: {users}"

@@ -44,6 +44,7 @@ from formation_blocks.core.block import (
     casadi_nlsys,
     make_function,
 )
+from formation_blocks.core.ctcompat import current_params, evaluate, set_params, update_params
 
 __all__ = [
     "altitude_yaw_controller",
@@ -352,19 +353,19 @@ def _stamp(proto: ct.InterconnectedSystem, name: str) -> ct.InterconnectedSystem
     new = _shallow_copy(proto)
     new.syslist = [_shallow_copy(s) for s in proto.syslist]
     for sub, old in zip(new.syslist, proto.syslist, strict=True):
-        sub.params, sub._current_params = dict(old.params), dict(old._current_params)
-    new.params, new._current_params = dict(proto.params), dict(proto._current_params)
+        set_params(sub, old.params, current_params(old))
+    set_params(new, proto.params, current_params(proto))
     new.name = name
     for obj in (new, *new.syslist):  # a compiled model is cached per system object
         obj.__dict__.pop("_formation_blocks_compiled", None)
 
     def updfcn(t, x, u, params):  # as ct.InterconnectedSystem binds them, to ``new``
-        new._update_params(params)
-        return new._rhs(t, x, u)
+        update_params(new, params)
+        return evaluate(new, "rhs", t, x, u)
 
     def outfcn(t, x, u, params):
-        new._update_params(params)
-        return new._out(t, x, u)
+        update_params(new, params)
+        return evaluate(new, "out", t, x, u)
 
     new.updfcn, new.outfcn = updfcn, outfcn
     return new

@@ -23,6 +23,7 @@ from formation_blocks.core.block import (
     make_function,
 )
 from formation_blocks.core.compose import compose
+from formation_blocks.core.ctcompat import current_params
 from formation_blocks.core.tracing import _traced_block
 
 __all__ = ["symbolic_block", "compose_interconnect"]
@@ -120,7 +121,7 @@ class _NumericCallback(ca.Callback):
         t = float(args[0])
         x = np.asarray(args[1]).reshape(-1)
         u = np.asarray(args[2]).reshape(-1)
-        return [_as_vector(self._fcn(t, x, u, self._sys._current_params))]
+        return [_as_vector(self._fcn(t, x, u, current_params(self._sys)))]
 
 
 def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:

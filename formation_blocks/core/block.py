@@ -20,6 +20,7 @@ import casadi as ca
 import control as ct
 import numpy as np
 
+from formation_blocks.core.ctcompat import set_params
 from formation_blocks.core.params import ParamValues
 
 __all__ = ["SymbolicBlock", "casadi_nlsys", "make_function"]
@@ -487,7 +488,7 @@ def restamp(proto: ct.NonlinearIOSystem, name: str, params: dict) -> ct.Nonlinea
     object.__setattr__(stamped, "param_default", default)
     new = _shallow_copy(proto)
     new.name = name
-    new.params, new._current_params = dict(params), dict(params)
+    set_params(new, params)
     new.__dict__.pop("_formation_blocks_compiled", None)  # a compiled model is cached per system
     new.updfcn, new.outfcn = _callbacks(stamped, name)
     setattr(new, _ATTR, stamped)

@@ -16,6 +16,8 @@ import control as ct
 import numpy as np
 import scipy.sparse as sp
 
+from formation_blocks.core.ctcompat import update_params
+
 __all__ = ["Diagram", "sparse_wiring"]
 
 
@@ -115,7 +117,7 @@ class Diagram:
             local.update(self.params)
             if params:
                 local.update(params)
-            sys._update_params(local)
+            update_params(sys, local)
 
     def block(self, name: str):
         """The block called ``name``."""

@@ -8,6 +8,7 @@ import control as ct
 import numpy as np
 
 from formation_blocks.core.block import SymbolicBlock, pack_params
+from formation_blocks.core.ctcompat import current_params, update_params
 from formation_blocks.core.params import check_param_values
 
 __all__ = ["leaf_systems", "resolve_params"]
@@ -68,7 +69,7 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
         P = _lookup_params(system, block, params, cache)
         if P is not None:
             return P
-    system._update_params(params)
+    update_params(system, params)
     leaves = cache.get("leaves")
     if leaves is None:
         found = leaf_systems(system)
@@ -87,7 +88,7 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
         cache["leaves"] = leaves
     P = block.param_default.copy()
     for leaf, spec, pos in leaves:
-        values = leaf._current_params
+        values = current_params(leaf)
         for key, size in spec:
             value = values.get(key)
             if value is not None:
@@ -101,12 +102,12 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
     if not np.all(np.isfinite(P)):
         bad = sorted(
             {key for leaf, spec, _ in leaves for key, _ in spec
-             if not np.all(np.isfinite(np.asarray(leaf._current_params.get(key, 0.0), float)))}
+             if not np.all(np.isfinite(np.asarray(current_params(leaf).get(key, 0.0), float)))}
         )  # fmt: skip
         raise ValueError(f"{system.name}: parameters {bad} must be finite")
     for leaf, spec, _ in leaves:  # the rules of the parameter classes (kp > 0, m > 0, ...)
         if getattr(leaf, "_formation_blocks_checked", False):
-            values = leaf._current_params
+            values = current_params(leaf)
             mine = {k: values[k] for k, _ in spec if k in values}
             seen = tuple(mine.items())
             if leaf.__dict__.get("_formation_blocks_passed") != seen:  # checked once per set
