@@ -45,11 +45,13 @@ from formation_blocks.blocks.reference import REFERENCE_CONTROLLER_OUTPUTS
 from formation_blocks.blocks.shapes import as_shape, line
 from formation_blocks.blocks.trajectory import SCALE_PARAM, reference_trajectory
 from formation_blocks.blocks.vehicle import (
+    LIMIT_PARAMS,
     QUADROTOR_STATES,
     VEHICLE_DISTURBANCES,
     disturbance_inputs,
 )
-from formation_blocks.core.diagram import Diagram
+from formation_blocks.core.diagram import Diagram, merged_params
+from formation_blocks.core.resolve import leaf_systems
 from formation_blocks.engine.nogc import without_gc
 
 __all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
@@ -94,6 +96,8 @@ def formation_diagram(
     reference: str = "thesis",
     governor: GovernorSettings | None = None,
     disturbances: dict | None = None,
+    fleet_limits: bool | None = None,
+    vehicle_params: dict | None = None,
 ) -> Diagram:
     """Blocks and wiring of the complete framework (Figure 4.3).
 
@@ -135,7 +139,11 @@ def formation_diagram(
         python-control system with inputs ``x_des, y_des, z_des, psi_des``
         and outputs including ``x, y, z`` (build your own controller and
         wire it with ``ct.interconnect``). The thesis vehicle
-        :func:`closed_loop_vehicle` by default.
+        :func:`closed_loop_vehicle` by default. A vehicle built with other
+        values (``closed_loop_vehicle(QuadrotorParams(m=0.5), name=name)``)
+        keeps them: they become the diagram's ``vehicle<i>.m`` ... params
+        (docs/params.md). Its blocks must agree on each name (one ``m`` per
+        vehicle), or the build is refused.
     extra_outputs : sequence of str
         More signals to export, as ``"block.signal"`` specs (e.g.
         ``"max_distance3.zeta[0]"``); each is exported under the name
@@ -158,6 +166,21 @@ def formation_diagram(
         (``wind1`` ...), whose outputs are wired to the vehicle's inputs of
         the same names. ``{"wind": fb.WindSettings(mean=(2, 0, 0))}``: a
         2 m/s wind in x. None (default): the thesis's still air.
+    vehicle_params : dict, optional
+        Vehicles that differ from the fleet: ``{3: {"m": 0.5}, 5: {"k1x": 0.8}}``
+        builds vehicle 3 from ``replace(quad_params, m=0.5)`` and vehicle 5 from
+        ``replace(gains, k1x=0.8)`` (fields of QuadrotorParams and VehicleGains).
+        The values are the diagram's ``vehicle3.m`` ... params; the same values
+        passed as ``params={"vehicle3.m": 0.5}`` at call time give the same run.
+    fleet_limits : bool, optional
+        The reference correction reads each vehicle's limit constants
+        (``vehicle<i>.m``, ``vehicle<i>.ft_max``, ...): the thesis QP and the
+        bounding-box governors keep the weakest vehicle's corridor, the
+        ``per_vehicle`` rows each vehicle's own. None (default): on when the
+        vehicles differ in a limit constant; off, the correction reads the
+        fleet's ``m``, ``ft_max``, ... (the thesis's one corridor). The run path
+        (:func:`~formation_blocks.run.execute`) turns it on when a run gives a
+        vehicle its own limit constant.
 
     Returns
     -------
@@ -202,18 +225,24 @@ def formation_diagram(
             zeta_windows = [(added.get(i, 0.0), failed_at.get(i, math.inf)) for i in graph.leaders]
     vehicles = range(1, n + 1)
 
-    stage = reference_stage(
-        reference, quad_params, controller, correction, limits_velocity, solver,
-        shape=shape, trajectory=trajectory, settings=governor,
-    )  # fmt: skip
-    blocks = [reference_trajectory(trajectory), *stage.blocks]
     disturbances = dict(disturbances or {})
     extra_inputs = disturbance_inputs(tuple(disturbances))  # checks the names
+    own_values = _check_vehicle_params(vehicle_params, n, vehicle_factory)
     if vehicle_factory is None:  # closed_loop_vehicle(quad_params, gains, ...), checked once
         stamp = vehicle_stamper(quad_params, gains, disturbances)
 
         def vehicle_factory(i, name):
-            return stamp(name)
+            if i not in own_values:
+                return stamp(name)
+            values = own_values[i]
+            try:
+                quad = dataclasses.replace(quad_params, **{k: v for k, v in values.items()
+                                                           if k in _QUAD_FIELDS})  # fmt: skip
+                own_gains = dataclasses.replace(gains, **{k: v for k, v in values.items()
+                                                          if k not in _QUAD_FIELDS})  # fmt: skip
+            except ValueError as err:
+                raise ValueError(f"vehicle_params[{i}]: {err}") from None
+            return vehicle_stamper(quad, own_gains, disturbances)(name)
 
     fleet = [vehicle_factory(i, f"vehicle{i}") for i in vehicles]
     for i, veh in zip(vehicles, fleet, strict=True):
@@ -228,6 +257,26 @@ def formation_diagram(
                 + "".join(f", {s}" for s in extra_inputs)
                 + " and give outputs x, y, z"
             )
+    fleet_values = {**dataclasses.asdict(quad_params), **dataclasses.asdict(gains)}
+    own = {i: _vehicle_values(i, veh) for i, veh in zip(vehicles, fleet, strict=True)}
+    differ = {
+        i: {k: v for k, v in values.items() if k in fleet_values and v != fleet_values[k]}
+        for i, values in own.items()
+    }
+    if fleet_limits is None:
+        fleet_limits = any(k in LIMIT_PARAMS for values in differ.values() for k in values)
+    limits_of = None
+    if fleet_limits:
+        limits_of = tuple(
+            dataclasses.replace(quad_params, **{k: float(v) for k, v in differ[i].items()
+                                                if k in _QUAD_FIELDS})
+            for i in vehicles
+        )  # fmt: skip
+    stage = reference_stage(
+        reference, quad_params, controller, correction, limits_velocity, solver,
+        shape=shape, trajectory=trajectory, settings=governor, fleet=limits_of,
+    )  # fmt: skip
+    blocks = [reference_trajectory(trajectory), *stage.blocks]
     blocks += fleet
     blocks += [
         reference_consensus(shape[i - 1], kappa, name=f"consensus{i}", r_rel_name=f"r_rel_{i}")
@@ -380,7 +429,11 @@ def formation_diagram(
         "gains": gains,
         "controller": controller,
         "disturbances": disturbances,
+        "fleet_limits": bool(fleet_limits),
+        "vehicle_params": {i: values for i, values in differ.items() if values},
     }
+    present = {k for b in blocks for k in b.params}
+    base = {k: v for k, v in fleet_values.items() if k in present}
     diagram = Diagram(
         blocks=blocks,
         connections=conn,
@@ -391,13 +444,71 @@ def formation_diagram(
         name=name,
         ignore_outputs=ignore,
         info=info,
+        params=merged_params(blocks, base),
     )
-    diagram.info["fixed_params"] = fixed_params(stage.kind, n, bool(faults))
+    diagram.info["fixed_params"] = fixed_params(stage.kind, n, bool(faults), bool(fleet_limits))
     diagram.info["initial_state"] = formation_initial_state(diagram)
     return diagram
 
 
-def fixed_params(kind: str, n: int, faults: bool) -> frozenset[str]:
+def _vehicle_values(i: int, veh) -> dict:
+    """Vehicle i's params, one value per name, read from its leaf blocks.
+
+    python-control gives every block of vehicle i one value per name (the
+    formation's ``vehicle<i>.m``), so blocks that disagree cannot be honoured.
+    """
+    values: dict = {}
+    where: dict = {}
+    for leaf in leaf_systems(veh):
+        for key, value in leaf.params.items():
+            if key in values and not _same_value(values[key], value):
+                raise ValueError(
+                    f"vehicle{i}: its blocks disagree on param {key!r} ({where[key]}: "
+                    f"{values[key]!r}, {leaf.name}: {value!r}); a formation gives each vehicle "
+                    f"one value per name (vehicle{i}.{key}): build the vehicle from one "
+                    "QuadrotorParams and VehicleGains, or give the differing block's "
+                    "parameter a name of its own"
+                )
+            values.setdefault(key, value)
+            where.setdefault(key, leaf.name)
+    return values
+
+
+def _check_vehicle_params(vehicle_params, n: int, factory) -> dict:
+    """``vehicle_params`` as ``{i: {name: float}}``, checked: vehicles 1..n, known names."""
+    if not vehicle_params:
+        return {}
+    if factory is not None:
+        raise ValueError(
+            "give vehicle_params or vehicle_factory, not both: a vehicle_factory builds "
+            "each vehicle with its own values already"
+        )
+    known = set(_QUAD_FIELDS) | {f.name for f in dataclasses.fields(VehicleGains)}
+    out = {}
+    for i, values in dict(vehicle_params).items():
+        if isinstance(i, bool) or not isinstance(i, int) or not 1 <= i <= n:
+            raise ValueError(f"vehicle_params: key {i!r} must be a vehicle number 1..{n}")
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(
+                f"vehicle_params[{i}]: {unknown} are not fields of QuadrotorParams or "
+                f"VehicleGains; known: {', '.join(sorted(known))}"
+            )
+        out[i] = {k: float(v) for k, v in values.items()}
+    return out
+
+
+def _same_value(a, b) -> bool:
+    try:
+        return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
+    except (TypeError, ValueError):
+        return a == b
+
+
+_QUAD_FIELDS = frozenset(f.name for f in dataclasses.fields(QuadrotorParams))
+
+
+def fixed_params(kind: str, n: int, faults: bool, fleet_limits: bool = False) -> frozenset[str]:
     """The params whose values a formation's build reads and so fixes in the model.
 
     A block that declares such a param still runs with a call-time value, but the
@@ -412,6 +523,10 @@ def fixed_params(kind: str, n: int, faults: bool) -> frozenset[str]:
         Number of vehicles.
     faults : bool
         Whether the formation has faults (they read the shape and the trajectory).
+    fleet_limits : bool
+        Whether the correction reads each vehicle's limit constants; if not, a
+        vehicle's own ``vehicle<i>.m``, ``vehicle<i>.ft_max``, ... would change
+        the vehicle but not the corridor, and so is fixed.
 
     Returns
     -------
@@ -419,6 +534,8 @@ def fixed_params(kind: str, n: int, faults: bool) -> frozenset[str]:
     """
     reads = set(build_reads(kind)) | ({"shape", "trajectory"} if faults else set())
     names = set()
+    if not fleet_limits:
+        names |= {f"vehicle{i}.{k}" for i in range(1, n + 1) for k in LIMIT_PARAMS}
     if "shape" in reads:
         names |= {f"r_rel_{i}" for i in range(1, n + 1)}
     if "trajectory" in reads:
@@ -545,7 +662,6 @@ def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.
     shape = diagram.info["shape"]
     offsets = np.concatenate([[0], np.cumsum([b.nstates for b in diagram.blocks])])
     where = {b.name: (b, int(start)) for b, start in zip(diagram.blocks, offsets, strict=False)}
-    values = diagram.params | dict(params or {})
     solved: list[np.ndarray] = []  # earlier vehicles' added states: the first guess
     given = dict(params or {})
     for i in range(1, diagram.info["n"] + 1):
@@ -564,8 +680,14 @@ def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.
             x0[start + np.asarray(placed)] = r
             added = [k for label, k in local.items() if not _is_quadrotor_state(label)]
             if added:
+                mine = dict(veh.params)  # vehicle i's values, as the run resolves them
+                for level in (diagram.params, given):
+                    for k in veh.params:
+                        scoped = f"vehicle{i}.{k}"
+                        if scoped in level or k in level:
+                            mine[k] = level[scoped] if scoped in level else level[k]
                 x0[start : start + veh.nstates] = _added_state_equilibrium(
-                    veh, i, x0[start : start + veh.nstates], np.asarray(added), r, values, solved
+                    veh, i, x0[start : start + veh.nstates], np.asarray(added), r, mine, solved
                 )
         md = where.get(f"max_distance{i}")
         if md is not None:

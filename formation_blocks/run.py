@@ -24,7 +24,9 @@ from typing import Any
 import control as ct
 import numpy as np
 
+from formation_blocks.blocks.vehicle import LIMIT_PARAMS
 from formation_blocks.core.diagram import Diagram
+from formation_blocks.core.resolve import declared_params
 from formation_blocks.engine.model import (
     DEFAULT_DT,
     MAX_GROWTH,
@@ -348,6 +350,8 @@ def run_formation(
             if not _is_thesis_tree(graph):
                 warn_ideal_graph(stacklevel=3)
         check_swarm_size(formation_kwargs.get("n"))  # refuse n = 100000 before building
+        if _own_limits(RunPlan(call_params=dict(params or {}))):
+            formation_kwargs.setdefault("fleet_limits", True)  # the QP reads each vehicle's
         diagram = formation_diagram(**formation_kwargs)
     elif formation_kwargs:
         raise ValueError("give either a diagram or formation arguments, not both")
@@ -495,11 +499,20 @@ def _json(value) -> str:
     return json.dumps(value, sort_keys=True, default=lambda a: np.asarray(a, dtype=float).tolist())
 
 
-def _model(plan: RunPlan, models: MutableMapping | None, key) -> tuple[Diagram, Any]:
-    """The (diagram, compiled model) of a plan's structure: from ``models`` or built."""
+def _model(
+    plan: RunPlan, models: MutableMapping | None, key, fleet_limits: bool = False
+) -> tuple[Diagram, Any]:
+    """The (diagram, compiled model) of a plan's structure: from ``models`` or built.
+
+    ``fleet_limits``: some run gives a vehicle a limit constant of its own
+    (``vehicle3.m``), so the correction is built to read each vehicle's.
+    """
     entry = None if models is None or key is None else models.pop(key, None)
     if entry is None:
-        diagram = plan.diagram if plan.diagram is not None else formation_diagram(**plan.build)
+        build = dict(plan.build)
+        if fleet_limits and build.get("fleet_limits") is None:
+            build["fleet_limits"] = True
+        diagram = plan.diagram if plan.diagram is not None else formation_diagram(**build)
         entry = (diagram, compile_model(diagram) if models is not None else None)
     if models is not None and key is not None:
         models[key] = entry  # most recently used last: the caller bounds the size
@@ -508,9 +521,30 @@ def _model(plan: RunPlan, models: MutableMapping | None, key) -> tuple[Diagram, 
 
 def _fixed(plan: RunPlan, diagram: Diagram, model) -> list[str]:
     """The plan's ``params`` that are not call-time params of this model (sorted)."""
-    declared = model.params if model is not None else diagram.params
+    declared = declared_params(diagram, None if model is None else model.block)
     fixed = set(diagram.info.get("fixed_params", ()))
     return sorted(k for k in plan.params if k not in declared or k in fixed)
+
+
+def _check_fleet_limits(diagram: Diagram, plans) -> None:
+    """Refuse a vehicle's own limit constant on a model whose correction reads the fleet's."""
+    if diagram.info.get("fleet_limits", True):
+        return
+    names = sorted({k for plan in plans for k in (*plan.params, *plan.call_params)
+                    if k.startswith("vehicle") and k.partition(".")[2] in LIMIT_PARAMS})  # fmt: skip
+    raise ValueError(
+        f"params {names}: this formation's reference correction reads the fleet's limit "
+        "constants (m, ft_max, ...), so a vehicle's own value would change the vehicle but "
+        "not the corridor; build it with formation_diagram(..., fleet_limits=True)"
+    )
+
+
+def _own_limits(plan: RunPlan) -> bool:
+    """Whether the plan gives a vehicle a limit constant of its own (``vehicle3.ft_max``)."""
+    return any(
+        k.startswith("vehicle") and k.partition(".")[2] in LIMIT_PARAMS
+        for k in (*plan.params, *plan.call_params)
+    )
 
 
 def execute(
@@ -551,9 +585,14 @@ def execute(
 
 def _run_group(plans, members, key, warn, models, out) -> None:
     first = plans[members[0]]
+    own_limits = first.diagram is None and any(_own_limits(plans[i]) for i in members)
+    if own_limits and key is not None and "|fleet_limits" not in key:
+        key = f"{key}|fleet_limits"
     try:
-        diagram, model = _model(first, models, key)
+        diagram, model = _model(first, models, key, own_limits)
         fixed = _fixed(first, diagram, model)
+        if first.diagram is not None and any(_own_limits(plans[i]) for i in members):
+            _check_fleet_limits(diagram, [plans[i] for i in members])
     except Exception as err:  # noqa: BLE001 - recorded per run
         for i in members:
             out[i] = err

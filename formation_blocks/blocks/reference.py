@@ -65,6 +65,7 @@ set; it is called symbolically inside the block's CasADi function of
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -80,6 +81,7 @@ from formation_blocks.blocks.params import (
 )
 from formation_blocks.blocks.vehicle import LIMIT_PARAMS, _limits_expr
 from formation_blocks.core.block import casadi_nlsys, param_namespace
+from formation_blocks.core.params import ParamValues
 from formation_blocks.core.rotations import euler_rate_matrix
 
 __all__ = [
@@ -489,6 +491,45 @@ CONTROLLER_PARAMS = ("kp", "kd") + CORRECTION_PARAMS
 ReferenceControllerParams fields)."""
 
 
+def fleet_limit_names(n: int) -> tuple[str, ...]:
+    """The limit constants of a mixed fleet of ``n`` vehicles: ``vehicle1.m`` ... ``vehicleN.ft_max``."""
+    return tuple(f"vehicle{i}.{k}" for i in range(1, n + 1) for k in LIMIT_PARAMS)
+
+
+def correction_param_names(nfleet: int = 0) -> tuple[str, ...]:
+    """The params a correction QP reads, in the order of its ``p``: the limit constants
+    (the fleet's, or each of ``nfleet`` vehicles' own), then the weights."""
+    limits = fleet_limit_names(nfleet) if nfleet else LIMIT_PARAMS
+    return limits + CORRECTION_PARAMS[len(LIMIT_PARAMS) :]
+
+
+def fleet_limits(p, nfleet: int):
+    """``v -> (a_pos, a_neg)`` from the limit constants at the head of ``p``.
+
+    With ``nfleet`` vehicles, each of the ``nfleet`` blocks of LIMIT_PARAMS is
+    one vehicle's, and the corridor is the weakest vehicle's, componentwise (the
+    smallest a_pos and the largest a_neg): the conservative reading of the
+    thesis's one corridor for a fleet whose vehicles differ. Also returns the
+    per-vehicle functions, for constraints of each vehicle's own.
+    """
+    limits_p = _limits_function()
+    size = len(LIMIT_PARAMS)
+    own = [
+        (lambda v, k=k: limits_p(v, p[k * size : (k + 1) * size])) for k in range(max(1, nfleet))
+    ]
+    if len(own) == 1:
+        return own[0], own
+
+    def weakest(v):
+        pairs = [f(v) for f in own]
+        a_pos, a_neg = pairs[0]
+        for hi, lo in pairs[1:]:
+            a_pos, a_neg = ca.fmin(a_pos, hi), ca.fmax(a_neg, lo)
+        return a_pos, a_neg
+
+    return weakest, own
+
+
 def _param_values(quad_params, params, names) -> dict[str, float]:
     return param_values((quad_params, params), names)  # checked by their rules at call time too
 
@@ -527,8 +568,9 @@ def correction_rows(xi, dxi, points, limits, limits_velocity: str):
         Reference state and rate (6 each).
     points : sequence of casadi.MX
         Offsets d (3 each) of the points whose acceleration is limited.
-    limits : callable
-        ``v -> (a_pos, a_neg)``, the limits (3.61)-(3.66).
+    limits : callable or sequence of callables
+        ``v -> (a_pos, a_neg)``, the limits (3.61)-(3.66); one per point
+        when each point has limits of its own (a vehicle of a mixed fleet).
     limits_velocity : {"point", "origin", "zero"}
         See :data:`LIMITS_VELOCITY_OPTIONS`.
 
@@ -539,10 +581,11 @@ def correction_rows(xi, dxi, points, limits, limits_velocity: str):
     """
     constraint = acceleration_constraint_function()
     rows, offsets, upper, lower = [], [], [], []
-    for d in points:
+    each = list(limits) if isinstance(limits, list | tuple) else [limits] * len(points)
+    for d, point_limits in zip(points, each, strict=True):
         A_d, b, v_point = constraint(xi, dxi, d)  # a_k = A_d ddxi + b, (4.26)/(4.36)
         velocity = {"point": v_point, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}
-        a_pos, a_neg = limits(velocity[limits_velocity])  # (3.65)-(3.66), ERRATA C6
+        a_pos, a_neg = point_limits(velocity[limits_velocity])  # (3.65)-(3.66), ERRATA C6
         rows.append(A_d)
         offsets.append(b)
         upper.append(a_pos)
@@ -593,15 +636,19 @@ def slacked_constraints(A, a_ur, lower, upper, nslack: int) -> dict:
 
 
 @lru_cache(maxsize=64)
-def _correction_function(limits_velocity: str, solver: str, correction: bool) -> ca.Function:
-    """``(xi, dxi, u_r, d_max, d_min, p) -> ...``, p = CORRECTION_PARAMS (symbolic)."""
+def _correction_function(
+    limits_velocity: str, solver: str, correction: bool, nfleet: int = 0
+) -> ca.Function:
+    """``(xi, dxi, u_r, d_max, d_min, p) -> ...``, p = correction_param_names(nfleet)."""
     xi, dxi, u_r = ca.MX.sym("xi", 6), ca.MX.sym("dxi", 6), ca.MX.sym("u_r", 6)
     d_max, d_min = ca.MX.sym("d_max", 3), ca.MX.sym("d_min", 3)
-    p = ca.MX.sym("p", len(CORRECTION_PARAMS))
-    q = param_namespace(p, dict.fromkeys(CORRECTION_PARAMS, 1))
-    limits = _limits_function()  # one SX call inside the MX function, not MX operations
+    names = correction_param_names(nfleet)
+    p = ca.MX.sym("p", len(names))
+    nlimits = len(names) - len(CORRECTION_PARAMS) + len(LIMIT_PARAMS)
+    q = param_namespace(p[nlimits:], dict.fromkeys(CORRECTION_PARAMS[len(LIMIT_PARAMS) :], 1))
+    limits, _ = fleet_limits(p, nfleet)  # SX calls inside the MX function, not MX operations
     A, a_of, upper, lower = correction_rows(
-        xi, dxi, (d_max, d_min), lambda v: limits(v, p[: len(LIMIT_PARAMS)]), limits_velocity
+        xi, dxi, (d_max, d_min), limits, limits_velocity
     )  # [A_dmax; A_dmin], 6x6, rank 5; a(ddxi) = A ddxi + a_of
     corridor = [(upper[0:3], lower[0:3]), (upper[3:6], lower[3:6])]
     a_ur = ca.mtimes(A, u_r) + a_of  # required accelerations with c = 0
@@ -787,16 +834,16 @@ def pd_law(kp, kd, e, de, ddxi_r):
 
 @lru_cache(maxsize=64)
 def _controller_functions(
-    limits_velocity: str, solver: str, correction: bool
+    limits_velocity: str, solver: str, correction: bool, nfleet: int = 0
 ) -> tuple[ca.Function, ca.Function]:
     t, x, u = ca.MX.sym("t"), ca.MX.sym("x", 12), ca.MX.sym("u", 24)
-    p = ca.MX.sym("p", len(CONTROLLER_PARAMS))  # kp, kd, then CORRECTION_PARAMS
+    p = ca.MX.sym("p", 2 + len(correction_param_names(nfleet)))  # kp, kd, then the QP's
     kp, kd = p[0], p[1]
     xi_c, dxi_c = x[0:6], x[6:12]
     xi_r, dxi_r, ddxi_r = u[0:6], u[6:12], u[12:18]
     d_max, d_min = u[18:21], u[21:24]
     u_r = pd_law(kp, kd, xi_r - xi_c, dxi_r - dxi_c, ddxi_r)
-    fcn = _correction_function(limits_velocity, solver, correction)
+    fcn = _correction_function(limits_velocity, solver, correction, nfleet)
     c_a, qp_slack, _, a1, a2, ap1, an1, ap2, an2, _ = fcn(xi_c, dxi_c, u_r, d_max, d_min, p[2:])
     ddxi_c = u_r + c_a  # controlled reference acceleration
     names = ["t", "x", "u", "p"]
@@ -822,6 +869,7 @@ def reference_controller(
     limits_velocity: str = "point",
     solver: str = "daqp",
     name: str = "reference_controller",
+    fleet: Sequence[QuadrotorParams] | None = None,
 ) -> ct.NonlinearIOSystem:
     """The reference controller of Figure 4.7: PD (4.16) and correction QP (4.19)-(4.38).
 
@@ -848,6 +896,13 @@ def reference_controller(
         CasADi conic plugin for the QP (DAQP by default).
     name : str, optional
         System name.
+    fleet : sequence of QuadrotorParams, optional
+        The constants of each vehicle of a fleet whose vehicles differ: the
+        corridor is then the weakest vehicle's, componentwise (the smallest
+        a_pos, the largest a_neg, each at the point's velocity), and the block
+        reads the limit constants of vehicle i as ``vehicle<i>.m`` ...
+        (:func:`fleet_limit_names`) instead of ``m`` ...: the conservative
+        reading of the thesis's single corridor. None: ``quad_params`` for all.
 
     Returns
     -------
@@ -873,7 +928,8 @@ def reference_controller(
     """
     _check_options(limits_velocity, solver)
     quad_params, params = _check_params(quad_params, params)
-    update, output = _controller_functions(limits_velocity, solver, bool(correction))
+    fleet = check_fleet(fleet)
+    update, output = _controller_functions(limits_velocity, solver, bool(correction), len(fleet))
     return casadi_nlsys(
         update,
         output,
@@ -881,8 +937,35 @@ def reference_controller(
         outputs=REFERENCE_CONTROLLER_OUTPUTS,
         states=REFERENCE_CONTROLLER_STATES,
         name=name,
-        params=_param_values(quad_params, params, CONTROLLER_PARAMS),
+        params=ParamValues(
+            _param_values(quad_params, params, ("kp", "kd"))
+            | fleet_param_values(fleet, quad_params, params)
+        ),
     )
+
+
+def check_fleet(fleet) -> tuple:
+    """``fleet`` as a tuple of QuadrotorParams (empty for None), or a TypeError."""
+    fleet = tuple(fleet or ())
+    bad = [k for k, q in enumerate(fleet, start=1) if not isinstance(q, QuadrotorParams)]
+    if bad:
+        raise TypeError(
+            f"fleet: entry {bad[0]} is a {type(fleet[bad[0] - 1]).__name__}; give one "
+            "QuadrotorParams per vehicle, vehicle 1 first"
+        )
+    return fleet
+
+
+def fleet_param_values(fleet: tuple, quad_params, params) -> dict:
+    """The correction's params (:func:`correction_param_names`) of ``fleet`` (or the fleet's)."""
+    if not fleet:
+        return _param_values(quad_params, params, CORRECTION_PARAMS)
+    values = {
+        f"vehicle{i}.{k}": float(getattr(q, k))
+        for i, q in enumerate(fleet, start=1)
+        for k in LIMIT_PARAMS
+    }
+    return values | _param_values(quad_params, params, CORRECTION_PARAMS[len(LIMIT_PARAMS) :])
 
 
 # --------------------------------------------------------------------------- Figure 4.7 models

@@ -11,7 +11,14 @@ python-control release renames them, this module is the one to change
 
 from __future__ import annotations
 
-__all__ = ["PRIVATE", "current_params", "evaluate", "set_params", "update_params"]
+__all__ = [
+    "PRIVATE",
+    "current_params",
+    "evaluate",
+    "replace_update_params",
+    "set_params",
+    "update_params",
+]
 
 PRIVATE = frozenset({"_current_params", "_update_params", "_rhs", "_out"})
 """The python-control attributes this module wraps."""
@@ -40,6 +47,22 @@ def update_params(sys, params: dict | None) -> None:
     params : dict or None
     """
     sys._update_params(params)
+
+
+def replace_update_params(sys, push) -> None:
+    """Make ``sys`` push its params with ``push(params)`` instead of python-control's own.
+
+    python-control's update and output functions of an interconnection call
+    ``self._update_params(params)`` first; the scoped push of a
+    :class:`~formation_blocks.core.diagram.Diagram` takes its place.
+
+    Parameters
+    ----------
+    sys : control.InterconnectedSystem
+    push : callable
+        ``push(params)``, params a dict or None.
+    """
+    sys._update_params = push
 
 
 def set_params(sys, params: dict, current: dict | None = None) -> None:

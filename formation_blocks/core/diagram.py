@@ -16,9 +16,116 @@ import control as ct
 import numpy as np
 import scipy.sparse as sp
 
-from formation_blocks.core.ctcompat import update_params
+from formation_blocks.core.ctcompat import replace_update_params, update_params
 
-__all__ = ["Diagram", "sparse_wiring"]
+__all__ = ["Diagram", "sparse_wiring", "merged_params", "scoped_names", "push_params"]
+
+
+# --------------------------------------------------------------------------- scoped params
+#
+# python-control pushes one flat params dict into every block, so two blocks that
+# read "m" get one value. A value of one block has a name of its own: "<block>.<name>"
+# (``vehicle3.m``: the ``m`` of block vehicle3), as python-control writes
+# ``vehicle3.x`` for signal x of vehicle3. Rule, at each level (call time, then the
+# diagram's params, then the block's own): the scoped name before the plain one; a
+# value given at call time before a value given when the diagram was built. A block
+# that itself declares a scoped name (the reference controller reads each vehicle's
+# limits as ``vehicle3.m``) takes the plain ``m`` at a level that has no
+# ``vehicle3.m``. docs/params.md states it for users.
+
+
+def scoped_names(key: str, scope: str) -> tuple[str, str]:
+    """The names ``key`` of a block of the diagram called ``scope`` answers to, best first.
+
+    Parameters
+    ----------
+    key : str
+        A name the block reads (``"m"``, or a scoped ``"vehicle3.m"``).
+    scope : str
+        The name of the diagram's block it belongs to (``"vehicle3"``).
+
+    Returns
+    -------
+    tuple of str
+        ``("vehicle3.m", "m")`` for both examples.
+    """
+    if "." in key:
+        return key, key.split(".", 1)[1]
+    return f"{scope}.{key}", key
+
+
+def merged_params(blocks, base: dict | None = None) -> dict:
+    """The diagram's params: the blocks' merged, each block's own values kept.
+
+    ``ct.interconnect`` merges the blocks' dicts (later blocks win), which would
+    give every block the last block's value of a name. Here ``base`` (or the
+    merge) sets the plain names, and a block whose own value of a name differs
+    from it keeps that value as ``<block>.<name>``: nothing is overridden.
+
+    Parameters
+    ----------
+    blocks : sequence of InputOutputSystem
+        The diagram's blocks.
+    base : dict, optional
+        Values of plain names that the merge does not decide (the fleet's ``m``).
+
+    Returns
+    -------
+    dict
+    """
+    merged: dict = {}
+    for b in blocks:
+        merged = merged | b.params
+    merged |= dict(base or {})
+    out = dict(merged)
+    for b in blocks:
+        for key, value in b.params.items():
+            if "." not in key and not _same(value, merged[key]):
+                out[f"{b.name}.{key}"] = value
+    return out
+
+
+def _same(a, b) -> bool:
+    if a is b:
+        return True
+    if type(a) is float and type(b) is float:
+        return a == b
+    try:
+        return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
+    except (TypeError, ValueError):
+        return a == b
+
+
+def push_params(blocks, own: dict, params: dict | None) -> None:
+    """Push ``own`` (the diagram's) and call-time ``params`` into ``blocks``, scoped.
+
+    The scoped form of ``InterconnectedSystem._update_params`` (see
+    :func:`scoped_names` for the rule).
+
+    Parameters
+    ----------
+    blocks : sequence of InputOutputSystem
+        The blocks to update.
+    own : dict
+        The diagram's params.
+    params : dict or None
+        Call-time values.
+    """
+    levels = [d for d in (own, params) if d]
+    for sys in blocks:
+        local = sys.params.copy()
+        prefix = sys.name + "."
+        for level in levels:
+            local.update(level)
+            for key, value in level.items():
+                if key.startswith(prefix):
+                    local[key[len(prefix) :]] = value
+            for key in sys.params:
+                if "." in key and key not in level:
+                    plain = key.split(".", 1)[1]
+                    if plain in level:
+                        local[key] = level[plain]
+        update_params(sys, local)
 
 
 @dataclass
@@ -46,7 +153,10 @@ class Diagram:
     params : dict, optional
         Parameter values pushed to every block, as ``ct.interconnect``'s
         ``params``; by default the blocks' own ``params`` merged (later
-        blocks win), exactly as ``ct.interconnect`` does.
+        blocks win, as ``ct.interconnect`` does), and a block whose own value
+        differs from the merged one keeps it under ``<block>.<name>``
+        (:func:`merged_params`). Names are resolved per block as
+        :func:`scoped_names` says: ``vehicle3.m`` before ``m``.
     """
 
     blocks: list
@@ -62,10 +172,7 @@ class Diagram:
 
     def __post_init__(self) -> None:
         if self.params is None:
-            merged: dict = {}
-            for b in self.blocks:
-                merged = merged | b.params
-            self.params = merged
+            self.params = merged_params(self.blocks)
         else:
             self.params = dict(self.params)
         names = [b.name for b in self.blocks]
@@ -98,7 +205,7 @@ class Diagram:
                 "timebase); simulate the Diagram with formation_blocks.simulate, or use "
                 "links='ideal'"
             )
-        return ct.interconnect(
+        sys = ct.interconnect(
             self.blocks,
             connections=self.connections,
             inplist=self.inplist,
@@ -110,14 +217,16 @@ class Diagram:
             **({"params": self.params} | kwargs),
         )
 
+        def scoped_push(params=None):  # scoped names reach their block (merged_params)
+            push_params(sys.syslist, sys.params, params)
+
+        replace_update_params(sys, scoped_push)
+        return sys
+
     def _update_params(self, params=None) -> None:
-        """Push the params to every block, as ``InterconnectedSystem._update_params``."""
-        for sys in self.blocks:
-            local = sys.params.copy()
-            local.update(self.params)
-            if params:
-                local.update(params)
-            update_params(sys, local)
+        """Push the params to every block, as ``InterconnectedSystem._update_params``,
+        with scoped names (:func:`push_params`)."""
+        push_params(self.blocks, self.params, params)
 
     def block(self, name: str):
         """The block called ``name``."""

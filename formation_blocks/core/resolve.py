@@ -9,9 +9,10 @@ import numpy as np
 
 from formation_blocks.core.block import SymbolicBlock, pack_params
 from formation_blocks.core.ctcompat import current_params, update_params
+from formation_blocks.core.diagram import scoped_names
 from formation_blocks.core.params import check_param_values
 
-__all__ = ["leaf_systems", "resolve_params"]
+__all__ = ["leaf_systems", "resolve_params", "declared_params"]
 
 
 def leaf_systems(sys) -> list:
@@ -43,6 +44,8 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
     (call time over interconnect over block, every ``params`` read now); ``p``
     stacks, leaf by leaf, the values of the names each CasADi-backed leaf
     declares. Plain ``ct.nlsys`` leaves read their updated dict when evaluated.
+    A leaf inside the diagram's block ``vehicle3`` takes ``vehicle3.m`` before
+    ``m`` at each level (:func:`~formation_blocks.core.diagram.scoped_names`).
 
     Parameters
     ----------
@@ -137,7 +140,7 @@ def _check_declared(system, block: SymbolicBlock, params: dict, cache: dict) -> 
     """
     declared = cache.get("declared")
     if declared is None:
-        declared = cache["declared"] = frozenset(k for spec in block.param_spec for k, _ in spec)
+        declared = cache["declared"] = declared_params(system, block)
     unknown = [k for k in params if k not in declared]
     if unknown:
         near = {k: difflib.get_close_matches(str(k), declared, n=1) for k in unknown}
@@ -148,6 +151,42 @@ def _check_declared(system, block: SymbolicBlock, params: dict, cache: dict) -> 
             f"{'it' if len(unknown) == 1 else 'them'}, so the value would be ignored. "
             f"The model's parameters: {', '.join(sorted(declared)) or 'none'}"
         )
+
+
+def declared_params(system, block: SymbolicBlock | None = None) -> frozenset[str]:
+    """Every name a call-time ``params`` dict may give ``system``: what its blocks read.
+
+    The names each leaf declares, and each under its block's scope
+    (``vehicle3.m`` for the ``m`` of a leaf inside the diagram's block
+    ``vehicle3``; :func:`~formation_blocks.core.diagram.scoped_names`).
+
+    Parameters
+    ----------
+    system : Diagram or control.InputOutputSystem
+        The model.
+    block : SymbolicBlock, optional
+        Its CasADi definition; without it the leaves' own ``params`` are read.
+
+    Returns
+    -------
+    frozenset of str
+    """
+    chains = _leaf_chains(system)
+    if block is not None and len(chains) == block.nleaves:
+        specs = [[k for k, _ in spec] for spec in block.param_spec]
+    else:
+        specs = [list(leaf.params) for leaf, _ in chains]
+    names = set()
+    for (leaf, ancestors), keys in zip(chains, specs, strict=True):
+        scope = _scope(leaf, ancestors)
+        for key in keys:
+            names.update(scoped_names(key, scope))
+    return frozenset(names)
+
+
+def _scope(leaf, ancestors) -> str:
+    """The name of the top system's block that holds ``leaf`` (the leaf's own at the top)."""
+    return ancestors[1].name if len(ancestors) > 1 else leaf.name
 
 
 def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndarray | None:
@@ -169,20 +208,21 @@ def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndar
         sizes = [sum(n for _, n in spec) for spec in block.param_spec]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         chains = [
-            (leaf, ancestors, spec, int(offsets[k]))
+            (leaf, ancestors, spec, int(offsets[k]),
+             [scoped_names(key, _scope(leaf, ancestors)) for key, _ in spec])
             for k, ((leaf, ancestors), spec) in enumerate(
                 zip(found, block.param_spec, strict=True)
             )
             if spec
-        ]
+        ]  # fmt: skip
         cache["chains"] = chains
     P = block.param_default.copy()
     call = params or {}
     checks = []
-    for leaf, ancestors, spec, pos in chains:
+    for leaf, ancestors, spec, pos, names in chains:
         dicts = [d for d in (call, *(a.params for a in ancestors), leaf.params) if d]
         mine = None
-        if len(dicts) == 1:  # the common case: only the leaf's own dict holds values
+        if len(dicts) == 1 and dicts[0] is leaf.params:  # only the leaf's own dict holds values
             d = dicts[0]
             mine = {key: d[key] for key, _ in spec if key in d}
             values = list(mine.values())
@@ -193,17 +233,18 @@ def _lookup_params(system, block: SymbolicBlock, params, cache: dict) -> np.ndar
                     mine = None
             else:
                 mine = None
-        if mine is None:
+        if mine is None:  # per level, the scoped name first (core.diagram.scoped_names)
             mine = {}
-            for key, size in spec:
+            for (key, size), (scoped, plain) in zip(spec, names, strict=True):
                 for d in dicts:
-                    if key in d:
-                        value = mine[key] = d[key]
+                    found = scoped if scoped in d else plain if plain in d else None
+                    if found is not None:
+                        value = mine[key] = d[found]
                         if size == 1 and type(value) is float:
                             P[pos] = value
                         else:
                             P[pos : pos + size] = pack_params(
-                                ((key, size),), d, P[pos : pos + size], leaf.name
+                                ((found, size),), d, P[pos : pos + size], leaf.name
                             )
                         break
                 pos += size

@@ -1123,6 +1123,34 @@ TABLES: dict[str, tuple[str, ...]] = {
 """Every table of a scenario file and its keys, in documentation order."""
 
 
+_PER_VEHICLE = ("vehicle", "gains")
+"""Tables that take per-vehicle subtables: ``[vehicle.3]``, ``[gains.3]``."""
+_QUAD_KEYS = frozenset(TABLES["vehicle"])
+
+
+def _is_vehicle_table(key, value) -> bool:
+    return isinstance(value, Mapping) and str(key).isdigit()
+
+
+def _vehicle_tables(data: Mapping) -> tuple:
+    """The ``[vehicle.i]`` and ``[gains.i]`` subtables as ``Scenario.vehicles``, checked."""
+    merged: dict[int, dict] = {}
+    for table in _PER_VEHICLE:
+        for key, values in dict(data.get(table, {})).items():
+            if not _is_vehicle_table(key, values):
+                continue
+            for name, value in values.items():
+                where = f"{table}.{key}.{name}"
+                if name not in TABLES[table]:
+                    raise ScenarioError(
+                        where, "unknown key; known keys: " + ", ".join(TABLES[table])
+                    )
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise ScenarioError(where, f"expected a number, got {_describe(value)}")
+                merged.setdefault(int(key), {})[name] = float(value)
+    return tuple((i, tuple(sorted(v.items()))) for i, v in sorted(merged.items()))
+
+
 def _params(table: str, values: Mapping) -> Any:
     """A Table 5.2/5.3 dataclass with the overrides of ``[table]``, checked by the library."""
     try:
@@ -1202,6 +1230,9 @@ class Scenario:
     controller: ReferenceControllerParams = field(default_factory=ReferenceControllerParams)
     wind: WindTable | None = None
     faults: tuple = ()
+    vehicles: tuple = ()
+    """Vehicles that differ from ``[vehicle]`` and ``[gains]``: ``((3, (("m", 0.5),)), ...)``,
+    from tables ``[vehicle.3]`` and ``[gains.3]``, vehicle numbers ascending."""
     source: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -1226,6 +1257,7 @@ class Scenario:
             object.__setattr__(self, "_wind", wind)
             object.__setattr__(self, "_faults", self._build_faults())
             self._check_per_link()
+            self._check_vehicles(n)
         except ScenarioError as err:
             raise err.from_source(err.source or self.source) from None
 
@@ -1267,6 +1299,28 @@ class Scenario:
                     if max(link) > self.n:
                         what = f"the formation has vehicles 1..{self.n}"
                     raise ScenarioError(f"links.per_link[{k}].link", f"{list(link)}: {what}")
+
+    def _check_vehicles(self, n: int) -> None:
+        """Each ``[vehicle.i]`` / ``[gains.i]``: i in 1..n, values the library accepts."""
+        for i, values in self.vehicles:
+            table = "vehicle" if any(k in _QUAD_KEYS for k, _ in values) else "gains"
+            if not 1 <= i <= n:
+                raise ScenarioError(
+                    f"{table}.{i}", f"there is no vehicle {i}: vehicles are 1..{n}"
+                )
+            quad = {k: v for k, v in values if k in _QUAD_KEYS}
+            gains = {k: v for k, v in values if k not in _QUAD_KEYS}
+            for name, base, own in (("vehicle", self.vehicle, quad), ("gains", self.gains, gains)):
+                try:
+                    replace(base, **own)
+                except ParameterError as err:
+                    raise ScenarioError(
+                        f"{name}.{i}.{err.field}", f"{err.value!r} {err.problem}"
+                    ) from None
+
+    def vehicle_params(self) -> dict[int, dict[str, float]]:
+        """``{i: {name: value}}`` of the vehicles that differ (``[vehicle.i]``, ``[gains.i]``)."""
+        return {i: dict(values) for i, values in self.vehicles}
 
     def _resolve_n(self) -> int:
         formation, graph = self.formation, self.graph
@@ -1338,13 +1392,18 @@ class Scenario:
             if not isinstance(table, Mapping):
                 raise ScenarioError(name, f"expected a table [{name}], got {_describe(table)}")
             for key in table:
+                if name in _PER_VEHICLE and _is_vehicle_table(key, table[key]):
+                    continue  # [vehicle.3]: vehicle 3's own values, read below
                 if key not in TABLES[name]:
                     raise ScenarioError(
                         f"{name}.{key}", "unknown key; known keys: " + ", ".join(TABLES[name])
                     )
 
         def table(name: str) -> dict:
-            return dict(data.get(name, {}))
+            entries = dict(data.get(name, {}))
+            if name in _PER_VEHICLE:
+                entries = {k: v for k, v in entries.items() if not _is_vehicle_table(k, v)}
+            return entries
 
         run = table("run")
         if "name" not in run and source is not None:
@@ -1364,6 +1423,7 @@ class Scenario:
             controller=_params("correction", weights),
             wind=WindTable(**table("wind")) if "wind" in data else None,
             faults=tuple(_fault_table(k, t) for k, t in enumerate(data.get("faults", ()))),
+            vehicles=_vehicle_tables(data),
             source=source,
         )
 
@@ -1423,6 +1483,7 @@ class Scenario:
             "network": self.links.network,
             "reference": self.correction.kind,
             **({"faults": self._faults} if self._faults else {}),
+            **({"vehicle_params": self.vehicle_params()} if self.vehicles else {}),
         }
 
     def run_plan(self, scaled_from: tuple | None = None) -> RunPlan:
@@ -1463,6 +1524,11 @@ class Scenario:
                 if f.name in entries and not f.metadata.get("structural"):
                     params[f.name] = float(entries.pop(f.name))
 
+        for table in _PER_VEHICLE:  # [vehicle.3] -> vehicle3.m, a param like m
+            entries = tables.get(table, {})
+            for key in [k for k in entries if _is_vehicle_table(k, entries[k])]:
+                for name, value in entries.pop(key).items():
+                    params[f"vehicle{int(key)}.{name}"] = float(value)
         take("gains", VehicleGains)
         if "kappa" in tables.get("links", {}):
             params["kappa"] = float(tables["links"].pop("kappa"))
@@ -1567,6 +1633,9 @@ class Scenario:
             "gains": asdict(self.gains),
             "correction": {**asdict(self.correction), **asdict(self.controller)},
         }
+        for i, values in self.vehicles:
+            for k, v in values:
+                out["vehicle" if k in _QUAD_KEYS else "gains"].setdefault(str(i), {})[k] = v
         if self.wind is not None:
             out["wind"] = asdict(self.wind) | {"mean": list(self.wind.mean)}
         formation, graph = out["formation"], out["graph"]
@@ -1789,6 +1858,16 @@ def key_reference() -> str:
                 "an edge of the graph, a virtual-leader link or an `add_link` fault's edge:",
                 "",
                 *markdown_table(header, _schema_rows(PerLinkTable)),
+            ]
+        if table in _PER_VEHICLE:
+            out += [
+                "",
+                f"A vehicle that differs from the fleet has a table of its own, `[{table}.3]` "
+                f"for vehicle 3, with any of these keys; the others keep `[{table}]`'s values. "
+                f"It becomes the run's param `vehicle3.<key>` (a sweep may vary it: "
+                f"`vehicle.3.m`... is written `{table}.3.<key>`). With a vehicle's own limit "
+                "constant the reference correction reads every vehicle's limits (the thesis QP "
+                "the weakest vehicle's corridor, `per_vehicle` each vehicle's own).",
             ]
         if table == "trajectory":
             out += [

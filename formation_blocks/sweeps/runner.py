@@ -594,6 +594,10 @@ def scenario_tables(base: Mapping, overrides: Mapping[str, Any]) -> dict:
         target = data.setdefault(table, {})
         if not isinstance(target, dict):
             raise SweepError(f"{key}: [{table}] is not a table in the base scenario")
+        head, _, name = rest.partition(".")
+        if head.isdigit() and name:  # vehicle.3.m: the m of table [vehicle.3]
+            target = target.setdefault(head, {})
+            rest = name
         target[rest] = value
     if scale is not None:
         data["trajectory"] = _scaled_trajectory(data, scale)

@@ -237,12 +237,13 @@ def mpc_governor(
 # --------------------------------------------------------------------------- diagram hook
 
 
-def _build(quad_params, params, settings, limits_velocity, solver, shape, trajectory):
+def _build(quad_params, params, settings, limits_velocity, solver, shape, trajectory, fleet=None):
+    # the plan keeps the fleet's constants; the inner QP holds each vehicle to its own limits
     governor = mpc_governor(trajectory, quad_params, settings, limits_velocity)
     # the plan constrains the bounding-box extremes (cheap); the inner QP every vehicle (exact)
     inner_kind = "anti_windup+regularized" + ("" if shape is None else "+per_vehicle")
     inner = governor_controller(
-        inner_kind, quad_params, params, settings, limits_velocity, solver, shape
+        inner_kind, quad_params, params, settings, limits_velocity, solver, shape, fleet=fleet
     )
     exports = [(f"governor.{s}", s) for s in ("mpc_slack", "mpc_failures", "mpc_solves")]
     exports += [(f"governor.xi_r[{k}]", f"xi_g[{k}]") for k in range(6)]

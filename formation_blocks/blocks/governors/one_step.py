@@ -29,35 +29,47 @@ from formation_blocks.blocks.params import (
     param_values,
 )
 from formation_blocks.blocks.reference import (
-    CORRECTION_PARAMS,
     REFERENCE_CONTROLLER_INPUTS,
     REFERENCE_CONTROLLER_OUTPUTS,
     REFERENCE_CONTROLLER_STATES,
     _check_options,
     _check_params,
-    _limits_function,
+    check_fleet,
+    correction_param_names,
     correction_rows,
+    fleet_limits,
+    fleet_param_values,
     slacked_constraints,
 )
 from formation_blocks.blocks.vehicle import LIMIT_PARAMS
 from formation_blocks.core.block import casadi_nlsys, param_namespace
+from formation_blocks.core.params import ParamValues
 from formation_blocks.core.rotations import rotation_matrix
 
 __all__ = ["governor_controller", "governor_correction_function"]
 
 
-def _correction_param_names(regularize: bool) -> tuple[str, ...]:
+def _correction_param_names(regularize: bool, nfleet: int = 0) -> tuple[str, ...]:
     """python-control params the governors' correction QP reads, in the order of its ``p``."""
     return (
-        CORRECTION_PARAMS + ("slack_quadratic",) + (("uncommanded_weight",) if regularize else ())
+        correction_param_names(nfleet)
+        + ("slack_quadratic",)
+        + (("uncommanded_weight",) if regularize else ())
     )
 
 
-def _controller_param_names(features: frozenset) -> tuple[str, ...]:
+def _controller_param_names(features: frozenset, nfleet: int = 0) -> tuple[str, ...]:
     """python-control params of a governor block of these features, in the order of its ``p``."""
     regularize = "regularized" in features or "per_vehicle" in features
     bounds = ("error_bound_position", "error_bound_attitude") if "anti_windup" in features else ()
-    return ("kp", "kd") + _correction_param_names(regularize) + bounds
+    return ("kp", "kd") + _correction_param_names(regularize, nfleet) + bounds
+
+
+def _governor_param_values(names, fleet, quad_params, params, settings) -> ParamValues:
+    fleet_values = fleet_param_values(fleet, quad_params, params)
+    others = param_values((quad_params, params, settings),
+                          [k for k in names if k not in fleet_values])  # fmt: skip
+    return ParamValues({k: fleet_values[k] if k in fleet_values else others[k] for k in names})
 
 
 def governor_correction_function(
@@ -118,25 +130,25 @@ def governor_correction_function(
 
 
 @lru_cache(maxsize=64)
-def _correction(limits_velocity, solver, shape, regularize):
+def _correction(limits_velocity, solver, shape, regularize, nfleet=0):
     """``(xi, dxi, u_r, d_max, d_min, xi_r, dxi_r, ddxi_r, p) -> ...``, p symbolic."""
     xi, dxi, u_r = ca.MX.sym("xi", 6), ca.MX.sym("dxi", 6), ca.MX.sym("u_r", 6)
     d_max, d_min = ca.MX.sym("d_max", 3), ca.MX.sym("d_min", 3)
     xi_r, dxi_r, ddxi_r = ca.MX.sym("xi_r", 6), ca.MX.sym("dxi_r", 6), ca.MX.sym("ddxi_r", 6)
-    names = _correction_param_names(regularize)
+    names = _correction_param_names(regularize, nfleet)
     p = ca.MX.sym("p", len(names))
-    q = param_namespace(p, dict.fromkeys(names, 1))
-    limits_p = _limits_function()  # (3.61)-(3.66) with the limits read from p
-
-    def limits(v):
-        return limits_p(v, p[: len(LIMIT_PARAMS)])
+    nlimits = len(LIMIT_PARAMS) * max(1, nfleet)
+    q = param_namespace(p[nlimits:], dict.fromkeys(names[nlimits:], 1))
+    # (3.61)-(3.66) read from p: the weakest vehicle's for the box, each vehicle's own
+    limits, own = fleet_limits(p, nfleet)
 
     if shape is None:
-        points = [d_max, d_min]
+        points, point_limits = [d_max, d_min], limits
     else:
         R = rotation_matrix(xi[3:6])  # W_R_R of (4.5): each vehicle's desired offset
         points = [ca.mtimes(R, ca.DM(r)) for r in shape]
-    A, a_of, upper, lower = correction_rows(xi, dxi, points, limits, limits_velocity)
+        point_limits = own if nfleet else limits  # per-vehicle rows at their own limits
+    A, a_of, upper, lower = correction_rows(xi, dxi, points, point_limits, limits_velocity)
     nrows = A.size1()
     a_ur = ca.mtimes(A, u_r) + a_of  # required accelerations with c_a = 0
 
@@ -184,6 +196,7 @@ def governor_controller(
     solver: str = "daqp",
     shape=None,
     name: str = "reference_controller",
+    fleet=None,
 ) -> ct.NonlinearIOSystem:
     """A reference-controller block of kind ``anti_windup``, ``regularized`` or ``per_vehicle``.
 
@@ -211,6 +224,12 @@ def governor_controller(
         The desired offsets r_rel,i of the vehicles; required for ``per_vehicle``.
     name : str
         Name of the block (the formation wires ``reference_controller``).
+    fleet : sequence of QuadrotorParams, optional
+        Each vehicle's constants, for a fleet whose vehicles differ: the rows of
+        vehicle i (``per_vehicle``) then use vehicle i's own limits, the
+        bounding-box rows the weakest vehicle's, and the block reads them as
+        ``vehicle<i>.m`` ... (see
+        :func:`~formation_blocks.blocks.reference.reference_controller`).
 
     Returns
     -------
@@ -233,10 +252,16 @@ def governor_controller(
     _check_options(limits_velocity, solver)
     quad_params, params = _check_params(quad_params, params)
     settings = settings or GovernorSettings()
+    fleet = check_fleet(fleet)
     key = tuple(map(tuple, np.asarray(shape, dtype=float))) if "per_vehicle" in features else None
+    if fleet and key is not None and len(fleet) != len(key):
+        raise ValueError(
+            f"fleet has {len(fleet)} vehicles but the shape {len(key)}: give one "
+            "QuadrotorParams per vehicle"
+        )
     features = frozenset(features)
-    update, output = _governor_functions(limits_velocity, solver, key, features)
-    names = _controller_param_names(features)
+    update, output = _governor_functions(limits_velocity, solver, key, features, len(fleet))
+    names = _controller_param_names(features, len(fleet))
     return casadi_nlsys(
         update,
         output,
@@ -244,14 +269,14 @@ def governor_controller(
         outputs=REFERENCE_CONTROLLER_OUTPUTS,
         states=REFERENCE_CONTROLLER_STATES,
         name=name,
-        params=param_values((quad_params, params, settings), names),
+        params=_governor_param_values(names, fleet, quad_params, params, settings),
     )
 
 
 @lru_cache(maxsize=64)
-def _governor_functions(limits_velocity, solver, shape, features):
+def _governor_functions(limits_velocity, solver, shape, features, nfleet=0):
     t, x, u = ca.MX.sym("t"), ca.MX.sym("x", 12), ca.MX.sym("u", 24)
-    names = _controller_param_names(features)
+    names = _controller_param_names(features, nfleet)
     p = ca.MX.sym("p", len(names))
     q = param_namespace(p, dict.fromkeys(names, 1))
     xi_c, dxi_c = x[0:6], x[6:12]
@@ -262,8 +287,8 @@ def _governor_functions(limits_velocity, solver, shape, features):
         bound = ca.vertcat(*[q.error_bound_position] * 3, *[q.error_bound_attitude] * 3)
     u_r = _pd(q.kp, q.kd, xi_r, dxi_r, ddxi_r, xi_c, dxi_c, bound)
     regularize = "regularized" in features or "per_vehicle" in features
-    fcn = _correction(limits_velocity, solver, shape, regularize)
-    p_qp = ca.vertcat(*[getattr(q, k) for k in _correction_param_names(regularize)])
+    fcn = _correction(limits_velocity, solver, shape, regularize, nfleet)
+    p_qp = ca.vertcat(*[getattr(q, k) for k in _correction_param_names(regularize, nfleet)])
     c_a, slack, _, a1, a2, ap1, an1, ap2, an2, _ = fcn(
         xi_c, dxi_c, u_r, d_max, d_min, xi_r, dxi_r, ddxi_r, p_qp
     )
@@ -284,9 +309,11 @@ def _governor_functions(limits_velocity, solver, shape, features):
 
 
 def _one_step(features: str):
-    def build(quad_params, params, settings, limits_velocity, solver, shape, trajectory):
+    def build(
+        quad_params, params, settings, limits_velocity, solver, shape, trajectory, fleet=None
+    ):
         block = governor_controller(
-            features, quad_params, params, settings, limits_velocity, solver, shape
+            features, quad_params, params, settings, limits_velocity, solver, shape, fleet=fleet
         )
         return [block], None, []
 

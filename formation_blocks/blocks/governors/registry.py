@@ -8,6 +8,7 @@ the studies all read this registry, so nothing else lists the kinds.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -39,7 +40,9 @@ class GovernorKind:
         The kind, as ``reference=`` and ``[correction] kind`` name it.
     build : callable
         ``build(quad_params, params, settings, limits_velocity, solver, shape,
-        trajectory) -> (blocks, governed_by, exports)``: the python-control
+        trajectory) -> (blocks, governed_by, exports)``, and with the keyword
+        ``fleet`` (each vehicle's QuadrotorParams) where the kind can keep a
+        mixed fleet's limits: the python-control
         blocks of the stage (one named ``reference_controller``, with the thesis
         block's signals), the name of the block that feeds it its reference (or
         None), and ``(spec, output name)`` pairs of diagnostics to export.
@@ -145,6 +148,7 @@ def reference_stage(
     shape=None,
     trajectory=None,
     settings: GovernorSettings | None = None,
+    fleet=None,
 ) -> ReferenceStage:
     """The reference controller of kind ``kind`` (a kind of :data:`GOVERNOR_KINDS`), ready to wire.
 
@@ -171,6 +175,11 @@ def reference_stage(
         The commanded trajectory the ``mpc`` governor plans along.
     settings : GovernorSettings, optional
         The governors' own settings; the defaults when None.
+    fleet : sequence of QuadrotorParams, optional
+        Each vehicle's constants (a fleet whose vehicles differ): the QPs read
+        every vehicle's limits, the bounding-box rows at the weakest vehicle's
+        and the per-vehicle rows at each vehicle's own. The ``mpc`` plan keeps
+        ``quad_params`` (its inner QP holds each vehicle to its own limits).
 
     Returns
     -------
@@ -189,16 +198,28 @@ def reference_stage(
             + ", ".join(repr(k) for k in GOVERNOR_KINDS)
         )
     if not correction:  # the pure PD (4.16) whatever the kind
-        return ReferenceStage("thesis", [_pure_pd(quad_params, params, limits_velocity, solver)])
+        return ReferenceStage(
+            "thesis", [_pure_pd(quad_params, params, limits_velocity, solver, fleet)]
+        )
+    extra = {}
+    if fleet:
+        if "fleet" not in inspect.signature(known.build).parameters:
+            raise ValueError(
+                f"reference = {kind!r} does not take each vehicle's limits (its build has no "
+                "fleet= keyword), but the vehicles differ in a limit constant: give its build "
+                "a fleet argument, or pass fleet_limits=False to keep the fleet's corridor"
+            )
+        extra["fleet"] = fleet
     blocks, governed_by, exports = known.build(
-        quad_params, params, settings, limits_velocity, solver, shape, trajectory
+        quad_params, params, settings, limits_velocity, solver, shape, trajectory, **extra
     )
     return ReferenceStage(known.name, list(blocks), governed_by, list(exports))
 
 
-def _pure_pd(quad_params, params, limits_velocity, solver):
+def _pure_pd(quad_params, params, limits_velocity, solver, fleet=None):
     from formation_blocks.blocks.reference import reference_controller
 
     return reference_controller(
-        quad_params, params, correction=False, limits_velocity=limits_velocity, solver=solver
-    )
+        quad_params, params, correction=False, limits_velocity=limits_velocity, solver=solver,
+        fleet=fleet,
+    )  # fmt: skip

@@ -6,10 +6,11 @@ from formation_blocks.blocks.governors.registry import GovernorKind, register_go
 from formation_blocks.blocks.reference import reference_controller
 
 
-def _build(quad_params, params, settings, limits_velocity, solver, shape, trajectory):
+def _build(quad_params, params, settings, limits_velocity, solver, shape, trajectory, fleet=None):
     block = reference_controller(
-        quad_params, params, correction=True, limits_velocity=limits_velocity, solver=solver
-    )
+        quad_params, params, correction=True, limits_velocity=limits_velocity, solver=solver,
+        fleet=fleet,
+    )  # fmt: skip
     return [block], None, []
 
 
