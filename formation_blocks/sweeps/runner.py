@@ -123,6 +123,7 @@ from typing import Any
 import numpy as np
 
 from formation_blocks.run import _json, execute
+from formation_blocks.sweeps.addresses import SchedulerAddressError, check_scheduler_address
 
 __all__ = [
     "SweepError",
@@ -1417,6 +1418,11 @@ def sweep(
     spec = load_sweep(spec)
     if workers is not None and workers < 1:
         raise SweepError(f"workers = {workers}: give at least 1")
+    if isinstance(scheduler, str):  # checked before anything is created
+        try:
+            scheduler = check_scheduler_address(scheduler)
+        except SchedulerAddressError as err:
+            raise SweepError(str(err)) from None
     out = Path(out).expanduser()
     store = _Store(out / STORE_NAME, spec, resume)
     done = store.open()
