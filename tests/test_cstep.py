@@ -289,6 +289,9 @@ def test_by_default_the_step_is_loaded_when_built_before_and_built_once_the_mode
     for _ in range(4):  # the step check of a sweep runs no steps: nothing counted or built
         checked.check_step(t, inputs=u)
     assert used(checked) == {} and "cstep_steps" not in checked._cache
+    same = compile_model(reference_controller_structure())  # equal content: the same build
+    assert same._cache is model._cache
+    engine.clear_models()  # as in a new process: the library on disk is all there is
     again = compile_model(reference_controller_structure())  # a new model, nothing counted
     states.append(again.simulate(t, u).states)
     assert used(again) == {"load": "External"}  # the library built above, loaded

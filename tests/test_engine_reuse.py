@@ -90,3 +90,72 @@ def test_parameter_lookup_equals_python_controls_push():
     np.testing.assert_array_equal(fast, general)
     assert np.any(fast != model.block.param_default)
     np.testing.assert_array_equal(model.param_vector(call), general)
+
+
+def test_a_model_built_afresh_with_equal_content_reuses_every_build():
+    """run_formation builds a new diagram each call: its structure is built once."""
+    from formation_blocks.engine.model import compile_stats
+
+    fb.run_formation(duration=1.0, correction=True, warn=False)
+    before = compile_stats()
+    first = compile_model(fb.formation_diagram(correction=True))
+    again = compile_model(fb.formation_diagram(correction=True))
+    run = fb.run_formation(duration=1.0, correction=True, warn=False)
+    assert compile_stats() == before  # nothing composed, no step built
+    assert first._cache is again._cache and first.system is not again.system
+    assert run.metrics["J_total"] > 0
+    changed = compile_model(fb.formation_diagram(correction=False))  # another structure
+    assert changed._cache is not first._cache
+    assert compile_stats()["models"] == before["models"] + 1
+
+
+class _Opaque:
+    __slots__ = ("k",)  # no __dict__: its content cannot be read, so it is never reused
+
+    def __init__(self, k):
+        self.k = k
+
+
+def test_an_environment_that_cannot_be_read_is_built_at_every_call_and_stays_right():
+    import control as ct
+
+    from formation_blocks.engine.model import compile_stats
+
+    gain = _Opaque(1.0)
+    sys_ = ct.nlsys(lambda t, x, u, p: -gain.k * x + u, None, states=1, inputs=1, outputs=1)
+    T = np.linspace(0, 4, 41)
+    fb.simulate(sys_, T, 1.0)
+    gain.k = 4.0
+    before = compile_stats()["models"]
+    resp = fb.simulate(sys_, T, 1.0)
+    assert compile_stats()["models"] == before + 1
+    ref = ct.input_output_response(sys_, T, 1.0, solve_ivp_kwargs={"rtol": 1e-10, "atol": 1e-12})
+    np.testing.assert_allclose(resp.outputs, ref.outputs, atol=1e-6)
+
+
+def test_callbacks_of_equal_code_read_each_objects_own_params():
+    """An untraceable function evaluates the very object it belongs to: two systems of
+    equal code and different params never share a build."""
+    import control as ct
+
+    def update(t, x, u, params):
+        return np.array([-float(params["a"]) * x[0] + u[0]])  # float(): not traced
+
+    T = np.linspace(0, 3, 31)
+    one = ct.nlsys(update, None, states=1, inputs=1, outputs=1, params={"a": 1.0}, name="s")
+    two = ct.nlsys(update, None, states=1, inputs=1, outputs=1, params={"a": 3.0}, name="s")
+    for sys_ in (one, two, one):
+        with _nothing():
+            resp = fb.simulate(sys_, T, 1.0)
+        ref = ct.input_output_response(sys_, T, 1.0, solve_ivp_kwargs={"rtol": 1e-10})
+        np.testing.assert_allclose(resp.outputs, ref.outputs, atol=1e-5)
+
+
+def _nothing():
+    import contextlib
+    import warnings
+
+    stack = contextlib.ExitStack()
+    stack.enter_context(warnings.catch_warnings())
+    warnings.simplefilter("ignore")
+    return stack

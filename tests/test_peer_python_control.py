@@ -14,6 +14,8 @@ discrete time (numeric dt and dt=True), uneven timepts, MIMO. 13 distinct system
 
 from __future__ import annotations
 
+import copy
+import pickle
 import warnings
 
 import control as ct
@@ -481,3 +483,174 @@ def test_a_loop_on_a_symbol_or_a_raise_stays_a_callback():
     for fcn in (count, guarded):
         sys = ct.nlsys(None, fcn, inputs=1, outputs=1, name=fcn.__name__)
         assert not symbolic_block(sys).compiled
+
+
+# ------------------------------------------------------------- the system as it is at the call
+#
+# What fb simulates and linearizes is the system as it is when called: edited in place,
+# renamed, copied with other params, its Python functions reading changed closures and
+# globals. Each case is checked against python-control on the same object, after the edit.
+
+LAG_GAIN = 1.0
+"""A global the traced update below reads (a notebook's way of tuning a gain)."""
+
+
+def _lag_global(t, x, u, params):
+    return -LAG_GAIN * x + u
+
+
+def _lag_params(t, x, u, params):
+    return -params.get("a", 1.0) * x + u
+
+
+def _ct_and_fb(sys, T, U, x0=None, params=None):
+    ref = ct.input_output_response(sys, T, U, 0.0 if x0 is None else x0, params=params,
+                                   solve_ivp_kwargs=TIGHT)  # fmt: skip
+    eng = _quiet(fb.simulate, sys, T, U, initial_state=x0, params=params, dt=0.005)
+    return ref, eng
+
+
+def _agree(ref, eng):
+    np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-6, rtol=1e-6)
+    assert eng.output_labels == ref.output_labels
+    assert eng.state_labels == ref.state_labels
+    assert eng.sysname == ref.sysname
+
+
+def test_an_lti_edited_in_place_is_simulated_and_linearized_as_edited():
+    sys = ct.ss([[-1.0, 1.0], [0.0, -2.0]], [[0.0], [1.0]], [[1.0, 0.0]], 0, name="lti")
+    T = np.linspace(0, 10, 101)
+    before = fb.simulate(sys, T, 1.0)
+    sys.A[0, 0] = -5.0  # in place: the same object, the same array
+    ref, eng = _ct_and_fb(sys, T, 1.0)
+    _agree(ref, eng)
+    assert abs(eng.outputs[-1] - before.outputs[-1]) > 0.1  # the edit shows
+    np.testing.assert_allclose(fb.linearize(sys, [0, 0], 0).A, ct.linearize(sys, [0, 0], 0).A)
+
+
+def test_a_global_and_a_closure_read_by_a_traced_function_are_read_at_the_call():
+    global LAG_GAIN
+    T = np.linspace(0, 5, 51)
+    sys = ct.nlsys(_lag_global, None, states=1, inputs=1, outputs=1, name="lag")
+    try:
+        LAG_GAIN = 1.0
+        first = fb.simulate(sys, T, 1.0)
+        LAG_GAIN = 5.0
+        ref, eng = _ct_and_fb(sys, T, 1.0)
+        _agree(ref, eng)
+        assert abs(eng.outputs[-1] - first.outputs[-1]) > 0.5
+        lin = fb.linearize(sys, [0.0], [0.0])
+        np.testing.assert_allclose(lin.A, ct.linearize(sys, [0.0], [0.0]).A, rtol=1e-6)
+    finally:
+        LAG_GAIN = 1.0
+
+    def lag_with(k):
+        def update(t, x, u, params):
+            return -k * x + u
+
+        return update
+
+    update = lag_with(1.0)
+    sys = ct.nlsys(update, None, states=1, inputs=1, outputs=1, name="closure")
+    fb.simulate(sys, T, 1.0)
+    update.__closure__[0].cell_contents = 0.2  # the gain in the closure cell, changed
+    ref, eng = _ct_and_fb(sys, T, 1.0)
+    _agree(ref, eng)
+    np.testing.assert_allclose(eng.outputs[-1], 5 * (1 - np.exp(-1.0)), rtol=1e-6)
+
+
+def test_update_names_copy_with_params_and_a_new_dt_are_followed():
+    T = np.linspace(0, 4, 41)
+    sys = ct.nlsys(_lag_params, None, states=1, inputs=1, outputs=1, name="lag",
+                   params={"a": 1.0})  # fmt: skip
+    fb.simulate(sys, T, 1.0)
+    sys.update_names(name="renamed", outputs=["z"], states=["q"], inputs=["v"])
+    _agree(*_ct_and_fb(sys, T, 1.0))
+    other = copy.copy(sys)
+    other.name, other.params = "other", {"a": 3.0}
+    ref, eng = _ct_and_fb(other, T, 1.0)
+    _agree(ref, eng)
+    np.testing.assert_allclose(eng.outputs[-1], (1 - np.exp(-12.0)) / 3, rtol=1e-6)
+    _agree(*_ct_and_fb(sys, T, 1.0))  # the original is still itself
+
+    disc = ct.nlsys(lambda t, x, u, p: 0.5 * x + u, None, states=1, inputs=1, outputs=1,
+                    dt=0.1, name="disc")  # fmt: skip
+    fb.simulate(disc, np.arange(11) * 0.1, 1.0)
+    disc.dt = 0.2
+    T2 = np.arange(11) * 0.2
+    ref = ct.input_output_response(disc, T2, 1.0)
+    np.testing.assert_allclose(fb.simulate(disc, T2, 1.0).outputs, ref.outputs, rtol=1e-12)
+
+
+def _outcome(operation, sys):
+    """``"ok"`` or the exception type an operation gives (what "as before" compares)."""
+    try:
+        operation(sys)
+    except Exception as err:  # noqa: BLE001 - the type is the outcome
+        return type(err)
+    return "ok"
+
+
+def _plain_nlsys(name="plain"):
+    return ct.nlsys(_lag_params, None, states=1, inputs=1, outputs=1, name=name,
+                    params={"a": 2.0})  # fmt: skip
+
+
+def _casadi_block(name="cblock"):
+    law = fb.make_function("lag_update", lambda t, x, u, q: (u - x) / q.tau, 1, 1,
+                           params=["tau"])  # fmt: skip
+    out = fb.make_function("lag_output", lambda t, x, u, q: x, 1, 1, params=["tau"])
+    return fb.casadi_nlsys(law, out, inputs=["u"], outputs=["y"], states=["x"], name=name,
+                           params={"tau": 0.5})  # fmt: skip
+
+
+OBJECTS = {
+    "statespace": lambda: ct.ss([[-1.0]], [[1.0]], [[1.0]], 0, name="ss"),
+    "nlsys": _plain_nlsys,
+    "interconnect": lambda: ct.interconnect(
+        [_plain_nlsys("p1"), ct.ss([[-2.0]], [[1.0]], [[1.0]], 0, name="s2",
+                                   inputs="u", outputs="y2")],
+        connections=[["s2.u", "p1.y[0]"]], inplist=["p1.u[0]"], outlist=["s2.y2"],
+        inputs="r", outputs="y", name="ic"),
+    "casadi_nlsys": _casadi_block,
+}  # fmt: skip
+
+
+OPERATIONS = {
+    "copy": lambda s: s.copy(),
+    "copy.copy": lambda s: copy.copy(s),
+    "deepcopy": lambda s: copy.deepcopy(s),
+    "pickle": lambda s: pickle.loads(pickle.dumps(s)),
+    "series": lambda s: s * s,
+    "feedback": lambda s: ct.feedback(s, s),
+    "interconnect": lambda s: ct.interconnect([s, s], inplist=[], outlist=[]),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(OBJECTS))
+def test_python_control_objects_behave_after_fb_as_before(kind):
+    """After fb.simulate and fb.linearize, every operation gives what it gives on an
+    untouched twin, and nothing was added to or replaced on the object."""
+    touched, twin = OBJECTS[kind](), OBJECTS[kind]()
+    before = dict(vars(touched))
+    T = np.linspace(0, 1, 11)
+    _quiet(fb.simulate, touched, T, 1.0)
+    _quiet(fb.linearize, touched, np.zeros(touched.nstates), np.zeros(touched.ninputs))
+    assert vars(touched).keys() == before.keys()
+    assert all(vars(touched)[k] is v for k, v in before.items())
+    for name, operation in OPERATIONS.items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            assert _outcome(operation, touched) == _outcome(operation, twin), name
+
+
+def test_a_casadi_block_survives_copy_deepcopy_and_pickle_and_still_runs():
+    block = _casadi_block()
+    T = np.linspace(0, 2, 21)
+    want = fb.simulate(block, T, 1.0)
+    ref = ct.input_output_response(block, T, 1.0, solve_ivp_kwargs=TIGHT)
+    for again in (block.copy("again"), copy.deepcopy(block), pickle.loads(pickle.dumps(block))):
+        np.testing.assert_array_equal(fb.simulate(again, T, 1.0).outputs, want.outputs)
+        again_ref = ct.input_output_response(again, T, 1.0, solve_ivp_kwargs=TIGHT)
+        np.testing.assert_allclose(again_ref.outputs, ref.outputs, rtol=1e-12)
+    np.testing.assert_allclose(want.outputs, ref.outputs, atol=1e-6)

@@ -44,7 +44,13 @@ import scipy.sparse as sp
 
 from formation_blocks.blocks.graph import CommunicationGraph
 from formation_blocks.core.adapt import symbolic_block
-from formation_blocks.core.block import attach, casadi_nlsys, make_function, restamp
+from formation_blocks.core.block import (
+    _with_empty_p,
+    attach,
+    casadi_nlsys,
+    make_function,
+    restamp,
+)
 from formation_blocks.core.compose import sparse_dm
 from formation_blocks.core.rotations import rotation_matrix
 
@@ -227,6 +233,39 @@ def ideal_links(
     n = graph.n
     W = sp.csr_matrix(sp.diags(1.0 / graph.eta) @ graph.sparse_adjacency)  # w_ij = a_ij / eta_i
     w_vl = graph.vl_links / graph.eta
+    W.sort_indices()
+    fcn, kernel = _links_function(W, w_vl)
+    inputs = [s for i in range(1, n + 1) for s in vector_signal(f"xi{i}", 6)]
+    inputs += vector_signal("xi_c", 6) + vector_signal("dxi_c", 6)
+    outputs = [s for i in range(1, n + 1) for s in vector_signal(f"xi_nbr{i}", 6)]
+    outputs += [s for i in range(1, n + 1) for s in vector_signal(f"dxi_nbr{i}", 6)]
+    # reorder: the law stacks xi_nbr of all vehicles, then dxi_nbr of all vehicles
+    sys = casadi_nlsys(
+        None, fcn, inputs=inputs, outputs=outputs, name=name, params={"kappa": kappa}
+    )
+    if kernel is not None:
+        attach(sys, dataclasses.replace(symbolic_block(sys), kernel=kernel))
+    return sys
+
+
+_LINKS: dict = {}
+"""The links' function and kernel per graph (at most 16 kept)."""
+
+
+def _links_function(W: sp.csr_matrix, w_vl: np.ndarray):
+    """The links' CasADi function (and kernel) for one graph, built once per graph: equal
+    graphs give the very same function, so models built from them are one structure."""
+    n = W.shape[0]
+    key = (n, W.indptr.tobytes(), W.indices.tobytes(), W.data.tobytes(), w_vl.tobytes())
+    hit = _LINKS.get(key)
+    if hit is None:
+        hit = _LINKS[key] = _build_links(n, W, w_vl)
+        while len(_LINKS) > 16:
+            _LINKS.pop(next(iter(_LINKS)))
+    return hit
+
+
+def _build_links(n: int, W: sp.csr_matrix, w_vl: np.ndarray):
     Wdm, wdm = sparse_dm(W), ca.DM(w_vl)
 
     def law(t, x, u, p):
@@ -239,32 +278,35 @@ def ideal_links(
         dxi_nbr = ca.mtimes(Wdm, dxi) + ca.mtimes(wdm, dxi_c)
         return ca.vertcat(ca.reshape(xi_nbr.T, -1, 1), ca.reshape(dxi_nbr.T, -1, 1))
 
-    inputs = [s for i in range(1, n + 1) for s in vector_signal(f"xi{i}", 6)]
-    inputs += vector_signal("xi_c", 6) + vector_signal("dxi_c", 6)
-    outputs = [s for i in range(1, n + 1) for s in vector_signal(f"xi_nbr{i}", 6)]
-    outputs += [s for i in range(1, n + 1) for s in vector_signal(f"dxi_nbr{i}", 6)]
     fcn = make_function("ideal_links", law, 0, 6 * n + 12, nparams=1)
-    # reorder: the law stacks xi_nbr of all vehicles, then dxi_nbr of all vehicles
-    sys = casadi_nlsys(
-        None, fcn, inputs=inputs, outputs=outputs, name=name, params={"kappa": kappa}
-    )
-    block = symbolic_block(sys)
-    if n >= LINKS_KERNEL_MIN:
+    kernel = _LinksKernel(fcn, W, w_vl) if n >= LINKS_KERNEL_MIN else None
+    return fcn, kernel
 
-        @functools.cache
-        def links_kernel(interleaved: bool):
-            return _links_kernel(block.output_p, W, w_vl, interleaved)
 
-        def kernel(order=None):
-            """The kernel; with ``order``, one whose output j is the block's output order[j]."""
-            if order is None or np.array_equal(order, np.arange(12 * n)):
-                return links_kernel(False)
-            if np.array_equal(order, _interleaved(n)):  # as the consensus blocks read them
-                return links_kernel(True)
-            return None
+class _LinksKernel:
+    """``kernel(order)`` of the ideal links (see :attr:`SymbolicBlock.kernel`); the compiled
+    kernels are built on first use, and left out when the block is pickled or copied."""
 
-        attach(sys, dataclasses.replace(block, kernel=kernel))
-    return sys
+    def __init__(self, output_p: ca.Function, W, w_vl):
+        self._args = (output_p, W, w_vl)
+        self._made: dict = {}
+
+    def __getstate__(self):
+        return {"_args": self._args, "_made": {}}
+
+    def _kernel(self, interleaved: bool):
+        if interleaved not in self._made:
+            self._made[interleaved] = _links_kernel(*self._args, interleaved)
+        return self._made[interleaved]
+
+    def __call__(self, order=None):
+        """The kernel; with ``order``, one whose output j is the block's output order[j]."""
+        n = self._args[1].shape[0]
+        if order is None or np.array_equal(order, np.arange(12 * n)):
+            return self._kernel(False)
+        if np.array_equal(order, _interleaved(n)):  # as the consensus blocks read them
+            return self._kernel(True)
+        return None
 
 
 def _interleaved(n: int) -> np.ndarray:
@@ -437,27 +479,45 @@ def ideal_max_distance(n: int, name: str = "max_distance") -> ct.NonlinearIOSyst
         ERRATA C5); outputs ``zeta[0..5]`` = [max_i p_i; min_i p_i] (4.6).
     """
 
+    inputs = [s for i in range(1, n + 1) for s in vector_signal(f"p{i}", 3)]
+    fcn, kernel = _max_distance_function(n)
+    sys = casadi_nlsys(None, fcn, inputs=inputs, outputs=vector_signal("zeta", 6), name=name)
+    if kernel is not None:
+        attach(sys, dataclasses.replace(symbolic_block(sys), kernel=kernel))
+    return sys
+
+
+@lru_cache(maxsize=16)
+def _max_distance_function(n: int):
+    """The block's CasADi function (and kernel), built once per n."""
+
     def law(t, x, u):
         p = ca.reshape(u, 3, n)
         return ca.vertcat(ca.mmax(p[0, :]), ca.mmax(p[1, :]), ca.mmax(p[2, :]),
                           ca.mmin(p[0, :]), ca.mmin(p[1, :]), ca.mmin(p[2, :]))  # fmt: skip
 
-    inputs = [s for i in range(1, n + 1) for s in vector_signal(f"p{i}", 3)]
     fcn = make_function("ideal_max_distance", law, 0, 3 * n)
-    sys = casadi_nlsys(None, fcn, inputs=inputs, outputs=vector_signal("zeta", 6), name=name)
-    if n >= LINKS_KERNEL_MIN:
-        block = symbolic_block(sys)
+    kernel = _MaxKernel(_with_empty_p(fcn), n) if n >= LINKS_KERNEL_MIN else None
+    return fcn, kernel
 
-        @functools.cache
-        def max_kernel():
-            return _max_distance_kernel(block.output_p, n)
 
-        def kernel(order=None):
-            """The kernel (outputs in the block's order only)."""
-            return max_kernel() if order is None or np.array_equal(order, np.arange(6)) else None
+class _MaxKernel:
+    """``kernel(order)`` of the maximum-distance block (outputs in its order only)."""
 
-        attach(sys, dataclasses.replace(block, kernel=kernel))
-    return sys
+    def __init__(self, output_p: ca.Function, n: int):
+        self._args = (output_p, n)
+        self._made: list = []
+
+    def __getstate__(self):
+        return {"_args": self._args, "_made": []}
+
+    def __call__(self, order=None):
+        """The kernel (outputs in the block's order only)."""
+        if order is not None and not np.array_equal(order, np.arange(6)):
+            return None
+        if not self._made:
+            self._made.append(_max_distance_kernel(*self._args))
+        return self._made[0]
 
 
 def _max_distance_kernel(sx: ca.Function, n: int) -> ca.Function | None:

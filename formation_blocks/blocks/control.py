@@ -356,8 +356,6 @@ def _stamp(proto: ct.InterconnectedSystem, name: str) -> ct.InterconnectedSystem
         set_params(sub, old.params, current_params(old))
     set_params(new, proto.params, current_params(proto))
     new.name = name
-    for obj in (new, *new.syslist):  # a compiled model is cached per system object
-        obj.__dict__.pop("_formation_blocks_compiled", None)
 
     def updfcn(t, x, u, params):  # as ct.InterconnectedSystem binds them, to ``new``
         update_params(new, params)

@@ -9,6 +9,10 @@ callback that evaluates it numerically.
 
 from __future__ import annotations
 
+import threading
+import weakref
+from collections import OrderedDict
+
 import casadi as ca
 import control as ct
 import numpy as np
@@ -18,24 +22,37 @@ from formation_blocks.core.block import (
     _ATTR,
     SymbolicBlock,
     _as_vector,
-    attach,
     function_name,
     make_function,
 )
 from formation_blocks.core.compose import compose
 from formation_blocks.core.ctcompat import current_params
+from formation_blocks.core.fingerprint import (
+    Same,
+    Unprovable,
+    array_token,
+    casadi_token,
+    function_token,
+    value_token,
+)
 from formation_blocks.core.tracing import _traced_block
 
-__all__ = ["symbolic_block", "compose_interconnect"]
+__all__ = ["symbolic_block", "system_key", "system_objects", "compose_interconnect"]
 
 
 def symbolic_block(sys: ct.InputOutputSystem) -> SymbolicBlock:
-    """The CasADi definition of any python-control system.
+    """The CasADi definition of any python-control system, as it is now.
 
     CasADi-backed blocks return their own functions; an interconnection is
     composed from its subsystems; a ``StateSpace`` is written out from its
-    matrices; any other ``ct.nlsys`` is wrapped in a CasADi callback that
-    evaluates it numerically (``compiled=False``).
+    matrices; any other ``ct.nlsys`` is traced (:mod:`~formation_blocks.core.tracing`)
+    or else wrapped in a CasADi callback that evaluates it numerically
+    (``compiled=False``).
+
+    Nothing is stored on ``sys``: what is built is kept in a process cache under
+    the system's content key (:func:`system_key`), so an unchanged system is not
+    built twice and a changed one (a matrix edited in place, a closure's gain,
+    new names) is built again.
 
     Parameters
     ----------
@@ -46,23 +63,203 @@ def symbolic_block(sys: ct.InputOutputSystem) -> SymbolicBlock:
     -------
     SymbolicBlock
     """
+    return _symbolic(sys, {})
+
+
+def system_key(sys) -> tuple | None:
+    """The content key of a python-control system or Diagram, None when unprovable.
+
+    Two systems with equal keys have the same CasADi definition, up to parameter
+    values (inputs of its functions, read at each call). See
+    :mod:`formation_blocks.core.fingerprint`.
+
+    Parameters
+    ----------
+    sys : control.InputOutputSystem or Diagram
+
+    Returns
+    -------
+    tuple or None
+    """
+    try:
+        return _key(sys, {})
+    except Unprovable:
+        return None
+
+
+def system_objects(sys) -> tuple[int, ...]:
+    """``id`` of ``sys`` and of every system below it (what a parameter lookup holds)."""
+    out = [id(sys)]
+    for sub in getattr(sys, "blocks", None) or getattr(sys, "syslist", None) or ():
+        out.extend(system_objects(sub))
+    return tuple(out)
+
+
+CACHE_SIZE = 256
+"""Most definitions kept by content key (least recently used dropped first)."""
+_BLOCKS: OrderedDict = OrderedDict()
+_TRACED: OrderedDict = OrderedDict()  # content -> traced block, or None: not traceable
+
+
+_LOCK = threading.Lock()
+
+
+def _remember(cache: OrderedDict, key, value) -> None:
+    with _LOCK:
+        cache[key] = value
+        cache.move_to_end(key)
+        while len(cache) > CACHE_SIZE:
+            cache.popitem(last=False)
+
+
+def _recall(cache: OrderedDict, key):
+    with _LOCK:
+        try:
+            value = cache[key]
+        except KeyError:
+            return _MISSING
+        cache.move_to_end(key)
+        return value
+
+
+_MISSING = object()
+
+
+def _labels(sys) -> tuple:
+    dt = sys.dt
+    return (
+        type(sys).__name__,
+        sys.name,
+        (type(dt), dt),
+        tuple(sys.state_index),  # the labels, in order (the dicts python-control keeps)
+        tuple(sys.input_index),
+        tuple(sys.output_index),
+    )
+
+
+_BLOCK_TOKENS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def block_token(block: SymbolicBlock) -> tuple:
+    """The content of a :class:`SymbolicBlock`: its functions, sizes, parameter layout."""
+    static = _BLOCK_TOKENS.get(block)
+    if static is None:
+        split = block.param_split
+        static = (
+            tuple(None if f is None else casadi_token(f)
+                  for f in (block.update_p, block.output_p, block.step_p,
+                            block.update_output_p)),
+            (type(block.dt), block.dt),
+            block.compiled,
+            block.param_spec,
+            None if block.direct is None else array_token(np.asarray(block.direct)),
+            None if block.kernel is None else ("kernel", Same(block.kernel)),
+            None if split is None else (split.states, split.params, casadi_token(split.update),
+                                        casadi_token(split.update_output)),
+        )  # fmt: skip
+        _BLOCK_TOKENS[block] = static
+    return (static, array_token(block.param_default))
+
+
+def _key(sys, memo: dict):
+    from formation_blocks.core.diagram import Diagram
+
+    hit = memo.get(id(sys))
+    if hit is not None:
+        return hit[0]
+    if isinstance(sys, Diagram):
+        key = (
+            "diagram",
+            sys.name,
+            tuple(_key(b, memo) for b in sys.blocks),
+            value_token([sys.connections, sys.inplist, sys.outlist, sys.inputs, sys.outputs,
+                         sys.ignore_outputs]),
+        )  # fmt: skip
+        memo[id(sys)] = (key, sys)
+        return key
+    if not isinstance(sys, ct.InputOutputSystem):
+        raise TypeError(
+            f"cannot simulate a {type(sys).__name__}: pass a python-control system "
+            "(ct.nlsys, ct.ss, ct.interconnect) or a formation_blocks Diagram"
+        )
     block = getattr(sys, _ATTR, None)
     if block is not None:
-        return block
-    if isinstance(sys, ct.InterconnectedSystem):
-        from formation_blocks.core.adapt import compose_interconnect
-
-        block = compose_interconnect(sys)
+        key = ("library", _labels(sys), block_token(block))
+    elif isinstance(sys, ct.InterconnectedSystem):
+        key = (
+            "interconnect",
+            _labels(sys),
+            array_token(sys.connect_map),
+            array_token(sys.input_map),
+            array_token(sys.output_map),
+            tuple(_key(s, memo) for s in sys.syslist),
+        )
     elif isinstance(sys, ct.StateSpace):
-        block = _statespace_block(sys)
+        key = ("statespace", _labels(sys), *(array_token(M) for M in (sys.A, sys.B, sys.C, sys.D)))
     elif isinstance(sys, ct.NonlinearIOSystem):
-        block = _callback_block(sys)
+        content = (
+            "nlsys",
+            _labels(sys),
+            function_token(sys.updfcn),
+            function_token(sys.outfcn),
+            _param_kinds(sys.params),
+        )
+        traced = _recall(_TRACED, content)
+        if traced is _MISSING:
+            traced = _traced_block(sys)
+            _remember(_TRACED, content, traced)
+        if traced is not None:
+            key = content
+        else:  # a callback evaluates this very object (its functions and params, live)
+            key = ("callback", content, value_token(sys.params), Same(sys))
     else:
         raise TypeError(
             f"{type(sys).__name__} {sys.name!r} cannot be simulated by formation_blocks: "
             "use ct.nlsys, ct.ss or ct.interconnect"
         )
-    attach(sys, block)
+    memo[id(sys)] = (key, sys)
+    return key
+
+
+def _param_kinds(params: dict) -> tuple:
+    """Names of the params and, for values that are not numbers, the values (tracing
+    makes a number an input and refuses anything else)."""
+    out = []
+    for k, v in params.items():
+        number = isinstance(v, int | float | np.floating) and not isinstance(v, bool)
+        out.append((value_token(k), "number" if number else value_token(v)))
+    return tuple(out)
+
+
+def _symbolic(sys, memo: dict) -> SymbolicBlock:
+    block = getattr(sys, _ATTR, None)
+    if block is not None:
+        return block
+    try:
+        key = _key(sys, memo)
+    except Unprovable:
+        key = None
+    if key is not None:
+        hit = _recall(_BLOCKS, key)
+        if hit is not _MISSING:
+            return hit
+    if isinstance(sys, ct.InterconnectedSystem):
+        block = compose_interconnect(sys, memo)
+    elif isinstance(sys, ct.StateSpace):
+        block = _statespace_block(sys)
+    elif isinstance(sys, ct.NonlinearIOSystem):
+        if key is None:  # not provably the same as anything built: trace it afresh
+            traced = _traced_block(sys)
+        else:
+            traced = _recall(_TRACED, key[1] if key[0] == "callback" else key)
+        block = traced if isinstance(traced, SymbolicBlock) else _callback_block(sys)
+    else:
+        raise TypeError(
+            f"{type(sys).__name__} {sys.name!r} cannot be simulated by formation_blocks: "
+            "use ct.nlsys, ct.ss or ct.interconnect"
+        )
+    if key is not None:
+        _remember(_BLOCKS, key, block)
     return block
 
 
@@ -125,9 +322,6 @@ class _NumericCallback(ca.Callback):
 
 
 def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
-    traced = _traced_block(sys)
-    if traced is not None:
-        return traced
     n, m = sys.nstates, sys.ninputs
 
     def wrap(label, fcn, nout):
@@ -179,19 +373,22 @@ def _probe_feedthrough(sys: ct.NonlinearIOSystem) -> np.ndarray:
     return found
 
 
-def compose_interconnect(sys: ct.InterconnectedSystem) -> SymbolicBlock:
+def compose_interconnect(sys: ct.InterconnectedSystem, memo: dict | None = None) -> SymbolicBlock:
     """The CasADi definition of a ``ct.interconnect`` result.
 
     Parameters
     ----------
     sys : control.InterconnectedSystem
         The interconnection; its subsystems are adapted one by one.
+    memo : dict, optional
+        Content keys already computed in this walk (by ``id``).
 
     Returns
     -------
     SymbolicBlock
     """
-    blocks = [symbolic_block(s) for s in sys.syslist]
+    memo = {} if memo is None else memo
+    blocks = [_symbolic(s, memo) for s in sys.syslist]
     return compose(
         blocks,
         sp.csr_matrix(sys.connect_map),

@@ -425,22 +425,26 @@ def _signal_index(names: list, block: str, kind: str) -> dict[str, int]:
 def _callbacks(block: SymbolicBlock, name: str):
     """python-control's ``(updfcn, outfcn)`` evaluating ``block`` (updfcn None: static)."""
     (spec,), default = block.param_spec, block.param_default
-    out_p = block.output_p
     upd_p = block.step_p if block.dt else block.update_p
+    outfcn = _Evaluate(block.output_p, spec, default, name)
+    return (None if upd_p is None else _Evaluate(upd_p, spec, default, name)), outfcn
 
-    def pvec(values):
-        return pack_params(spec, values, default, name) if spec and values else default
 
-    def outfcn(t, x, u, params):
-        return _as_vector(out_p(t, x, u, pvec(params)))
+class _Evaluate:
+    """One CasADi function of ``(t, x, u, p)`` as a python-control callback ``f(t, x, u,
+    params)``: ``p`` packed from ``params`` (missing names: the defaults). A class, not a
+    closure, so that the system pickles and deep-copies (CasADi functions do)."""
 
-    if upd_p is None:
-        return None, outfcn
+    def __init__(self, fun: ca.Function, spec: ParamSpec, default: np.ndarray, name: str):
+        self.fun, self.spec, self.default, self.name = fun, spec, default, name
 
-    def updfcn(t, x, u, params):
-        return _as_vector(upd_p(t, x, u, pvec(params)))
-
-    return updfcn, outfcn
+    def __call__(self, t, x, u, params):
+        p = (
+            pack_params(self.spec, params, self.default, self.name)
+            if self.spec and params
+            else (self.default)
+        )
+        return _as_vector(self.fun(t, x, u, p))
 
 
 def restamp(proto: ct.NonlinearIOSystem, name: str, params: dict) -> ct.NonlinearIOSystem:
@@ -489,7 +493,6 @@ def restamp(proto: ct.NonlinearIOSystem, name: str, params: dict) -> ct.Nonlinea
     new = _shallow_copy(proto)
     new.name = name
     set_params(new, params)
-    new.__dict__.pop("_formation_blocks_compiled", None)  # a compiled model is cached per system
     new.updfcn, new.outfcn = _callbacks(stamped, name)
     setattr(new, _ATTR, stamped)
     return new

@@ -16,10 +16,14 @@ discrete-time python-control system behaves.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import re
+import threading
 import warnings
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -27,7 +31,8 @@ import casadi as ca
 import control as ct
 import numpy as np
 
-from formation_blocks.core.adapt import symbolic_block
+import formation_blocks.core.compose as _composer
+from formation_blocks.core.adapt import symbolic_block, system_key, system_objects
 from formation_blocks.core.block import SymbolicBlock, pack_params
 from formation_blocks.core.compose import _try_expand, compose
 from formation_blocks.core.diagram import Diagram, sparse_wiring
@@ -177,6 +182,10 @@ class CompiledModel:
     """The python-control system or Diagram it was read from: its ``params``
     (and its subsystems') are read at every call, as python-control does."""
     _cache: dict = field(default_factory=dict, repr=False)
+    """What is built per structure (steps, integrators, Jacobians): shared by every
+    model of equal content (:func:`compile_model`)."""
+    _local: dict = field(default_factory=dict, repr=False)
+    """What depends on this system object (its leaves, for the parameter lookup)."""
 
     @property
     def nstates(self) -> int:
@@ -224,7 +233,7 @@ class CompiledModel:
                     f"params must be a dict of name -> value, got {type(params).__name__}"
                 )
             return self._pack_flat(params) if params else self.block.param_default.copy()
-        return resolve_params(self.system, self.block, params, self._cache)
+        return resolve_params(self.system, self.block, params, self._local)
 
     def _pack_flat(self, params: dict) -> np.ndarray:
         P = self.block.param_default.copy()
@@ -1603,8 +1612,14 @@ def _input_array(inputs, nu: int, npts: int) -> np.ndarray:
 def compile_model(sys, simd: bool | None = None) -> CompiledModel:
     """Read a model once: a ``ct`` system, or a :class:`Diagram`.
 
-    The result is cached on the object, so calling :func:`simulate` again on
-    the same model does not recompile it.
+    What is built is kept for reuse under the model's content (its matrices,
+    wiring, signal names, sample period, CasADi definitions, and the code,
+    closures and globals of its Python functions:
+    :func:`formation_blocks.core.adapt.system_key`), never on the object: a call
+    on a system edited in place, or on a copy with other names, builds what
+    changed, and a model built afresh with equal content (``run_formation``'s
+    diagram, each call) reuses the integrators, Jacobians and compiled steps.
+    Parameter values are not part of the content: they are read at every call.
 
     Parameters
     ----------
@@ -1637,18 +1652,105 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
     else:
         cstep = "always" if simd else False
     simd = _simd.available() if simd is None else bool(simd)
-    cache = getattr(sys, "_formation_blocks_compiled", None)
-    if isinstance(cache, dict) and (simd, cstep) in cache:
-        return cache[simd, cstep]
+    # how it is built: the switches, and the sizes at which the build changes form
+    mode = (simd, cstep, _composer.GATHER_STATES, SX_TICK_STATES, UNROLL)
+    key = system_key(sys)  # the content now: a changed system is a new structure
+    objects = system_objects(sys)
+    beside = _BESIDE.get(id(sys))
+    if key is not None and beside is not None:
+        ref, seen_key, seen_objects, models = beside
+        if ref() is sys and seen_objects == objects and seen_key == key and mode in models:
+            return models[mode]
+    template = _STRUCTURES.recall((key, mode)) if key is not None else None
+    if template is None:
+        template = _build_model(sys, simd, cstep)
+        if key is not None:
+            _STRUCTURES.remember((key, mode), template, template.nstates)
+    model = dataclasses.replace(template, system=sys, _local={})  # the structure's cache shared
+    if key is not None:
+        _keep_beside(sys, key, objects, mode, model)
+    return model
+
+
+class _Structures:
+    """Compiled models by content key, least recently used dropped first (thread-safe).
+
+    At most :data:`STRUCTURES` models and :data:`STRUCTURE_STATES` states in all (the
+    newest is always kept): a swarm's buffers are tens of MB.
+    """
+
+    def __init__(self):
+        self._items: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def recall(self, key):
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None:
+                self._items.move_to_end(key)
+                return hit[0]
+            return None
+
+    def remember(self, key, value, weight: int) -> None:
+        with self._lock:
+            self._items[key] = (value, weight)
+            self._items.move_to_end(key)
+            while len(self._items) > 1 and (
+                len(self._items) > STRUCTURES
+                or sum(w for _, w in self._items.values()) > STRUCTURE_STATES
+            ):
+                self._items.popitem(last=False)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+
+STRUCTURES = 32
+"""Most compiled models kept for reuse by content (:func:`compile_model`)."""
+STRUCTURE_STATES = 50_000
+"""Most states of the compiled models kept for reuse, together."""
+_STRUCTURES = _Structures()
+_BESIDE: dict[int, tuple] = {}
+"""``id(system) -> (weakref, content key, ids of its subsystems, {mode: model})``: the
+model last bound to a live system object, kept beside it (never on it)."""
+
+
+def _keep_beside(sys, key, objects, mode, model) -> None:
+    beside = _BESIDE.get(id(sys))
+    if beside is not None and beside[0]() is sys:
+        models = beside[3] if beside[1] == key and beside[2] == objects else {}
+        models[mode] = model
+        _BESIDE[id(sys)] = (beside[0], key, objects, models)
+        return
+    try:
+        ref = weakref.ref(sys)
+    except TypeError:  # not weakly referable: nothing kept beside it
+        return
+    _BESIDE[id(sys)] = (ref, key, objects, {mode: model})
+    weakref.finalize(sys, _BESIDE.pop, id(sys), None)
+
+
+def clear_models() -> None:
+    """Forget every compiled model kept for reuse (the next call builds afresh)."""
+    _STRUCTURES.clear()
+    _BESIDE.clear()
+
+
+def _build_model(sys, simd: bool, cstep) -> CompiledModel:
+    """A compiled model of ``sys`` (its structure: bound to a system by the caller)."""
+    from formation_blocks.engine.codegen import simd as _simd
+
     if isinstance(sys, Diagram):
         blocks = [symbolic_block(b) for b in sys.blocks]
         _notice_uncompiled(sys.blocks, blocks)
         wiring = sparse_wiring(sys)
         names = [b.name for b in sys.blocks]
+        name = sys.name
 
         @functools.cache
         def exact():
-            return compose(blocks, *wiring, name=sys.name, names=names)
+            return compose(blocks, *wiring, name=name, names=names)
 
         block = (
             compose(blocks, *wiring, name=sys.name, simd=_simd.batched, names=names)
@@ -1703,13 +1805,7 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
     model._cache["cstep"] = cstep
     if block.step is not None:
         model._cache["sampled_mask"] = _sampled_mask(sys, model.nstates)
-    try:
-        if not isinstance(cache, dict):
-            cache = {}
-            sys._formation_blocks_compiled = cache
-        cache[simd, cstep] = model
-    except AttributeError:
-        pass
+    model.system = None  # the structure holds no system: each call binds its own
     return model
 
 

@@ -561,8 +561,16 @@ def _compiler_command() -> list[str] | None:
     cc = os.environ.get("CC")
     if cc:
         return shlex.split(cc)
-    found = shutil.which("gcc") or shutil.which("cc")
+    path = os.environ.get("PATH", "")
+    if path not in _FOUND:  # a search of PATH per model call was a third of reusing a model
+        _FOUND.clear()
+        _FOUND[path] = shutil.which("gcc") or shutil.which("cc")
+    found = _FOUND[path]
     return [found] if found else None
+
+
+_FOUND: dict[str, str | None] = {}
+"""The compiler found on the last PATH searched."""
 
 
 def _compiler() -> tuple[list[str], str, str] | str:
