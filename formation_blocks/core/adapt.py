@@ -76,10 +76,12 @@ def system_key(sys) -> tuple | None:
     Parameters
     ----------
     sys : control.InputOutputSystem or Diagram
+        The system.
 
     Returns
     -------
     tuple or None
+        The key; None when some value it depends on cannot be read with certainty.
     """
     try:
         return _key(sys, {})
@@ -88,7 +90,17 @@ def system_key(sys) -> tuple | None:
 
 
 def system_objects(sys) -> tuple[int, ...]:
-    """``id`` of ``sys`` and of every system below it (what a parameter lookup holds)."""
+    """``id`` of ``sys`` and of every system below it (what a parameter lookup holds).
+
+    Parameters
+    ----------
+    sys : control.InputOutputSystem or Diagram
+        The system.
+
+    Returns
+    -------
+    tuple of int
+    """
     out = [id(sys)]
     for sub in getattr(sys, "blocks", None) or getattr(sys, "syslist", None) or ():
         out.extend(system_objects(sub))
@@ -141,7 +153,17 @@ _BLOCK_TOKENS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def block_token(block: SymbolicBlock) -> tuple:
-    """The content of a :class:`SymbolicBlock`: its functions, sizes, parameter layout."""
+    """The content of a :class:`SymbolicBlock`: its functions, sizes, parameter layout.
+
+    Parameters
+    ----------
+    block : SymbolicBlock
+        The block.
+
+    Returns
+    -------
+    tuple
+    """
     static = _BLOCK_TOKENS.get(block)
     if static is None:
         split = block.param_split

@@ -45,8 +45,15 @@ class Unprovable(Exception):
 
 
 class Same:
-    """An object compared by identity inside a key (whatever its own ``==`` does);
-    the key holds it, so its ``id`` is not reused while the key lives."""
+    """An object compared by identity inside a key (whatever its own ``==`` does).
+
+    The key holds it, so its ``id`` is not reused while the key lives.
+
+    Parameters
+    ----------
+    obj : object
+        The object.
+    """
 
     __slots__ = ("obj",)
 
@@ -77,7 +84,18 @@ class _Budget:
 
 
 def array_token(a: np.ndarray) -> tuple:
-    """``(dtype, shape, bytes or digest)`` of a numeric array."""
+    """``(dtype, shape, bytes or digest)`` of a numeric array.
+
+    Parameters
+    ----------
+    a : array_like
+        A numeric array (not of objects).
+
+    Returns
+    -------
+    tuple
+        Equal for arrays of equal dtype, shape and values (bit for bit).
+    """
     a = np.asarray(a)
     if a.dtype == object:
         raise Unprovable("object array")
@@ -94,6 +112,16 @@ def casadi_token(fun: ca.Function):
     """A CasADi function's content: a digest of ``serialize()``, once per object.
 
     A function that cannot be serialized (a Python callback inside) is its own token.
+
+    Parameters
+    ----------
+    fun : casadi.Function
+        The function.
+
+    Returns
+    -------
+    tuple
+        Equal for functions that serialize to the same bytes.
     """
     try:
         hit = _FUNCTION_TOKENS.get(fun)
@@ -117,7 +145,28 @@ _PLAIN = frozenset({tuple, list, dict, set, frozenset})
 
 
 def value_token(value, budget: _Budget | None = None, depth: int = 0):
-    """The content of ``value`` as a hashable key (raises :class:`Unprovable`)."""
+    """The content of ``value`` as a hashable key.
+
+    Parameters
+    ----------
+    value : object
+        Numbers, strings, arrays, containers, functions, modules, classes, and objects
+        with a ``__dict__`` of those.
+    budget : optional
+        The values read so far for one key (internal).
+    depth : int
+        Nesting level (internal).
+
+    Returns
+    -------
+    tuple
+        Equal for values of equal content.
+
+    Raises
+    ------
+    Unprovable
+        If the content cannot be read with certainty.
+    """
     budget = _Budget() if budget is None else budget
     budget.spend()
     if isinstance(value, _SCALARS):
@@ -222,7 +271,24 @@ def _names(code: types.CodeType, out: set) -> set:
 def function_token(fcn, budget: _Budget | None = None, depth: int = 0):
     """The content of a Python callable: code, defaults, closure cells, globals read.
 
-    Raises :class:`Unprovable` for a callable whose environment cannot be read.
+    Parameters
+    ----------
+    fcn : callable or None
+        A function, method, ``functools.partial`` or callable object.
+    budget : optional
+        The values read so far for one key (internal).
+    depth : int
+        Nesting level (internal).
+
+    Returns
+    -------
+    tuple or None
+        Equal for callables that compute the same from the same environment.
+
+    Raises
+    ------
+    Unprovable
+        If the callable's environment cannot be read with certainty.
     """
     budget = _Budget() if budget is None else budget
     if fcn is None:
