@@ -398,8 +398,9 @@ def run_timepts(diagram: Diagram, duration: float, output_step: float | None, dt
         raise ValueError(f"dt = {dt!r} must be a positive step in s")
     nvalues = diagram.nstates + len(diagram.outputs) + len(diagram.inputs)
     check_run_size(
-        diagram.nstates, nvalues, steps + 1, duration / (dt or DEFAULT_DT), diagram.name
-    )  # before anything is allocated
+        diagram.nstates, nvalues, steps + 1, duration / (dt or DEFAULT_DT), diagram.name,
+        interval_steps=output_step / (dt or DEFAULT_DT), ninputs=len(diagram.inputs),
+    )  # fmt: skip  # before anything is allocated
     timepts = np.linspace(0.0, duration, steps + 1)
     return timepts
 
@@ -589,6 +590,7 @@ def _run_group(plans, members, key, warn, models, out) -> None:
     if own_limits and key is not None and "|fleet_limits" not in key:
         key = f"{key}|fleet_limits"
     try:
+        check_run_duration(first.duration)  # before anything is built
         diagram, model = _model(first, models, key, own_limits)
         fixed = _fixed(first, diagram, model)
         if first.diagram is not None and any(_own_limits(plans[i]) for i in members):

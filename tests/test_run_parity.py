@@ -13,7 +13,6 @@ alone through ``Scenario.run``, and the two must agree to 1e-12 relative.
 from __future__ import annotations
 
 import json
-import typing
 
 import numpy as np
 import pytest
@@ -50,17 +49,14 @@ def _base(name: str) -> dict:
 
 
 def _literal_options(table: str, key: str) -> list:
-    """The options of a key typed ``Literal[...]`` in the schema, else []."""
+    """The options of a key with a fixed set of values (a Literal or a registry), else []."""
     from formation_blocks.scenario import model
 
     for cls in vars(model).values():
         if isinstance(cls, type) and model._TABLE_OF.get(cls) == table:
             info = model._fields(cls).get(key)
-            if info is None:
-                continue
-            for arg in (info.annotation, *typing.get_args(info.annotation)):
-                if typing.get_origin(arg) is typing.Literal:
-                    return list(typing.get_args(arg))
+            if info is not None:
+                return list(model._choices(info.annotation, info.metadata))
     return []
 
 

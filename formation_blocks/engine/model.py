@@ -1489,13 +1489,29 @@ def _timepts(timepts) -> tuple[np.ndarray, float | None]:
     return timepts, delta if even else None
 
 
-def check_run_size(nstates: int, nvalues: int, npts: float, nsteps: float, what: str) -> None:
+def check_run_size(
+    nstates: int,
+    nvalues: int,
+    npts: float,
+    nsteps: float,
+    what: str,
+    interval_steps: float = 0.0,
+    ninputs: int = 0,
+) -> None:
     """Refuse a run too large to hold or to finish, before anything is allocated.
 
     ``nvalues`` is the number of values stored per time point (states,
     outputs and inputs), ``npts`` the number of time points, ``nsteps`` the
-    number of fixed steps.
+    number of fixed steps, and ``interval_steps`` the most steps between two
+    output instants: past :data:`UNROLL` they are one CasADi ``mapaccum``,
+    which holds every step's state and inputs of the interval at once.
     """
+    values = [float(v) for v in (npts, nsteps, interval_steps)]
+    if not all(math.isfinite(v) for v in values):  # an overflowed size is a refusal
+        raise ValueError(
+            f"{what}: the run's size is not finite ({npts!r} time points, {nsteps!r} steps); "
+            "check the duration, output step and dt"
+        )
     nbytes = 8.0 * nvalues * npts
     if nbytes > MAX_BYTES:
         raise ValueError(
@@ -1508,12 +1524,23 @@ def check_run_size(nstates: int, nvalues: int, npts: float, nsteps: float, what:
             f"{what}: {nsteps:.3g} integration steps ({nstates} states) is more than the "
             f"{MAX_STEPS:.0e} one run may take; use a larger dt or a shorter duration"
         )
+    interval_bytes = 8.0 * interval_steps * (nstates + 3 * ninputs + 1)
+    if interval_steps > UNROLL and interval_bytes > MAX_BYTES:
+        raise ValueError(
+            f"{what}: {interval_steps:.3g} integration steps between two output instants "
+            f"would need {interval_bytes / 2**30:.3g} GiB in one step of the engine (limit "
+            f"{MAX_BYTES / 2**30:.0f} GiB); use a smaller output step"
+        )
 
 
 def _check_size(model: CompiledModel, timepts: np.ndarray, dt: float, runs: int = 1) -> None:
     nsteps = (timepts[-1] - timepts[0]) / dt
+    widest = float(np.max(np.diff(timepts), initial=0.0)) / dt if np.isfinite(dt) else 0.0
     nvalues = (model.nstates + model.noutputs + model.ninputs) * runs
-    check_run_size(model.nstates, nvalues, timepts.size, nsteps * runs, model.name)
+    check_run_size(
+        model.nstates, nvalues, timepts.size, nsteps * runs, model.name,
+        interval_steps=widest, ninputs=model.ninputs * runs,
+    )  # fmt: skip
 
 
 def _first_line(err: Exception) -> str:
