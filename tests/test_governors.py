@@ -148,6 +148,8 @@ def test_bad_requests_name_the_choice():
         governor_controller("per_vehicle")
     with pytest.raises(ValueError, match="GovernorSettings.horizon"):
         GovernorSettings(horizon=0)
+    with pytest.raises(ValueError, match="at most 200 intervals"):
+        GovernorSettings(horizon=10**6)  # refused before a plan of a million intervals is built
     with pytest.raises(ValueError, match="GovernorSettings.solver"):
         GovernorSettings(solver="gurobi")
     assert reference_stage("mpc", correction=False).kind == "thesis"

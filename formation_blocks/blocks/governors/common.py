@@ -81,11 +81,17 @@ class GovernorSettings:
 
 
 _SETTINGS_NUMBERS = tuple(f.name for f in fields(GovernorSettings) if f.name != "solver")
+MAX_HORIZON = 200
+"""Most intervals an MPC plan may have (8 by default): a bound before anything is built."""
+
 _SETTINGS_RULES = (
     _each(_SETTINGS_NUMBERS, lambda v: v > 0, "must be positive")
     + _each(["uncommanded_weight"], lambda v: v >= 1, "must be >= 1 (1 = no extra penalty)")
     + _each(["horizon", "replan_every"], lambda v: int(v) == v, "must be a whole number")
-)
+    + _each(["horizon"], lambda v: v <= MAX_HORIZON,
+            f"must be at most {MAX_HORIZON} intervals (the plan's QP grows with its square)")
+    + _each(["replan_every"], lambda v: v <= 10_000, "must be at most 10000 ticks")
+)  # fmt: skip
 _RULES[GovernorSettings] = _SETTINGS_RULES
 """GovernorSettings' rules, in the parameter classes' table (params.py): the same rules
 check a GovernorSettings and the values a governor block gets as call-time ``params``."""
