@@ -56,8 +56,10 @@ __all__ = [
     "thesis_record",
 ]
 
-GOLDEN_DIR = Path(__file__).resolve().parent.parent / "tests" / "golden"
-"""``tests/golden/`` of the source checkout (the studies install from ``analysis/``)."""
+GOLDEN_DIR = Path("tests") / "golden"
+"""The golden folder, relative to the current directory: run from the checkout's root
+(where ``tests/golden/`` is), or give the folder (``--dir``, ``folder=``). An
+installed package knows no checkout."""
 
 THIN = 10
 """Keep every THIN-th output sample of a trajectory (0.1 s at the 10 ms output step)."""
