@@ -94,14 +94,18 @@ def test_parameter_lookup_equals_python_controls_push():
 
 def test_a_model_built_afresh_with_equal_content_reuses_every_build():
     """run_formation builds a new diagram each call: its structure is built once."""
+    from formation_blocks.engine.codegen.cstep import step_stats
     from formation_blocks.engine.model import compile_stats
 
-    fb.run_formation(duration=1.0, correction=True, warn=False)
-    before = compile_stats()
+    fb.run_formation(duration=6.0, correction=True, warn=False)  # 600 steps: the C step tried
+    before, written = compile_stats(), step_stats()["generated"]
     first = compile_model(fb.formation_diagram(correction=True))
+    jac = first._cache["jac_x"]  # the step check's df/dx, built by the run above
     again = compile_model(fb.formation_diagram(correction=True))
-    run = fb.run_formation(duration=1.0, correction=True, warn=False)
+    run = fb.run_formation(duration=6.0, correction=True, warn=False, params={"kp": 2.0})
     assert compile_stats() == before  # nothing composed, no step built
+    assert step_stats()["generated"] == written  # no C source written again for a key
+    assert again._cache["jac_x"] is jac  # no Jacobian built again
     assert first._cache is again._cache and first.system is not again.system
     assert run.metrics["J_total"] > 0
     changed = compile_model(fb.formation_diagram(correction=False))  # another structure
