@@ -92,9 +92,19 @@ def add_sweep_options(parser: argparse.ArgumentParser) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
-    parser.add_argument("--out", required=True, help="output folder (results.zarr, figures)")
+    parser.add_argument(
+        "sweep", metavar="SWEEP.toml", nargs="?", default=None, help="the sweep file"
+    )
+    parser.add_argument("--out", default=None, help="output folder (results.zarr, figures)")
     add_sweep_options(parser)
+    parser.add_argument(
+        "--repair",
+        metavar="DIR",
+        default=None,
+        help="rebuild the damaged store in DIR: keep every run whose data still match their "
+        "checksums and run the others again (the sweep file is optional: the store's "
+        "manifest records the sweep)",
+    )
     parser.add_argument(
         "--no-figures", action="store_true", help="only the store, no figures or summary"
     )
@@ -164,11 +174,31 @@ def run_sweep(
 
 
 def main(args: argparse.Namespace) -> int:
-    if not Path(args.sweep).is_file():
+    from formation_blocks.sweeps.runner import check_store
+
+    repair = getattr(args, "repair", None)
+    if repair is not None:
+        if args.out is not None and Path(args.out) != Path(repair):
+            raise InputError(f"--out {args.out!r} and --repair {repair!r}: give one folder")
+        args.out = repair
+    elif args.sweep is None or args.out is None:
+        raise InputError(
+            "give the sweep file and --out DIR (formation-blocks sweep SWEEP.toml --out DIR), "
+            "or --repair DIR to repair a damaged store"
+        )
+    if args.sweep is not None and not Path(args.sweep).is_file():
         raise InputError(f"no sweep file {args.sweep!r}")
-    ds = run_sweep(args.sweep, args.out, args, figures=not args.no_figures)
-    done = int(ds["done"].sum())
-    print(f"{done} of {ds.sizes['run']} runs stored in {Path(args.out) / 'results.zarr'}")
+    ds = run_sweep(
+        args.sweep, args.out, args, figures=not args.no_figures, repair=repair is not None
+    )
+    report = check_store(args.out)
+    if report.problem is not None:
+        raise InputError(f"{Path(args.out) / 'results.zarr'}: {report.problem}")
+    missing = ds.sizes["run"] - report.runs_stored
+    print(
+        f"{report.runs_stored} of {ds.sizes['run']} runs stored in "
+        f"{Path(args.out) / 'results.zarr'}" + (f" ({missing} missing)" if missing else "")
+    )
     return 0
 
 

@@ -96,9 +96,13 @@ The store
     ``replicate`` and ``sample``. Vehicles past a run's n are NaN.
 
 Chunks of runs are Dask tasks; each finished chunk is written into its own
-zarr chunk (its ``done`` flags last), so the store is always consistent and
-``resume=True`` runs only what is missing: an interrupted sweep ends with
-the same dataset as an uninterrupted one.
+zarr chunk (its ``done`` flags last), then recorded with the checksum of every
+file it wrote in the store's manifest (:mod:`~formation_blocks.sweeps.manifest`).
+``resume=True`` checks the store against the manifest and runs what is missing
+or damaged: an interrupted sweep ends with the same dataset as an uninterrupted
+one. A store whose metadata is damaged is refused until ``repair=True``
+(``formation-blocks sweep --repair DIR``) rebuilds it. The store is created
+whole in a temporary folder and renamed into place.
 """
 
 from __future__ import annotations
@@ -110,7 +114,9 @@ import itertools
 import json
 import math
 import os
+import shutil
 import sys
+import tempfile
 import time
 import tomllib
 import warnings
@@ -123,6 +129,7 @@ from typing import Any
 import numpy as np
 
 from formation_blocks.run import _json, execute
+from formation_blocks.sweeps import manifest
 from formation_blocks.sweeps.addresses import SchedulerAddressError, check_scheduler_address
 
 __all__ = [
@@ -132,6 +139,7 @@ __all__ = [
     "SweepSpec",
     "load_sweep",
     "sweep",
+    "check_store",
     "run_chunk",
     "STORE_NAME",
     "DOFS",
@@ -167,7 +175,7 @@ TOP_KEYS = (
 SCALE_KEY = "trajectory.scale"
 _INERT_RUN_KEYS = ("run.name", "run.description")
 _QP_ONLY = ("solver", "h1", "h2", "h3", "h4", "h5", "h6", "slack_weight")
-_STORE_FORMAT = 1
+_STORE_FORMAT = manifest.FORMAT
 
 
 class SweepError(ValueError):
@@ -303,6 +311,33 @@ class SweepSpec:
             for key in axis.keys:
                 out[key] = values[axis.name]
         return out
+
+    def run_plan(self) -> list[str]:
+        """Every run's scenario overrides (JSON text), in run order: what run ``i`` is."""
+        values = self.axis_values()
+        names = [a.name for a in self.axes]
+        return [
+            json.dumps(self.overrides({n: values[n][i] for n in names}), sort_keys=True,
+                       default=str)
+            for i in range(len(self))
+        ]  # fmt: skip
+
+    def plan_hashes(self) -> tuple[str, str]:
+        """Hashes of the run plan in run order (the axis order included) and as a set.
+
+        Two sweeps with the first equal number the same runs the same way; with only
+        the second equal they hold the same runs numbered differently (axes reordered).
+        """
+        runs = self.run_plan()
+        common = json.dumps(
+            {"base": self.base, "trace_step": self.trace_step,
+             "axes": [a.name for a in self.axes]}, sort_keys=True, default=str
+        )  # fmt: skip
+        ordered = hashlib.sha256((common + "\n" + "\n".join(runs)).encode()).hexdigest()
+        common_set = json.dumps({"base": self.base, "trace_step": self.trace_step},
+                                sort_keys=True, default=str)  # fmt: skip
+        as_set = hashlib.sha256((common_set + "\n" + "\n".join(sorted(runs))).encode())
+        return ordered, as_set.hexdigest()
 
     def fingerprint(self) -> str:
         """A hash of everything that decides the runs and the store layout."""
@@ -956,12 +991,15 @@ BASE_PER_VEHICLE = ("J_r", "J_alpha")
 class _Store:
     """The zarr store of one sweep: created once, one region write per chunk."""
 
-    def __init__(self, path: Path, spec: SweepSpec, resume: bool):
+    def __init__(self, path: Path, spec: SweepSpec, resume: bool, repair: bool = False):
         self.path = path
         self.spec = spec
         self.resume = resume
+        self.repair = repair
         self.N = len(spec)
         self.fingerprint = spec.fingerprint()
+        self.plan, self.plan_set = spec.plan_hashes()
+        self.damaged = 0
         self.values = spec.axis_values()
         self.trace_times = np.round(np.arange(0.0, self._duration() + 1e-9, spec.trace_step), 9)
         self.vehicles = self._vehicles()
@@ -1071,32 +1109,69 @@ class _Store:
         return out
 
     def open(self) -> np.ndarray:
-        """Create the store (or check the existing one); returns the done flags."""
-        import xarray as xr
+        """Create the store, or verify the existing one; returns which runs are stored.
 
-        if self.path.exists():
-            if not self.resume:
+        A run counts as stored only when its chunk is in the manifest and every file of
+        that chunk matches its checksum; every other run is run (again).
+        """
+        manifest.clear_stale(self.path)
+        if not (self.path.exists() or self.path.is_symlink()):
+            if self.repair:
                 raise SweepError(
-                    f"{self.path} exists: pass --resume (resume=True) to continue that sweep, "
-                    "or choose another output folder"
+                    f"{self.path}: no store to repair; run the sweep without --repair"
                 )
-            try:
-                ds = xr.open_zarr(self.path)
-            except Exception as err:  # noqa: BLE001
-                raise SweepError(f"{self.path} is not a readable sweep store: {err}") from None
-            stored = ds.attrs.get("fingerprint")
-            if stored != self.fingerprint:
+            self._create()
+            return np.zeros(self.N, dtype=bool)
+        if not (self.resume or self.repair):
+            raise SweepError(
+                f"{self.path} exists: pass --resume (resume=True) to continue that sweep, "
+                "or choose another output folder"
+            )
+        report = manifest.inspect(self.path)
+        if report.header is None:
+            raise SweepError(
+                f"{self.path}: {report.problem}, so none of its runs can be trusted: run the "
+                "sweep into another folder, or delete the store and run it again"
+            )
+        self._check_plan(report.header)
+        if report.problem is not None:
+            if not self.repair:
                 raise SweepError(
-                    f"{self.path} holds another sweep (fingerprint {stored}, this one "
-                    f"{self.fingerprint}): --resume continues the same sweep only; choose "
-                    "another output folder"
+                    f"{self.path}: {report.problem}: the store's metadata is damaged; "
+                    f"'formation-blocks sweep --repair {self.path.parent}' rebuilds it and "
+                    "reruns only the damaged runs"
                 )
-            self.chunk = int(ds.attrs["chunk_size"])
-            self.known = set(ds.data_vars)
-            return np.asarray(ds["done"].values, dtype=bool)
-        import xarray as xr  # noqa: F811
+            self._rebuild(report)
+            report = manifest.inspect(self.path)
+            if report.problem is not None:  # pragma: no cover - a rebuilt store checks
+                raise SweepError(f"{self.path}: still damaged after the repair: {report.problem}")
+        self.chunk = int(report.header["chunk_size"])
+        self.known = set(report.arrays)
+        self.damaged = sum(b - a for a, b in report.damaged)
+        done = np.zeros(self.N, dtype=bool)
+        for a, b in report.good:
+            done[a:b] = True
+        return done
 
-        ds = self._template(self._fixed_vars()).assign_coords(self._coords())
+    def _check_plan(self, header: dict) -> None:
+        if header.get("plan") == self.plan:
+            return
+        if header.get("plan_set") == self.plan_set:
+            raise SweepError(
+                f"{self.path} holds the runs of this sweep numbered differently (its axes in "
+                f"the order {', '.join(header.get('axes', []))}; this sweep: "
+                f"{', '.join(a.name for a in self.spec.axes)}): --resume needs the same run "
+                "plan; give the axes in the stored order, or choose another output folder"
+            )
+        raise SweepError(
+            f"{self.path} holds another sweep (plan {str(header.get('plan'))[:16]}, this one "
+            f"{self.plan[:16]}): --resume continues the same sweep only; choose another "
+            "output folder"
+        )
+
+    def _dataset(self, extra: dict[str, tuple] | None = None):
+        ds = self._template({**self._fixed_vars(), **(extra or {})})
+        ds = ds.assign_coords(self._coords())
         ds.attrs.update(
             {
                 "title": f"formation-blocks sweep {self.spec.name}",
@@ -1111,10 +1186,92 @@ class _Store:
         )
         for name in self.values:
             ds[name].attrs["axis"] = "sweep axis" if name not in ("sample", "replicate") else ""
+        return ds
+
+    @staticmethod
+    def _array_specs(names: dict[str, tuple]) -> dict[str, list]:
+        return {
+            k: [list(dims), "object" if dtype is object else np.dtype(dtype).name, fill]
+            for k, (dims, dtype, fill) in names.items()
+        }
+
+    def _build(self, extra: dict[str, tuple] | None = None) -> tuple[Path, Path]:
+        """A whole new store in a temporary folder beside ``path``: (folder, store)."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        ds.to_zarr(self.path, mode="w-", compute=False, encoding=self._encoding(ds), zarr_format=2)
-        self.known = set(ds.data_vars)
-        return np.zeros(self.N, dtype=bool)
+        folder = Path(
+            tempfile.mkdtemp(
+                prefix=f".{self.path.name}{manifest.CREATING}{os.getpid()}-", dir=self.path.parent
+            )
+        )
+        try:
+            target = folder / self.path.name
+            ds = self._dataset(extra)
+            ds.to_zarr(target, mode="w-", compute=False, encoding=self._encoding(ds),
+                       zarr_format=2)  # fmt: skip
+            self.known = set(ds.data_vars)
+            header = {
+                "kind": "store",
+                "format": manifest.FORMAT,
+                "plan": self.plan,
+                "plan_set": self.plan_set,
+                "axes": [a.name for a in self.spec.axes],
+                "runs": self.N,
+                "chunk_size": self.chunk,
+                "sweep": json.dumps(  # text: the manifest's records sort their keys
+                    {
+                        **self.spec.as_dict(),
+                        "name": self.spec.name,
+                        "description": self.spec.description,
+                    },
+                    default=str,
+                ),  # fmt: skip
+                "arrays": self._array_specs({**self._fixed_vars(), **(extra or {})}),
+                "files": manifest.static_files(target, self.known),
+            }
+            manifest.append(target, header)
+        except BaseException:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+        return folder, target
+
+    def _create(self) -> None:
+        folder, target = self._build()
+        try:
+            _publish(target, self.path)
+        except OSError as err:
+            raise SweepError(
+                f"{self.path} could not be put in place ({err.strerror}): another sweep may be "
+                "writing into this folder; choose another output folder"
+            ) from None
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+
+    def _rebuild(self, report: manifest.StoreReport) -> None:
+        """Replace a damaged store by a new one holding its runs that still check."""
+        self.chunk = int(report.header["chunk_size"])
+        fixed = self._fixed_vars()
+        extra = {}
+        for name, (dims, dtype, fill) in report.arrays.items():
+            if name not in fixed:
+                extra[name] = (tuple(dims), object if dtype == "object" else np.dtype(dtype), fill)
+        folder, target = self._build(extra)
+        try:
+            for (a, b), files in sorted(report.good.items()):
+                for rel, want in files.items():
+                    if want is None:
+                        (target / rel).unlink(missing_ok=True)
+                        continue
+                    data = (self.path / rel).read_bytes()
+                    if manifest.digest(data) != want:  # changed since it was checked
+                        break
+                    (target / rel).parent.mkdir(parents=True, exist_ok=True)
+                    (target / rel).write_bytes(data)
+                else:
+                    manifest.append(target, {"kind": "chunk", "runs": [a, b], "files": files})
+            manifest.exchange(target, self.path)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        self._group = None
 
     def _add(self, names: dict[str, tuple]) -> None:
         new = {k: v for k, v in names.items() if k not in self.known}
@@ -1124,9 +1281,19 @@ class _Store:
 
         ds = self._template(new)
         ds.attrs.update(zarr.open_group(self.path, mode="r").attrs.asdict())  # kept, not wiped
-        ds.to_zarr(self.path, mode="a", compute=False, encoding=self._encoding(ds))
+        with warnings.catch_warnings():  # consolidation walks into manifest/, past the journal
+            warnings.filterwarnings("ignore", message="Object at journal.jsonl is not recognized")
+            ds.to_zarr(self.path, mode="a", compute=False, encoding=self._encoding(ds))
         self.known |= set(new)
         self._group = None
+        manifest.append(
+            self.path,
+            {
+                "kind": "metadata",
+                "arrays": self._array_specs(new),
+                "files": manifest.static_files(self.path, self.known),
+            },
+        )
 
     def _arrays(self) -> dict:
         """The store's zarr arrays by name, opened once (metadata is read from disk per open)."""
@@ -1134,14 +1301,16 @@ class _Store:
 
         if getattr(self, "_group", None) is None:
             group = zarr.open_group(self.path, mode="r+")
-            self._group = {name: arr for name, arr in group.arrays()}
+            self._group = {name: group[name] for name in sorted(self.known)}
         return self._group
 
     def write(self, result: dict) -> None:
-        """One finished chunk: its data, then its done flags (so a crash never half-counts).
+        """One finished chunk: its data, its done flags, then its manifest record.
 
         The chunk covers whole zarr chunks, so every write replaces whole
-        chunk files (atomically, one file each) and never mixes two tasks.
+        chunk files (atomically, one file each) and never mixes two tasks. Only
+        the manifest record, appended last with the files' checksums, makes the
+        chunk's runs count as stored.
         """
         start, stop = result["start"], result["stop"]
         count = stop - start
@@ -1166,6 +1335,52 @@ class _Store:
             data[k] = values
         _write_all([(group[k], values) for k, values in data.items()], start, stop)
         group["done"][start:stop] = np.ones(count, dtype=bool)
+        index = start // self.chunk
+        files = {}
+        for k in sorted(self.known):
+            rel = f"{k}/" + ".".join([str(index)] + ["0"] * (group[k].ndim - 1))
+            files[rel] = manifest.file_digest(self.path / rel)
+        manifest.append(self.path, {"kind": "chunk", "runs": [start, stop], "files": files})
+
+
+def _publish(built: Path, path: Path) -> None:
+    """Move a store built whole in a temporary folder into place (fails if one is there)."""
+    os.rename(built, path)
+
+
+def check_store(out: str | os.PathLike) -> manifest.StoreReport:
+    """Check ``out/results.zarr`` against its manifest.
+
+    Parameters
+    ----------
+    out : path
+        The sweep's output folder.
+
+    Returns
+    -------
+    formation_blocks.sweeps.manifest.StoreReport
+        ``runs_stored`` (runs whose every chunk file checks), ``damaged`` chunks, and
+        ``problem``: damage to the schema or metadata (None when there is none).
+    """
+    return manifest.inspect(Path(out).expanduser() / STORE_NAME)
+
+
+def _spec_of_store(path: Path) -> SweepSpec:
+    """The sweep recorded in a store's manifest."""
+    report = manifest.inspect(path)
+    if report.header is None:
+        what = "no store" if not path.exists() else report.problem
+        raise SweepError(
+            f"{path}: {what}, so it cannot be repaired from itself: give the sweep file, or "
+            "run the sweep into another folder"
+        )
+    data = json.loads(report.header["sweep"])
+    base_name = data.pop("base_name")
+    if set(data.get("random", {})) <= {"samples", "seed"}:  # no random axis
+        data.pop("random", None)
+    if data.get("chunk_size") is None:
+        data.pop("chunk_size", None)
+    return replace(load_sweep(data), base_name=base_name)
 
 
 def _write_all(arrays: list, start: int, stop: int) -> None:
@@ -1370,12 +1585,13 @@ def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
 
 
 def sweep(
-    spec: str | os.PathLike | Mapping | SweepSpec,
+    spec: str | os.PathLike | Mapping | SweepSpec | None,
     out: str | os.PathLike,
     scheduler=None,
     workers: int | None = None,
     resume: bool = False,
     progress: bool | None = None,
+    repair: bool = False,
 ):
     """Run a parameter sweep into ``out/results.zarr`` and return the dataset.
 
@@ -1399,8 +1615,15 @@ def sweep(
         Worker processes of the local cluster (1: run in this process).
     resume : bool
         Continue the sweep already in ``out``: only the runs not yet stored are run.
+        The store is checked against its manifest first: a run whose data are
+        missing, unreadable or fail their checksum is run again; a store whose
+        schema or metadata is damaged is refused (see ``repair``).
     progress : bool, optional
         Show a progress bar (default: when stderr is a terminal).
+    repair : bool
+        Rebuild a damaged store: a new store holding every chunk of runs that still
+        matches its checksums, then the other runs run again (``spec`` may be None:
+        the sweep recorded in the store's manifest).
 
     Returns
     -------
@@ -1410,11 +1633,17 @@ def sweep(
     Raises
     ------
     SweepError
-        For a bad sweep, an existing store without ``resume``, or a store of
-        another sweep.
+        For a bad sweep, an existing store without ``resume``, a store of another
+        sweep or of this one numbered differently, or a damaged store without
+        ``repair``.
     """
     import xarray as xr
 
+    out = Path(out).expanduser()
+    if spec is None:
+        if not repair:
+            raise SweepError("no sweep given: name a sweep file (only a repair reads the store's)")
+        spec = _spec_of_store(out / STORE_NAME)
     spec = load_sweep(spec)
     if workers is not None and workers < 1:
         raise SweepError(f"workers = {workers}: give at least 1")
@@ -1423,8 +1652,7 @@ def sweep(
             scheduler = check_scheduler_address(scheduler)
         except SchedulerAddressError as err:
             raise SweepError(str(err)) from None
-    out = Path(out).expanduser()
-    store = _Store(out / STORE_NAME, spec, resume)
+    store = _Store(out / STORE_NAME, spec, resume, repair)
     done = store.open()
     todo = [(a, b) for a, b in store.chunks() if not done[a:b].all()]
     already = int(done.sum())
@@ -1459,6 +1687,8 @@ def sweep(
         store_write_seconds=stats["write_seconds"],
         worker_processes=len(stats["pids"]),
         chunk_size=store.chunk,
+        runs_damaged=store.damaged,
+        runs_stored=check_store(out).runs_stored,
     )
     _write_info(out / "sweep.json", info)
     return xr.open_zarr(out / STORE_NAME)
