@@ -102,10 +102,10 @@ FACTORIES: dict[str, Spec] = {
     ),
     "formation_blocks.blocks.reference.reference_controller": Spec(linearize=False),
     "formation_blocks.blocks.trajectory.reference_trajectory": Spec(),
-    "formation_blocks.blocks.governors.governor_controller": Spec(
+    "formation_blocks.blocks.governors.one_step.governor_controller": Spec(
         lambda: {"kind": "anti_windup+regularized"}, linearize=False
     ),
-    "formation_blocks.blocks.governors.mpc_governor": Spec(linearize=False),
+    "formation_blocks.blocks.governors.mpc.mpc_governor": Spec(linearize=False),
     # the example systems the documentation draws (a QP inside: no FD comparison)
     "formation_blocks.blocks.reference.reference_controller_structure": Spec(linearize=False),
     # its NumPy blocks are traced into CasADi: exact AD through the QP's active set, which
