@@ -60,6 +60,9 @@ from formation_blocks.core.tables import markdown_table
 from formation_blocks.engine.model import DEFAULT_DT
 from formation_blocks.formation import formation_diagram
 from formation_blocks.metrics import (
+    COMPLETION_POSITION_TOL,
+    HONEST_KEYS,
+    HONEST_UNITS,
     MANOEUVRE_KEYS,
     MANOEUVRE_UNITS,
     QP_SLACK_TOL,
@@ -556,9 +559,76 @@ def _run_summary(run: FormationRun) -> dict:
         .tolist(),
         "J_alpha": list(m["J_alpha"]),
         **{k: m[k] for k in MANOEUVRE_KEYS},
+        **{k: m[k] for k in HONEST_KEYS},
         "alpha_contr_end": float(signal(r, "xi_c[3]")[-1]),
         "alpha_r_end": float(signal(r, "xi_r[3]")[-1]),
     }
+
+
+CLAIM_TOL = 1e-6
+"""A correction component counts as used when max |c_a| exceeds this [m/s^2, rad/s^2]."""
+
+
+def thesis_claims(with_c: dict, without_c: dict, consensus: dict) -> list[dict]:
+    """Each claim of the thesis about Chapter 5, checked against these runs.
+
+    Parameters
+    ----------
+    with_c, without_c : dict
+        The run summaries (:func:`chapter5_summary`'s ``with_correction`` ...).
+    consensus : dict
+        Its ``consensus`` block (the networked run).
+
+    Returns
+    -------
+    list of dict
+        ``claim``, ``source`` (where the thesis says it), ``status``
+        (``reproduced``, ``refuted`` or ``untested``), ``measure`` and ``value``
+        (the number behind the status; None when untested).
+    """
+    factor = without_c["J_total"] / with_c["J_total"] if with_c["J_total"] > 0 else None
+    c_a = dict(zip(["x", "y", "z", "alpha", "beta", "gamma"], with_c["max_abs_c_a"], strict=True))
+    others = {k: v for k, v in c_a.items() if k not in ("z", "alpha")}
+    worst = max(others, key=others.get)
+    grows = consensus.get("J_alpha_grows_with_hops")
+
+    def claim(text, source, ok, measure, value):
+        status = "untested" if ok is None else "reproduced" if ok else "refuted"
+        return {"claim": text, "source": source, "status": status, "measure": measure,
+                "value": value}  # fmt: skip
+
+    return [
+        claim("J_total is far lower with the reference correction", "Section 5.5.3, Fig. 5.18",
+              factor is not None and factor > 1, "J_total without / with", factor),
+        claim("the correction improves position keeping against the commanded motion",
+              "abstract, Chapter 6", with_c["J_cmd"] < without_c["J_cmd"],
+              "J_cmd with / without (vehicles against xi^r)",
+              with_c["J_cmd"] / without_c["J_cmd"]),
+        claim("with correction the formation shape stays recognisable throughout",
+              "Section 5.5.2, Fig. 5.12", with_c["shape_error_max"] <= COMPLETION_POSITION_TOL,
+              "largest distance from the shape after the best rigid fit, with [m]",
+              with_c["shape_error_max"]),
+        claim("without correction the formation forms again once the climb stops",
+              "Section 5.5.1, Fig. 5.9d",
+              without_c["shape_error_final"] <= COMPLETION_POSITION_TOL,
+              "RMS distance from the shape after the best rigid fit at the end, without [m]",
+              without_c["shape_error_final"]),
+        claim("the required accelerations stay within the corridor (3.65)-(3.66)",
+              "Section 5.5.2, Figs. 5.13-5.14", with_c["max_limit_violation"] <= 1e-6,
+              "largest excess of any vehicle at its own limits (C6 point velocity), "
+              "with [m/s^2]", with_c["max_limit_violation"]),
+        claim("the correction limits only z and alpha", "Section 5.5.2, Figs. 5.15-5.17",
+              others[worst] <= CLAIM_TOL, f"max |c_a| of another component ({worst})",
+              others[worst]),
+        claim("vehicles further from the virtual leader track its alpha worse",
+              "Section 5.3, Figs. 5.6-5.7", grows, "J_alpha grows with hops (networked)",
+              consensus.get("mean_J_alpha_by_hops")),
+        claim("the framework is independent of the quadrotor (other vehicle types)",
+              "abstract, Chapter 6", None, "not run by this study", None),
+        claim("the distributed approach is robust to changes of the communication network "
+              "and to agent failures", "abstract, Chapter 6", None,
+              "not run by this study (see the network study)", None),
+    ]  # fmt: skip
 
 
 def _conventions(runs: Chapter5Runs, overrides: dict) -> dict:
@@ -698,6 +768,7 @@ def chapter5_summary(
         if with_c["J_total"] > 0
         else None,
         "consensus": consensus,
+        "claims": thesis_claims(with_c, without_c, consensus),
         **{k: hover_summary[k] for k in HOVER_KEYS},
         "hover": {
             "products": "hover/ (the hover study's own summary.json and figures)",
@@ -719,6 +790,7 @@ def chapter5_summary(
             "max_abs_c_a": "m/s^2 (x, y, z), rad/s^2 (alpha, beta, gamma)",
             "timing": "s (wall clock)",
             **MANOEUVRE_UNITS,
+            **HONEST_UNITS,
         },
     }
     return jsonable(summary)
@@ -745,10 +817,21 @@ def format_table(summary: dict) -> str:
     lines += _table(
         ["quantity", "without correction", "with correction"],
         [
-            ["J_total [m s]", off["J_total"], on["J_total"]],
+            ["J_total (5.14), the thesis's measure [m s]", off["J_total"], on["J_total"]],
+            *[[f"  J_total, {a} part [m s]", b, c] for a, b, c in
+              zip("xyz", off["J_axes"], on["J_axes"], strict=True)],
+            ["J_cmd, vehicles against xi^r [m s]", off["J_cmd"], on["J_cmd"]],
+            *[[f"  J_cmd, {a} part [m s]", b, c] for a, b, c in
+              zip("xyz", off["J_cmd_axes"], on["J_cmd_axes"], strict=True)],
+            ["shape error after rigid fit, max [m]", off["shape_error_max"],
+             on["shape_error_max"]],
+            ["shape error after rigid fit, at the end [m]", off["shape_error_final"],
+             on["shape_error_final"]],
             ["max position error [m]", off["max_position_error"], on["max_position_error"]],
-            ["max limit violation [m/s^2]", off["max_limit_violation"],
+            ["max limit violation, every vehicle [m/s^2]", off["max_limit_violation"],
              on["max_limit_violation"]],
+            ["max limit violation, box corners [m/s^2]", off["max_limit_violation_box"],
+             on["max_limit_violation_box"]],
             ["QP infeasible steps", off["qp_infeasible_steps"], on["qp_infeasible_steps"]],
             ["J_ref, lag behind xi^r [m s]", off["J_ref"], on["J_ref"]],
             ["completion time [s]", off["completion_time"], on["completion_time"]],
@@ -757,7 +840,12 @@ def format_table(summary: dict) -> str:
     )  # fmt: skip
     lines.append("")
     lines.append(f"improvement factor J_total(without) / J_total(with) = "
-                 f"{_g(summary['improvement_factor'])}")  # fmt: skip
+                 f"{_g(summary['improvement_factor'])}; against the command, "
+                 f"J_cmd(without) / J_cmd(with) = {_g(off['J_cmd'] / on['J_cmd'])}")  # fmt: skip
+    lines += ["", "Thesis claims", ""]
+    lines += _table(["status", "claim (where)", "measure", "value"],
+                    [[c["status"], f"{c['claim']} ({c['source']})", c["measure"],
+                      _claim_value(c["value"])] for c in summary.get("claims", ())])  # fmt: skip
     c = summary["consensus"]
     links = c["links"]
     lines += [
@@ -857,6 +945,14 @@ def format_summary(summary: dict) -> str:
     out += ["", "## Figures", ""]
     out += _table(["file", "shows"], [[k, v] for k, v in summary["figures"].items()])
     return "\n".join(out) + "\n"
+
+
+def _claim_value(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, dict):
+        return ", ".join(f"{k}: {_g(v, 3)}" for k, v in value.items())
+    return _g(value)
 
 
 def _short(value) -> str:

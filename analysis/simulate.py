@@ -53,6 +53,7 @@ from matplotlib.figure import Figure
 from formation_blocks.core.tables import markdown_table
 from formation_blocks.engine.model import SimulationError
 from formation_blocks.metrics import (
+    HONEST_UNITS,
     MANOEUVRE_UNITS,
     formation_performance,
     position_errors,
@@ -126,6 +127,7 @@ def summarize(scenario: Scenario, result: FormationRun, total_seconds: float) ->
                 "max_limit_violation": "m/s^2",
                 "qp_infeasible_steps": "output instants",
                 **MANOEUVRE_UNITS,
+                **HONEST_UNITS,
             },
             "conventions": scenario.conventions(),
             "timing": {
@@ -184,6 +186,10 @@ def _setup_rows(summary: dict) -> list[tuple[str, str]]:
     ]
 
 
+def _numbers(values) -> str:
+    return "n/a" if values is None else ", ".join(_number(v) for v in values)
+
+
 def _number(value) -> str:
     return "n/a" if value is None else f"{value:.6g}"
 
@@ -206,9 +212,26 @@ def format_summary(summary: dict, markdown: bool = True) -> str:
     lines += markdown_table(
         ["metric", "value", "unit"],
         [
-            ["J_total (5.14)", _number(m["J_total"]), "m s"],
+            ["J_total (5.14), the thesis's measure", _number(m["J_total"]), "m s"],
+            ["J_total x, y, z parts", _numbers(m.get("J_axes")), "m s"],
+            ["J_cmd (vehicles against the commanded frame xi^r)", _number(m.get("J_cmd")), "m s"],
+            ["J_cmd x, y, z parts", _numbers(m.get("J_cmd_axes")), "m s"],
+            [
+                "shape error after the best rigid fit: max, at the end",
+                f"{_number(m.get('shape_error_max'))}, {_number(m.get('shape_error_final'))}",
+                "m",
+            ],
             ["max position error after 0.5 s", _number(m["max_position_error"]), "m"],
-            ["max limit violation", _number(m["max_limit_violation"]), "m/s²"],
+            [
+                "max limit violation, every vehicle at its own limits (C6 point velocity)",
+                _number(m["max_limit_violation"]),
+                "m/s²",
+            ],
+            [
+                "max limit violation, bounding-box corners (the run's convention)",
+                _number(m.get("max_limit_violation_box")),
+                "m/s²",
+            ],
             ["QP infeasible instants", str(m["qp_infeasible_steps"]), "of the output samples"],
             ["J_ref (lag of xi_contr behind xi^r)", _number(m.get("J_ref")), "m s"],
             [completion, _number(m.get("completion_time")), "s"],
@@ -344,10 +367,12 @@ def accel_corridor_figure(scenario: Scenario, result: FormationRun) -> Figure:
             handles.setdefault(label, handle)
     fig.legend(handles.values(), handles.keys(), loc="outside lower center", ncol=3)
     state = "on" if scenario.correction.enabled else "off"
-    violation = result.metrics["max_limit_violation"]
+    box = result.metrics.get("max_limit_violation_box", float("nan"))
+    vehicles = result.metrics["max_limit_violation"]
     fig.suptitle(
-        f"{plain_text(scenario.name)}: required acceleration and limits (correction {state}; "
-        f"largest violation {violation:.3g} m/s²)"
+        f"{plain_text(scenario.name)}: required acceleration and limits at the box corners "
+        f"(correction {state})\nlargest violation here {box:.3g} m/s², "
+        f"at any vehicle's own limits {vehicles:.3g} m/s²"
     )
     return fig
 

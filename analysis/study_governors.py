@@ -36,6 +36,7 @@ from formation_blocks.blocks.shapes import circle, grid
 from formation_blocks.blocks.trajectory import THESIS_TRAJECTORY, PiecewiseConstantTrajectory
 from formation_blocks.core.adapt import symbolic_block
 from formation_blocks.metrics import (
+    HONEST_UNITS,
     MANOEUVRE_UNITS,
     formation_performance,
     reference_lag,
@@ -151,9 +152,13 @@ def run_one(kind: str, name: str) -> dict:
         "completion_time": m["completion_time"],
         "final_pose_error": m["final_pose_error"],
         "max_limit_violation": m["max_limit_violation"],
+        "max_limit_violation_box": m["max_limit_violation_box"],
         "max_vehicle_limit_violation": vehicle_limit_violation(
             r, info["quad_params"], info["limits_velocity"]
         )["max"],
+        "J_cmd": m["J_cmd"],
+        "J_axes": m["J_axes"],
+        "shape_error_max": m["shape_error_max"],
         "max_abs_c_a": float(np.abs(signal(r, "c_a", 6)).max()),
         "turn_and_climb_done_by_16s": bool(turned.all() and climbed.all()),
         "cpu_s": cpu,
@@ -176,7 +181,11 @@ def _goal(rows: list[dict]) -> dict:
         ratio = r["cpu_s"] / base["cpu_s"]
         checks = {
             "completes_by_16s": r["turn_and_climb_done_by_16s"],
-            "within_limits": max(r["max_limit_violation"], r["max_vehicle_limit_violation"])
+            "within_limits": max(
+                r["max_limit_violation"],
+                r["max_limit_violation_box"],
+                r["max_vehicle_limit_violation"],
+            )
             <= GOAL["max_violation"],
             "J_total_12s_at_most_100": r["J_total_12s"] <= GOAL["J_total_12s_max"],
             "cost_within_3x_thesis": ratio <= GOAL["cost_ratio_max"],
@@ -275,17 +284,19 @@ def _md(summary: dict) -> str:
                      f"({g(c['cost_ratio'])}) | **{g(c['met'])}** |")  # fmt: skip
     lines += ["", "## Every run", "",
               "| manoeuvre | governor | n | J_total 0.5-12 s [m s] | J_total 0.5-20 s [m s] | "
-              "J_ref [m s] | completion [s] | max violation box / vehicles [m/s^2] | "
+              "J_ref [m s] | J_cmd [m s] | shape error max [m] | completion [s] | "
+              "max violation box / vehicles [m/s^2] | "
               "CPU per step [ms] | MPC solve mean / max [ms], failures |",
-              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in summary["runs"]:
         mpc = ""
         if "mpc_solve_ms_mean" in r:
             mpc = f"{g(r['mpc_solve_ms_mean'])} / {g(r['mpc_solve_ms_max'])}, {r['mpc_failures']}"
         lines.append(
             f"| {r['manoeuvre']} | {r['governor']} | {r['n']} | {g(r['J_total_12s'])} | "
-            f"{g(r['J_total'])} | {g(r['J_ref'])} | {g(r['completion_time'])} | "
-            f"{g(r['max_limit_violation'])} / {g(r['max_vehicle_limit_violation'])} | "
+            f"{g(r['J_total'])} | {g(r['J_ref'])} | {g(r['J_cmd'])} | "
+            f"{g(r['shape_error_max'])} | {g(r['completion_time'])} | "
+            f"{g(r['max_limit_violation_box'])} / {g(r['max_limit_violation'])} | "
             f"{g(r['cpu_ms_per_step'])} | {mpc} |"
         )
     lines += ["", "Figures: `pareto.png`, `thesis_20s_reference.png`.", ""]
@@ -324,8 +335,9 @@ def run(out_dir, manoeuvres=MANOEUVRES, governors=None, quiet: bool = False) -> 
                 "J_total_12s": "m s",
                 "J_total": "m s",
                 "J_ref_12s": "m s",
-                "max_limit_violation": "m/s^2 (bounding-box extremes d_max, d_min)",
-                "max_vehicle_limit_violation": "m/s^2 (every vehicle's desired offset)",
+                "max_vehicle_limit_violation": "m/s^2 (every vehicle's desired offset, "
+                "the run's own limits convention)",
+                **HONEST_UNITS,
                 "cpu_ms_per_step": "ms of CPU per 10 ms output step",
                 "mpc_solve_ms_mean": "ms of CPU per plan QP (data + solve)",
                 **MANOEUVRE_UNITS,

@@ -56,7 +56,11 @@ SAME_TOL = 1e-6
 METRICS = {
     "J_total": ("J_total", "m s", "formation error J_total (5.14)"),
     "max_position_error": ("max |r_i^d - r_i|", "m", "largest position error after 0.5 s"),
-    "max_limit_violation": ("max limit violation", "m/s^2", "largest acceleration-limit excess"),
+    "max_limit_violation": (
+        "max limit violation",
+        "m/s^2",
+        "largest excess of any vehicle over its own limits",
+    ),
     "qp_infeasible_steps": ("QP infeasible instants", "", "instants the QP missed the limits"),
     "lag_alpha": ("final alpha lag |alpha^r - alpha_c|", "rad", "turn not flown at the end"),
     "lag_position": ("final position lag |r^r - r_c|", "m", "distance not flown at the end"),

@@ -54,7 +54,13 @@ from formation_blocks.core.diagram import Diagram, merged_params
 from formation_blocks.core.resolve import leaf_systems
 from formation_blocks.engine.nogc import without_gc
 
-__all__ = ["formation_diagram", "formation_system", "formation_initial_state", "LINK_MODES"]
+__all__ = [
+    "formation_diagram",
+    "formation_system",
+    "formation_initial_state",
+    "vehicle_constants",
+    "LINK_MODES",
+]
 
 LINK_MODES = ("ideal", "networked")
 
@@ -472,6 +478,40 @@ def _vehicle_values(i: int, veh) -> dict:
             values.setdefault(key, value)
             where.setdefault(key, leaf.name)
     return values
+
+
+def vehicle_constants(diagram: Diagram, params: dict | None = None) -> list:
+    """Each vehicle's QuadrotorParams in a run of ``diagram`` with call-time ``params``.
+
+    Resolved as the run resolves them (docs/params.md): at call time, then in
+    the diagram's params, ``vehicle<i>.m`` before ``m``; the fleet's
+    ``quad_params`` for a name neither gives.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        A model from :func:`formation_diagram`.
+    params : dict, optional
+        The run's call-time params.
+
+    Returns
+    -------
+    list of QuadrotorParams
+        Vehicle 1 first.
+    """
+    base = diagram.info.get("quad_params") or QuadrotorParams()
+    levels = [d for d in (params or {}, diagram.params) if d]
+    out = []
+    for i in range(1, diagram.info["n"] + 1):
+        values = {}
+        for name in _QUAD_FIELDS:
+            for level in levels:
+                scoped = f"vehicle{i}.{name}"
+                if scoped in level or name in level:
+                    values[name] = float(level[scoped] if scoped in level else level[name])
+                    break
+        out.append(dataclasses.replace(base, **values))
+    return out
 
 
 def _check_vehicle_params(vehicle_params, n: int, factory) -> dict:

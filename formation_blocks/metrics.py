@@ -30,7 +30,11 @@ __all__ = [
     "final_pose_error",
     "manoeuvre_metrics",
     "vehicle_limit_violation",
+    "shape_error",
+    "commanded_performance",
+    "uncommanded_rotation",
     "MANOEUVRE_KEYS",
+    "HONEST_KEYS",
     "QP_SLACK_TOL",
     "COMPLETION_POSITION_TOL",
     "COMPLETION_ATTITUDE_TOL",
@@ -67,6 +71,35 @@ MANOEUVRE_UNITS = {
     "completion_tolerance_rad": "rad",
 }
 """Units of the :data:`MANOEUVRE_KEYS`, for summaries."""
+
+HONEST_KEYS = (
+    "max_limit_violation_box",
+    "J_axes",
+    "J_cmd",
+    "J_cmd_axes",
+    "shape_error_max",
+    "shape_error_mean",
+    "shape_error_final",
+    "uncommanded_rotation_max",
+    "uncommanded_rotation_final",
+)
+"""Keys :func:`run_metrics` adds beside J_total and J_ref, measures a controller that
+refuses the manoeuvre cannot pass: see each function."""
+HONEST_UNITS = {
+    "max_limit_violation": "m/s^2 (every vehicle against its own limits, C6 point velocity)",
+    "max_limit_violation_box": "m/s^2 (the bounding-box corners d_max, d_min, run's convention)",
+    "J_axes": "m s (J_total split into x, y, z)",
+    "J_cmd": "m s (vehicles against the commanded frame xi^r, from 0.5 s)",
+    "J_cmd_axes": "m s (J_cmd split into x, y, z)",
+    "shape_error_max": "m (largest vehicle distance from the shape after the best rigid fit, "
+    "from 0.5 s)",
+    "shape_error_mean": "m (time mean of the RMS distance after the best rigid fit, from 0.5 s)",
+    "shape_error_final": "m (RMS distance after the best rigid fit, last sample)",
+    "uncommanded_rotation_max": "rad (largest |angle of xi_contr| about an axis xi^r never "
+    "turns, whole run; 0 when every axis is commanded)",
+    "uncommanded_rotation_final": "rad (the same at the last sample)",
+}
+"""Units and meaning of the :data:`HONEST_KEYS` and of ``max_limit_violation``."""
 
 
 def signal(response, name: str, size: int | None = None) -> np.ndarray:
@@ -174,6 +207,7 @@ def formation_performance(response, start: float = J_START, end: float | None = 
     -------
     dict
         ``J_r`` (list, per vehicle [m s]), ``J_total`` [m s],
+        ``J_axes`` (J_total's share of x, y and z [m s], summing to it),
         ``J_r_over_time`` (n x len(time), the running integral, for Figures
         5.18-5.20), ``max_position_error`` (largest component of
         |r_i^d - r_i| after ``start`` [m]).
@@ -186,6 +220,7 @@ def formation_performance(response, start: float = J_START, end: float | None = 
     return {
         "J_r": J_r.tolist(),
         "J_total": float(J_r.sum()),
+        "J_axes": _integral(time, err.sum(axis=0), start, end).tolist(),  # x, y, z of J_total
         "J_r_over_time": _running_integral(time, l1, start),
         "max_position_error": float(err[:, :, after].max()),
     }
@@ -262,12 +297,16 @@ def infeasible_steps(response, tol: float = QP_SLACK_TOL) -> int:
     return int(np.count_nonzero(signal(response, "qp_slack") > tol))
 
 
-def run_metrics(response, warn: bool = True) -> dict:
+def run_metrics(response, warn: bool = True, fleet=None) -> dict:
     """The metrics of one formation run, as ``summary.json`` reports them.
 
-    J_total (5.14) and the limit checks, and the manoeuvre metrics that J_total
-    cannot see (:func:`manoeuvre_metrics`): ``J_ref`` [m s],
-    ``completion_time`` [s, NaN if not reached], ``final_pose_error`` [m].
+    J_total (5.14) and the limit checks, and the measures J_total cannot see
+    (:func:`manoeuvre_metrics`: ``J_ref`` [m s], ``completion_time`` [s, NaN
+    if not reached], ``final_pose_error`` [m]; and the :data:`HONEST_KEYS`).
+    ``max_limit_violation`` is every vehicle against its own limits at its
+    point's velocity (ERRATA C6, :func:`vehicle_limit_violation`), whatever
+    convention the run's controller used; the bounding-box corners the thesis
+    QP constrains are ``max_limit_violation_box`` (:func:`limit_violation`).
 
     Parameters
     ----------
@@ -276,12 +315,15 @@ def run_metrics(response, warn: bool = True) -> dict:
     warn : bool, optional
         Warn once (RuntimeWarning) when the correction QP was infeasible at
         some instants.
+    fleet : sequence of QuadrotorParams, optional
+        Each vehicle's constants in this run; Table 5.2 for all when None.
 
     Returns
     -------
     dict
         ``J_total``, ``J_r``, ``max_position_error``, ``max_limit_violation``,
-        ``qp_infeasible_steps`` and the :data:`MANOEUVRE_KEYS`.
+        ``qp_infeasible_steps``, the :data:`MANOEUVRE_KEYS` and the
+        :data:`HONEST_KEYS`.
     """
     perf = formation_performance(response)
     steps = infeasible_steps(response)
@@ -294,13 +336,24 @@ def run_metrics(response, warn: bool = True) -> dict:
             RuntimeWarning,
             stacklevel=2,
         )
+    shape = formation_shape(response)
+    fit = shape_error(response, shape=shape)
+    cmd = commanded_performance(response, shape=shape)
     return {
         "J_total": perf["J_total"],
         "J_r": perf["J_r"],
         "max_position_error": perf["max_position_error"],
-        "max_limit_violation": limit_violation(response)["max"],
+        "max_limit_violation": vehicle_limit_violation(response, shape=shape, fleet=fleet)["max"],
         "qp_infeasible_steps": steps,
         **manoeuvre_metrics(response),
+        "max_limit_violation_box": limit_violation(response)["max"],
+        "J_axes": perf["J_axes"],
+        "J_cmd": cmd["J_cmd"],
+        "J_cmd_axes": cmd["J_cmd_axes"],
+        "shape_error_max": fit["max"],
+        "shape_error_mean": fit["mean"],
+        "shape_error_final": fit["final"],
+        **{f"uncommanded_rotation_{k}": v for k, v in uncommanded_rotation(response).items()},
     }
 
 
@@ -600,51 +653,192 @@ def manoeuvre_metrics(response, start: float = J_START, end: float | None = None
 
 
 def vehicle_limit_violation(
-    response, quad_params=None, limits_velocity: str = "point", shape=None
+    response, quad_params=None, limits_velocity: str = "point", shape=None, fleet=None
 ) -> dict:
-    """How far each *vehicle's* required acceleration leaves its corridor [m/s^2].
+    """How far each *vehicle's* required acceleration leaves its own corridor [m/s^2].
 
     :func:`limit_violation` checks the two bounding-box extremes d_max, d_min
     (4.9) that the thesis controller constrains; they are vehicles only for
     some shapes (the line). This evaluates (4.10) at every vehicle's desired
     offset W_R_R(delta_c) r_rel,i with the controlled reference's
-    acceleration ``ddxi_c``, against (3.65)-(3.66) at that point's velocity
-    (ERRATA C6), so it cannot be passed by constraining other points.
+    acceleration ``ddxi_c``, against that vehicle's (3.65)-(3.66) at the
+    point's velocity (ERRATA C6), so it cannot be passed by constraining other
+    points.
 
     Parameters
     ----------
     response : control.TimeResponseData
         A formation run with the signals ``xi_c``, ``dxi_c`` and ``ddxi_c``.
     quad_params : QuadrotorParams, optional
-        Vehicle constants of the limits; Table 5.2 when None.
+        Vehicle constants of the limits, for every vehicle; Table 5.2 when None.
     limits_velocity : {"point", "origin", "zero"}
         Velocity at which the limits are evaluated (ERRATA C6).
     shape : array_like (n, 3), optional
         The offsets r_rel,i; read from ``response`` when None.
+    fleet : sequence of QuadrotorParams, optional
+        Each vehicle's own constants (a mixed fleet); overrides ``quad_params``.
 
     Returns
     -------
     dict
-        ``max`` [m/s^2] and ``over_time`` (per sample, the largest amount).
+        ``max`` [m/s^2], ``over_time`` (per sample, the largest amount) and
+        ``per_vehicle`` (each vehicle's largest amount).
     """
     from formation_blocks.blocks.params import QuadrotorParams
-    from formation_blocks.blocks.reference import required_acceleration_function
-    from formation_blocks.blocks.vehicle import acceleration_limits_function
-    from formation_blocks.core.rotations import rotation_matrix
+    from formation_blocks.blocks.vehicle import LIMIT_PARAMS
 
-    quad_params = quad_params or QuadrotorParams()
     shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
+    n = len(shape)
+    fleet = list(fleet) if fleet else [quad_params or QuadrotorParams()] * n
+    if len(fleet) != n:
+        raise ValueError(f"fleet has {len(fleet)} vehicles, the response {n}: one per vehicle")
     xi, dxi = signal(response, "xi_c", 6), signal(response, "dxi_c", 6)
     ddxi = signal(response, "ddxi_c", 6)
     npts = xi.shape[1]
-    kin = required_acceleration_function().map(npts)
-    limits = acceleration_limits_function(quad_params).map(npts)
-    over = np.zeros(npts)
-    for r in shape:
-        d = np.stack([rotation_matrix(xi[3:6, k]) @ r for k in range(npts)], axis=1)
-        a, v, _, _ = kin(xi, dxi, ddxi, d)
-        velocity = {"point": v, "origin": dxi[0:3], "zero": np.zeros((3, npts))}[limits_velocity]
-        hi, lo = (np.asarray(x) for x in limits(velocity))
-        a = np.asarray(a)
-        over = np.maximum(over, np.maximum(np.maximum(a - hi, lo - a), 0.0).max(axis=0))
-    return {"max": float(over.max()), "over_time": over}
+    limits = np.array([[float(getattr(q, k)) for k in LIMIT_PARAMS] for q in fleet])  # (n, 8)
+    excess = _vehicle_excess_function(limits_velocity).map(n * npts)
+    over = np.asarray(
+        excess(np.tile(xi, n), np.tile(dxi, n), np.tile(ddxi, n),
+               np.repeat(shape.T, npts, axis=1), np.repeat(limits.T, npts, axis=1))
+    ).reshape(n, npts)  # fmt: skip
+    over_time = over.max(axis=0) if n else np.zeros(npts)
+    return {
+        "max": float(over_time.max(initial=0.0)),
+        "over_time": over_time,
+        "per_vehicle": over.max(axis=1, initial=0.0).tolist(),
+    }
+
+
+@lru_cache(maxsize=4)
+def _vehicle_excess_function(limits_velocity: str) -> ca.Function:
+    """``(xi, dxi, ddxi, r_rel, limit constants) -> largest excess`` of one vehicle, one instant."""
+    from formation_blocks.blocks.reference import _limits_function, required_acceleration_function
+    from formation_blocks.blocks.vehicle import LIMIT_PARAMS
+    from formation_blocks.core.rotations import rotation_matrix
+
+    xi, dxi, ddxi = ca.SX.sym("xi", 6), ca.SX.sym("dxi", 6), ca.SX.sym("ddxi", 6)
+    r_rel, q = ca.SX.sym("r_rel", 3), ca.SX.sym("q", len(LIMIT_PARAMS))
+    d = ca.mtimes(rotation_matrix(xi[3:6]), r_rel)  # the vehicle's desired offset, (4.5)
+    a, v, _, _ = required_acceleration_function()(xi, dxi, ddxi, d)  # (4.10), C6 velocity
+    velocity = {"point": v, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}[limits_velocity]
+    hi, lo = _limits_function()(velocity, q)  # (3.65)-(3.66) of this vehicle
+    excess = ca.fmax(ca.mmax(ca.fmax(a - hi, lo - a)), 0.0)
+    return ca.Function("vehicle_limit_excess", [xi, dxi, ddxi, r_rel, q], [excess])
+
+
+def shape_error(response, start: float = J_START, shape=None) -> dict:
+    """How far the vehicles are from the desired shape after the best rigid fit [m].
+
+    At each instant the desired offsets r_rel,i are moved by the rotation R and
+    translation t that bring them closest to the vehicles' positions r_i in the
+    least-squares sense (Kabsch: R from the SVD of the cross-covariance of the
+    centred point sets, a reflection excluded). What is left, |R r_rel,i + t -
+    r_i| per vehicle, is formation keeping alone, whatever the frame does: a
+    formation that is late, turned or displaced but holds its shape scores 0.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    start : float, optional
+        Instants before it are left out of ``max`` and ``mean`` [s] (0.5, as J).
+    shape : array_like (n, 3), optional
+        r_rel,i [m]; read back from the response (:func:`formation_shape`) by default.
+
+    Returns
+    -------
+    dict
+        ``over_time`` (RMS distance per sample), ``max`` (largest distance of
+        any vehicle from ``start``), ``mean`` (time mean of the RMS from
+        ``start``) and ``final`` (RMS at the last sample), all [m].
+    """
+    shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
+    time = np.asarray(response.time)
+    n = len(shape)
+    P = np.stack([signal(response, f"r{i}", 3) for i in range(1, n + 1)]).transpose(2, 0, 1)
+    Q = np.broadcast_to(shape, P.shape)
+    Pc = P - P.mean(axis=1, keepdims=True)
+    Qc = Q - Q.mean(axis=1, keepdims=True)
+    U, _, Vt = np.linalg.svd(np.einsum("tni,tnj->tij", Qc, Pc))  # Kabsch: H = Qc' Pc
+    sign = np.sign(np.linalg.det(np.einsum("tij,tjk->tik", U, Vt)))
+    sign[sign == 0] = 1.0
+    D = np.zeros((len(time), 3, 3))
+    D[:, 0, 0] = D[:, 1, 1] = 1.0
+    D[:, 2, 2] = sign
+    R = np.einsum("tji,tjk,tlk->til", Vt, D, U)  # R = V D U', no reflection
+    fitted = np.einsum("tij,tnj->tni", R, Qc)
+    dist = np.linalg.norm(fitted - Pc, axis=2)  # (N, n)
+    rms = np.sqrt(np.mean(dist**2, axis=1))
+    after = time >= start - 1e-12
+    span = time[after][-1] - time[after][0] if after.sum() > 1 else 0.0
+    mean = float(trapezoid(rms[after], time[after]) / span) if span > 0 else float(rms[-1])
+    return {
+        "over_time": rms,
+        "max": float(dist[after].max(initial=0.0)),
+        "mean": mean,
+        "final": float(rms[-1]),
+    }
+
+
+def commanded_performance(
+    response, start: float = J_START, end: float | None = None, shape=None
+) -> dict:
+    """J against the commanded frame: the vehicles against where xi^r puts them [m s].
+
+    ``J_cmd = sum_i integral ||r^d_i(xi^r) - r_i||_1 dt``, (5.13)-(5.14) with the
+    desired positions (4.5) of the *commanded* trajectory instead of the
+    controlled one. J_total measures tracking of xi_contr, so refusing the
+    manoeuvre lowers it; J_cmd does not reward that, and J_cmd <= J_total +
+    J_ref (the triangle inequality).
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run (outputs of :func:`formation_blocks.formation_system`).
+    start : float, optional
+        Start of the integral [s] (ERRATA C9: 0.5).
+    end : float, optional
+        End of the integral [s]; the last sample by default.
+    shape : array_like (n, 3), optional
+        r_rel,i [m]; read back from the response (:func:`formation_shape`) by default.
+
+    Returns
+    -------
+    dict
+        ``J_cmd`` [m s] and ``J_cmd_axes`` (its x, y and z parts).
+    """
+    shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
+    time = np.asarray(response.time)
+    xi_r = signal(response, "xi_r", 6)
+    n, N = len(shape), xi_r.shape[1]
+    rd = _desired_positions(np.tile(xi_r, n), np.repeat(shape.T, N, axis=1)).reshape(3, n, N)
+    r = np.stack([signal(response, f"r{i}", 3) for i in range(1, n + 1)], axis=1)
+    axes = _integral(time, np.abs(rd - r).sum(axis=1), start, end)
+    return {"J_cmd": float(axes.sum()), "J_cmd_axes": axes.tolist()}
+
+
+def uncommanded_rotation(response) -> dict:
+    """How far the controlled frame turns about axes the command never turns [rad].
+
+    An Euler angle of xi^r is uncommanded when it, its rate and its acceleration
+    are zero at every sample (the thesis trajectory commands alpha only, so beta
+    and gamma). A controller that holds the frame still about those axes scores
+    0; the thesis QP, trading them for the limits, may not.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run with ``xi_r``, ``dxi_r``, ``ddxi_r`` and ``xi_c``.
+
+    Returns
+    -------
+    dict
+        ``max`` (largest |angle| over the run) and ``final`` (at the last sample).
+    """
+    commanded = np.zeros(3, dtype=bool)
+    for name in ("xi_r", "dxi_r", "ddxi_r"):
+        commanded |= np.abs(signal(response, name, 6)[3:6]).max(axis=1) > 0
+    angles = np.abs(signal(response, "xi_c", 6)[3:6][~commanded])
+    if angles.size == 0:
+        return {"max": 0.0, "final": 0.0}
+    return {"max": float(angles.max()), "final": float(angles[:, -1].max())}

@@ -35,7 +35,11 @@ from formation_blocks.engine.model import (
     compile_model,
     simulate,
 )
-from formation_blocks.formation import formation_diagram, formation_initial_state
+from formation_blocks.formation import (
+    formation_diagram,
+    formation_initial_state,
+    vehicle_constants,
+)
 from formation_blocks.metrics import J_START, consensus_performance, run_metrics
 
 __all__ = [
@@ -405,7 +409,9 @@ def run_timepts(diagram: Diagram, duration: float, output_step: float | None, dt
     return timepts
 
 
-def measure_run(response, diagram: Diagram, warn: bool = True) -> tuple[dict, RunStatus]:
+def measure_run(
+    response, diagram: Diagram, warn: bool = True, params: dict | None = None
+) -> tuple[dict, RunStatus]:
     """The metrics and status of one formation run, as :func:`run_formation` reports them.
 
     Parameters
@@ -416,6 +422,9 @@ def measure_run(response, diagram: Diagram, warn: bool = True) -> tuple[dict, Ru
         The model that ran (its ``info`` names faults).
     warn : bool
         Warn once if the correction QP was infeasible at some instants.
+    params : dict, optional
+        The run's call-time params: each vehicle is held to its own limits
+        (:func:`~formation_blocks.formation.vehicle_constants`).
 
     Returns
     -------
@@ -427,7 +436,8 @@ def measure_run(response, diagram: Diagram, warn: bool = True) -> tuple[dict, Ru
     with warnings.catch_warnings():
         if not warn:
             warnings.simplefilter("ignore", RuntimeWarning)
-        metrics = run_metrics(response, warn=warn)
+        fleet = vehicle_constants(diagram, params) if "quad_params" in diagram.info else None
+        metrics = run_metrics(response, warn=warn, fleet=fleet)
     metrics["J_alpha"] = consensus_performance(response)
     if diagram.info.get("links") == "networked":  # what the network costs
         from formation_blocks.network.model import consensus_lag
@@ -650,7 +660,7 @@ def _simulate_group(plans, members, diagram, model, fixed, warn, out) -> None:
             except Exception as err:  # noqa: BLE001 - recorded per run
                 out[i] = err
                 continue
-            out[i] = _measured(response, diagram, time.perf_counter() - start, warn)
+            out[i] = _measured(response, diagram, time.perf_counter() - start, warn, params)
         return
     unique: dict[str, int] = {}
     order = [
@@ -666,10 +676,12 @@ def _simulate_group(plans, members, diagram, model, fixed, warn, out) -> None:
     except Exception as err:  # noqa: BLE001 - recorded per run
         results = [err] * len(picks)
     wall = (time.perf_counter() - start) / max(1, len(picks))
-    for i, k in zip(members, order, strict=True):
+    for j, (i, k) in enumerate(zip(members, order, strict=True)):
         result = results[k]
         out[i] = (
-            result if isinstance(result, BaseException) else _measured(result, diagram, wall, warn)
+            result
+            if isinstance(result, BaseException)
+            else _measured(result, diagram, wall, warn, columns[j])
         )
 
 
@@ -682,9 +694,9 @@ def _bound(model):
     return run
 
 
-def _measured(response, diagram, wall, warn):
+def _measured(response, diagram, wall, warn, params=None):
     try:
-        metrics, status = measure_run(response, diagram, warn)
+        metrics, status = measure_run(response, diagram, warn, params)
     except Exception as err:  # noqa: BLE001 - recorded per run
         return err
     return FormationRun(response, metrics, diagram, wall, status)

@@ -115,12 +115,28 @@ def test_summary_json_has_the_issue_keys(short_run):
     assert summary["duration"] == SHORT
 
 
+def test_summary_lists_every_thesis_claim_with_its_number(short_run):
+    _, summary, _ = short_run
+    claims = summary["claims"]
+    assert len(claims) >= 8
+    for c in claims:
+        assert c["status"] in ("reproduced", "refuted", "untested"), c
+        assert c["source"] and c["measure"]
+        assert (c["value"] is None) == (c["status"] == "untested"), c
+    for run in ("with_correction", "without_correction"):  # never J_total alone
+        block = summary[run]
+        for key in ("J_cmd", "J_axes", "shape_error_max", "max_limit_violation_box", "J_ref"):
+            assert key in block, (run, key)
+        assert sum(block["J_axes"]) == pytest.approx(block["J_total"], rel=1e-9)
+
+
 @pytest.mark.slow  # over 10 s
 def test_summary_md_reads_as_tables(short_run):
     out, summary, _ = short_run
     text = (out / "summary.md").read_text()
     assert text.startswith("# Thesis Chapter 5")
     assert "improvement factor J_total(without) / J_total(with)" in text
+    assert "Thesis claims" in text and "J_cmd, vehicles against xi^r" in text
     assert f"{summary['without_correction']['J_total']:.4g}" in text
     for heading in ("## Hover study", "## Conventions", "## Timing", "## Figures"):
         assert heading in text
@@ -286,5 +302,11 @@ def test_thesis_run_from_the_command_line(tmp_path, capsys):
     assert int(np.argmax(j_alpha)) + 1 == 5  # three vehicles between it and the VL (5.3)
     assert min(j_alpha) == j_alpha[0]
     assert summary["consensus"]["J_alpha_grows_with_hops"]
+    status = {c["claim"]: c["status"] for c in summary["claims"]}
+    assert status["J_total is far lower with the reference correction"] == "reproduced"
+    assert status["the correction limits only z and alpha"] == "refuted"  # c_a in x too
+    assert (status["the correction improves position keeping against the commanded motion"]
+            == "refuted")  # J_cmd 381.5 with, 338.7 without  # fmt: skip
+    assert on["J_cmd"] > off["J_cmd"]
     assert len(list(out.glob("fig5_*.png"))) == 20
     assert _partials(out) == []

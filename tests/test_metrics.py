@@ -150,3 +150,110 @@ def test_desired_positions_kernel_gives_the_interpreters_numbers_bit_for_bit():
     k = 1234
     expected = xi[0:3, k] + rotation_matrix(xi[3:6, k]) @ r_rel[:, k]
     np.testing.assert_allclose(compiled[:, k], expected, rtol=1e-12, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- honest measures
+
+
+def _with_positions(response, positions):
+    """``response`` with the vehicles' outputs r_i replaced by ``positions`` (n, 3, N)."""
+    labels = list(response.output_labels)
+    Y = np.array(response.outputs, dtype=float)
+    for i, p in enumerate(positions, start=1):
+        for k in range(3):
+            Y[labels.index(f"r{i}[{k}]")] = p[k]
+    return ct.TimeResponseData(response.time, Y, output_labels=labels, issiso=False)
+
+
+def _frame_response():
+    time = np.linspace(0, 3, 61)
+    xi = np.zeros((6, len(time)))
+    xi[0] = 0.5 * time
+    xi[5] = 0.4 * time  # the frame turns about z
+    shape = fb.circle(5, radius=2.0)
+    return _response(time, xi, xi, shape), shape
+
+
+def test_shape_error_ignores_a_rigid_motion_and_sees_a_distortion():
+    from formation_blocks.metrics import shape_error
+
+    resp, shape = _frame_response()
+    n, N = len(shape), len(resp.time)
+    r = np.stack([np.stack([resp.outputs[resp.output_labels.index(f"r{i}[{k}]")]
+                            for k in range(3)]) for i in range(1, n + 1)])  # fmt: skip
+    R = rotation_matrix([0.3, -0.2, 1.1])
+    moved = np.einsum("ij,njt->nit", R, r) + np.array([4.0, -1.0, 7.0])[None, :, None]
+    rigid = shape_error(_with_positions(resp, moved), shape=shape)
+    assert rigid["max"] < 1e-12 and rigid["final"] < 1e-12  # late, turned, moved: still 0
+    bent = moved.copy()
+    bent[2, 2] += 0.3  # vehicle 3 0.3 m out of the plane
+    out = shape_error(_with_positions(resp, bent), shape=shape)
+    assert 0.05 < out["max"] < 0.3  # the fit spreads part of it over the others
+    # the fit's residual is invariant under a rotation of the whole fleet
+    turned = np.einsum("ij,njt->nit", rotation_matrix([0, 0, 2.0]), bent)
+    np.testing.assert_allclose(shape_error(_with_positions(resp, turned), shape=shape)["over_time"],
+                               out["over_time"], atol=1e-12)  # fmt: skip
+    assert N == len(out["over_time"])
+
+
+def test_j_cmd_is_j_against_the_commanded_frame():
+    from formation_blocks.metrics import commanded_performance, formation_performance
+
+    time = np.linspace(0, 4, 401)
+    shape = fb.line(4)
+    xi_r = np.zeros((6, len(time)))
+    xi_c = xi_r.copy()
+    xi_c[2] -= 0.3  # vehicles on xi_contr, 0.3 m below the command
+    resp = _response(time, xi_r, xi_c, shape)
+    cmd = commanded_performance(resp)
+    assert cmd["J_cmd"] == pytest.approx(4 * 0.3 * 3.5, rel=1e-12)
+    np.testing.assert_allclose(cmd["J_cmd_axes"], [0, 0, 4 * 0.3 * 3.5], atol=1e-12)
+    assert formation_performance(resp)["J_total"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_thesis_runs_report_the_honest_measures(thesis_runs):
+    on, off = thesis_runs[True].metrics, thesis_runs[False].metrics
+    for m in (on, off):
+        assert sum(m["J_axes"]) == pytest.approx(m["J_total"], rel=1e-12)
+        assert sum(m["J_cmd_axes"]) == pytest.approx(m["J_cmd"], rel=1e-12)
+        assert m["J_cmd"] <= m["J_total"] + m["J_ref"] + 1e-9  # triangle inequality
+    assert on["J_cmd"] > off["J_cmd"]  # against the command the correction is worse
+    assert on["J_axes"][0] > 0.6 * on["J_total"]  # most of the corrected J is x lag
+    assert off["shape_error_max"] > 1.0 > on["shape_error_max"]
+    assert off["max_limit_violation"] > 5.0 and on["max_limit_violation"] < 1e-9
+
+
+def test_max_limit_violation_is_every_vehicle_at_its_own_limits():
+    """Not the bounding-box corners under the run's convention: each vehicle, C6 point."""
+    base = fb.run_formation(correction=True, limits_velocity="zero", duration=3.0, warn=False)
+    m = base.metrics
+    assert m["max_limit_violation_box"] < 1e-9  # the QP keeps its own (zero-velocity) box
+    assert m["max_limit_violation"] > 0.1  # the vehicles at their real, drag-reduced limits
+    weak = fb.run_formation(correction=False, duration=3.0, params={"vehicle3.ft_max": 4.8})
+    strong = fb.run_formation(correction=False, duration=3.0)
+    assert weak.metrics["max_limit_violation"] > strong.metrics["max_limit_violation"] + 0.5
+
+
+def test_uncommanded_rotation_sees_a_turn_about_an_axis_never_commanded():
+    from formation_blocks.metrics import uncommanded_rotation
+
+    time = np.linspace(0, 2, 21)
+    xi_r = np.zeros((6, len(time)))
+    xi_r[3] = 0.5 * time  # alpha commanded
+    xi_c = xi_r.copy()
+    xi_c[3] *= 3.0  # overshooting the commanded axis does not count
+    labels, rows = [], []
+    for name, values in (("xi_r", xi_r), ("dxi_r", np.zeros_like(xi_r)),
+                         ("ddxi_r", np.zeros_like(xi_r)), ("xi_c", xi_c)):  # fmt: skip
+        labels += [f"{name}[{k}]" for k in range(6)]
+        rows += list(values)
+
+    def response():
+        return ct.TimeResponseData(time, np.array(rows), output_labels=labels, issiso=False)
+
+    assert uncommanded_rotation(response()) == {"max": 0.0, "final": 0.0}
+    xi_c[4] = -0.2 * np.sin(time)  # beta drifts though never commanded
+    rows[18 + 4] = xi_c[4]
+    out = uncommanded_rotation(response())
+    assert out["max"] == pytest.approx(0.2 * np.sin(time).max(), rel=1e-12)
+    assert out["final"] == pytest.approx(0.2 * np.sin(2.0), rel=1e-12)

@@ -416,7 +416,8 @@ def test_cli_writes_every_product(tmp_path, capsys):
         np.testing.assert_allclose(data["outputs"], direct.response.outputs, rtol=1e-12)
 
     markdown = (out / "summary.md").read_text()
-    assert "| J_total (5.14) |" in markdown and "## Conventions" in markdown
+    assert "| J_total (5.14), the thesis's measure |" in markdown and "## Conventions" in markdown
+    assert "J_cmd (vehicles against the commanded frame xi^r)" in markdown
     for name in simulate.PRODUCTS:
         if name.endswith(".png"):
             assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -216,9 +216,11 @@ def test_store_holds_what_the_issue_lists_and_agrees_with_run_formation(referenc
     assert scenario.controller.kp == float(run["correction.kp"])
     alone = scenario.run(warn=False)
     assert float(run["J_total"]) == pytest.approx(alone.metrics["J_total"], rel=1e-12)
-    # the correction changes J_total; the limits convention changes the limit metric
+    # the correction changes J_total; the limits convention changes the box-corner metric,
+    # not the vehicles' own (always at the point velocity, ERRATA C6)
     assert ds["J_total"][0] != ds["J_total"][4]
-    assert ds["max_limit_violation"][4] != ds["max_limit_violation"][6]
+    assert ds["max_limit_violation_box"][4] != ds["max_limit_violation_box"][6]
+    assert float(ds["max_limit_violation"][4]) == float(ds["max_limit_violation"][6])
 
 
 def test_store_opens_with_plain_open_zarr_without_warnings(reference, tmp_path):
