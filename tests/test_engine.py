@@ -144,8 +144,8 @@ def test_bad_arguments():
     veh = fb.closed_loop_vehicle()
     with pytest.raises(ValueError, match="increasing"):
         simulate(veh, [0, 2, 1])
-    with pytest.raises(ValueError, match="initial_state has 3 elements"):
-        simulate(veh, np.linspace(0, 1, 11), initial_state=[0, 0, 0])
+    with pytest.raises(ValueError, match="initial_state has 13 elements"):
+        simulate(veh, np.linspace(0, 1, 11), initial_state=np.zeros(13))  # short: padded, as ct
     with pytest.raises(ValueError, match="method"):
         simulate(veh, np.linspace(0, 1, 11), method="dopri")
     with pytest.raises(ValueError, match="inputs must be"):

@@ -654,3 +654,117 @@ def test_a_casadi_block_survives_copy_deepcopy_and_pickle_and_still_runs():
         again_ref = ct.input_output_response(again, T, 1.0, solve_ivp_kwargs=TIGHT)
         np.testing.assert_allclose(again_ref.outputs, ref.outputs, rtol=1e-12)
     np.testing.assert_allclose(want.outputs, ref.outputs, atol=1e-6)
+
+
+# ------------------------------------------------------------------ python-control's calling forms
+
+
+def _two_by_two():
+    return ct.ss([[-1.0, 0.5], [0.0, -2.0]], [[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]],
+                 [[0.0, 0.0], [0.0, 0.1]], name="two")  # fmt: skip
+
+
+def test_lists_of_inputs_and_states_are_stacked_as_python_control_stacks_them():
+    sys = _two_by_two()
+    T = np.linspace(0, 3, 31)
+    ramp = np.minimum(T, 1.0)
+    for U, X0 in (([ramp, 0.5], [1.0, [0.5]]), ([0, np.sin(T)], [np.array([0.2]), 0])):
+        ref = ct.input_output_response(sys, T, U, X0, solve_ivp_kwargs=TIGHT)
+        eng = fb.simulate(sys, T, U, X0, dt=0.005)
+        np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-6)
+        np.testing.assert_allclose(eng.inputs, ref.inputs, atol=1e-15)
+
+
+def test_a_short_initial_state_is_padded_with_zeros_and_warned_as_in_python_control():
+    sys = _two_by_two()
+    T = np.linspace(0, 3, 31)
+    with pytest.warns(UserWarning, match="X0 too short; padding with zeros"):
+        ref = ct.input_output_response(sys, T, 0.0, [1.0], solve_ivp_kwargs=TIGHT)
+    with pytest.warns(UserWarning, match="X0 too short; padding with zeros"):
+        eng = fb.simulate(sys, T, 0.0, [1.0], dt=0.005)
+    np.testing.assert_allclose(eng.states[:, 0], [1.0, 0.0])
+    np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a trailing zero: padded without a word, as in ct
+        np.testing.assert_allclose(fb.simulate(sys, T, 0.0, [0.0]).states[:, 0], [0.0, 0.0])
+    nl = steering_gainsched()
+    with pytest.warns(UserWarning, match="x0 too short"):
+        mine = _quiet_lin(nl, [0.0, 1.0], [10, 0, 0, 10, 0])
+    with pytest.warns(UserWarning, match="x0 too short"):
+        ref = ct.linearize(nl, [0.0, 1.0], [10, 0, 0, 10, 0])
+    np.testing.assert_allclose(mine.A, ref.A, atol=2e-4)
+
+
+def _quiet_lin(sys, x0, u0):
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "not CasADi-backed")
+        return fb.linearize(sys, x0, u0)
+
+
+def test_python_controls_keywords_aliases_and_unpacking():
+    sys = ct.ss([[-1.0]], [[1.0]], [[2.0]], 0, name="first")
+    T = np.linspace(0, 2, 21)
+    ref = ct.input_output_response(sys, T=T, U=1.0, X0=0.5, solve_ivp_kwargs=TIGHT)
+    eng = fb.simulate(sys, T=T, U=1.0, X0=0.5)
+    t, y = eng  # as python-control's response unpacks
+    t_ref, y_ref = ref
+    np.testing.assert_allclose(y, y_ref, atol=1e-6)
+    assert y.shape == y_ref.shape == T.shape  # a SISO response squeezed, as ct
+    t, y, x = fb.simulate(sys, T, 1.0, 0.5, return_x=True)
+    assert x.shape == ct.input_output_response(sys, T, 1.0, 0.5, return_x=True)[2].shape
+    for flags in ({"squeeze": False}, {"transpose": True}, {"squeeze": False, "transpose": True}):
+        mine = fb.simulate(sys, T, 1.0, 0.5, **flags).outputs
+        theirs = ct.input_output_response(sys, T, 1.0, 0.5, **flags).outputs
+        assert mine.shape == theirs.shape, flags
+    with pytest.warns(PendingDeprecationWarning, match="legacy"):
+        legacy = fb.simulate(sys, T, u=1.0, x0=0.5)
+    np.testing.assert_array_equal(legacy.outputs, eng.outputs)
+    with pytest.raises(TypeError, match="initial_state twice"):
+        fb.simulate(sys, T, 1.0, 0.5, X0=0.5)
+    with pytest.raises(TypeError, match="unexpected keyword.*'timestep'"):
+        fb.simulate(sys, T, timestep=0.1)
+
+
+def test_evaluation_times_report_between_the_input_points_as_python_control():
+    sys = ct.ss([[-1.0, 2.0], [-2.0, -1.0]], [[0.0], [1.0]], [[1.0, 0.0]], 0, name="osc")
+    T = np.linspace(0, 4, 9)
+    U = np.where(T < 2, 1.0, -1.0)  # linear between the points, a kink at each
+    t_eval = np.array([0.3, 0.77, 1.5, 2.01, 3.9])
+    ref = ct.input_output_response(sys, T, U, [0.5, 0], t_eval=t_eval, solve_ivp_kwargs=TIGHT)
+    eng = fb.simulate(sys, T, U, [0.5, 0], t_eval=t_eval, dt=0.001)
+    np.testing.assert_array_equal(eng.time, ref.time)
+    np.testing.assert_allclose(eng.outputs, ref.outputs, atol=1e-6)
+    np.testing.assert_allclose(eng.inputs, ref.inputs, atol=1e-15)
+    with pytest.raises(ValueError, match="within timepts"):
+        fb.simulate(sys, T, U, t_eval=[5.0])
+
+
+def test_scipys_solver_options_are_refused_in_one_line_saying_why():
+    sys = ct.ss([[-1.0]], [[1.0]], [[1.0]], 0)
+    T = np.linspace(0, 1, 11)
+    for kwargs in ({"solve_ivp_method": "LSODA"}, {"solve_ivp_kwargs": {"rtol": 1e-9}},
+                   {"method": "RK45"}):  # fmt: skip
+        with pytest.raises(ValueError, match="own fixed step.*ct.input_output_response") as err:
+            fb.simulate(sys, T, **kwargs)
+        assert "\n" not in str(err.value)
+
+
+def _half_update(t, x, u, params):
+    return 0.5 * x + u
+
+
+def test_a_dt_true_block_takes_the_period_of_the_blocks_beside_it():
+    """python-control: dt=True interconnected with dt=0.1 runs at 0.1."""
+    free = ct.nlsys(_half_update, None, states=1, inputs=1, outputs=1, dt=True, name="free")
+    fixed = ct.ss([[0.8]], [[1.0]], [[1.0]], 0, dt=0.1, name="fixed")
+    sys = ct.interconnect([free, fixed], connections=[["fixed.u[0]", "free.y[0]"]],
+                          inplist=["free.u[0]"], outlist=["fixed.y[0]"], inputs="r",
+                          outputs="y")  # fmt: skip
+    assert sys.dt == 0.1
+    T = np.arange(21) * 0.1
+    ref = ct.input_output_response(sys, T, np.sin(T), [0.3, -0.2])
+    eng = fb.simulate(sys, T, np.sin(T), [0.3, -0.2])
+    np.testing.assert_allclose(eng.outputs, ref.outputs, rtol=1e-12, atol=1e-14)
+    lin, want = fb.linearize(sys, [0, 0], 0), ct.linearize(sys, [0, 0], 0)
+    assert lin.dt == want.dt == 0.1
+    np.testing.assert_allclose(lin.A, want.A, atol=1e-6)

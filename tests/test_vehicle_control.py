@@ -177,8 +177,8 @@ def test_linearize_accepts_operating_point_and_overrides(hover):
     lin = linearize(hover.vehicle, hover.operating_point, name="at_hover")
     assert lin.name == "at_hover"
     np.testing.assert_array_equal(lin.A, hover.linearization.A)
-    with pytest.raises(ValueError, match="x0 has 3 elements"):
-        linearize(hover.vehicle, np.zeros(3))
+    with pytest.raises(ValueError, match="x0 has 13 elements"):
+        linearize(hover.vehicle, np.zeros(13))  # a short x0 is padded, as ct.linearize does
 
 
 def test_small_step_linear_and_nonlinear_agree(hover):

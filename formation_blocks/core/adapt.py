@@ -24,6 +24,7 @@ from formation_blocks.core.block import (
     _as_vector,
     function_name,
     make_function,
+    sampling,
 )
 from formation_blocks.core.compose import compose
 from formation_blocks.core.ctcompat import current_params
@@ -308,7 +309,7 @@ def _statespace_block(sys: ct.StateSpace) -> SymbolicBlock:
     if not sys.nstates:
         return SymbolicBlock(None, out)
     if sys.dt:
-        return SymbolicBlock(None, out, upd, dt=float(sys.dt))
+        return SymbolicBlock(None, out, upd, dt=sampling(sys.dt))
     return SymbolicBlock(upd, out)
 
 
@@ -358,7 +359,9 @@ def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
     output = wrap("output", sys.outfcn or (lambda t, x, u, p: x), sys.noutputs)
     direct = _probe_feedthrough(sys)
     if sys.dt and n:
-        return SymbolicBlock(None, output, update, dt=float(sys.dt), compiled=False, direct=direct)
+        return SymbolicBlock(
+            None, output, update, dt=sampling(sys.dt), compiled=False, direct=direct
+        )
     return SymbolicBlock(update, output, compiled=False, direct=direct)
 
 

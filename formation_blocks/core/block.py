@@ -52,8 +52,9 @@ class SymbolicBlock:
     step_p : casadi.Function or None
         ``(t, x, u, p) -> x[k+1]`` for the sampled states (continuous states
         pass through unchanged); None when nothing is sampled.
-    dt : float
-        Sample period of ``step_p`` [s]; 0 when nothing is sampled.
+    dt : float or True
+        Sample period of ``step_p`` [s]; 0 when nothing is sampled; True for
+        python-control's unspecified period (``dt=True``).
     compiled : bool
         False when the functions call back into Python (a user's own block).
     param_spec : tuple of ParamSpec
@@ -209,6 +210,22 @@ def pack_params(spec: ParamSpec, values: dict, default: np.ndarray, label: str) 
             out[pos : pos + size] = value
         pos += size
     return out
+
+
+def sampling(dt) -> float | bool:
+    """A block's sample period as a number, or True: python-control's unspecified period
+    (it takes the period of the blocks it is interconnected with).
+
+    Parameters
+    ----------
+    dt : float or True
+        python-control's ``dt`` of a discrete-time system.
+
+    Returns
+    -------
+    float or True
+    """
+    return True if dt is True else float(dt)
 
 
 def function_name(name: str) -> str:
@@ -373,7 +390,7 @@ def casadi_nlsys(
                 "write it as a function of (t, x, u, p)"
             )
     if dt:
-        block = SymbolicBlock(None, output, update, dt=float(dt), param_spec=(spec,),
+        block = SymbolicBlock(None, output, update, dt=sampling(dt), param_spec=(spec,),
                               param_default=default)  # fmt: skip
     else:
         block = SymbolicBlock(update, output, param_spec=(spec,), param_default=default)

@@ -438,10 +438,12 @@ def compose(
         )
     blocks = list(blocks)
     name = function_name(name)
-    dts = {b.dt for b in blocks if b.step_p is not None}
-    if len(dts) > 1:
+    periods = [b.dt for b in blocks if b.step_p is not None]
+    numeric = sorted({float(d) for d in periods if d is not True})  # dt=True: the others'
+    dts = set(numeric[:1]) if numeric else ({True} if periods else set())
+    if len(numeric) > 1:
         raise ValueError(
-            f"{name}: sampled blocks with different sample periods {sorted(dts)}; "
+            f"{name}: sampled blocks with different sample periods {numeric}; "
             "formation_blocks runs one sample rate beside continuous time"
         )
     in_off = np.concatenate([[0], np.cumsum([b.ninputs for b in blocks])]).astype(int)

@@ -15,6 +15,7 @@ how strongly it is wired to the other states.
 
 from __future__ import annotations
 
+import warnings
 import weakref
 from collections.abc import Sequence
 
@@ -72,6 +73,59 @@ def _vector(value, size: int, what: str) -> np.ndarray:
     vec = np.asarray(value, dtype=float).reshape(-1)
     if vec.size == 1 and size != 1:
         vec = np.full(size, float(vec[0]))
+    if vec.size != size:
+        raise ValueError(f"{what} has {vec.size} elements; the system has {size}")
+    if not np.all(np.isfinite(vec)):
+        raise ValueError(f"{what} must be finite, got {vec}")
+    return vec
+
+
+def ct_vector(value, size: int, what: str, name: str | None = None) -> np.ndarray:
+    """A state or input vector as python-control reads one (``_process_vector_argument``).
+
+    A list or tuple is concatenated (``[X0, 0]``, ``[xd, ud]``); a scalar fills
+    the vector; anything else is flattened. A vector that is too short is padded
+    with zeros, with python-control's warning ``"<name> too short; padding with
+    zeros"`` when its last value is not 0.
+
+    Parameters
+    ----------
+    value : array_like, list or scalar
+        The vector as given.
+    size : int
+        Its length.
+    what : str
+        The argument's name, for errors.
+    name : str, optional
+        python-control's name of it, for the warning (``what`` when None).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``size`` finite values.
+
+    Raises
+    ------
+    ValueError
+        If it is too long or not finite.
+    TypeError
+        If it is not numbers.
+    """
+    try:
+        if isinstance(value, tuple | list):
+            pieces = [np.asarray(v, dtype=float).reshape(-1) for v in value]
+            vec = np.concatenate(pieces) if pieces else np.zeros(0)
+        elif np.isscalar(value):
+            vec = np.full(size, float(value))
+        else:
+            vec = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise TypeError(f"{what} must be numbers, got {value!r}") from None
+    if vec.size < size:
+        if vec.size == 0 or vec[-1] != 0:
+            warnings.warn(f"{name or what} too short; padding with zeros", UserWarning,
+                          stacklevel=3)  # fmt: skip
+        vec = np.concatenate([vec, np.zeros(size - vec.size)])
     if vec.size != size:
         raise ValueError(f"{what} has {vec.size} elements; the system has {size}")
     if not np.all(np.isfinite(vec)):
@@ -221,8 +275,8 @@ def linearize_block(
         dt = block.dt
     pvec = block.param_default if p is None else p
     n, m, p = block.nstates, block.ninputs, block.noutputs
-    x0 = _vector(x0, n, "x0")
-    u0 = _vector(0.0 if u0 is None else u0, m, "u0")
+    x0 = ct_vector(x0, n, "x0")
+    u0 = ct_vector(0.0 if u0 is None else u0, m, "u0")
     jac = _jacobian_function(block, discrete)
     A, B, C, D = (np.array(M, dtype=float) for M in jac(t, x0, u0, pvec))
     # empty matrices (a static block, a system without inputs) come back as 0 x 0

@@ -18,7 +18,7 @@ import casadi as ca
 import control as ct
 import numpy as np
 
-from formation_blocks.core.block import SymbolicBlock, _as_vector, function_name
+from formation_blocks.core.block import SymbolicBlock, _as_vector, function_name, sampling
 
 
 class _SymbolicParams(dict):
@@ -220,7 +220,7 @@ def _traced_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock | None:
     if not _agrees(sys, update, output, default):
         return None
     if sys.dt and n:
-        return SymbolicBlock(None, output, update, dt=float(sys.dt), param_spec=(spec,),
+        return SymbolicBlock(None, output, update, dt=sampling(sys.dt), param_spec=(spec,),
                              param_default=default)  # fmt: skip
     return SymbolicBlock(update, output, param_spec=(spec,), param_default=default)
 

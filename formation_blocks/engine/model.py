@@ -36,7 +36,7 @@ from formation_blocks.core.adapt import symbolic_block, system_key, system_objec
 from formation_blocks.core.block import SymbolicBlock, pack_params
 from formation_blocks.core.compose import _try_expand, compose
 from formation_blocks.core.diagram import Diagram, sparse_wiring
-from formation_blocks.core.linearization import _vector, linearize_block
+from formation_blocks.core.linearization import ct_vector, linearize_block
 from formation_blocks.core.linearization import linearize as _linearize_system
 from formation_blocks.core.resolve import resolve_params
 from formation_blocks.engine import memory as _memory
@@ -607,8 +607,8 @@ class CompiledModel:
             raise ValueError(f"method = {method!r}: choose one of {', '.join(METHODS)}")
         timepts, grid = self._time_grid(timepts, dt, method)
         dt = grid.step
-        x0 = _vector(
-            0.0 if initial_state is None else initial_state, self.nstates, "initial_state"
+        x0 = ct_vector(
+            0.0 if initial_state is None else initial_state, self.nstates, "initial_state", "X0"
         )
         U = _inputs(inputs, self.ninputs, timepts.size)
         P = self._P(params)
@@ -736,8 +736,8 @@ class CompiledModel:
             method's stability limit at the start (:meth:`_check_step`).
         """
         timepts, grid = self._time_grid(timepts, dt, method, integrate=False)
-        x0 = _vector(
-            0.0 if initial_state is None else initial_state, self.nstates, "initial_state"
+        x0 = ct_vector(
+            0.0 if initial_state is None else initial_state, self.nstates, "initial_state", "X0"
         )
         U = _inputs(inputs, self.ninputs, timepts.size)
         self._check_step(float(timepts[0]), x0, U[:, 0], self._P(params), grid.step, method)
@@ -1617,6 +1617,8 @@ def _input_array(inputs, nu: int, npts: int) -> np.ndarray:
         return np.zeros((0, npts))
     if inputs is None:
         return np.zeros((nu, npts))
+    if isinstance(inputs, tuple | list) and len(inputs) != npts:
+        inputs = _stacked(inputs, npts)  # python-control's [U[0], 0, 1], [Xd, Ud]
     try:
         U = np.asarray(inputs, dtype=float)
     except (TypeError, ValueError):
@@ -1633,6 +1635,26 @@ def _input_array(inputs, nu: int, npts: int) -> np.ndarray:
     raise ValueError(
         f"inputs must be a scalar, {nu} values, or an array ({nu}, {npts}); got shape {U.shape}"
     )
+
+
+def _stacked(parts, npts: int) -> np.ndarray:
+    """A list of inputs as ``ct.input_output_response`` stacks it: each element a scalar
+    or a vector (one value per signal, held) or a signal over the time points."""
+    rows = []
+    for i, part in enumerate(parts):
+        try:
+            u = np.asarray(part, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(f"inputs[{i}] must be numbers, got {part!r}") from None
+        if u.ndim == 0 or (u.ndim == 1 and u.shape[0] != npts):
+            u = np.outer(u, np.ones(npts))
+        elif not (u.ndim == 1 or (u.ndim == 2 and u.shape[1] == npts)):
+            raise ValueError(
+                f"inputs[{i}] has shape {u.shape}: give a scalar, one value per signal, or "
+                f"a signal over the {npts} time points"
+            )
+        rows.append(u.reshape(-1, npts))
+    return np.vstack(rows) if rows else np.zeros((0, npts))
 
 
 @without_gc
@@ -1823,7 +1845,7 @@ def _build_model(sys, simd: bool, cstep) -> CompiledModel:
         block,
         *labels,
         issiso=issiso,
-        sample_period=0.0 if timebase else block.dt,
+        sample_period=0.0 if timebase else float(block.dt),
         timebase=timebase,
         system=sys,
     )
@@ -1868,7 +1890,7 @@ def _notice_uncompiled(systems, blocks) -> None:
 
 def simulate(
     sys,
-    timepts,
+    timepts=None,
     inputs=None,
     initial_state=None,
     method: str = "rk4",
@@ -1878,6 +1900,14 @@ def simulate(
     params: dict | None = None,
     max_growth: float | None = MAX_GROWTH,
     check_step: bool = True,
+    *,
+    transpose: bool = False,
+    return_states: bool = False,
+    squeeze: bool | None = None,
+    evaluation_times="T",
+    ignore_errors: bool = False,
+    solve_ivp_kwargs: dict | None = None,
+    **kwargs,
 ) -> ct.TimeResponseData:
     """Simulate a model with the compiled fixed-step engine.
 
@@ -1928,11 +1958,33 @@ def simulate(
         states end the run.
     check_step : bool
         Refuse up front a ``dt`` past the stability limit (see above).
+    transpose, return_states, squeeze
+        As for ``ct.input_output_response``: time along the first axis;
+        ``t, y, x = response`` instead of ``t, y = response`` (the states are
+        in ``response.states`` either way); squeezing of single signals.
+    evaluation_times : array_like or "T"
+        Report the response at these times (within ``timepts``; the inputs
+        stay defined on ``timepts``), as ``ct.input_output_response``'s
+        ``t_eval``; ``"T"`` (default): at ``timepts``.
+    ignore_errors : bool
+        Return the partial response of a run that diverged (``success``
+        False, later states NaN) instead of raising :class:`SimulationError`.
+    solve_ivp_kwargs : dict, optional
+        Refused: the engine integrates with its own fixed step (``method``,
+        ``dt``); for SciPy's ``solve_ivp`` call ``ct.input_output_response``.
+    **kwargs
+        python-control's aliases: ``T`` (timepts), ``U`` (inputs), ``X0``
+        (initial_state), ``return_x`` (return_states), ``t_eval``
+        (evaluation_times), and the legacy ``u`` and ``x0`` (with
+        python-control's ``PendingDeprecationWarning``). ``solve_ivp_method``
+        is refused as ``solve_ivp_kwargs`` is.
 
     Returns
     -------
     control.TimeResponseData
-        With the labels of ``ct.input_output_response`` for the same model.
+        With the labels of ``ct.input_output_response`` for the same model;
+        it unpacks as python-control's does (``t, y = response``, or ``t, y,
+        x`` with ``return_states=True``).
 
     Examples
     --------
@@ -1942,16 +1994,123 @@ def simulate(
     >>> round(float(resp.outputs[2, -1]), 3)
     1.0
     """
-    return compile_model(sys, simd=simd).simulate(
-        timepts,
-        inputs,
-        initial_state,
-        method=method,
-        dt=dt,
-        check_finite=check_finite,
-        params=params,
-        max_growth=max_growth,
-        check_step=check_step,
+    given = {"timepts": timepts, "inputs": inputs, "initial_state": initial_state,
+             "return_states": return_states, "evaluation_times": evaluation_times}  # fmt: skip
+    given = _ct_keywords(given, kwargs, method, solve_ivp_kwargs)
+    timepts, inputs, initial_state = given["timepts"], given["inputs"], given["initial_state"]
+    if timepts is None:
+        raise TypeError("simulate() needs timepts (python-control's T): the output times")
+    if not (squeeze is None or squeeze is True or squeeze is False):
+        raise ValueError(f"squeeze = {squeeze!r} must be None, True or False")
+    model = compile_model(sys, simd=simd)
+    t_eval = given["evaluation_times"]
+    run = functools.partial(model.simulate, method=method, dt=dt, check_finite=check_finite,
+                            params=params, max_growth=max_growth, check_step=check_step)  # fmt: skip
+    try:
+        if isinstance(t_eval, str) and t_eval == "T":
+            response = run(timepts, inputs, initial_state)
+        else:
+            response = _at_times(model, run, timepts, inputs, initial_state, t_eval)
+    except SimulationError as err:
+        if not ignore_errors or err.response is None:
+            raise
+        response = err.response
+    response.transpose = bool(transpose)
+    response.squeeze = squeeze
+    response.return_x = bool(given["return_states"])
+    return response
+
+
+_ALIASES = {  # python-control 0.10's (aliases, legacy names) of input_output_response
+    "timepts": (("T",), ()),
+    "inputs": (("U",), ("u",)),
+    "initial_state": (("X0",), ("x0",)),
+    "return_states": (("return_x",), ()),
+    "evaluation_times": (("t_eval",), ()),
+}
+_DEFAULTS = {"timepts": None, "inputs": None, "initial_state": None, "return_states": False,
+             "evaluation_times": "T"}  # fmt: skip
+_SCIPY_METHODS = frozenset({"RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA"})
+
+
+def _ct_keywords(given: dict, kwargs: dict, method, solve_ivp_kwargs) -> dict:
+    """python-control's keyword aliases resolved into ``given``; anything else refused."""
+    scipy = kwargs.pop("solve_ivp_method", None)
+    if scipy is not None or solve_ivp_kwargs or method in _SCIPY_METHODS:
+        what = (f"solve_ivp_method={scipy!r}" if scipy is not None else
+                f"method={method!r}" if method in _SCIPY_METHODS else "solve_ivp_kwargs")  # fmt: skip
+        raise ValueError(
+            f"{what}: fb.simulate integrates with its own fixed step (method='rk4' or "
+            "'euler', step dt), not SciPy's solve_ivp; for solve_ivp call "
+            "ct.input_output_response with the same arguments"
+        )
+    for name, (aliases, legacy) in _ALIASES.items():
+        for alias in legacy + aliases:
+            if alias not in kwargs:
+                continue
+            if alias in legacy:
+                warnings.warn(
+                    f"alias `{alias}` is legacy name; use `{name}` instead",
+                    PendingDeprecationWarning,
+                    stacklevel=3,
+                )
+            value = kwargs.pop(alias)
+            if not _is_default(given[name], _DEFAULTS[name]):
+                raise TypeError(f"simulate() got {name} twice (also as {alias})")
+            given[name] = value
+    if kwargs:
+        raise TypeError(f"simulate() got unexpected keyword(s) {', '.join(map(repr, kwargs))}")
+    return given
+
+
+def _is_default(value, default) -> bool:
+    return value is default or (isinstance(value, str) and value == default)
+
+
+def _at_times(model: CompiledModel, run, timepts, inputs, initial_state, t_eval):
+    """The response at ``t_eval``, the inputs defined on ``timepts`` (python-control's
+    ``t_eval``): one run on both sets of times, reported at ``t_eval``."""
+    if t_eval is None:
+        raise ValueError(
+            "evaluation_times=None asks for the solver's own time points; the engine "
+            "steps on its own grid: give the times to report (or 'T' for timepts)"
+        )
+    T, _ = _timepts(timepts)
+    t_eval = np.asarray(t_eval, dtype=float).reshape(-1)
+    if t_eval.size < 1 or not np.all(np.isfinite(t_eval)) or np.any(np.diff(t_eval) <= 0):
+        raise ValueError("evaluation_times must be finite, increasing times")
+    if t_eval[0] < T[0] - 1e-12 or t_eval[-1] > T[-1] + 1e-12:
+        raise ValueError(
+            f"evaluation_times must lie within timepts [{T[0]:g}, {T[-1]:g}] s, got "
+            f"[{t_eval[0]:g}, {t_eval[-1]:g}] s"
+        )
+    U = _inputs(inputs, model.ninputs, T.size)
+    if model.timebase:  # discrete time: one update per reported instant, as python-control
+        grid = t_eval
+    else:
+        grid = np.union1d(T, t_eval)
+    Ug = (
+        np.vstack([np.interp(grid, T, row) for row in U])
+        if U.shape[0]
+        else np.zeros((0, grid.size))
+    )
+    resp = run(grid, Ug, initial_state)
+    pick = np.searchsorted(grid, t_eval)
+    return ct.TimeResponseData(
+        t_eval,
+        resp.y[:, pick],
+        resp.x[:, pick],
+        resp.u[:, pick],
+        issiso=model.issiso,
+        output_labels=model.output_labels,
+        input_labels=model.input_labels,
+        state_labels=model.state_labels,
+        sysname=model.name,
+        title="Input/output response for " + model.name,
+        return_x=True,
+        success=resp.success,
+        message=resp.message,
+        params=resp.params,
     )
 
 
