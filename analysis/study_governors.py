@@ -57,20 +57,23 @@ GOAL = {"time_s": 16.0, "alpha_fraction": 0.99, "z_m": 24.0, "z_tol_m": 0.1,
 
 MANOEUVRES = (
     "thesis_20s", "slow_climb", "fast_climb", "turn_beta", "turn_gamma", "circle_12", "grid_30",
+    "circle_yaw",
 )  # fmt: skip
 QUICK = ("thesis_20s", "circle_12")
 """The manoeuvres of ``--quick`` (tests, the notebook)."""
 
 
-def _retimed(z_factor: float = 1.0, turn_axis: int = 3) -> PiecewiseConstantTrajectory:
-    """The thesis trajectory with its climb scaled and its turn about another axis."""
+def _retimed(
+    z_factor: float = 1.0, turn_axis: int = 3, turn_factor: float = 1.0
+) -> PiecewiseConstantTrajectory:
+    """The thesis trajectory with its climb scaled and its turn about another axis, scaled."""
     segments = []
     for s in THESIS_TRAJECTORY.segments:
         comp, value = s.component, s.value
         if comp == 2:
             value *= z_factor
         if comp == 3:
-            comp = turn_axis
+            comp, value = turn_axis, value * turn_factor
         segments.append((comp, s.t_start, s.t_end, value))
     return PiecewiseConstantTrajectory(segments, duration=DURATION)
 
@@ -90,6 +93,10 @@ def manoeuvre(name: str) -> dict:
     if name == "circle_12":
         graph = fb.CommunicationGraph.erdos_renyi_tree(12, rng=1)
         return {"shape": circle(12), "graph": graph}
+    if name == "circle_yaw":  # the climb with a 180 deg yaw: are uncommanded axes held?
+        graph = fb.CommunicationGraph.erdos_renyi_tree(8, rng=1)
+        return {"shape": circle(8, radius=4.0), "graph": graph,
+                "trajectory": _retimed(turn_axis=5, turn_factor=2.0)}  # fmt: skip
     if name == "grid_30":
         graph = fb.CommunicationGraph.erdos_renyi_tree(30, rng=1)
         return {"shape": grid(30), "graph": graph}
@@ -159,6 +166,8 @@ def run_one(kind: str, name: str) -> dict:
         "J_cmd": m["J_cmd"],
         "J_axes": m["J_axes"],
         "shape_error_max": m["shape_error_max"],
+        "uncommanded_rotation_max": m["uncommanded_rotation_max"],
+        "uncommanded_rotation_final": m["uncommanded_rotation_final"],
         "max_abs_c_a": float(np.abs(signal(r, "c_a", 6)).max()),
         "turn_and_climb_done_by_16s": bool(turned.all() and climbed.all()),
         "cpu_s": cpu,

@@ -204,3 +204,19 @@ def test_a_name_no_block_reads_is_refused():
     diagram = fb.formation_diagram(reference="anti_windup")
     with pytest.raises(ValueError, match=r"'kpp' \(did you mean 'kp'\?\).*no block"):
         fb.run_formation(diagram=diagram, params={"kpp": 30.0}, duration=1.0)
+
+
+def test_uncommanded_axes_after_a_climb_with_a_half_turn_in_yaw():
+    """An 8-vehicle circle (r 4 m), the climb and a 180 deg yaw, 20 s: alpha and beta are
+    never commanded. The thesis QP trades them for the limits and the frame tumbles; the
+    per-vehicle governor holds them, and every vehicle within its own limits."""
+    from formation_blocks.analysis.study_governors import manoeuvre
+
+    runs = {k: fb.run_formation(reference=k, duration=20.0, warn=False, **manoeuvre("circle_yaw"))
+            for k in ("thesis", "per_vehicle")}  # fmt: skip
+    thesis, per_vehicle = runs["thesis"].metrics, runs["per_vehicle"].metrics
+    assert thesis["uncommanded_rotation_final"] > 1.0  # 2.61 rad
+    assert thesis["max_limit_violation"] > 10.0  # 221 m/s^2, while its box ...
+    assert per_vehicle["uncommanded_rotation_max"] <= 0.01
+    assert per_vehicle["max_limit_violation"] <= 1e-6
+    assert per_vehicle["shape_error_max"] < 0.1 < thesis["shape_error_max"]
