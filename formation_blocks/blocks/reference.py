@@ -336,11 +336,16 @@ def _exact_penalty_optimum(a_sparsity: str) -> ca.Function:
     weights, c, w = ca.SX.sym("weights", nc), ca.SX.sym("c", nc), ca.SX.sym("w")
     lam, lo, hi = ca.SX.sym("lam", nrows), ca.SX.sym("lo", nrows), ca.SX.sym("hi", nrows)
     rows = ca.mtimes(A, c)
-    finite = ca.sum1(ca.fabs(c)) + ca.sum1(ca.fabs(lam)) < ca.inf  # NaN and inf fail
+    # a bound enters the gap only where its multiplier is nonzero (no 0 * inf)
+    gap = ca.if_else(lam > 0, lam * (hi - rows), ca.if_else(lam < 0, -lam * (rows - lo), 0))
+    # every number the certificate reads must be finite: fmax and mmax skip a NaN, and an
+    # overflowed scale (inf) would accept any residual. sum |v| < inf fails NaN, inf and
+    # sums that overflow.
+    parts = [c, lam, rows, weights * c, ca.mtimes(A.T, lam), gap]
+    finite = ca.sum1(ca.vertcat(*[ca.sum1(ca.fabs(v)) for v in parts])) < ca.inf
     primal = ca.mmax(ca.vertcat(lo - rows, rows - hi)) <= _KKT_PRIMAL_TOL
     scale = 1 + ca.mmax(ca.fabs(weights * c))
     stationary = ca.mmax(ca.fabs(weights * c + ca.mtimes(A.T, lam))) <= _KKT_RELATIVE_TOL * scale
-    gap = ca.fmax(lam, 0) * (hi - rows) + ca.fmax(-lam, 0) * (rows - lo)
     complementary = ca.mmax(gap) <= _KKT_PRIMAL_TOL * (1 + ca.mmax(ca.fabs(lam)))
     penalty = ca.mmax(ca.fabs(lam)) < w
     optimal = ca.logic_and(ca.logic_and(stationary, complementary), penalty)

@@ -40,12 +40,32 @@ def _require(ok: bool, cls: str, field: str, value: float, what: str) -> None:
         raise ParameterError(cls, field, value, what)
 
 
+MAGNITUDE = 1e12
+"""A nonzero constant, gain or weight lies within 1/MAGNITUDE and MAGNITUDE in its unit.
+
+The defaults span 0.01 to 1e4. The models multiply constants, gains and states into
+terms up to the fourth power (RK4's amplification, the QP's weighted residuals), which
+overflow or vanish in double precision long before 1e308: 1e100 as a gain once ran to
+the end on overflowed arithmetic. A value past the range is refused by name."""
+
+_MAGNITUDE_PROBLEM = (
+    f"is out of range: a nonzero value must lie within {1 / MAGNITUDE:g} and {MAGNITUDE:g} "
+    "in magnitude (beyond that the model's arithmetic overflows or vanishes in double "
+    "precision)"
+)
+
+
+def _in_range(value: float) -> bool:
+    return value == 0 or 1 / MAGNITUDE <= abs(value) <= MAGNITUDE
+
+
 def _check_finite(obj, names=None) -> None:
     for name in [f.name for f in fields(obj)] if names is None else names:
         value = getattr(obj, name)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ParameterError(type(obj).__name__, name, value, "expected a number")
         _require(math.isfinite(value), type(obj).__name__, name, value, "must be finite")
+        _require(_in_range(value), type(obj).__name__, name, value, _MAGNITUDE_PROBLEM)
 
 
 @dataclass(frozen=True)
@@ -166,6 +186,17 @@ def check_param_values(values: dict, label: str) -> None:
     ValueError
         Naming the block, the parameter, its value and the rule.
     """
+    for cls in _RULES:
+        for f in fields(cls):
+            try:
+                value = float(values[f.name]) if f.name in values else 0.0
+            except (TypeError, ValueError):
+                continue  # not a scalar: the size check names it
+            if not _in_range(value) and math.isfinite(value):
+                raise ValueError(
+                    f"{label}: parameter {f.name!r} = {value!r}: {_MAGNITUDE_PROBLEM} "
+                    f"(the rule of {cls.__name__}.{f.name})"
+                )
     for cls, rules in _RULES.items():
         for rule in rules:
             if not all(f in values for f in rule.fields):

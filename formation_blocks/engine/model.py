@@ -616,10 +616,20 @@ class CompiledModel:
             self._check_step(float(timepts[0]), x0, U[:, 0], P, dt, method)
 
         bound = None
+        if max_growth is not None and not (
+            isinstance(max_growth, int | float | np.number)
+            and not isinstance(max_growth, bool)
+            and math.isfinite(max_growth)
+            and max_growth > 0
+        ):  # a NaN bound would pass every state: refused, not switched off
+            raise ValueError(
+                f"max_growth = {max_growth!r}: give a positive finite factor, or None to "
+                "switch the growth bound off"
+            )
         if check_finite and max_growth is not None:
             scale = max(1.0, float(np.max(np.abs(x0), initial=0.0)),
                         float(np.max(np.abs(U), initial=0.0)))  # fmt: skip
-            bound = max_growth * scale
+            bound = min(max_growth * scale, np.finfo(float).max)  # past it: non-finite
         Pdm = ca.DM(P)
         run = self._run_intervals if grid.fun is not None else self._run_steps
         X, Y, bad_at, reason = run(grid, x0, timepts, U, Pdm, check_finite, bound, max_growth)
@@ -762,28 +772,51 @@ class CompiledModel:
             J = jac(t0, x0, u0, P)
         except RuntimeError:
             return  # a model that cannot be differentiated here: the growth bound watches it
-        if method == "rk4" and self._within_stable_disc(J, dt):
-            return
-        self._cache["step_check_eigs"] = self._cache.get("step_check_eigs", 0) + 1
-        lam, vec = _fastest_modes(J, self.nstates)
-        if lam is None:
-            return
+        with np.errstate(all="ignore"):  # overflow is looked for below, and refused
+            if method == "rk4" and self._within_stable_disc(J, dt):
+                return
+            self._cache["step_check_eigs"] = self._cache.get("step_check_eigs", 0) + 1
+            lam, vec = _fastest_modes(J, self.nstates)
+            if lam is not None and np.all(np.isfinite(lam)):
+                amp = np.abs(_amplification(lam * dt, method))
+        if lam is None or not np.all(np.isfinite(lam)):
+            self._refuse_linearization(J, t0, dt)
         stable = lam.real < -1e-9 * np.maximum(1.0, np.abs(lam))
         if not np.any(stable):
             return
-        amp = np.abs(_amplification(lam * dt, method))
-        bad = stable & (amp > 1.0 + 1e-9)
+        bad = stable & ~(amp <= 1.0 + 1e-9)  # an overflowed amplification (inf, NaN) is bad
         if not np.any(bad):
             return
         worst = int(np.argmax(np.where(bad, np.abs(lam), -1.0)))
         limit = min(_stable_step(l, method) for l in lam[bad])
+        factor = f"{amp[worst]:.4g}" if np.isfinite(amp[worst]) else "past 1e308 (it overflows)"
         state = self.state_labels[int(np.argmax(np.abs(vec[:, worst])))]
         raise SimulationError(
             f"{self.name}: dt = {dt:g} s is past the stability limit of {method} for the "
             f"linearization at t = {t0:g} s: its eigenvalue {complex(lam[worst]):.4g} (mostly "
-            f"{state}) gives an amplification of {amp[worst]:.4g} per step, so the run would "
+            f"{state}) gives an amplification of {factor} per step, so the run would "
             f"diverge numerically. Use dt <= {0.9 * limit:.3g} s (the limit is {limit:.3g} s), "
             "or check the parameters (a gain that large makes the model stiff).",
+            response=None,
+            time=t0,
+            state=state,
+        )
+
+    def _refuse_linearization(self, J: ca.DM, t0: float, dt: float) -> None:
+        """The step check could not be made (df/dx or its eigenvalues not finite): refuse."""
+        values = np.asarray(J.full(), dtype=float)
+        with np.errstate(all="ignore"):
+            bad = np.argwhere(~np.isfinite(values))
+            where = (
+                bad[0] if bad.size else np.unravel_index(np.argmax(np.abs(values)), values.shape)
+            )
+        state = self.state_labels[int(where[1])] if self.nstates else "-"
+        raise SimulationError(
+            f"{self.name}: the step check of dt = {dt:g} s cannot be made at t = {t0:g} s: "
+            f"the linearization df/dx (d/d{state} = {values[tuple(where)]:.3g}) or its "
+            "eigenvalues are not finite numbers, so the run could not be shown to be "
+            "stable; check the parameters (a value that large overflows the model's "
+            "arithmetic)",
             response=None,
             time=t0,
             state=state,
@@ -851,6 +884,8 @@ class CompiledModel:
         import scipy.linalg
 
         scale = scipy.linalg.matrix_balance(J.full(), permute=False, separate=True)[1][0]
+        if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+            return False  # a scaling that over- or underflowed proves nothing
         self._cache["step_check_scale"] = scale
         return bool(_balanced_norm(a, row, col, scale, n) <= limit)
 
@@ -1564,7 +1599,9 @@ def _fastest_modes(J: ca.DM, n: int, k: int = 8):
     sp_ = J.sparsity()
     colind, row = sp_.get_ccs()
     A = sparse.csc_matrix((np.asarray(J.nonzeros(), dtype=float), row, colind), shape=(n, n))
-    if A.nnz == 0 or not np.all(np.isfinite(A.data)):
+    if A.nnz == 0:
+        return np.zeros(0, dtype=complex), np.zeros((n, 0))
+    if not np.all(np.isfinite(A.data)):
         return None, None
     if n <= 3 * k + 2:
         return np.linalg.eig(A.toarray())
@@ -1572,7 +1609,7 @@ def _fastest_modes(J: ca.DM, n: int, k: int = 8):
         v0 = np.random.default_rng(0).standard_normal(n)  # ARPACK's own start is random:
         return sla.eigs(A, k=k, which="LM", tol=1e-6, maxiter=20 * n, v0=v0)  # same answer
     except (sla.ArpackNoConvergence, sla.ArpackError):
-        return None, None
+        return np.linalg.eig(A.toarray())  # not converged: the dense answer, not a pass
 
 
 def _balanced_norm(a, row, col, scale, n: int) -> float:
