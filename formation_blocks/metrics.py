@@ -685,7 +685,6 @@ def vehicle_limit_violation(
         ``per_vehicle`` (each vehicle's largest amount).
     """
     from formation_blocks.blocks.params import QuadrotorParams
-    from formation_blocks.blocks.vehicle import LIMIT_PARAMS
 
     shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
     n = len(shape)
@@ -695,12 +694,21 @@ def vehicle_limit_violation(
     xi, dxi = signal(response, "xi_c", 6), signal(response, "dxi_c", 6)
     ddxi = signal(response, "ddxi_c", 6)
     npts = xi.shape[1]
-    limits = np.array([[float(getattr(q, k)) for k in LIMIT_PARAMS] for q in fleet])  # (n, 8)
-    excess = _vehicle_excess_function(limits_velocity).map(n * npts)
-    over = np.asarray(
-        excess(np.tile(xi, n), np.tile(dxi, n), np.tile(ddxi, n),
-               np.repeat(shape.T, npts, axis=1), np.repeat(limits.T, npts, axis=1))
-    ).reshape(n, npts)  # fmt: skip
+    # (4.10) and the point velocity (C6) are affine in the offset d: their values at
+    # d = 0, e1, e2, e3 (one CasADi evaluation per sample and point) give every vehicle's
+    a0, A, v0, B = _affine_kinematics(xi, dxi, ddxi)
+    R = np.asarray(_rotation_map(npts)(xi[3:6])).reshape(3, 3, npts, order="F")
+    d = np.einsum("ijt,nj->nit", R, shape)  # W_R_R(delta_c) r_rel,i, (4.5)
+    a = a0[None] + np.einsum("ikt,nkt->nit", A, d)
+    v = v0[None] + np.einsum("ikt,nkt->nit", B, d)
+    velocity = {"point": v, "origin": np.broadcast_to(dxi[None, 0:3], v.shape),
+                "zero": np.zeros_like(v)}[limits_velocity]  # fmt: skip
+    over = np.zeros((n, npts))
+    for q in dict.fromkeys(fleet):  # each distinct set of constants once
+        rows = [k for k, other in enumerate(fleet) if other == q]
+        hi, lo = _limits_at(q, velocity[rows])
+        ak = a[rows]
+        over[rows] = np.maximum(np.maximum(ak - hi, lo - ak), 0.0).max(axis=1)
     over_time = over.max(axis=0) if n else np.zeros(npts)
     return {
         "max": float(over_time.max(initial=0.0)),
@@ -709,21 +717,49 @@ def vehicle_limit_violation(
     }
 
 
-@lru_cache(maxsize=4)
-def _vehicle_excess_function(limits_velocity: str) -> ca.Function:
-    """``(xi, dxi, ddxi, r_rel, limit constants) -> largest excess`` of one vehicle, one instant."""
-    from formation_blocks.blocks.reference import _limits_function, required_acceleration_function
-    from formation_blocks.blocks.vehicle import LIMIT_PARAMS
+def _affine_kinematics(xi, dxi, ddxi):
+    """(4.10) and the point velocity as ``a = a0 + A d``, ``v = v0 + B d`` per sample.
+
+    Both are affine in the world-frame offset d (a = r_c'' + omega' x d + omega x
+    (omega x d), v = r_c' + omega x d), so the one definition evaluated at d = 0
+    and at the unit vectors gives a0, v0 (3, N) and A, B (3, 3, N) exactly.
+    """
+    from formation_blocks.blocks.reference import required_acceleration_function
+
+    npts = xi.shape[1]
+    basis = np.concatenate([np.zeros((3, 1)), np.eye(3)], axis=1)  # d = 0, e1, e2, e3
+    kin = required_acceleration_function().map(4 * npts)
+    a, v, _, _ = kin(np.repeat(xi, 4, axis=1), np.repeat(dxi, 4, axis=1),
+                     np.repeat(ddxi, 4, axis=1), np.tile(basis, npts))  # fmt: skip
+    a = np.asarray(a).reshape(3, npts, 4)
+    v = np.asarray(v).reshape(3, npts, 4)
+    A = (a[:, :, 1:] - a[:, :, :1]).transpose(0, 2, 1)  # (3, 3, N): column k = a(e_k) - a0
+    B = (v[:, :, 1:] - v[:, :, :1]).transpose(0, 2, 1)
+    return a[:, :, 0], A, v[:, :, 0], B
+
+
+@lru_cache(maxsize=8)
+def _rotation_map(npts: int) -> ca.Function:
     from formation_blocks.core.rotations import rotation_matrix
 
-    xi, dxi, ddxi = ca.SX.sym("xi", 6), ca.SX.sym("dxi", 6), ca.SX.sym("ddxi", 6)
-    r_rel, q = ca.SX.sym("r_rel", 3), ca.SX.sym("q", len(LIMIT_PARAMS))
-    d = ca.mtimes(rotation_matrix(xi[3:6]), r_rel)  # the vehicle's desired offset, (4.5)
-    a, v, _, _ = required_acceleration_function()(xi, dxi, ddxi, d)  # (4.10), C6 velocity
-    velocity = {"point": v, "origin": dxi[0:3], "zero": ca.DM.zeros(3)}[limits_velocity]
-    hi, lo = _limits_function()(velocity, q)  # (3.65)-(3.66) of this vehicle
-    excess = ca.fmax(ca.mmax(ca.fmax(a - hi, lo - a)), 0.0)
-    return ca.Function("vehicle_limit_excess", [xi, dxi, ddxi, r_rel, q], [excess])
+    delta = ca.SX.sym("delta", 3)
+    R = ca.Function("W_R_R", [delta], [ca.reshape(rotation_matrix(delta), 9, 1)])
+    return R.map(npts)
+
+
+def _limits_at(quad_params, velocity: np.ndarray):
+    """(3.65)-(3.66) of one vehicle at velocities (m, 3, N), from the one definition.
+
+    The limits are affine in w = v|v| per axis (the drag (3.11)), so their values at
+    v = 0 and v = e_k give them exactly for every velocity.
+    """
+    from formation_blocks.blocks.vehicle import acceleration_limits
+
+    hi, lo = acceleration_limits(quad_params, np.concatenate([np.zeros((3, 1)), np.eye(3)], 1))
+    slope_hi = np.diag(hi[:, 1:] - hi[:, :1])[None, :, None]  # d a_pos,k / d w_k
+    slope_lo = np.diag(lo[:, 1:] - lo[:, :1])[None, :, None]
+    w = velocity * np.abs(velocity)
+    return hi[None, :, :1] + slope_hi * w, lo[None, :, :1] + slope_lo * w
 
 
 def shape_error(response, start: float = J_START, shape=None) -> dict:

@@ -257,3 +257,24 @@ def test_uncommanded_rotation_sees_a_turn_about_an_axis_never_commanded():
     out = uncommanded_rotation(response())
     assert out["max"] == pytest.approx(0.2 * np.sin(time).max(), rel=1e-12)
     assert out["final"] == pytest.approx(0.2 * np.sin(2.0), rel=1e-12)
+
+
+def test_vehicle_limit_violation_equals_the_definition_evaluated_directly(thesis_runs):
+    """The affine fast path against (4.10) and (3.65)-(3.66) evaluated point by point."""
+    from formation_blocks.blocks.reference import required_acceleration_function
+    from formation_blocks.blocks.vehicle import acceleration_limits
+    from formation_blocks.metrics import signal, vehicle_limit_violation
+
+    r = thesis_runs[False].response
+    shape = formation_shape(r)
+    kin = required_acceleration_function()
+    xi, dxi, ddxi = (signal(r, s, 6) for s in ("xi_c", "dxi_c", "ddxi_c"))
+    for i in (0, 5):
+        fast = vehicle_limit_violation(r, shape=shape[i : i + 1])["over_time"]
+        for k in range(0, len(r.time), 97):
+            d = rotation_matrix(xi[3:6, k]) @ shape[i]
+            a, v, _, _ = (np.asarray(o).ravel() for o in kin(xi[:, k], dxi[:, k], ddxi[:, k], d))
+            hi, lo = acceleration_limits(velocity=v)
+            direct = max(0.0, float(np.max(np.maximum(a - hi, lo - a))))
+            assert fast[k] == pytest.approx(direct, abs=1e-11)
+    assert vehicle_limit_violation(r)["max"] > 5.0  # the test sees real excesses
