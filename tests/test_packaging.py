@@ -63,3 +63,19 @@ def test_the_wheel_holds_every_module_of_the_source(tmp_path):
         "formation_blocks/" + n for n in tracked if n.startswith("analysis/") and n.endswith(".py")
     }
     assert source <= names, sorted(source - names)
+
+
+def test_every_subpackage_is_listed_for_the_wheel():
+    """pyproject lists the packages one by one: a new folder must be added there too."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(
+        tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {
+        ".".join(p.parent.relative_to(root).parts)
+        for p in (root / "formation_blocks").rglob("__init__.py")
+    }
+    assert found - listed == set(), f"add to [tool.setuptools] packages: {sorted(found - listed)}"
