@@ -66,6 +66,8 @@ LINK_MODES = ("ideal", "networked")
 
 
 def _resolve_graph(graph, n: int | None) -> CommunicationGraph:
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1):
+        raise ValueError(f"n = {n!r}: the number of vehicles must be a whole number >= 1")
     if graph is None:
         if n is None or n == THESIS_TREE.n:
             return THESIS_TREE

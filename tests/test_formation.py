@@ -282,3 +282,9 @@ def test_initial_state_of_networked_swarm_places_the_max_distance_messages():
             assert x0[d.state_labels.index(f"vehicle{i}_quadrotor_{axis}")] == shape[i - 1][k]
     placed = {k for k, s in enumerate(d.state_labels) if "_m[" in s or "_quadrotor_" in s[:22]}
     assert not np.any(x0[[k for k in range(d.nstates) if k not in placed]])
+
+
+@pytest.mark.parametrize("n", [-3, 0, 2.5, True])
+def test_a_vehicle_count_that_is_not_a_whole_number_is_named(n):
+    with pytest.raises(ValueError, match=r"the number of vehicles must be a whole number >= 1"):
+        fb.formation_diagram(n=n)
