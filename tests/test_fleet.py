@@ -229,3 +229,21 @@ def test_a_governor_without_fleet_keyword_is_refused_for_a_mixed_fleet():
             fb.formation_diagram(reference="fleetless", vehicle_params={2: {"ft_max": 5.0}})
     finally:
         GOVERNOR_KINDS.pop("fleetless")
+
+
+@pytest.mark.parametrize("enabled", [False, True])
+def test_a_sweep_file_over_vehicle_3_m_equals_separate_runs(tmp_path, enabled):
+    pytest.importorskip("xarray")
+    from formation_blocks.sweeps.runner import sweep
+
+    values = [0.45, 0.5]
+    spec = {"name": "fleet", "base": "thesis", "chunk_size": 2,
+            "fixed": {"run.duration": 1.0, "correction.enabled": enabled},
+            "grid": {"vehicle.3.m": values}}  # fmt: skip
+    ds = sweep(spec, tmp_path / "out", workers=1).load()
+    for v, J, worst in zip(values, ds["J_total"].values, ds["max_limit_violation"].values,
+                           strict=True):  # fmt: skip
+        alone = fb.run_formation(correction=enabled, duration=1.0, params={"vehicle3.m": v},
+                                 warn=False).metrics  # fmt: skip
+        assert J == alone["J_total"] and worst == alone["max_limit_violation"]
+    assert ds["J_total"].values[0] != ds["J_total"].values[1]
