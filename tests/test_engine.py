@@ -280,3 +280,13 @@ def test_sampled_blocks_between_output_instants():
     # during [t_k + T, t_k + 2T) the link shows what it sampled at t_k
     expected = np.maximum(np.floor(T / 0.05 + 1e-9) - 1, 0) * 0.05
     np.testing.assert_allclose(held, expected, atol=1e-12)
+
+
+def test_ignore_errors_returns_the_partial_response_of_a_diverged_run():
+    unstable = ct.ss([[50.0]], [[0.0]], [[1.0]], [[0.0]], name="unstable")
+    T = np.linspace(0, 20, 201)
+    resp = simulate(unstable, T, initial_state=[1.0], ignore_errors=True)
+    assert not resp.success
+    assert np.isnan(resp.states[0, -1]) and np.isfinite(resp.states[0, 1])
+    with pytest.raises(SimulationError, match="diverged"):
+        simulate(unstable, T, initial_state=[1.0], ignore_errors=False)

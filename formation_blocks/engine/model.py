@@ -2073,9 +2073,10 @@ _SCIPY_METHODS = frozenset({"RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA"})
 def _ct_keywords(given: dict, kwargs: dict, method, solve_ivp_kwargs) -> dict:
     """python-control's keyword aliases resolved into ``given``; anything else refused."""
     scipy = kwargs.pop("solve_ivp_method", None)
-    if scipy is not None or solve_ivp_kwargs or method in _SCIPY_METHODS:
+    scipy_name = isinstance(method, str) and method in _SCIPY_METHODS
+    if scipy is not None or solve_ivp_kwargs or scipy_name:
         what = (f"solve_ivp_method={scipy!r}" if scipy is not None else
-                f"method={method!r}" if method in _SCIPY_METHODS else "solve_ivp_kwargs")  # fmt: skip
+                f"method={method!r}" if scipy_name else "solve_ivp_kwargs")  # fmt: skip
         raise ValueError(
             f"{what}: fb.simulate integrates with its own fixed step (method='rk4' or "
             "'euler', step dt), not SciPy's solve_ivp; for solve_ivp call "
