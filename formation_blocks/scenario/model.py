@@ -1050,35 +1050,49 @@ class CorrectionSettings:
         "formation_blocks.blocks.governors.")  # fmt: skip
 
 
-@_schema("wind")
-class WindTable:
-    """``[wind]`` -- wind on every vehicle (optional; without it the air is still).
+def _settings_table(table: str, settings: type, doc: str) -> type:
+    """The scenario table of a settings dataclass, generated from its fields.
 
-    The drag (3.11) acts on the air-relative velocity; the block is
-    ``fb.wind_disturbance`` (the page "Add a block to Figure 4.3").
+    Each field's default, description (``metadata["doc"]``), unit and range
+    (``"ge"``, ``"gt"``, ``"le"``) are the dataclass's own, so they are written once:
+    in the block's module. A tuple default is a fixed-length array of numbers.
     """
+    annotations, namespace = {}, {"__doc__": doc, "__module__": __name__}
+    for f in fields(settings):
+        meta = dict(f.metadata)
+        rules = {k: meta[k] for k in ("ge", "gt", "le") if k in meta}
+        if isinstance(f.default, tuple):
+            n = len(f.default)
+            kind = Annotated[tuple[Number, ...], Field(min_length=n, max_length=n)]
+        elif isinstance(f.default, bool):
+            kind = Flag
+        elif isinstance(f.default, int):
+            kind = Integer
+        else:
+            kind = Number
+        annotations[f.name] = Annotated[kind, Field(**rules)] if rules else kind
+        namespace[f.name] = _key(f.default, meta.get("doc", ""), unit=meta.get("unit", ""))
 
-    mean: Annotated[tuple[Number, ...], Field(min_length=3, max_length=3)] = _key(
-        (0.0, 0.0, 0.0), "Constant wind velocity in the world frame.", unit="m/s")  # fmt: skip
-    gust_rms: Annotated[Number, Field(ge=0)] = _key(
-        0.0, "RMS of the gusts on each axis; 0: constant wind only.", unit="m/s")  # fmt: skip
-    gust_time: Annotated[Number, Field(gt=0)] = _key(
-        2.0, "Correlation time T of the Dryden-like gust spectrum.", unit="s")  # fmt: skip
-    seed: Annotated[Integer, Field(ge=0)] = _key(
-        0, "Seed of the gusts; vehicle i has its own realisation (seed, i).")  # fmt: skip
-    components: Annotated[Integer, Field(ge=1)] = _key(48, "Sines per axis in the gusts.")
+    def build(self):
+        return settings(**{f.name: getattr(self, f.name) for f in fields(settings)})
 
-    def build(self) -> WindSettings:
-        """The library's :class:`~formation_blocks.blocks.disturbances.wind.WindSettings` of this table.
+    build.__doc__ = f"""The library's :class:`{settings.__module__}.{settings.__name__}` of this table.
 
         Returns
         -------
-        WindSettings
+        {settings.__name__}
         """
-        return WindSettings(
-            mean=tuple(self.mean), gust_rms=self.gust_rms, gust_time=self.gust_time,
-            seed=self.seed, components=self.components,
-        )  # fmt: skip
+    namespace["__annotations__"] = annotations
+    namespace["build"] = build
+    return _schema(table)(type(f"{table.capitalize()}Table", (), namespace))
+
+
+WindTable = _settings_table("wind", WindSettings, """``[wind]`` -- wind on every vehicle (optional; without it the air is still).
+
+    The drag (3.11) acts on the air-relative velocity; the block is
+    ``fb.wind_disturbance`` (the page "Add a block to Figure 4.3"). The keys are
+    the fields of ``WindSettings``, with their defaults, ranges and descriptions.
+    """)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the file

@@ -28,7 +28,7 @@ so the block is CasADi-backed and compiled like the reference trajectory.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import casadi as ca
@@ -61,11 +61,35 @@ class WindSettings:
         Number of sines per axis.
     """
 
-    mean: tuple = (0.0, 0.0, 0.0)
-    gust_rms: float = 0.0
-    gust_time: float = 2.0
-    seed: int = 0
-    components: int = 48
+    mean: tuple = field(
+        default=(0.0, 0.0, 0.0),
+        metadata={"doc": "Constant wind velocity in the world frame.", "unit": "m/s"},
+    )
+    gust_rms: float = field(
+        default=0.0,
+        metadata={
+            "doc": "RMS of the gusts on each axis; 0: constant wind only.",
+            "unit": "m/s",
+            "ge": 0,
+        },
+    )
+    gust_time: float = field(
+        default=2.0,
+        metadata={
+            "doc": "Correlation time T of the Dryden-like gust spectrum.",
+            "unit": "s",
+            "gt": 0,
+        },
+    )
+    seed: int = field(
+        default=0,
+        metadata={
+            "doc": "Seed of the gusts; vehicle i has its own realisation (seed, i).",
+            "ge": 0,
+        },
+    )
+    components: int = field(default=48, metadata={"doc": "Sines per axis in the gusts.", "ge": 1})
+    # fmt: skip
 
     def __post_init__(self) -> None:
         try:
