@@ -16,7 +16,7 @@ after the subcommand, prints it as well), and the exit status says what kind:
 2 for an error in what the user asked for (a bad option, scenario or output
 folder: argparse or :class:`formation_blocks.analysis.InputError`), 3 for a
 diverged simulation (:class:`formation_blocks.SimulationError`, with the time
-and the state that went bad), 1 for anything else, 130 after SIGINT (Ctrl-C)
+and the state that went bad) or a sweep in which every run failed, 1 for anything else, 130 after SIGINT (Ctrl-C)
 and 143 after SIGTERM. SIGTERM is turned into an exception (:class:`Terminated`),
 so a terminated run cleans up as an interrupted one does: no half-written
 output folder, no worker process left running.

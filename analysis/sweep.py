@@ -24,6 +24,7 @@ import argparse
 import json
 import math
 import re
+import sys
 import tomllib
 from collections.abc import Mapping
 from contextlib import contextmanager
@@ -31,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import InputError, atomic_output_dir, check_output_dir
+from . import EXIT_SIMULATION, InputError, atomic_output_dir, check_output_dir
 
 __all__ = [
     "add_arguments",
@@ -46,6 +47,7 @@ __all__ = [
     "dask_processes",
 ]
 
+PROG = "formation-blocks sweep"
 CORRECTION = "correction.enabled"
 PRODUCTS = ("figures/", "summary.md")
 """What a sweep writes beside its store, moved in together."""
@@ -203,6 +205,15 @@ def main(args: argparse.Namespace) -> int:
         f"{report.runs_stored} of {ds.sizes['run']} runs stored in "
         f"{Path(args.out) / 'results.zarr'}" + (f" ({missing} missing)" if missing else "")
     )
+    status = [str(v) for v in ds["status"].values]
+    if status and all(v in ("failed", "diverged") for v in status):  # no run gave a result
+        first = str(ds["error"].values[0]).splitlines() or [""]
+        print(
+            f"{PROG}: every one of the {len(status)} runs failed (run 0: {status[0]}: "
+            f"{first[0][:300]}); the errors are in the store's 'error' variable",
+            file=sys.stderr,
+        )
+        return EXIT_SIMULATION
     return 0
 
 

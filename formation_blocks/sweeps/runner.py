@@ -149,6 +149,10 @@ STORE_NAME = "results.zarr"
 DOFS = ("x", "y", "z", "alpha", "beta", "gamma")
 """Degrees of freedom of xi (the dimension ``dof`` of the store)."""
 
+MAX_RUNS = 1_000_000
+"""A sweep has at most this many runs (its run plan is listed in memory)."""
+MAX_TRACE_POINTS = 100_000
+"""A run's thinned traces have at most this many instants (duration / trace_step)."""
 SMALL_SWEEP = 40
 """Sweeps of at most this many runs (and no scheduler) run in this process."""
 MAX_CHUNK = 50
@@ -411,7 +415,7 @@ def _read_base(base, source_dir: Path | None, source) -> tuple[dict, str]:
             data = tomllib.load(fh)
     except ScenarioError as err:
         raise _fail(source, "base", str(err)) from None
-    except (OSError, tomllib.TOMLDecodeError) as err:
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise _fail(source, "base", f"cannot read {base!r}: {err}") from None
     return data, str(base)
 
@@ -531,14 +535,27 @@ def load_sweep(sweep: str | os.PathLike | Mapping | SweepSpec) -> SweepSpec:
                 data = tomllib.load(fh)
         except tomllib.TOMLDecodeError as err:
             raise SweepError(f"{sweep}: not valid TOML: {err}") from None
+        except UnicodeDecodeError as err:
+            raise SweepError(
+                f"{sweep}: not UTF-8 text (byte {err.start}): a sweep file is TOML, saved as UTF-8"
+            ) from None
+        except OSError as err:
+            raise SweepError(f"{sweep}: cannot read the sweep file ({err.strerror})") from None
     unknown = [k for k in data if k not in TOP_KEYS]
     if unknown:
         raise _fail(source, unknown[0], "unknown sweep key; known keys: " + ", ".join(TOP_KEYS))
     base, base_name = _read_base(data.get("base", "thesis"), source_dir, source)
     replicates = _integer(data.get("replicates", 1), "replicates", source, 1)
     trace_step = data.get("trace_step", 0.1)
-    if isinstance(trace_step, bool) or not isinstance(trace_step, int | float) or trace_step <= 0:
-        raise _fail(source, "trace_step", f"expected a positive time in s, got {trace_step!r}")
+    if (
+        isinstance(trace_step, bool)
+        or not isinstance(trace_step, int | float)
+        or not math.isfinite(trace_step)
+        or trace_step <= 0
+    ):
+        raise _fail(
+            source, "trace_step", f"expected a positive finite time in s, got {trace_step!r}"
+        )
     chunk = data.get("chunk_size")
     chunk = None if chunk is None else _integer(chunk, "chunk_size", source, 1)
     for table in ("fixed", "grid", "random"):
@@ -567,6 +584,16 @@ def load_sweep(sweep: str | os.PathLike | Mapping | SweepSpec) -> SweepSpec:
     for name in ("sample", "replicate", "run"):
         if name in names:
             raise _fail(source, name, "is a reserved coordinate name")
+    factors = {"grid": math.prod(len(a.values) for a in grid), "random.samples": samples,
+               "replicates": replicates}  # fmt: skip
+    if math.prod(factors.values()) > MAX_RUNS:
+        key = max(factors, key=factors.get)
+        product = " x ".join(f"{v} ({k})" for k, v in factors.items())
+        raise _fail(
+            source, key,
+            f"the sweep has {math.prod(factors.values()):.3g} runs ({product}), more than "
+            f"{MAX_RUNS:,}: split it into several sweeps, or use fewer values",
+        )  # fmt: skip
     spec = SweepSpec(
         base=base,
         base_name=base_name,
@@ -1001,7 +1028,14 @@ class _Store:
         self.plan, self.plan_set = spec.plan_hashes()
         self.damaged = 0
         self.values = spec.axis_values()
-        self.trace_times = np.round(np.arange(0.0, self._duration() + 1e-9, spec.trace_step), 9)
+        duration = self._duration()
+        if duration / spec.trace_step + 1 > MAX_TRACE_POINTS:
+            raise SweepError(
+                f"trace_step = {spec.trace_step:g} s gives {duration / spec.trace_step + 1:.3g} "
+                f"trace instants per run over {duration:g} s, more than {MAX_TRACE_POINTS:,}: "
+                "give a larger trace_step"
+            )
+        self.trace_times = np.round(np.arange(0.0, duration + 1e-9, spec.trace_step), 9)
         self.vehicles = self._vehicles()
         limit = min(MAX_CHUNK, MAX_CHUNK_VEHICLES // self.vehicles)
         self.chunk = spec.chunk_size or max(1, min(limit, math.ceil(self.N / CHUNKS)))
