@@ -34,6 +34,9 @@ def _graph():
 
 CALLS = {
     "run.run_formation": lambda **kw: fb.run_formation(duration=0.5, **kw),
+    "engine.model.simulate": lambda **kw: fb.simulate(
+        fb.quadrotor(), np.linspace(0, 0.1, 3), **kw
+    ),
     "engine.model.linearize": lambda **kw: fb.linearize(fb.quadrotor(), np.zeros(12), **kw),
     "core.linearization.linearize": lambda **kw: __import__(
         "formation_blocks.core.linearization", fromlist=["linearize"]

@@ -6,24 +6,7 @@ Domain-free: it imports only the block framework (``formation_blocks.core``).
 ``memory`` and ``nogc`` keep large runs cheap.
 """
 
-from formation_blocks.engine.model import (
-    DEFAULT_DT,
-    CompiledModel,
-    RunStatus,
-    SimulationError,
-    compile_model,
-    compile_stats,
-    linearize,
-    simulate,
-)
+from formation_blocks.engine import model as _model
+from formation_blocks.engine.model import *  # noqa: F403  the public names of the model
 
-__all__ = [
-    "CompiledModel",
-    "compile_model",
-    "simulate",
-    "linearize",
-    "SimulationError",
-    "RunStatus",
-    "DEFAULT_DT",
-    "compile_stats",
-]
+__all__ = list(_model.__all__)

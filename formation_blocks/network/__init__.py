@@ -4,24 +4,7 @@
 faults, reachability), ``delay_margin`` (the delay margin of (4.4)).
 """
 
-from formation_blocks.network.model import (
-    NEVER,
-    GilbertElliott,
-    LinkSettings,
-    NetworkModel,
-    consensus_lag,
-    neighbour_mixer,
-    network_link,
-    packet_schedule,
-)
+from formation_blocks.network import model as _model
+from formation_blocks.network.model import *  # noqa: F403  the public names of the model
 
-__all__ = [
-    "GilbertElliott",
-    "LinkSettings",
-    "NetworkModel",
-    "network_link",
-    "neighbour_mixer",
-    "packet_schedule",
-    "consensus_lag",
-    "NEVER",
-]
+__all__ = list(_model.__all__)

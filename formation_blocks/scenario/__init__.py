@@ -1,44 +1,9 @@
 """Scenario files: a TOML description of one run, validated, documented and run."""
 
-from formation_blocks.scenario.model import (
-    SCENARIO_DIR,
-    TABLES,
-    CorrectionSettings,
-    FormationSettings,
-    GraphSettings,
-    LinksSettings,
-    RunSettings,
-    Scenario,
-    ScenarioError,
-    TrajectorySegment,
-    TrajectorySettings,
-    attribute_docstrings,
-    docs_with_reference,
-    key_reference,
-    list_scenarios,
-    load_scenario,
-    scenario_path,
-)
+from formation_blocks.scenario import model as _model
+from formation_blocks.scenario.model import *  # noqa: F403  the public names of the model
 
-__all__ = [
-    "ScenarioError",
-    "Scenario",
-    "RunSettings",
-    "FormationSettings",
-    "GraphSettings",
-    "LinksSettings",
-    "TrajectorySettings",
-    "TrajectorySegment",
-    "CorrectionSettings",
-    "TABLES",
-    "SCENARIO_DIR",
-    "attribute_docstrings",
-    "docs_with_reference",
-    "key_reference",
-    "load_scenario",
-    "list_scenarios",
-    "scenario_path",
-]
+__all__ = list(_model.__all__)
 
 
 def __getattr__(name: str):
@@ -53,5 +18,5 @@ def __getattr__(name: str):
             DeprecationWarning,
             stacklevel=2,
         )
-        return LinksSettings
+        return _model.LinksSettings
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

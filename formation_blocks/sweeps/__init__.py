@@ -1,27 +1,6 @@
 """Parameter sweeps on Dask into Zarr: many runs of one scenario, resumable."""
 
-from formation_blocks.sweeps.runner import (
-    DOFS,
-    STORE_NAME,
-    Axis,
-    SweepError,
-    SweepSpec,
-    UnauthenticatedSchedulerWarning,
-    check_store,
-    load_sweep,
-    run_chunk,
-    sweep,
-)
+from formation_blocks.sweeps import runner as _runner
+from formation_blocks.sweeps.runner import *  # noqa: F403  the public names of the runner
 
-__all__ = [
-    "SweepError",
-    "UnauthenticatedSchedulerWarning",
-    "Axis",
-    "SweepSpec",
-    "load_sweep",
-    "sweep",
-    "check_store",
-    "run_chunk",
-    "STORE_NAME",
-    "DOFS",
-]
+__all__ = list(_runner.__all__)
