@@ -724,11 +724,9 @@ def _affine_kinematics(xi, dxi, ddxi):
     (omega x d), v = r_c' + omega x d), so the one definition evaluated at d = 0
     and at the unit vectors gives a0, v0 (3, N) and A, B (3, 3, N) exactly.
     """
-    from formation_blocks.blocks.reference import required_acceleration_function
-
     npts = xi.shape[1]
     basis = np.concatenate([np.zeros((3, 1)), np.eye(3)], axis=1)  # d = 0, e1, e2, e3
-    kin = required_acceleration_function().map(4 * npts)
+    kin = _kinematics_map(4 * npts)
     a, v, _, _ = kin(np.repeat(xi, 4, axis=1), np.repeat(dxi, 4, axis=1),
                      np.repeat(ddxi, 4, axis=1), np.tile(basis, npts))  # fmt: skip
     a = np.asarray(a).reshape(3, npts, 4)
@@ -736,6 +734,14 @@ def _affine_kinematics(xi, dxi, ddxi):
     A = (a[:, :, 1:] - a[:, :, :1]).transpose(0, 2, 1)  # (3, 3, N): column k = a(e_k) - a0
     B = (v[:, :, 1:] - v[:, :, :1]).transpose(0, 2, 1)
     return a[:, :, 0], A, v[:, :, 0], B
+
+
+@lru_cache(maxsize=8)
+def _kinematics_map(count: int) -> ca.Function:
+    """(4.10) over ``count`` samples, built once per run length."""
+    from formation_blocks.blocks.reference import required_acceleration_function
+
+    return required_acceleration_function().map(count)
 
 
 @lru_cache(maxsize=8)

@@ -108,7 +108,9 @@ def test_a_model_built_afresh_with_equal_content_reuses_every_build():
     assert again._cache["jac_x"] is jac  # no Jacobian built again
     assert first._cache is again._cache and first.system is not again.system
     assert run.metrics["J_total"] > 0
-    changed = compile_model(fb.formation_diagram(correction=False))  # another structure
+    renamed = fb.formation_diagram(correction=True)
+    renamed.name = f"renamed_{id(renamed)}"  # the name is part of the content: a new build
+    changed = compile_model(renamed)
     assert changed._cache is not first._cache
     assert compile_stats()["models"] == before["models"] + 1
 
