@@ -1335,7 +1335,7 @@ class _Store:
 
         if getattr(self, "_group", None) is None:
             group = zarr.open_group(self.path, mode="r+")
-            self._group = {name: group[name] for name in sorted(self.known)}
+            self._group = {name: arr for name, arr in group.arrays() if name in self.known}
         return self._group
 
     def write(self, result: dict) -> None:
