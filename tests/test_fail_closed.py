@@ -91,6 +91,18 @@ def test_a_certificate_of_non_finite_numbers_is_refused():
     assert float(check(*nan)) == 0.0
 
 
+def test_the_mpc_plan_check_refuses_a_nan_answer():
+    """A solver's NaN used to pass: the residual's mmax skips it."""
+    from formation_blocks.blocks.governors.mpc import _accepted
+
+    A, z, uba = ca.MX.sym("A", 2, 2), ca.MX.sym("z", 2), ca.MX.sym("uba", 2)
+    check = ca.Function("accepted", [A, z, uba], [_accepted(A, z, uba)])
+    assert float(check(ca.DM.eye(2), [0.5, 0.5], [1.0, 1.0])) == 1.0
+    assert float(check(ca.DM.eye(2), [0.5, 2.0], [1.0, 1.0])) == 0.0  # a row not met
+    assert float(check(ca.DM.eye(2), [float("nan"), 0.5], [1.0, 1.0])) == 0.0
+    assert float(check(ca.DM.eye(2), [1e308, 1e308], [ca.inf, ca.inf])) == 0.0  # overflows
+
+
 # --------------------------------------------------------------------------- property
 
 KEYS = [

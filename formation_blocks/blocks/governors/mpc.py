@@ -122,6 +122,18 @@ def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory):
     )
 
 
+def _accepted(A, z, uba):
+    """1 where the plan ``z`` meets its rows ``A z <= uba`` (to 1e-6) in finite numbers.
+
+    mmax skips a NaN (fmax(NaN, x) = x), so a residual alone would pass a solver's
+    NaN answer: the plan and its rows must be finite as well (sum |v| < inf fails
+    NaN, inf and sums that overflow).
+    """
+    rows = ca.mtimes(A, z)
+    finite = ca.sum1(ca.fabs(z)) + ca.sum1(ca.fabs(rows)) < ca.inf
+    return ca.logic_and(finite, ca.mmax(rows - uba) <= 1e-6)
+
+
 @lru_cache(maxsize=16)
 def _mpc_functions(quad_params, settings, limits_velocity, trajectory):
     n = int(settings.horizon)
@@ -152,8 +164,7 @@ def _mpc_functions(quad_params, settings, limits_velocity, trajectory):
         sol = qp(h=H, g=q, a=A, lba=lba, uba=uba, x0=ca.vertcat(plan, slack),
                  lbx=ca.vertcat(-ca.DM.inf(6 * n), 0), ubx=ca.DM.inf(nz))  # fmt: skip
         zz = sol["x"]
-        residual = ca.mmax(ca.mtimes(A, zz) - uba)
-        ok = residual <= 1e-6  # false for NaN too: the solver failed
+        ok = _accepted(A, zz, uba)
         new_plan = ca.if_else(ok, zz[0 : 6 * n], plan)  # failure: keep the previous plan
         return ca.vertcat(new_plan, ca.if_else(ok, zz[6 * n], slack), 1 - ok)
 
