@@ -19,6 +19,7 @@ from formation_blocks.blocks.consensus import (
     true_max_distance,
 )
 from formation_blocks.blocks.control import (
+    VEHICLE_SIGNALS,
     altitude_yaw_controller,
     attitude_controller,
     closed_loop_vehicle,
@@ -52,7 +53,12 @@ from formation_blocks.blocks.vehicle import (
 )
 from formation_blocks.core.block import casadi_nlsys, make_function
 from formation_blocks.core.diagram import Diagram
-from formation_blocks.core.linearization import loop_coupling, loop_poles
+from formation_blocks.core.linearization import (
+    OperatingPointWarning,
+    loop_coupling,
+    loop_poles,
+    operating_point,
+)
 from formation_blocks.core.rotations import rotation_matrix
 from formation_blocks.engine.model import (
     CompiledModel,
@@ -166,6 +172,9 @@ __all__ += [
     "acceleration_constraint_function",
     "loop_coupling",
     "loop_poles",
+    "operating_point",
+    "OperatingPointWarning",
+    "VEHICLE_SIGNALS",
     "rotation_matrix",
 ]
 # Disturbances of the vehicles (docs/api.md, "Disturbances"; docs/add_a_block.md).

@@ -51,6 +51,7 @@ from formation_blocks.blocks.vehicle import (
     disturbance_inputs,
 )
 from formation_blocks.core.diagram import Diagram, merged_params
+from formation_blocks.core.linearization import operating_point
 from formation_blocks.core.resolve import leaf_systems
 from formation_blocks.engine.nogc import without_gc
 
@@ -106,6 +107,7 @@ def formation_diagram(
     disturbances: dict | None = None,
     fleet_limits: bool | None = None,
     vehicle_params: dict | None = None,
+    vehicle_insert: dict | None = None,
 ) -> Diagram:
     """Blocks and wiring of the complete framework (Figure 4.3).
 
@@ -189,6 +191,12 @@ def formation_diagram(
         fleet's ``m``, ``ft_max``, ... (the thesis's one corridor). The run path
         (:func:`~formation_blocks.run.execute`) turns it on when a run gives a
         vehicle its own limit constant.
+    vehicle_insert : dict, optional
+        Blocks on signals of every vehicle, as ``closed_loop_vehicle(insert=...)``
+        takes them (names in :data:`~formation_blocks.VEHICLE_SIGNALS`):
+        ``{"f_t": lag}`` flies a fleet with a thrust lag, each vehicle with its
+        own copy of ``lag``, its states starting at their equilibrium
+        (:func:`formation_initial_state`). Not with ``vehicle_factory``.
 
     Returns
     -------
@@ -236,8 +244,13 @@ def formation_diagram(
     disturbances = dict(disturbances or {})
     extra_inputs = disturbance_inputs(tuple(disturbances))  # checks the names
     own_values = _check_vehicle_params(vehicle_params, n, vehicle_factory)
+    if vehicle_insert and vehicle_factory is not None:
+        raise ValueError(
+            "give vehicle_insert or vehicle_factory, not both: a vehicle_factory wires "
+            "its vehicles itself (it may call closed_loop_vehicle(insert=...))"
+        )
     if vehicle_factory is None:  # closed_loop_vehicle(quad_params, gains, ...), checked once
-        stamp = vehicle_stamper(quad_params, gains, disturbances)
+        stamp = vehicle_stamper(quad_params, gains, disturbances, vehicle_insert)
 
         def vehicle_factory(i, name):
             if i not in own_values:
@@ -250,7 +263,7 @@ def formation_diagram(
                                                           if k not in _QUAD_FIELDS})  # fmt: skip
             except ValueError as err:
                 raise ValueError(f"vehicle_params[{i}]: {err}") from None
-            return vehicle_stamper(quad, own_gains, disturbances)(name)
+            return vehicle_stamper(quad, own_gains, disturbances, vehicle_insert)(name)
 
     fleet = [vehicle_factory(i, f"vehicle{i}") for i in vehicles]
     for i, veh in zip(vehicles, fleet, strict=True):
@@ -650,17 +663,17 @@ def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.
     A vehicle is placed through its states ``quadrotor_x/y/z`` (a vehicle
     from ``vehicle_factory`` without them starts at its zero state, with a
     warning); its other quadrotor states (attitude, rates) are zero: hover.
-    A vehicle built with blocks of its own (a ``vehicle_factory`` with a
-    thrust lag, a filter, an integrator) has *added states*: they start at
-    their equilibrium at that hover operating point, so that a new block
-    does not kick the vehicle at t = 0. They are found with the vehicle's
-    inputs at their start values (``x_des, y_des, z_des`` = r_rel,i,
-    ``psi_des`` = 0, any other input 0) and the quadrotor states fixed, by
-    :func:`scipy.optimize.least_squares` on the vehicle's derivative
-    (first the whole vehicle at rest, which also pins trim states such as
-    an integrator carrying the weight; failing that, the added states'
-    own derivatives alone). Added states whose zero is already an
-    equilibrium stay zero (an integrator of the position error, a filter
+    A vehicle built with blocks of its own (``vehicle_insert={"f_t": lag}``,
+    a ``vehicle_factory`` with a thrust lag, a filter, an integrator) has
+    *added states*: they start at their equilibrium at that hover operating
+    point, so that a new block does not kick the vehicle at t = 0. They are
+    found with the vehicle's inputs at their start values (``x_des, y_des,
+    z_des`` = r_rel,i, ``psi_des`` = 0, any other input 0) and the quadrotor
+    states held, by :func:`~formation_blocks.operating_point`
+    (``ct.find_operating_point``): first the whole vehicle at rest, which
+    also pins trim states such as an integrator carrying the weight; failing
+    that, the added states' own derivatives alone. Added states whose zero
+    is already an equilibrium stay zero (an integrator of the position error, a filter
     of the error), so every vehicle without added states, the thesis's
     included, starts exactly as before. Where no equilibrium exists a
     ``ValueError`` names the vehicle and asks for an explicit
@@ -749,8 +762,6 @@ def _is_quadrotor_state(label: str) -> bool:
 
 def _added_state_equilibrium(veh, i, x, added, r, params, guesses) -> np.ndarray:
     """Vehicle i's state with its ``added`` states at equilibrium at hover (see above)."""
-    from scipy.optimize import least_squares
-
     u = np.zeros(veh.ninputs)
     for k, name in enumerate(("x_des", "y_des", "z_des")):
         if name in veh.input_index:
@@ -762,29 +773,27 @@ def _added_state_equilibrium(veh, i, x, added, r, params, guesses) -> np.ndarray
         full[added] = xa
         return np.asarray(veh.dynamics(0.0, full, u, params), dtype=float).reshape(-1)
 
-    def at_rest(xa):  # the whole vehicle still: hover with trim
-        return derivative(xa)
-
-    def own(xa):  # only the added states still
-        return derivative(xa)[added]
-
     tol = 1e-9 * scale
     candidates = [np.zeros(len(added)), *guesses[-1:]]
-    for residual in (at_rest, own):
-        for guess in candidates:  # zero first: a state already at rest stays exactly zero
-            if np.max(np.abs(residual(guess)), initial=0.0) <= tol:
-                return _with(x, added, guess, guesses)
-        for guess in candidates:
-            fit = least_squares(residual, guess, xtol=1e-14, ftol=1e-14, gtol=1e-14)
-            if np.all(np.isfinite(fit.x)) and np.max(np.abs(residual(fit.x))) <= 1e-7 * scale:
-                return _with(x, added, fit.x, guesses)
+    for guess in candidates:  # zero first: a state already at rest stays exactly zero
+        if np.max(np.abs(derivative(guess)), initial=0.0) <= tol:
+            return _with(x, added, guess, guesses)
+    held = [k for k in range(veh.nstates) if k not in set(added.tolist())]
+    for guess in candidates:  # the quadrotor held at hover; the whole vehicle, else its own
+        full = x.copy()
+        full[added] = guess
+        try:
+            op = operating_point(veh, full, u, params=params, fixed_states=held)
+        except ValueError:
+            continue
+        return _with(x, added, np.asarray(op.states)[added], guesses)
     labels = [veh.state_labels[k] for k in added]
     raise ValueError(
         f"vehicle{i}: no equilibrium found for its added states {labels} with the vehicle "
         f"hovering at r_rel = {r.tolist()} (their derivatives at zero are "
-        f"{np.round(own(candidates[0]), 6).tolist()}, and least squares could not bring them "
-        "to zero): check the block's equations, or pass initial_state= to run_formation "
-        "or simulate"
+        f"{np.round(derivative(candidates[0])[added], 6).tolist()}, and "
+        "fb.operating_point could not bring them to zero): check the block's equations, "
+        "or pass initial_state= to run_formation or simulate"
     )
 
 

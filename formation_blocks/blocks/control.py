@@ -45,6 +45,7 @@ from formation_blocks.core.block import (
     make_function,
 )
 from formation_blocks.core.ctcompat import current_params, evaluate, set_params, update_params
+from formation_blocks.core.insert import insert_blocks
 
 __all__ = [
     "altitude_yaw_controller",
@@ -52,9 +53,38 @@ __all__ = [
     "position_controller",
     "closed_loop_vehicle",
     "VEHICLE_INPUTS",
+    "VEHICLE_SIGNALS",
 ]
 
 VEHICLE_INPUTS = ("x_des", "y_des", "z_des", "psi_des")
+
+_COMMANDS = {
+    "u1": "altitude_yaw_controller.u1",
+    "u2": "attitude_controller.u2",
+    "u3": "attitude_controller.u3",
+    "u4": "altitude_yaw_controller.u4",
+    "theta_des": "position_controller.theta_des",
+    "phi_des": "position_controller.phi_des",
+}
+VEHICLE_SIGNALS: dict[str, tuple[str, ...]] = {
+    "f_t": (_COMMANDS["u1"],),  # the thrust command, u1 of (3.35)
+    **{name: (src,) for name, src in _COMMANDS.items()},
+    "u": tuple(_COMMANDS[f"u{k}"] for k in range(1, 5)),  # all four commands
+    "tilt_des": (_COMMANDS["theta_des"], _COMMANDS["phi_des"]),  # (3.51) and (3.60)
+    **{s: (f"quadrotor.{s}",) for s in QUADROTOR_STATES},  # what the controllers measure
+    "position": tuple(f"quadrotor.{s}" for s in ("x", "y", "z")),
+    "attitude": tuple(f"quadrotor.{s}" for s in ("phi", "theta", "psi")),
+    "velocity": tuple(f"quadrotor.{s}" for s in ("xdot", "ydot", "zdot")),
+    "rates": tuple(f"quadrotor.{s}" for s in ("phidot", "thetadot", "psidot")),
+}
+"""The signals of Figure 3.4 that ``closed_loop_vehicle(insert=...)`` can put a block on.
+
+Each name stands for the controller or quadrotor outputs listed, in order
+(its width is their count): ``f_t`` (= ``u1``, the thrust [N]), ``u2`` ...
+``u4``, ``u`` (all four), ``theta_des``, ``phi_des``, ``tilt_des`` (both), each
+quadrotor state as the controllers measure it (``z``, ``zdot``, ...) and the
+groups ``position``, ``attitude``, ``velocity``, ``rates``.
+"""
 
 
 def _clip(value, bound):
@@ -207,7 +237,9 @@ def position_controller(
     )
 
 
-def _wire_vehicle(params: QuadrotorParams, gains: VehicleGains, name: str, disturbances=()):
+def _wire_vehicle(
+    params: QuadrotorParams, gains: VehicleGains, name: str, disturbances=(), insert=None
+):
     plant = quadrotor(params, disturbances=disturbances)
     extra = list(disturbance_inputs(disturbances))  # passed through under the same names
     alt = altitude_yaw_controller(params, gains)
@@ -228,8 +260,11 @@ def _wire_vehicle(params: QuadrotorParams, gains: VehicleGains, name: str, distu
         ("position_controller", ["x", "y", "xdot", "ydot"]),
     ):
         connections += [[f"{block}.{s}", state[s]] for s in signals]
+    blocks, connections = insert_blocks(
+        [plant, alt, att, pos], connections, insert, VEHICLE_SIGNALS, name
+    )
     return ct.interconnect(
-        [plant, alt, att, pos],
+        blocks,
         connections=connections,
         inplist=[
             "position_controller.x_des",
@@ -268,6 +303,7 @@ def closed_loop_vehicle(
     gains: VehicleGains | None = None,
     name: str = "vehicle",
     disturbances=(),
+    insert: dict | None = None,
 ) -> ct.InterconnectedSystem:
     """The closed-loop vehicle of Figure 3.4, wired with ``ct.interconnect``.
 
@@ -283,13 +319,31 @@ def closed_loop_vehicle(
         Disturbance inputs of the quadrotor to pass through
         (:data:`~formation_blocks.blocks.vehicle.VEHICLE_DISTURBANCES`, e.g.
         ``("wind",)``); none by default.
+    insert : dict, optional
+        Blocks to put on signals of the loop, ``{signal: block}`` with
+        ``signal`` a name of :data:`VEHICLE_SIGNALS`: ``{"f_t": lag}`` puts
+        ``lag`` between the altitude controller and the rotors. The block has
+        as many inputs and outputs as the signal is wide (``f_t``: one, in
+        N); whatever read the signal reads the block's output instead. On a
+        measured state (``{"z": sensor}``) the controllers read the block; the
+        vehicle's outputs stay the quadrotor's true states. Each block is
+        copied, so one block serves a fleet; its states join the vehicle's
+        (``<block>_<state>``), and their equilibrium is found by
+        :func:`~formation_blocks.core.linearization.operating_point`.
 
     Returns
     -------
     control.InterconnectedSystem
         Inputs ``x_des, y_des, z_des, psi_des`` [m, rad], then the
         disturbance inputs (``wind[0..2]`` [m/s]); outputs the 12
-        quadrotor states; states ``quadrotor_x`` ... ``quadrotor_psidot``.
+        quadrotor states; states ``quadrotor_x`` ... ``quadrotor_psidot``,
+        then those of the inserted blocks.
+
+    Raises
+    ------
+    ValueError
+        If an ``insert`` signal is not in :data:`VEHICLE_SIGNALS` (the message
+        lists them) or a block's input or output count is not its width.
 
     Examples
     --------
@@ -300,21 +354,32 @@ def closed_loop_vehicle(
     >>> lin = ct.linearize(veh, x0, u0)
     >>> bool(np.all(lin.poles().real < 0))
     True
+
+    A first-order thrust lag, and the hover thrust m g it holds at rest:
+
+    >>> lag = ct.nlsys(lambda t, f, u, p: (u[0] - f[0]) / 0.05, None,
+    ...                inputs=["f_cmd"], outputs=["f"], states=["f"], name="thrust_lag")
+    >>> lagged = fb.closed_loop_vehicle(insert={"f_t": lag})
+    >>> lagged.state_labels[-1]
+    'thrust_lag_f'
+    >>> hover = fb.operating_point(lagged, np.zeros(13), np.zeros(4))
+    >>> round(float(hover.states[-1]), 4)  # m g [N]
+    4.4145
     """
     if not isinstance(name, str):
         raise TypeError(f"name must be a str, got {type(name).__name__} {name!r}")
-    return vehicle_stamper(params, gains, disturbances)(name)
+    return vehicle_stamper(params, gains, disturbances, insert)(name)
 
 
-def vehicle_stamper(params=None, gains=None, disturbances=()):
-    """``name -> closed_loop_vehicle(params, gains, name, disturbances)``, checked once.
+def vehicle_stamper(params=None, gains=None, disturbances=(), insert=None):
+    """``name -> closed_loop_vehicle(params, gains, name, disturbances, insert)``, checked once.
 
     A fleet of n vehicles checks the parameters and finds the wired prototype once,
     then stamps each vehicle from it (:func:`formation_blocks.formation_diagram`).
 
     Parameters
     ----------
-    params, gains, disturbances : optional
+    params, gains, disturbances, insert : optional
         As for :func:`closed_loop_vehicle`.
 
     Returns
@@ -324,7 +389,13 @@ def vehicle_stamper(params=None, gains=None, disturbances=()):
     """
     params = check_params(params, QuadrotorParams, "params")
     gains = check_params(gains, VehicleGains, "gains")
-    proto = _vehicle_prototype(params, gains, _check_disturbances(disturbances))
+    disturbances = _check_disturbances(disturbances)
+    if insert:  # wired per vehicle (the blocks are the caller's); checked now, once
+        insert = dict(insert)
+        _wire_vehicle(params, gains, "vehicle", disturbances, insert)
+        return functools.partial(_wire_vehicle, params, gains, disturbances=disturbances,
+                                 insert=insert)  # fmt: skip
+    proto = _vehicle_prototype(params, gains, disturbances)
     return functools.partial(_stamp, proto)
 
 

@@ -11,10 +11,19 @@ functions that the python-control callbacks evaluate.
 :func:`loop_poles` and :func:`loop_coupling` read one loop (a set of named
 states) out of a linearization: the poles of its diagonal block of ``A`` and
 how strongly it is wired to the other states.
+
+:func:`operating_point` finds the equilibrium of any system at given inputs
+(``ct.find_operating_point``, with the states a caller holds fixed), such as a
+closed-loop vehicle with blocks of its own whose rest is not zero (a thrust
+lag carries the weight, m g). :func:`linearize` finds it when asked
+(``equilibrium=True``) and warns with :class:`OperatingPointWarning`, naming
+the states that are not at rest, when it is asked to linearize elsewhere.
 """
 
 from __future__ import annotations
 
+import inspect
+import os
 import warnings
 import weakref
 from collections.abc import Sequence
@@ -27,7 +36,23 @@ from formation_blocks.core.adapt import symbolic_block
 from formation_blocks.core.block import SymbolicBlock
 from formation_blocks.core.resolve import resolve_params
 
-__all__ = ["linearize", "linearize_block", "loop_coupling", "loop_indices", "loop_poles"]
+__all__ = [
+    "OperatingPointWarning",
+    "linearize",
+    "linearize_block",
+    "loop_coupling",
+    "loop_indices",
+    "loop_poles",
+    "operating_point",
+]
+
+REST_TOL = 1e-6
+"""Largest |dx/dt| (|x[k+1] - x[k]| when sampled), relative to 1 + max|x|, still at rest."""
+
+
+class OperatingPointWarning(UserWarning):
+    """A linearization at a point that is not an equilibrium (some state moves there)."""
+
 
 # one Jacobian function per symbolic block (and time base), built once and reused
 _JACOBIANS: weakref.WeakKeyDictionary[SymbolicBlock, ca.Function] = weakref.WeakKeyDictionary()
@@ -53,12 +78,13 @@ def _jacobian_function(block: SymbolicBlock, discrete: bool = False) -> ca.Funct
     h = block.output_p(t, x, u, p)
     fcn = block.step_p if discrete else block.update_p
     f = fcn(t, x, u, p) if fcn is not None else ca.MX(0, 1)
+    moving = f - x if discrete else f  # zero at an equilibrium
     jac = ca.Function(
         "linearization",
         [t, x, u, p],
-        [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(h, x), ca.jacobian(h, u)],
+        [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(h, x), ca.jacobian(h, u), moving],
         ["t", "x", "u", "p"],
-        ["A", "B", "C", "D"],
+        ["A", "B", "C", "D", "moving"],
     )
     if block.compiled:
         try:
@@ -141,6 +167,7 @@ def linearize(
     params: dict | None = None,
     *,
     copy_names: bool = True,
+    equilibrium: bool = False,
     **kwargs,
 ) -> ct.StateSpace:
     """Exact linearization of ``sys`` at ``(x0, u0)`` by automatic differentiation.
@@ -169,6 +196,12 @@ def linearize(
         (default ``'$linearized'``), exactly as ``ct.linearize(...,
         copy_names=True)``. True by default here: a linearization that
         forgets which state is which is of little use.
+    equilibrium : bool, optional
+        Linearize at the equilibrium nearest ``x0`` with the inputs held at
+        ``u0`` (:func:`operating_point`; ``x0`` is its first guess). False by
+        default: at ``x0`` as given, with an :class:`OperatingPointWarning`
+        naming the states that move there when it is not an equilibrium
+        (the poles of such a linearization describe no steady motion).
     **kwargs
         ``name``, ``inputs``, ``outputs``, ``states`` override the copied
         names, as in ``ct.linearize``.
@@ -187,7 +220,14 @@ def linearize(
     ValueError
         If ``x0`` or ``u0`` has the wrong size or is not finite, or ``sys``
         mixes sampled and continuous blocks (a sampled state has no
-        derivative: linearize the continuous model).
+        derivative: linearize the continuous model), or ``equilibrium=True``
+        and none is found.
+
+    Warns
+    -----
+    OperatingPointWarning
+        If ``(x0, u0)`` is not an equilibrium: some |dx/dt| is above
+        :data:`REST_TOL` (1e-6) times 1 + max|x0|.
 
     Examples
     --------
@@ -202,6 +242,11 @@ def linearize(
     >>> np.sort(loop_poles(lin, ["quadrotor_psi", "quadrotor_psidot"]).imag).round(3)
     array([-6.614,  6.614])
     """
+    if equilibrium:
+        if isinstance(x0, ct.OperatingPoint):
+            u0 = x0.inputs if u0 is None else u0
+            x0 = x0.states
+        x0 = operating_point(sys, x0, u0, t=t, params=params)
     if isinstance(x0, ct.OperatingPoint):
         u0 = x0.inputs if u0 is None else u0
         x0 = x0.states
@@ -278,7 +323,9 @@ def linearize_block(
     x0 = ct_vector(x0, n, "x0")
     u0 = ct_vector(0.0 if u0 is None else u0, m, "u0")
     jac = _jacobian_function(block, discrete)
-    A, B, C, D = (np.array(M, dtype=float) for M in jac(t, x0, u0, pvec))
+    A, B, C, D, moving = (np.array(M, dtype=float) for M in jac(t, x0, u0, pvec))
+    states = (names or {}).get("states") or [f"x[{k}]" for k in range(n)]
+    _warn_if_moving(moving.reshape(-1), x0, list(states), label, discrete)
     # empty matrices (a static block, a system without inputs) come back as 0 x 0
     A, B, C, D = A.reshape(n, n), B.reshape(n, m), C.reshape(p, n), D.reshape(p, m)
     lin = ct.ss(A, B, C, D, dt, remove_useless_states=False)
@@ -378,3 +425,158 @@ def loop_coupling(lin: ct.StateSpace, states: Sequence[str]) -> dict[str, float]
         "from_others": float(np.max(np.abs(A[np.ix_(idx, others)]))),
         "to_others": float(np.max(np.abs(A[np.ix_(others, idx)]))),
     }
+
+
+def _not_at_rest(moving: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """Indices of the states whose |dx/dt| is above the rest tolerance, largest first."""
+    moving = np.abs(np.asarray(moving, dtype=float).reshape(-1))
+    limit = REST_TOL * (1.0 + np.max(np.abs(x0), initial=0.0))
+    bad = np.flatnonzero(~(moving <= limit))  # NaN counts as moving
+    return bad[np.argsort(-np.nan_to_num(moving[bad], nan=np.inf))]
+
+
+def _moving_states(moving, x0, labels, discrete: bool) -> str:
+    """``"thrust_lag_f (88.3), quadrotor_zdot (-9.81)"``: the states not at rest."""
+    what = "x[k+1] - x[k]" if discrete else "dx/dt"
+    bad = _not_at_rest(moving, x0)
+    shown = ", ".join(f"{labels[k]} ({what} = {moving[k]:.3g})" for k in bad[:6])
+    return shown + (f" and {bad.size - 6} more" if bad.size > 6 else "")
+
+
+def _caller_stacklevel() -> int:
+    """``stacklevel`` of the first frame outside this package (the user's call)."""
+    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    frame, level = inspect.currentframe().f_back, 1
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(package):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+def _warn_if_moving(moving, x0, labels, label: str, discrete: bool) -> None:
+    if moving.size and _not_at_rest(moving, x0).size:
+        warnings.warn(
+            f"{label}: linearizing away from an equilibrium; not at rest: "
+            f"{_moving_states(moving, x0, labels, discrete)}. Find the equilibrium with "
+            "fb.operating_point(sys, x0, u0), or pass equilibrium=True",
+            OperatingPointWarning,
+            stacklevel=_caller_stacklevel(),
+        )
+
+
+def operating_point(
+    sys: ct.InputOutputSystem,
+    x0=0.0,
+    u0=None,
+    *,
+    t: float = 0.0,
+    params: dict | None = None,
+    fixed_states: Sequence = (),
+) -> ct.OperatingPoint:
+    """The equilibrium of ``sys`` near ``x0`` with its inputs held at ``u0``.
+
+    A closed-loop vehicle with blocks of its own (a thrust lag, a filter, a
+    trim integrator) rests at a state that is not zero: a lag's state carries
+    the weight, m g. This finds it with ``ct.find_operating_point`` and checks
+    it: every |dx/dt| (|x[k+1] - x[k]| for a sampled system) at most
+    :data:`REST_TOL` times 1 + max|x|.
+
+    Parameters
+    ----------
+    sys : control.InputOutputSystem
+        Any python-control system with states (``ct.nlsys``, an
+        interconnection, a vehicle from
+        :func:`~formation_blocks.closed_loop_vehicle`).
+    x0 : array_like or scalar, optional
+        First guess of the state (python-control's vector rules: a scalar
+        fills it, a short list is padded with zeros); returned as it is when
+        it is an equilibrium already.
+    u0 : array_like or scalar, optional
+        The inputs, held fixed; 0 by default.
+    t : float, optional
+        Time [s], for a time-varying system.
+    params : dict, optional
+        Parameter values, as ``ct.find_operating_point`` takes them.
+    fixed_states : sequence of int or str, optional
+        States held at their value in ``x0`` (indices or state labels), such
+        as a vehicle's position where a formation places it. The others are
+        solved so that the whole system is at rest; if that has no solution,
+        so that the free states are (their own derivatives zero).
+
+    Returns
+    -------
+    control.OperatingPoint
+        ``.states`` and ``.inputs`` (= ``u0``); pass it to :func:`linearize`.
+
+    Raises
+    ------
+    ValueError
+        If no equilibrium is found from ``x0``; the message names the states
+        that still move and by how much.
+
+    Examples
+    --------
+    The guess must be where the commands are not clipped (the thesis
+    vehicle's thrust clips ~8 mm from z_des): a hover at 2 m from a guess there,
+
+    >>> import numpy as np, formation_blocks as fb
+    >>> guess = np.r_[0.0, 0.0, 2.0, np.zeros(9)]
+    >>> hover = fb.operating_point(fb.closed_loop_vehicle(), guess, [0, 0, 2.0, 0])
+    >>> float(hover.states[2])  # z at z_des
+    2.0
+    """
+    n, m = sys.nstates, sys.ninputs
+    x = ct_vector(x0, n, "x0")
+    u = ct_vector(0.0 if u0 is None else u0, m, "u0")
+    discrete = bool(sys.isdtime(strict=True))
+    index = sys.state_index
+    fixed = []
+    for s in fixed_states:
+        if isinstance(s, str):
+            if s not in index:
+                raise ValueError(
+                    f"{sys.name}: fixed_states names {s!r}, which is not one of its states "
+                    f"({', '.join(sys.state_labels)})"
+                )
+            s = index[s]
+        fixed.append(int(s))
+    fixed = sorted(set(fixed))
+    free = [k for k in range(n) if k not in set(fixed)]
+
+    def moving(state):
+        f = np.asarray(sys.dynamics(t, state, u, params), dtype=float).reshape(-1)
+        return f - state if discrete else f
+
+    def rests(state, which=None):
+        if state is None or not np.all(np.isfinite(state)):
+            return False
+        f = moving(state)
+        return _not_at_rest(f if which is None else f[which], state).size == 0
+
+    if n == 0 or rests(x):
+        return ct.OperatingPoint(x, u)
+    attempts = [{}] if not fixed else [
+        {"ix": fixed, "root_method": "lm"},  # all of it at rest: more equations than unknowns
+        {"ix": fixed, "idx": free},  # the free states at rest (their own derivatives)
+    ]  # fmt: skip
+    for kw in attempts:
+        if fixed and not free:
+            break
+        if "idx" in kw and rests(x, free):  # the free states at rest already: kept exactly
+            return ct.OperatingPoint(x, u)
+        with warnings.catch_warnings():  # "number of constraints ... does not match": meant
+            warnings.simplefilter("ignore", UserWarning)
+            op = ct.find_operating_point(
+                sys, x, u, t=t, params=params, iu=list(range(m)) if kw else None,
+                return_result=True, **kw,
+            )  # fmt: skip
+        state = None if op.states is None else np.asarray(op.states, dtype=float)
+        if rests(state, None if "idx" not in kw else free):
+            return ct.OperatingPoint(state, u)
+    labels = list(sys.state_labels)
+    held = f", holding {', '.join(labels[k] for k in fixed)}" if fixed else ""
+    raise ValueError(
+        f"{sys.name}: no equilibrium found near x0 with the inputs at u0{held}; at x0 "
+        f"not at rest: {_moving_states(moving(x), x, labels, discrete)}. Give a better "
+        "guess x0 (a saturated command has no slope to follow), or check the block's "
+        "equations"
+    )
