@@ -57,6 +57,22 @@ try:
 except ImportError:  # pragma: no cover - not POSIX: available() is False
     fcntl = None
 
+from formation_blocks.engine.codegen.csource import _source, external_source
+from formation_blocks.engine.codegen.folder import (  # noqa: F401  (CACHE_ENV, _walk: the cache's API)
+    _O_CLOEXEC,
+    _O_DIR,
+    CACHE_ENV,
+    UnsafeCacheError,
+    _Folder,
+    _open_cache,
+    _open_entry,
+    _read_fd,
+    _read_private,
+    _Unwritable,
+    _walk,
+    cache_dir,
+)
+
 __all__ = [
     "MIN_BATCH",
     "SimdFallbackWarning",
@@ -70,242 +86,9 @@ __all__ = [
 MIN_BATCH = 32
 """Runs shorter than this stay ``Function.map`` (compiling would not pay off)."""
 
-_UNARY = {
-    "OP_ASSIGN": "{0}",
-    "OP_NEG": "(-{0})",
-    "OP_EXP": "exp({0})",
-    "OP_LOG": "log({0})",
-    "OP_SQRT": "sqrt({0})",
-    "OP_SQ": "({0}*{0})",
-    "OP_TWICE": "(2.0*{0})",
-    "OP_SIN": "sin({0})",
-    "OP_COS": "cos({0})",
-    "OP_TAN": "tan({0})",
-    "OP_ASIN": "asin({0})",
-    "OP_ACOS": "acos({0})",
-    "OP_ATAN": "atan({0})",
-    "OP_SINH": "sinh({0})",
-    "OP_COSH": "cosh({0})",
-    "OP_TANH": "tanh({0})",
-    "OP_FABS": "fabs({0})",
-    "OP_FLOOR": "floor({0})",
-    "OP_CEIL": "ceil({0})",
-    "OP_NOT": "((double)(!({0})))",
-    "OP_SIGN": "((double)(({0})>0) - (double)(({0})<0))",
-    "OP_INV": "(1.0/{0})",
-    "OP_ERF": "erf({0})",
-}
-_BINARY = {
-    "OP_ADD": "({0}+{1})",
-    "OP_SUB": "({0}-{1})",
-    "OP_MUL": "({0}*{1})",
-    "OP_DIV": "({0}/{1})",
-    "OP_POW": "pow({0},{1})",
-    "OP_CONSTPOW": "pow({0},{1})",
-    "OP_LT": "((double)({0}<{1}))",
-    "OP_LE": "((double)({0}<={1}))",
-    "OP_EQ": "((double)({0}=={1}))",
-    "OP_NE": "((double)({0}!={1}))",
-    "OP_AND": "((double)({0}&&{1}))",
-    "OP_OR": "((double)({0}||{1}))",
-    "OP_FMIN": "fmin({0},{1})",
-    "OP_FMAX": "fmax({0},{1})",
-    "OP_IF_ELSE_ZERO": "(({0})?({1}):0.0)",
-    "OP_ATAN2": "atan2({0},{1})",
-    "OP_FMOD": "fmod({0},{1})",
-    "OP_COPYSIGN": "copysign({0},{1})",
-    "OP_HYPOT": "hypot({0},{1})",
-}
-
-
-def _table(names: dict) -> dict[int, str]:
-    return {getattr(ca, k): v for k, v in names.items() if hasattr(ca, k)}
-
-
-UNARY, BINARY = _table(_UNARY), _table(_BINARY)
 _CACHE: dict[tuple, ca.Function] = {}
 
 
-TILE = 32
-"""Vehicles per tile: the kernel copies a tile's inputs into structure-of-arrays
-buffers (one row of TILE values per signal), runs the vector loop over them, and
-copies the outputs back into CasADi's interleaved (vehicle-major) layout."""
-
-_HALF_PI = 1.5707963267948966
-
-
-def _body(fcn: ca.Function) -> list[str] | None:
-    """C statements for vehicle ``jj`` of a tile, or None if an op is not translated.
-
-    Two things keep gcc from vectorising the loop, both checked on the compiled
-    object: interleaved loads and stores (stride = the block's signal
-    count; read from the tile's SoA buffers instead), and ``sin(x)``, ``cos(x)`` of
-    one value, which gcc fuses into ``sincos``, a call without a vector variant
-    that leaves the whole loop scalar. So ``cos(x)`` is written ``sin(x + pi/2)``
-    (equal to rounding; the kernels run with -ffast-math anyway).
-    """
-    lines = []
-    for k in range(fcn.n_instructions()):
-        op = fcn.instruction_id(k)
-        ins, outs = fcn.instruction_input(k), fcn.instruction_output(k)
-        if op == ca.OP_INPUT:
-            i, nz = ins
-            src = "in0[0]" if i == 0 else f"tin{i}[{nz * TILE} + jj]"
-            lines.append(f"w{outs[0]} = {src};")
-        elif op == ca.OP_OUTPUT:
-            o, nz = outs
-            lines.append(f"tout{o}[{nz * TILE} + jj] = w{ins[0]};")
-        elif op == ca.OP_CONST:
-            lines.append(f"w{outs[0]} = {float(fcn.instruction_constant(k))!r};")
-        elif op == ca.OP_COS:
-            lines.append(f"w{outs[0]} = sin(w{ins[0]} + {_HALF_PI!r});")
-        elif op in UNARY and len(ins) >= 1:
-            lines.append(f"w{outs[0]} = " + UNARY[op].format(f"w{ins[0]}") + ";")
-        elif op in BINARY and len(ins) >= 2:
-            lines.append(f"w{outs[0]} = " + BINARY[op].format(f"w{ins[0]}", f"w{ins[1]}") + ";")
-        else:
-            return None
-    return lines
-
-
-def _preamble(sp_in, sp_out) -> list[str]:
-    """Includes and the dense (rows, cols) sparsity patterns of a CasADi external."""
-    src = [
-        "#include <math.h>",
-        "#include <string.h>",
-        "typedef long long int casadi_int;",
-        '#define EXPORT __attribute__ ((visibility ("default")))',
-    ]
-    for k, (r, c) in enumerate(sp_in):
-        src.append(f"static const casadi_int sp_in{k}[3] = {{{r}, {c}, 1}};")
-    for k, (r, c) in enumerate(sp_out):
-        src.append(f"static const casadi_int sp_out{k}[3] = {{{r}, {c}, 1}};")
-    return src
-
-
-def _interface(name: str, n_in: int, n_out: int, sz_w: int) -> list[str]:
-    """The entry points CasADi's ``external`` looks up beside the kernel ``name``."""
-    return [
-        f"EXPORT casadi_int {name}_n_in(void) {{ return {n_in}; }}",
-        f"EXPORT casadi_int {name}_n_out(void) {{ return {n_out}; }}",
-        f"EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{",
-        "  switch (i) {",
-        *[f"    case {k}: return sp_in{k};" for k in range(n_in)],
-        "    default: return 0;",
-        "  }",
-        "}",
-        f"EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{",
-        "  switch (i) {",
-        *[f"    case {k}: return sp_out{k};" for k in range(n_out)],
-        "    default: return 0;",
-        "  }",
-        "}",
-        f"EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw,"
-        " casadi_int* sz_w) {",
-        f"  if (sz_arg) *sz_arg = {n_in};",
-        f"  if (sz_res) *sz_res = {n_out};",
-        "  if (sz_iw) *sz_iw = 0;",
-        f"  if (sz_w) *sz_w = {sz_w};",
-        "  return 0;",
-        "}",
-    ]
-
-
-def external_source(name: str, sp_in, sp_out, sz_w: int, body: list[str]) -> str:
-    """C source of a CasADi external ``name`` around ``body`` (the kernel's statements).
-
-    ``body`` sees ``arg``, ``res`` (CasADi's pointers, possibly NULL) and a
-    work vector ``w`` of ``sz_w`` doubles; ``sp_in``/``sp_out`` are the dense
-    shapes of the inputs and outputs.
-    """
-    src = _preamble(sp_in, sp_out)
-    src.append(
-        f"EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{"
-    )
-    src += [f"  {line}" for line in body]
-    src += ["  return 0;", "}"]
-    src += _interface(name, len(sp_in), len(sp_out), sz_w)
-    return "\n".join(src) + "\n"
-
-
-def _source(fcn: ca.Function, count: int, name: str) -> str | None:
-    body = _body(fcn)
-    if body is None:
-        return None
-    n_in, n_out = fcn.n_in(), fcn.n_out()
-    rows_in = [fcn.size1_in(i) for i in range(n_in)]
-    rows_out = [fcn.size1_out(i) for i in range(n_out)]
-    zeros = max([rows_in[i] * count for i in range(1, n_in)] + [1])
-    sink = max([r * count for r in rows_out] + [1])
-    sp_in = [(1, 1) if i == 0 else (rows_in[i], count) for i in range(n_in)]
-    sp_out = [(r, count) for r in rows_out]
-    decl = ", ".join(f"w{k}" for k in range(max(fcn.sz_w(), 1)))
-    src = _preamble(sp_in, sp_out)
-    src += [
-        f"EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
-        f"  double* zero = w; double* sink = w + {zeros};",
-    ]
-    # the zero input is needed only for an absent argument: clearing it on every call
-    # was 3 % of a warm n = 3000 run (a parameter block is 20 values per vehicle)
-    absent = " || ".join(f"!arg[{i}]" for i in range(n_in)) or "0"
-    src.append(f"  if ({absent}) memset(zero, 0, {zeros} * sizeof(double));")
-    for i in range(n_in):
-        src.append(f"  const double* restrict in{i} = arg[{i}] ? arg[{i}] : zero;")
-    for o in range(n_out):
-        src.append(f"  double* restrict out{o} = res[{o}] ? res[{o}] : sink;")
-    T = TILE
-    src += [f"  double tin{i}[{rows_in[i] * T}];" for i in range(1, n_in)]
-    src += [f"  double tout{o}[{max(rows_out[o], 1) * T}];" for o in range(n_out)]
-    src += [
-        f"  for (casadi_int jb = 0; jb < {count}; jb += {T}) {{",
-        f"    const casadi_int m = {count} - jb < {T} ? {count} - jb : {T};",
-    ]
-    for i in range(1, n_in):  # gather the tile into rows (zeros past the last vehicle)
-        src += [
-            f"    for (casadi_int jj = 0; jj < {T}; ++jj)",
-            f"      for (casadi_int r = 0; r < {rows_in[i]}; ++r)",
-            f"        tin{i}[r*{T} + jj] = jj < m ? in{i}[r + {rows_in[i]}*(jb + jj)] : 0.0;",
-        ]
-    src += [
-        "    #pragma omp simd",
-        f"    for (casadi_int jj = 0; jj < {T}; ++jj) {{",
-        f"      double {decl};",
-        *[f"      {line}" for line in body],
-        "    }",
-    ]
-    for o in range(n_out):  # scatter the tile back, vehicle-major
-        src += [
-            "    for (casadi_int jj = 0; jj < m; ++jj)",
-            f"      for (casadi_int r = 0; r < {rows_out[o]}; ++r)",
-            f"        out{o}[r + {rows_out[o]}*(jb + jj)] = tout{o}[r*{T} + jj];",
-        ]
-    src += [
-        "  }",
-        "  return 0;",
-        "}",
-    ]
-    src += _interface(name, n_in, n_out, zeros + sink)
-    return "\n".join(src) + "\n"
-
-
-# --- the compile cache ------------------------------------------------------------------
-#
-# Compiled libraries are loaded into the process, so the cache is treated like code the user
-# runs. Its folder is found once, by walking its path from / one component at a time through
-# directory descriptors opened with O_NOFOLLOW (:func:`_walk`): every folder and symbolic link
-# on the way, those of the path as given and those its links lead to, must be owned by the
-# user or root and not be writable by group or others, except a sticky folder like /tmp on
-# the way (not the cache itself), whose next component is then the user's or root's own and
-# cannot be renamed by anyone else: ssh's StrictModes rule. The folder itself is the user's,
-# mode 0700. Everything after that is done relative to the folder's descriptor: a build
-# writes its source and runs the compiler in a private folder made inside it, hashes the
-# library and renames it into place; a library is opened without following links, checked (a
-# regular file of the user's whose SHA-256 is its record's) and loaded through
-# /proc/self/fd, so that the file loaded is the file checked. Its results must then agree
-# with the interpreted function.
-
-CACHE_ENV = "FORMATION_BLOCKS_CACHE"
-"""Environment variable naming the cache folder (overrides the platform's user cache)."""
 PREFIX = "fb_batch_"
 """Every file of the cache starts with this (temporary files and build folders with ``.``
 + this)."""
@@ -315,10 +98,6 @@ _VECTOR_MATH = ("-fopenmp-simd", "-lmvec")  # left out in a second attempt (no l
 _TIMEOUT = 600.0  # seconds for one compiler call
 _STALE = 3600.0  # temporary files and build folders older than this (a killed build) go
 _COMPILERS: dict[tuple[str, ...], tuple[list[str], str, str] | str] = {}
-_O_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
-_O_DIR = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | _O_CLOEXEC
-_O_FILE = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | _O_CLOEXEC  # a FIFO: no blocking open
-_MAX_LINKS = 40  # symbolic links followed on the cache's path (the kernel's own limit)
 _LOADED: dict[tuple[int, int], int] = {}
 """A descriptor kept open for each library file loaded ((st_dev, st_ino) -> fd): a library
 is loaded by the name ``/proc/self/fd/N`` and the dynamic loader matches a later load by
@@ -327,16 +106,8 @@ the descriptor kept for it (one per library, however many models load it)."""
 _UNWRITABLE: set[str] = set()  # the reasons already warned about: one warning each
 
 
-class UnsafeCacheError(RuntimeError):
-    """The compile cache folder could be changed by someone else, so it is not used."""
-
-
 class SimdFallbackWarning(RuntimeWarning):
     """A vectorised run could not be built or loaded; it runs through ``Function.map``."""
-
-
-class _Unwritable(OSError):
-    """The cache folder cannot be created or written (read-only): builds fall back."""
 
 
 def _fallback(reason: str) -> None:
@@ -345,216 +116,6 @@ def _fallback(reason: str) -> None:
         SimdFallbackWarning,
         stacklevel=4,
     )
-
-
-def cache_dir() -> Path:
-    """The folder of compiled libraries: ``$FORMATION_BLOCKS_CACHE``, else the user cache.
-
-    The default is ``<user cache dir>/formation-blocks/simd``, where the user cache dir
-    comes from platformdirs (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux).
-    """
-    env = os.environ.get(CACHE_ENV)
-    if env:
-        return Path(env).expanduser().absolute()
-    try:
-        import platformdirs
-
-        root = Path(platformdirs.user_cache_dir("formation-blocks", appauthor=False))
-    except ImportError:  # pragma: no cover - platformdirs is a dependency
-        xdg = os.environ.get("XDG_CACHE_HOME", "")
-        root = (Path(xdg) if os.path.isabs(xdg) else Path.home() / ".cache") / "formation-blocks"
-    return (root / "simd").absolute()
-
-
-def _why_not_private(st: os.stat_result) -> str | None:
-    """Why the cache folder with this (l)stat is not private to this user, or None."""
-    if stat.S_ISLNK(st.st_mode):
-        return "is a symbolic link"
-    if not stat.S_ISDIR(st.st_mode):
-        return "is not a folder"
-    if st.st_uid != os.geteuid():
-        return f"is owned by uid {st.st_uid}, not by you (uid {os.geteuid()})"
-    if st.st_mode & 0o022:
-        return f"is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
-    return None
-
-
-def _why_not_trusted(st: os.stat_result, last: bool) -> str | None:
-    """Why a folder or symbolic link on the cache's path lets someone else change it, or None.
-
-    ``last``: the component is the cache folder itself (no sticky exception there).
-    """
-    link = stat.S_ISLNK(st.st_mode)
-    if not link and not stat.S_ISDIR(st.st_mode):
-        return "is not a folder"
-    if st.st_uid not in (0, os.geteuid()):
-        return f"is owned by uid {st.st_uid}, not by you (uid {os.geteuid()}) or root"
-    if link or not st.st_mode & 0o022:
-        return None
-    mode = stat.S_IMODE(st.st_mode)
-    if last:
-        return f"is writable by group or others (mode {mode:04o})"
-    if not st.st_mode & stat.S_ISVTX:
-        return f"is writable by group or others without the sticky bit (mode {mode:04o})"
-    return None
-
-
-def _unsafe(folder: Path, shown: str, reason: str, what: str) -> UnsafeCacheError:
-    where = {
-        "cache": "the cache folder",
-        "link": f"the symbolic link {shown!r} on its path",
-        "parent": f"its parent {shown!r}",
-    }[what]
-    if reason == "is not a folder":
-        return UnsafeCacheError(
-            f"refusing the compile cache {str(folder)!r}: {where} {reason}; set {CACHE_ENV} "
-            "to a folder of your own"
-        )
-    return UnsafeCacheError(
-        f"refusing the compile cache {str(folder)!r}: {where} {reason}, so someone else could "
-        f"plant code there; remove it, fix its owner/mode (chmod 700 the cache folder, chmod "
-        f"go-w or +t a folder above it), or set {CACHE_ENV} to a folder of your own"
-    )
-
-
-class _Folder:
-    """The checked cache folder: its path as given, its physical path, a descriptor on it."""
-
-    __slots__ = ("fd", "path", "real")
-
-    def __init__(self, path: Path, real: str, fd: int):
-        self.path, self.real, self.fd = path, real, fd
-
-    def __enter__(self) -> _Folder:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        os.close(self.fd)
-
-
-def _walk(path: Path, create: bool) -> _Folder | None:
-    """Open the cache folder ``path`` from / one component at a time (see the notes above).
-
-    Each component is looked at with ``lstat`` relative to the descriptor of the folder
-    before it, checked (:func:`_why_not_trusted`), and then either opened with
-    ``O_NOFOLLOW`` (and must be the very folder just checked) or, a symbolic link, read and
-    its target walked in the same way. Missing folders are created with mode 0700 when
-    ``create``; else None is returned for a missing one.
-
-    Raises
-    ------
-    UnsafeCacheError
-        Naming the first component that someone else could change.
-    _Unwritable
-        When a missing folder cannot be created.
-    """
-    fd = os.open("/", _O_DIR)
-    try:
-        why = _why_not_trusted(os.fstat(fd), last=False)
-        if why:
-            raise _unsafe(path, "/", why, "parent")
-        real: list[str] = []
-        pending = list(reversed(path.parts[1:]))
-        links = 0
-        while pending:
-            name = pending.pop()
-            if name in ("", "."):
-                continue
-            if name == "..":  # the physical parent, checked on the way down
-                up = os.open("..", _O_DIR, dir_fd=fd)
-                os.close(fd)
-                fd, real = up, real[:-1]
-                continue
-            shown = "/" + "/".join([*real, name])
-            created = False
-            try:
-                st = os.stat(name, dir_fd=fd, follow_symlinks=False)
-            except FileNotFoundError:
-                if not create:
-                    return None
-                try:
-                    os.mkdir(name, 0o700, dir_fd=fd)
-                    created = True
-                except FileExistsError:  # made by someone else meanwhile: checked below
-                    pass
-                except OSError as err:
-                    raise _Unwritable(f"cannot create {shown!r}: {err.strerror}") from err
-                st = os.stat(name, dir_fd=fd, follow_symlinks=False)
-            last = not pending and not stat.S_ISLNK(st.st_mode)
-            why = _why_not_trusted(st, last)
-            if why:
-                kind = "link" if stat.S_ISLNK(st.st_mode) else "cache" if last else "parent"
-                raise _unsafe(path, shown, why, kind)
-            if stat.S_ISLNK(st.st_mode):
-                links += 1
-                if links > _MAX_LINKS:
-                    raise _unsafe(path, shown, f"is one of more than {_MAX_LINKS}", "link")
-                target = os.readlink(name, dir_fd=fd)
-                parts = Path(target).parts
-                if target.startswith("/"):
-                    top = os.open("/", _O_DIR)
-                    os.close(fd)
-                    fd, real, parts = top, [], parts[1:]
-                pending.extend(reversed(parts))
-                continue
-            try:
-                inner = os.open(name, _O_DIR, dir_fd=fd)
-            except OSError as err:  # replaced by a link or a file since the lstat
-                raise _unsafe(path, shown, f"changed while it was checked ({err.strerror})",
-                              "cache" if last else "parent") from err  # fmt: skip
-            opened = os.fstat(inner)
-            os.close(fd)
-            fd = inner
-            if (opened.st_dev, opened.st_ino) != (st.st_dev, st.st_ino):
-                raise _unsafe(path, shown, "changed while it was checked", "parent")
-            if created:
-                os.fchmod(fd, 0o700)  # mkdir's mode went through the umask
-            real.append(name)
-        why = _why_not_private(os.fstat(fd))  # the folder opened is the folder checked
-        if why:
-            raise _unsafe(path, "/" + "/".join(real), why, "cache")
-        folder, fd = _Folder(path, "/" + "/".join(real), fd), -1
-        return folder
-    finally:
-        if fd >= 0:
-            os.close(fd)
-
-
-def _open_cache(create: bool = True) -> _Folder | None:
-    """The cache folder (:func:`cache_dir`), checked and opened (:func:`_walk`)."""
-    return _walk(cache_dir(), create)
-
-
-def _open_entry(dir_fd: int, name: str, writable: int = 0o022) -> int | None:
-    """A descriptor on ``name`` in the folder ``dir_fd`` if it is a regular file of ours
-    not writable by others (any bit of ``writable``); None otherwise (missing, a symbolic
-    link, a FIFO, a folder, another user's)."""
-    try:
-        fd = os.open(name, _O_FILE, dir_fd=dir_fd)
-    except OSError:  # missing, or a symbolic link (ELOOP)
-        return None
-    st = os.fstat(fd)
-    if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & writable:
-        os.close(fd)
-        return None
-    return fd
-
-
-def _read_fd(fd: int) -> bytes:
-    with os.fdopen(os.dup(fd), "rb") as handle:
-        handle.seek(0)
-        return handle.read()
-
-
-def _read_private(folder: _Folder, name: str) -> bytes | None:
-    """The bytes of ``name`` in the folder if :func:`_open_entry` accepts it, else None."""
-    fd = _open_entry(folder.fd, name)
-    if fd is None:
-        return None
-    try:
-        return _read_fd(fd)
-    finally:
-        os.close(fd)
 
 
 def _compiler_command() -> list[str] | None:

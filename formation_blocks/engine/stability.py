@@ -1,0 +1,301 @@
+"""Numerical stability of a run: the step check at the start and the growth bound.
+
+:class:`_StepCheck` refuses, before the first step, a step past the method's
+stability limit for the linearization at the start (a norm bound first, the
+fastest eigenvalues when it proves nothing); :func:`_diverged` finds the first
+state that became non-finite or grew past the growth bound while the run goes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from formation_blocks.core.linearization import ct_vector
+from formation_blocks.engine.ctforms import _inputs
+from formation_blocks.engine.outcome import SimulationError
+
+__all__ = ["MAX_GROWTH"]
+
+MAX_GROWTH = 1e12
+"""A state larger than this times the largest initial state or input (at
+least 1) ends the run with :class:`SimulationError`: divergence is caught long
+before inf."""
+STEP_CHECK_STATES = 2000
+"""Largest model whose start linearization is checked against the step."""
+RK4_STABLE_RADIUS = 2.6
+"""RK4 keeps |R(z)| <= 1 on the half-disc |z| <= this, Re z <= 0 (the largest such
+radius is 2.6156): a step whose every eigenvalue has |lambda dt| <= it is within the
+limit for every stable mode, which a norm of the Jacobian proves without an eigenvalue."""
+
+
+def growth_bound(max_growth, check_finite: bool, x0, U) -> float | None:
+    """The largest magnitude a state may reach: ``max_growth`` times the largest initial
+    state or input (at least 1); None when nothing is watched.
+
+    Raises
+    ------
+    ValueError
+        If ``max_growth`` is neither None nor a positive finite number (a NaN bound
+        would pass every state: refused, not switched off).
+    """
+    if max_growth is not None and not (
+        isinstance(max_growth, int | float | np.number)
+        and not isinstance(max_growth, bool)
+        and math.isfinite(max_growth)
+        and max_growth > 0
+    ):
+        raise ValueError(
+            f"max_growth = {max_growth!r}: give a positive finite factor, or None to "
+            "switch the growth bound off"
+        )
+    if not check_finite or max_growth is None:
+        return None
+    scale = max(1.0, float(np.max(np.abs(x0), initial=0.0)),
+                float(np.max(np.abs(U), initial=0.0)))  # fmt: skip
+    return min(max_growth * scale, np.finfo(float).max)  # past it: non-finite
+
+
+def _diverged(block: np.ndarray, bound, max_growth):
+    """First column of ``block`` that is non-finite or past ``bound``, and why (None, "").
+
+    The usual answer (all finite, within the bound) comes from the column maxima and
+    minima: reductions, with no temporary of the block's size (a swarm chunk is
+    50 x 18 000 values read through a transposed view: ``isfinite``, ``where`` and
+    ``abs`` of it cost a fresh 7 MB array each, 5 % of an n = 1000 run in page clearing).
+    NaN propagates through both, inf shows in one of them, and for finite columns
+    max |x| = max(|max x|, |min x|).
+    """
+    if block.size:
+        hi, lo = block.max(axis=0), block.min(axis=0)
+        if np.all(np.isfinite(hi)) and np.all(np.isfinite(lo)):
+            if bound is None or not np.any(np.maximum(np.abs(hi), np.abs(lo)) > bound):
+                return None, ""
+    finite = np.all(np.isfinite(block), axis=0)
+    grown = (
+        np.max(np.abs(np.where(np.isfinite(block), block, 0.0)), axis=0, initial=0.0) > bound
+        if bound is not None
+        else np.zeros(block.shape[1], dtype=bool)
+    )
+    if np.all(finite) and not np.any(grown):
+        return None, ""
+    bad = int(np.argmax(~finite | grown))
+    if not finite[bad]:
+        return bad, "became non-finite"
+    return bad, f"grew past {bound:.3g} ({max_growth:g} x the largest initial state or input)"
+
+
+def _fastest_modes(J: ca.DM, n: int, k: int = 8):
+    """The ``k`` largest-magnitude eigenvalues (and vectors) of a sparse Jacobian.
+
+    ARPACK on the sparse matrix: milliseconds even for a thousand states,
+    where a dense ``eig`` takes seconds. Small matrices are solved densely.
+    """
+    import scipy.sparse as sparse
+    import scipy.sparse.linalg as sla
+
+    sp_ = J.sparsity()
+    colind, row = sp_.get_ccs()
+    A = sparse.csc_matrix((np.asarray(J.nonzeros(), dtype=float), row, colind), shape=(n, n))
+    if A.nnz == 0:
+        return np.zeros(0, dtype=complex), np.zeros((n, 0))
+    if not np.all(np.isfinite(A.data)):
+        return None, None
+    if n <= 3 * k + 2:
+        return np.linalg.eig(A.toarray())
+    try:
+        v0 = np.random.default_rng(0).standard_normal(n)  # ARPACK's own start is random:
+        return sla.eigs(A, k=k, which="LM", tol=1e-6, maxiter=20 * n, v0=v0)  # same answer
+    except (sla.ArpackNoConvergence, sla.ArpackError):
+        return np.linalg.eig(A.toarray())  # not converged: the dense answer, not a pass
+
+
+def _balanced_norm(a, row, col, scale, n: int) -> float:
+    """||D^-1 A D||_inf of a sparse A given as |values| ``a`` at (``row``, ``col``), D = diag(scale)."""
+    return float(np.bincount(row, a * scale[col] / scale[row], minlength=n).max())
+
+
+def _amplification(z, method: str):
+    """Growth factor R(z) of one step for dx/dt = lambda x, z = lambda dt."""
+    if method == "rk4":
+        return 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+    return 1 + z
+
+
+def _stable_step(lam: complex, method: str) -> float:
+    """The largest dt with |R(lambda dt)| <= 1 (bisection from the origin)."""
+    lo, hi = 0.0, 1.0 / abs(lam)
+    while abs(_amplification(lam * hi, method)) <= 1.0 and hi < 1e6:
+        hi *= 2
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        if abs(_amplification(lam * mid, method)) <= 1.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+class _StepCheck:
+    """The step check at the start of a run (mixed into ``CompiledModel``)."""
+
+    def check_step(
+        self, timepts, params=None, initial_state=None, inputs=None, method="rk4", dt=None
+    ) -> None:
+        """The check :meth:`simulate` makes before its first step, alone.
+
+        Parameters
+        ----------
+        timepts, params, initial_state, inputs, method, dt
+            As for :meth:`simulate` (``params`` a dict or a parameter vector).
+
+        Raises
+        ------
+        SimulationError
+            The message :meth:`simulate` would raise for a step past the
+            method's stability limit at the start (:meth:`_check_step`).
+        """
+        timepts, grid = self._time_grid(timepts, dt, method, integrate=False)
+        x0 = ct_vector(
+            0.0 if initial_state is None else initial_state, self.nstates, "initial_state", "X0"
+        )
+        U = _inputs(inputs, self.ninputs, timepts.size)
+        self._check_step(float(timepts[0]), x0, U[:, 0], self._P(params), grid.step, method)
+
+    def _check_step(self, t0, x0, u0, P, dt: float, method: str) -> None:
+        """Refuse a step past the method's stability limit for the linearization at the start.
+
+        The fastest eigenvalues of df/dx at ``(t0, x0, u0)`` (the eight of
+        largest magnitude, sparse ARPACK) that are stable in continuous time
+        (Re < 0) must map into the method's stability region (|R(lambda dt)|
+        <= 1, R the RK4 or Euler amplification factor); otherwise the run
+        would grow only because of the integration.
+        Skipped for models with more than :data:`STEP_CHECK_STATES` states
+        (the growth bound still watches those).
+        """
+        if not self.nstates or self.nstates > STEP_CHECK_STATES:
+            return
+        jac = self._state_jacobian()
+        if jac is None:
+            return
+        try:
+            J = jac(t0, x0, u0, P)
+        except RuntimeError:
+            return  # a model that cannot be differentiated here: the growth bound watches it
+        with np.errstate(all="ignore"):  # overflow is looked for below, and refused
+            if method == "rk4" and self._within_stable_disc(J, dt):
+                return
+            self._cache["step_check_eigs"] = self._cache.get("step_check_eigs", 0) + 1
+            lam, vec = _fastest_modes(J, self.nstates)
+            if lam is not None and np.all(np.isfinite(lam)):
+                amp = np.abs(_amplification(lam * dt, method))
+        if lam is None or not np.all(np.isfinite(lam)):
+            self._refuse_linearization(J, t0, dt)
+        stable = lam.real < -1e-9 * np.maximum(1.0, np.abs(lam))
+        if not np.any(stable):
+            return
+        bad = stable & ~(amp <= 1.0 + 1e-9)  # an overflowed amplification (inf, NaN) is bad
+        if not np.any(bad):
+            return
+        worst = int(np.argmax(np.where(bad, np.abs(lam), -1.0)))
+        limit = min(_stable_step(l, method) for l in lam[bad])
+        factor = f"{amp[worst]:.4g}" if np.isfinite(amp[worst]) else "past 1e308 (it overflows)"
+        state = self.state_labels[int(np.argmax(np.abs(vec[:, worst])))]
+        raise SimulationError(
+            f"{self.name}: dt = {dt:g} s is past the stability limit of {method} for the "
+            f"linearization at t = {t0:g} s: its eigenvalue {complex(lam[worst]):.4g} (mostly "
+            f"{state}) gives an amplification of {factor} per step, so the run would "
+            f"diverge numerically. Use dt <= {0.9 * limit:.3g} s (the limit is {limit:.3g} s), "
+            "or check the parameters (a gain that large makes the model stiff).",
+            response=None,
+            time=t0,
+            state=state,
+        )
+
+    def _refuse_linearization(self, J: ca.DM, t0: float, dt: float) -> None:
+        """The step check could not be made (df/dx or its eigenvalues not finite): refuse."""
+        values = np.asarray(J.full(), dtype=float)
+        with np.errstate(all="ignore"):
+            bad = np.argwhere(~np.isfinite(values))
+            where = (
+                bad[0] if bad.size else np.unravel_index(np.argmax(np.abs(values)), values.shape)
+            )
+        state = self.state_labels[int(where[1])] if self.nstates else "-"
+        raise SimulationError(
+            f"{self.name}: the step check of dt = {dt:g} s cannot be made at t = {t0:g} s: "
+            f"the linearization df/dx (d/d{state} = {values[tuple(where)]:.3g}) or its "
+            "eigenvalues are not finite numbers, so the run could not be shown to be "
+            "stable; check the parameters (a value that large overflows the model's "
+            "arithmetic)",
+            response=None,
+            time=t0,
+            state=state,
+        )
+
+    def _state_jacobian(self) -> ca.Function | None:
+        """``(t, x, u, p) -> df/dx`` for the step check, None for a model without one.
+
+        Compiled C (:mod:`formation_blocks.engine.codegen.cstep`) once the model's step is: loaded
+        from the cache while the step is, built when the step is built (thesis run,
+        0.94 ms a check interpreted; it is once a run of a sweep).
+        """
+        jac = self._cache.get("jac_x")
+        if jac is None:
+            exact = self._cache.get("exact_block")
+            blk = exact() if exact is not None else self.block
+            if blk.update_p is None:
+                return None
+            t, x = ca.MX.sym("t"), ca.MX.sym("x", self.nstates)
+            u, p = ca.MX.sym("u", self.ninputs), ca.MX.sym("p", self.nparams)
+            jac = ca.Function("jac_x", [t, x, u, p], [ca.jacobian(blk.update_p(t, x, u, p), x)])
+            if blk.compiled:
+                try:
+                    jac = jac.expand()
+                except RuntimeError:
+                    pass
+            self._cache["jac_x"] = jac
+        mode = self._cache.get("cstep", False)
+        if not mode:
+            return jac
+        want = "build" if self._compiled_step_hot() else "load"
+        if ("jac_x", want) not in self._cache:
+            from formation_blocks.engine.codegen.cstep import compiled_step
+
+            self._cache[("jac_x", want)] = compiled_step(
+                jac, self.block.param_default, build=want == "build"
+            )
+        for compiled in (self._cache.get(("jac_x", "build")), self._cache[("jac_x", want)]):
+            if compiled is not None:
+                return compiled
+        return jac
+
+    def _within_stable_disc(self, J: ca.DM, dt: float) -> bool:
+        """Whether every eigenvalue of ``J`` has |lambda dt| <= :data:`RK4_STABLE_RADIUS`.
+
+        The spectral radius is at most ||D^-1 J D||_inf for any diagonal D > 0.
+        D is LAPACK's balancing (powers of 2, so the scaling is exact) of the first
+        Jacobian checked, kept for the model's later checks and computed again for
+        a Jacobian it does not prove (thesis: ||J||_inf dt = 9.3, balanced 1.8, the
+        fastest eigenvalue -1/dt). True proves the check passes; False proves
+        nothing, and the eigenvalues decide (:meth:`_check_step`).
+        """
+        n = self.nstates
+        colind, row = J.sparsity().get_ccs()
+        a = np.abs(np.asarray(J.nonzeros(), dtype=float))
+        if not a.size or not np.all(np.isfinite(a)):
+            return False
+        row = np.asarray(row, dtype=np.intp)
+        col = np.repeat(np.arange(n), np.diff(colind))
+        limit = RK4_STABLE_RADIUS / dt
+        kept = self._cache.get("step_check_scale")
+        if kept is not None and _balanced_norm(a, row, col, kept, n) <= limit:
+            return True
+        import scipy.linalg
+
+        scale = scipy.linalg.matrix_balance(J.full(), permute=False, separate=True)[1][0]
+        if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+            return False  # a scaling that over- or underflowed proves nothing
+        self._cache["step_check_scale"] = scale
+        return bool(_balanced_norm(a, row, col, scale, n) <= limit)
