@@ -28,6 +28,12 @@ from formation_blocks.blocks.control import (
 from formation_blocks.blocks.disturbances.wind import WindSettings, wind_disturbance
 from formation_blocks.blocks.governors import GovernorSettings
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
+from formation_blocks.blocks.ground_robot import (
+    GroundRobotParams,
+    ground_robot,
+    ground_robot_controller,
+    ground_robot_vehicle,
+)
 from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from formation_blocks.blocks.reference import (
     acceleration_constraint_function,
@@ -183,3 +189,5 @@ __all__ += ["VEHICLE_DISTURBANCES", "WindSettings", "wind_disturbance"]
 __all__ += ["slide_style", "use_slide_style"]
 # Reference governors and the check of every vehicle's limits (notebook 7; docs/governors.md).
 __all__ += ["GovernorSettings", "vehicle_limit_violation"]
+# A second vehicle type, mixed with quadrotors in a formation (docs/heterogeneous.md).
+__all__ += ["GroundRobotParams", "ground_robot", "ground_robot_controller", "ground_robot_vehicle"]

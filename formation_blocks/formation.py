@@ -40,6 +40,14 @@ from formation_blocks.blocks.consensus import (
 from formation_blocks.blocks.control import vehicle_stamper
 from formation_blocks.blocks.governors import GovernorSettings, build_reads, reference_stage
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
+from formation_blocks.blocks.ground_robot import (
+    GROUND_ROBOT_STATES,
+    GroundRobotParams,
+    check_ground_robot_place,
+    check_vehicle_types,
+    ground_robot_vehicle,
+    vehicle_type,
+)
 from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from formation_blocks.blocks.reference import REFERENCE_CONTROLLER_OUTPUTS
 from formation_blocks.blocks.shapes import as_shape, line
@@ -108,6 +116,7 @@ def formation_diagram(
     fleet_limits: bool | None = None,
     vehicle_params: dict | None = None,
     vehicle_insert: dict | None = None,
+    vehicle_types: dict | None = None,
 ) -> Diagram:
     """Blocks and wiring of the complete framework (Figure 4.3).
 
@@ -182,6 +191,7 @@ def formation_diagram(
         ``replace(gains, k1x=0.8)`` (fields of QuadrotorParams and VehicleGains).
         The values are the diagram's ``vehicle3.m`` ... params; the same values
         passed as ``params={"vehicle3.m": 0.5}`` at call time give the same run.
+        A ground robot takes the fields of GroundRobotParams (``{2: {"v_max": 1.0}}``).
     fleet_limits : bool, optional
         The reference correction reads each vehicle's limit constants
         (``vehicle<i>.m``, ``vehicle<i>.ft_max``, ...): the thesis QP and the
@@ -197,6 +207,13 @@ def formation_diagram(
         ``{"f_t": lag}`` flies a fleet with a thrust lag, each vehicle with its
         own copy of ``lag``, its states starting at their equilibrium
         (:func:`formation_initial_state`). Not with ``vehicle_factory``.
+    vehicle_types : dict, optional
+        Vehicles that are not quadrotors: ``{2: "ground_robot"}`` builds vehicle 2
+        as :func:`~formation_blocks.blocks.ground_robot.ground_robot_vehicle`
+        (a unicycle on the reference frame's x-y plane; its offset r_rel,2 must
+        have z = 0, or the build is refused). The reference correction's
+        corridor is the quadrotors' (3.61)-(3.66): a robot's speed and turn-rate
+        limits are checked at the vehicle level (``run_metrics``), not corrected for.
 
     Returns
     -------
@@ -243,7 +260,13 @@ def formation_diagram(
 
     disturbances = dict(disturbances or {})
     extra_inputs = disturbance_inputs(tuple(disturbances))  # checks the names
-    own_values = _check_vehicle_params(vehicle_params, n, vehicle_factory)
+    robots = check_vehicle_types(vehicle_types, n)
+    if robots and vehicle_factory is not None:
+        raise ValueError(
+            "give vehicle_types or vehicle_factory, not both: a vehicle_factory "
+            "builds each vehicle, ground_robot_vehicle(name=name) included"
+        )
+    own_values = _check_vehicle_params(vehicle_params, n, vehicle_factory, robots)
     if vehicle_insert and vehicle_factory is not None:
         raise ValueError(
             "give vehicle_insert or vehicle_factory, not both: a vehicle_factory wires "
@@ -253,6 +276,13 @@ def formation_diagram(
         stamp = vehicle_stamper(quad_params, gains, disturbances, vehicle_insert)
 
         def vehicle_factory(i, name):
+            if i in robots:  # a ground robot, from its own values over GroundRobotParams()
+                check_ground_robot_place(i, shape[i - 1], tuple(disturbances))
+                try:
+                    robot = GroundRobotParams(**own_values.get(i, {}))
+                except ValueError as err:
+                    raise ValueError(f"vehicle_params[{i}]: {err}") from None
+                return ground_robot_vehicle(robot, name)
             if i not in own_values:
                 return stamp(name)
             values = own_values[i]
@@ -266,6 +296,10 @@ def formation_diagram(
             return vehicle_stamper(quad, own_gains, disturbances, vehicle_insert)(name)
 
     fleet = [vehicle_factory(i, f"vehicle{i}") for i in vehicles]
+    types = tuple(vehicle_type(veh) for veh in fleet)
+    for i, kind in zip(vehicles, types, strict=True):
+        if kind == "ground_robot":  # one a vehicle_factory built, too
+            check_ground_robot_place(i, shape[i - 1], tuple(disturbances))
     for i, veh in zip(vehicles, fleet, strict=True):
         missing = {"x_des", "y_des", "z_des", "psi_des", "x", "y", "z", *extra_inputs} - set(
             veh.input_labels + veh.output_labels
@@ -279,6 +313,8 @@ def formation_diagram(
                 + " and give outputs x, y, z"
             )
     fleet_values = {**dataclasses.asdict(quad_params), **dataclasses.asdict(gains)}
+    if "ground_robot" in types:
+        fleet_values |= dataclasses.asdict(GroundRobotParams())
     own = {i: _vehicle_values(i, veh) for i, veh in zip(vehicles, fleet, strict=True)}
     differ = {
         i: {k: v for k, v in values.items() if k in fleet_values and v != fleet_values[k]}
@@ -451,6 +487,7 @@ def formation_diagram(
         "controller": controller,
         "disturbances": disturbances,
         "fleet_limits": bool(fleet_limits),
+        "vehicle_types": types,
         "vehicle_params": {i: values for i, values in differ.items() if values},
     }
     present = {k for b in blocks for k in b.params}
@@ -512,24 +549,26 @@ def vehicle_constants(diagram: Diagram, params: dict | None = None) -> list:
     Returns
     -------
     list of QuadrotorParams
-        Vehicle 1 first.
+        Vehicle 1 first; a ground robot's entry is its GroundRobotParams.
     """
     base = diagram.info.get("quad_params") or QuadrotorParams()
     levels = [d for d in (params or {}, diagram.params) if d]
     out = []
+    types = diagram.info.get("vehicle_types") or ()
     for i in range(1, diagram.info["n"] + 1):
+        robot = len(types) >= i and types[i - 1] == "ground_robot"
         values = {}
-        for name in _QUAD_FIELDS:
+        for name in _ROBOT_FIELDS if robot else _QUAD_FIELDS:
             for level in levels:
                 scoped = f"vehicle{i}.{name}"
                 if scoped in level or name in level:
                     values[name] = float(level[scoped] if scoped in level else level[name])
                     break
-        out.append(dataclasses.replace(base, **values))
+        out.append(GroundRobotParams(**values) if robot else dataclasses.replace(base, **values))
     return out
 
 
-def _check_vehicle_params(vehicle_params, n: int, factory) -> dict:
+def _check_vehicle_params(vehicle_params, n: int, factory, robots=None) -> dict:
     """``vehicle_params`` as ``{i: {name: float}}``, checked: vehicles 1..n, known names."""
     if not vehicle_params:
         return {}
@@ -538,16 +577,20 @@ def _check_vehicle_params(vehicle_params, n: int, factory) -> dict:
             "give vehicle_params or vehicle_factory, not both: a vehicle_factory builds "
             "each vehicle with its own values already"
         )
-    known = set(_QUAD_FIELDS) | {f.name for f in dataclasses.fields(VehicleGains)}
+    quad_known = set(_QUAD_FIELDS) | {f.name for f in dataclasses.fields(VehicleGains)}
+    robot_known = {f.name for f in dataclasses.fields(GroundRobotParams)}
     out = {}
     for i, values in dict(vehicle_params).items():
         if isinstance(i, bool) or not isinstance(i, int) or not 1 <= i <= n:
             raise ValueError(f"vehicle_params: key {i!r} must be a vehicle number 1..{n}")
+        robot = i in (robots or {})
+        known = robot_known if robot else quad_known
         unknown = sorted(set(values) - known)
         if unknown:
+            classes = "GroundRobotParams" if robot else "QuadrotorParams or VehicleGains"
             raise ValueError(
-                f"vehicle_params[{i}]: {unknown} are not fields of QuadrotorParams or "
-                f"VehicleGains; known: {', '.join(sorted(known))}"
+                f"vehicle_params[{i}]: {unknown} are not fields of {classes}; "
+                f"known: {', '.join(sorted(known))}"
             )
         out[i] = {k: float(v) for k, v in values.items()}
     return out
@@ -561,6 +604,7 @@ def _same_value(a, b) -> bool:
 
 
 _QUAD_FIELDS = frozenset(f.name for f in dataclasses.fields(QuadrotorParams))
+_ROBOT_FIELDS = frozenset(f.name for f in dataclasses.fields(GroundRobotParams))
 
 
 def fixed_params(kind: str, n: int, faults: bool, fleet_limits: bool = False) -> frozenset[str]:
@@ -723,7 +767,8 @@ def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.
         r = np.asarray(given.get(f"r_rel_{i}", shape[i - 1]), dtype=float)  # this run's r_rel,i
         veh, start = where[f"vehicle{i}"]
         local = veh.state_index  # the vehicle's own labels, a dict built once per vehicle
-        placed = [local.get(f"quadrotor_{axis}") for axis in ("x", "y", "z")]
+        plant = "ground_robot" if "ground_robot_x" in local else "quadrotor"
+        placed = [local.get(f"{plant}_{axis}") for axis in ("x", "y", "z")]
         if None in placed:
             warnings.warn(
                 f"vehicle{i} has no state quadrotor_x: it starts at its zero state, "
@@ -753,7 +798,9 @@ def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.
     return x0
 
 
-_QUADROTOR_STATE_LABELS = frozenset(f"quadrotor_{s}" for s in QUADROTOR_STATES)
+_QUADROTOR_STATE_LABELS = frozenset(f"quadrotor_{s}" for s in QUADROTOR_STATES) | frozenset(
+    f"ground_robot_{s}" for s in GROUND_ROBOT_STATES
+)  # a vehicle's own plant states; any other state of it is an added one
 
 
 def _is_quadrotor_state(label: str) -> bool:

@@ -88,6 +88,10 @@ refuses the manoeuvre cannot pass: see each function."""
 HONEST_UNITS = {
     "max_limit_violation": "m/s^2 (every vehicle against its own limits, C6 point velocity)",
     "max_limit_violation_box": "m/s^2 (the bounding-box corners d_max, d_min, run's convention)",
+    "max_speed_violation": "m/s (a ground robot's point: speed over v_max or any vertical "
+    "speed; runs with ground robots)",
+    "max_turn_rate_violation": "rad/s (a ground robot's path turn rate over omega_max; runs "
+    "with ground robots)",
     "J_axes": "m s (J_total split into x, y, z)",
     "J_cmd": "m s (vehicles against the commanded frame xi^r, from 0.5 s)",
     "J_cmd_axes": "m s (J_cmd split into x, y, z)",
@@ -315,8 +319,11 @@ def run_metrics(response, warn: bool = True, fleet=None) -> dict:
     warn : bool, optional
         Warn once (RuntimeWarning) when the correction QP was infeasible at
         some instants.
-    fleet : sequence of QuadrotorParams, optional
-        Each vehicle's constants in this run; Table 5.2 for all when None.
+    fleet : sequence of QuadrotorParams or GroundRobotParams, optional
+        Each vehicle's constants in this run; Table 5.2 for all when None. With
+        a ground robot in it the metrics add ``max_speed_violation`` [m/s] and
+        ``max_turn_rate_violation`` [rad/s] (its limits model; ``max_limit_violation``
+        stays the quadrotors' [m/s^2]).
 
     Returns
     -------
@@ -339,11 +346,17 @@ def run_metrics(response, warn: bool = True, fleet=None) -> dict:
     shape = formation_shape(response)
     fit = shape_error(response, shape=shape)
     cmd = commanded_performance(response, shape=shape)
+    own = vehicle_limit_violation(response, shape=shape, fleet=fleet)
+    robots = {}
+    if any(type(q).__name__ == "GroundRobotParams" for q in fleet or ()):
+        robots = {"max_speed_violation": own["max_speed"],
+                  "max_turn_rate_violation": own["max_turn_rate"]}  # fmt: skip
     return {
         "J_total": perf["J_total"],
         "J_r": perf["J_r"],
         "max_position_error": perf["max_position_error"],
-        "max_limit_violation": vehicle_limit_violation(response, shape=shape, fleet=fleet)["max"],
+        "max_limit_violation": own["max"],
+        **robots,
         "qp_infeasible_steps": steps,
         **manoeuvre_metrics(response),
         "max_limit_violation_box": limit_violation(response)["max"],
@@ -675,15 +688,25 @@ def vehicle_limit_violation(
         Velocity at which the limits are evaluated (ERRATA C6).
     shape : array_like (n, 3), optional
         The offsets r_rel,i; read from ``response`` when None.
-    fleet : sequence of QuadrotorParams, optional
+    fleet : sequence of QuadrotorParams or GroundRobotParams, optional
         Each vehicle's own constants (a mixed fleet); overrides ``quad_params``.
+        A ground robot is held to its own limits model instead
+        (:func:`~formation_blocks.blocks.ground_robot.ground_robot_limit_violation`:
+        the speed [m/s] and turn rate [rad/s] its point's reference asks for).
 
     Returns
     -------
     dict
         ``max`` [m/s^2], ``over_time`` (per sample, the largest amount) and
-        ``per_vehicle`` (each vehicle's largest amount).
+        ``per_vehicle`` (each vehicle's largest amount; 0 for a robot), the
+        quadrotors'; ``max_speed`` [m/s], ``max_turn_rate`` [rad/s] and their
+        ``speed_per_vehicle``, ``turn_rate_per_vehicle`` the robots' (0 for a
+        quadrotor).
     """
+    from formation_blocks.blocks.ground_robot import (
+        GroundRobotParams,
+        ground_robot_limit_violation,
+    )
     from formation_blocks.blocks.params import QuadrotorParams
 
     shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
@@ -704,8 +727,14 @@ def vehicle_limit_violation(
     velocity = {"point": v, "origin": np.broadcast_to(dxi[None, 0:3], v.shape),
                 "zero": np.zeros_like(v)}[limits_velocity]  # fmt: skip
     over = np.zeros((n, npts))
+    speed, turn = np.zeros((n, npts)), np.zeros((n, npts))
     for q in dict.fromkeys(fleet):  # each distinct set of constants once
         rows = [k for k, other in enumerate(fleet) if other == q]
+        if isinstance(q, GroundRobotParams):  # its own limits model: speed and turn rate
+            for k in rows:
+                robot = ground_robot_limit_violation(q, v[k], a[k])
+                speed[k], turn[k] = robot["speed"], robot["turn_rate"]
+            continue
         hi, lo = _limits_at(q, velocity[rows])
         ak = a[rows]
         over[rows] = np.maximum(np.maximum(ak - hi, lo - ak), 0.0).max(axis=1)
@@ -714,6 +743,10 @@ def vehicle_limit_violation(
         "max": float(over_time.max(initial=0.0)),
         "over_time": over_time,
         "per_vehicle": over.max(axis=1, initial=0.0).tolist(),
+        "max_speed": float(speed.max(initial=0.0)),
+        "max_turn_rate": float(turn.max(initial=0.0)),
+        "speed_per_vehicle": speed.max(axis=1, initial=0.0).tolist(),
+        "turn_rate_per_vehicle": turn.max(axis=1, initial=0.0).tolist(),
     }
 
 
