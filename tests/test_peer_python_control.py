@@ -768,3 +768,52 @@ def test_a_dt_true_block_takes_the_period_of_the_blocks_beside_it():
     lin, want = fb.linearize(sys, [0, 0], 0), ct.linearize(sys, [0, 0], 0)
     assert lin.dt == want.dt == 0.1
     np.testing.assert_allclose(lin.A, want.A, atol=1e-6)
+
+
+def _sampled_data_controller(controller, plant_dt):
+    """examples/simulating_discrete_nonlinear.ipynb: a sampler with a counter in a closure."""
+    controller = ct.ss(controller)
+    nsteps = int(round(controller.dt / plant_dt))
+    step = 0
+
+    def updatefunction(t, x, u, params):  # update if it is time to sample
+        nonlocal step
+        if step == 0:
+            x = controller.dynamics(t, x, u)
+        step += 1
+        if step == nsteps:
+            step = 0
+        return x
+
+    y = np.zeros((controller.noutputs, 1))
+
+    def outputfunction(t, x, u, params):  # update if it is time to sample
+        nonlocal y
+        if step == 0:  # last time updatefunction was called was a sample time
+            y = controller.output(t, x, u)
+        return y
+
+    return ct.nlsys(updatefunction, outputfunction, dt=plant_dt, name=controller.name,
+                    inputs=controller.input_labels, outputs=controller.output_labels,
+                    states=controller.state_labels)  # fmt: skip
+
+
+def _sampled_loop():
+    simulation_dt = 0.02
+    controller = ct.tf(1, [1, -0.9], 0.1, inputs="e", outputs="u")
+    plant = ct.c2d(ct.tf(0.5, (0.1, 1), inputs="u", outputs="y"), simulation_dt, "zoh")
+    summer = ct.summing_junction(inputs=["-y", "r"], outputs="e")
+    return ct.interconnect(
+        [_sampled_data_controller(controller, simulation_dt), plant, summer],
+        inputs="r", outputs=["y", "u"],
+    )  # fmt: skip
+
+
+def test_the_sampled_data_example_samples_at_the_steps_python_control_samples_at():
+    """A sample counter in a closure: fb must not call the update while compiling."""
+    T = np.arange(0, 1.5, 0.02)
+    ref = ct.input_output_response(_sampled_loop(), T, np.ones_like(T))
+    got = _quiet(fb.simulate, _sampled_loop(), T, np.ones_like(T))
+    np.testing.assert_array_equal(got.outputs, ref.outputs)  # python-control's loop, its calls
+    samples = np.flatnonzero(np.diff(got.outputs[1])) + 1  # where the held u changes
+    np.testing.assert_array_equal(samples[:3], [5, 10, 15])

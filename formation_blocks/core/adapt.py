@@ -36,6 +36,7 @@ from formation_blocks.core.fingerprint import (
     function_token,
     value_token,
 )
+from formation_blocks.core.purity import impure_reason
 from formation_blocks.core.tracing import _traced_block
 
 __all__ = ["symbolic_block", "system_key", "system_objects", "compose_interconnect"]
@@ -373,11 +374,14 @@ def _probe_feedthrough(sys: ct.NonlinearIOSystem) -> np.ndarray:
     evaluated at random points of three scales with each input perturbed in
     turn; an output that moves depends on that input. A function that fails
     at a probe point is taken to depend on everything (the safe answer: at
-    worst a false algebraic loop, never a wrong evaluation order).
+    worst a false algebraic loop, never a wrong evaluation order), and so is one
+    with side effects, which is not probed.
     """
     nout, m = sys.noutputs, sys.ninputs
     if sys.outfcn is None or m == 0:
         return np.zeros((nout, m), dtype=bool)
+    if impure_reason(sys.outfcn):  # never called before the run: taken to feed through
+        return np.ones((nout, m), dtype=bool)
     found = np.zeros((nout, m), dtype=bool)
     rng = np.random.default_rng(20160)
     params = dict(sys.params)

@@ -19,6 +19,7 @@ import control as ct
 import numpy as np
 
 from formation_blocks.core.block import SymbolicBlock, _as_vector, function_name, sampling
+from formation_blocks.core.purity import impure_reason
 
 
 class _SymbolicParams(dict):
@@ -183,8 +184,14 @@ def _traced_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock | None:
     float array fails on symbols; one whose symbolic form disagrees with the
     Python function at random points (and at zero) is not trusted: both stay
     Python callbacks (``compiled=False``).
+
+    A function with side effects (:func:`~formation_blocks.core.purity.impure_reason`)
+    is not called at all: None, so that it is called only as python-control calls it.
     """
     import warnings
+
+    if impure_reason(sys.updfcn) or impure_reason(sys.outfcn):
+        return None
 
     n, m, nout = sys.nstates, sys.ninputs, sys.noutputs
     t, x, u = ca.SX.sym("t"), ca.SX.sym("x", n), ca.SX.sym("u", m)

@@ -32,6 +32,7 @@ from formation_blocks.core.compose import compose
 from formation_blocks.core.diagram import Diagram, sparse_wiring
 from formation_blocks.core.linearization import ct_vector, linearize_block
 from formation_blocks.core.linearization import linearize as _linearize_system
+from formation_blocks.core.purity import impure_system
 from formation_blocks.core.resolve import resolve_params
 
 # noqa F401 below: what moved from this module into its parts stays importable from here
@@ -64,6 +65,7 @@ from formation_blocks.engine.outcome import (
     response,
     run_message,
 )
+from formation_blocks.engine.pyloop import PythonLoop
 from formation_blocks.engine.reuse import (  # noqa: F401
     _BESIDE,
     _STRUCTURES,
@@ -260,6 +262,11 @@ class CompiledModel(_Integrators, _Grids, _StepCheck, _Runs, _Batch):
         check_step: bool = True,
     ) -> ct.TimeResponseData:
         """See :func:`simulate`."""
+        impure = self._cache.get("impure")
+        if impure and self.system is not None:  # its functions called only as ct calls them
+            return PythonLoop(self.system, impure).simulate(
+                timepts, inputs, initial_state, method, dt, check_finite, params, max_growth
+            )
         check_method(method, METHODS)
         timepts, grid = self._time_grid(timepts, dt, method)
         dt = grid.step
@@ -448,6 +455,7 @@ def _build_model(sys, simd: bool, cstep) -> CompiledModel:
         system=sys,
     )
     model._cache["exact_block"] = exact
+    model._cache["impure"] = impure_system(sys) if isinstance(sys, ct.InputOutputSystem) else None
     model._cache["simd"] = simd
     model._cache["cstep"] = cstep
     if block.step is not None:
@@ -600,7 +608,8 @@ def simulate(
         raise TypeError("simulate() needs timepts (python-control's T): the output times")
     if not (squeeze is None or squeeze is True or squeeze is False):
         raise ValueError(f"squeeze = {squeeze!r} must be None, True or False")
-    model = compile_model(sys, simd=simd)
+    impure = impure_system(sys) if isinstance(sys, ct.InputOutputSystem) else None
+    model = PythonLoop(sys, impure) if impure else compile_model(sys, simd=simd)
     t_eval = given["evaluation_times"]
     run = functools.partial(model.simulate, method=method, dt=dt, check_finite=check_finite,
                             params=params, max_growth=max_growth, check_step=check_step)  # fmt: skip
