@@ -40,8 +40,28 @@ def _mpc_state_labels(settings: GovernorSettings) -> list[str]:
     return labels + ["slack", "failures", "solves"]
 
 
+def _weakest_limits(fleet):
+    """``v -> (a_pos, a_neg)``: the weakest corridor of ``fleet``, componentwise.
+
+    The smallest a_pos and the largest a_neg of the vehicles' (3.65)-(3.66), the
+    conservative reading the thesis QP keeps for a mixed fleet
+    (:func:`~formation_blocks.blocks.reference.fleet_limits`); one vehicle's own
+    corridor for a fleet of one kind.
+    """
+    own = [acceleration_limits_function(q) for q in dict.fromkeys(fleet)]
+
+    def limits(v):
+        a_pos, a_neg = own[0](v)
+        for f in own[1:]:
+            hi, lo = f(v)
+            a_pos, a_neg = ca.fmin(a_pos, hi), ca.fmax(a_neg, lo)
+        return a_pos, a_neg
+
+    return limits
+
+
 @lru_cache(maxsize=16)
-def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory):
+def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet=()):
     """The plan QP's data as one SX function of the state and the linearisation point.
 
     ``(x0, v0, t1, plan, d_max, d_min) -> (H, q, A, lba, uba)`` in z = (plan, s).
@@ -51,6 +71,8 @@ def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory):
     with the planned attitude, must stay ``margin`` inside the corridor
     (3.65)-(3.66) at their velocity (ERRATA C6), linearised about ``plan``
     (one real-time SQP iteration per solve, warm-started by the last plan).
+    With a ``fleet`` (each vehicle's QuadrotorParams) the corridor is its
+    weakest vehicle's (:func:`_weakest_limits`).
     """
     n, dt = int(settings.horizon), float(settings.interval)
     x0, v0, t1 = ca.SX.sym("x0", 6), ca.SX.sym("v0", 6), ca.SX.sym("t1")
@@ -60,7 +82,7 @@ def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory):
     R0t = rotation_matrix(x0[3:6]).T
     lever = ca.fmax(ca.sumsqr(d_max), ca.sumsqr(d_min))  # (m/rad)^2: attitude error as distance
     constraint = acceleration_constraint_function()
-    limits = acceleration_limits_function(quad_params)
+    limits = _weakest_limits(fleet or (quad_params,))
     trajectory_fcn = trajectory.casadi_function()
 
     def nodes(u):
@@ -135,11 +157,11 @@ def _accepted(A, z, uba):
 
 
 @lru_cache(maxsize=16)
-def _mpc_functions(quad_params, settings, limits_velocity, trajectory):
+def _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet=()):
     n = int(settings.horizon)
     nx = len(_mpc_state_labels(settings))
     T = float(settings.tick)
-    data = _mpc_plan_data(quad_params, settings, limits_velocity, trajectory)
+    data = _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet)
     nz = 6 * n + 1
     nrows = data.size1_out(2)
     qp = ca.conic(
@@ -200,6 +222,7 @@ def mpc_governor(
     settings: GovernorSettings | None = None,
     limits_velocity: str = "point",
     name: str = "governor",
+    fleet=None,
 ) -> ct.NonlinearIOSystem:
     """Receding-horizon reference governor (sampled, CasADi QP inside).
 
@@ -220,6 +243,10 @@ def mpc_governor(
     settings : GovernorSettings, optional
     limits_velocity : {"point", "origin", "zero"}
     name : str
+    fleet : sequence of QuadrotorParams, optional
+        Each vehicle's constants: the plan keeps the weakest vehicle's corridor
+        (as the thesis QP does for a mixed fleet); ``quad_params``' by default.
+        The plan's constants are fixed when it is built.
 
     Returns
     -------
@@ -233,7 +260,8 @@ def mpc_governor(
     trajectory = _resolve(trajectory)
     if not isinstance(trajectory, Trajectory):  # pragma: no cover - _resolve guarantees it
         raise TypeError("trajectory must be a Trajectory")
-    step, output = _mpc_functions(quad_params, settings, limits_velocity, trajectory)
+    fleet = tuple(q for q in (fleet or ()) if isinstance(q, QuadrotorParams))
+    step, output = _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet)
     return casadi_nlsys(
         step,
         output,
@@ -249,8 +277,8 @@ def mpc_governor(
 
 
 def _build(quad_params, params, settings, limits_velocity, solver, shape, trajectory, fleet=None):
-    # the plan keeps the fleet's constants; the inner QP holds each vehicle to its own limits
-    governor = mpc_governor(trajectory, quad_params, settings, limits_velocity)
+    # the plan keeps the weakest vehicle's corridor; the inner QP each vehicle's own limits
+    governor = mpc_governor(trajectory, quad_params, settings, limits_velocity, fleet=fleet)
     # the plan constrains the bounding-box extremes (cheap); the inner QP every vehicle (exact)
     inner_kind = "anti_windup+regularized" + ("" if shape is None else "+per_vehicle")
     inner = governor_controller(
