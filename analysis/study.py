@@ -42,6 +42,11 @@ STUDIES: tuple[Study, ...] = (
         "formation_blocks.analysis.study_governors",
         "reference governors vs the thesis controller: J_total, J_ref, completion, limits",
     ),
+    Study(
+        "heterogeneous",
+        "formation_blocks.analysis.study_heterogeneous",
+        "mixed masses, limits and vehicle types: nominal vs own limits vs MPC",
+    ),
 )
 
 
