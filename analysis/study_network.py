@@ -81,7 +81,7 @@ def graph_cases(random_trees: int = 2) -> dict[str, dict]:
 
 
 def _graph(case: dict):
-    from formation_blocks.sweeps.runner import build_scenario
+    from formation_blocks.sweeps.plan import build_scenario
 
     return build_scenario(BASE, case).communication_graph
 
@@ -524,13 +524,13 @@ def run(
     import matplotlib
 
     matplotlib.use("Agg")
-    from formation_blocks.sweeps.runner import (
+    from formation_blocks.sweeps.dask import (
         DASK_CONFIG,
         SMALL_SWEEP,
         _local_cluster,
         _machine_workers,
-        load_sweep,
     )
+    from formation_blocks.sweeps.runner import load_sweep
 
     from .sweep import run_sweep
 

@@ -247,7 +247,7 @@ def dask_processes(workers: int = 2, folder=None, timeout: float = 120.0):
 
     from distributed import Client
 
-    from formation_blocks.sweeps.runner import DASK_CONFIG
+    from formation_blocks.sweeps.dask import DASK_CONFIG
 
     env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
     for key, value in DASK_CONFIG.items():  # as a local cluster of a sweep runs
@@ -388,7 +388,7 @@ def _tick_style(labels) -> dict:
 
 def _label(value) -> str:
     if isinstance(value, Mapping | list):  # a table value: its TOML text, as in the store
-        from formation_blocks.sweeps.runner import _toml_value
+        from formation_blocks.sweeps.plan import _toml_value
 
         return _toml_value(value)
     if isinstance(value, bool | np.bool_):

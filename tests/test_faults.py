@@ -249,7 +249,7 @@ def test_a_failed_leader_vehicle_hands_zeta_and_the_vl_link_over():
 
 
 def test_a_sweep_keeps_the_numbers_of_a_run_with_faults_and_skips_its_event_records():
-    from formation_blocks.sweeps.runner import _metric_arrays
+    from formation_blocks.sweeps.worker import _metric_arrays
 
     metrics = {
         "J_total": 2.0,

@@ -207,7 +207,7 @@ def test_bad_per_vehicle_tables_name_the_key(text, key):
 
 
 def test_sweep_key_reaches_the_vehicle_table():
-    from formation_blocks.sweeps.runner import build_scenario
+    from formation_blocks.sweeps.plan import build_scenario
 
     s = build_scenario(Scenario().to_dict(), {"vehicle.3.m": 0.5, "gains.2.k1x": 1.0})
     assert s.vehicle_params() == {2: {"k1x": 1.0}, 3: {"m": 0.5}}

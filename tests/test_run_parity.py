@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from formation_blocks.scenario import TABLES, load_scenario
-from formation_blocks.sweeps.runner import SCALE_KEY, SweepError, build_scenario, load_sweep, sweep
+from formation_blocks.sweeps.plan import SCALE_KEY, build_scenario
+from formation_blocks.sweeps.runner import SweepError, load_sweep, sweep
 
 DURATION = 1.0
 BASES = {
@@ -50,13 +51,13 @@ def _base(name: str) -> dict:
 
 def _literal_options(table: str, key: str) -> list:
     """The options of a key with a fixed set of values (a Literal or a registry), else []."""
-    from formation_blocks.scenario import model
+    from formation_blocks.scenario import schema
 
-    for cls in vars(model).values():
-        if isinstance(cls, type) and model._TABLE_OF.get(cls) == table:
-            info = model._fields(cls).get(key)
+    for cls, name in schema._TABLE_OF.items():
+        if name == table:
+            info = schema._fields(cls).get(key)
             if info is not None:
-                return list(model._choices(info.annotation, info.metadata))
+                return list(schema._choices(info.annotation, info.metadata))
     return []
 
 
@@ -146,7 +147,7 @@ def _separate(base_name: str, dotted: str, value) -> dict:
     keys = dotted.split(",")
     overrides = {k: value for k in keys}
     if dotted == SCALE_KEY:
-        from formation_blocks.sweeps.runner import scenario_tables
+        from formation_blocks.sweeps.plan import scenario_tables
 
         scenario = build_scenario(scenario_tables(base, overrides), {})
     else:

@@ -128,7 +128,7 @@ def test_the_key_reference_is_generated_from_the_schema():
     """docs/scenarios.md carries the reference that key_reference() makes (one source)."""
     docs = DOCS.read_text(encoding="utf-8")
     assert docs == scenario_module.docs_with_reference(docs), (
-        "docs/scenarios.md is out of date: run python -m formation_blocks.scenario.model --docs"
+        "docs/scenarios.md is out of date: run python -m formation_blocks.scenario --docs"
     )
     for table, keys in TABLES.items():
         assert f"`[{table}]`" in docs, table
@@ -621,7 +621,7 @@ loss = { gilbert_elliott = { p_gb = 0.1, p_bg = 0.5 } }
 def test_per_link_settings_inherit_links_and_round_trip():
     from formation_blocks.network.model import GilbertElliott
     from formation_blocks.network.model import LinkSettings as Link
-    from formation_blocks.sweeps.runner import scenario_toml
+    from formation_blocks.sweeps.plan import scenario_toml
 
     scenario = Scenario.from_dict(tomllib.loads(PER_LINK))
     per = scenario.links.network.per_link

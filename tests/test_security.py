@@ -124,10 +124,10 @@ VICTIM = textwrap.dedent(
     import json, sys, time
     from pathlib import Path
     import psutil
-    from formation_blocks.sweeps import runner as sweeps
+    from formation_blocks.sweeps import dask as cluster, runner as sweeps
 
     report, go, out, plain = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], sys.argv[4]
-    real = sweeps._local_cluster
+    real = cluster._local_cluster
 
     def unsecured(count):  # what the sweep's cluster was before: TCP, no authentication
         from distributed import LocalCluster
@@ -146,7 +146,7 @@ VICTIM = textwrap.dedent(
         return cluster
 
     if __name__ == "__main__":
-        sweeps._local_cluster = observed
+        cluster._local_cluster = observed
         spec = {"fixed": {"run.duration": 0.6}, "grid": {"correction.enabled": [True, False]}}
         ds = sweeps.sweep(spec, out, workers=2, progress=False)
         print(json.dumps({"done": int(ds["done"].sum()), "runs": int(ds.sizes["run"])}))
@@ -485,7 +485,7 @@ def test_read_only_cache_falls_back_with_one_warning(other_user):
     ],
 )
 def test_unauthenticated_scheduler_elsewhere_warns_once(address, warns):
-    from formation_blocks.sweeps import runner as sweeps
+    from formation_blocks.sweeps import dask as sweeps
 
     sweeps._WARNED_SCHEDULERS.discard(address)
     with warnings.catch_warnings(record=True) as caught:

@@ -30,7 +30,7 @@ STORE = "results.zarr"
 
 
 def _toml(spec: dict) -> str:
-    from formation_blocks.sweeps.runner import _toml_value
+    from formation_blocks.sweeps.plan import _toml_value
 
     lines = [f"{k} = {_toml_value(v)}" for k, v in spec.items() if not isinstance(v, dict)]
     for table in ("fixed", "grid"):
@@ -231,7 +231,7 @@ def test_a_sweep_file_with_its_axes_reordered_is_refused(damaged, tmp_path):
 
 def _killed(out: Path, patch: str) -> None:
     """Run the sweep in a child process that SIGKILLs itself at the point ``patch`` picks."""
-    script = "import os, signal\nfrom formation_blocks.sweeps import manifest, runner\n"
+    script = "import os, signal\nfrom formation_blocks.sweeps import manifest, runner, store\n"
     script += textwrap.dedent(patch)
     script += f"\nrunner.sweep({SPEC!r}, {str(out)!r}, workers=1)\n"
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
@@ -245,7 +245,7 @@ KILL = "os.kill(os.getpid(), signal.SIGKILL)"
 @pytest.mark.parametrize(
     "patch",
     [
-        f"runner._publish = lambda built, path: {KILL}",  # built whole, not yet in place
+        f"store._publish = lambda built, path: {KILL}",  # built whole, not yet in place
         f"manifest.static_files = lambda *a: {KILL}",  # arrays written, no manifest yet
     ],
     ids=["before the rename", "before the manifest"],
@@ -263,14 +263,14 @@ def test_sigkill_during_creation_leaves_nothing_half_made(reference, tmp_path, p
     "patch",
     [
         f"""
-        write_all, calls = runner._write_all, []
+        write_all, calls = store._write_all, []
         def half(arrays, start, stop):
             calls.append(start)
             if len(calls) == 2:  # the second chunk: half its arrays written
                 write_all(arrays[: len(arrays) // 2], start, stop)
                 {KILL}
             write_all(arrays, start, stop)
-        runner._write_all = half
+        store._write_all = half
         """,
         f"""
         append = manifest.append

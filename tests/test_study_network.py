@@ -35,7 +35,7 @@ def test_the_sweeps_cover_the_issue():
 
 def test_a_part_written_as_a_sweep_file_is_the_same_sweep(tmp_path):
     """The parts are ordinary sweeps: the fault part as TOML text loads to the same spec."""
-    from formation_blocks.sweeps.runner import _toml_value
+    from formation_blocks.sweeps.plan import _toml_value
 
     spec = study_network.specs(quick=True)["faults_thesis_tree"]
     lines = [f'name = "{spec["name"]}"', "[base.run]", 'name = "network"', "duration = 12.0",

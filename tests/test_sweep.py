@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from formation_blocks.scenario.model import Scenario
-from formation_blocks.sweeps.runner import SweepError, build_scenario, load_sweep, run_chunk, sweep
+from formation_blocks.sweeps.plan import build_scenario
+from formation_blocks.sweeps.runner import SweepError, load_sweep, run_chunk, sweep
 
 xr = pytest.importorskip("xarray")
 
@@ -37,7 +38,7 @@ N_RUNS = 8
 
 
 def _toml(spec: dict) -> str:
-    from formation_blocks.sweeps.runner import _toml_value
+    from formation_blocks.sweeps.plan import _toml_value
 
     lines = [f"{k} = {_toml_value(v)}" for k, v in spec.items() if not isinstance(v, dict)]
     for table in ("fixed", "grid", "random"):
@@ -137,7 +138,7 @@ def test_bad_sweeps_are_refused_with_the_reason(spec, message):
 def test_chunks_are_bounded_in_runs_and_in_vehicles(tmp_path):
     """Default chunks: a sixteenth of the runs, at most 50 runs and 300 vehicles (the
     largest formation of the sweep decides); a chunk_size given is taken as it is."""
-    from formation_blocks.sweeps.runner import _Store
+    from formation_blocks.sweeps.store import _Store
 
     def chunk(spec):
         return _Store(tmp_path / "s", load_sweep(spec), resume=False).chunk
@@ -381,7 +382,7 @@ def test_local_workers_keep_glibcs_malloc_thresholds():
     code = """
 import os, dask
 from distributed import Client
-from formation_blocks.sweeps import runner as sweeps
+from formation_blocks.sweeps import dask as sweeps
 def env():
     return os.environ.get("MALLOC_TRIM_THRESHOLD_")
 os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
@@ -485,7 +486,8 @@ def test_a_batched_chunk_equals_run_formation_per_run():
     past RK4's limit and is refused inside the batch without touching the others.
     """
     from formation_blocks.engine.model import compile_stats
-    from formation_blocks.sweeps import runner as sweeps
+    from formation_blocks.sweeps import store as sweeps
+    from formation_blocks.sweeps import worker
 
     spec = load_sweep(
         {
@@ -506,7 +508,7 @@ def test_a_batched_chunk_equals_run_formation_per_run():
     )
     store = sweeps._Store(Path("unused.zarr"), spec, resume=False)
     task = store.task(0, len(spec))
-    sweeps._MODELS.clear()
+    worker._MODELS.clear()
     before = compile_stats()["models"]
     out = run_chunk(task)
     assert compile_stats()["models"] - before == 2  # one model per correction setting
@@ -536,7 +538,7 @@ def test_a_batched_chunk_equals_run_formation_per_run():
 
 def test_identical_runs_of_a_chunk_run_once():
     """Replicates, and QP weights of runs without the correction (inert), are simulated once."""
-    from formation_blocks.sweeps import runner as sweeps
+    from formation_blocks.sweeps import store as sweeps
 
     spec = load_sweep(
         {
@@ -560,7 +562,8 @@ def test_governor_runs_batch_their_gains_and_limits_and_equal_their_own_runs():
     equals its own Scenario.run. The mpc governor's plan reads the vehicle constants
     when it is built, so a vehicle.theta_max axis splits its runs by value."""
     from formation_blocks.engine.model import compile_stats
-    from formation_blocks.sweeps import runner as sweeps
+    from formation_blocks.sweeps import store as sweeps
+    from formation_blocks.sweeps import worker
 
     spec = load_sweep(
         {
@@ -576,7 +579,7 @@ def test_governor_runs_batch_their_gains_and_limits_and_equal_their_own_runs():
         }
     )
     store = sweeps._Store(Path("unused.zarr"), spec, resume=False)
-    sweeps._MODELS.clear()
+    worker._MODELS.clear()
     before = compile_stats()["models"]
     out = run_chunk(store.task(0, len(spec)))
     assert out["simulated"] == len(spec)
@@ -601,7 +604,7 @@ def test_sweep_on_a_cluster_object_connects_with_its_security(reference, tmp_pat
     import dask
     import distributed  # noqa: F401 - its defaults first
 
-    from formation_blocks.sweeps.runner import DASK_CONFIG, _local_cluster
+    from formation_blocks.sweeps.dask import DASK_CONFIG, _local_cluster
 
     with dask.config.set(DASK_CONFIG):
         cluster = _local_cluster(2)

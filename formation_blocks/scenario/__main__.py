@@ -2,7 +2,7 @@
 
 import sys
 
-from formation_blocks.scenario.model import _docs_page, docs_with_reference
+from formation_blocks.scenario.docs import _docs_page, docs_with_reference
 
 if sys.argv[1:] != ["--docs"]:
     sys.exit("usage: python -m formation_blocks.scenario --docs   (rewrites docs/scenarios.md)")
