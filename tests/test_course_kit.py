@@ -1,8 +1,12 @@
-"""The course kit end to end: build it, then use it as a student on a bare Python would."""
+"""The course kit end to end: build it, then use it as a student on a bare Python would.
+
+The two install paths (the kit's wheel, Binder's requirements) each fill a fresh virtual
+environment with pip and run notebooks in real kernels; they run as background jobs
+(tests/background_jobs.py) while the rest of the suite runs.
+"""
 
 import json
 import os
-import subprocess
 import sys
 import venv
 from pathlib import Path
@@ -33,20 +37,43 @@ print(json.dumps(report))
 """
 
 
-@pytest.mark.slow
-def test_a_kit_installs_from_its_wheel_on_a_bare_python_and_every_notebook_runs(tmp_path):
-    """No formation-blocks, no checkout: the first notebook's setup cell installs the wheel."""
-    kit = tmp_path / "kit"
+def _clean_env() -> dict:
     env = {
         k: v for k, v in os.environ.items() if k not in ("FORMATION_BLOCKS_SOURCE", "PYTHONPATH")
     }
     env.pop("MPLBACKEND", None)
-    built = subprocess.run(
+    return env
+
+
+def kit_as_a_student_uses_it(folder: Path, run) -> dict:
+    """Build a kit, then on a bare Python install only its wheel and run every notebook."""
+    kit, env = folder / "kit", _clean_env()
+    built = run(
         [sys.executable, "-m", "formation_blocks.analysis.cli", "course-kit", "--out", str(kit),
          "--no-site"],
         capture_output=True, text=True, env=env,
     )  # fmt: skip
     assert built.returncode == 0, built.stderr
+    python = folder / "venv" / "bin" / "python"
+    venv.create(folder / "venv", with_pip=True)
+    pip = [str(python), "-m", "pip", "install", "-q", "ipykernel", "nbclient"]
+    run(pip, check=True, capture_output=True, env=env)
+    kernel = [str(python), "-m", "ipykernel", "install", "--prefix", str(folder / "venv")]
+    run([*kernel, "--name", "python3"], check=True, capture_output=True, env=env)
+    imports_before = run([str(python), "-c", "import formation_blocks"], env=env).returncode
+    env["JUPYTER_PATH"] = str(folder / "venv" / "share" / "jupyter")
+    notebooks = run(
+        [str(python), "-c", RUNNER, str(kit / "notebooks")],
+        capture_output=True, text=True, env=env, cwd=folder,
+    )  # fmt: skip
+    return {"kit": kit, "imports_before": imports_before, "run": notebooks}
+
+
+@pytest.mark.slow
+@pytest.mark.background(job=kit_as_a_student_uses_it)
+def test_a_kit_installs_from_its_wheel_on_a_bare_python_and_every_notebook_runs(background):
+    """No formation-blocks, no checkout: the first notebook's setup cell installs the wheel."""
+    kit = background["kit"]
     wheel = sorted((kit / "notebooks").glob("formation_blocks-*.whl"))
     assert len(wheel) == 1
     wheel = wheel[0].name
@@ -61,20 +88,8 @@ def test_a_kit_installs_from_its_wheel_on_a_bare_python_and_every_notebook_runs(
         cells = json.loads((kit / "notebooks" / name).read_text(encoding="utf-8"))["cells"]
         assert f'FORMATION_BLOCKS_SOURCE = "{wheel}"' in "".join(cells[1]["source"])
         assert all(not c.get("outputs") for c in cells if c["cell_type"] == "code")
-
-    python = tmp_path / "venv" / "bin" / "python"
-    venv.create(tmp_path / "venv", with_pip=True)
-    pip = [str(python), "-m", "pip", "install", "-q", "ipykernel", "nbclient"]
-    subprocess.run(pip, check=True, capture_output=True, env=env)
-    kernel = [str(python), "-m", "ipykernel", "install", "--prefix", str(tmp_path / "venv")]
-    subprocess.run([*kernel, "--name", "python3"], check=True, capture_output=True, env=env)
-    assert subprocess.run([str(python), "-c", "import formation_blocks"], env=env).returncode
-
-    env["JUPYTER_PATH"] = str(tmp_path / "venv" / "share" / "jupyter")
-    run = subprocess.run(
-        [str(python), "-c", RUNNER, str(kit / "notebooks")],
-        capture_output=True, text=True, env=env, cwd=tmp_path,
-    )  # fmt: skip
+    assert background["imports_before"] != 0  # a bare Python: the package is not there
+    run = background["run"]
     assert run.returncode == 0, run.stderr[-3000:]
     report = json.loads(run.stdout.splitlines()[-1])
     first, *others = students
@@ -84,38 +99,42 @@ def test_a_kit_installs_from_its_wheel_on_a_bare_python_and_every_notebook_runs(
     assert {name: r["errors"] for name, r in report.items() if r["errors"]} == {}
 
 
-@pytest.mark.slow
-def test_binder_requirements_install_what_the_notebooks_need(tmp_path):
-    """As repo2docker reads them: pip install -r binder/requirements.txt at the repository root."""
-    tracked = subprocess.run(
-        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.split()
+def binder_as_repo2docker_reads_it(folder: Path, run) -> dict | None:
+    """pip install -r binder/requirements.txt at a fresh copy of the repository's files."""
+    tracked = run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
     if not tracked:
-        pytest.skip("not a git checkout: cannot tell the source files from build leftovers")
-    repo = tmp_path / "repo"  # a fresh clone's files: no build/ from another build
+        return None
+    repo = folder / "repo"  # a fresh clone's files: no build/ from another build
     for name in tracked:
         (repo / name).parent.mkdir(parents=True, exist_ok=True)
         (repo / name).write_bytes((ROOT / name).read_bytes())
-    env = {
-        k: v for k, v in os.environ.items() if k not in ("FORMATION_BLOCKS_SOURCE", "PYTHONPATH")
-    }
-    env.pop("MPLBACKEND", None)
-    venv.create(tmp_path / "venv", with_pip=True)
-    python = str(tmp_path / "venv" / "bin" / "python")
+    env = _clean_env()
+    venv.create(folder / "venv", with_pip=True)
+    python = str(folder / "venv" / "bin" / "python")
     pip = [python, "-m", "pip", "install", "-q", "-r", "binder/requirements.txt"]
-    subprocess.run(pip, check=True, capture_output=True, cwd=repo, env=env)
-    where = subprocess.run(
+    run(pip, check=True, capture_output=True, cwd=repo, env=env)
+    where = run(
         [python, "-c", "import formation_blocks, ipywidgets, jupyterlab; print(formation_blocks.__file__)"],
-        check=True, capture_output=True, text=True, cwd=tmp_path, env=env,
+        check=True, capture_output=True, text=True, cwd=folder, env=env,
     ).stdout  # fmt: skip
-    assert "site-packages" in where  # installed, not read from the checkout
-    kernel = [python, "-m", "ipykernel", "install", "--prefix", str(tmp_path / "venv")]
-    subprocess.run([*kernel, "--name", "python3"], check=True, capture_output=True, env=env)
-    env["JUPYTER_PATH"] = str(tmp_path / "venv" / "share" / "jupyter")
-    run = subprocess.run(
+    kernel = [python, "-m", "ipykernel", "install", "--prefix", str(folder / "venv")]
+    run([*kernel, "--name", "python3"], check=True, capture_output=True, env=env)
+    env["JUPYTER_PATH"] = str(folder / "venv" / "share" / "jupyter")
+    notebooks = run(
         [python, "-c", RUNNER, str(repo / "docs" / "notebooks"), "01_"],
-        capture_output=True, text=True, cwd=tmp_path, env=env,
+        capture_output=True, text=True, cwd=folder, env=env,
     )  # fmt: skip
+    return {"where": where, "run": notebooks}
+
+
+@pytest.mark.slow
+@pytest.mark.background(job=binder_as_repo2docker_reads_it)
+def test_binder_requirements_install_what_the_notebooks_need(background):
+    """As repo2docker reads them: pip install -r binder/requirements.txt at the repository root."""
+    if background is None:
+        pytest.skip("not a git checkout: cannot tell the source files from build leftovers")
+    assert "site-packages" in background["where"]  # installed, not read from the checkout
+    run = background["run"]
     assert run.returncode == 0, run.stderr[-3000:]
     report = json.loads(run.stdout.splitlines()[-1])
     assert report == {"01_one_quadrotor.ipynb": {"setup": "", "errors": []}}

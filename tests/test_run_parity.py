@@ -6,7 +6,7 @@ trying values of the key's type around its default, on the thesis base and on
 a networked base where the key matters only there). A key added to the schema
 is covered without an edit here; one for which no two values can be found is
 named by the coverage test. Each case is run through a sweep (in this process
-with chunks of one run and of the default size, and on the local cluster) and
+with chunks of one run in this process and of the default size on the local cluster) and
 alone through ``Scenario.run``, and the two must agree to 1e-12 relative.
 """
 
@@ -199,7 +199,9 @@ def separate():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("chunk_size", "workers"), [(1, 1), (None, 1), (None, 2)])
+# chunks of one run in this process, the default chunks on the local cluster: each of the
+# two chunkings and each of the two places, once
+@pytest.mark.parametrize(("chunk_size", "workers"), [(1, 1), (None, 2)])
 def test_a_sweep_equals_separate_runs(tmp_path, separate, chunk_size, workers):
     wrong = []
     for base_name in BASES:

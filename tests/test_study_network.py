@@ -55,11 +55,12 @@ def test_a_part_written_as_a_sweep_file_is_the_same_sweep(tmp_path):
 @pytest.mark.slow
 def test_quick_study_runs_through_the_sweep_layer(tmp_path):
     out = tmp_path / "net"
-    result = study_network.run(out, quick=True, workers=1)
+    # each part's own sweep figures and summary are run_sweep's (tests/test_sweep.py)
+    result = study_network.run(out, quick=True, workers=1, figures=False)
     for name in study_network.PRODUCTS:
         assert (out / name).stat().st_size > 1000, name
     for part in study_network.specs(quick=True):
-        assert (out / part / "results.zarr").is_dir() and (out / part / "summary.md").is_file()
+        assert (out / part / "results.zarr").is_dir()
     text = (out / "summary.md").read_text()
     assert "## Verdict" in text and "no finite margin" in text
     rows = result["rows"]
