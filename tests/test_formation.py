@@ -43,7 +43,7 @@ def test_initial_state_is_an_equilibrium_of_the_hover_trajectory():
 @pytest.mark.slow  # over 10 s
 def test_n3_closed_loop_ct_and_engine_agree_with_and_without_correction():
     graph = CommunicationGraph.from_edges(3, [(1, 2), (2, 3)], vl_links=(1,))
-    timepts = np.linspace(0, 1.5, 151)
+    timepts = np.linspace(0, 1.0, 101)  # the correction acts from about 0.5 s on
     for correction in (False, True):
         sys = formation_system(shape=circle(3), graph=graph, correction=correction)
         ref = ct.input_output_response(
@@ -59,6 +59,8 @@ def test_n3_closed_loop_ct_and_engine_agree_with_and_without_correction():
         assert eng.state_labels == ref.state_labels
         np.testing.assert_allclose(eng.states, ref.states, atol=2e-5, rtol=1e-5)
         np.testing.assert_allclose(eng.outputs, ref.outputs, atol=2e-4, rtol=1e-5)
+        c_a = ref.outputs[[i for i, label in enumerate(ref.output_labels) if "c_a" in label]]
+        assert (np.abs(c_a).max() > 0.1) == correction  # the QP's correction is compared too
 
 
 def test_correction_keeps_limits_and_lowers_J():
