@@ -17,7 +17,12 @@
 
 Every block is a python-control I/O system. :func:`formation_diagram` returns
 the blocks and wiring (a :class:`~formation_blocks.core.diagram.Diagram`);
-:func:`formation_system` returns ``ct.interconnect`` of it.
+:func:`formation_system` returns ``ct.interconnect`` of it. The diagram is built in
+named stages, one per box of the figure: the network and its faults
+(:func:`_network_stage`), the vehicles (:func:`formation_blocks.fleet.build_fleet`),
+the reference controller (``reference_stage`` of the governors), each vehicle's
+reference path (:func:`_reference_paths`), the links (:func:`_ideal_links`,
+:func:`_networked_links`) and the exported signals (:func:`_exports`).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import dataclasses
 import inspect
 import math
 import warnings
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -37,31 +43,16 @@ from formation_blocks.blocks.consensus import (
     max_distance_consensus,
     reference_consensus,
 )
-from formation_blocks.blocks.control import vehicle_stamper
 from formation_blocks.blocks.governors import GovernorSettings, build_reads, reference_stage
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
-from formation_blocks.blocks.ground_robot import (
-    GROUND_ROBOT_STATES,
-    GroundRobotParams,
-    check_ground_robot_place,
-    check_vehicle_types,
-    ground_robot_vehicle,
-    vehicle_type,
-)
 from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from formation_blocks.blocks.reference import REFERENCE_CONTROLLER_OUTPUTS
 from formation_blocks.blocks.shapes import as_shape, line
 from formation_blocks.blocks.trajectory import SCALE_PARAM, reference_trajectory
-from formation_blocks.blocks.vehicle import (
-    LIMIT_PARAMS,
-    QUADROTOR_STATES,
-    VEHICLE_DISTURBANCES,
-    disturbance_inputs,
-)
+from formation_blocks.blocks.vehicle import LIMIT_PARAMS, VEHICLE_DISTURBANCES, disturbance_inputs
 from formation_blocks.core.diagram import Diagram, merged_params
-from formation_blocks.core.linearization import operating_point
-from formation_blocks.core.resolve import leaf_systems
 from formation_blocks.engine.nogc import without_gc
+from formation_blocks.fleet import build_fleet, formation_initial_state, vehicle_constants
 
 __all__ = [
     "formation_diagram",
@@ -224,30 +215,116 @@ def formation_diagram(
         raise ValueError(f"links = {links!r}: choose one of {', '.join(LINK_MODES)}")
     if n is None and shape is not None and graph is None:
         n = len(np.asarray(shape))
-    graph = _resolve_graph(graph, n)
-    faults = tuple(faults or ())
+    net = _network_stage(_resolve_graph(graph, n), links, tuple(faults or ()), network)
+    graph, n = net.graph, net.graph.n
+    shape = line(n) if shape is None else as_shape(shape, n=n)
+    quad_params = quad_params or QuadrotorParams()
+    gains = gains or VehicleGains()
+    controller = controller or ReferenceControllerParams()
+    disturbances = dict(disturbances or {})
+    extra_inputs = disturbance_inputs(tuple(disturbances))  # checks the names
+    fleet = build_fleet(
+        n, shape, quad_params, gains, disturbances, extra_inputs,
+        vehicle_factory, vehicle_params, vehicle_insert, vehicle_types, fleet_limits,
+    )  # fmt: skip
+    stage = reference_stage(
+        reference, quad_params, controller, correction, limits_velocity, solver,
+        shape=shape, trajectory=trajectory, settings=governor, fleet=fleet.limits_of,
+    )  # fmt: skip
+    vehicles = range(1, n + 1)
+    blocks = [reference_trajectory(trajectory), *stage.blocks, *fleet.vehicles]
+    blocks += [
+        reference_consensus(shape[i - 1], kappa, name=f"consensus{i}", r_rel_name=f"r_rel_{i}")
+        for i in vehicles
+    ]
+    conn: list[list] = []
+    for key, source in disturbances.items():  # one source block per vehicle: wind1, wind2 ...
+        make = source.block if hasattr(source, "block") else source
+        for i in vehicles:
+            blocks.append(make(i, f"{key}{i}"))
+            conn += [[f"vehicle{i}.{s}", f"{key}{i}.{s}"] for s in VEHICLE_DISTURBANCES[key]]
+    _reference_paths(blocks, conn, net)
+    ignore = [
+        f"vehicle{i}.{s}" for i, veh in zip(vehicles, fleet.vehicles, strict=True)
+        for s in veh.output_labels if s not in ("x", "y", "z")
+    ]  # fmt: skip
+    if links == "ideal":
+        zeta_source = _ideal_links(blocks, conn, ignore, graph, kappa)
+    else:
+        zeta_source = _networked_links(blocks, conn, ignore, net)
+    conn += stage.wiring(zeta_source)  # trajectory (-> governor) -> controller; zeta -> both
+    outlist, outputs = _exports(stage, zeta_source, n, extra_outputs)
+
+    ignore = [s for s in ignore if s not in set(extra_outputs)]
+    info = {
+        "n": n,
+        "shape": shape,
+        "graph": graph,
+        "links": links,
+        "network": net.network.as_dict() if links == "networked" else None,
+        "faults": net.faults,
+        "correction": bool(correction),
+        "reference": stage.kind,
+        "kappa": float(kappa),
+        "limits_velocity": limits_velocity,
+        "solver": solver,
+        "quad_params": quad_params,
+        "gains": gains,
+        "controller": controller,
+        "disturbances": disturbances,
+        "fleet_limits": fleet.fleet_limits,
+        "vehicle_types": fleet.types,
+        "vehicle_params": {i: values for i, values in fleet.differ.items() if values},
+    }
+    present = {k for b in blocks for k in b.params}
+    base = {k: v for k, v in fleet.fleet_values.items() if k in present}
+    diagram = Diagram(
+        blocks=blocks,
+        connections=conn,
+        inplist=[[f"vehicle{i}.psi_des" for i in vehicles]],
+        inputs=["psi_des"],
+        outlist=outlist,
+        outputs=outputs,
+        name=name,
+        ignore_outputs=ignore,
+        info=info,
+        params=merged_params(blocks, base),
+    )
+    diagram.info["fixed_params"] = fixed_params(
+        stage.kind, n, bool(net.faults), fleet.fleet_limits
+    )
+    diagram.info["initial_state"] = formation_initial_state(diagram)
+    return diagram
+
+
+@dataclasses.dataclass(frozen=True)
+class _Network:
+    """What the network stage gives the later ones."""
+
+    links: str
+    graph: CommunicationGraph  # with the links faults add (the union graph)
+    faults: tuple
+    network: object  # NetworkedLinks or NetworkModel
+    modelled: bool  # a NetworkModel: one modelled link per directed edge
+    zeta_windows: list | None  # who the VL reads zeta from, when (a failed VL-linked vehicle)
+
+
+def _network_stage(graph, links: str, faults: tuple, network) -> _Network:
+    """The graph with its faults' links, the link model, and the VL's zeta hand-over."""
+    from formation_blocks.network.model import NetworkModel
+
     if faults:
-        from formation_blocks.network.faults import check_faults, union_graph
+        from formation_blocks.network.faults import check_faults, leader_handover, union_graph
 
         if links != "networked":
             raise ValueError('faults need links="networked": ideal links cannot fail')
         faults = check_faults(faults, graph)
         graph = union_graph(graph, faults)
-    n = graph.n
-    shape = line(n) if shape is None else as_shape(shape, n=n)
-    quad_params = quad_params or QuadrotorParams()
-    gains = gains or VehicleGains()
-    controller = controller or ReferenceControllerParams()
     network = network or NetworkedLinks()
-    from formation_blocks.network.model import NetworkModel
-
     if faults and not isinstance(network, NetworkModel):
         network = NetworkModel(sample_period=network.sample_period)
-    modelled = isinstance(network, NetworkModel)
     zeta_windows = None  # a vehicle linked to the VL fails: the VL reads zeta elsewhere
     if faults:
-        from formation_blocks.network.faults import leader_handover, union_graph
-
         detection = network.timeout_rounds * network.sample_period
         handover = leader_handover(graph, faults, detection)
         faults += handover
@@ -256,109 +333,24 @@ def formation_diagram(
         if set(failed_at) & set(graph.leaders):
             added = {f.edge[1]: f.time for f in handover}
             zeta_windows = [(added.get(i, 0.0), failed_at.get(i, math.inf)) for i in graph.leaders]
-    vehicles = range(1, n + 1)
+    return _Network(links, graph, faults, network, isinstance(network, NetworkModel), zeta_windows)
 
-    disturbances = dict(disturbances or {})
-    extra_inputs = disturbance_inputs(tuple(disturbances))  # checks the names
-    robots = check_vehicle_types(vehicle_types, n)
-    if robots and vehicle_factory is not None:
-        raise ValueError(
-            "give vehicle_types or vehicle_factory, not both: a vehicle_factory "
-            "builds each vehicle, ground_robot_vehicle(name=name) included"
-        )
-    own_values = _check_vehicle_params(vehicle_params, n, vehicle_factory, robots)
-    if vehicle_insert and vehicle_factory is not None:
-        raise ValueError(
-            "give vehicle_insert or vehicle_factory, not both: a vehicle_factory wires "
-            "its vehicles itself (it may call closed_loop_vehicle(insert=...))"
-        )
-    if vehicle_factory is None:  # closed_loop_vehicle(quad_params, gains, ...), checked once
-        stamp = vehicle_stamper(quad_params, gains, disturbances, vehicle_insert)
 
-        def vehicle_factory(i, name):
-            if i in robots:  # a ground robot, from its own values over GroundRobotParams()
-                check_ground_robot_place(i, shape[i - 1], tuple(disturbances))
-                try:
-                    robot = GroundRobotParams(**own_values.get(i, {}))
-                except ValueError as err:
-                    raise ValueError(f"vehicle_params[{i}]: {err}") from None
-                return ground_robot_vehicle(robot, name)
-            if i not in own_values:
-                return stamp(name)
-            values = own_values[i]
-            try:
-                quad = dataclasses.replace(quad_params, **{k: v for k, v in values.items()
-                                                           if k in _QUAD_FIELDS})  # fmt: skip
-                own_gains = dataclasses.replace(gains, **{k: v for k, v in values.items()
-                                                          if k not in _QUAD_FIELDS})  # fmt: skip
-            except ValueError as err:
-                raise ValueError(f"vehicle_params[{i}]: {err}") from None
-            return vehicle_stamper(quad, own_gains, disturbances, vehicle_insert)(name)
+def _wire(conn: list, dest: str, src: str, signal: str, size: int, dest_signal: str | None = None):
+    """Connect ``src.signal[k]`` to ``dest.dest_signal[k]``, k < size."""
+    dest_signal = dest_signal or signal
+    for k in range(size):
+        conn.append([f"{dest}.{dest_signal}[{k}]", f"{src}.{signal}[{k}]"])
 
-    fleet = [vehicle_factory(i, f"vehicle{i}") for i in vehicles]
-    types = tuple(vehicle_type(veh) for veh in fleet)
-    for i, kind in zip(vehicles, types, strict=True):
-        if kind == "ground_robot":  # one a vehicle_factory built, too
-            check_ground_robot_place(i, shape[i - 1], tuple(disturbances))
-    for i, veh in zip(vehicles, fleet, strict=True):
-        missing = {"x_des", "y_des", "z_des", "psi_des", "x", "y", "z", *extra_inputs} - set(
-            veh.input_labels + veh.output_labels
-        )
-        if missing or veh.name != f"vehicle{i}":
-            raise ValueError(
-                f"vehicle_factory({i}, 'vehicle{i}') gave a system named {veh.name!r} "
-                f"lacking {sorted(missing)}: it must be named vehicle{i}, take inputs "
-                "x_des, y_des, z_des, psi_des"
-                + "".join(f", {s}" for s in extra_inputs)
-                + " and give outputs x, y, z"
-            )
-    fleet_values = {**dataclasses.asdict(quad_params), **dataclasses.asdict(gains)}
-    if "ground_robot" in types:
-        fleet_values |= dataclasses.asdict(GroundRobotParams())
-    own = {i: _vehicle_values(i, veh) for i, veh in zip(vehicles, fleet, strict=True)}
-    differ = {
-        i: {k: v for k, v in values.items() if k in fleet_values and v != fleet_values[k]}
-        for i, values in own.items()
-    }
-    if fleet_limits is None:
-        fleet_limits = any(k in LIMIT_PARAMS for values in differ.values() for k in values)
-    limits_of = None
-    if fleet_limits:
-        limits_of = tuple(
-            dataclasses.replace(quad_params, **{k: float(v) for k, v in differ[i].items()
-                                                if k in _QUAD_FIELDS})
-            for i in vehicles
-        )  # fmt: skip
-    stage = reference_stage(
-        reference, quad_params, controller, correction, limits_velocity, solver,
-        shape=shape, trajectory=trajectory, settings=governor, fleet=limits_of,
-    )  # fmt: skip
-    blocks = [reference_trajectory(trajectory), *stage.blocks]
-    blocks += fleet
-    blocks += [
-        reference_consensus(shape[i - 1], kappa, name=f"consensus{i}", r_rel_name=f"r_rel_{i}")
-        for i in vehicles
-    ]
 
-    conn: list[list] = []
-    for key, source in disturbances.items():  # one source block per vehicle: wind1, wind2 ...
-        make = source.block if hasattr(source, "block") else source
-        for i in vehicles:
-            block = make(i, f"{key}{i}")
-            blocks.append(block)
-            conn += [[f"vehicle{i}.{s}", f"{key}{i}.{s}"] for s in VEHICLE_DISTURBANCES[key]]
-
-    def wire(dest: str, src: str, signal: str, size: int, dest_signal: str | None = None):
-        dest_signal = dest_signal or signal
-        for k in range(size):
-            conn.append([f"{dest}.{dest_signal}[{k}]", f"{src}.{signal}[{k}]"])
-
-    failing = {f.vehicle: f for f in faults if type(f).__name__ == "VehicleFault"}
-    for i in vehicles:
+def _reference_paths(blocks: list, conn: list, net: _Network) -> None:
+    """Each vehicle flies its consensus reference rd_i (4.5); a failing one through its gate."""
+    failing = {f.vehicle: f for f in net.faults if type(f).__name__ == "VehicleFault"}
+    for i in range(1, net.graph.n + 1):
         if i in failing:  # the failed vehicle's reference: rd until it fails, then its mode
             from formation_blocks.network.faults import failure_gate
 
-            blocks.append(failure_gate(failing[i], network.sample_period, f"failure_gate{i}"))
+            blocks.append(failure_gate(failing[i], net.network.sample_period, f"failure_gate{i}"))
             for k, axis in enumerate(("x_des", "y_des", "z_des")):
                 conn.append([f"vehicle{i}.{axis}", f"failure_gate{i}.r_des[{k}]"])
                 conn.append([f"failure_gate{i}.rd[{k}]", f"consensus{i}.rd[{k}]"])
@@ -367,46 +359,49 @@ def formation_diagram(
         for k, axis in enumerate(("x_des", "y_des", "z_des")):
             conn.append([f"vehicle{i}.{axis}", f"consensus{i}.rd[{k}]"])
 
-    ignore = [
-        f"vehicle{i}.{s}" for i, veh in zip(vehicles, fleet, strict=True)
-        for s in veh.output_labels if s not in ("x", "y", "z")
-    ]  # fmt: skip
-    leaders = graph.leaders
-    if links == "ideal":
-        blocks.append(ideal_links(graph, kappa))
-        blocks.append(ideal_max_distance(n))
-        for i in vehicles:
-            wire("links", f"consensus{i}", "xi", 6, f"xi{i}")
-            wire(f"consensus{i}", "links", f"xi_nbr{i}", 6, "xi_nbr")
-            wire(f"consensus{i}", "links", f"dxi_nbr{i}", 6, "dxi_nbr")
-            wire("max_distance", f"consensus{i}", "p", 3, f"p{i}")
-        wire("links", "reference_controller", "xi_c", 6)
-        wire("links", "reference_controller", "dxi_c", 6)
-        zeta_source = "max_distance"
-        ignore += [f"consensus{i}.dxi[{k}]" for i in vehicles for k in range(6)]
-    else:
-        hops = max(1, int(graph.diameter))
-        max_distance = [
-            max_distance_consensus(len(graph.neighbors(i)), hops, network, f"max_distance{i}")
-            for i in vehicles
-        ]
-    if links == "networked" and modelled:
+
+def _ideal_links(blocks: list, conn: list, ignore: list, graph, kappa: float) -> str:
+    """(4.4) solved jointly and zeta converged at once (ERRATA C4); the zeta source."""
+    n = graph.n
+    blocks.append(ideal_links(graph, kappa))
+    blocks.append(ideal_max_distance(n))
+    for i in range(1, n + 1):
+        _wire(conn, "links", f"consensus{i}", "xi", 6, f"xi{i}")
+        _wire(conn, f"consensus{i}", "links", f"xi_nbr{i}", 6, "xi_nbr")
+        _wire(conn, f"consensus{i}", "links", f"dxi_nbr{i}", 6, "dxi_nbr")
+        _wire(conn, "max_distance", f"consensus{i}", "p", 3, f"p{i}")
+    _wire(conn, "links", "reference_controller", "xi_c", 6)
+    _wire(conn, "links", "reference_controller", "dxi_c", 6)
+    ignore += [f"consensus{i}.dxi[{k}]" for i in range(1, n + 1) for k in range(6)]
+    return "max_distance"
+
+
+def _networked_links(blocks: list, conn: list, ignore: list, net: _Network) -> str:
+    """Sampled links and the maximum-distance consensus (4.8), one hop per round."""
+    graph, network = net.graph, net.network
+    vehicles = range(1, graph.n + 1)
+    hops = max(1, int(graph.diameter))
+    max_distance = [
+        max_distance_consensus(len(graph.neighbors(i)), hops, network, f"max_distance{i}")
+        for i in vehicles
+    ]
+    if net.modelled:
         from formation_blocks.network.model import modelled_network
 
-        wiring = modelled_network(graph, network, hops, faults)
+        wiring = modelled_network(graph, network, hops, net.faults)
         blocks += max_distance + wiring.blocks
         conn += wiring.connections
         ignore += wiring.ignore
-    elif links == "networked":
+    else:
         blocks.append(link(network, name="leader_link"))
         blocks += [link(network, name=f"link{i}") for i in vehicles]
         blocks += max_distance
-        wire("leader_link", "reference_controller", "xi_c", 6, "xi")
-        wire("leader_link", "reference_controller", "dxi_c", 6, "dxi")
+        _wire(conn, "leader_link", "reference_controller", "xi_c", 6, "xi")
+        _wire(conn, "leader_link", "reference_controller", "dxi_c", 6, "dxi")
         A, b, eta = graph.sparse_adjacency, graph.vl_links, graph.eta
         for i in vehicles:
-            wire(f"link{i}", f"consensus{i}", "xi", 6)
-            wire(f"link{i}", f"consensus{i}", "dxi", 6)
+            _wire(conn, f"link{i}", f"consensus{i}", "xi", 6)
+            _wire(conn, f"link{i}", f"consensus{i}", "dxi", 6)
             for sig in ("xi", "dxi"):
                 for k in range(6):
                     sources = [
@@ -417,30 +412,32 @@ def formation_diagram(
                         sources.append(("leader_link", f"{sig}_rx[{k}]", b[i - 1] / eta[i - 1]))
                     conn.append([f"consensus{i}.{sig}_nbr[{k}]", *sources])
             for slot, j in enumerate(graph.neighbors(i)):
-                wire(f"max_distance{i}", f"max_distance{j}", "msg", 6 * hops, f"m{slot}")
-    if links == "networked":
-        for i in vehicles:
-            wire(f"max_distance{i}", f"consensus{i}", "p", 3)
-        zeta_source = f"max_distance{leaders[0]}"
-        readers = [leaders[0]]
-        if zeta_windows is not None:  # from the first VL-linked vehicle still there (faults)
-            from formation_blocks.network.faults import zeta_select
+                _wire(conn, f"max_distance{i}", f"max_distance{j}", "msg", 6 * hops, f"m{slot}")
+    for i in vehicles:
+        _wire(conn, f"max_distance{i}", f"consensus{i}", "p", 3)
+    leaders = graph.leaders
+    zeta_source, readers = f"max_distance{leaders[0]}", [leaders[0]]
+    if net.zeta_windows is not None:  # from the first VL-linked vehicle still there (faults)
+        from formation_blocks.network.faults import zeta_select
 
-            blocks.append(zeta_select(zeta_windows, network.sample_period, "zeta_select"))
-            for slot, i in enumerate(leaders):
-                wire("zeta_select", f"max_distance{i}", "zeta", 6, f"zeta{slot}")
-            zeta_source, readers = "zeta_select", leaders
-        ignore += [
-            f"max_distance{i}.zeta[{k}]" for i in vehicles if i not in readers for k in range(6)
-        ]
-        ignore += [
-            f"max_distance{i}.msg[{k}]"
-            for i in vehicles
-            if not graph.neighbors(i)
-            for k in range(6 * hops)
-        ]
-    conn += stage.wiring(zeta_source)  # trajectory (-> governor) -> controller; zeta -> both
+        blocks.append(zeta_select(net.zeta_windows, network.sample_period, "zeta_select"))
+        for slot, i in enumerate(leaders):
+            _wire(conn, "zeta_select", f"max_distance{i}", "zeta", 6, f"zeta{slot}")
+        zeta_source, readers = "zeta_select", leaders
+    ignore += [
+        f"max_distance{i}.zeta[{k}]" for i in vehicles if i not in readers for k in range(6)
+    ]
+    ignore += [
+        f"max_distance{i}.msg[{k}]"
+        for i in vehicles
+        if not graph.neighbors(i)
+        for k in range(6 * hops)
+    ]
+    return zeta_source
 
+
+def _exports(stage, zeta_source: str, n: int, extra_outputs: Iterable[str]):
+    """The formation's outputs: the reference, the controller, zeta, each vehicle."""
     outlist, outputs = [], []
 
     def export(src: str, signal: str, size: int, as_name: str | None = None):
@@ -457,7 +454,7 @@ def formation_diagram(
     for spec, as_name in stage.exports:
         outlist.append(spec)
         outputs.append(as_name)
-    for i in vehicles:
+    for i in range(1, n + 1):
         for k, axis in enumerate(("x", "y", "z")):
             outlist.append(f"vehicle{i}.{axis}")
             outputs.append(f"r{i}[{k}]")
@@ -468,143 +465,7 @@ def formation_diagram(
             raise ValueError(f"extra_outputs: {spec!r} is exported already")
         outlist.append(spec)
         outputs.append(spec.replace(".", "_", 1))
-
-    ignore = [s for s in ignore if s not in set(extra_outputs)]
-    info = {
-        "n": n,
-        "shape": shape,
-        "graph": graph,
-        "links": links,
-        "network": network.as_dict() if links == "networked" else None,
-        "faults": faults,
-        "correction": bool(correction),
-        "reference": stage.kind,
-        "kappa": float(kappa),
-        "limits_velocity": limits_velocity,
-        "solver": solver,
-        "quad_params": quad_params,
-        "gains": gains,
-        "controller": controller,
-        "disturbances": disturbances,
-        "fleet_limits": bool(fleet_limits),
-        "vehicle_types": types,
-        "vehicle_params": {i: values for i, values in differ.items() if values},
-    }
-    present = {k for b in blocks for k in b.params}
-    base = {k: v for k, v in fleet_values.items() if k in present}
-    diagram = Diagram(
-        blocks=blocks,
-        connections=conn,
-        inplist=[[f"vehicle{i}.psi_des" for i in vehicles]],
-        inputs=["psi_des"],
-        outlist=outlist,
-        outputs=outputs,
-        name=name,
-        ignore_outputs=ignore,
-        info=info,
-        params=merged_params(blocks, base),
-    )
-    diagram.info["fixed_params"] = fixed_params(stage.kind, n, bool(faults), bool(fleet_limits))
-    diagram.info["initial_state"] = formation_initial_state(diagram)
-    return diagram
-
-
-def _vehicle_values(i: int, veh) -> dict:
-    """Vehicle i's params, one value per name, read from its leaf blocks.
-
-    python-control gives every block of vehicle i one value per name (the
-    formation's ``vehicle<i>.m``), so blocks that disagree cannot be honoured.
-    """
-    values: dict = {}
-    where: dict = {}
-    for leaf in leaf_systems(veh):
-        for key, value in leaf.params.items():
-            if key in values and not _same_value(values[key], value):
-                raise ValueError(
-                    f"vehicle{i}: its blocks disagree on param {key!r} ({where[key]}: "
-                    f"{values[key]!r}, {leaf.name}: {value!r}); a formation gives each vehicle "
-                    f"one value per name (vehicle{i}.{key}): build the vehicle from one "
-                    "QuadrotorParams and VehicleGains, or give the differing block's "
-                    "parameter a name of its own"
-                )
-            values.setdefault(key, value)
-            where.setdefault(key, leaf.name)
-    return values
-
-
-def vehicle_constants(diagram: Diagram, params: dict | None = None) -> list:
-    """Each vehicle's QuadrotorParams in a run of ``diagram`` with call-time ``params``.
-
-    Resolved as the run resolves them (docs/params.md): at call time, then in
-    the diagram's params, ``vehicle<i>.m`` before ``m``; the fleet's
-    ``quad_params`` for a name neither gives.
-
-    Parameters
-    ----------
-    diagram : Diagram
-        A model from :func:`formation_diagram`.
-    params : dict, optional
-        The run's call-time params.
-
-    Returns
-    -------
-    list of QuadrotorParams
-        Vehicle 1 first; a ground robot's entry is its GroundRobotParams.
-    """
-    base = diagram.info.get("quad_params") or QuadrotorParams()
-    levels = [d for d in (params or {}, diagram.params) if d]
-    out = []
-    types = diagram.info.get("vehicle_types") or ()
-    for i in range(1, diagram.info["n"] + 1):
-        robot = len(types) >= i and types[i - 1] == "ground_robot"
-        values = {}
-        for name in _ROBOT_FIELDS if robot else _QUAD_FIELDS:
-            for level in levels:
-                scoped = f"vehicle{i}.{name}"
-                if scoped in level or name in level:
-                    values[name] = float(level[scoped] if scoped in level else level[name])
-                    break
-        out.append(GroundRobotParams(**values) if robot else dataclasses.replace(base, **values))
-    return out
-
-
-def _check_vehicle_params(vehicle_params, n: int, factory, robots=None) -> dict:
-    """``vehicle_params`` as ``{i: {name: float}}``, checked: vehicles 1..n, known names."""
-    if not vehicle_params:
-        return {}
-    if factory is not None:
-        raise ValueError(
-            "give vehicle_params or vehicle_factory, not both: a vehicle_factory builds "
-            "each vehicle with its own values already"
-        )
-    quad_known = set(_QUAD_FIELDS) | {f.name for f in dataclasses.fields(VehicleGains)}
-    robot_known = {f.name for f in dataclasses.fields(GroundRobotParams)}
-    out = {}
-    for i, values in dict(vehicle_params).items():
-        if isinstance(i, bool) or not isinstance(i, int) or not 1 <= i <= n:
-            raise ValueError(f"vehicle_params: key {i!r} must be a vehicle number 1..{n}")
-        robot = i in (robots or {})
-        known = robot_known if robot else quad_known
-        unknown = sorted(set(values) - known)
-        if unknown:
-            classes = "GroundRobotParams" if robot else "QuadrotorParams or VehicleGains"
-            raise ValueError(
-                f"vehicle_params[{i}]: {unknown} are not fields of {classes}; "
-                f"known: {', '.join(sorted(known))}"
-            )
-        out[i] = {k: float(v) for k, v in values.items()}
-    return out
-
-
-def _same_value(a, b) -> bool:
-    try:
-        return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
-    except (TypeError, ValueError):
-        return a == b
-
-
-_QUAD_FIELDS = frozenset(f.name for f in dataclasses.fields(QuadrotorParams))
-_ROBOT_FIELDS = frozenset(f.name for f in dataclasses.fields(GroundRobotParams))
+    return outlist, outputs
 
 
 def fixed_params(kind: str, n: int, faults: bool, fleet_limits: bool = False) -> frozenset[str]:
@@ -699,153 +560,3 @@ def _share_signature(wrapper, wrapped) -> None:
 
 
 _share_signature(formation_system, formation_diagram)
-
-
-def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.ndarray:
-    """ERRATA C1: vehicles at rest, level, at r_rel,i; added states at their equilibrium.
-
-    A vehicle is placed through its states ``quadrotor_x/y/z`` (a vehicle
-    from ``vehicle_factory`` without them starts at its zero state, with a
-    warning); its other quadrotor states (attitude, rates) are zero: hover.
-    A vehicle built with blocks of its own (``vehicle_insert={"f_t": lag}``,
-    a ``vehicle_factory`` with a thrust lag, a filter, an integrator) has
-    *added states*: they start at their equilibrium at that hover operating
-    point, so that a new block does not kick the vehicle at t = 0. They are
-    found with the vehicle's inputs at their start values (``x_des, y_des,
-    z_des`` = r_rel,i, ``psi_des`` = 0, any other input 0) and the quadrotor
-    states held, by :func:`~formation_blocks.operating_point`
-    (``ct.find_operating_point``): first the whole vehicle at rest, which
-    also pins trim states such as an integrator carrying the weight; failing
-    that, the added states' own derivatives alone. Added states whose zero
-    is already an equilibrium stay zero (an integrator of the position error, a filter
-    of the error), so every vehicle without added states, the thesis's
-    included, starts exactly as before. Where no equilibrium exists a
-    ``ValueError`` names the vehicle and asks for an explicit
-    ``initial_state``.
-
-    A sampled maximum-distance block starts knowing only its own offset,
-    zeta_i = [p_i; p_i] with p_i = r_rel,i at xi_i = 0 (ERRATA C5); a link
-    starts holding zeros (xi_i(0) = 0). The cost is linear in the number of
-    vehicles (each block's states are located by the blocks' sizes).
-
-    Parameters
-    ----------
-    diagram : Diagram
-        A model from :func:`formation_diagram`.
-    params : dict, optional
-        Parameter values of the run (python-control params, as for
-        :func:`formation_blocks.simulate`): ``r_rel_i`` places vehicle i, and
-        the values set the added states' equilibrium (a thrust lag's is m g
-        at this run's m).
-
-    Returns
-    -------
-    numpy.ndarray
-        The initial state, in the order of ``diagram.state_labels``.
-
-    Raises
-    ------
-    ValueError
-        If a vehicle's added states have no equilibrium at the hover
-        operating point.
-
-    Examples
-    --------
-    >>> import formation_blocks as fb
-    >>> d = fb.formation_diagram()
-    >>> x0 = fb.formation_initial_state(d)
-    >>> float(x0[d.state_labels.index("vehicle6_quadrotor_y")])  # r_rel,6 of the line (5.1)
-    2.0
-    """
-    x0 = np.zeros(diagram.nstates)
-    shape = diagram.info["shape"]
-    offsets = np.concatenate([[0], np.cumsum([b.nstates for b in diagram.blocks])])
-    where = {b.name: (b, int(start)) for b, start in zip(diagram.blocks, offsets, strict=False)}
-    solved: list[np.ndarray] = []  # earlier vehicles' added states: the first guess
-    given = dict(params or {})
-    for i in range(1, diagram.info["n"] + 1):
-        r = np.asarray(given.get(f"r_rel_{i}", shape[i - 1]), dtype=float)  # this run's r_rel,i
-        veh, start = where[f"vehicle{i}"]
-        local = veh.state_index  # the vehicle's own labels, a dict built once per vehicle
-        plant = "ground_robot" if "ground_robot_x" in local else "quadrotor"
-        placed = [local.get(f"{plant}_{axis}") for axis in ("x", "y", "z")]
-        if None in placed:
-            warnings.warn(
-                f"vehicle{i} has no state quadrotor_x: it starts at its zero state, "
-                "not at its formation position (ERRATA C1); build it from fb.quadrotor() "
-                "or pass initial_state to simulate",
-                stacklevel=3,
-            )
-        else:
-            x0[start + np.asarray(placed)] = r
-            added = [k for label, k in local.items() if not _is_quadrotor_state(label)]
-            if added:
-                mine = dict(veh.params)  # vehicle i's values, as the run resolves them
-                for level in (diagram.params, given):
-                    for k in veh.params:
-                        scoped = f"vehicle{i}.{k}"
-                        if scoped in level or k in level:
-                            mine[k] = level[scoped] if scoped in level else level[k]
-                x0[start : start + veh.nstates] = _added_state_equilibrium(
-                    veh, i, x0[start : start + veh.nstates], np.asarray(added), r, mine, solved
-                )
-        md = where.get(f"max_distance{i}")
-        if md is not None:
-            block, md_start = md
-            slots = [k for label, k in block.state_index.items() if label.startswith("m[")]
-            for j, k in enumerate(sorted(slots)):
-                x0[md_start + k] = np.concatenate([r, r])[j % 6]
-    return x0
-
-
-_QUADROTOR_STATE_LABELS = frozenset(f"quadrotor_{s}" for s in QUADROTOR_STATES) | frozenset(
-    f"ground_robot_{s}" for s in GROUND_ROBOT_STATES
-)  # a vehicle's own plant states; any other state of it is an added one
-
-
-def _is_quadrotor_state(label: str) -> bool:
-    return label in _QUADROTOR_STATE_LABELS
-
-
-def _added_state_equilibrium(veh, i, x, added, r, params, guesses) -> np.ndarray:
-    """Vehicle i's state with its ``added`` states at equilibrium at hover (see above)."""
-    u = np.zeros(veh.ninputs)
-    for k, name in enumerate(("x_des", "y_des", "z_des")):
-        if name in veh.input_index:
-            u[veh.input_index[name]] = r[k]
-    scale = 1.0 + np.max(np.abs(x))
-
-    def derivative(xa):
-        full = x.copy()
-        full[added] = xa
-        return np.asarray(veh.dynamics(0.0, full, u, params), dtype=float).reshape(-1)
-
-    tol = 1e-9 * scale
-    candidates = [np.zeros(len(added)), *guesses[-1:]]
-    for guess in candidates:  # zero first: a state already at rest stays exactly zero
-        if np.max(np.abs(derivative(guess)), initial=0.0) <= tol:
-            return _with(x, added, guess, guesses)
-    held = [k for k in range(veh.nstates) if k not in set(added.tolist())]
-    for guess in candidates:  # the quadrotor held at hover; the whole vehicle, else its own
-        full = x.copy()
-        full[added] = guess
-        try:
-            op = operating_point(veh, full, u, params=params, fixed_states=held)
-        except ValueError:
-            continue
-        return _with(x, added, np.asarray(op.states)[added], guesses)
-    labels = [veh.state_labels[k] for k in added]
-    raise ValueError(
-        f"vehicle{i}: no equilibrium found for its added states {labels} with the vehicle "
-        f"hovering at r_rel = {r.tolist()} (their derivatives at zero are "
-        f"{np.round(derivative(candidates[0])[added], 6).tolist()}, and "
-        "fb.operating_point could not bring them to zero): check the block's equations, "
-        "or pass initial_state= to run_formation or simulate"
-    )
-
-
-def _with(x, added, xa, guesses) -> np.ndarray:
-    out = x.copy()
-    out[added] = xa
-    guesses.append(np.asarray(xa, dtype=float))
-    return out

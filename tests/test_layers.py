@@ -23,7 +23,7 @@ LAYERS = [
     ("blocks", ["formation_blocks.blocks"]),
     ("metrics", ["formation_blocks.metrics"]),
     ("network", ["formation_blocks.network"]),
-    ("formation", ["formation_blocks.formation"]),
+    ("formation", ["formation_blocks.formation", "formation_blocks.fleet"]),
     ("run", ["formation_blocks.run"]),
     ("scenario", ["formation_blocks.scenario"]),
     ("sweeps", ["formation_blocks.sweeps"]),
