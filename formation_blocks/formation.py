@@ -500,8 +500,9 @@ def fixed_params(kind: str, n: int, faults: bool, fleet_limits: bool = False) ->
         names |= {f"r_rel_{i}" for i in range(1, n + 1)}
     if "trajectory" in reads:
         names.add(SCALE_PARAM)
-    if "vehicle" in reads:
+    if "vehicle" in reads:  # the plan's corridor: the fleet's and each vehicle's constants
         names |= {f.name for f in dataclasses.fields(QuadrotorParams)}
+        names |= {f"vehicle{i}.{k}" for i in range(1, n + 1) for k in LIMIT_PARAMS}
     return frozenset(names)
 
 

@@ -27,6 +27,7 @@ __all__ = [
     "formation_shape",
     "reference_lag",
     "completion_time",
+    "six_dof_completion",
     "final_pose_error",
     "manoeuvre_metrics",
     "vehicle_limit_violation",
@@ -38,6 +39,7 @@ __all__ = [
     "QP_SLACK_TOL",
     "COMPLETION_POSITION_TOL",
     "COMPLETION_ATTITUDE_TOL",
+    "DRIFT_HORIZON",
 ]
 
 QP_SLACK_TOL = 1e-6
@@ -49,6 +51,10 @@ COMPLETION_POSITION_TOL = 0.1
 to the commanded one on every axis [m] (|z_c - 24 m| <= 0.1 m)."""
 COMPLETION_ATTITUDE_TOL = 0.01 * math.pi / 2
 """... and every Euler angle this close [rad] (alpha >= 0.99 pi/2)."""
+DRIFT_HORIZON = 10.0
+"""A completed frame must not drift out of the tolerances within this time [s]: its rate
+errors stay within COMPLETION_POSITION_TOL / DRIFT_HORIZON [m/s] and
+COMPLETION_ATTITUDE_TOL / DRIFT_HORIZON [rad/s] (:func:`six_dof_completion`)."""
 
 
 MANOEUVRE_KEYS = (
@@ -59,6 +65,9 @@ MANOEUVRE_KEYS = (
     "final_attitude_error",
     "completion_tolerance_m",
     "completion_tolerance_rad",
+    "completion_time_6dof",
+    "final_speed_error",
+    "final_turn_rate_error",
 )
 """Keys :func:`manoeuvre_metrics` adds to every run's metrics."""
 MANOEUVRE_UNITS = {
@@ -69,6 +78,10 @@ MANOEUVRE_UNITS = {
     "final_attitude_error": "rad",
     "completion_tolerance_m": "m",
     "completion_tolerance_rad": "rad",
+    "completion_time_6dof": "s (as completion_time, and every rate error of xi_contr within "
+    "the tolerances per DRIFT_HORIZON s from then on: no drift about any axis; null: never)",
+    "final_speed_error": "m/s (largest |r_c' - r_c'^r| at the last sample)",
+    "final_turn_rate_error": "rad/s (largest |delta' - delta'^r| at the last sample)",
 }
 """Units of the :data:`MANOEUVRE_KEYS`, for summaries."""
 
@@ -600,9 +613,14 @@ def completion_time(
     for value, what in ((position_tol, "position_tol"), (attitude_tol, "attitude_tol")):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{what} = {value!r} must be a positive tolerance")
-    time = np.asarray(response.time)
     err = np.abs(signal(response, "xi_c", 6) - signal(response, "xi_r", 6))
     inside = (err[0:3].max(axis=0) <= position_tol) & (err[3:6].max(axis=0) <= attitude_tol)
+    return _settled_from(response, inside)
+
+
+def _settled_from(response, inside: np.ndarray) -> float:
+    """The first instant at or after the command's end from which ``inside`` holds to the end."""
+    time = np.asarray(response.time)
     moving = np.flatnonzero(np.abs(signal(response, "ddxi_r", 6)).max(axis=0) > 0)
     first = min(int(moving[-1]) + 1, len(time) - 1) if moving.size else 0
     outside = np.flatnonzero(~inside[first:])
@@ -610,6 +628,55 @@ def completion_time(
         return float(time[first])
     k = first + int(outside[-1]) + 1
     return float(time[k]) if k < len(time) else math.nan
+
+
+def six_dof_completion(
+    response,
+    position_tol: float = COMPLETION_POSITION_TOL,
+    attitude_tol: float = COMPLETION_ATTITUDE_TOL,
+    horizon: float = DRIFT_HORIZON,
+) -> dict:
+    """Completion over all six degrees of freedom of the frame, drift included.
+
+    :func:`completion_time` asks the pose of xi_contr to reach xi^r's and stay; a
+    frame inside the tolerance at the run's end but still turning about an axis
+    passes it. Here each axis is also checked alone, and the frame counts as
+    complete only once every rate error is small enough that it cannot leave
+    the tolerance within ``horizon`` seconds either (|r_c' - r_c'^r| <=
+    position_tol / horizon, |delta' - delta'^r| <= attitude_tol / horizon).
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run with ``xi_r``, ``dxi_r``, ``ddxi_r``, ``xi_c``, ``dxi_c``.
+    position_tol, attitude_tol : float, optional
+        As for :func:`completion_time` [m], [rad].
+    horizon : float, optional
+        Time the frame must not drift out of the tolerances in [s].
+
+    Returns
+    -------
+    dict
+        ``completion_time_6dof`` [s, NaN: never], ``completion_axes`` (six
+        completion times, x, y, z, alpha, beta, gamma, each alone [s, NaN: never]),
+        ``final_speed_error`` [m/s] and ``final_turn_rate_error`` [rad/s] (the
+        largest rate errors at the last sample).
+    """
+    for value, what in ((position_tol, "position_tol"), (attitude_tol, "attitude_tol"),
+                        (horizon, "horizon")):  # fmt: skip
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{what} = {value!r} must be positive")
+    err = np.abs(signal(response, "xi_c", 6) - signal(response, "xi_r", 6))
+    rate = np.abs(signal(response, "dxi_c", 6) - signal(response, "dxi_r", 6))
+    tol = np.repeat([position_tol, attitude_tol], 3)[:, None]
+    axes = [_settled_from(response, err[k] <= tol[k, 0]) for k in range(6)]
+    held = np.all(err <= tol, axis=0) & np.all(rate <= tol / horizon, axis=0)
+    return {
+        "completion_time_6dof": _settled_from(response, held),
+        "completion_axes": axes,
+        "final_speed_error": float(rate[0:3, -1].max()),
+        "final_turn_rate_error": float(rate[3:6, -1].max()),
+    }
 
 
 def final_pose_error(response, shape=None) -> dict:
@@ -662,6 +729,7 @@ def manoeuvre_metrics(response, start: float = J_START, end: float | None = None
         **final_pose_error(response, shape),
         "completion_tolerance_m": COMPLETION_POSITION_TOL,
         "completion_tolerance_rad": COMPLETION_ATTITUDE_TOL,
+        **{k: v for k, v in six_dof_completion(response).items() if k != "completion_axes"},
     }
 
 

@@ -57,3 +57,60 @@ def test_bad_fleet_is_an_input_error(tmp_path, capsys):
 
     assert main(["study", "heterogeneous", "--out", str(tmp_path), "--fleets", "bus"]) == 2
     assert "unknown fleet ['bus']" in capsys.readouterr().err
+
+
+def test_simulate_refuses_a_value_its_build_fixed():
+    T = np.linspace(0.0, 0.2, 21)
+    nominal = fb.formation_diagram(fleet_limits=False)
+    with pytest.raises(ValueError, match=r"\['vehicle3.m'\]: this model's build read .*"
+                       r"fleet_limits=True"):  # fmt: skip
+        fb.simulate(nominal, T, initial_state=nominal.info["initial_state"],
+                    params={"vehicle3.m": 0.5})  # fmt: skip
+    own = fb.formation_diagram(fleet_limits=True)  # the change path: now the corridor reads it
+    resp = fb.simulate(own, T, initial_state=own.info["initial_state"], params={"vehicle3.m": 0.5})
+    assert np.isfinite(resp.outputs).all()
+    with pytest.raises(ValueError, match=r"vehicle_params=\{3: \{'m': value\}\}"):
+        fb.run_formation(reference="mpc", params={"vehicle3.m": 0.5}, duration=1.0)
+
+
+def _frame_response(time, xi_c, dxi_c):
+    import control as ct
+
+    xi_r = np.zeros((6, len(time)))
+    ddxi_r = np.zeros_like(xi_r)
+    ddxi_r[0, time < 1.0] = 1.0  # the command ends at 1 s
+    labels, rows = [], []
+    for name, values in (("xi_r", xi_r), ("dxi_r", np.zeros_like(xi_r)), ("ddxi_r", ddxi_r),
+                         ("xi_c", xi_c), ("dxi_c", dxi_c)):  # fmt: skip
+        labels += [f"{name}[{k}]" for k in range(6)]
+        rows += list(values)
+    return ct.TimeResponseData(time, np.array(rows), output_labels=labels, issiso=False)
+
+
+def test_six_dof_completion_sees_drift_that_the_pose_check_passes():
+    from formation_blocks.metrics import completion_time, six_dof_completion
+
+    time = np.linspace(0.0, 20.0, 2001)
+    xi_c, dxi_c = np.zeros((6, len(time))), np.zeros((6, len(time)))
+    still = six_dof_completion(_frame_response(time, xi_c, dxi_c))
+    assert still["completion_time_6dof"] == pytest.approx(1.0)
+    assert still["completion_axes"] == pytest.approx([1.0] * 6)
+    # beta starts to turn at 2 mrad/s at 15 s: 0.010 rad at 20 s, inside the 0.0157 rad
+    # pose tolerance, but it would leave it within the drift horizon
+    late = time >= 15.0
+    xi_c[4, late], dxi_c[4, late] = 2e-3 * (time[late] - 15.0), 2e-3
+    drifting = _frame_response(time, xi_c, dxi_c)
+    assert completion_time(drifting) == pytest.approx(1.0)  # the pose check passes it
+    out = six_dof_completion(drifting)
+    assert np.isnan(out["completion_time_6dof"])  # 2 mrad/s > 0.0157 rad / 10 s
+    assert out["final_turn_rate_error"] == pytest.approx(2e-3)
+    assert out["completion_axes"][4] == pytest.approx(1.0)  # each axis alone is inside
+    # a slower drift passes: 0.1 mrad/s is within the tolerance per DRIFT_HORIZON
+    dxi_c[4] = 1e-4
+    xi_c[4] = 1e-4 * time
+    assert six_dof_completion(_frame_response(time, xi_c, dxi_c))["completion_time_6dof"] == (
+        pytest.approx(1.0)
+    )
+    # an axis that never settles is named: gamma 0.1 rad off from 5 s on
+    xi_c[5, time >= 5.0] = 0.1
+    assert np.isnan(six_dof_completion(_frame_response(time, xi_c, dxi_c))["completion_axes"][5])

@@ -66,6 +66,8 @@ def resolve_params(system, block: SymbolicBlock, params=None, cache: dict | None
     if params is not None and not isinstance(params, dict):
         raise TypeError(f"params must be a dict of name -> value, got {type(params).__name__}")
     cache = {} if cache is None else cache
+    if params:
+        _check_unfixed(system, params)
     if block.compiled:  # no leaf reads its dict when evaluated: look the values up directly
         if params:
             _check_declared(system, block, params, cache)
@@ -128,6 +130,44 @@ def _leaf_chains(sys, above=()) -> list:
     if children is None or not isinstance(sys, Diagram | ct.InterconnectedSystem):
         return [(sys, above)]
     return [chain for s in children for chain in _leaf_chains(s, (*above, sys))]
+
+
+def _check_unfixed(system, params: dict) -> None:
+    """Refuse call-time names whose values a Diagram's build read (``info["fixed_params"]``).
+
+    Such a name is still read by some block, but the parts built from its value
+    (a correction's corridor, a governor's plan, a fault's schedule) do not follow
+    it: the run would mix two values. ``formation_blocks.run`` builds a model per
+    value instead; a direct call is refused, naming the build argument to use.
+    """
+    fixed = getattr(system, "info", None)
+    fixed = fixed.get("fixed_params") if isinstance(fixed, dict) else None
+    hit = sorted(k for k in params if fixed and k in fixed)
+    if not hit:
+        return
+    limits = all(k.startswith("vehicle") and "." in k for k in hit)
+    if limits and not system.info.get("fleet_limits", True):
+        fix = ("build it with formation_diagram(..., fleet_limits=True) so that the correction "
+               "reads each vehicle's own limit constants")  # fmt: skip
+    else:
+        fix = "build the model with " + ", ".join(dict.fromkeys(_build_argument(k) for k in hit))
+    raise ValueError(
+        f"{system.name}: params {hit}: this model's build read "
+        f"{'its value' if len(hit) == 1 else 'their values'} (diagram.info['fixed_params']), "
+        f"so a call-time value would change some blocks and not others; {fix}"
+    )
+
+
+def _build_argument(name: str) -> str:
+    """The formation_diagram argument that builds a model with param ``name``'s value."""
+    scope, _, field = name.rpartition(".")
+    if scope.startswith("vehicle") and scope[7:].isdigit():
+        return f"vehicle_params={{{scope[7:]}: {{{field!r}: value}}}}"
+    if name.startswith("r_rel_"):
+        return "shape=..."
+    if name.startswith("trajectory") or "scale" in name:
+        return "trajectory=..."
+    return f"quad_params=QuadrotorParams({name}=value)"
 
 
 def _check_declared(system, block: SymbolicBlock, params: dict, cache: dict) -> None:
