@@ -9,11 +9,16 @@ Every governor of :mod:`formation_blocks.blocks.governors` (``thesis``, ``anti_w
 ``turn_beta``    the turn about the reference y-axis instead of x;
 ``turn_gamma``   the turn about the vertical axis;
 ``circle_12``    12 vehicles on a circle, a seeded random spanning tree;
-``grid_30``      30 vehicles on a grid, a seeded random spanning tree.
+``grid_30``      30 vehicles on a grid, a seeded random spanning tree;
+``circle_yaw``   8 vehicles on a circle, the climb with a 180 degree turn about z.
 
-For each run it reports J_total (5.14) over 0.5-12 s (the thesis's window) and
-over the whole run, J_ref (the lag of xi_contr behind xi^r, weighted as J),
-the completion time, the largest limit violation (bounding-box extremes and
+The MPC also flies without preview (``mpc_no_preview``: it tracks the present
+command, extrapolated, instead of the trajectory ahead). Every run lasts until
+its command ends plus :data:`SETTLING` s (the window, 0.5-20 s here, is in each
+row). For each run it reports J_total (5.14) over 0.5-12 s (the thesis's window) and
+over the window, J_ref (the lag of xi_contr behind xi^r, weighted as J),
+the completion time (the pose; and over six degrees of freedom with no drift,
+``completion_time_6dof``), the largest limit violation (bounding-box extremes and
 every vehicle), and the CPU time per integration step; for the MPC also the
 plan QP's solve time per replan (measured by replaying its sampled step on
 the run's own inputs) and its failed solves. The completion goal is checked on
@@ -37,6 +42,7 @@ from formation_blocks.blocks.trajectory import THESIS_TRAJECTORY, PiecewiseConst
 from formation_blocks.core.adapt import symbolic_block
 from formation_blocks.metrics import (
     HONEST_UNITS,
+    J_START,
     MANOEUVRE_UNITS,
     formation_performance,
     reference_lag,
@@ -48,8 +54,14 @@ from . import InputError, atomic_output_dir, write_json
 
 __all__ = ["MANOEUVRES", "GOAL", "add_arguments", "main", "manoeuvre", "run", "run_one"]
 
+SETTLING = 10.0
+"""Every manoeuvre runs until its command ends plus this time [s] (its window is reported)."""
 DURATION = 20.0
-"""Every manoeuvre runs 20 s: the thesis's 12 s plus time to finish the turn [s]."""
+"""The thesis command ends at 10 s: its run lasts 20 s (every manoeuvre here ends at 10 s)."""
+
+VARIANTS = {"mpc_no_preview": ("mpc", fb.GovernorSettings(preview=False))}
+"""Rows beside the registered kinds: label -> (kind, settings). The MPC without preview
+tracks only the present command, extrapolated (``GovernorSettings.preview``)."""
 
 GOAL = {"time_s": 16.0, "alpha_fraction": 0.99, "z_m": 24.0, "z_tol_m": 0.1,
         "max_violation": 1e-6, "J_total_12s_max": 100.0, "cost_ratio_max": 3.0}  # fmt: skip
@@ -134,13 +146,22 @@ def mpc_solve_times(diagram, response) -> dict:
             "mpc_solves": len(times), "mpc_failures": int(fails)}  # fmt: skip
 
 
+def window_end(name: str) -> float:
+    """The end of a manoeuvre's run: its command's end plus :data:`SETTLING` [s]."""
+    trajectory = manoeuvre(name).get("trajectory", THESIS_TRAJECTORY)
+    return max(s.t_end for s in trajectory.segments) + SETTLING
+
+
 def run_one(kind: str, name: str) -> dict:
-    """One governor on one manoeuvre: the metrics of the study."""
-    diagram = fb.formation_diagram(reference=kind, **manoeuvre(name))
-    timepts = np.linspace(0.0, DURATION, int(round(DURATION / 0.01)) + 1)
+    """One governor (a kind, or a label of :data:`VARIANTS`) on one manoeuvre: its metrics."""
+    label = kind
+    kind, settings = VARIANTS.get(kind, (kind, None))
+    diagram = fb.formation_diagram(reference=kind, governor=settings, **manoeuvre(name))
+    duration = window_end(name)
+    timepts = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
     fb.simulate(diagram, timepts[:3], initial_state=diagram.info["initial_state"])  # compile
     start = time.process_time()
-    run = fb.run_formation(diagram=diagram, duration=DURATION, warn=False)
+    run = fb.run_formation(diagram=diagram, duration=duration, warn=False)
     cpu = time.process_time() - start
     r, m, info = run.response, run.metrics, run.diagram.info
     xi_c = signal(r, "xi_c", 6)
@@ -149,14 +170,17 @@ def run_one(kind: str, name: str) -> dict:
     turned = np.abs(xi_c[3:6, after]).max(axis=0) >= GOAL["alpha_fraction"] * turn
     climbed = np.abs(xi_c[2, after] - z_end) <= GOAL["z_tol_m"]
     result = {
-        "governor": kind,
+        "governor": label,
         "manoeuvre": name,
         "n": info["n"],
+        "window_s": [J_START, duration],
         "J_total_12s": formation_performance(r, end=12.0)["J_total"],
         "J_total": m["J_total"],
         "J_ref_12s": reference_lag(r, end=12.0)["J_ref"],
         "J_ref": m["J_ref"],
         "completion_time": m["completion_time"],
+        "completion_time_6dof": m["completion_time_6dof"],
+        "final_turn_rate_error": m["final_turn_rate_error"],
         "final_pose_error": m["final_pose_error"],
         "max_limit_violation": m["max_limit_violation"],
         "max_limit_violation_box": m["max_limit_violation_box"],
@@ -209,13 +233,16 @@ def pareto_figure(rows: list[dict]):
 
     fig = Figure(figsize=(11, 4.6), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
-    markers = {name: kind.marker for name, kind in GOVERNOR_KINDS.items()}
-    drawn = [g for g in GOVERNOR_KINDS if any(r["governor"] == g for r in rows)]
+    markers = {name: kind.marker for name, kind in GOVERNOR_KINDS.items()} | {
+        "mpc_no_preview": "^"
+    }
+    drawn = [g for g in (*GOVERNOR_KINDS, *VARIANTS) if any(r["governor"] == g for r in rows)]
     for r in rows:
         if r["manoeuvre"] == "thesis_20s":
             ax1.scatter(r["J_ref"], r["J_total"], marker=markers[r["governor"]], s=60,
                         label=r["governor"])  # fmt: skip
-    none = fb.run_formation(correction=False, duration=DURATION, warn=False).metrics
+    none = fb.run_formation(correction=False, duration=window_end("thesis_20s"), warn=False)
+    none = none.metrics
     ax1.scatter(none["J_ref"], none["J_total"], marker="x", color="k", s=60, label="no correction")
     ax1.set_xlabel(r"manoeuvre lag $J_{ref}$ [m s]")
     ax1.set_ylabel(r"formation error $J_{total}$ (5.14) [m s]")
@@ -292,19 +319,23 @@ def _md(summary: dict) -> str:
                      f"{g(c['J_total_12s_at_most_100'])} | {g(c['cost_within_3x_thesis'])} "
                      f"({g(c['cost_ratio'])}) | **{g(c['met'])}** |")  # fmt: skip
     lines += ["", "## Every run", "",
-              "| manoeuvre | governor | n | J_total 0.5-12 s [m s] | J_total 0.5-20 s [m s] | "
+              "| manoeuvre | governor | n | window [s] | J_total 0.5-12 s [m s] | "
+              "J_total, window [m s] | "
               "J_ref [m s] | J_cmd [m s] | shape error max [m] | completion [s] | "
+              "completion, 6 DOF and no drift [s] | "
               "max violation box / vehicles [m/s^2] | "
               "CPU per step [ms] | MPC solve mean / max [ms], failures |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in summary["runs"]:
         mpc = ""
         if "mpc_solve_ms_mean" in r:
             mpc = f"{g(r['mpc_solve_ms_mean'])} / {g(r['mpc_solve_ms_max'])}, {r['mpc_failures']}"
         lines.append(
-            f"| {r['manoeuvre']} | {r['governor']} | {r['n']} | {g(r['J_total_12s'])} | "
+            f"| {r['manoeuvre']} | {r['governor']} | {r['n']} | "
+            f"{r['window_s'][0]:g}-{r['window_s'][1]:g} | {g(r['J_total_12s'])} | "
             f"{g(r['J_total'])} | {g(r['J_ref'])} | {g(r['J_cmd'])} | "
             f"{g(r['shape_error_max'])} | {g(r['completion_time'])} | "
+            f"{g(r['completion_time_6dof'])} | "
             f"{g(r['max_limit_violation_box'])} / {g(r['max_limit_violation'])} | "
             f"{g(r['cpu_ms_per_step'])} | {mpc} |"
         )
@@ -326,8 +357,9 @@ def run(out_dir, manoeuvres=MANOEUVRES, governors=None, quiet: bool = False) -> 
     products = ("summary.json", "summary.md", "pareto.png", "thesis_20s_reference.png")
     with atomic_output_dir(out_dir, products=products) as tmp:  # checked before the runs
         rows = []
+        labels = governors + tuple(v for v, (k, _) in VARIANTS.items() if k in governors)
         for name in manoeuvres:
-            for kind in governors:
+            for kind in labels:
                 rows.append(run_one(kind, name))
                 if not quiet:
                     r = rows[-1]

@@ -17,7 +17,12 @@ def test_study_on_the_thesis_run_writes_products_and_checks_the_goal(tmp_path):
     for name in ("summary.json", "summary.md", "pareto.png", "thesis_20s_reference.png"):
         assert (out / name).stat().st_size > 1000, name
     saved = json.loads((out / "summary.json").read_text())
-    assert {r["governor"] for r in saved["runs"]} == set(study.GOVERNOR_KINDS)
+    assert {r["governor"] for r in saved["runs"]} == set(study.GOVERNOR_KINDS) | set(
+        study.VARIANTS
+    )
+    assert all(r["window_s"] == [0.5, 20.0] for r in saved["runs"])  # command end + settling
+    blind = next(r for r in saved["runs"] if r["governor"] == "mpc_no_preview")
+    assert blind["J_ref"] > next(r for r in saved["runs"] if r["governor"] == "mpc")["J_ref"]
     goal = summary["goal"]
     assert not goal["thesis"]["completes_by_16s"]  # the thesis controller never turns in time
     assert goal["mpc"]["completes_by_16s"] and goal["mpc"]["within_limits"]

@@ -70,6 +70,10 @@ class GovernorSettings:
     """MPC: weight on the change of acceleration between intervals [s^3/m^2]."""
     solver: str = "daqp"
     """MPC: CasADi conic plugin for the plan QP."""
+    preview: bool = True
+    """MPC: the plan tracks the commanded trajectory ahead of time (True), or, without
+    preview, the present command xi^r(t), dxi^r(t), ddxi^r(t) extrapolated at its
+    present acceleration over the horizon (it does not know the coming segments)."""
 
     def __post_init__(self) -> None:
         if self.solver not in QP_SOLVERS:
@@ -77,10 +81,14 @@ class GovernorSettings:
                 f"GovernorSettings.solver = {self.solver!r}: choose one of "
                 + ", ".join(QP_SOLVERS)
             )
+        if not isinstance(self.preview, bool):
+            raise ValueError(f"GovernorSettings.preview = {self.preview!r}: give True or False")
         _check_rules(self, names=_SETTINGS_NUMBERS)
 
 
-_SETTINGS_NUMBERS = tuple(f.name for f in fields(GovernorSettings) if f.name != "solver")
+_SETTINGS_NUMBERS = tuple(
+    f.name for f in fields(GovernorSettings) if f.name not in ("solver", "preview")
+)
 MAX_HORIZON = 200
 """Most intervals an MPC plan may have (8 by default): a bound before anything is built."""
 

@@ -119,8 +119,14 @@ def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet=())
     xs, vs = nodes(plan)
     cost = 0
     prev = None
+    now = trajectory_fcn(t1)
     for j in range(n + 1):
-        ref_xi, ref_v, ref_a = trajectory_fcn(t1 + j * dt)
+        if settings.preview:  # the commanded trajectory, ahead of time
+            ref_xi, ref_v, ref_a = trajectory_fcn(t1 + j * dt)
+        else:  # no preview: the present command, extrapolated at its present acceleration
+            tau = j * dt
+            ref_xi = now[0] + tau * now[1] + tau**2 / 2 * now[2]
+            ref_v, ref_a = now[1] + tau * now[2], now[2]
         ex, ev = xs[j] - ref_xi, vs[j] - ref_v
         cost += settings.weight_position * ca.sumsqr(
             ex[0:3]
@@ -228,7 +234,8 @@ def mpc_governor(
 
     Every ``replan_every`` ticks it solves a QP over ``horizon`` intervals of
     ``interval`` s: track the commanded trajectory (previewed: it evaluates
-    ``trajectory`` ahead of time) subject to the limits (3.61)-(3.66) at both
+    ``trajectory`` ahead of time; with ``settings.preview=False`` only the present
+    command, extrapolated at its present acceleration) subject to the limits (3.61)-(3.66) at both
     extreme points (4.10)-(4.11), linearised about the previous plan. Between
     solves it plays the plan's first acceleration; its outputs are the
     governed xi^r, dxi^r, ddxi^r, continuous and piecewise quadratic in time.
