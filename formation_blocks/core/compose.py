@@ -254,6 +254,20 @@ with one cse, which is faster for them (the engine expands their step to SX too,
 ``engine.SX_TICK_STATES``)."""
 
 
+class _Symbols(NamedTuple):
+    """The composed model's symbols and the blocks' offsets into them."""
+
+    t: ca.MX
+    x: ca.MX
+    u: ca.MX
+    p: ca.MX
+    x_off: np.ndarray
+    p_off: np.ndarray
+    out_off: np.ndarray
+    blocks: list
+    name: str
+
+
 class _Multiplied:
     """Wiring as sparse matrix products, accumulated into one output vector.
 
@@ -261,9 +275,47 @@ class _Multiplied:
     general form, for gains and summed inputs.
     """
 
-    def __init__(self, connect, input_map, u, nout: int):
-        self.connect, self.input_map, self.u = connect, input_map, u
+    def __init__(self, sym: _Symbols, connect, input_map, nout: int):
+        self.sym, self.connect, self.input_map, self.u = sym, connect, input_map, sym.u
         self.y = ca.MX(nout, 1)
+
+    def states(self, a: int, b: int) -> ca.MX:
+        """Blocks a..b-1's states: a slice of the one x, one column per block."""
+        s = self.sym
+        return ca.reshape(s.x[int(s.x_off[a]) : int(s.x_off[b])], s.blocks[a].nstates, b - a)
+
+    def params(self, a: int, b: int) -> ca.MX:
+        """Blocks a..b-1's parameter vectors: a slice of the one p."""
+        s = self.sym
+        return ca.reshape(s.p[int(s.p_off[a]) : int(s.p_off[b])], s.blocks[a].nparams, b - a)
+
+    def kernel_outputs(self, a: int, b: int, us, local):
+        """A swarm-wide block's own kernel: only where the wiring is by gathers."""
+        return None
+
+    def rate(self, value: ca.MX) -> ca.MX:
+        return ca.reshape(value, -1, 1)
+
+    def functions(self, rates: list, x_next: ca.MX, y_ext: ca.MX, compiled: bool):
+        """``(update, output, update_output, x_next, None)`` of (t, x, u, p).
+
+        A compiled model is expanded to SX once, with one cse for both functions:
+        the QP and the links are shared.
+        """
+        s = self.sym
+        args, names = [s.t, s.x, s.u, s.p], ["t", "x", "u", "p"]
+        dx = ca.vertcat(*rates) if rates else ca.MX(0, 1)
+        both = ca.Function(f"{s.name}_update_output", args, [dx, y_ext], names, ["dx", "y"])
+        parts = _expanded(both) if compiled else None
+        if parts is not None:
+            sx_args, (dx_sx, y_sx) = parts
+            both = ca.Function(both.name(), sx_args, [dx_sx, y_sx], names, ["dx", "y"])
+            update = ca.Function(f"{s.name}_update", sx_args, [dx_sx], names, ["y"])
+            output = ca.Function(f"{s.name}_output", sx_args, [y_sx], names, ["y"])
+        else:
+            update = ca.Function(f"{s.name}_update", args, [dx], names, ["y"])
+            output = ca.Function(f"{s.name}_output", args, [y_ext], names, ["y"])
+        return update, output, both, x_next, None
 
     def inputs(self, rows: list[np.ndarray], final: bool = False) -> list[ca.MX]:
         if final:  # every input of the model, then sliced per run
@@ -300,11 +352,103 @@ class _Gathered:
     the products (a copy of one signal), with no scalar instruction per element.
     """
 
-    def __init__(self, source: np.ndarray, u, nout: int):
-        self.source, self.u, self.nout = source, u, nout
+    def __init__(self, sym: _Symbols, source: np.ndarray, nout: int, dyn_runs):
+        self.sym, self.source, self.u, self.nout = sym, source, sym.u, nout
         self.pieces: list[ca.MX] = []
         self.position = np.full(nout, -1, dtype=np.int64)  # where each output is in pieces
         self.filled = 0
+        blocks = sym.blocks
+        self.slices: dict[tuple[int, int], ca.MX] = {}  # each run's parameters, an input
+        self.state_of: dict[tuple[int, int], ca.MX] = {}
+        # all continuous: each run's states an input too, each run's rates an output (no
+        # slice of x, no concatenation of dx/dt per evaluation; the engine's step keeps them
+        # apart). A run without a rate keeps the one x: x + h * (a structural zero) must stay
+        # the sum it is in the whole-vector step (-0 + 0 = +0).
+        self.by_run = all(blocks[a].update_p is not None for a, _ in dyn_runs)
+        self.runs_x = {run: ca.MX.sym(f"x_{run[0]}_{run[1]}", blocks[run[0]].nstates,
+                                      run[1] - run[0])
+                       for run in dyn_runs} if self.by_run else {}  # fmt: skip
+
+    def states(self, a: int, b: int) -> ca.MX:
+        """Blocks a..b-1's states: their run's own input (one copy per evaluation)."""
+        s = self.sym
+        if (a, b) not in self.state_of:  # one copy per evaluation, read by every level
+            if not s.blocks[a].nstates or not self.by_run:
+                self.state_of[a, b] = ca.reshape(s.x[int(s.x_off[a]) : int(s.x_off[b])],
+                                                 s.blocks[a].nstates, b - a)  # fmt: skip
+            else:  # part of one run of identical blocks (identical blocks have equal sizes)
+                (c, e), sym = next(
+                    (r, m) for r, m in self.runs_x.items() if r[0] <= a and b <= r[1]
+                )
+                self.state_of[a, b] = sym if (c, e) == (a, b) else sym[:, a - c : b - c]
+        return self.state_of[a, b]
+
+    def params(self, a: int, b: int) -> ca.MX:
+        """Blocks a..b-1's parameters: one input per run (a contiguous slice of p)."""
+        if (a, b) not in self.slices:
+            self.slices[a, b] = ca.MX.sym(f"p_{a}_{b}", self.sym.blocks[a].nparams, b - a)
+        return self.slices[a, b]
+
+    def kernel_outputs(self, a: int, b: int, us, local):
+        """A swarm-wide block's kernel writing its outputs as they are read, or None."""
+        blk = self.sym.blocks[a]
+        if b - a != 1 or blk.kernel is None or len(local) != blk.noutputs:
+            return None
+        out_off = self.sym.out_off
+        order = _reader_order(self.source, int(out_off[a]), int(out_off[a + 1]))
+        kernel = blk.kernel(order)
+        if kernel is None:
+            return None
+        return kernel(self.sym.t, self.states(a, b), us, self.params(a, b)), tuple(order.tolist())
+
+    def rate(self, value: ca.MX) -> ca.MX:
+        return value if self.by_run else ca.reshape(value, -1, 1)
+
+    def functions(self, rates: list, x_next: ca.MX, y_ext: ca.MX, compiled: bool):
+        """``(update, output, update_output, x_next, split)``: functions of the slices.
+
+        The same functions of (t, x, u, p) call those of the slices (:class:`Split`),
+        which the engine calls directly; no SX expansion (the MX graph of
+        whole-vector operations is what the compiled kernels read).
+        """
+        s = self.sym
+        t, x, u, p, name = s.t, s.x, s.u, s.p, s.name
+        args, names = [t, x, u, p], ["t", "x", "u", "p"]
+        by_run, runs_x = self.by_run, self.runs_x
+        dx = ca.vertcat(*[ca.reshape(d, -1, 1) for d in rates]) if rates else ca.MX(0, 1)
+        ranges = tuple((int(s.p_off[a]), int(sym.shape[0]), int(sym.shape[1]))
+                       for (a, _), sym in self.slices.items())  # fmt: skip
+        x_ranges = tuple((int(s.x_off[a]), int(sym.shape[0]), int(sym.shape[1]))
+                         for (a, _), sym in runs_x.items())  # fmt: skip
+        syms = list(self.slices.values())
+        x_in = list(runs_x.values()) if by_run else [x]
+        inner = [t, *x_in, u, *syms]
+        if by_run:  # the rates of each run, as the states come: (rows x blocks) each
+            update_split = ca.Function(f"{name}_update_split", inner, rates)
+            both_split = ca.Function(f"{name}_update_output_split", inner, [*rates, y_ext])
+        else:
+            update_split = ca.Function(f"{name}_update_split", inner, [dx])
+            both_split = ca.Function(f"{name}_update_output_split", inner, [dx, y_ext])
+        pieces = [ca.reshape(p[s0 : s0 + r * c], r, c) for s0, r, c in ranges]
+        x_pieces = (
+            [ca.reshape(x[s0 : s0 + r * c], r, c) for s0, r, c in x_ranges] if by_run else [x]
+        )
+        outer = [t, *x_pieces, u, *pieces]
+
+        def whole(outs):  # the split rates as one dx/dt
+            return ca.vertcat(*[ca.reshape(d, -1, 1) for d in outs]) if by_run else outs[0]
+
+        output_split = ca.Function(f"{name}_output_split", inner, [y_ext])
+        x_next = ca.Function(f"{name}_step_split", inner, [x_next])(*outer)
+        split = Split(x_ranges if by_run else None, ranges, update_split, both_split)
+        both_out = both_split.call(outer)
+        both = ca.Function(f"{name}_update_output", args, [whole(both_out[:-1]), both_out[-1]],
+                           names, ["dx", "y"])  # fmt: skip
+        update = ca.Function(f"{name}_update", args, [whole(update_split.call(outer))], names,
+                             ["y"])  # fmt: skip
+        output = ca.Function(f"{name}_output", args, [output_split(*outer)], names,
+                             ["y"])  # fmt: skip
+        return update, output, both, x_next, split
 
     def _take(self, index: np.ndarray) -> ca.MX:
         """The signals ``index`` (into ``[y; u; 0]``) as one column.
@@ -465,39 +609,14 @@ def compose(
     owner = np.repeat(np.arange(len(blocks)), np.diff(out_off))  # block of each output
     wide = int(x_off[-1]) > GATHER_STATES
     source = _sources(connect, input_map, nout) if simd and gather and wide else None
-    slices: dict[tuple[int, int], ca.MX] = {}  # gathered: each run's parameters, an input
-    state_of: dict[tuple[int, int], ca.MX] = {}
     dynamic = [k for k in range(len(blocks)) if blocks[k].nstates]
     dyn_runs = _runs(dynamic, blocks)
-    # gathered and all continuous: each run's states an input too, each run's rates an output
-    # (no slice of x, no concatenation of dx/dt per evaluation; the engine's step keeps them
-    # apart). A run without a rate keeps the one x: x + h * (a structural zero) must stay
-    # the sum it is in the whole-vector step (-0 + 0 = +0).
-    by_run = source is not None and all(blocks[a].update_p is not None for a, _ in dyn_runs)
-    runs_x = {run: ca.MX.sym(f"x_{run[0]}_{run[1]}", blocks[run[0]].nstates, run[1] - run[0])
-              for run in dyn_runs} if by_run else {}  # fmt: skip
-
-    def states(a, b):
-        if source is None:
-            return ca.reshape(x[int(x_off[a]) : int(x_off[b])], blocks[a].nstates, b - a)
-        if (a, b) not in state_of:  # one copy per evaluation, read by every level
-            if not blocks[a].nstates or not by_run:
-                state_of[a, b] = ca.reshape(x[int(x_off[a]) : int(x_off[b])],
-                                            blocks[a].nstates, b - a)  # fmt: skip
-            else:  # part of one run of identical blocks (identical blocks have equal sizes)
-                (c, e), sym = next(((r, m) for r, m in runs_x.items() if r[0] <= a and b <= r[1]))
-                state_of[a, b] = sym if (c, e) == (a, b) else sym[:, a - c : b - c]
-        return state_of[a, b]
-
-    def params(a, b):  # the leaves' vectors one after the other: a contiguous slice per run
-        if source is None:
-            return ca.reshape(p[int(p_off[a]) : int(p_off[b])], blocks[a].nparams, b - a)
-        if (a, b) not in slices:
-            slices[a, b] = ca.MX.sym(f"p_{a}_{b}", blocks[a].nparams, b - a)
-        return slices[a, b]
-
+    sym = _Symbols(t, x, u, p, x_off, p_off, out_off, blocks, name)
+    # one strategy: products of the one x and p (any wiring), or gathers of per-run slices
     wires = (
-        _Multiplied(connect, input_map, u, nout) if source is None else _Gathered(source, u, nout)
+        _Multiplied(sym, connect, input_map, nout)
+        if source is None
+        else _Gathered(sym, source, nout, dyn_runs)
     )
     for level in range(int(depth.max()) + 1 if nout else 0):
         hit = np.flatnonzero(depth == level)
@@ -513,97 +632,39 @@ def compose(
         ]
         inputs = wires.inputs([np.arange(in_off[a], in_off[b]) for a, b in runs])
         for (a, b), us in zip(runs, inputs):
-            blk, count = blocks[a], b - a
-            us = ca.reshape(us, blk.ninputs, count)
+            us = ca.reshape(us, blocks[a].ninputs, b - a)
             local = pattern[a]
-            ys = None
-            if (
-                source is not None
-                and count == 1
-                and blk.kernel is not None
-                and (len(local) == blk.noutputs)
-            ):  # a swarm-wide block: its kernel writes its outputs as they are read
-                order = _reader_order(source, int(out_off[a]), int(out_off[a + 1]))
-                kernel = blk.kernel(order)
-                if kernel is not None:
-                    ys = kernel(t, states(a, b), us, params(a, b))
-                    local = tuple(order.tolist())
-            if ys is None:
-                ys = _call(blocks, a, b, 1, t, states(a, b), us, params(a, b), rows=local,
-                           simd=simd)  # fmt: skip
+            own_kernel = wires.kernel_outputs(a, b, us, local)
+            if own_kernel is not None:
+                ys, local = own_kernel
+            else:
+                ys = _call(blocks, a, b, 1, t, wires.states(a, b), us, wires.params(a, b),
+                           rows=local, simd=simd)  # fmt: skip
             targets = (out_off[a:b, None] + np.asarray(local, dtype=int)[None, :]).reshape(-1)
             wires.add(targets, ca.reshape(ys, -1, 1))
 
     # state derivatives and sampled updates, with every input now known
     inputs = wires.inputs([np.arange(in_off[a], in_off[b]) for a, b in dyn_runs], final=True)
-    dx_pieces, next_pieces = [], []
+    rates, next_pieces = [], []
     for (a, b), us in zip(dyn_runs, inputs):
         blk, count = blocks[a], b - a
-        xs, ps = states(a, b), params(a, b)
+        xs, ps = wires.states(a, b), wires.params(a, b)
         us = ca.reshape(us, blk.ninputs, count)
         if blk.update_p is not None:
-            rate = _call(blocks, a, b, 0, t, xs, us, ps, simd=simd)
-            dx_pieces.append(ca.reshape(rate, -1, 1) if not by_run else rate)
+            rates.append(wires.rate(_call(blocks, a, b, 0, t, xs, us, ps, simd=simd)))
         else:
-            dx_pieces.append(ca.MX(blk.nstates * count, 1))
+            rates.append(ca.MX(blk.nstates * count, 1))
         if blk.step_p is not None:
             next_pieces.append(ca.reshape(_call(blocks, a, b, 2, t, xs, us, ps, simd=simd), -1, 1))
         else:
             next_pieces.append(ca.reshape(xs, -1, 1))
-    rates = dx_pieces
-    if by_run:
-        dx_pieces = [ca.reshape(d, -1, 1) for d in dx_pieces]
-    dx = ca.vertcat(*dx_pieces) if dynamic else ca.MX(0, 1)
     x_next = ca.vertcat(*next_pieces) if dynamic else ca.MX(0, 1)
     y_ext = wires.external(output_map)
 
     compiled = all(b.compiled for b in blocks)
-    args, names = [t, x, u, p], ["t", "x", "u", "p"]
     has_continuous = any(blocks[k].update_p is not None for k in dynamic)
-    split = None
-    if source is not None:  # the same functions of the slices, and those of x and p
-        ranges = tuple((int(p_off[a]), int(sym.shape[0]), int(sym.shape[1]))
-                       for (a, _), sym in slices.items())  # fmt: skip
-        x_ranges = tuple((int(x_off[a]), int(sym.shape[0]), int(sym.shape[1]))
-                         for (a, _), sym in runs_x.items())  # fmt: skip
-        syms = list(slices.values())
-        x_in = list(runs_x.values()) if by_run else [x]
-        inner = [t, *x_in, u, *syms]
-        if by_run:  # the rates of each run, as the states come: (rows x blocks) each
-            update_split = ca.Function(f"{name}_update_split", inner, rates)
-            both_split = ca.Function(f"{name}_update_output_split", inner, [*rates, y_ext])
-        else:
-            update_split = ca.Function(f"{name}_update_split", inner, [dx])
-            both_split = ca.Function(f"{name}_update_output_split", inner, [dx, y_ext])
-        pieces = [ca.reshape(p[s : s + r * c], r, c) for s, r, c in ranges]
-        x_pieces = [ca.reshape(x[s : s + r * c], r, c) for s, r, c in x_ranges] if by_run else [x]
-        outer = [t, *x_pieces, u, *pieces]
-
-        def whole(outs):  # the split rates as one dx/dt
-            return ca.vertcat(*[ca.reshape(d, -1, 1) for d in outs]) if by_run else outs[0]
-
-        output_split = ca.Function(f"{name}_output_split", inner, [y_ext])
-        x_next = ca.Function(f"{name}_step_split", inner, [x_next])(*outer)
-        split = Split(x_ranges if by_run else None, ranges, update_split, both_split)
-        both_out = both_split.call(outer)
-        both = ca.Function(f"{name}_update_output", args, [whole(both_out[:-1]), both_out[-1]],
-                           names, ["dx", "y"])  # fmt: skip
-        update = ca.Function(f"{name}_update", args, [whole(update_split.call(outer))], names,
-                             ["y"])  # fmt: skip
-        output = ca.Function(f"{name}_output", args, [output_split(*outer)], names,
-                             ["y"])  # fmt: skip
-    else:
-        both = ca.Function(f"{name}_update_output", args, [dx, y_ext], names, ["dx", "y"])
-    # one expansion and one cse for both: the QP and the links are shared
-    parts = _expanded(both) if compiled and source is None else None
-    if parts is not None:
-        sx_args, (dx_sx, y_sx) = parts
-        both = ca.Function(both.name(), sx_args, [dx_sx, y_sx], names, ["dx", "y"])
-        update = ca.Function(f"{name}_update", sx_args, [dx_sx], names, ["y"])
-        output = ca.Function(f"{name}_output", sx_args, [y_sx], names, ["y"])
-    elif source is None:
-        update = ca.Function(f"{name}_update", args, [dx], names, ["y"])
-        output = ca.Function(f"{name}_output", args, [y_ext], names, ["y"])
+    update, output, both, x_next, split = wires.functions(rates, x_next, y_ext, compiled)
+    args, names = [t, x, u, p], ["t", "x", "u", "p"]
     step = ca.Function(f"{name}_step", args, [x_next], names, ["y"]) if dts else None
     if compiled and step is not None:
         step = _try_expand(step)
