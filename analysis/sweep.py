@@ -9,8 +9,11 @@ then draws from the store
     side when ``correction.enabled`` is an axis;
 ``figures/sensitivity_<axis>.png``
     the median J_total against the axis value (interquartile band), per
-    correction setting, and, when the correction is an axis, the paired ratio
-    J_total(with) / J_total(without) of the same condition;
+    correction setting, as the difference from that setting's mean in per cent
+    of the mean (the axis spans at least +-5 %, so a spread of 0.6 % shows as
+    the flat line it is; the title states the spread), and, when the
+    correction is an axis, the paired ratio J_total(with) / J_total(without) of
+    the same condition;
 
 and writes ``DIR/summary.md`` (runs, failures, axes, metric ranges, the ERRATA
 conventions the runs used and the axes that change them, the paired
@@ -404,6 +407,11 @@ def _metric_label(metric: str, markdown: bool = False) -> str:
     return text.replace("|", "\\|") if markdown else text
 
 
+MIN_RELATIVE_RANGE = 5.0
+"""Smallest half-height of a sensitivity plot's axis [% of the mean]: a spread of a few
+tenths of a per cent stays a flat line instead of filling the plot as a trend."""
+
+
 def _log_scale(ax, values) -> None:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v) & (v > 0)]
@@ -476,6 +484,7 @@ def write_figures(ds, table, fig_dir) -> list[str]:
         x = np.arange(len(labels), dtype=float)
         ax = axs[0, 0]
         flags = (True, False) if paired else (None,)
+        spreads = []
         for flag in flags:
             sel = (
                 np.ones(len(ok), bool)
@@ -490,17 +499,23 @@ def write_figures(ds, table, fig_dir) -> list[str]:
                     for m in masks
                 ]
             )
+            mean = float(np.nanmean(ok["J_total"][sel].astype(float)))
+            rel = 100.0 * (q / mean - 1.0)  # [%] of this setting's mean
+            spreads.append(np.nanmax(rel[:, 1]) - np.nanmin(rel[:, 1]))
             color = colors.get(flag, "tab:blue")
             label = {True: "with correction", False: "without", None: "all runs"}[flag]
-            ax.plot(x, q[:, 1], "o-", color=color, label=f"{label}: median")
-            ax.fill_between(x, q[:, 0], q[:, 2], color=color, alpha=0.2, label=f"{label}: IQR")
+            ax.plot(x, rel[:, 1], "o-", color=color,
+                    label=f"{label}: median (mean {mean:.4g} m s)")  # fmt: skip
+            ax.fill_between(x, rel[:, 0], rel[:, 2], color=color, alpha=0.2, label=f"{label}: IQR")
+        ax.axhline(0.0, color="k", lw=0.8)
+        low, high = ax.get_ylim()  # at least +-MIN_RELATIVE_RANGE: a 0.6 % change looks flat
+        ax.set_ylim(min(low, -MIN_RELATIVE_RANGE), max(high, MIN_RELATIVE_RANGE))
         ax.set_xticks(x, labels, fontsize=8, **_tick_style(labels))
         ax.set_xlabel(axis)
-        ax.set_ylabel(_metric_label("J_total"))
-        _log_scale(ax, ok["J_total"])
+        ax.set_ylabel("J_total - its mean [% of the mean]")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        ax.set_title(f"J_total against {axis}")
+        ax.set_title(f"J_total against {axis}: the medians span {max(spreads):.2g} % of the mean")
         if pairs_here:
             ax = axs[0, 1]
             plabels, pmasks = _groups(pairs, axis, random_axes)
