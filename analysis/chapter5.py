@@ -77,6 +77,7 @@ from formation_blocks.run import (
     check_duration,
     run_formation,
 )
+from formation_blocks.viz.style import slide_style
 
 from . import InputError, atomic_output_dir, jsonable, raise_if_signalled, write_json
 from . import figures as fig
@@ -311,7 +312,9 @@ def thesis_runs(
 # --------------------------------------------------------------------------- hover study
 
 
-def _hover_products(params, gains, scratch=None) -> tuple[dict, dict[str, bytes], float]:
+def _hover_products(
+    params, gains, scratch=None, slides: bool = False
+) -> tuple[dict, dict[str, bytes], float]:
     """Run :func:`analysis.hover.run` in a private scratch folder; return summary and files.
 
     ``scratch`` is a folder made (and removed) by the caller: a worker that is
@@ -326,7 +329,7 @@ def _hover_products(params, gains, scratch=None) -> tuple[dict, dict[str, bytes]
                 tempfile.TemporaryDirectory(prefix="formation-blocks-hover-")
             )
         folder = Path(scratch) / "hover"
-        summary = hover.run(folder, params=params, gains=gains, quiet=True)
+        summary = hover.run(folder, params=params, gains=gains, quiet=True, slides=slides)
         files = {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
     return summary, files, time.perf_counter() - start
 
@@ -355,8 +358,9 @@ class _HoverJob:
     :meth:`cancel` stops it at once.
     """
 
-    def __init__(self, params, gains, parallel: bool):
+    def __init__(self, params, gains, parallel: bool, slides: bool = False):
         self._args = (params, gains)
+        self._slides = slides
         self._process = None
         if parallel:
             from . import start_worker
@@ -366,7 +370,7 @@ class _HoverJob:
             self._conn, child = ctx.Pipe(duplex=False)
             self._process = ctx.Process(
                 target=_call_into_pipe,
-                args=(child, _hover_products, (*self._args, self._scratch), os.getpid()),
+                args=(child, _hover_products, (*self._args, self._scratch, slides), os.getpid()),
                 name="formation-blocks hover study",
                 daemon=True,
             )
@@ -380,7 +384,7 @@ class _HoverJob:
 
     def result(self) -> tuple[dict, dict[str, bytes], float]:
         if self._process is None:
-            return _hover_products(*self._args)
+            return _hover_products(*self._args, slides=self._slides)
         try:
             ok, value = self._conn.recv()
         except EOFError:
@@ -436,7 +440,10 @@ def _title(number: str, detail: str = "") -> str:
 
 
 def write_figures(
-    runs: Chapter5Runs, out: Path, step: Callable[[str], None] | None = None
+    runs: Chapter5Runs,
+    out: Path,
+    step: Callable[[str], None] | None = None,
+    slides: bool = False,
 ) -> dict:
     """Write Figures 5.4-5.20 into ``out``; return the numbers the figures show.
 
@@ -447,6 +454,9 @@ def write_figures(
         Folder to write into.
     step : callable, optional
         ``step(label)`` after each figure.
+    slides : bool, optional
+        Figures for slides: drawn in ``fb.slide_style`` type and written 16:9
+        at 200 dpi (:func:`formation_blocks.viz.style.as_slide`).
 
     Returns
     -------
@@ -454,14 +464,18 @@ def write_figures(
         ``snapshots`` (per run: time and position error of each panel of
         Figures 5.9 and 5.12), ``zeta`` (Figure 5.8 errors).
     """
-    step = step or (lambda label: None)
+    with slide_style() if slides else contextlib.nullcontext():
+        return _write_figures(runs, out, step or (lambda label: None), slides)
+
+
+def _write_figures(runs: Chapter5Runs, out: Path, step, slides: bool) -> dict:
     ideal_on, ideal_off, net = runs.with_correction, runs.without_correction, runs.networked
     graph = ideal_off.diagram.info["graph"]
     duration = float(ideal_off.response.time[-1])
     stats: dict = {"snapshots": {}}
 
     def save(number: str, figure) -> None:
-        fig.save_figure(figure, out / _FIGURE[number].filename)
+        fig.save_figure(figure, out / _FIGURE[number].filename, slide=slides)
         step(f"Figure {number}")
 
     save("5.4", fig.graph_figure(graph))
@@ -1015,6 +1029,7 @@ def run_chapter5(
     dt: float | None = None,
     output_step: float = OUTPUT_STEP,
     parallel: bool | None = None,
+    slides: bool = False,
     **overrides,
 ) -> dict:
     """Run Chapter 5 and write Figures 5.1-5.20, ``summary.json`` and ``summary.md``.
@@ -1036,6 +1051,9 @@ def run_chapter5(
     parallel : bool, optional
         Run the hover study in a worker process while the formation runs; by
         default when the machine has more than one CPU.
+    slides : bool, optional
+        Figures for slides: 16:9 at 200 dpi in slide type (``--slides``),
+        instead of the print figures at 120 dpi.
     **overrides
         Formation options for every run (see :func:`thesis_runs`); ``quad_params``
         and ``gains`` also go to the hover study.
@@ -1072,7 +1090,9 @@ def run_chapter5(
     start = time.perf_counter()
     try:
         with atomic_output_dir(out_dir) as tmp:
-            hover_job = _HoverJob(overrides.get("quad_params"), overrides.get("gains"), parallel)
+            hover_job = _HoverJob(
+                overrides.get("quad_params"), overrides.get("gains"), parallel, slides
+            )
             try:
                 runs = thesis_runs(
                     duration,
@@ -1082,7 +1102,7 @@ def run_chapter5(
                     **overrides,
                 )
                 t0 = time.perf_counter()
-                stats = write_figures(runs, tmp, step)
+                stats = write_figures(runs, tmp, step, slides)
                 t_figures = time.perf_counter() - t0
                 t0 = time.perf_counter()
                 hover_summary, hover_files, t_hover = hover_job.result()
@@ -1138,6 +1158,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--duration", type=_duration_arg, default=THESIS_DURATION, metavar="S",
         help=f"simulated time in s (default {THESIS_DURATION:g}, the thesis t_sim)",
     )  # fmt: skip
+    parser.add_argument(
+        "--slides", action="store_true",
+        help="figures for slides: 16:9 at 200 dpi, large type (default: print, 120 dpi)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="do not print the table")
 
 
@@ -1167,7 +1191,9 @@ def main(argv: Sequence[str] | argparse.Namespace | None = None) -> int:
         add_arguments(parser)
         args = parser.parse_args(argv)
     try:
-        summary = run_chapter5(args.out, duration=args.duration)
+        summary = run_chapter5(
+            args.out, duration=args.duration, slides=getattr(args, "slides", False)
+        )
     except InputError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2

@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 
+import matplotlib as mpl
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -35,6 +36,7 @@ from formation_blocks.metrics import (
     vehicle_count,
 )
 from formation_blocks.viz.animation import vehicle_colors
+from formation_blocks.viz.style import SLIDE_DPI, as_slide
 
 __all__ = [
     "plain_text",
@@ -84,8 +86,13 @@ def plain_text(text) -> str:
     return str(text).replace("$", r"\$")
 
 
-def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = DPI) -> None:
-    """Write ``fig`` as a PNG at ``dpi``."""
+def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = DPI, slide: bool = False) -> None:
+    """Write ``fig`` as a PNG at ``dpi``; ``slide``: 16:9 at 200 dpi (``as_slide``)."""
+    if slide:
+        as_slide(fig)
+        with mpl.rc_context({"savefig.bbox": "standard"}):  # the exact 16:9 canvas
+            fig.savefig(path, dpi=SLIDE_DPI)
+        return
     fig.savefig(path, dpi=dpi)
 
 

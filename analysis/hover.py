@@ -29,6 +29,7 @@ Chapter 5 study); :func:`run` also writes ``fig5_01.png``, ``fig5_02.png``,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 from dataclasses import asdict, dataclass, field
@@ -43,6 +44,7 @@ from formation_blocks.core.conventions import conventions_summary, summary_entry
 from formation_blocks.core.linearization import linearize, loop_coupling, loop_poles
 
 from . import InputError, atomic_output_dir, jsonable, write_json
+from .figures import save_figure
 
 __all__ = [
     "LOOPS",
@@ -840,6 +842,7 @@ def run(
     params: fb.QuadrotorParams | None = None,
     gains: fb.VehicleGains | None = None,
     quiet: bool = False,
+    slides: bool = False,
 ) -> dict:
     """Run the hover study and write its products into ``out_dir``.
 
@@ -857,6 +860,8 @@ def run(
         Table 5.2 by default.
     quiet : bool, optional
         Do not print the table.
+    slides : bool, optional
+        Figures for slides: 16:9 at 200 dpi, in ``fb.slide_style`` type.
 
     Returns
     -------
@@ -869,9 +874,12 @@ def run(
         study = hover_study(params, gains, step)
         summary = hover_summary(study=study)
         p = study.hover.params
-        for comparison in study.steps.values():
-            _step_figure(comparison, p).savefig(tmp / comparison.axis.filename, dpi=120)
-        _limits_figure(p, study.manoeuvres).savefig(tmp / "accel_limits.png", dpi=120)
+        with fb.slide_style() if slides else contextlib.nullcontext():
+            for comparison in study.steps.values():
+                save_figure(_step_figure(comparison, p), tmp / comparison.axis.filename,
+                            dpi=120, slide=slides)  # fmt: skip
+            save_figure(_limits_figure(p, study.manoeuvres), tmp / "accel_limits.png",
+                        dpi=120, slide=slides)  # fmt: skip
         write_json(tmp / "summary.json", summary)
     if not quiet:
         print(format_summary(summary))

@@ -20,8 +20,11 @@ Examples
 >>> anim = animate_formation(run.response, max_frames=5)
 >>> html = to_html(anim)
 
-Run ``python -m formation_blocks.viz.animation [out.gif]`` to redraw the
-documentation's ``docs/_static/formation.gif`` (12-s thesis run, correction on).
+Run ``python -m formation_blocks.viz.animation [FOLDER]`` to redraw the
+documentation's animations (:func:`thesis_animations`): the 12-s thesis run
+with correction, ``docs/_static/formation.gif``, and without it,
+``docs/_static/formation_no_correction.gif``, side by side on the site; with
+an ``.mp4`` of each where ffmpeg is installed.
 """
 
 from __future__ import annotations
@@ -38,12 +41,15 @@ from matplotlib.lines import Line2D
 
 from formation_blocks.core.rotations import rotation_matrix
 from formation_blocks.metrics import signal, vehicle_count
+from formation_blocks.run import THESIS_DURATION, run_formation
 
 __all__ = [
     "animate_formation",
     "formation_frames",
     "save_animation",
     "save_frames",
+    "thesis_animations",
+    "THESIS_ANIMATIONS",
     "to_html",
     "vehicle_colors",
 ]
@@ -522,10 +528,57 @@ def to_html(
     return re.sub(r'<i class="fa (fa-[\w -]+?)"></i>', _inline_icon, html)
 
 
-if __name__ == "__main__":  # pragma: no cover
-    from formation_blocks.run import run_formation
+THESIS_ANIMATIONS = {True: "formation", False: "formation_no_correction"}
+"""File stems of the thesis run's animations, by ``correction``."""
 
-    out = Path(_sys.argv[1] if len(_sys.argv) > 1 else "docs/_static/formation.gif")
-    run = run_formation(correction=True)
-    animation = animate_formation(run.response, filename=out)
-    print(out, f"{out.stat().st_size / 1e6:.2f} MB")
+
+def thesis_animations(
+    out_dir="docs/_static", duration: float = THESIS_DURATION, mp4: bool | None = None
+) -> list[Path]:
+    """Animate the thesis run with and without correction: ``formation.gif`` and
+    ``formation_no_correction.gif`` (and ``.mp4`` of each with ffmpeg).
+
+    Parameters
+    ----------
+    out_dir : str or Path, optional
+        Folder to write into (created); the documentation's ``docs/_static``
+        by default.
+    duration : float, optional
+        Simulated time [s]; the thesis's 12 s by default.
+    mp4 : bool, optional
+        Also write ``.mp4`` files (matplotlib's ffmpeg writer). None (default):
+        when ffmpeg is installed. True without ffmpeg raises.
+
+    Returns
+    -------
+    list of Path
+        The files written: with correction first.
+
+    Raises
+    ------
+    RuntimeError
+        If ``mp4=True`` and matplotlib finds no ffmpeg.
+    """
+    have_ffmpeg = mpl_animation.writers.is_available("ffmpeg")
+    if mp4 and not have_ffmpeg:
+        raise RuntimeError(
+            "mp4=True but matplotlib finds no ffmpeg: install it (apt install ffmpeg, "
+            "conda install ffmpeg) or leave mp4 unset for the GIFs alone"
+        )
+    mp4 = have_ffmpeg if mp4 is None else mp4
+    out = Path(out_dir)
+    paths = []
+    for correction, stem in THESIS_ANIMATIONS.items():
+        run = run_formation(correction=correction, duration=duration)
+        label = "with" if correction else "without"
+        title = rf"Thesis run {label} correction: 6 quadrotors, frame $\xi^r_{{contr}}$"
+        anim = animate_formation(run.response, title=title)
+        paths.append(save_animation(anim, out / f"{stem}.gif"))
+        if mp4:
+            paths.append(save_animation(anim, out / f"{stem}.mp4"))
+    return paths
+
+
+if __name__ == "__main__":  # pragma: no cover
+    for path in thesis_animations(_sys.argv[1] if len(_sys.argv) > 1 else "docs/_static"):
+        print(path, f"{path.stat().st_size / 1e6:.2f} MB")
