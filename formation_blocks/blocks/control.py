@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Mapping
 from functools import lru_cache
+from types import MappingProxyType
 
 import casadi as ca
 import control as ct
@@ -66,7 +68,7 @@ _COMMANDS = {
     "theta_des": "position_controller.theta_des",
     "phi_des": "position_controller.phi_des",
 }
-VEHICLE_SIGNALS: dict[str, tuple[str, ...]] = {
+VEHICLE_SIGNALS: Mapping[str, tuple[str, ...]] = MappingProxyType({
     "f_t": (_COMMANDS["u1"],),  # the thrust command, u1 of (3.35)
     **{name: (src,) for name, src in _COMMANDS.items()},
     "u": tuple(_COMMANDS[f"u{k}"] for k in range(1, 5)),  # all four commands
@@ -76,7 +78,7 @@ VEHICLE_SIGNALS: dict[str, tuple[str, ...]] = {
     "attitude": tuple(f"quadrotor.{s}" for s in ("phi", "theta", "psi")),
     "velocity": tuple(f"quadrotor.{s}" for s in ("xdot", "ydot", "zdot")),
     "rates": tuple(f"quadrotor.{s}" for s in ("phidot", "thetadot", "psidot")),
-}
+})  # fmt: skip
 """The signals of Figure 3.4 that ``closed_loop_vehicle(insert=...)`` can put a block on.
 
 Each name stands for the controller or quadrotor outputs listed, in order
