@@ -20,7 +20,11 @@ who downloaded the site would) in headless Chromium through chromedriver
   ``mjx-merror``) and its fonts are loaded,
 * the console has no errors (a missing script or font is one),
 * the page made no request to any host (only ``file:``/``data:`` URLs),
-* the animation player's buttons show their icons (notebook 5).
+* the animation player's buttons show their icons (notebook 5),
+* at phone width (390 px), no code block, cell output or display formula runs
+  off the page: each fits, wraps, or scrolls inside a box that fits (the page
+  itself never scrolls sideways), and the wide matrix of the closed-loop
+  vehicle's page does scroll.
 
 It saves a screenshot of each page next to the site
 (``<out>/../screenshots/``). Where no browser is installed it says so and
@@ -49,6 +53,12 @@ KEY_PAGES = (
     "notebooks/05_chapter5_experiment.html",
     "solutions/02_graphs_and_consensus_solutions.html",  # skipped when the solutions are withheld
 )
+PHONE_PAGES = KEY_PAGES + (
+    "blocks/closed_loop_vehicle.html",  # a matrix twice the phone's width
+    "notebooks/06_build_your_own.html",  # long code lines and printed outputs
+)
+"""Pages checked at phone width (:data:`PHONE_WIDTH`)."""
+PHONE_WIDTH = 390  # [px] CSS width of a common phone
 PAGE_BUDGET_MB = 3.0  # the largest page allowed (notebook 5 was 4.96 MB with its animations)
 
 _EXTERNAL = re.compile(r"^\s*(?:[a-z][a-z0-9+.-]*:)?//", re.I)  # http://, https://, //host
@@ -174,6 +184,71 @@ if (typeof MathJax === "undefined" || !MathJax.startup) {
 """
 
 
+_PHONE_CHECK = """
+const done = arguments[arguments.length - 1];
+const check = () => {
+  const width = window.innerWidth;
+  const article = document.querySelector("article") || document.body;
+  const scroller = e => {  // the nearest box inside the article that scrolls sideways
+    for (let a = e; a && a !== article; a = a.parentElement) {
+      if (/(auto|scroll)/.test(getComputedStyle(a).overflowX)) return a;
+    }
+    return null;
+  };
+  const cut = [], scrolled = [];
+  for (const e of document.querySelectorAll("pre, mjx-container[display='true']")) {
+    const box = e.getBoundingClientRect();
+    if (box.width === 0) continue;
+    const wide = e.scrollWidth > e.clientWidth + 1 || box.right > width + 1;
+    if (!wide) continue;
+    const wraps = /pre-wrap|break-spaces/.test(getComputedStyle(e).whiteSpace);
+    const s = scroller(e);
+    const ok = wraps || (s && s.getBoundingClientRect().right <= width + 1
+                         && s.scrollWidth > s.clientWidth);
+    (ok ? scrolled : cut).push(e.tagName.toLowerCase() + ": "
+                                + (e.textContent || "").trim().slice(0, 40));
+  }
+  let page = document.scrollingElement.scrollWidth;  // or a container of the article
+  for (let a = article; a; a = a.parentElement) page = Math.max(page, a.scrollWidth);
+  done({width: width, page: page, cut: cut,
+        scrolled: scrolled.length,
+        wideMath: scrolled.filter(t => t.startsWith("mjx")).length});
+};
+if (typeof MathJax !== "undefined" && MathJax.startup) {
+  MathJax.startup.promise.then(check, check);
+} else {
+  setTimeout(check, 200);
+}
+"""
+
+
+def phone_check(site: Path, driver) -> list[str]:
+    """Problems of :data:`PHONE_PAGES` at :data:`PHONE_WIDTH`: content that runs off."""
+    problems = []
+    driver.set_window_size(PHONE_WIDTH, 844)
+    for page in PHONE_PAGES:
+        path = site / page
+        if not path.exists():
+            continue  # reported by the main check (solutions may be withheld)
+        driver.get(path.resolve().as_uri())
+        state = driver.execute_async_script(_PHONE_CHECK)
+        if state["width"] > PHONE_WIDTH + 20:
+            problems.append(f"{page}: the window is {state['width']} px, not a phone's")
+        if state["page"] > state["width"] + 1:
+            problems.append(
+                f"{page}: at {state['width']} px the page is {state['page']} px wide "
+                "(it scrolls sideways)"
+            )
+        problems += [f"{page}: at {state['width']} px cut off: {what}" for what in state["cut"]]
+        if page == "blocks/closed_loop_vehicle.html" and not state["wideMath"]:
+            problems.append(f"{page}: its wide matrix should scroll at {state['width']} px")
+        print(
+            f"  phone: {page}: {state['scrolled']} wide blocks scroll in their box, "
+            f"{len(state['cut'])} cut off"
+        )
+    return problems
+
+
 def find_browser():
     """(chromium, chromedriver) paths, or None with the reason."""
     chromium = next(
@@ -241,6 +316,7 @@ def browser_check(site: Path, shots: Path, chromium: str, driver_path: str) -> l
                     f"  browser: {page}: {state.get('containers', 0)} formulas typeset, "
                     f"{len(found)} problems, {seconds:.1f} s"
                 )
+            problems += phone_check(site, driver)
         finally:
             driver.quit()
     return problems

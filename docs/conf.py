@@ -188,6 +188,7 @@ def setup(app):
 html_theme = "furo"
 html_title = f"formation-blocks {release}"
 html_static_path = ["_static"]
+html_css_files = ["narrow.css"]  # wide code and formulas scroll in their box on a phone
 html_theme_options = {
     "source_edit_link": None,
     "navigation_with_keys": True,
