@@ -141,3 +141,12 @@ def test_thesis_animations_ship_both_runs(tmp_path, monkeypatch):
             gif.seek(gif.n_frames - 1)
             frames.append(gif.convert("RGB").tobytes())
     assert frames[0] != frames[1]  # two runs, not one file twice
+
+
+def test_a_block_diagram_draws_without_warnings_in_the_slide_style():
+    """It places its boxes by hand: the style's constrained layout must not touch it."""
+    with fb.slide_style(), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        figure = fb.block_diagram(fb.closed_loop_vehicle())
+        assert figure.get_layout_engine() is None
+        assert "<svg" in figure._repr_svg_()

@@ -461,14 +461,14 @@ def block_diagram(
     parts.append(_plural(len(wiring.connect), "internal connection"))
     subtitle = "; ".join(parts) if title else ""
     if ax is None:
-        fig = BlockDiagramFigure(figsize=(4, 3))
+        fig = BlockDiagramFigure(figsize=(4, 3), layout="none")  # placed by hand, any rcParams
         ax = fig.add_axes((0, 0, 1, 1))
         _draw(layout, ax, title, subtitle, legend)
         w, h = layout.extent
         fig.set_size_inches(w / 72, h / 72)
     else:
         fig = ax.figure
-        _draw(layout, Figure().add_subplot(), title, subtitle, legend)  # measure only
+        _draw(layout, Figure(layout="none").add_subplot(), title, subtitle, legend)  # measure
         w, h = layout.extent
         box = ax.get_position()
         fig_w, fig_h = fig.get_size_inches() * 72
