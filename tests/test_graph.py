@@ -280,7 +280,7 @@ def test_diameter_agrees_with_networkx(seed):
 
 
 def test_gnp_edges_are_a_fair_sample():
-    from formation_blocks.blocks.graph import _gnp_edges
+    from formation_blocks.blocks.random_graph import _gnp_edges
 
     n, p = 400, 0.05
     rows, cols = _gnp_edges(n, p, np.random.default_rng(3))
@@ -323,7 +323,7 @@ def test_spanning_tree_from_the_light_edges_is_the_whole_graphs(n, p, seed):
     import scipy.sparse as sp
     from scipy.sparse.csgraph import minimum_spanning_tree
 
-    from formation_blocks.blocks.graph import _gnp_edges, _minimum_spanning_tree
+    from formation_blocks.blocks.random_graph import _gnp_edges, _minimum_spanning_tree
 
     rng = np.random.default_rng(seed)
     rows, cols = _gnp_edges(n, p, rng)
@@ -344,7 +344,7 @@ def _full_procedure_tree(n, p, rng):
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 
-    from formation_blocks.blocks.graph import _gnp_edges
+    from formation_blocks.blocks.random_graph import _gnp_edges
 
     while True:
         rows, cols = _gnp_edges(n, p, rng)
@@ -368,10 +368,10 @@ def test_erdos_renyi_tree_is_the_full_procedures_tree_and_leaves_the_rng_alike(
     generator is rewound and the full path taken."""
     import scipy.sparse as sp
 
-    from formation_blocks.blocks import graph as graph_module
+    from formation_blocks.blocks import random_graph
 
     if not shortcut:
-        monkeypatch.setattr(graph_module, "_light_threshold", lambda n, p: 0.5 / max(n, 2))
+        monkeypatch.setattr(random_graph, "_light_threshold", lambda n, p: 0.5 / max(n, 2))
 
     ours, theirs = np.random.default_rng(seed), np.random.default_rng(seed)
     graph = CommunicationGraph.erdos_renyi_tree(n, p=p, rng=ours)
