@@ -103,48 +103,79 @@ VECTOR_TEXT = {"svg.fonttype": "none", "pdf.fonttype": 42, "ps.fonttype": 42}
 """rcParams for vector output with real text: SVG ``<text>`` elements, embedded TrueType."""
 
 
+def _Y(y: float) -> float:  # the layout is y-down
+    return -y
+
+
 def _draw(
     layout: _Layout, ax: Axes, title: str, subtitle: str, legend: bool, scale: float = 1.0
 ) -> None:
-    """Draw ``layout`` into ``ax``; ``scale`` multiplies font sizes and line widths."""
+    """Draw ``layout`` into ``ax``; ``scale`` multiplies font sizes and line widths.
 
-    def Y(y):  # layout is y-down
-        return -y
+    Routes first (under the boxes), then their branch points, the boxes and
+    terminals, the title and the legend.
+    """
+    for route in layout.routes:
+        _draw_route(ax, route, scale)
+    for x, y in _branch_points(layout.routes):
+        ax.plot([x], [_Y(y)], "o", ms=3.2 * scale, color="#444444", zorder=3.5)
+    for node in layout.nodes:
+        if node.kind == "block":
+            _draw_block(ax, node, scale)
+        elif node.kind in ("in", "out"):
+            _draw_terminal(ax, node, scale)
+    top = layout.top - (_GAP_MARGIN + 4 + layout.n_top * _CHANNEL if layout.n_top else 0)
+    bottom = layout.bottom + (
+        _GAP_MARGIN + 4 + layout.n_bottom * _CHANNEL if layout.n_bottom else 0
+    )
+    head = _draw_heading(ax, layout, top, title, subtitle, scale)
+    y_bottom = bottom + _MARGIN
+    width = layout.width
+    if legend:
+        width, y_bottom = _draw_legend(ax, layout, bottom, scale)
+    y_head = top - _MARGIN - head
+    ax.set_xlim(0, width)
+    ax.set_ylim(_Y(y_bottom), _Y(y_head - _MARGIN * 0.3))
+    ax.set_axis_off()
+    layout.extent = (width, y_bottom - (y_head - _MARGIN * 0.3))
 
-    nodes, routes = layout.nodes, layout.routes
-    # routes first (under the boxes)
-    for route in routes:
-        color = _COLOR[route.kind]
-        lw = min(0.9 + 0.32 * math.log2(max(route.nsignals, 1)), 2.4)
-        xs = [p[0] for p in route.points]
-        ys = [Y(p[1]) for p in route.points]
-        x_end, y_end = xs[-1], ys[-1]
-        xs[-1] -= _ARROW * 0.8
-        ax.add_line(Line2D(xs, ys, color=color, lw=lw * scale, solid_joinstyle="miter", zorder=2))
-        half = 2.4 + 0.35 * lw
-        ax.add_patch(
-            Polygon(
-                [(x_end, y_end), (x_end - _ARROW, y_end + half), (x_end - _ARROW, y_end - half)],
-                closed=True,
-                color=color,
-                lw=0,
-                zorder=3,
-            )
+
+def _draw_route(ax: Axes, route, scale: float) -> None:
+    """One route: its line, its arrow head and its signal names."""
+    color = _COLOR[route.kind]
+    lw = min(0.9 + 0.32 * math.log2(max(route.nsignals, 1)), 2.4)
+    xs = [p[0] for p in route.points]
+    ys = [_Y(p[1]) for p in route.points]
+    x_end, y_end = xs[-1], ys[-1]
+    xs[-1] -= _ARROW * 0.8
+    ax.add_line(Line2D(xs, ys, color=color, lw=lw * scale, solid_joinstyle="miter", zorder=2))
+    half = 2.4 + 0.35 * lw
+    ax.add_patch(
+        Polygon(
+            [(x_end, y_end), (x_end - _ARROW, y_end + half), (x_end - _ARROW, y_end - half)],
+            closed=True,
+            color=color,
+            lw=0,
+            zorder=3,
         )
-        if route.label:
-            ax.text(
-                x_end - _ARROW - 3,
-                y_end + 1.8,
-                "\n".join(route.label),
-                ha="right",
-                va="bottom",
-                fontsize=_FONT_SIGNAL * scale,
-                family=_MONO,
-                color=color,
-                linespacing=1.1,
-                zorder=4,
-            )
-    # branch points
+    )
+    if route.label:
+        ax.text(
+            x_end - _ARROW - 3,
+            y_end + 1.8,
+            "\n".join(route.label),
+            ha="right",
+            va="bottom",
+            fontsize=_FONT_SIGNAL * scale,
+            family=_MONO,
+            color=color,
+            linespacing=1.1,
+            zorder=4,
+        )
+
+
+def _branch_points(routes) -> set[tuple[float, float]]:
+    """Where a route leaves a lane that others run along: a dot each."""
     dots: set[tuple[float, float]] = set()
     lanes: dict[tuple, list[tuple[float, float]]] = defaultdict(list)
     for route in routes:
@@ -164,97 +195,99 @@ def _draw(
                 through = any(s[0] + 1e-6 < moving < s[1] - 1e-6 for s in spans)
                 if lo + 1e-6 < moving < hi - 1e-6 and (through or len(ends) >= 2):
                     dots.add((round(p[0], 3), round(p[1], 3)))
-    for x, y in dots:
-        ax.plot([x], [Y(y)], "o", ms=3.2 * scale, color="#444444", zorder=3.5)
-    # boxes and terminals
-    for node in nodes:
-        if node.kind == "block":
-            g = node.group
-            w, h = node.width, node.height
-            x0, y_top = node.x, node.y - h / 2
-            if g.is_family:
-                w, h = w - 2 * _STACK, h - 2 * _STACK
-                y_top += 2 * _STACK
-                for s in (2, 1):
-                    ax.add_patch(
-                        FancyBboxPatch(
-                            (x0 + s * _STACK, Y(y_top - s * _STACK + h)),
-                            w,
-                            h,
-                            boxstyle="round,pad=0,rounding_size=4",
-                            fc=_STACK_FACE,
-                            ec=_BOX_EDGE,
-                            lw=0.8 * scale,
-                            zorder=5 - 0.1 * s,
-                        )
-                    )
+    return dots
+
+
+def _draw_block(ax: Axes, node, scale: float) -> None:
+    """A block's box (a stack of three for a family of identical blocks) and its text."""
+    g = node.group
+    w, h = node.width, node.height
+    x0, y_top = node.x, node.y - h / 2
+    if g.is_family:
+        w, h = w - 2 * _STACK, h - 2 * _STACK
+        y_top += 2 * _STACK
+        for s in (2, 1):
             ax.add_patch(
                 FancyBboxPatch(
-                    (x0, Y(y_top + h)),
+                    (x0 + s * _STACK, _Y(y_top - s * _STACK + h)),
                     w,
                     h,
                     boxstyle="round,pad=0,rounding_size=4",
-                    fc=_BOX_FACE,
+                    fc=_STACK_FACE,
                     ec=_BOX_EDGE,
-                    lw=1.1 * scale,
-                    zorder=5,
-                    gid=f"block:{g.title}",  # an id in SVG files, and for tests
+                    lw=0.8 * scale,
+                    zorder=5 - 0.1 * s,
                 )
             )
-            cx, cy = x0 + w / 2, y_top + h / 2
-            nt = node.n_title
-            sub = node.lines[nt:]
-            total = nt * _FONT_BOX * _LINE + len(sub) * _FONT_SMALL * _LINE
-            y = cy - total / 2 + _FONT_BOX * _LINE / 2
-            for line in node.lines[:nt]:
-                ax.text(
-                    cx,
-                    Y(y),
-                    line,
-                    ha="center",
-                    va="center",
-                    fontsize=_FONT_BOX * scale,
-                    weight="bold",
-                    color="#102030",
-                    zorder=6,
-                )
-                y += _FONT_BOX * _LINE
-            y += -_FONT_BOX * _LINE / 2 + _FONT_SMALL * _LINE / 2
-            for line in sub:
-                ax.text(
-                    cx,
-                    Y(y),
-                    line,
-                    ha="center",
-                    va="center",
-                    fontsize=_FONT_SMALL * scale,
-                    color="#4a5a6a",
-                    zorder=6,
-                )
-                y += _FONT_SMALL * _LINE
-        elif node.kind in ("in", "out"):
-            color = _COLOR[node.kind]
-            if node.kind == "in":
-                x, ha = node.x + node.width - 2, "right"
-            else:
-                x, ha = node.x + 2, "left"
-            ax.text(
-                x,
-                Y(node.y),
-                "\n".join(node.lines),
-                ha=ha,
-                va="center",
-                fontsize=_FONT_TERMINAL * scale,
-                family=_MONO,
-                color=color,
-                linespacing=1.1,
-                zorder=6,
-            )
-    # title, legend, frame
-    top = layout.top - (_GAP_MARGIN + 4 + layout.n_top * _CHANNEL if layout.n_top else 0)
-    bottom = layout.bottom + (
-        _GAP_MARGIN + 4 + layout.n_bottom * _CHANNEL if layout.n_bottom else 0
+    ax.add_patch(
+        FancyBboxPatch(
+            (x0, _Y(y_top + h)),
+            w,
+            h,
+            boxstyle="round,pad=0,rounding_size=4",
+            fc=_BOX_FACE,
+            ec=_BOX_EDGE,
+            lw=1.1 * scale,
+            zorder=5,
+            gid=f"block:{g.title}",  # an id in SVG files, and for tests
+        )
     )
+    cx, cy = x0 + w / 2, y_top + h / 2
+    nt = node.n_title
+    sub = node.lines[nt:]
+    total = nt * _FONT_BOX * _LINE + len(sub) * _FONT_SMALL * _LINE
+    y = cy - total / 2 + _FONT_BOX * _LINE / 2
+    for line in node.lines[:nt]:
+        ax.text(
+            cx,
+            _Y(y),
+            line,
+            ha="center",
+            va="center",
+            fontsize=_FONT_BOX * scale,
+            weight="bold",
+            color="#102030",
+            zorder=6,
+        )
+        y += _FONT_BOX * _LINE
+    y += -_FONT_BOX * _LINE / 2 + _FONT_SMALL * _LINE / 2
+    for line in sub:
+        ax.text(
+            cx,
+            _Y(y),
+            line,
+            ha="center",
+            va="center",
+            fontsize=_FONT_SMALL * scale,
+            color="#4a5a6a",
+            zorder=6,
+        )
+        y += _FONT_SMALL * _LINE
+
+
+def _draw_terminal(ax: Axes, node, scale: float) -> None:
+    """An external input's or output's names."""
+    color = _COLOR[node.kind]
+    if node.kind == "in":
+        x, ha = node.x + node.width - 2, "right"
+    else:
+        x, ha = node.x + 2, "left"
+    ax.text(
+        x,
+        _Y(node.y),
+        "\n".join(node.lines),
+        ha=ha,
+        va="center",
+        fontsize=_FONT_TERMINAL * scale,
+        family=_MONO,
+        color=color,
+        linespacing=1.1,
+        zorder=6,
+    )
+
+
+def _draw_heading(ax: Axes, layout: _Layout, top: float, title, subtitle, scale: float) -> float:
+    """The title and subtitle above the diagram; the height they take."""
     head = 0.0
     if title:
         head += _FONT_TITLE * 1.6
@@ -266,7 +299,7 @@ def _draw(
         y += _FONT_TITLE * 0.8
         ax.text(
             layout.width / 2,
-            Y(y),
+            _Y(y),
             title,
             ha="center",
             va="center",
@@ -279,67 +312,66 @@ def _draw(
         y += _FONT_SMALL * 0.85
         ax.text(
             layout.width / 2,
-            Y(y),
+            _Y(y),
             subtitle,
             ha="center",
             va="center",
             fontsize=_FONT_SMALL * scale,
             color="#4a5a6a",
         )
-    y_bottom = bottom + _MARGIN
-    width = layout.width
-    if legend:
-        y_leg = bottom + _MARGIN + 2
-        entries = [
-            ("forward", "signals (named on the arrow)"),
-            ("back", "feedback (return path)"),
-            ("in", "external input"),
-            ("out", "external output"),
-        ]
-        present = {route.kind for route in routes}
-        entries = [(kind, text) for kind, text in entries if kind in present]
-        x = _MARGIN
-        rows = [[]]
-        for kind, text in entries:
-            w = 22 + _text_width(text, _FONT_SMALL) + 14
-            if x + w > max(width, 360) - _MARGIN and rows[-1]:
-                rows.append([])
-                x = _MARGIN
-            rows[-1].append((x, kind, text))
-            x += w
-        if any(n.group is not None and n.group.is_family for n in nodes):
-            rows.append(
-                [(_MARGIN, None, "stacked box: identical blocks 1..n; {i} = the block's number")]
-            )
-        for row in rows:
-            for x, kind, text in row:
-                if kind is not None:
-                    ax.add_line(
-                        Line2D([x, x + 16], [Y(y_leg)] * 2, color=_COLOR[kind], lw=1.4 * scale)
-                    )
-                    tx = x + 20
-                else:
-                    tx = x
-                ax.text(
-                    tx,
-                    Y(y_leg),
-                    text,
-                    ha="left",
-                    va="center",
-                    fontsize=_FONT_SMALL * scale,
-                    color="#4a5a6a",
-                )
-            y_leg += _FONT_SMALL * 1.9
-        width = max(
-            width,
-            max(x + 22 + _text_width(t, _FONT_SMALL) for row in rows for x, _, t in row) + _MARGIN,
+    return head
+
+
+def _draw_legend(ax: Axes, layout: _Layout, bottom: float, scale: float) -> tuple[float, float]:
+    """The legend below the diagram: (the width it needs, the bottom below it)."""
+    routes, nodes, width = layout.routes, layout.nodes, layout.width
+    y_leg = bottom + _MARGIN + 2
+    entries = [
+        ("forward", "signals (named on the arrow)"),
+        ("back", "feedback (return path)"),
+        ("in", "external input"),
+        ("out", "external output"),
+    ]
+    present = {route.kind for route in routes}
+    entries = [(kind, text) for kind, text in entries if kind in present]
+    x = _MARGIN
+    rows = [[]]
+    for kind, text in entries:
+        w = 22 + _text_width(text, _FONT_SMALL) + 14
+        if x + w > max(width, 360) - _MARGIN and rows[-1]:
+            rows.append([])
+            x = _MARGIN
+        rows[-1].append((x, kind, text))
+        x += w
+    if any(n.group is not None and n.group.is_family for n in nodes):
+        rows.append(
+            [(_MARGIN, None, "stacked box: identical blocks 1..n; {i} = the block's number")]
         )
-        y_bottom = y_leg + _MARGIN * 0.5
-    y_head = top - _MARGIN - head
-    ax.set_xlim(0, width)
-    ax.set_ylim(Y(y_bottom), Y(y_head - _MARGIN * 0.3))
-    ax.set_axis_off()
-    layout.extent = (width, y_bottom - (y_head - _MARGIN * 0.3))
+    for row in rows:
+        for x, kind, text in row:
+            if kind is not None:
+                ax.add_line(
+                    Line2D([x, x + 16], [_Y(y_leg)] * 2, color=_COLOR[kind], lw=1.4 * scale)
+                )
+                tx = x + 20
+            else:
+                tx = x
+            ax.text(
+                tx,
+                _Y(y_leg),
+                text,
+                ha="left",
+                va="center",
+                fontsize=_FONT_SMALL * scale,
+                color="#4a5a6a",
+            )
+        y_leg += _FONT_SMALL * 1.9
+    width = max(
+        width,
+        max(x + 22 + _text_width(t, _FONT_SMALL) for row in rows for x, _, t in row) + _MARGIN,
+    )
+    y_bottom = y_leg + _MARGIN * 0.5
+    return width, y_bottom
 
 
 def block_diagram(
