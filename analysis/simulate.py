@@ -232,6 +232,18 @@ def format_summary(summary: dict, markdown: bool = True) -> str:
                 _number(m.get("max_limit_violation_box")),
                 "m/s²",
             ],
+            *(
+                [
+                    [
+                        "ground robots: speed over v_max (or vertical), turn rate over omega_max",
+                        f"{_number(m['max_speed_violation'])}, "
+                        f"{_number(m['max_turn_rate_violation'])}",
+                        "m/s, rad/s",
+                    ]
+                ]
+                if "max_speed_violation" in m
+                else []
+            ),  # fmt: skip
             ["QP infeasible instants", str(m["qp_infeasible_steps"]), "of the output samples"],
             ["J_ref (lag of xi_contr behind xi^r)", _number(m.get("J_ref")), "m s"],
             [completion, _number(m.get("completion_time")), "s"],

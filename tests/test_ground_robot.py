@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -143,3 +144,64 @@ def test_a_ground_robot_off_its_plane_or_in_wind_is_refused():
                 fb.ground_robot_vehicle(name=name) if i == 2 else fb.closed_loop_vehicle(name=name)
             ),
         )
+
+
+# --------------------------------------------------------------------------- scenario files
+
+
+def test_shipped_mixed_fleet_scenario_and_the_change_path():
+    from formation_blocks.scenario import Scenario, load_scenario
+
+    scenario = load_scenario("mixed_fleet")
+    kwargs = scenario.formation_kwargs()
+    assert kwargs["vehicle_types"] == {2: "ground_robot", 5: "ground_robot"}
+    assert kwargs["vehicle_params"] == {3: {"m": 0.5}, 5: {"v_max": 1.2}}
+    tables = scenario.to_dict()
+    assert tables["ground_robot"]["2"] == {} and tables["ground_robot"]["5"] == {"v_max": 1.2}
+    # make vehicle 3 a robot instead of a heavy quadrotor: the model's structure follows
+    tables["ground_robot"]["3"] = {"l_ahead": 0.3}
+    del tables["vehicle"]["3"]
+    tables["ground_robot"]["v_max"] = 1.4  # every robot's, under its own values
+    three = Scenario.from_dict(tables)
+    assert three.formation_kwargs()["vehicle_types"] == dict.fromkeys((2, 3, 5), "ground_robot")
+    assert three.vehicle_params() == {2: {"v_max": 1.4}, 3: {"v_max": 1.4, "l_ahead": 0.3},
+                                      5: {"v_max": 1.2}}  # fmt: skip
+    assert three.run_plan().structure != scenario.run_plan().structure
+    assert three.run_plan().params["vehicle3.l_ahead"] == 0.3
+    run = three.with_run(duration=1.0).run()
+    assert run.diagram.info["vehicle_types"][2] == "ground_robot"
+    assert np.all(fb.signal(run.response, "r3", 3)[2] == 0.0)
+
+
+def test_scenario_refuses_what_a_ground_robot_cannot_be():
+    from formation_blocks.scenario import Scenario, ScenarioError, load_scenario
+
+    base = load_scenario("mixed_fleet").to_dict()
+
+    def load(change):
+        tables = json.loads(json.dumps(base))
+        change(tables)
+        return Scenario.from_dict(tables)
+
+    with pytest.raises(ScenarioError, match=r"vehicle\.2\.m.*vehicle 2 is a ground robot"):
+        load(lambda t: t["vehicle"].update({"2": {"m": 0.5}}))
+    with pytest.raises(ScenarioError, match=r"ground_robot\.2\.m.*unknown key"):
+        load(lambda t: t["ground_robot"]["2"].update({"m": 0.5}))
+    with pytest.raises(ScenarioError, match=r"ground_robot\.5\.v_max.*must be positive"):
+        load(lambda t: t["ground_robot"]["5"].update({"v_max": -1.0}))
+    with pytest.raises(ScenarioError, match=r"ground_robot\.7.*vehicles are 1\.\.6"):
+        load(lambda t: t["ground_robot"].update({"7": {}}))
+
+    def lifted(t):
+        t["formation"] = {"shape": "explicit", "positions": np.asarray(fb.line(6)).tolist()}
+        t["formation"]["positions"][1][2] = 0.5
+
+    with pytest.raises(ScenarioError, match=r"ground_robot\.2.*z = 0\.5 m"):
+        load(lifted)
+
+    def no_robots(t):
+        del t["ground_robot"]["2"], t["ground_robot"]["5"]
+        t["ground_robot"]["v_max"] = 1.0  # a robot constant, and no robot to take it
+
+    with pytest.raises(ScenarioError, match=r"ground_robot.*no vehicle is a ground robot"):
+        load(no_robots)

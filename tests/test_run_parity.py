@@ -26,6 +26,7 @@ BASES = {
     "thesis": ("thesis", {}),
     "networked": ("circle_networked", {}),
     "grid": ("random_graph_grid", {"links": {"mode": "networked"}}),  # where the graph matters
+    "mixed": ("mixed_fleet", {"correction": {"kind": "thesis"}}),  # where ground robots are
 }
 UNCOVERED = {
     "run.name": "inert: a sweep refuses it (the name changes no number)",

@@ -7,6 +7,7 @@ import typing
 from dataclasses import fields
 from pathlib import Path
 
+from formation_blocks.blocks.ground_robot import GroundRobotParams
 from formation_blocks.blocks.params import (
     QuadrotorParams,
     ReferenceControllerParams,
@@ -132,7 +133,8 @@ def key_reference() -> str:
     ]
     header = ["key", "type", "default", "meaning"]
     sections = [*(("schema", t, c) for t, c in _SCHEMAS.items()),
-                ("params", "vehicle", QuadrotorParams), ("params", "gains", VehicleGains)]  # fmt: skip
+                ("params", "vehicle", QuadrotorParams), ("params", "gains", VehicleGains),
+                ("params", "ground_robot", GroundRobotParams)]  # fmt: skip
     for what, table, cls in sections:
         doc = (cls.__doc__ or "").strip().split("\n\n")
         title = doc[0].strip().replace("``", "`").replace(" -- ", " — ").rstrip(".")
@@ -141,7 +143,8 @@ def key_reference() -> str:
         out += [f"### {title}", ""]
         body = " ".join(" ".join(p.split()) for p in doc[1:]).replace("``", "`")
         if what == "params":
-            body = f"Overrides of `{cls.__name__}` (`formation_blocks/blocks/params.py`)."
+            where = cls.__module__.replace(".", "/") + ".py"
+            body = f"Overrides of `{cls.__name__}` (`{where}`)."
         if body:
             out += [body, ""]
         rows = _schema_rows(cls) if what == "schema" else _param_rows(cls)
@@ -157,7 +160,17 @@ def key_reference() -> str:
                 "",
                 *markdown_table(header, _schema_rows(PerLinkTable)),
             ]
-        if table in _PER_VEHICLE:
+        if table == "ground_robot":
+            out += [
+                "",
+                "A table `[ground_robot.2]` (empty for the defaults) makes vehicle 2 a ground "
+                "robot (`fb.ground_robot_vehicle`): a unicycle on the reference frame's x-y "
+                "plane, so its row of the shape must have z = 0, and the run has no `[wind]`. "
+                "Its keys, and `[ground_robot]`'s for every robot, are these; it takes no keys "
+                "of `[vehicle]` or `[gains]`. The run reports its limits as "
+                "`max_speed_violation` and `max_turn_rate_violation`.",
+            ]
+        elif table in _PER_VEHICLE:
             out += [
                 "",
                 f"A vehicle that differs from the fleet has a table of its own, `[{table}.3]` "

@@ -23,6 +23,7 @@ from pydantic import (
 
 from formation_blocks.blocks.governors import build_reads
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
+from formation_blocks.blocks.ground_robot import GroundRobotParams
 from formation_blocks.blocks.params import (
     ParameterError,
     QuadrotorParams,
@@ -91,6 +92,18 @@ __all__ = [
 
 
 _QUAD_KEYS = frozenset(TABLES["vehicle"])
+_ROBOT_KEYS = frozenset(TABLES["ground_robot"])
+
+
+def _table_of(key: str) -> str:
+    """The per-vehicle table a key of ``Scenario.vehicles`` belongs to."""
+    return "vehicle" if key in _QUAD_KEYS else "ground_robot" if key in _ROBOT_KEYS else "gains"
+
+
+def _robot_numbers(data: Mapping) -> tuple:
+    """The vehicles that ``[ground_robot.i]`` subtables make ground robots, ascending."""
+    robots = dict(data.get("ground_robot", {}))
+    return tuple(sorted(int(k) for k, v in robots.items() if _is_vehicle_table(k, v)))
 
 
 def _is_vehicle_table(key, value) -> bool:
@@ -198,6 +211,10 @@ class Scenario:
     vehicles: tuple = ()
     """Vehicles that differ from ``[vehicle]`` and ``[gains]``: ``((3, (("m", 0.5),)), ...)``,
     from tables ``[vehicle.3]`` and ``[gains.3]``, vehicle numbers ascending."""
+    ground_robot: GroundRobotParams = field(default_factory=GroundRobotParams)
+    """Table ``[ground_robot]``: the constants of every ground robot."""
+    robots: tuple = ()
+    """The vehicles that are ground robots (tables ``[ground_robot.i]``), ascending."""
     source: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -267,12 +284,15 @@ class Scenario:
 
     def _check_vehicles(self, n: int) -> None:
         """Each ``[vehicle.i]`` / ``[gains.i]``: i in 1..n, values the library accepts."""
+        self._check_robots(n)
         for i, values in self.vehicles:
-            table = "vehicle" if any(k in _QUAD_KEYS for k, _ in values) else "gains"
+            table = _table_of(values[0][0]) if values else "vehicle"
             if not 1 <= i <= n:
                 raise ScenarioError(
                     f"{table}.{i}", f"there is no vehicle {i}: vehicles are 1..{n}"
                 )
+            if i in self.robots:
+                continue  # checked by _check_robots
             quad = {k: v for k, v in values if k in _QUAD_KEYS}
             gains = {k: v for k, v in values if k not in _QUAD_KEYS}
             for name, base, own in (("vehicle", self.vehicle, quad), ("gains", self.gains, gains)):
@@ -283,9 +303,51 @@ class Scenario:
                         f"{name}.{i}.{err.field}", f"{err.value!r} {err.problem}"
                     ) from None
 
+    def _check_robots(self, n: int) -> None:
+        """Each ``[ground_robot.i]``: a vehicle 1..n on the frame's plane, robot keys only."""
+        if not self.robots and self.ground_robot != GroundRobotParams():
+            raise ScenarioError(
+                "ground_robot", "sets ground-robot constants but no vehicle is a ground robot: "
+                "add a table [ground_robot.i] for each robot"
+            )  # fmt: skip
+        own = dict(self.vehicles)
+        for i in self.robots:
+            where = f"ground_robot.{i}"
+            if not 1 <= i <= n:
+                raise ScenarioError(where, f"there is no vehicle {i}: vehicles are 1..{n}")
+            other = [k for k, _ in own.get(i, ()) if k not in _ROBOT_KEYS]
+            if other:
+                raise ScenarioError(
+                    f"{_table_of(other[0])}.{i}.{other[0]}", f"vehicle {i} is a ground robot "
+                    f"([ground_robot.{i}]): give it keys of [ground_robot] only"
+                )  # fmt: skip
+            z = float(self._shape[i - 1][2])
+            if z != 0.0:
+                raise ScenarioError(
+                    where, f"vehicle {i} is a ground robot but its position in the formation "
+                    f"has z = {z:g} m: a robot stays in the reference frame's x-y plane"
+                )  # fmt: skip
+            if self.wind is not None:
+                raise ScenarioError(
+                    "wind", f"vehicle {i} is a ground robot: wind acts on quadrotors only"
+                )
+            try:
+                replace(self.ground_robot, **dict(own.get(i, ())))
+            except ParameterError as err:
+                raise ScenarioError(
+                    f"{where}.{err.field}", f"{err.value!r} {err.problem}"
+                ) from None
+
     def vehicle_params(self) -> dict[int, dict[str, float]]:
-        """``{i: {name: value}}`` of the vehicles that differ (``[vehicle.i]``, ``[gains.i]``)."""
-        return {i: dict(values) for i, values in self.vehicles}
+        """``{i: {name: value}}`` of the vehicles that differ (``[vehicle.i]``, ``[gains.i]``,
+        and every ground robot's ``[ground_robot]`` and ``[ground_robot.i]`` values)."""
+        out = {i: dict(values) for i, values in self.vehicles}
+        fleet = {k: v for k, v in asdict(self.ground_robot).items()
+                 if v != getattr(GroundRobotParams(), k)}  # fmt: skip
+        for i in self.robots:
+            if fleet or i in out:
+                out[i] = fleet | out.get(i, {})
+        return out
 
     def _resolve_n(self) -> int:
         formation, graph = self.formation, self.graph
@@ -389,6 +451,8 @@ class Scenario:
             wind=WindTable(**table("wind")) if "wind" in data else None,
             faults=tuple(_fault_table(k, t) for k, t in enumerate(data.get("faults", ()))),
             vehicles=_vehicle_tables(data),
+            ground_robot=_params("ground_robot", table("ground_robot")),
+            robots=_robot_numbers(data),
             source=source,
         )
 
@@ -448,7 +512,12 @@ class Scenario:
             "network": self.links.network,
             "reference": self.correction.kind,
             **({"faults": self._faults} if self._faults else {}),
-            **({"vehicle_params": self.vehicle_params()} if self.vehicles else {}),
+            **({"vehicle_params": self.vehicle_params()} if self.vehicle_params() else {}),
+            **(
+                {"vehicle_types": dict.fromkeys(self.robots, "ground_robot")}
+                if self.robots
+                else {}
+            ),  # fmt: skip
         }
 
     def run_plan(self, scaled_from: tuple | None = None) -> RunPlan:
@@ -494,6 +563,10 @@ class Scenario:
             for key in [k for k in entries if _is_vehicle_table(k, entries[k])]:
                 for name, value in entries.pop(key).items():
                     params[f"vehicle{int(key)}.{name}"] = float(value)
+                if table == "ground_robot":
+                    entries[key] = {}  # which vehicles are robots is the model's structure
+        if self.robots:
+            take("ground_robot", GroundRobotParams)
         take("gains", VehicleGains)
         if "kappa" in tables.get("links", {}):
             params["kappa"] = float(tables["links"].pop("kappa"))
@@ -598,9 +671,12 @@ class Scenario:
             "gains": asdict(self.gains),
             "correction": {**asdict(self.correction), **asdict(self.controller)},
         }
+        out["ground_robot"] = asdict(self.ground_robot)
+        for i in self.robots:
+            out["ground_robot"][str(i)] = {}
         for i, values in self.vehicles:
             for k, v in values:
-                out["vehicle" if k in _QUAD_KEYS else "gains"].setdefault(str(i), {})[k] = v
+                out[_table_of(k)].setdefault(str(i), {})[k] = v
         if self.wind is not None:
             out["wind"] = asdict(self.wind) | {"mean": list(self.wind.mean)}
         formation, graph = out["formation"], out["graph"]

@@ -21,6 +21,7 @@ from formation_blocks.blocks.consensus import NetworkedLinks
 from formation_blocks.blocks.disturbances.wind import WindSettings
 from formation_blocks.blocks.governors import GOVERNOR_KINDS
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
+from formation_blocks.blocks.ground_robot import GroundRobotParams
 from formation_blocks.blocks.params import (
     ParameterError,
     QuadrotorParams,
@@ -674,6 +675,7 @@ WindTable = _settings_table("wind", WindSettings, """``[wind]`` -- wind on every
 _PARAMS: dict[str, type] = {
     "vehicle": QuadrotorParams,
     "gains": VehicleGains,
+    "ground_robot": GroundRobotParams,
     "correction": ReferenceControllerParams,
 }
 """Tables (or parts of them) that are the library's parameter dataclasses."""
@@ -704,6 +706,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "trajectory": tuple(f.name for f in fields(TrajectorySettings)),
     "vehicle": tuple(f.name for f in fields(QuadrotorParams)),
     "gains": tuple(f.name for f in fields(VehicleGains)),
+    "ground_robot": tuple(f.name for f in fields(GroundRobotParams)),
     "correction": tuple(f.name for f in fields(CorrectionSettings))
     + tuple(f.name for f in fields(ReferenceControllerParams)),
     "wind": tuple(f.name for f in fields(WindTable)),
@@ -711,5 +714,6 @@ TABLES: dict[str, tuple[str, ...]] = {
 """Every table of a scenario file and its keys, in documentation order."""
 
 
-_PER_VEHICLE = ("vehicle", "gains")
-"""Tables that take per-vehicle subtables: ``[vehicle.3]``, ``[gains.3]``."""
+_PER_VEHICLE = ("vehicle", "gains", "ground_robot")
+"""Tables that take per-vehicle subtables: ``[vehicle.3]``, ``[gains.3]``; a
+``[ground_robot.2]`` subtable (empty: the defaults) makes vehicle 2 a ground robot."""
