@@ -55,7 +55,7 @@ CONTROLLERS = ("none", "thesis_nominal", "thesis_own", "mpc")
 
 def fleet(name: str) -> dict:
     """Formation arguments of one fleet of :data:`FLEETS`."""
-    if name == "masses":  # two heavier vehicles: 0.64 and 0.80 m/s^2 of climb left, not 1.8
+    if name == "masses":  # two heavier vehicles: 0.64 and 0.85 m/s^2 of climb left, not 1.8
         return {"vehicle_params": {3: {"m": 0.5}, 5: {"m": 0.49}}}
     if name == "thrust_tilt":  # a weaker motor set and a tighter tilt limit
         return {"vehicle_params": {2: {"ft_max": 4.9}, 4: {"theta_max": 0.03, "phi_max": 0.03}}}
