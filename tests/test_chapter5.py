@@ -173,7 +173,7 @@ def test_failure_leaves_the_folder_untouched(tmp_path, monkeypatch):
     out.mkdir()
     (out / "summary.json").write_text("{}")
 
-    def broken(runs, folder, step=None):
+    def broken(runs, folder, step=None, slides=False):
         (folder / "fig5_04.png").write_bytes(b"half-written")
         raise RuntimeError("figure failed")
 
