@@ -6,7 +6,8 @@
     limits of Table 5.1 (``formation-blocks hover``).
 ``chapter5``
     The Chapter 5 experiment with and without correction, Figures 5.1-5.20,
-    J (``formation-blocks thesis``).
+    J (``formation-blocks thesis``); its figure list in ``chapter5_spec``, its
+    summary in ``chapter5_summary``.
 ``simulate``
     Any scenario file (``formation-blocks simulate SCENARIO.toml``).
 ``bench``, ``convergence``
