@@ -24,6 +24,7 @@ from typing import Any
 import control as ct
 import numpy as np
 
+from formation_blocks.blocks.consensus import NetworkedLinks
 from formation_blocks.blocks.vehicle import LIMIT_PARAMS
 from formation_blocks.core.diagram import Diagram
 from formation_blocks.core.resolve import declared_params
@@ -48,7 +49,9 @@ __all__ = [
     "execute",
     "run_formation",
     "check_duration",
+    "check_network_size",
     "DurationError",
+    "NetworkBoundError",
     "run_timepts",
     "measure_run",
     "THESIS_DURATION",
@@ -116,6 +119,105 @@ def check_swarm_size(n) -> None:
     """
     if isinstance(n, int) and n > MAX_VEHICLES:
         raise SwarmSizeError(n)
+
+
+MAX_LINK_ROUNDS = 10**7
+"""Most link rounds (duration / links' sample period) one run may take: every round is a
+discrete update of every link that the engine steps through one by one (the thesis run
+has 1200)."""
+MAX_DELAY_ROUNDS = 1000
+"""Largest extra delay of a link [rounds]: each round of delay is a packet buffer of the
+link's states, so the model grows with it."""
+MAX_OUTAGES_PER_LINK = 1000
+"""Most outages a random failure schedule may give one link on average (horizon / (mttf +
+mttr)): each outage is a term of the link's model."""
+
+
+class NetworkBoundError(ValueError):
+    """A network or failure schedule too large to build, refused before anything is built.
+
+    Parameters
+    ----------
+    key : str
+        The setting that is too large (``"sample_period"``, ``"delay"``, ``"mttf"``).
+    value : object
+        Its value.
+    problem : str
+        What it would cost and how to fix it.
+    """
+
+    link: tuple | None = None
+    """The directed link (j, i) of a ``per_link`` delay, else None."""
+
+    def __init__(self, key: str, value, problem: str, link: tuple | None = None):
+        self.key, self.value, self.problem, self.link = key, value, problem, link
+        super().__init__(f"{key} = {value!r}: {problem}")
+
+
+def _delays(network) -> list[tuple[str, int, tuple | None]]:
+    """(key, largest extra delay in rounds, link) of a network and of each of its own links."""
+    delay = getattr(network, "delay", None)
+    if not isinstance(delay, tuple):  # NetworkedLinks: one period, no extra delay
+        return []
+    out = [("delay", int(delay[1]), None)]
+    for link, settings in getattr(network, "per_link", {}).items():
+        out.append((f"per_link[{link}].delay", int(settings.delay[1]), link))
+    return out
+
+
+def check_network_size(duration: float, network=None, faults: Sequence = ()) -> None:
+    """Refuse a network or failure schedule that would be too large to build or to run.
+
+    Counts what the run would need before anything is built: the link rounds
+    (:data:`MAX_LINK_ROUNDS`), each link's packet buffer (:data:`MAX_DELAY_ROUNDS`) and the
+    outages a random failure schedule draws per link (:data:`MAX_OUTAGES_PER_LINK`).
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s].
+    network : NetworkModel or NetworkedLinks, optional
+        The links (None: ideal links, nothing to count).
+    faults : sequence, optional
+        The run's faults; :class:`~formation_blocks.network.faults.RandomLinkFailures`
+        are counted.
+
+    Raises
+    ------
+    NetworkBoundError
+        Naming the setting, what it would cost and the limit.
+    """
+    period = getattr(network, "sample_period", None)
+    if period is not None:
+        rounds = float(duration) / float(period)
+        if not rounds <= MAX_LINK_ROUNDS:
+            raise NetworkBoundError(
+                "sample_period", period,
+                f"{rounds:.3g} link rounds over {float(duration):g} s, more than the "
+                f"{MAX_LINK_ROUNDS:.0e} a run may take; give a longer sample period or a "
+                "shorter duration",
+            )  # fmt: skip
+    for where, rounds, link in _delays(network):
+        if rounds > MAX_DELAY_ROUNDS:
+            raise NetworkBoundError(
+                where, rounds,
+                f"an extra delay of {rounds:,} rounds is more than {MAX_DELAY_ROUNDS:,} "
+                "(each round of delay is a buffer of the link's states); give a longer "
+                "sample period and fewer rounds of delay", link,
+            )  # fmt: skip
+    for fault in faults:
+        mttf, mttr = getattr(fault, "mttf", None), getattr(fault, "mttr", None)
+        if mttf is None or mttr is None:
+            continue
+        horizon = float(getattr(fault, "horizon", duration))
+        outages = horizon / (float(mttf) + float(mttr))
+        if not outages <= MAX_OUTAGES_PER_LINK:
+            raise NetworkBoundError(
+                "mttf", mttf,
+                f"with mttr = {mttr!r} a link would fail about {outages:.3g} times in "
+                f"{horizon:g} s, more than {MAX_OUTAGES_PER_LINK}; give longer times "
+                "(mttf + mttr at least duration / 1000)",
+            )  # fmt: skip
 
 
 def is_multiple(big: float, small: float) -> bool:
@@ -354,6 +456,9 @@ def run_formation(
             if not _is_thesis_tree(graph):
                 warn_ideal_graph(stacklevel=3)
         check_swarm_size(formation_kwargs.get("n"))  # refuse n = 100000 before building
+        if formation_kwargs.get("links", "ideal") == "networked":
+            network = formation_kwargs.get("network") or NetworkedLinks()
+            check_network_size(duration, network, formation_kwargs.get("faults", ()))
         if _own_limits(RunPlan(call_params=dict(params or {}))):
             formation_kwargs.setdefault("fleet_limits", True)  # the QP reads each vehicle's
         diagram = formation_diagram(**formation_kwargs)

@@ -36,3 +36,59 @@ def test_a_huge_run_is_refused_under_a_memory_limit(case, tmp_path):
     assert out.returncode == 3, out.stderr[-2000:]
     assert "REFUSED" in out.stdout and says in out.stdout
     assert "bad_alloc" not in out.stderr and "MemoryError" not in out.stderr
+
+
+NETWORK_CASES = {
+    "links.sample_period": {"links": {"mode": "networked", "sample_period": 1e-7}},
+    "links.delay": {"links": {"mode": "networked", "delay": 10**9}},
+    "links.per_link[1].delay": {
+        "links": {"mode": "networked", "per_link": [{"link": [1, 2], "delay": 100000}]}
+    },
+    "faults[1].mttf": {
+        "links": {"mode": "networked"},
+        "faults": [{"kind": "random_links", "mttf": 1e-9, "mttr": 1e-9}],
+    },
+}
+"""Small inputs that once asked for unbounded work: 1.2e8 link rounds, a buffer of 1e9
+rounds, a failure schedule of 6e9 outages per link."""
+
+
+def test_network_and_failure_bounds_refuse_before_building_under_a_memory_limit():
+    code = (
+        "import resource, sys\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))\n"
+        "from formation_blocks.scenario import Scenario, ScenarioError\n"
+        f"for key, data in {NETWORK_CASES!r}.items():\n"
+        "    try:\n"
+        "        Scenario.from_dict(data).run()\n"
+        "    except ScenarioError as err:\n"
+        "        print('REFUSED', key, '|', err)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith("REFUSED")]
+    assert [ln.split()[1] for ln in lines] == list(NETWORK_CASES), out.stdout
+    for line in lines:
+        key, message = line.split(" ", 1)[1].split(" | ")
+        assert message.startswith(f"{key}: ") and "more than" in message, line
+
+
+def test_network_bounds_follow_the_run_length_and_the_api():
+    """The link rounds are counted from the duration, and fb.run_formation checks too."""
+    import formation_blocks as fb
+    from formation_blocks.run import MAX_LINK_ROUNDS, NetworkBoundError, check_network_size
+    from formation_blocks.scenario import Scenario, ScenarioError
+
+    period = 1.0 / MAX_LINK_ROUNDS  # exactly the bound over 1 s
+    check_network_size(1.0, fb.NetworkModel(sample_period=period))
+    with pytest.raises(NetworkBoundError, match="link rounds"):
+        check_network_size(2.0, fb.NetworkModel(sample_period=period))
+    links = {"mode": "networked", "sample_period": 1e-6}
+    Scenario.from_dict({"run": {"duration": 1.0}, "links": links})  # 1e6 rounds: accepted
+    with pytest.raises(ScenarioError, match=r"^links\.sample_period: 1\.2e\+07 link rounds"):
+        Scenario.from_dict({"run": {"duration": 12.0}, "links": links})
+    with pytest.raises(NetworkBoundError, match="delay = 1001"):
+        fb.run_formation(duration=1.0, links="networked", network=fb.NetworkModel(delay=1001))
+    faults = [fb.RandomLinkFailures(mttf=0.005, mttr=0.005, horizon=12.0)]
+    with pytest.raises(NetworkBoundError, match="1.2e\\+03 times"):
+        fb.run_formation(duration=12.0, links="networked", faults=faults)

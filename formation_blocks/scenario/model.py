@@ -43,9 +43,11 @@ from formation_blocks.network.faults import (
 )
 from formation_blocks.run import (
     FormationRun,
+    NetworkBoundError,
     RunPlan,
     SwarmSizeError,
     _is_thesis_tree,
+    check_network_size,
     check_swarm_size,
     execute,
     warn_ideal_graph,
@@ -237,6 +239,7 @@ class Scenario:
             object.__setattr__(self, "_trajectory", trajectory)
             wind = None if self.wind is None else _build("wind", self.wind.build)
             object.__setattr__(self, "_wind", wind)
+            self._check_network_size()
             object.__setattr__(self, "_faults", self._build_faults())
             self._check_per_link()
             self._check_vehicles(n)
@@ -255,16 +258,31 @@ class Scenario:
         for k, table in enumerate(self.faults):
             try:
                 built.append(table.build(duration))
+                check_network_size(duration, None, built[-1:])  # before its schedule is drawn
             except ParameterError as err:
                 raise ScenarioError(
                     f"faults[{k + 1}].{err.field}", f"{err.value!r} {err.problem}"
                 ) from None
+            except NetworkBoundError as err:
+                raise ScenarioError(f"faults[{k + 1}].{err.key}", err.problem) from None
         try:
             return check_faults(built, self._graph, duration)
         except FaultError as err:
             raise ScenarioError(
                 f"faults[{err.index + 1}].{err.field}", f"{err.value!r} {err.problem}"
             ) from None
+
+    def _check_network_size(self) -> None:
+        """Link rounds and delays within the bounds of the run path, before anything is built."""
+        try:
+            check_network_size(self.run_settings.duration, self.links.network)
+        except NetworkBoundError as err:
+            key = f"links.{err.key}"
+            if err.link is not None:
+                for k, entry in enumerate(self.links.per_link or (), start=1):
+                    if err.link in entry.directed:
+                        key = f"links.per_link[{k}].delay"
+            raise ScenarioError(key, err.problem) from None
 
     def _check_per_link(self) -> None:
         """Every ``[[links.per_link]]`` link is one the run has (an edge, a VL link, an added one)."""
