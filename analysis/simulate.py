@@ -250,6 +250,14 @@ def format_summary(summary: dict, markdown: bool = True) -> str:
             ["final pose error", _number(m.get("final_pose_error")), "m"],
         ],
     )
+    if m.get("reference_heard") is False:
+        lines += [
+            "",
+            "**No vehicle ever heard the virtual leader** (its links down from the start, "
+            "or every packet lost): J_total, its parts, J_r and the max position error "
+            "compare each vehicle with its own copy of a reference it never received, so "
+            "they are undefined (n/a), not 0. J_cmd measures against the commanded frame.",
+        ]
     lines.append("")
     lines += markdown_table(
         ["vehicle", "hops from VL", "J_r (5.13) [m s]", "J_alpha (5.11) [rad s]"],
@@ -333,9 +341,10 @@ def position_errors_figure(scenario: Scenario, result: FormationRun) -> Figure:
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     J = formation_performance(response)["J_total"]
-    ax.set_title(
-        f"{plain_text(scenario.name)}: position errors, J_total = {J:.4g} m s (5.13)-(5.14)"
-    )
+    measure = f"J_total = {J:.4g} m s (5.13)-(5.14)"
+    if result.metrics.get("reference_heard") is False:
+        measure = "J_total undefined: no vehicle heard the virtual leader"
+    ax.set_title(f"{plain_text(scenario.name)}: position errors, {measure}")
     return fig
 
 

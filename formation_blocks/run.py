@@ -41,7 +41,13 @@ from formation_blocks.formation import (
     formation_initial_state,
     vehicle_constants,
 )
-from formation_blocks.metrics import J_START, consensus_performance, run_metrics
+from formation_blocks.metrics import (
+    J_START,
+    consensus_performance,
+    run_metrics,
+    signal,
+    vehicle_count,
+)
 
 __all__ = [
     "FormationRun",
@@ -514,6 +520,40 @@ def run_timepts(diagram: Diagram, duration: float, output_step: float | None, dt
     return timepts
 
 
+UNDEFINED_UNHEARD = ("J_total", "J_r", "J_axes", "max_position_error",
+                     "J_total_excluding_failed", "J_total_including_failed")  # fmt: skip
+"""Metrics measured against the vehicles' own copy of the reference (r_i^d from xi_i): when
+no vehicle ever heard the virtual leader they compare a hover with itself, so they are
+NaN, not 0 (``J_cmd``, against the commanded frame, stays)."""
+
+
+def reference_heard(response) -> bool:
+    """False if the virtual leader's reference moved but no vehicle's xi_i ever did.
+
+    Every xi_i starts at the same value (ERRATA C1) and changes only by what reaches the
+    vehicles from the virtual leader, so a run in which no xi_i ever changes while xi^r
+    does is one in which nobody heard the reference (its links down from the start, or
+    every packet lost). A reference that never moves (a hover) counts as heard.
+
+    Parameters
+    ----------
+    response : control.TimeResponseData
+        A formation run.
+
+    Returns
+    -------
+    bool
+    """
+    xi_r = signal(response, "xi_r", 6)
+    if np.array_equal(xi_r, np.broadcast_to(xi_r[:, :1], xi_r.shape)):
+        return True
+    for i in range(1, vehicle_count(response) + 1):
+        xi = signal(response, f"xi{i}", 6)
+        if not np.array_equal(xi, np.broadcast_to(xi[:, :1], xi.shape)):
+            return True
+    return False
+
+
 def measure_run(
     response, diagram: Diagram, warn: bool = True, params: dict | None = None
 ) -> tuple[dict, RunStatus]:
@@ -552,6 +592,13 @@ def measure_run(
         from formation_blocks.network.faults import fault_metrics
 
         metrics.update(fault_metrics(response, diagram.info, metrics))
+    if diagram.info.get("links") == "networked":
+        metrics["reference_heard"] = reference_heard(response)
+        if not metrics["reference_heard"]:  # J against a reference nobody had: undefined
+            for key in UNDEFINED_UNHEARD:
+                if key in metrics:
+                    value = metrics[key]
+                    metrics[key] = [math.nan] * len(value) if isinstance(value, list) else math.nan
     status = RunStatus.LIMITS_INFEASIBLE if metrics["qp_infeasible_steps"] else RunStatus.FINISHED
     metrics["status"] = status.value
     return metrics, status

@@ -691,3 +691,35 @@ def test_per_link_may_set_an_added_link():
     data["run"] = {"duration": 1.0}
     per = Scenario.from_dict(data).links.network.per_link
     assert per[(1, 4)].loss == per[(4, 1)].loss == 0.5
+
+
+def test_metrics_are_undefined_when_nobody_hears_the_reference(tmp_path, capsys):
+    """Every packet lost: J against a reference no vehicle had is NaN and summary.md says so;
+    the same run with its links working is measured as usual."""
+    from formation_blocks.analysis import simulate
+
+    text = '[run]\nduration = 1.0\n[links]\nmode = "networked"\nloss = {}\n'
+    results = {}
+    for loss in (1.0, 0.0):
+        path = tmp_path / f"loss{loss}.toml"
+        path.write_text(text.format(loss))
+        out = tmp_path / f"out{loss}"
+        assert simulate.main([str(path), "--out", str(out), "--quiet"]) == 0
+        results[loss] = (out / "summary.md").read_text(encoding="utf-8")
+    lost, heard = results[1.0], results[0.0]
+    assert "No vehicle ever heard the virtual leader" in lost
+    assert "| J_total (5.14), the thesis's measure | n/a |" in lost
+    assert "No vehicle ever heard" not in heard
+    row = next(ln for ln in heard.splitlines() if ln.startswith("| J_total (5.14)"))
+    assert float(row.split("|")[2]) > 0.1  # the working links: a real, positive J
+
+
+def test_every_vehicle_failed_leaves_j_excluding_failed_undefined():
+    faults = [{"kind": "vehicle", "vehicle": i, "time": 0.6} for i in range(1, 7)]
+    scenario = Scenario.from_dict(
+        {"run": {"duration": 1.0}, "links": {"mode": "networked"}, "faults": faults}
+    )
+    metrics = scenario.run(warn=False).metrics
+    assert metrics["failed_vehicles"] == [1, 2, 3, 4, 5, 6]
+    assert np.isnan(metrics["J_total_excluding_failed"])
+    assert np.isfinite(metrics["J_total"]) and metrics["reference_heard"]

@@ -684,7 +684,10 @@ def fault_metrics(response, info: dict, metrics: dict) -> dict:
     out = {
         "failed_vehicles": failed,
         "J_total_including_failed": metrics["J_total"],
-        "J_total_excluding_failed": float(sum(metrics["J_r"][i - 1] for i in keep)),
+        # undefined, not 0, when every vehicle failed
+        "J_total_excluding_failed": float(sum(metrics["J_r"][i - 1] for i in keep))
+        if keep
+        else math.nan,
         "unreachable_events": reach["events"],
         "unreachable_vehicles": sorted(
             {e["vehicle"] for e in reach["events"] if e["event"] == "unreachable"}
