@@ -314,3 +314,37 @@ def test_a_store_is_not_repaired_when_there_is_none(tmp_path):
     with pytest.raises(SweepError, match="no store"):
         sweep(None, tmp_path, workers=1, repair=True)
     assert not os.listdir(tmp_path)
+
+
+def test_a_second_sweep_into_a_busy_folder_is_refused_at_once(tmp_path):
+    """The output folder is locked while a sweep writes into it: a second sweep (here the
+    lock held as another process's sweep holds it) is refused in one line, changing nothing."""
+    from formation_blocks.sweeps import runner
+
+    out = tmp_path / "out"
+    with runner._locked(out):
+        with pytest.raises(SweepError, match="another sweep is writing into this folder") as err:
+            sweep(SPEC, out, workers=1)
+        assert "\n" not in str(err.value)
+        assert list(out.iterdir()) == []
+    sweep(SPEC, out, workers=1)  # the lock ends with its holder
+    assert check_store(out).runs_stored == N_RUNS
+
+
+def test_a_sweep_that_fails_before_its_first_run_leaves_nothing(tmp_path, monkeypatch):
+    """A cluster that cannot be used (the connection fails after the address check) leaves
+    no store behind: the rerun is a fresh sweep, not "exists: pass --resume"."""
+    from formation_blocks.sweeps import dask as sweeps_dask
+
+    def unreachable(*args, **kwargs):
+        raise OSError("Timed out trying to connect to tcp://127.0.0.1:1")
+
+    monkeypatch.setattr(sweeps_dask, "_execute_dask", unreachable)
+    out = tmp_path / "out"
+    with pytest.raises(OSError, match="Timed out"):
+        sweep(SPEC, out, workers=2)
+    assert not out.exists()
+    (tmp_path / "kept").mkdir()  # a folder the user made stays, empty
+    with pytest.raises(OSError):
+        sweep(SPEC, tmp_path / "kept", workers=2)
+    assert list((tmp_path / "kept").iterdir()) == []

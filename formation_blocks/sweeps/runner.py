@@ -5,8 +5,11 @@ importable from here as well."""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
+import shutil
 import sys
 import time
 from collections.abc import Mapping
@@ -120,46 +123,89 @@ def sweep(
             scheduler = check_scheduler_address(scheduler)
         except SchedulerAddressError as err:
             raise SweepError(str(err)) from None
-    store = _Store(out / STORE_NAME, spec, resume, repair)
-    done = store.open()
-    todo = [(a, b) for a, b in store.chunks() if not done[a:b].all()]
-    already = int(done.sum())
-    bar = _progress(store.N, already, progress)
-    stats = {"cpu_seconds": 0.0, "write_seconds": 0.0, "runs": 0, "simulated": 0, "pids": set()}
+    with _locked(out):
+        store = _Store(out / STORE_NAME, spec, resume, repair)
+        fresh = not (store.path.exists() or store.path.is_symlink())
+        done = store.open()
+        todo = [(a, b) for a, b in store.chunks() if not done[a:b].all()]
+        already = int(done.sum())
+        bar = _progress(store.N, already, progress)
+        stats = {
+            "cpu_seconds": 0.0,
+            "write_seconds": 0.0,
+            "runs": 0,
+            "simulated": 0,
+            "pids": set(),
+        }
 
-    def on_result(result: dict) -> None:
-        t0 = time.perf_counter()
-        store.write(result)
-        stats["write_seconds"] += time.perf_counter() - t0
-        stats["cpu_seconds"] += result["cpu_seconds"]
-        stats["runs"] += result["stop"] - result["start"]
-        stats["simulated"] += result.get("simulated", result["stop"] - result["start"])
-        stats["pids"].add(result["pid"])
-        if bar is not None:
-            bar.update(result["stop"] - result["start"])
+        def on_result(result: dict) -> None:
+            t0 = time.perf_counter()
+            store.write(result)
+            stats["write_seconds"] += time.perf_counter() - t0
+            stats["cpu_seconds"] += result["cpu_seconds"]
+            stats["runs"] += result["stop"] - result["start"]
+            stats["simulated"] += result.get("simulated", result["stop"] - result["start"])
+            stats["pids"].add(result["pid"])
+            if bar is not None:
+                bar.update(result["stop"] - result["start"])
 
-    start = time.perf_counter()
-    try:
-        info = _execute(store, todo, scheduler, workers, on_result)
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - start
-    info.update(
-        runs_total=store.N,
-        runs_already_stored=already,
-        runs_this_call=stats["runs"],
-        runs_simulated=stats["simulated"],
-        wall_seconds=wall,
-        worker_cpu_seconds=stats["cpu_seconds"],
-        store_write_seconds=stats["write_seconds"],
-        worker_processes=len(stats["pids"]),
-        chunk_size=store.chunk,
-        runs_damaged=store.damaged,
-        runs_stored=check_store(out).runs_stored,
-    )
-    _write_info(out / "sweep.json", info)
+        start = time.perf_counter()
+        try:
+            info = _execute(store, todo, scheduler, workers, on_result)
+        except BaseException:
+            if fresh and stats["runs"] == 0:  # nothing stored (a failed connection): no store
+                shutil.rmtree(store.path, ignore_errors=True)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+        wall = time.perf_counter() - start
+        info.update(
+            runs_total=store.N,
+            runs_already_stored=already,
+            runs_this_call=stats["runs"],
+            runs_simulated=stats["simulated"],
+            wall_seconds=wall,
+            worker_cpu_seconds=stats["cpu_seconds"],
+            store_write_seconds=stats["write_seconds"],
+            worker_processes=len(stats["pids"]),
+            chunk_size=store.chunk,
+            runs_damaged=store.damaged,
+            runs_stored=check_store(out).runs_stored,
+        )
+        _write_info(out / "sweep.json", info)
     return xr.open_zarr(out / STORE_NAME)
+
+
+@contextlib.contextmanager
+def _locked(out: Path):
+    """Hold an exclusive lock on the output folder ``out`` (made if missing) while a sweep
+    writes into it; a second sweep into the same folder is refused at once. The lock is the
+    folder's own (``flock`` on it), so it leaves no file behind and ends with the process;
+    a folder this call made is removed again if it is still empty when the sweep fails."""
+    made = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError as err:
+        raise SweepError(f"{out}: cannot use it as the output folder ({err.strerror})") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepError(
+                f"{out}: another sweep is writing into this folder; wait for it to end, or "
+                "choose another output folder"
+            ) from None
+        try:
+            yield
+        except BaseException:
+            if made:
+                with contextlib.suppress(OSError):
+                    out.rmdir()  # only if empty
+            raise
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def _write_info(path: Path, info: dict) -> None:
