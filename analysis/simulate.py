@@ -42,7 +42,10 @@ time and the state that went bad and exits with status 3; in both cases
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import os
+import re
 import sys
 import time
 from collections.abc import Sequence
@@ -420,6 +423,35 @@ def write_response(path: str | os.PathLike, result: FormationRun) -> None:
     )
 
 
+_DUMP_START = re.compile(r"^Function \S+ \(0x[0-9a-f]+\)$")
+_DUMP_LINE = re.compile(r"^(Input|Output) \d+ \(|^[ \[]")
+
+
+@contextlib.contextmanager
+def _without_casadi_dumps():
+    """Pass the run's stderr on without CasADi's print of a failing function's inputs.
+
+    CasADi writes every input of a function whose evaluation failed (100-300 lines of
+    matrices) through ``sys.stderr`` before the error reaches Python; the error itself is
+    reported in one line. Everything else written to stderr (warnings) is passed on.
+    """
+    buffer = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(buffer):
+            yield
+    finally:
+        kept, dropping = [], False
+        for line in buffer.getvalue().splitlines(keepends=True):
+            if _DUMP_START.match(line.rstrip("\n")):
+                dropping = True
+                continue
+            if dropping and _DUMP_LINE.match(line):
+                continue
+            dropping = False
+            kept.append(line)
+        sys.stderr.write("".join(kept))
+
+
 def run(
     scenario: Scenario | str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -455,7 +487,8 @@ def run(
     out = out_dir
     with atomic_output_dir(out, PRODUCTS) as tmp:  # checked before the simulation
         start = time.perf_counter()
-        result = scenario.run()
+        with _without_casadi_dumps():
+            result = scenario.run()
         total = time.perf_counter() - start
         summary = summarize(scenario, result, total)
         figures = {

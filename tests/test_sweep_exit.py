@@ -64,3 +64,26 @@ def test_a_sweep_file_that_is_not_utf8_is_one_line(tmp_path, capsys):
     assert main(["sweep", str(file), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "not UTF-8 text" in err and str(file) in err
+
+
+def test_no_casadi_dump_reaches_the_user(tmp_path, capsys):
+    """A trajectory scaled by 1e300 makes the correction QP's bounds inf: CasADi prints the
+    QP's every input (163 lines) on the way to the error. A sweep records the run's error in
+    one line and prints none of it; so does a single run of the same scenario."""
+    status = _sweep(
+        tmp_path, '[fixed]\n"run.duration" = 0.6\n[grid]\n"trajectory.scale" = [1.0, 1e300]\n'
+    )
+    out, err = capsys.readouterr()
+    assert status == 0 and out.startswith("2 of 2 runs stored")
+    assert "Input 0" not in err and "Function " not in err, err[:500]
+    import xarray as xr
+
+    ds = xr.open_zarr(tmp_path / "out" / "results.zarr")
+    assert list(ds["status"].values) == ["finished", "diverged"]
+    assert "the simulation diverged" in ds["error"].values[1]
+    scenario = tmp_path / "scaled.toml"
+    scenario.write_text(ds["scenario"].values[1])
+    status = main(["simulate", str(scenario), "--out", str(tmp_path / "one")])
+    out, err = capsys.readouterr()
+    assert status == 3 and err.count("\n") == 1 and "the simulation diverged" in err, err[:500]
+    assert not (tmp_path / "one").exists()

@@ -3,6 +3,8 @@ batched on the compiled models it keeps."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import time
@@ -146,7 +148,9 @@ def run_chunk(task: dict) -> dict:
     nveh, times = task["vehicles"], np.asarray(task["trace_times"])
     runs = [_prepare(task["base"], ov) for ov in task["overrides"]]
     live = [r for r in runs if "_scenario" in r]
-    with warnings.catch_warnings():
+    # CasADi prints a failing function's every input through sys.stderr (100-300 lines of
+    # matrices); the run's error is recorded in one line, so that print is dropped here.
+    with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
         warnings.simplefilter("ignore")
         plans = [r["_scenario"].run_plan(r.get("_scaled_from")) for r in live]
         if not task.get("batch", True):  # every run alone, a model of its own
