@@ -619,3 +619,75 @@ def test_sweep_on_a_cluster_object_connects_with_its_security(reference, tmp_pat
             sweep(SPEC, tmp_path / "b", scheduler=address)
     finally:
         cluster.close()
+
+
+# --------------------------------------------------------------------------- a lazy plan
+
+LAZY = {
+    "replicates": 2,
+    "fixed": {"links.mode": "networked"},
+    "grid": {"gains.k1x": [0.2, 0.3, 0.35], "correction.enabled": [True, False],
+             "links.delay": [{"uniform": [0, 2]}, 1]},
+    "random": {"samples": 3, "seed": 4, "gains.k2x": {"uniform": [0.1, 0.2]}},
+}  # fmt: skip
+
+
+def test_run_i_is_computed_from_its_number_as_the_listing_orders_it():
+    """Grid outermost (file order, last key fastest), then the sample, then the replicate."""
+    import itertools
+
+    spec = load_sweep(LAZY)
+    draws = spec.draws()
+    listed = [
+        {**dict(zip([a.name for a in spec.grid], point)), "gains.k2x": draws["gains.k2x"][s],
+         "sample": s, "replicate": r}
+        for point in itertools.product(*(a.values for a in spec.grid))
+        for s in range(spec.samples)
+        for r in range(spec.replicates)
+    ]  # fmt: skip
+    assert list(spec.iter_runs()) == listed and len(listed) == len(spec) == 72
+    assert [spec.run_values(i) for i in (0, 37, 71)] == [listed[0], listed[37], listed[71]]
+    for values in (spec.axis_values(), spec.axis_arrays()):
+        for name in values:
+            assert list(values[name]) == [run[name] for run in listed], name
+
+
+def test_the_plan_hash_is_the_hash_of_the_listed_plan():
+    import hashlib
+    import json
+
+    spec = load_sweep(LAZY)
+    common = json.dumps({"base": spec.base, "trace_step": spec.trace_step,
+                         "axes": [a.name for a in spec.axes]}, sort_keys=True, default=str)  # fmt: skip
+    listed = hashlib.sha256((common + "\n" + "\n".join(spec.run_plan())).encode()).hexdigest()
+    ordered, as_set = spec.plan_hashes()
+    assert ordered == listed
+    swapped = load_sweep({**LAZY, "grid": dict(reversed(list(LAZY["grid"].items())))})
+    other_ordered, other_set = swapped.plan_hashes()
+    assert other_ordered != ordered and other_set == as_set  # the same runs, numbered otherwise
+
+
+def test_a_huge_plan_is_never_listed():
+    """10^9 runs are refused before any run is listed; a plan of 10^5 runs is hashed, and
+    any of its runs found, in a few kB of memory (its listing takes megabytes)."""
+    import tracemalloc
+
+    values = [0.2 + i / 1000 for i in range(10)]
+    huge = {
+        "grid": {f"gains.k{c}{a}": values for c in "12" for a in "xyz"}
+        | {f"vehicle.{k}": [0.4 + i / 100 for i in range(10)] for k in ("m", "Ixx", "Iyy")}
+    }
+    tracemalloc.start()
+    with pytest.raises(SweepError, match=r"1e\+09 runs"):
+        load_sweep(huge)
+    spec = load_sweep({"grid": {k: v for k, v in list(huge["grid"].items())[:4]}})
+    assert len(spec) == 10**4
+    tracemalloc.reset_peak()
+    spec.plan_hashes()
+    last = spec.run_values(len(spec) - 1)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 2**18, f"{peak / 2**20:.2f} MiB to hash the plan"
+    assert all(last[a.name] == values[-1] for a in spec.grid)
+    assert spec.run_values(999)["gains.k1x"] == values[0]  # the first axis changes slowest
+    assert spec.run_values(1000)["gains.k1x"] == values[1]

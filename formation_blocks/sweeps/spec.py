@@ -219,20 +219,93 @@ class SweepSpec:
         """The random axes' values, one list of ``samples`` per axis."""
         return {a.name: a.draw(self.samples, self.seed) for a in self.random}
 
-    def axis_values(self) -> dict[str, list]:
-        """Every axis's value for every run (plus ``replicate`` and ``sample``), in run order."""
+    def run_values(self, i: int, draws: Mapping[str, list] | None = None) -> dict[str, Any]:
+        """Every axis's value of run ``i`` (plus ``replicate`` and ``sample``), from its number.
+
+        Runs are numbered with the grid outermost (in file order, last key fastest), then
+        the random sample, then the replicate; nothing is listed to find run ``i``.
+
+        Parameters
+        ----------
+        i : int
+            The run, ``0 <= i < len(self)``.
+        draws : mapping, optional
+            :meth:`draws`, when the caller has them already.
+
+        Returns
+        -------
+        dict
+        """
+        if not 0 <= i < len(self):
+            raise IndexError(f"run {i} of a sweep of {len(self)} runs")
+        draws = self.draws() if draws is None else draws
+        point, rest = divmod(i, self.samples * self.replicates)
+        sample, replicate = divmod(rest, self.replicates)
+        out: dict[str, Any] = {}
+        for axis in reversed(self.grid):
+            point, k = divmod(point, len(axis.values))
+            out[axis.name] = axis.values[k]
+        out = {a.name: out[a.name] for a in self.grid}  # file order
+        for axis in self.random:
+            out[axis.name] = draws[axis.name][sample]
+        out["sample"], out["replicate"] = sample, replicate
+        return out
+
+    def iter_runs(self, start: int = 0, stop: int | None = None):
+        """:meth:`run_values` of runs ``start .. stop - 1``, one at a time (nothing listed).
+
+        Parameters
+        ----------
+        start, stop : int, optional
+            The runs (default: every run).
+
+        Yields
+        ------
+        dict
+        """
         draws = self.draws()
-        out: dict[str, list] = {a.name: [] for a in self.axes}
-        out["sample"], out["replicate"] = [], []
-        for point in itertools.product(*(a.values for a in self.grid)):
-            for s in range(self.samples):
-                for r in range(self.replicates):
-                    for axis, value in zip(self.grid, point):
-                        out[axis.name].append(value)
-                    for axis in self.random:
-                        out[axis.name].append(draws[axis.name][s])
-                    out["sample"].append(s)
-                    out["replicate"].append(r)
+        for i in range(start, len(self) if stop is None else stop):
+            yield self.run_values(i, draws)
+
+    def axis_values(self) -> dict[str, list]:
+        """Every axis's value for every run (plus ``replicate`` and ``sample``), in run order.
+
+        Returns
+        -------
+        dict of str to list
+            :meth:`axis_arrays` as lists (a list per axis: every run listed).
+        """
+        return {name: values.tolist() for name, values in self.axis_arrays().items()}
+
+    def axis_arrays(self) -> dict[str, np.ndarray]:
+        """Every axis's value for every run (plus ``replicate`` and ``sample``), in run order.
+
+        One array per axis (the store's coordinates), computed from the run numbers.
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            Object arrays for axes whose values are tables, strings or mixed.
+        """
+        runs = np.arange(len(self), dtype=np.int64)
+        point, rest = np.divmod(runs, self.samples * self.replicates)
+        sample, replicate = np.divmod(rest, self.replicates)
+        index: dict[str, np.ndarray] = {}
+        for axis in reversed(self.grid):
+            point, index[axis.name] = np.divmod(point, len(axis.values))
+        draws = self.draws()
+        out: dict[str, np.ndarray] = {}
+        for axis in self.axes:
+            values = list(axis.values if axis in self.grid else draws[axis.name])
+            try:  # numbers and strings: the array numpy makes of them (as a list would give)
+                table = np.asarray(values)
+            except ValueError:  # arrays of different lengths
+                table = None
+            if table is None or table.ndim != 1:  # tables or arrays: the values themselves
+                table = np.empty(len(values), dtype=object)
+                table[:] = values
+            out[axis.name] = table[index[axis.name] if axis in self.grid else sample]
+        out["sample"], out["replicate"] = sample, replicate
         return out
 
     def overrides(self, values: Mapping[str, Any]) -> dict[str, Any]:
@@ -246,32 +319,34 @@ class SweepSpec:
                 out[key] = values[axis.name]
         return out
 
+    def _run_texts(self):
+        for values in self.iter_runs():
+            yield json.dumps(self.overrides(values), sort_keys=True, default=str)
+
     def run_plan(self) -> list[str]:
         """Every run's scenario overrides (JSON text), in run order: what run ``i`` is."""
-        values = self.axis_values()
-        names = [a.name for a in self.axes]
-        return [
-            json.dumps(self.overrides({n: values[n][i] for n in names}), sort_keys=True,
-                       default=str)
-            for i in range(len(self))
-        ]  # fmt: skip
+        return list(self._run_texts())
 
     def plan_hashes(self) -> tuple[str, str]:
         """Hashes of the run plan in run order (the axis order included) and as a set.
 
         Two sweeps with the first equal number the same runs the same way; with only
         the second equal they hold the same runs numbered differently (axes reordered).
+        Both are computed run by run: the plan is never listed.
         """
-        runs = self.run_plan()
         common = json.dumps(
             {"base": self.base, "trace_step": self.trace_step,
              "axes": [a.name for a in self.axes]}, sort_keys=True, default=str
         )  # fmt: skip
-        ordered = hashlib.sha256((common + "\n" + "\n".join(runs)).encode()).hexdigest()
+        ordered = hashlib.sha256((common + "\n").encode())
         common_set = json.dumps({"base": self.base, "trace_step": self.trace_step},
                                 sort_keys=True, default=str)  # fmt: skip
-        as_set = hashlib.sha256((common_set + "\n" + "\n".join(sorted(runs))).encode())
-        return ordered, as_set.hexdigest()
+        total = 0  # the sum of the runs' hashes: the same in any order
+        for k, run in enumerate(self._run_texts()):
+            ordered.update((("\n" if k else "") + run).encode())
+            total = (total + int.from_bytes(hashlib.sha256(run.encode()).digest(), "big")) % 2**256
+        as_set = hashlib.sha256(f"{common_set}\n{total:064x}".encode())
+        return ordered.hexdigest(), as_set.hexdigest()
 
     def fingerprint(self) -> str:
         """A hash of everything that decides the runs and the store layout."""

@@ -85,7 +85,7 @@ class _Store:
         self.fingerprint = spec.fingerprint()
         self.plan, self.plan_set = spec.plan_hashes()
         self.damaged = 0
-        self.values = spec.axis_values()
+        self.values = spec.axis_arrays()
         duration = self._duration()
         if duration / spec.trace_step + 1 > MAX_TRACE_POINTS:
             raise SweepError(
@@ -109,8 +109,7 @@ class _Store:
     def _structures(self) -> Iterable[dict]:
         """One override set per distinct value of the keys that decide n and duration."""
         seen = set()
-        for i in range(self.N):
-            values = {a.name: self.values[a.name][i] for a in self.spec.axes}
+        for values in self.spec.iter_runs():
             overrides = self.spec.overrides(values)
             keep = {
                 k: v
@@ -130,8 +129,7 @@ class _Store:
 
     def task(self, start: int, stop: int) -> dict:
         overrides = []
-        for i in range(start, stop):
-            values = {a.name: self.values[a.name][i] for a in self.spec.axes}
+        for values in self.spec.iter_runs(start, stop):
             overrides.append(self.spec.overrides(values))
         return {
             "start": start,
