@@ -31,7 +31,8 @@ Errors
 Modules
     ``errors`` (:class:`ScenarioError`), ``schema`` (the machinery: keys, strict
     types, pydantic's errors as dotted keys), ``tables`` (the tables and
-    :data:`TABLES`), ``model`` (:class:`Scenario`, :func:`load_scenario`), ``docs``
+    :data:`TABLES`), ``vehicles`` (the per-vehicle tables), ``model`` (:class:`Scenario`,
+    :func:`load_scenario`), ``docs``
     (the key reference) and ``files`` (the shipped scenarios). Every public name is
     importable from ``formation_blocks.scenario`` and ``formation_blocks.scenario.model``.
 
