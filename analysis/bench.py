@@ -727,9 +727,19 @@ def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dic
         built = cfloor.build(workdir)
     except cfloor.FloorUnavailable as err:
         return {"available": False, "reason": str(err)}
+    try:
+        simd = cfloor.build(workdir, "simd")
+    except cfloor.FloorUnavailable:
+        simd = None
     timepts = np.linspace(0.0, 12.0, 1201)
     diagram = fb.formation_diagram(correction=False)
-    floor = cfloor.run(built, cfloor.floor_case(diagram), steps=1200, every=1, repeats=5)
+    case = cfloor.floor_case(diagram)
+    runs = {"scalar": [], "simd": []}
+    for _ in range(3):  # the two floors interleaved, so load hits both alike
+        for key, exe in (("scalar", built), ("simd", simd)):
+            if exe is not None:
+                runs[key].append(cfloor.run(exe, case, steps=1200, every=1, repeats=5))
+    floor = min(runs["scalar"], key=lambda r: r.cpu_s)
     x0 = diagram.info["initial_state"]
     fb.simulate(diagram, timepts, initial_state=x0)  # compile and warm up
     cpus = []
@@ -750,9 +760,24 @@ def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dic
         "thesis_no_correction_over_floor": min(cpus) / floor.cpu_s,
         "thesis_no_correction_max_state_difference": diff,
     }
+    if runs["simd"]:
+        vec = min(runs["simd"], key=lambda r: r.cpu_s)
+        out.update(
+            simd_flags=simd["flags"],
+            simd_vector_calls=simd["vector_calls"],
+            thesis_simd_floor_cpu_s=vec.cpu_s,
+            thesis_no_correction_over_simd_floor=min(cpus) / vec.cpu_s,
+            thesis_simd_max_state_difference_vs_floor=float(
+                np.abs(vec.states - floor.states).max()
+            ),
+        )
     if thesis is not None and "engine_cpu_s" in thesis:
         thesis["floor_cpu_s"] = floor.cpu_s
         thesis["engine_over_floor"] = thesis["engine_cpu_s"] / floor.cpu_s
+        if runs["simd"]:
+            thesis["engine_over_simd_floor"] = (
+                thesis["engine_cpu_s"] / out["thesis_simd_floor_cpu_s"]
+            )
     return out
 
 
@@ -837,6 +862,16 @@ def format_floor_report(result: dict) -> str:
         f"{floor['thesis_floor_cpu_s']:.5f} | {floor['thesis_no_correction_over_floor']:.0f}x | "
         f"{floor['thesis_no_correction_max_state_difference']:.1e} |",
     ]
+    if "thesis_simd_floor_cpu_s" in floor:
+        vec = floor["thesis_simd_floor_cpu_s"]
+        lines += [
+            f"| thesis n = 6, correction, vectorised floor | {t['engine_cpu_s']:.4f} | "
+            f"{vec:.5f} | {t['engine_over_simd_floor']:.0f}x | (QP active) |",
+            f"| thesis n = 6, no correction, vectorised floor | "
+            f"{floor['thesis_no_correction_engine_cpu_s']:.4f} | {vec:.5f} | "
+            f"{floor['thesis_no_correction_over_simd_floor']:.0f}x | "
+            f"{floor['thesis_simd_max_state_difference_vs_floor']:.1e} vs scalar floor |",
+        ]
     for p in result["swarm"]:
         if "floor_cpu_s" not in p:
             continue
@@ -846,6 +881,14 @@ def format_floor_report(result: dict) -> str:
             f"| swarm n = {p['n']}, correction | {p['simulate_cpu_s']:.3f} | "
             f"{p['floor_cpu_s']:.4f} | {p['simulate_over_floor']:.1f}x | {note} |"
         )
+    if "thesis_simd_floor_cpu_s" in floor:
+        calls = ", ".join(floor["simd_vector_calls"]) or "none: the loop stayed scalar"
+        lines += [
+            "",
+            f"Vectorised floor (`analysis/floor/formation_floor_simd.c`, `{floor['simd_flags']}`, "
+            f"vector calls: {calls}): {floor['thesis_floor_cpu_s'] / vec:.2f}x faster than the "
+            "scalar floor on the thesis run, same run.",
+        ]
     if "exponent_1000_3000" in floor:
         lines += ["", f"Floor exponent n = 1000 -> 3000: {floor['exponent_1000_3000']:.2f}."]
     if result.get("targets"):

@@ -11,6 +11,11 @@ what the arithmetic of the model costs when nothing else is paid for;
 the same run, and ``tests/test_floor.py`` checks that its trajectories agree
 with :func:`formation_blocks.simulate` (which is what makes the floor honest).
 
+``floor/formation_floor_simd.c`` is the same floor with its vehicle loop in
+structure-of-arrays form, vectorised by the compiler with glibc's vector sine
+and cosine (``build(tmpdir, "simd")``): the floor a vectorising engine is
+measured against.
+
 Typical use::
 
     exe = build(tmpdir)                       # needs a C compiler
@@ -36,6 +41,7 @@ import scipy.sparse as sp
 
 __all__ = [
     "FLAGS",
+    "SIMD_FLAGS",
     "FloorUnavailable",
     "FloorCase",
     "FloorResult",
@@ -48,7 +54,21 @@ __all__ = [
 FLAGS = ("-O3", "-march=native", "-std=c11")
 """Compiler flags of the floor: optimised for this CPU, strict IEEE (no -ffast-math)."""
 
+SIMD_FLAGS = (*FLAGS, "-fopenmp-simd", "-fno-builtin-sin", "-fno-builtin-cos")
+"""Flags of the vectorised floor: the scalar ones, ``#pragma omp simd``, and sin/cos as calls.
+
+Still no -ffast-math. Without ``-fno-builtin-sin/cos`` GCC merges each sin/cos
+pair into a scalar ``sincos`` before it vectorises, and the loop stays scalar.
+``-std=c11`` keeps ``-ffp-contract=off``: no fused multiply-adds in either floor,
+so the two differ only where the vector sine and cosine do.
+"""
+
 SOURCE = "formation_floor.c"
+SIMD_SOURCE = "formation_floor_simd.c"
+VARIANTS = {  # variant: (source, flags, extra libraries)
+    "scalar": (SOURCE, FLAGS, ()),
+    "simd": (SIMD_SOURCE, SIMD_FLAGS, ("-lmvec",)),
+}
 VEHICLE_STATES = 18  # 12 quadrotor + 6 consensus states per vehicle, the C layout
 _QUAD = ("x", "y", "z", "phi", "theta", "psi", "xdot", "ydot", "zdot")
 _QUAD += ("phidot", "thetadot", "psidot")
@@ -58,9 +78,9 @@ class FloorUnavailable(RuntimeError):
     """No C compiler, or the floor did not build."""
 
 
-def source_path() -> Path:
-    """Where ``formation_floor.c`` is installed."""
-    return Path(str(resources.files("formation_blocks.analysis") / "floor" / SOURCE))
+def source_path(name: str = SOURCE) -> Path:
+    """Where a floor's C source (``formation_floor.c`` by default) is installed."""
+    return Path(str(resources.files("formation_blocks.analysis") / "floor" / name))
 
 
 def compiler() -> list[str] | None:
@@ -77,21 +97,51 @@ def compiler() -> list[str] | None:
     return None
 
 
-def build(workdir) -> dict:
-    """Compile the floor into ``workdir``; returns ``{"exe", "compiler", "flags"}``.
+def build(workdir, variant: str = "scalar", source=None) -> dict:
+    """Compile a floor into ``workdir``.
+
+    Parameters
+    ----------
+    workdir : path-like
+        Where the executable is written.
+    variant : {"scalar", "simd"}
+        ``"scalar"``: ``formation_floor.c`` with :data:`FLAGS`. ``"simd"``:
+        ``formation_floor_simd.c`` (the vehicle loop in structure-of-arrays
+        form under ``#pragma omp simd``) with :data:`SIMD_FLAGS`, linked with
+        glibc's vector maths (libmvec) where it exists.
+    source : path-like, optional
+        Another C file reading and writing the same files (a second
+        implementation to check the floor against); built with the variant's
+        flags.
+
+    Returns
+    -------
+    dict
+        ``{"exe", "compiler", "flags", "variant", "vector_calls"}``;
+        ``vector_calls`` lists the libmvec entry points (``_ZGV...``) the
+        executable calls, empty when the loop was not vectorised.
 
     Raises
     ------
     FloorUnavailable
         If there is no C compiler or it rejects the source (stderr quoted).
+    ValueError
+        For an unknown variant.
     """
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {sorted(VARIANTS)}, got {variant!r}")
     cc = compiler()
     if cc is None:
         raise FloorUnavailable("no C compiler found (set CC, or install gcc or clang)")
-    exe = Path(workdir) / "formation_floor"
+    name, flags, libs = VARIANTS[variant]
+    src = source_path(name) if source is None else Path(source)
+    exe = Path(workdir) / src.stem
     errors = ""
-    for flags in (FLAGS, tuple(f for f in FLAGS if not f.startswith("-march"))):
-        cmd = [*cc, *flags, str(source_path()), "-o", str(exe), "-lm"]
+    attempts = [(flags, libs), (tuple(f for f in flags if not f.startswith("-march")), libs)]
+    if libs:
+        attempts.append((attempts[1][0], ()))  # no libmvec: scalar sin/cos in the loop
+    for flags_now, libs_now in attempts:
+        cmd = [*cc, *flags_now, str(src), "-o", str(exe), *libs_now, "-lm"]
         done = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if done.returncode == 0:
             version = subprocess.run(
@@ -100,7 +150,11 @@ def build(workdir) -> dict:
             return {
                 "exe": str(exe),
                 "compiler": version[0] if version else cc[0],
-                "flags": " ".join(flags),
+                "flags": " ".join(flags_now),
+                "variant": variant,
+                "vector_calls": sorted(
+                    {m.decode() for m in re.findall(rb"_ZGV\w+", exe.read_bytes())}
+                ),
             }
         errors = done.stderr.strip()
     raise FloorUnavailable(f"the C floor did not build with {cc[0]}: {errors[-2000:]}")

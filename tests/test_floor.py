@@ -7,6 +7,9 @@ correction off) to rounding: any equation typed differently, a wrong sign, a
 missing clip or a different step would show up as a difference far above it.
 """
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -15,6 +18,12 @@ from formation_blocks.analysis import cfloor
 from formation_blocks.blocks.trajectory import FunctionTrajectory
 
 TOL = 1e-9  # [m, rad, m/s, ...]: the two agree to ~1e-13; a wrong term differs by > 1e-3
+# Two C implementations of the same equations, same step, same libm: they differ
+# by the order of rounding only. Absolute, in the states' own units: the largest
+# state of these runs is about 25 (m), so 1e-12 is some 200 ulp of it, and the
+# two were measured 4e-14 (thesis) to 2e-13 (n = 1000) apart.
+C_TOL = 1e-12
+INDEPENDENT = Path(__file__).parent / "floor" / "independent_floor.c"
 
 
 @pytest.fixture(scope="module")
@@ -26,6 +35,80 @@ def floor(tmp_path_factory):
 
 def _zeta(resp):
     return resp.outputs[[resp.output_labels.index(f"zeta[{k}]") for k in range(6)]]
+
+
+@pytest.fixture(scope="module")
+def independent(floor, tmp_path_factory):
+    return cfloor.build(tmp_path_factory.mktemp("independent"), source=INDEPENDENT)
+
+
+@pytest.fixture(scope="module")
+def simd(floor, tmp_path_factory):
+    return cfloor.build(tmp_path_factory.mktemp("simd"), "simd")
+
+
+def _cases():
+    thesis = cfloor.floor_case(fb.formation_diagram(correction=False))
+    graph = fb.CommunicationGraph.erdos_renyi_tree(23, rng=5)
+    swarm = cfloor.floor_case(
+        fb.formation_diagram(shape=fb.grid(23), graph=graph, correction=False, kappa=50.0)
+    )  # an odd size: the vectorised loop's remainder runs too
+    return {"thesis, 12 s": (thesis, 1200, 10), "random swarm n = 23, 3 s": (swarm, 300, 10)}
+
+
+def _side_by_side(built, case, steps, every):
+    return [cfloor.run(b, case, steps=steps, every=every, repeats=3, min_seconds=0) for b in built]
+
+
+def test_floor_equals_an_independent_implementation(floor, independent):
+    """The bench's floor against a second C implementation written from the thesis."""
+    for name, (case, steps, every) in _cases().items():
+        ours, theirs = _side_by_side([floor, independent], case, steps, every)
+        assert np.ptp(ours.states, axis=1).max() > 1.0  # the run moves
+        diff = np.abs(ours.states - theirs.states).max()
+        print(
+            f"{name}: floor {1e3 * ours.cpu_s:.2f} ms CPU, independent "
+            f"{1e3 * theirs.cpu_s:.2f} ms CPU, max state difference {diff:.1e}"
+        )
+        assert diff < C_TOL
+        np.testing.assert_allclose(ours.zeta, theirs.zeta, rtol=0, atol=C_TOL)
+
+
+def test_the_independent_comparison_can_fail(floor, independent):
+    """A gain 10 % off in one of the two: far outside the tolerance."""
+    case, steps, every = _cases()["thesis, 12 s"]
+    numbers = list(case.numbers)
+    numbers[17] *= 1.1  # k2x, in the order formation_floor.c reads them
+    other = dataclasses.replace(case, numbers=tuple(numbers))
+    ours, theirs = _side_by_side([floor, independent], case, steps, every)
+    _, changed = _side_by_side([floor, independent], other, steps, every)
+    assert np.abs(ours.states - changed.states).max() > 1e3 * C_TOL
+    assert np.abs(theirs.states - changed.states).max() > 1e3 * C_TOL
+
+
+def test_vectorised_floor_agrees_with_the_scalar_floor(floor, simd):
+    """The same equations with glibc's vector sine and cosine: rounding apart."""
+    import platform
+
+    if platform.machine() == "x86_64" and platform.libc_ver()[0] == "glibc":
+        assert any(s.startswith("_ZGV") and "sin" in s for s in simd["vector_calls"])
+    for name, (case, steps, every) in _cases().items():
+        scalar, vector = _side_by_side([floor, simd], case, steps, every)
+        diff = np.abs(scalar.states - vector.states).max()
+        print(
+            f"{name}: scalar floor {1e3 * scalar.cpu_s:.2f} ms CPU, vectorised "
+            f"{1e3 * vector.cpu_s:.2f} ms CPU ({', '.join(simd['vector_calls'])}), "
+            f"max state difference {diff:.1e}"
+        )
+        # libmvec's sin/cos are within 4 ulp of the scalar ones: measured 5e-14
+        # (thesis) and 2e-13 (n = 1000) after 1200 steps
+        assert diff < C_TOL
+        np.testing.assert_allclose(scalar.zeta, vector.zeta, rtol=0, atol=C_TOL)
+
+
+def test_build_refuses_an_unknown_variant(tmp_path):
+    with pytest.raises(ValueError, match="variant must be one of"):
+        cfloor.build(tmp_path, "avx9")
 
 
 def test_floor_matches_the_engine_on_the_thesis_run(floor):
@@ -87,6 +170,12 @@ def test_bench_reports_the_engine_beside_the_floor(floor, tmp_path):
     assert out["available"] and out["flags"] == " ".join(cfloor.FLAGS)
     assert out["thesis_no_correction_max_state_difference"] < TOL
     assert thesis["engine_over_floor"] == pytest.approx(0.05 / out["thesis_floor_cpu_s"])
+    # both floors, measured in the same call, and the report states both ratios
+    vec = out["thesis_simd_floor_cpu_s"]
+    assert thesis["engine_over_simd_floor"] == pytest.approx(0.05 / vec)
+    assert out["thesis_simd_max_state_difference_vs_floor"] < C_TOL
+    report = bench.format_floor_report({"floor": out, "thesis": thesis, "swarm": []})
+    assert f"{0.05 / vec:.0f}x" in report and "vectorised floor" in report
     result = {
         "thesis": thesis,
         "swarm": [

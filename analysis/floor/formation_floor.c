@@ -65,6 +65,11 @@ typedef struct {
 
 #define VEH 18 /* 12 quadrotor states + 6 consensus states per vehicle */
 
+/* Minimum and maximum by comparison.  Under strict IEEE (no -ffast-math) the
+ * compiler cannot inline fmin/fmax (their NaN rules) and calls libm for each. */
+static inline double lo(double a, double b) { return b < a ? b : a; }
+static inline double hi(double a, double b) { return b > a ? b : a; }
+
 /* (5.5)-(5.10), ERRATA C10: closed form of a piecewise-constant xi_ddot^r */
 static void trajectory(const Model *M, double t, double *xi, double *dxi, double *ddxi)
 {
@@ -76,8 +81,8 @@ static void trajectory(const Model *M, double t, double *xi, double *dxi, double
     for (int s = 0; s < M->nseg; ++s) {
         int k = M->seg_comp[s];
         double a = M->seg_a[s], t0 = M->seg_t0[s], span = M->seg_t1[s] - t0;
-        double tau = fmin(fmax(t - t0, 0.0), span);
-        double after = fmax(t - t0 - span, 0.0);
+        double tau = lo(hi(t - t0, 0.0), span);
+        double after = hi(t - t0 - span, 0.0);
         if (t >= t0 && t < M->seg_t1[s]) ddxi[k] += a;
         dxi[k] += a * tau;
         xi[k] += a * (tau * tau / 2 + span * after);
@@ -85,7 +90,7 @@ static void trajectory(const Model *M, double t, double *xi, double *dxi, double
 }
 
 /* W_R_R(delta) r = Rz(gamma) Ry(beta) Rx(alpha) r, ERRATA E1 */
-static void rotate(const double *delta, const double *r, double *out)
+static inline void rotate(const double *delta, const double *r, double *out)
 {
     double ca = cos(delta[0]), sa = sin(delta[0]);
     double cb = cos(delta[1]), sb = sin(delta[1]);
@@ -97,59 +102,81 @@ static void rotate(const double *delta, const double *r, double *out)
     out[2] = z2;
 }
 
-static double clip(double v, double b) { return fmin(fmax(v, -b), b); }
+static inline double clip(double v, double b) { return lo(hi(v, -b), b); }
 
-/* the whole right-hand side at (t, x) */
-static void rhs(const Model *M, double t, const double *x, double *dx)
-{
+/* the reference (4.16) needs xi^r at the stage's time: RK4's two midpoint
+ * stages share one evaluation */
+typedef struct {
     double xr[6], dxr[6], ddxr[6];
+} Reference;
+
+/* the whole right-hand side at (t, x), with the trajectory evaluated at t.
+ * Every libm call clobbers all vector registers, so the six sine/cosine pairs of
+ * a vehicle are taken first, before the values they would force to the stack. */
+static void rhs(const Model *restrict M, const Reference *restrict ref,
+                const double *restrict x, double *restrict dx)
+{
     const double *xc = x, *dxc = x + 6;
-    const double kappa = M->kappa;
-    trajectory(M, t, xr, dxr, ddxr);
+    const double kappa = M->kappa, kp = M->kp, kd = M->kd;
+    const double m = M->m, g = M->g, kx = M->kx, ky = M->ky, kz = M->kz;
+    const double theta_max = M->theta_max, phi_max = M->phi_max, ft_max = M->ft_max;
+    const double k1x = M->k1x, k2x = M->k2x, k1y = M->k1y, k2y = M->k2y;
+    const double k1z = M->k1z, k2z = M->k2z, k1psi = M->k1psi, k2psi = M->k2psi;
+    const double k1phi = M->k1phi, k2phi = M->k2phi, k1theta = M->k1theta, k2theta = M->k2theta;
+    const double *restrict w_vl = M->w_vl, *restrict w = M->w, *restrict r_rel = M->r_rel;
+    const int *restrict rowptr = M->rowptr, *restrict col = M->col;
+    const int n = M->n;
     for (int k = 0; k < 6; ++k) { /* (4.16), ERRATA E5 */
         dx[k] = dxc[k];
-        dx[6 + k] = ddxr[k] + M->kd * (dxr[k] - dxc[k]) + M->kp * (xr[k] - xc[k]);
+        dx[6 + k] = ref->ddxr[k] + kd * (ref->dxr[k] - dxc[k]) + kp * (ref->xr[k] - xc[k]);
     }
     const double *X = x + 12;
     double *DX = dx + 12;
-    for (int i = 0; i < M->n; ++i) {
+    for (int i = 0; i < n; ++i) {
         const double *q = X + VEH * i, *xi = q + 12;
         double *dq = DX + VEH * i, *dxi = dq + 12;
+        double sa, ca, sb, cb, sg, cg, sphi, cphi, sth, cth, spsi, cpsi;
+        sa = sin(xi[3]), ca = cos(xi[3]);
+        sb = sin(xi[4]), cb = cos(xi[4]);
+        sg = sin(xi[5]), cg = cos(xi[5]);
+        sphi = sin(q[3]), cphi = cos(q[3]);
+        sth = sin(q[4]), cth = cos(q[4]);
+        spsi = sin(q[5]), cpsi = cos(q[5]);
         /* ideal links: neighbours' averages at the exact solution of (4.4) */
         double nb[6], dnb[6];
         for (int k = 0; k < 6; ++k) {
-            nb[k] = M->w_vl[i] * xc[k];
-            dnb[k] = M->w_vl[i] * dxc[k];
+            nb[k] = w_vl[i] * xc[k];
+            dnb[k] = w_vl[i] * dxc[k];
         }
-        for (int e = M->rowptr[i]; e < M->rowptr[i + 1]; ++e) {
-            const double wij = M->w[e], *xj = X + VEH * M->col[e] + 12;
+        for (int e = rowptr[i]; e < rowptr[i + 1]; ++e) {
+            const double wij = w[e], *xj = X + VEH * col[e] + 12;
             for (int k = 0; k < 6; ++k) {
                 nb[k] += wij * xj[k];
                 dnb[k] += wij * (dxc[k] - kappa * (xj[k] - xc[k]));
             }
         }
         for (int k = 0; k < 6; ++k) dxi[k] = dnb[k] - kappa * (xi[k] - nb[k]); /* (4.4) */
-        double off[3];
-        rotate(xi + 3, M->r_rel + 3 * i, off);
-        double xd = xi[0] + off[0], yd = xi[1] + off[1], zd = xi[2] + off[2]; /* (4.5) */
+        /* (4.5): W_R_R(delta) r_rel = Rz(gamma) Ry(beta) Rx(alpha) r_rel, as rotate() */
+        const double *r = r_rel + 3 * i;
+        double x1 = r[0], y1 = ca * r[1] - sa * r[2], z1 = sa * r[1] + ca * r[2];
+        double x2 = cb * x1 + sb * z1, z2 = -sb * x1 + cb * z1;
+        double xd = xi[0] + (cg * x2 - sg * y1), yd = xi[1] + (sg * x2 + cg * y1);
+        double zd = xi[2] + z2;
         /* cascaded PD */
-        double theta_des = clip(M->k1x * (xd - q[0]) - M->k2x * q[6], M->theta_max); /* (3.51) */
-        double phi_des = clip(-(M->k1y * (yd - q[1]) - M->k2y * q[7]), M->phi_max);  /* (3.60) E3 */
-        double u2 = M->k1phi * (phi_des - q[3]) - M->k2phi * q[9];       /* (3.59) E2 */
-        double u3 = M->k1theta * (theta_des - q[4]) - M->k2theta * q[10]; /* (3.50) */
-        double sphi = sin(q[3]), cphi = cos(q[3]);
-        double sth = sin(q[4]), cth = cos(q[4]);
-        double spsi = sin(q[5]), cpsi = cos(q[5]);
-        double u1t = M->k1z * (zd - q[2]) - M->k2z * q[8]; /* (3.36) */
-        double u1 = (u1t + M->m * M->g) / (cth * cphi);   /* (3.35) */
-        u1 = fmin(fmax(u1, 0.0), M->ft_max);               /* ERRATA C3 */
-        double u4 = M->k1psi * (0.0 - q[5]) - M->k2psi * q[11]; /* (3.40), psi_des = 0 */
+        double theta_des = clip(k1x * (xd - q[0]) - k2x * q[6], theta_max); /* (3.51) */
+        double phi_des = clip(-(k1y * (yd - q[1]) - k2y * q[7]), phi_max);  /* (3.60) E3 */
+        double u2 = k1phi * (phi_des - q[3]) - k2phi * q[9];       /* (3.59) E2 */
+        double u3 = k1theta * (theta_des - q[4]) - k2theta * q[10]; /* (3.50) */
+        double u1t = k1z * (zd - q[2]) - k2z * q[8];                /* (3.36) */
+        double u1 = (u1t + m * g) / (cth * cphi);                   /* (3.35) */
+        u1 = lo(hi(u1, 0.0), ft_max);                               /* ERRATA C3 */
+        double u4 = k1psi * (0.0 - q[5]) - k2psi * q[11]; /* (3.40), psi_des = 0 */
         /* quadrotor (3.29)-(3.34), drag (3.11)-(3.12) */
         for (int k = 0; k < 6; ++k) dq[k] = q[6 + k];
-        double vx = q[6], vy = q[7], vz = q[8], um = u1 / M->m;
-        dq[6] = um * (sphi * spsi + cphi * cpsi * sth) - M->kx * vx * fabs(vx) / M->m;
-        dq[7] = um * (cphi * sth * spsi - cpsi * sphi) - M->ky * vy * fabs(vy) / M->m;
-        dq[8] = um * cth * cphi - M->g - M->kz * vz * fabs(vz) / M->m;
+        double vx = q[6], vy = q[7], vz = q[8], um = u1 / m;
+        dq[6] = um * (sphi * spsi + cphi * cpsi * sth) - kx * vx * fabs(vx) / m;
+        dq[7] = um * (cphi * sth * spsi - cpsi * sphi) - ky * vy * fabs(vy) / m;
+        dq[8] = um * cth * cphi - g - kz * vz * fabs(vz) / m;
         dq[9] = u2;
         dq[10] = u3;
         dq[11] = u4;
@@ -167,8 +194,8 @@ static void max_distance(const Model *M, const double *x, double *zeta)
         double p[3];
         rotate(x + 12 + VEH * i + 12 + 3, M->r_rel + 3 * i, p);
         for (int k = 0; k < 3; ++k) {
-            zeta[k] = fmax(zeta[k], p[k]);
-            zeta[3 + k] = fmin(zeta[3 + k], p[k]);
+            zeta[k] = hi(zeta[k], p[k]);
+            zeta[3 + k] = lo(zeta[3 + k], p[k]);
         }
     }
 }
@@ -271,13 +298,17 @@ int main(int argc, char **argv)
         max_distance(&M, x, out + nx);
         for (long s = 0; s < steps; ++s) {
             double t = s * dt;
-            rhs(&M, t, x, k1);
+            Reference r0, rh, r1;
+            trajectory(&M, t, r0.xr, r0.dxr, r0.ddxr);
+            trajectory(&M, t + dt / 2, rh.xr, rh.dxr, rh.ddxr);
+            trajectory(&M, t + dt, r1.xr, r1.dxr, r1.ddxr);
+            rhs(&M, &r0, x, k1);
             for (size_t k = 0; k < nx; ++k) xs[k] = x[k] + dt / 2 * k1[k];
-            rhs(&M, t + dt / 2, xs, k2);
+            rhs(&M, &rh, xs, k2);
             for (size_t k = 0; k < nx; ++k) xs[k] = x[k] + dt / 2 * k2[k];
-            rhs(&M, t + dt / 2, xs, k3);
+            rhs(&M, &rh, xs, k3);
             for (size_t k = 0; k < nx; ++k) xs[k] = x[k] + dt * k3[k];
-            rhs(&M, t + dt, xs, k4);
+            rhs(&M, &r1, xs, k4);
             for (size_t k = 0; k < nx; ++k)
                 x[k] += dt / 6 * (k1[k] + 2 * k2[k] + 2 * k3[k] + k4[k]);
             if ((s + 1) % every == 0) {
