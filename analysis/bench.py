@@ -782,16 +782,25 @@ def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dic
 
 
 def _floor_beside(exe: str, diagram, resp, engine_cpu: float, steps: int, nout: int) -> dict:
-    """The floor on a swarm point's own diagram, with the same step and output instants."""
+    """The floors on a swarm point's own diagram, with the same step and output instants.
+
+    The vectorised floor, when :func:`floor_benchmark` built it beside ``exe``,
+    runs interleaved with the scalar one.
+    """
     from . import cfloor
 
-    built = {"exe": exe}
-    floor = cfloor.run(
-        built, cfloor.floor_case(diagram), steps=steps, every=steps // nout,
-        repeats=SWARM_REPEATS,
-    )  # fmt: skip
+    case = cfloor.floor_case(diagram)
+    builds = {"floor": {"exe": exe}}
+    simd = Path(exe).with_name(Path(cfloor.SIMD_SOURCE).stem)
+    if simd.exists():
+        builds["simd_floor"] = {"exe": str(simd)}
+    runs = {key: [] for key in builds}
+    for _ in range(2):  # interleaved; in each process the best of 2 (the first touches pages)
+        for key, built in builds.items():
+            runs[key].append(cfloor.run(built, case, steps=steps, every=steps // nout, repeats=2))
+    floor = min(runs["floor"], key=lambda r: r.cpu_s)
     c_a = [k for k, label in enumerate(resp.output_labels) if label.startswith("c_a[")]
-    return {
+    out = {
         "floor_cpu_s": floor.cpu_s,
         "floor_wall_s": floor.wall_s,
         "simulate_over_floor": engine_cpu / floor.cpu_s,
@@ -801,6 +810,14 @@ def _floor_beside(exe: str, diagram, resp, engine_cpu: float, steps: int, nout: 
             np.abs(floor.states_in(diagram) - resp.states).max()
         ),
     }
+    if runs.get("simd_floor"):
+        vec = min(runs["simd_floor"], key=lambda r: r.cpu_s)
+        out.update(
+            simd_floor_cpu_s=vec.cpu_s,
+            simulate_over_simd_floor=engine_cpu / vec.cpu_s,
+            simd_max_state_difference_vs_floor=float(np.abs(vec.states - floor.states).max()),
+        )
+    return out
 
 
 TARGETS = {  # (what, limit)
@@ -881,6 +898,13 @@ def format_floor_report(result: dict) -> str:
             f"| swarm n = {p['n']}, correction | {p['simulate_cpu_s']:.3f} | "
             f"{p['floor_cpu_s']:.4f} | {p['simulate_over_floor']:.1f}x | {note} |"
         )
+        if "simd_floor_cpu_s" in p:
+            lines.append(
+                f"| swarm n = {p['n']}, correction, vectorised floor | "
+                f"{p['simulate_cpu_s']:.3f} | {p['simd_floor_cpu_s']:.4f} | "
+                f"{p['simulate_over_simd_floor']:.1f}x | "
+                f"{p['simd_max_state_difference_vs_floor']:.1e} vs scalar floor |"
+            )
     if "thesis_simd_floor_cpu_s" in floor:
         calls = ", ".join(floor["simd_vector_calls"]) or "none: the loop stayed scalar"
         lines += [

@@ -176,6 +176,14 @@ def test_bench_reports_the_engine_beside_the_floor(floor, tmp_path):
     assert out["thesis_simd_max_state_difference_vs_floor"] < C_TOL
     report = bench.format_floor_report({"floor": out, "thesis": thesis, "swarm": []})
     assert f"{0.05 / vec:.0f}x" in report and "vectorised floor" in report
+    # a swarm point runs both floors on its own diagram
+    graph = fb.CommunicationGraph.erdos_renyi_tree(9, rng=2)
+    swarm = fb.formation_diagram(shape=fb.grid(9), graph=graph, correction=False)
+    resp = fb.simulate(swarm, np.linspace(0.0, 1.0, 11), initial_state=swarm.info["initial_state"])
+    point = bench._floor_beside(out["exe"], swarm, resp, 1.0, steps=100, nout=10)
+    assert point["max_state_difference_vs_floor"] < TOL
+    assert point["simd_max_state_difference_vs_floor"] < C_TOL
+    assert point["simulate_over_simd_floor"] == pytest.approx(1.0 / point["simd_floor_cpu_s"])
     result = {
         "thesis": thesis,
         "swarm": [

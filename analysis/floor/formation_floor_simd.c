@@ -128,24 +128,18 @@ static void rhs(const Model *restrict M, const Reference *restrict ref,
     }
     /* ideal links: neighbours' averages at the exact solution of (4.4); a gather,
      * in the scalar floor's order of terms */
-    for (int i = 0; i < n; ++i) {
-        double s[6], ds[6];
-        for (int k = 0; k < 6; ++k) {
-            s[k] = w_vl[i] * xc[k];
-            ds[k] = w_vl[i] * dxc[k];
-        }
-        for (int e = rowptr[i]; e < rowptr[i + 1]; ++e) {
-            const double wij = w[e];
-            const int j = col[e];
-            for (int k = 0; k < 6; ++k) {
-                const double xj = AT(x, 12 + k, n)[j];
-                s[k] += wij * xj;
-                ds[k] += wij * (dxc[k] - kappa * (xj - xc[k]));
+    for (int k = 0; k < 6; ++k) { /* one component at a time: its n values stay in cache */
+        const double *xk = AT(x, 12 + k, n), c = xc[k], dc = dxc[k];
+        double *nbk = nb + (size_t)k * n, *dnbk = dnb + (size_t)k * n;
+        for (int i = 0; i < n; ++i) {
+            double s = w_vl[i] * c, ds = w_vl[i] * dc;
+            for (int e = rowptr[i]; e < rowptr[i + 1]; ++e) {
+                const double wij = w[e], xj = xk[col[e]];
+                s += wij * xj;
+                ds += wij * (dc - kappa * (xj - c));
             }
-        }
-        for (int k = 0; k < 6; ++k) {
-            nb[(size_t)k * n + i] = s[k];
-            dnb[(size_t)k * n + i] = ds[k];
+            nbk[i] = s;
+            dnbk[i] = ds;
         }
     }
     const double *X = AT(x, 0, n), *Y = AT(x, 1, n), *Z = AT(x, 2, n);
