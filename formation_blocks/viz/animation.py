@@ -270,30 +270,14 @@ def animate_formation(
         raise ValueError("the response has no samples")
     cube = float(cube_size) if cube_size is not None else _cube_size(data)
 
-    # frames: real time at `speed`, thinned to at most max_frames
-    span = float(time[-1] - time[0])
-    wanted = int(round(span * fps / speed)) + 1 if span > 0 else 1
-    count = max(1, min(int(max_frames), wanted, time.size))
-    frames = np.unique(
-        np.searchsorted(time, np.linspace(time[0], time[-1], count)).clip(0, time.size - 1)
-    )
-
-    own_figure = ax is None
-    if own_figure:
+    frames = _frame_samples(time, fps, speed, max_frames)
+    if ax is None:
         fig = Figure(figsize=figsize, dpi=dpi)
         ax = fig.add_axes((0.0, 0.1, 0.94, 0.83), projection="3d")
     else:
         fig = ax.figure
     limits = _limits(data, cube)
-    ax.set_xlim(*limits[0])
-    ax.set_ylim(*limits[1])
-    ax.set_zlim(*limits[2])
-    box = np.ptp(limits, axis=1) if aspect == "equal" else np.ones(3)
-    ax.set_box_aspect(box / box.max(), zoom=1.05)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
-    ax.view_init(elev=elev, azim=azim)
+    _set_up_axes(ax, limits, aspect, elev, azim)
     symbols = {"xi_c": r"\xi^r_{contr}", "xi_r": r"\xi^r"}
     sym = symbols.get(data["frame_name"], str(data["frame_name"]))
     if title is None:
@@ -331,27 +315,7 @@ def animate_formation(
         bbox={"fc": "white", "ec": "#999999", "boxstyle": "round,pad=0.3"},
     )
 
-    handles = [
-        Line2D([], [], marker="D", ls="", color="#777777", mec="black", label=r"vehicle $r_i$"),
-        Line2D([], [], marker="o", ls="", color="#777777", mec="white", label=r"desired $r_i^d$"),
-    ]
-    if show_errors:
-        handles.append(Line2D([], [], color="#777777", ls="--", lw=0.8, label="position error"))
-    if trail > 0:
-        handles.append(Line2D([], [], color="#777777", alpha=0.6, label=f"trail ({trail:g} s)"))
-    if xi is not None:
-        handles.append(Line2D([], [], color=_FRAME_COLOR, label=rf"frame ${sym}$ (cube)"))
-        handles += [
-            Line2D([], [], color=c, lw=2, label=f"${a}_R$") for c, a in zip(_AXIS_COLORS, "XYZ")
-        ]
-    fig.legend(
-        handles=handles,
-        loc="lower center",
-        ncol=4,
-        fontsize=8,
-        frameon=False,
-        bbox_to_anchor=(0.5, 0.0),
-    )
+    _legend(fig, show_errors, trail, xi is not None, sym)
     corners_nan = np.full((3, 3 * len(_EDGES)), np.nan)
 
     def draw(k: int):
@@ -396,6 +360,54 @@ def animate_formation(
     if filename is not None:
         save_animation(anim, filename, fps=fps, dpi=dpi)
     return anim
+
+
+def _frame_samples(time: np.ndarray, fps: float, speed: float, max_frames: int) -> np.ndarray:
+    """The samples shown: real time at ``speed``, thinned to at most ``max_frames``."""
+    span = float(time[-1] - time[0])
+    wanted = int(round(span * fps / speed)) + 1 if span > 0 else 1
+    count = max(1, min(int(max_frames), wanted, time.size))
+    return np.unique(
+        np.searchsorted(time, np.linspace(time[0], time[-1], count)).clip(0, time.size - 1)
+    )
+
+
+def _set_up_axes(ax, limits: np.ndarray, aspect: str, elev: float, azim: float) -> None:
+    """Limits, box aspect, labels and view of the 3-D axes."""
+    ax.set_xlim(*limits[0])
+    ax.set_ylim(*limits[1])
+    ax.set_zlim(*limits[2])
+    box = np.ptp(limits, axis=1) if aspect == "equal" else np.ones(3)
+    ax.set_box_aspect(box / box.max(), zoom=1.05)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.view_init(elev=elev, azim=azim)
+
+
+def _legend(fig, show_errors: bool, trail: float, has_frame: bool, sym: str) -> None:
+    """The figure's legend: vehicles, desired positions, and what else is drawn."""
+    handles = [
+        Line2D([], [], marker="D", ls="", color="#777777", mec="black", label=r"vehicle $r_i$"),
+        Line2D([], [], marker="o", ls="", color="#777777", mec="white", label=r"desired $r_i^d$"),
+    ]
+    if show_errors:
+        handles.append(Line2D([], [], color="#777777", ls="--", lw=0.8, label="position error"))
+    if trail > 0:
+        handles.append(Line2D([], [], color="#777777", alpha=0.6, label=f"trail ({trail:g} s)"))
+    if has_frame:
+        handles.append(Line2D([], [], color=_FRAME_COLOR, label=rf"frame ${sym}$ (cube)"))
+        handles += [
+            Line2D([], [], color=c, lw=2, label=f"${a}_R$") for c, a in zip(_AXIS_COLORS, "XYZ")
+        ]
+    fig.legend(
+        handles=handles,
+        loc="lower center",
+        ncol=4,
+        fontsize=8,
+        frameon=False,
+        bbox_to_anchor=(0.5, 0.0),
+    )
 
 
 def save_animation(anim: mpl_animation.FuncAnimation, filename, fps: int = 20, dpi: float = 100):
