@@ -712,12 +712,15 @@ def format_sweep(s: dict) -> str:
 
 
 def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dict:
-    """Build the C floor and time it on the thesis run (n = 6, 1201 output points).
+    """Build the C floors and time them on the thesis run (n = 6, 1201 output points).
 
-    Also times the engine on the same run without correction (the floor has
-    no QP), checks that the two trajectories agree, and, given the thesis
-    item's result, adds ``floor_cpu_s`` and ``engine_over_floor`` to it.
-    Returns ``{"available": False, "reason": ...}`` without a C compiler.
+    The scalar and the vectorised floor run interleaved, ``repeat`` times
+    each; the engine runs ``repeat`` times on the same run without correction
+    (the floors have no QP). Checks that the trajectories agree and, given
+    the thesis item's result, adds ``floor_cpu_s``, ``engine_over_floor``
+    and ``engine_over_simd_floor`` to it. Returns ``{"available": False,
+    "reason": ...}`` without a C compiler; the vectorised keys are absent if
+    only the scalar floor builds.
     """
     import formation_blocks as fb
 
@@ -735,7 +738,7 @@ def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dic
     diagram = fb.formation_diagram(correction=False)
     case = cfloor.floor_case(diagram)
     runs = {"scalar": [], "simd": []}
-    for _ in range(3):  # the two floors interleaved, so load hits both alike
+    for _ in range(repeat):  # the two floors interleaved, so load hits both alike
         for key, exe in (("scalar", built), ("simd", simd)):
             if exe is not None:
                 runs[key].append(cfloor.run(exe, case, steps=1200, every=1, repeats=5))

@@ -138,8 +138,8 @@ def build(workdir, variant: str = "scalar", source=None) -> dict:
     exe = Path(workdir) / src.stem
     errors = ""
     attempts = [(flags, libs), (tuple(f for f in flags if not f.startswith("-march")), libs)]
-    if libs:
-        attempts.append((attempts[1][0], ()))  # no libmvec: scalar sin/cos in the loop
+    if libs:  # no libmvec (not glibc): without -fopenmp-simd the loop stays scalar
+        attempts.append((tuple(f for f in attempts[1][0] if f != "-fopenmp-simd"), ()))
     for flags_now, libs_now in attempts:
         cmd = [*cc, *flags_now, str(src), "-o", str(exe), *libs_now, "-lm"]
         done = subprocess.run(cmd, capture_output=True, text=True, check=False)

@@ -106,6 +106,22 @@ def test_vectorised_floor_agrees_with_the_scalar_floor(floor, simd):
         np.testing.assert_allclose(scalar.zeta, vector.zeta, rtol=0, atol=C_TOL)
 
 
+def test_vectorised_floor_builds_without_libmvec(floor, tmp_path, monkeypatch):
+    """A C library without vector maths: the same floor, scalar, and it says so."""
+    wrapper = tmp_path / "cc-no-libmvec"
+    wrapper.write_text(
+        '#!/bin/sh\nfor a in "$@"; do [ "$a" = -lmvec ] && exit 1; done\n'
+        f'exec {cfloor.compiler()[0]} "$@"\n'
+    )
+    wrapper.chmod(0o755)
+    monkeypatch.setenv("CC", str(wrapper))
+    built = cfloor.build(tmp_path, "simd")
+    assert built["vector_calls"] == [] and "-fopenmp-simd" not in built["flags"]
+    case, steps, every = _cases()["random swarm n = 23, 3 s"]
+    scalar, fallback = _side_by_side([floor, built], case, steps, every)
+    assert np.abs(scalar.states - fallback.states).max() < C_TOL
+
+
 def test_build_refuses_an_unknown_variant(tmp_path):
     with pytest.raises(ValueError, match="variant must be one of"):
         cfloor.build(tmp_path, "avx9")
