@@ -15,8 +15,9 @@ by a test):
 3. The correction QP: microseconds per solve by CasADi plugin.
 4. The C floor (:mod:`formation_blocks.analysis.cfloor`): a hand-written C
    implementation of the same equations (ideal links, no QP), built here with
-   the system C compiler and run in the same bench; each engine time above is
-   reported beside it as a ratio of CPU times (``time.process_time`` for the
+   the system C compiler and run in the same bench, with its vectorised twin
+   (``formation_floor_simd.c``, glibc's vector sine); each engine time above is
+   reported beside both as a ratio of CPU times (``time.process_time`` for the
    engine, ``CLOCK_PROCESS_CPUTIME_ID`` inside the floor), so load from other
    processes on a shared machine distorts the ratio far less than wall time.
 5. ``governors``: the thesis run extended to 20 s with every reference

@@ -2,9 +2,8 @@
  * independent_floor.c -- a second, independent C implementation of the
  * formation with ideal links and no correction QP, written from the thesis
  * text and its ERRATA (not from analysis/floor/formation_floor.c), so that
- * tests/floor/test_independent_floor.py can check the bench's floor against
- * it: two implementations that agree to rounding are unlikely to share a
- * mistyped term.
+ * tests/test_floor.py can check the bench's floor against it: two
+ * implementations that agree to rounding are unlikely to share a mistyped term.
  *
  * It reads the bench floor's input file and writes the same output (the
  * input and output formats are an interface, not the equations):
