@@ -8,6 +8,7 @@ missing clip or a different step would show up as a difference far above it.
 """
 
 import dataclasses
+import shlex
 from pathlib import Path
 
 import numpy as np
@@ -111,7 +112,7 @@ def test_vectorised_floor_builds_without_libmvec(floor, tmp_path, monkeypatch):
     wrapper = tmp_path / "cc-no-libmvec"
     wrapper.write_text(
         '#!/bin/sh\nfor a in "$@"; do [ "$a" = -lmvec ] && exit 1; done\n'
-        f'exec {cfloor.compiler()[0]} "$@"\n'
+        f'exec {shlex.join(cfloor.compiler())} "$@"\n'
     )
     wrapper.chmod(0o755)
     monkeypatch.setenv("CC", str(wrapper))
