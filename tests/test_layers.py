@@ -24,7 +24,7 @@ LAYERS = [
     ("metrics", ["formation_blocks.metrics"]),
     ("network", ["formation_blocks.network"]),
     ("formation", ["formation_blocks.formation", "formation_blocks.fleet"]),
-    ("run", ["formation_blocks.run"]),
+    ("run", ["formation_blocks.bounds", "formation_blocks.run"]),
     ("scenario", ["formation_blocks.scenario"]),
     ("sweeps", ["formation_blocks.sweeps"]),
     ("viz", ["formation_blocks.viz"]),
