@@ -157,8 +157,16 @@ def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
     cluster = None
     if scheduler is None:
         count = max(1, min(workers or _machine_workers(), len(todo)))
-        cluster = _local_cluster(count)
-        client = Client(cluster)
+        from distributed.deploy.spec import SpecCluster
+
+        before = set(SpecCluster._instances)
+        try:
+            cluster = _local_cluster(count)
+            client = Client(cluster)
+        except BaseException:  # interrupted while the cluster starts: what started, stops
+            for made in set(SpecCluster._instances) - before:
+                _abandon(made)
+            raise
         info.update(mode="LocalCluster", workers=count)
     elif isinstance(scheduler, str):
         _warn_if_unauthenticated(scheduler)
@@ -181,8 +189,42 @@ def _execute_dask(store, todo, scheduler, workers, on_result, info) -> dict:
             nxt = next(pending, None)
             if nxt is not None:
                 futures.add(client.submit(run_chunk, store.task(*nxt), pure=False))
-    finally:
+    except BaseException:  # interrupted or failed: stop at once, the results are in the store
+        _close(client, cluster, CLOSE_TIMEOUT_ABORT)
+        raise
+    _close(client, cluster, None)
+    return info
+
+
+CLOSE_TIMEOUT_ABORT = 1.0
+"""Seconds the client and the local cluster get to close when a sweep is interrupted or
+fails (its finished chunks are in the store already); after a normal end they close
+without a limit."""
+
+
+def _abandon(cluster) -> None:
+    """Close a local cluster within :data:`CLOSE_TIMEOUT_ABORT`, or leave it to end with this
+    process: Dask's exit hook would wait 10 s more for it and print its traceback, and its
+    worker processes are daemons, which end with this process anyway."""
+    try:
+        cluster.close(timeout=CLOSE_TIMEOUT_ABORT)
+    except Exception:  # noqa: BLE001 - closing what is already failing: the first error counts
+        pass
+    if str(getattr(cluster, "status", "")) != "Status.closed":
+        cluster.shutdown_on_close = False
+
+
+def _close(client, cluster, timeout: float | None) -> None:
+    """Close the client, then the local cluster (if this sweep made one); with a
+    ``timeout``, a sweep that is being stopped: nothing may hold it up."""
+    if timeout is None:
         client.close()
         if cluster is not None:
             cluster.close()
-    return info
+        return
+    try:
+        client.close(timeout=timeout)
+    except Exception:  # noqa: BLE001 - closing what is already failing: the first error counts
+        pass
+    if cluster is not None:
+        _abandon(cluster)
