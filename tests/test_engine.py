@@ -290,3 +290,31 @@ def test_ignore_errors_returns_the_partial_response_of_a_diverged_run():
     assert np.isnan(resp.states[0, -1]) and np.isfinite(resp.states[0, 1])
     with pytest.raises(SimulationError, match="diverged"):
         simulate(unstable, T, initial_state=[1.0], ignore_errors=False)
+
+
+def test_a_plain_interconnect_of_167_vehicles_runs_as_each_vehicle_alone():
+    """2004 states, past the size where a swarm is stepped run by run: one run of 167
+    identical blocks used to come back as a 12 x 167 block ("mismatching shape")."""
+    import warnings
+
+    import control as ct
+
+    n = 167
+    vehicles = [fb.closed_loop_vehicle(name=f"v{i}") for i in range(n)]
+    labels = vehicles[0].input_labels
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the outputs other than z are unused
+        big = ct.interconnect(
+            vehicles,
+            inplist=[f"v{i}.{lab}" for i in range(n) for lab in labels],
+            outlist=[f"v{i}.z" for i in range(n)],
+            name="many",
+        )
+    assert big.nstates > 2000
+    T = np.linspace(0.0, 1.0, 11)
+    U = np.zeros((big.ninputs, T.size))
+    U[2::4] = 1.0 + 0.01 * np.arange(n)[:, None]  # each vehicle its own altitude step
+    resp = simulate(big, T, U)
+    for i in (0, n - 1):
+        alone = simulate(vehicles[i], T, U[4 * i : 4 * i + 4])
+        np.testing.assert_allclose(resp.outputs[i], alone.outputs[2], rtol=1e-9, atol=1e-12)

@@ -170,9 +170,9 @@ class _Integrators:
     @staticmethod
     def _whole(pieces: list) -> ca.MX:
         """The runs' states as the one state vector."""
-        return (
-            pieces[0] if len(pieces) == 1 else ca.vertcat(*[ca.reshape(v, -1, 1) for v in pieces])
-        )
+        if len(pieces) == 1:  # one run of identical blocks (a plain interconnect): a column
+            return ca.reshape(pieces[0], -1, 1)
+        return ca.vertcat(*[ca.reshape(v, -1, 1) for v in pieces])
 
     def _integrator(
         self, dt: float, ticks: int, steps: int, method: str, compiled: bool = False
