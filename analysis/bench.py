@@ -23,6 +23,8 @@ by a test):
 5. ``governors``: the thesis run extended to 20 s with every reference
    governor, engine CPU time against the thesis controller's (the
    MPC within 3x).
+6. ``error_check``: the run's integration-error check on against off (thesis,
+   and n = 1000 in its own process), CPU, interleaved in one process.
 
 Writes ``bench.json`` and ``bench.md`` into DIR.
 """
@@ -53,6 +55,7 @@ __all__ = [
     "floor_benchmark",
     "run",
     "governors_benchmark",
+    "error_check_point",
 ]
 
 SIZES = (10, 100, 1000, 3000)
@@ -396,9 +399,60 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     return out
 
 
-KEY_GROUPS = ("engine", "all")
+def error_check_point(n: int, repeat: int = 5) -> dict:
+    """Item 6, one size: ``simulate`` with ``check_error`` on and off, best CPU of ``repeat``.
+
+    n = 6 is the thesis run (12 s, outputs every 10 ms, correction on); larger n a
+    grid swarm as in item 2 (outputs every 0.1 s). The two sides alternate in one
+    process and must give the same states.
+    """
+    import formation_blocks as fb
+
+    if n == 6:
+        diagram, timepts = fb.formation_diagram(correction=True), np.linspace(0, 12, 1201)
+    else:
+        graph = fb.CommunicationGraph.erdos_renyi_tree(n, rng=1)
+        diagram = fb.formation_diagram(shape=fb.grid(n), graph=graph, correction=True)
+        timepts = np.linspace(0, 12, 121)
+    x0 = diagram.info["initial_state"]
+    runs = {flag: fb.simulate(diagram, timepts, initial_state=x0, check_error=flag)
+            for flag in (False, True)}  # fmt: skip
+    same = bool(np.array_equal(runs[False].states, runs[True].states))
+    best = {False: math.inf, True: math.inf}
+    for _ in range(repeat):
+        for flag in (False, True):
+            start = time.process_time()
+            fb.simulate(diagram, timepts, initial_state=x0, check_error=flag)
+            best[flag] = min(best[flag], time.process_time() - start)
+    return {"n": n, "off_cpu_s": best[False], "on_cpu_s": best[True],
+            "ratio": best[True] / best[False], "same_states": same, "target_ratio": 1.10}  # fmt: skip
+
+
+def _error_points() -> list[dict]:
+    points = [error_check_point(6)]
+    cmd = [sys.executable, "-m", "formation_blocks.analysis.bench", "--error-point", "1000"]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        return [*points, {"n": 1000, "error": done.stderr.strip().splitlines()[-1:]}]
+    return [*points, json.loads(done.stdout.strip().splitlines()[-1])]
+
+
+def format_error_check(points: list[dict]) -> str:
+    """The ``error_check`` key as a markdown table."""
+    lines = ["| n | check off (CPU s) | check on (CPU s) | on / off | same states |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    for p in points:
+        if "error" in p:
+            lines.append(f"| {p['n']} | failed: {p['error']} | | | |")
+            continue
+        lines.append(f"| {p['n']} | {p['off_cpu_s']:.4f} | {p['on_cpu_s']:.4f} | "
+                     f"{p['ratio']:.3f} | {p['same_states']} |")  # fmt: skip
+    return "Integration-error check (target: on / off <= 1.10)\n\n" + "\n".join(lines)
+
+
+KEY_GROUPS = ("engine", "error_check", "all")
 """``--keys``: ``engine`` measures only the engine keys (thesis, floor, swarm,
-targets); ``all`` (default) every item."""
+targets); ``error_check`` only the error check's cost; ``all`` (default) every item."""
 
 
 def run(
@@ -423,6 +477,13 @@ def run(
     if keys not in KEY_GROUPS:
         raise InputError(f"keys = {keys!r}: choose one of {', '.join(KEY_GROUPS)}")
     with atomic_output_dir(out_dir, products=("bench.json", "bench.md")) as tmp:
+        if keys == "error_check":
+            result = {"machine": _machine(), "error_check": _error_points(), "swarm": []}
+            text = format_error_check(result["error_check"])
+            write_json(Path(tmp) / "bench.json", result)
+            (Path(tmp) / "bench.md").write_text(text + "\n")
+            print(text)
+            return result
         with tempfile.TemporaryDirectory(prefix="formation_floor_") as floor_dir:
             result = {"machine": _machine(), "thesis": thesis_benchmark(ct_horizon)}
             result["floor"] = floor_benchmark(floor_dir, result["thesis"])
@@ -443,9 +504,11 @@ def run(
         result["user_block_speed"] = user_block_speed_benchmark()
         result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
         result["governors"] = governors_benchmark()
+        result["error_check"] = _error_points()
         text = format_report(result) + "\n\n" + format_floor_report(result)
         text += "\n\n" + format_table(result["qp_us_per_solve"])
         text += "\n\n" + format_governors(result["governors"])
+        text += "\n\n" + format_error_check(result["error_check"])
         if sweep_runs[0] > 0:
             result["sweep"] = sweep_benchmark(*sweep_runs)
             text += "\n\n" + format_sweep(result["sweep"])
@@ -1023,7 +1086,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--keys",
         choices=KEY_GROUPS,
         default="all",
-        help="engine: only the engine keys (thesis, floor, swarm, targets); all: every item",
+        help="engine: only the engine keys (thesis, floor, swarm, targets); error_check: "
+        "the integration-error check's cost; all: every item",
     )
     parser.add_argument(
         "--sweep-runs",
@@ -1077,6 +1141,7 @@ def main(args: argparse.Namespace) -> int:
 if __name__ == "__main__":
     cli = argparse.ArgumentParser()
     cli.add_argument("--swarm-point", type=int)
+    cli.add_argument("--error-point", type=int)
     cli.add_argument("--sweep-rss", type=int)
     cli.add_argument("--dt", type=float, default=None)
     cli.add_argument("--floor", default=None)
@@ -1084,5 +1149,7 @@ if __name__ == "__main__":
     die_with_parent(os.getppid())  # a measurement point never outlives the benchmark
     if ns.sweep_rss:
         print(json.dumps(sweep_rss_point(ns.sweep_rss)))
+    elif ns.error_point:
+        print(json.dumps(error_check_point(ns.error_point, repeat=3)))
     else:
         print(json.dumps(swarm_point(ns.swarm_point, dt=ns.dt, floor=ns.floor)))

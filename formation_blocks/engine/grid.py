@@ -45,6 +45,9 @@ class _Grid:
     fun: ca.Function | None
     """``(x, t0, u0, u1, P) -> x`` per output interval, or None for the general grid."""
     method: str = "rk4"
+    fast: tuple | None = None
+    """``(step, ticks, steps, mode, external)`` of :meth:`_Grids._fast_grid`, the compiled
+    step's mode and whether ``fun`` is compiled C, when ``fun`` is its interval."""
 
 
 def _timepts(timepts) -> tuple[np.ndarray, float | None]:
@@ -178,7 +181,9 @@ class _Grids:
             step, ticks, steps = fast
             total = (timepts.size - 1) * ticks * steps * runs
             compiled = self._compiled_step_mode(total) if integrate else False
-            return timepts, _Grid(step, self._integrator(step, ticks, steps, method, compiled))
+            fun = self._integrator(step, ticks, steps, method, compiled)
+            external = fun.class_name() == "External"  # a compiled step was loaded or built
+            return timepts, _Grid(step, fun, method, (*fast, compiled, external))
         return timepts, _Grid(requested, None, method)
 
     def _fast_grid(self, delta, requested: float, exact: bool):

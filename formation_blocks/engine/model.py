@@ -260,13 +260,14 @@ class CompiledModel(_Integrators, _Grids, _StepCheck, _Runs, _Batch):
         params=None,
         max_growth: float | None = MAX_GROWTH,
         check_step: bool = True,
+        check_error: bool = True,
     ) -> ct.TimeResponseData:
         """See :func:`simulate`."""
         impure = self._cache.get("impure")
         if impure and self.system is not None:  # its functions called only as ct calls them
             return PythonLoop(self.system, impure).simulate(
                 timepts, inputs, initial_state, method, dt, check_finite, params, max_growth
-            )
+            )  # its own step, one evaluation per stage: no extra calls for a check
         check_method(method, METHODS)
         timepts, grid = self._time_grid(timepts, dt, method)
         dt = grid.step
@@ -308,6 +309,11 @@ class CompiledModel(_Integrators, _Grids, _StepCheck, _Runs, _Batch):
         )  # fmt: skip
         if bad_at is not None:
             raise diverged(self, result, X, timepts, bad_at, reason, dt)
+        if check_finite and check_error:
+            err = self._check_error(timepts, X, U, P, dt, method, grid.fast)
+            if err is not None:
+                err.response = result
+                raise err
         return result
 
     def _compiled_step_mode(self, total: int) -> str | bool:
@@ -507,6 +513,7 @@ def simulate(
     max_growth: float | None = MAX_GROWTH,
     check_step: bool = True,
     *,
+    check_error: bool = True,
     transpose: bool = False,
     return_states: bool = False,
     squeeze: bool | None = None,
@@ -564,6 +571,16 @@ def simulate(
         states end the run.
     check_step : bool
         Refuse up front a ``dt`` past the stability limit (see above).
+    check_error : bool
+        Watch the integration error over the whole run (with
+        ``check_finite``): a few output intervals spread over the run, and the
+        last, are integrated again at half the step; an error per step above
+        :data:`~formation_blocks.engine.stability.ERROR_TOL` of a state's size,
+        a state at rest while its rate is not zero, or a step past the
+        stability limit where the error is largest (a run that became stiff,
+        a step on a spurious fixed point of RK4) raises
+        :class:`SimulationError` naming the time and a step that works.
+        Continuous-time models without sampled blocks; False switches it off.
     transpose, return_states, squeeze
         As for ``ct.input_output_response``: time along the first axis;
         ``t, y, x = response`` instead of ``t, y = response`` (the states are
@@ -612,7 +629,8 @@ def simulate(
     model = PythonLoop(sys, impure) if impure else compile_model(sys, simd=simd)
     t_eval = given["evaluation_times"]
     run = functools.partial(model.simulate, method=method, dt=dt, check_finite=check_finite,
-                            params=params, max_growth=max_growth, check_step=check_step)  # fmt: skip
+                            params=params, max_growth=max_growth, check_step=check_step,
+                            check_error=check_error)  # fmt: skip
     try:
         if isinstance(t_eval, str) and t_eval == "T":
             response = run(timepts, inputs, initial_state)

@@ -78,9 +78,10 @@ class PythonLoop:
         params=None,
         max_growth: float | None = MAX_GROWTH,
         check_step: bool = True,
+        check_error: bool = True,
     ):
-        """As :meth:`CompiledModel.simulate`; ``check_step`` would call the functions
-        more often than python-control does, so it is not made."""
+        """As :meth:`CompiledModel.simulate`; ``check_step`` and ``check_error`` would
+        call the functions more often than python-control does, so neither is made."""
         check_method(method, METHODS)
         if params is not None and not isinstance(params, dict):
             raise TypeError(

@@ -17,7 +17,27 @@ from formation_blocks.core.linearization import ct_vector
 from formation_blocks.engine.ctforms import _inputs
 from formation_blocks.engine.outcome import SimulationError
 
-__all__ = ["MAX_GROWTH"]
+__all__ = ["MAX_GROWTH", "ERROR_TOL"]
+
+ERROR_TOL = 5e-2
+"""Largest integration error per step the run accepts, relative to each state's size over
+the run: an output interval's error (step doubling, :meth:`_StepCheck._check_error`)
+divided by its number of steps."""
+STILL_TOL = 1e-3
+"""A rate that would move a state by this part of its size in one output interval, while
+the state stands still, is a spurious fixed point (:meth:`_StepCheck._check_error`)."""
+ERROR_FLOOR = 1e-2
+"""A state's range counts as at least this part of the largest range of the run's states
+(a rate that barely moves is measured against the motion, not against its own range)."""
+ERROR_BUDGET = 0.04
+"""Part of a run's steps the error check may take again at half the step (each checked
+interval costs twice its steps); at least :data:`ERROR_MIN_CHECKS` intervals, and
+always the last."""
+COMPILED_COST = 7.0
+"""How many compiled steps one interpreted step of the check costs, when the run's
+intervals are compiled C (the thesis run: 120 us against 17 us)."""
+ERROR_MIN_CHECKS = 3
+"""Fewest output intervals checked."""
 
 MAX_GROWTH = 1e12
 """A state larger than this times the largest initial state or input (at
@@ -299,3 +319,222 @@ class _StepCheck:
             return False  # a scaling that over- or underflowed proves nothing
         self._cache["step_check_scale"] = scale
         return bool(_balanced_norm(a, row, col, scale, n) <= limit)
+
+    def _check_error(
+        self, timepts, X, U, P, dt: float, method: str, fast=None
+    ) -> SimulationError | None:
+        """Refuse a run whose integration is inaccurate somewhere, not only at t0.
+
+        Output intervals evenly spread over the run, as many as
+        :data:`ERROR_BUDGET` affords (and always the last, where a run that settles
+        spuriously shows), are looked at twice:
+
+        - step doubling: integrated again from its stored start at half the step
+          (the difference times 16/15 estimates the error of the run's step); an
+          error per step above :data:`ERROR_TOL` of a state's size is inaccurate;
+        - standing still, in the last interval (where a run that settles on a
+          spurious fixed point of the method shows; RK4 has them once a step is
+          too long for the local dynamics): a state whose rate, the same at
+          both ends of the interval, would move it by :data:`STILL_TOL` of its
+          size, but which moved less than a hundredth of that
+          (:meth:`_standing_still`).
+
+        A state's size is its largest magnitude over the run, at least
+        :data:`ERROR_FLOOR` of the largest of all. A finding counts when the
+        interval after it (before it, for the last) shows one too: a kink of the
+        model (a QP switching) spoils one interval and is no fault of the step.
+        Where the largest error is a tenth of that or more, the start check is
+        made again there (:meth:`_suspect`). Returns the :class:`SimulationError`
+        to raise, naming the time, the state and a step that passes the same
+        checks there, else None. Models with
+        sampled blocks and discrete time are not checked (they jump by design).
+        ``fast``: the run's ``(step, ticks, steps, mode, compiled)`` when it
+        integrated one function per output interval (its stored ends are the
+        one-step results; ``compiled``: its interval was C, so fewer intervals are
+        checked, :data:`COMPILED_COST`).
+        """
+        n_int = timepts.size - 1
+        if not self.nstates or self.block.step_p is not None or self.timebase or n_int < 1:
+            return None
+        compiled = fast is not None and len(fast) > 4 and fast[4]
+        afford = ERROR_BUDGET * n_int / 2 / (COMPILED_COST if compiled else 1.0)
+        count = min(n_int, max(ERROR_MIN_CHECKS, int(afford)))
+        picks = np.unique(np.r_[np.linspace(0, n_int - 1, count), n_int - 1])
+        picks = picks.astype(int)
+        scale = np.max(np.abs(X), axis=1)  # each state's size over the run, but at least
+        scale = np.maximum(scale, ERROR_FLOOR * max(float(np.max(scale)), 1e-300))  # a part
+
+        def findings(at):
+            """Per interval: (relative error, standing-still measure), states x intervals."""
+            span = timepts[at + 1] - timepts[at]
+            if fast is not None:  # the run's own interval against it at half the step
+                err = self._fast_errors(fast, at, timepts, X, U, P, method)
+                err = err / (fast[1] * fast[2])  # per step
+            else:
+                err = self._interval_errors(at, timepts, X, U, P, dt, method)
+                err = err / np.maximum(1, np.ceil(span / dt - 1e-9))
+            still = np.zeros(err.shape, dtype=bool)
+            last = at == at.max(initial=-1)  # where a spurious rest shows: the run's end
+            if at.max(initial=-1) >= n_int - 2:
+                still[:, last] = self._standing_still(at[last], timepts, X, U, P, scale)
+            return err / scale[:, None], still
+
+        def bad(found):
+            rel, still = found
+            return ~(np.max(rel, axis=0, initial=0.0) <= ERROR_TOL) | np.any(still, axis=0)
+
+        found = findings(picks)
+        flagged = np.flatnonzero(bad(found))
+        if flagged.size and n_int > 1:
+            nearby = np.where(picks[flagged] + 1 < n_int, picks[flagged] + 1, picks[flagged] - 1)
+            flagged = flagged[bad(findings(nearby))]  # the finding persists
+        if not flagged.size:
+            return self._suspect(found[0], picks, timepts, X, U, P, dt, method)
+        first = int(flagged[0])  # the first interval found inaccurate
+        k = int(picks[first])
+        rel, still = found[0][:, first], found[1][:, first]
+        row = np.where(np.isfinite(rel), rel, np.inf)
+        i = (
+            int(np.argmax(row))
+            if not np.any(still) or row.max() > ERROR_TOL
+            else int(np.argmax(still))
+        )
+        state = self.state_labels[i]
+        what = (
+            f"one {method} step of dt = {dt:g} s and two of half that disagree by "
+            f"{row[i]:.3g} of the size of {state} (accepted: {ERROR_TOL:g})"
+            if row[i] > ERROR_TOL
+            else f"{state} stands still under the {method} step of dt = {dt:g} s while its "
+            "rate is not zero (a spurious fixed point of the method)"
+        )
+        better = self._step_that_works(k, timepts, X, U, P, dt, method, scale)
+        advice = (
+            f"use dt <= {better:.3g} s (the run passes these checks with it)"
+            if better is not None
+            else "no step down to 1/64 of it passes: check the model"
+        )
+        return SimulationError(
+            f"{self.name}: the integration is inaccurate at t = {timepts[k]:.4g} s: {what}, "
+            f"so the run has become stiff or the step is too long there; {advice}, or "
+            "pass check_error=False to accept the run as it is.",
+            response=None,
+            time=float(timepts[k]),
+            state=state,
+        )
+
+    def _suspect(self, rel, picks, timepts, X, U, P, dt, method) -> SimulationError | None:
+        """The step check (:meth:`_check_step`) at the start of the picked interval with
+        the largest error, when that error is a tenth of :data:`ERROR_TOL` or more: a step
+        past the stability limit of the dynamics there (a loop that left saturation)
+        can keep a run bounded and its error moderate, oscillating where it should rest."""
+        worst = np.max(rel, axis=0, initial=0.0)
+        if not worst.size or not worst.max() >= ERROR_TOL / 10:
+            return None
+        k = int(picks[int(np.argmax(worst))])
+        try:
+            self._check_step(float(timepts[k]), X[:, k], U[:, k], P, dt, method)
+        except SimulationError as err:
+            return err
+        return None
+
+    def _standing_still(self, at, timepts, X, U, P, scale) -> np.ndarray:
+        """States x intervals: True where a state stands on a spurious fixed point.
+
+        Its rate would move it by :data:`STILL_TOL` of its size or more over the
+        interval, it moved less than a hundredth of that, and its rate at the end
+        is the one at the start (within a tenth): a rate that reverses within the
+        interval (a turning point) also moves a state little, but changes. One
+        mapped evaluation of the right-hand side at both ends.
+        """
+        ends = np.concatenate([at, at + 1])
+        key = ("error_check_rates", ends.size)
+        if key not in self._cache:
+            self._cache[key] = self.block.update_p.map(int(ends.size))
+        try:
+            rate = self._cache[key](timepts[ends], X[:, ends], U[:, ends], P)
+        except RuntimeError:
+            return np.zeros((self.nstates, at.size), dtype=bool)
+        rate = np.asarray(rate).reshape(self.nstates, ends.size)
+        start, end = rate[:, : at.size], rate[:, at.size :]
+        would = np.abs(start) * (timepts[at + 1] - timepts[at])
+        moved = np.abs(X[:, at + 1] - X[:, at])
+        with np.errstate(invalid="ignore"):
+            same = np.abs(end - start) <= 0.1 * np.abs(start)
+            return (would >= STILL_TOL * scale[:, None]) & (moved < 0.01 * would) & same
+
+    def _interval_errors(self, picks, timepts, X, U, P, dt, method, halvings: int = 0):
+        """|x(h) - x(h/2)| * 16/15 at the end of each picked interval, from its stored start.
+
+        ``h`` is the largest step of at most ``dt / 2**halvings`` that divides the
+        interval; both integrations use the general grid's step
+        (:meth:`_tick_var`), all picked intervals in one mapped call each.
+        """
+        fun = self._tick_var(method)
+        t0, t1 = timepts[picks], timepts[picks + 1]
+        span = t1 - t0
+        steps = np.maximum(1, np.ceil(span / (dt / 2**halvings) - 1e-9)).astype(int)
+        ends = []
+        for factor in (1, 2):
+            out = np.empty((self.nstates, picks.size))
+            for n in np.unique(steps):
+                mine = np.flatnonzero(steps == n)
+                count = int(n * factor)
+                h = np.repeat(span[mine] / count, count)
+                t = np.concatenate([t0[i] + span[i] / count * np.arange(count) for i in mine])
+                D = self._step_data(t, h, timepts, U)  # interval after interval
+                key = ("error_check", fun, count, mine.size)
+                if key not in self._cache:
+                    chain = self._chunk(fun, count)  # (x0, d, P) -> the states after each step
+                    self._cache[key] = chain.map(int(mine.size))
+                try:
+                    res = self._cache[key](X[:, picks[mine]], D, P)
+                except RuntimeError:  # the model raised off the run's own grid: no estimate
+                    res = np.full((self.nstates, mine.size * count), np.nan)
+                res = np.asarray(res).reshape(self.nstates, mine.size * count)
+                out[:, mine] = res[:, count - 1 :: count]  # each interval's last state
+            ends.append(out)
+        return np.abs(ends[0] - ends[1]) * (16.0 / 15.0 if method == "rk4" else 2.0)
+
+    def _fast_errors(self, fast, picks, timepts, X, U, P, method):
+        """:meth:`_interval_errors` for a run of one function per output interval: its
+        stored ends against the same interval at half the step, in one mapped call."""
+        step, ticks, steps = fast[:3]
+        key = ("error_check_half", step, ticks, steps, method, picks.size)
+        if key not in self._cache:  # interpreted: no C library of its own
+            half = self._integrator(step / 2, 2 * ticks, steps, method)
+            self._cache[key] = half.map(int(picks.size))
+        try:
+            end, _ = self._cache[key](X[:, picks], timepts[picks], U[:, picks], U[:, picks + 1], P)
+        except RuntimeError:  # the model raised off the run's own grid: no estimate
+            return np.full((self.nstates, picks.size), np.nan)
+        end = np.asarray(end).reshape(self.nstates, picks.size)
+        return np.abs(X[:, picks + 1] - end) * (16.0 / 15.0 if method == "rk4" else 2.0)
+
+    def _step_that_works(self, k, timepts, X, U, P, dt, method, scale) -> float | None:
+        """The largest ``dt / 2**j`` (j <= 6) with which the whole run passes these checks.
+
+        A candidate must first pass the step doubling at interval ``k`` and the start
+        check there (cheap), then the run is made again with it (only a refused run
+        pays this; the checks of those runs suggest nothing themselves).
+        """
+        if self._cache.get(("suggesting",)):
+            return None
+        picks = np.array([k])
+        span = timepts[k + 1] - timepts[k]
+        self._cache[("suggesting",)] = True
+        try:
+            for j in range(1, 7):
+                err = self._interval_errors(picks, timepts, X, U, P, dt, method, halvings=j)
+                n = np.ceil(span / (dt / 2**j) - 1e-9)
+                if not (np.all(np.isfinite(err)) and np.max(err[:, 0] / scale) / n <= ERROR_TOL):
+                    continue
+                step = float(span / n)
+                try:
+                    self._check_step(float(timepts[k]), X[:, k], U[:, k], P, step, method)
+                    self.simulate(timepts, U, X[:, 0], method=method, dt=step, params=P)
+                except SimulationError:
+                    continue
+                return step
+        finally:
+            self._cache.pop(("suggesting",), None)
+        return None
