@@ -817,3 +817,304 @@ def test_the_sampled_data_example_samples_at_the_steps_python_control_samples_at
     np.testing.assert_array_equal(got.outputs, ref.outputs)  # python-control's loop, its calls
     samples = np.flatnonzero(np.diff(got.outputs[1])) + 1  # where the held u changes
     np.testing.assert_array_equal(samples[:3], [5, 10, 15])
+
+
+# --------------------------------------------- more systems, compared at DOP853 rtol 1e-12
+# Each case: (build, T, inputs(T), x0, params). The reference is python-control's own run
+# with DOP853 at rtol 1e-12; fb runs at dt and dt/2. Discrete time must agree to rounding;
+# in continuous time a difference counts as integration error only if it shrinks when fb's
+# step is halved (RK4: by about 16), else the case fails.
+
+DOP853 = {"solve_ivp_method": "DOP853", "solve_ivp_kwargs": {"rtol": 1e-12, "atol": 1e-12}}
+
+
+def damposc():
+    """examples/phase_plane_plots.py: damped oscillator with params m, b, k."""
+
+    def update(t, x, u, params):
+        m, b, k = params["m"], params["b"], params["k"]
+        return np.array([x[1], -k / m * x[0] - b / m * x[1]])
+
+    return ct.nlsys(update, states=2, inputs=0, params={"m": 1, "b": 1, "k": 1}, name="damposc")
+
+
+def invpend():
+    """examples/phase_plane_plots.py: inverted pendulum (returns a list)."""
+
+    def update(t, x, u, params):
+        m, l, b, g = params["m"], params["l"], params["b"], params["g"]
+        return [x[1], -b / m * x[1] + (g * l / m) * np.sin(x[0])]
+
+    return ct.nlsys(update, states=["theta", "thdot"], inputs=0,
+                    params={"m": 1, "l": 1, "b": 0.2, "g": 1}, name="invpend")  # fmt: skip
+
+
+def limit_cycle():
+    """examples/phase_plane_plots.py: nonlinear oscillator with a limit cycle."""
+
+    def update(t, x, u, params):
+        return [x[1] + x[0] * (1 - x[0] ** 2 - x[1] ** 2),
+                -x[0] + x[1] * (1 - x[0] ** 2 - x[1] ** 2)]  # fmt: skip
+
+    return ct.nlsys(update, states=2, inputs=0, name="oscillator")
+
+
+def saddle():
+    """examples/phase_plane_plots.py: a saddle point (grows as e^{4t})."""
+    return ct.nlsys(lambda t, x, u, params: [x[0] - 3 * x[1], -3 * x[0] + x[1]],
+                    states=2, inputs=0, name="saddle")  # fmt: skip
+
+
+def congctrl():
+    """examples/phase_plane_plots.py: internet congestion control (np.append, np.sum)."""
+
+    def update(t, x, u, params):
+        M = x.size - 1
+        N, rho, c = params.get("N", M), params.get("rho", 2e-4), params.get("c", 10)
+        return np.append(c / x[M] - (rho * c) * (1 + (x[:-1] ** 2) / 2),
+                         N / M * np.sum(x[:-1]) * c / x[M] - c)  # fmt: skip
+
+    return ct.nlsys(update, states=2, inputs=0, params={"N": 60, "rho": 2e-4, "c": 10},
+                    name="congctrl")  # fmt: skip
+
+
+def genswitch():
+    """examples/genswitch.py: the genetic toggle switch, params mu and n."""
+
+    def update(t, y, u, params):
+        mu, n = params.get("mu", 4), params.get("n", 2)
+        return [mu / (1 + y[1] ** n) - y[0], mu / (1 + y[0] ** n) - y[1]]
+
+    return ct.nlsys(update, states=2, inputs=0, params={"mu": 4, "n": 2}, name="genswitch")
+
+
+def _mrac(lyapunov: bool):
+    plant = ct.ss(-1.0, 0.5, 1, 0, inputs="u", outputs="x", states="x", name="plant")
+    ref = ct.ss(-2, 2, 1, 0, inputs="r", outputs="xm", states="xm", name="ref_model")
+    if lyapunov:  # examples/mrac_siso_lyapunov.py
+
+        def state(t, xc, uc, params):
+            e = uc[1] - uc[2]
+            return [params["gam"] * uc[0] * e * params["signB"],
+                    params["gam"] * uc[2] * e * params["signB"]]  # fmt: skip
+
+        def output(t, xc, uc, params):
+            return [xc[1] * uc[2] + xc[0] * uc[0]]
+
+        nx, params = 2, {"gam": 1, "signB": 1.0}
+    else:  # examples/mrac_siso_mit.py
+
+        def state(t, xc, uc, params):
+            gam, Am, signB = params["gam"], params["Am"], params["signB"]
+            r, xm, x = uc[0], uc[1], uc[2]
+            e = xm - x
+            return [Am * xc[0] + Am * r, -gam * xc[0] * e * signB,
+                    Am * xc[2] + Am * x, -gam * xc[2] * e * signB]  # fmt: skip
+
+        def output(t, xc, uc, params):
+            return [xc[3] * uc[2] + xc[1] * uc[0]]
+
+        nx, params = 4, {"gam": 1, "Am": -2, "Bm": 2, "signB": 1.0}
+    control = ct.nlsys(state, output, inputs=("r", "xm", "x"), outputs="u", states=nx,
+                       params=params, name="control", dt=0)  # fmt: skip
+    return ct.interconnect(
+        [plant, ref, control],
+        connections=[["plant.u", "control.u"], ["control.xm", "ref_model.xm"],
+                     ["control.x", "plant.x"]],
+        inplist=["control.r", "ref_model.r"], outlist=["plant.x", "control.u"], dt=0,
+    )  # fmt: skip
+
+
+def mrac_mit():
+    return _mrac(False)
+
+
+def mrac_lyapunov():
+    return _mrac(True)
+
+
+def _square(T):
+    r = np.sign(np.sin(2 * np.pi * 0.05 * T) + 1e-12)
+    return np.vstack([r, r])  # a square wave of period 20 s, from 1 to -1 at t = 10 s
+
+
+def kincar():
+    """control/tests/nlsys_test.py: the kinematic car with named params."""
+
+    def update(t, x, u, params):
+        l = params["l"]
+        return np.array([np.cos(x[2]) * u[0], np.sin(x[2]) * u[0], np.tan(u[1]) * u[0] / l])
+
+    def output(t, x, u, params):
+        return x[0:2]
+
+    return ct.nlsys(update, output, inputs=["v", "phi"], outputs=["x", "y"],
+                    states=["x", "y", "theta"], params={"l": 1}, name="kincar")  # fmt: skip
+
+
+def cruise_vehicle():
+    """examples/cruise-control.py: the vehicle alone, throttle clipped, drag |v| v."""
+    return _cruise_vehicle()
+
+
+def type2_servo():
+    """examples/type2_type3.py: type-2 PI loop around an inertia with friction (tf algebra)."""
+    integrator = ct.tf([0, 1], [1, 0])
+    Kp, Ki = 110.0, 55.0
+    C = (1.0 + Ki * integrator) * Kp * 1.5
+    return ct.ss(ct.feedback(C * ct.feedback(integrator, 10.0), 1.0))
+
+
+def pvtol_nested():
+    """examples/pvtol-nested.py: lead-compensated inner (pitch) and outer (position) loops."""
+    m, J, r, g, c = 4, 0.0475, 0.25, 9.8, 0.05
+    Pi, Po = ct.tf([r], [J, 0, 0]), ct.tf([1], [m, c, 0])
+    Ci = 200 * ct.tf([1, 2], [1, 50])
+    Hi = ct.parallel(ct.feedback(Ci, Pi), -m * g * ct.feedback(Ci * Pi, 1))
+    Co = -2 * ct.tf([1, 0.3], [1, 10])
+    return ct.ss(ct.feedback(Co * Hi * Po, 1))
+
+
+def pade_loop():
+    """control/tests/delay_test.py: a third-order Pade delay in a unity feedback loop."""
+    num, den = ct.pade(0.5, 3)
+    delay = ct.tf(num, den, inputs="u", outputs="ud", name="delay")
+    plant = ct.tf([1], [1, 1], inputs="ud", outputs="y", name="plant")
+    gain = ct.tf([0.8], [1], inputs="e", outputs="u", name="gain")
+    err = ct.summing_junction(inputs=["r", "-y"], outputs="e", name="err")
+    return ct.interconnect([delay, plant, gain, err], inputs="r", outputs="y")
+
+
+def saturated_loop():
+    """control/tests/descfcn_test.py: a static saturation in feedback around an LTI plant."""
+    sat = ct.nlsys(None, lambda t, x, u, params: np.clip(u, -params.get("lim", 1.0),
+                                                         params.get("lim", 1.0)),
+                   inputs="e", outputs="u", name="sat", params={"lim": 1.0})  # fmt: skip
+    plant = ct.ss(ct.tf([4], [1, 2, 1]), inputs="u", outputs="y", name="plant")
+    err = ct.summing_junction(inputs=["r", "-y"], outputs="e", name="err")
+    return ct.interconnect([sat, plant, err], inputs="r", outputs=["y", "u"])
+
+
+def statefbk_tracking():
+    """control/tests/statefbk_test.py: create_statefbk_iosystem on a double integrator (LQR)."""
+    sys = ct.ss([[0, 1], [0, 0]], [[0], [1]], np.eye(2), 0, name="dblint")
+    K, _, _ = ct.lqr(sys, np.eye(2), 1.0)
+    _, clsys = ct.create_statefbk_iosystem(sys, K)
+    return clsys
+
+
+def linear_nlsys():
+    """control/tests/iosys_test.py: an LTI system written as ct.nlsys lambdas (MIMO)."""
+    A, B = np.array([[-2.0, 1.0], [0.5, -3.0]]), np.array([[1.0, 0.0], [0.0, 2.0]])
+    C = np.array([[1.0, 0.0], [1.0, 1.0]])
+    return ct.nlsys(lambda t, x, u, params: A @ x + B @ u, lambda t, x, u, params: C @ x,
+                    inputs=2, outputs=2, states=2, name="linear_nl")  # fmt: skip
+
+
+def implicit_pi_loop():
+    """control/tests/interconnect_test.py: blocks wired by their signal names (tf, PI)."""
+    P = ct.tf([1], [1, 2, 1], inputs="u", outputs="y", name="P")
+    C = ct.tf([2, 1], [1, 0], inputs="e", outputs="u", name="C")
+    err = ct.summing_junction(inputs=["r", "-y"], outputs="e", name="err")
+    return ct.interconnect([P, C, err], inputs="r", outputs=["y", "u"])
+
+
+SIMULATION_DT = 0.02
+
+
+def _c2d_plant():
+    """examples/simulating_discrete_nonlinear.ipynb: a plant converted with a zero-order hold."""
+    return ct.ss(ct.c2d(ct.tf(1, (0.03, 1), inputs="u", outputs="y"), SIMULATION_DT, "zoh"))
+
+
+def _delayer():
+    """examples/simulating_discrete_nonlinear.ipynb: a pure delay of 0.1 s as a shift register."""
+    n = int(round(0.1 / SIMULATION_DT))
+    return ct.ss(np.eye(n, k=-1), np.eye(n, 1), np.eye(1, n, k=n - 1), np.zeros((1, 1)),
+                 SIMULATION_DT, inputs="u", outputs="ud", name="delayer")  # fmt: skip
+
+
+def discrete_nonlinear_loop():
+    """examples/simulating_discrete_nonlinear.ipynb: the sampled controller, a discrete
+    nonlinear plant and the delay (a counter in a closure: python-control's loop)."""
+    controller = ct.tf(1, [1, -0.9], 0.1, inputs="e", outputs="u")
+
+    def plant_update(t, x, u, params):
+        return x + SIMULATION_DT * (-10 * x * abs(x) + u)
+
+    plant = ct.nlsys(plant_update, lambda t, x, u, params: 5 * x, dt=SIMULATION_DT,
+                     inputs="ud", outputs="y", states=1, name="plant")  # fmt: skip
+    summer = ct.summing_junction(inputs=["-y", "r"], outputs="e")
+    return ct.interconnect(
+        [_sampled_data_controller(controller, SIMULATION_DT), plant, summer, _delayer()],
+        inputs="r", outputs=["y", "u"],
+    )  # fmt: skip
+
+
+MORE_CASES = {
+    "damposc": (damposc, np.linspace(0, 5, 51), None, [1.0, 0.0], None),
+    "damposc_call_params": (damposc, np.linspace(0, 5, 51), None, [1.0, 0.0], {"b": 0.3}),
+    "invpend": (invpend, np.linspace(0, 4, 41), None, [0.5, 0.0], None),
+    "invpend_params": (invpend, np.linspace(0, 4, 41), None, [0.2, 0.1], {"b": 1.0, "l": 2}),
+    "limit_cycle": (limit_cycle, np.linspace(0, 5, 51), None, [0.1, 0.0], None),
+    "saddle": (saddle, np.linspace(0, 1, 21), None, [1.0, 0.9], None),
+    "congctrl": (congctrl, np.linspace(0, 2, 41), None, [1.0, 20.0], {"N": 10}),
+    "genswitch": (genswitch, np.linspace(0, 6, 61), None, [1.0, 5.0], None),
+    "genswitch_params": (genswitch, np.linspace(0, 6, 61), None, [1.0, 5.0], {"mu": 2.5}),
+    "mrac_mit": (mrac_mit, np.linspace(0, 12, 121), _square, None, None),
+    "mrac_lyapunov": (mrac_lyapunov, np.linspace(0, 12, 121), _square, None, {"gam": 2}),
+    "kincar": (kincar, np.linspace(0, 3, 31),
+               lambda T: np.vstack([10 + 0 * T, 0.1 * np.sin(T)]), [0.0, 0.0, 0.0], None),
+    "kincar_wheelbase": (kincar, np.linspace(0, 3, 31),
+                         lambda T: np.vstack([5 + 0 * T, 0.2 + 0 * T]), None, {"l": 2.5}),
+    "cruise_vehicle": (cruise_vehicle, np.linspace(0, 5, 51),
+                       lambda T: 0.6 + 0.5 * np.sin(T), [10.0], {"m": 1200.0}),
+    "type2_servo": (type2_servo, np.linspace(0, 0.5, 251), lambda T: 1 + 0 * T, None, None),
+    "pvtol_nested": (pvtol_nested, np.linspace(0, 10, 101), lambda T: 1 + 0 * T, None, None),
+    "pade_loop": (pade_loop, np.linspace(0, 4, 41), lambda T: 1 + 0 * T, None, None),
+    "saturated_loop": (saturated_loop, np.linspace(0, 4, 41), lambda T: 3 + 0 * T, None, None),
+    "saturated_loop_params": (saturated_loop, np.linspace(0, 4, 41), lambda T: 3 + 0 * T,
+                              None, {"lim": 0.5}),
+    "statefbk_tracking": (statefbk_tracking, np.linspace(0, 5, 51),
+                          lambda T: np.vstack([1 + 0 * T, 0 * T, 0 * T]), None, None),
+    "linear_nlsys": (linear_nlsys, np.linspace(0, 3, 31),
+                     lambda T: np.vstack([np.sin(T), 1 + 0 * T]), [1.0, -1.0], None),
+    "implicit_pi_loop": (implicit_pi_loop, np.linspace(0, 5, 51), lambda T: 1 + 0 * T, None,
+                         None),
+    "c2d_plant": (_c2d_plant, np.arange(0, 0.5, SIMULATION_DT), lambda T: 1 + 0 * T, None, None),
+    "delayer": (_delayer, np.arange(0, 0.5, SIMULATION_DT), lambda T: 1 + 0 * T, None, None),
+    "discrete_nonlinear_loop": (discrete_nonlinear_loop, np.arange(0, 1.5, SIMULATION_DT),
+                                lambda T: 1 + 0 * T, None, None),
+}  # fmt: skip
+
+
+def _peer_outputs(sys, T, U, x0, params, dt=None):
+    return _quiet(fb.simulate, sys, T, U, initial_state=x0, params=params, dt=dt).outputs
+
+
+@pytest.mark.parametrize("case", sorted(MORE_CASES))
+def test_more_systems_match_python_control_to_refined_integration_error(case):
+    build, T, inputs, x0, params = MORE_CASES[case]
+    U = 0.0 if inputs is None else inputs(T)
+    ref = _quiet(ct.input_output_response, build(), T, U, 0.0 if x0 is None else x0,
+                 params=params, **({} if ct.isdtime(build(), strict=True) else DOP853))  # fmt: skip
+    scale = max(1.0, float(np.max(np.abs(ref.outputs))))
+    if ct.isdtime(build(), strict=True):  # one update per time point: python-control's numbers
+        np.testing.assert_allclose(_peer_outputs(build(), T, U, x0, params), ref.outputs,
+                                   rtol=1e-12, atol=1e-12 * scale)  # fmt: skip
+        return
+    step = min(0.01, float(np.min(np.diff(T))))
+    coarse, fine = (
+        np.max(np.abs(_peer_outputs(build(), T, U, x0, params, dt) - ref.outputs)) / scale
+        for dt in (step, step / 2)
+    )
+    assert coarse < 1e-4, f"{case}: fb is {coarse:.3g} (relative) off python-control"
+    assert fine < 1e-9 or fine < coarse / 4, (
+        f"{case}: {coarse:.3g} at dt = {step:g}, {fine:.3g} at half the step: the difference "
+        "does not shrink with the step, so it is not integration error"
+    )
+
+
+def test_the_suite_has_at_least_forty_cases():
+    assert len(CASES) + len(MORE_CASES) >= 40
+    assert len({b.__name__ for b, *_ in (*CASES.values(), *MORE_CASES.values())}) >= 30
