@@ -25,6 +25,9 @@ by a test):
    MPC within 3x).
 6. ``error_check``: the run's integration-error check on against off (thesis,
    and n = 1000 in its own process), CPU, interleaved in one process.
+7. ``ct_parity``: every system of the peer suite (``tests/test_peer_python_control.py``
+   of the source checkout): fb's first call and its best warm call against
+   ``ct.input_output_response`` on the same system, CPU time.
 
 Writes ``bench.json`` and ``bench.md`` into DIR.
 """
@@ -46,6 +49,13 @@ from pathlib import Path
 import numpy as np
 
 from . import InputError, atomic_output_dir, die_with_parent, write_json
+from .bench_checks import (
+    _error_points,
+    ct_parity_benchmark,
+    error_check_point,
+    format_ct_parity,
+    format_error_check,
+)
 
 __all__ = [
     "add_arguments",
@@ -55,7 +65,6 @@ __all__ = [
     "floor_benchmark",
     "run",
     "governors_benchmark",
-    "error_check_point",
 ]
 
 SIZES = (10, 100, 1000, 3000)
@@ -399,60 +408,10 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     return out
 
 
-def error_check_point(n: int, repeat: int = 5) -> dict:
-    """Item 6, one size: ``simulate`` with ``check_error`` on and off, best CPU of ``repeat``.
-
-    n = 6 is the thesis run (12 s, outputs every 10 ms, correction on); larger n a
-    grid swarm as in item 2 (outputs every 0.1 s). The two sides alternate in one
-    process and must give the same states.
-    """
-    import formation_blocks as fb
-
-    if n == 6:
-        diagram, timepts = fb.formation_diagram(correction=True), np.linspace(0, 12, 1201)
-    else:
-        graph = fb.CommunicationGraph.erdos_renyi_tree(n, rng=1)
-        diagram = fb.formation_diagram(shape=fb.grid(n), graph=graph, correction=True)
-        timepts = np.linspace(0, 12, 121)
-    x0 = diagram.info["initial_state"]
-    runs = {flag: fb.simulate(diagram, timepts, initial_state=x0, check_error=flag)
-            for flag in (False, True)}  # fmt: skip
-    same = bool(np.array_equal(runs[False].states, runs[True].states))
-    best = {False: math.inf, True: math.inf}
-    for _ in range(repeat):
-        for flag in (False, True):
-            start = time.process_time()
-            fb.simulate(diagram, timepts, initial_state=x0, check_error=flag)
-            best[flag] = min(best[flag], time.process_time() - start)
-    return {"n": n, "off_cpu_s": best[False], "on_cpu_s": best[True],
-            "ratio": best[True] / best[False], "same_states": same, "target_ratio": 1.10}  # fmt: skip
-
-
-def _error_points() -> list[dict]:
-    points = [error_check_point(6)]
-    cmd = [sys.executable, "-m", "formation_blocks.analysis.bench", "--error-point", "1000"]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if done.returncode != 0:
-        return [*points, {"n": 1000, "error": done.stderr.strip().splitlines()[-1:]}]
-    return [*points, json.loads(done.stdout.strip().splitlines()[-1])]
-
-
-def format_error_check(points: list[dict]) -> str:
-    """The ``error_check`` key as a markdown table."""
-    lines = ["| n | check off (CPU s) | check on (CPU s) | on / off | same states |",
-             "|---|---|---|---|---|"]  # fmt: skip
-    for p in points:
-        if "error" in p:
-            lines.append(f"| {p['n']} | failed: {p['error']} | | | |")
-            continue
-        lines.append(f"| {p['n']} | {p['off_cpu_s']:.4f} | {p['on_cpu_s']:.4f} | "
-                     f"{p['ratio']:.3f} | {p['same_states']} |")  # fmt: skip
-    return "Integration-error check (target: on / off <= 1.10)\n\n" + "\n".join(lines)
-
-
-KEY_GROUPS = ("engine", "error_check", "all")
+KEY_GROUPS = ("engine", "error_check", "ct_parity", "all")
 """``--keys``: ``engine`` measures only the engine keys (thesis, floor, swarm,
-targets); ``error_check`` only the error check's cost; ``all`` (default) every item."""
+targets); ``error_check`` only the error check's cost; ``ct_parity`` only fb against
+python-control on the peer systems; ``all`` (default) every item."""
 
 
 def run(
@@ -477,9 +436,14 @@ def run(
     if keys not in KEY_GROUPS:
         raise InputError(f"keys = {keys!r}: choose one of {', '.join(KEY_GROUPS)}")
     with atomic_output_dir(out_dir, products=("bench.json", "bench.md")) as tmp:
-        if keys == "error_check":
-            result = {"machine": _machine(), "error_check": _error_points(), "swarm": []}
-            text = format_error_check(result["error_check"])
+        if keys in ("error_check", "ct_parity"):
+            result = {"machine": _machine(), "swarm": []}
+            if keys == "error_check":
+                result["error_check"] = _error_points()
+                text = format_error_check(result["error_check"])
+            else:
+                result["ct_parity"] = ct_parity_benchmark()
+                text = format_ct_parity(result["ct_parity"])
             write_json(Path(tmp) / "bench.json", result)
             (Path(tmp) / "bench.md").write_text(text + "\n")
             print(text)
@@ -505,10 +469,16 @@ def run(
         result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
         result["governors"] = governors_benchmark()
         result["error_check"] = _error_points()
+        try:
+            result["ct_parity"] = ct_parity_benchmark()
+        except InputError:  # an installed package without the source checkout's tests
+            result["ct_parity"] = {}
         text = format_report(result) + "\n\n" + format_floor_report(result)
         text += "\n\n" + format_table(result["qp_us_per_solve"])
         text += "\n\n" + format_governors(result["governors"])
         text += "\n\n" + format_error_check(result["error_check"])
+        if result["ct_parity"]:
+            text += "\n\n" + format_ct_parity(result["ct_parity"])
         if sweep_runs[0] > 0:
             result["sweep"] = sweep_benchmark(*sweep_runs)
             text += "\n\n" + format_sweep(result["sweep"])
@@ -1087,7 +1057,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=KEY_GROUPS,
         default="all",
         help="engine: only the engine keys (thesis, floor, swarm, targets); error_check: "
-        "the integration-error check's cost; all: every item",
+        "the integration-error check's cost; ct_parity: fb against python-control on the "
+        "peer systems; all: every item",
     )
     parser.add_argument(
         "--sweep-runs",
