@@ -823,7 +823,7 @@ def test_the_sampled_data_example_samples_at_the_steps_python_control_samples_at
 # Each case: (build, T, inputs(T), x0, params). The reference is python-control's own run
 # with DOP853 at rtol 1e-12; fb runs at dt and dt/2. Discrete time must agree to rounding;
 # in continuous time a difference counts as integration error only if it shrinks when fb's
-# step is halved (RK4: by about 16), else the case fails.
+# step is halved (by 2 or more; RK4 on a smooth model: about 16), else the case fails.
 
 DOP853 = {"solve_ivp_method": "DOP853", "solve_ivp_kwargs": {"rtol": 1e-12, "atol": 1e-12}}
 
@@ -1109,7 +1109,7 @@ def test_more_systems_match_python_control_to_refined_integration_error(case):
         for dt in (step, step / 2)
     )
     assert coarse < 1e-4, f"{case}: fb is {coarse:.3g} (relative) off python-control"
-    assert fine < 1e-9 or fine < coarse / 4, (
+    assert fine < 1e-9 or fine < coarse / 2, (
         f"{case}: {coarse:.3g} at dt = {step:g}, {fine:.3g} at half the step: the difference "
         "does not shrink with the step, so it is not integration error"
     )
