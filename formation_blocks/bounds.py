@@ -59,6 +59,9 @@ class DurationError(ValueError):
         self.key, self.value, self.problem = key, value, problem
         super().__init__(f"{key} = {problem}")
 
+    def __reduce__(self):  # pickled with its arguments (a Dask worker's error reaches the client)
+        return type(self), (self.key, self.value, self.problem)
+
 
 MAX_VEHICLES = 5000
 """Largest swarm a run may ask for (n = 1000 runs in ~650 MiB; see docs/benchmarks.md)."""
@@ -82,6 +85,9 @@ class SwarmSizeError(ValueError):
             f"{gib:,.0f} GiB to build; at most {MAX_VEHICLES} vehicles are supported"
         )
         super().__init__(self.problem)
+
+    def __reduce__(self):  # pickled with its argument
+        return type(self), (self.n,)
 
 
 def check_swarm_size(n) -> None:
@@ -127,6 +133,9 @@ class NetworkBoundError(ValueError):
     def __init__(self, key: str, value, problem: str, link: tuple | None = None):
         self.key, self.value, self.problem, self.link = key, value, problem, link
         super().__init__(f"{key} = {value!r}: {problem}")
+
+    def __reduce__(self):  # pickled with its arguments
+        return type(self), (self.key, self.value, self.problem, self.link)
 
 
 def _delays(network) -> list[tuple[str, int, tuple | None]]:

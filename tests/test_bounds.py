@@ -92,3 +92,23 @@ def test_network_bounds_follow_the_run_length_and_the_api():
     faults = [fb.RandomLinkFailures(mttf=0.005, mttr=0.005, horizon=12.0)]
     with pytest.raises(NetworkBoundError, match="1.2e\\+03 times"):
         fb.run_formation(duration=12.0, links="networked", faults=faults)
+
+
+def test_the_refusals_survive_pickling():
+    """A Dask worker's exception reaches the client pickled: each refusal must come back
+    with its message and attributes, not as a TypeError about missing arguments."""
+    import pickle
+
+    from formation_blocks.bounds import DurationError, NetworkBoundError, SwarmSizeError
+    from formation_blocks.scenario import ScenarioError
+
+    errors = [
+        DurationError("duration", -1.0, "-1.0: must be a positive time in s"),
+        SwarmSizeError(100000),
+        NetworkBoundError("per_link[(1, 2)].delay", 5000, "too long", (1, 2)),
+        ScenarioError("links.delay", "too long", source="a.toml"),
+    ]
+    for err in errors:
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is type(err) and str(back) == str(err)
+        assert vars(back) == vars(err)

@@ -36,6 +36,9 @@ class ScenarioError(ValueError):
         parts = [p for p in (source, key, problem) if p]
         super().__init__(": ".join(parts))
 
+    def __reduce__(self):  # pickled with its arguments (a Dask worker's error reaches the client)
+        return type(self), (self.key, self.problem, self.source)
+
     def within(self, prefix: str) -> ScenarioError:
         """The same error with its key below ``prefix`` (``start`` -> ``x.start``).
 
