@@ -95,3 +95,95 @@ def test_a_governor_name_is_checked():
     with pytest.raises(ValueError, match="reads"):
         GovernorKind("x", lambda *a: None, frozenset({"weather"}))
     assert np.all([k in GOVERNOR_KINDS for k in ("thesis", "mpc")])
+
+
+# --------------------------------------------------------------------------- a disturbance
+CROSSWIND = textwrap.dedent(
+    '''
+    """A toy disturbance: a steady crosswind along y, one file."""
+    from dataclasses import dataclass, field
+
+    import formation_blocks as fb
+    from formation_blocks.blocks.disturbances import DisturbanceKind, register_disturbance
+
+
+    @dataclass(frozen=True)
+    class CrosswindSettings:
+        speed: float = field(default=1.0, metadata={"doc": "Wind speed along y.", "unit": "m/s",
+                                                     "ge": 0.0})
+
+        def block(self, i, name):
+            return fb.wind_disturbance(fb.WindSettings(mean=(0.0, self.speed, 0.0)), i, name)
+
+
+    CROSSWIND = register_disturbance(DisturbanceKind(
+        "crosswind", CrosswindSettings, drives="wind",
+        description="A steady wind along y. It acts through the drag (3.11) as [wind] does."))
+    '''
+)
+
+
+@pytest.fixture
+def crosswind(tmp_path, monkeypatch):
+    from formation_blocks.blocks.disturbances import DISTURBANCE_KINDS
+
+    (tmp_path / "toy_crosswind.py").write_text(CROSSWIND)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("toy_crosswind")
+    try:
+        yield module.CROSSWIND
+    finally:
+        DISTURBANCE_KINDS.pop("crosswind", None)
+        sys.modules.pop("toy_crosswind", None)
+
+
+def test_a_registered_disturbance_is_a_scenario_table_that_runs(crosswind):
+    from formation_blocks.scenario import Scenario, ScenarioError, key_reference
+
+    run = {"run": {"duration": 1.0}}
+    mine = Scenario.from_dict(run | {"crosswind": {"speed": 2.0}}).run(warn=False).metrics
+    same = Scenario.from_dict(run | {"wind": {"mean": [0.0, 2.0, 0.0]}}).run(warn=False).metrics
+    calm = Scenario.from_dict(run).run(warn=False).metrics
+    assert mine["J_total"] == pytest.approx(same["J_total"], rel=1e-12)
+    assert abs(mine["J_total"] - calm["J_total"]) > 1e-3  # the crosswind is felt
+    with pytest.raises(ScenarioError, match=r"crosswind\.sped.*unknown key.*speed"):
+        Scenario.from_dict({"crosswind": {"sped": 1.0}})
+    with pytest.raises(ScenarioError, match=r"crosswind\.speed"):
+        Scenario.from_dict({"crosswind": {"speed": -1.0}})  # the range of its settings field
+    with pytest.raises(ScenarioError, match=r"\[crosswind\] and \[wind\] both drive"):
+        Scenario.from_dict({"wind": {}, "crosswind": {}}).formation_kwargs()
+    reference = key_reference()
+    section = reference[reference.index("### `[crosswind]` — a steady wind along y") :]
+    assert "| `speed` | number >= 0 [m/s] | 1 | Wind speed along y. |" in section
+
+
+def test_a_registered_disturbance_runs_in_a_sweep_and_leaves_with_its_module(crosswind, tmp_path):
+    from formation_blocks.scenario import Scenario, ScenarioError
+    from formation_blocks.sweeps import sweep
+
+    spec = {"base": {"run": {"duration": 1.0}, "crosswind": {}},
+            "grid": {"crosswind.speed": [0.5, 2.0]}}  # fmt: skip
+    ds = sweep(spec, tmp_path / "s", workers=1, progress=False)
+    for speed, j in zip(ds["crosswind.speed"].values, ds["J_total"].values, strict=True):
+        alone = Scenario.from_dict({"run": {"duration": 1.0}, "crosswind": {"speed": speed}})
+        assert float(j) == pytest.approx(alone.run(warn=False).metrics["J_total"], rel=1e-12)
+    from formation_blocks.blocks.disturbances import DISTURBANCE_KINDS
+
+    DISTURBANCE_KINDS.pop("crosswind")
+    with pytest.raises(ScenarioError, match="unknown table"):
+        Scenario.from_dict({"crosswind": {}})
+
+
+def test_a_disturbance_kind_is_checked():
+    from formation_blocks.blocks.disturbances import DisturbanceKind, register_disturbance
+
+    WindSettings = fb.WindSettings
+
+    with pytest.raises(ValueError, match="identifier"):
+        DisturbanceKind("Cross wind", WindSettings, "wind", "")
+    with pytest.raises(ValueError, match=r"drives 'rain'.*\['wind'\]"):
+        DisturbanceKind("rain", WindSettings, "rain", "")
+    with pytest.raises(TypeError, match="block"):
+        DisturbanceKind("rain", dict, "wind", "")
+    with pytest.raises(ValueError, match="registered already"):
+        register_disturbance(DisturbanceKind("wind", WindSettings, "wind", ""))

@@ -14,6 +14,7 @@ from formation_blocks.blocks.params import (
     VehicleGains,
 )
 from formation_blocks.core.tables import markdown_table
+from formation_blocks.scenario.disturbances import sync_disturbances
 from formation_blocks.scenario.schema import _bounds, _choices, _fields
 from formation_blocks.scenario.tables import (
     _PER_VEHICLE,
@@ -131,6 +132,7 @@ def key_reference() -> str:
         "vehicle 3, `trajectory.segments[1]` the first segment).",
         "",
     ]
+    sync_disturbances()
     header = ["key", "type", "default", "meaning"]
     sections = [*(("schema", t, c) for t, c in _SCHEMAS.items()),
                 ("params", "vehicle", QuadrotorParams), ("params", "gains", VehicleGains),

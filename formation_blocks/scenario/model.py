@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_blocks.blocks.disturbances import DISTURBANCE_KINDS
 from formation_blocks.blocks.governors import build_reads
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
 from formation_blocks.blocks.ground_robot import GroundRobotParams
@@ -49,6 +50,7 @@ from formation_blocks.run import (
     execute,
     warn_ideal_graph,
 )
+from formation_blocks.scenario.disturbances import disturbance_kwargs, sync_disturbances
 from formation_blocks.scenario.docs import attribute_docstrings, docs_with_reference, key_reference
 from formation_blocks.scenario.errors import ScenarioError, _describe
 from formation_blocks.scenario.files import SCENARIO_DIR, list_scenarios, scenario_path
@@ -63,7 +65,6 @@ from formation_blocks.scenario.tables import (
     RunSettings,
     TrajectorySegment,
     TrajectorySettings,
-    WindTable,
     _fault_table,
 )
 from formation_blocks.scenario.vehicles import (
@@ -130,8 +131,9 @@ class Scenario:
         The switches of table ``[correction]``.
     controller : ReferenceControllerParams
         The gains and weights of table ``[correction]``.
-    wind : WindTable or None
-        Table ``[wind]``; None without it (still air, the thesis).
+    disturbances : tuple
+        ``((kind, table), ...)``: the tables of the registered disturbance kinds the
+        file has (``[wind]`` ...), in registration order; none: still air, the thesis.
     faults : tuple
         The ``[[faults]]`` tables (:data:`FAULT_TABLES`), in file order.
     source : str or None
@@ -153,7 +155,7 @@ class Scenario:
     gains: VehicleGains = field(default_factory=VehicleGains)
     correction: CorrectionSettings = field(default_factory=CorrectionSettings)
     controller: ReferenceControllerParams = field(default_factory=ReferenceControllerParams)
-    wind: WindTable | None = None
+    disturbances: tuple = ()
     faults: tuple = ()
     vehicles: tuple = ()
     """Vehicles that differ from ``[vehicle]`` and ``[gains]``: ``((3, (("m", 0.5),)), ...)``,
@@ -182,8 +184,8 @@ class Scenario:
             object.__setattr__(self, "_shape", _build(shape_key, lambda: self.formation.build(n)))
             trajectory = _build("trajectory.segments", self.trajectory.build)
             object.__setattr__(self, "_trajectory", trajectory)
-            wind = None if self.wind is None else _build("wind", self.wind.build)
-            object.__setattr__(self, "_wind", wind)
+            built = {kind: _build(kind, table.build) for kind, table in self.disturbances}
+            object.__setattr__(self, "_disturbances", built)
             self._check_network_size()
             object.__setattr__(self, "_faults", self._build_faults())
             self._check_per_link()
@@ -290,10 +292,11 @@ class Scenario:
                     where, f"vehicle {i} is a ground robot but its position in the formation "
                     f"has z = {z:g} m: a robot stays in the reference frame's x-y plane"
                 )  # fmt: skip
-            if self.wind is not None:
-                raise ScenarioError(
-                    "wind", f"vehicle {i} is a ground robot: wind acts on quadrotors only"
-                )
+            for kind, _ in self.disturbances:
+                if DISTURBANCE_KINDS[kind].quadrotors_only:
+                    raise ScenarioError(
+                        kind, f"vehicle {i} is a ground robot: [{kind}] acts on quadrotors only"
+                    )
             try:
                 replace(self.ground_robot, **dict(own.get(i, ())))
             except ParameterError as err:
@@ -369,6 +372,7 @@ class Scenario:
     def _from_dict(cls, data: Mapping[str, Any], source: str | None) -> Scenario:
         if not isinstance(data, Mapping):
             raise ScenarioError(None, f"a scenario is a set of tables, got {_describe(data)}")
+        sync_disturbances()  # the tables of disturbance kinds registered since import
         for name, table in data.items():
             if name == "faults":
                 if not isinstance(table, list | tuple):
@@ -411,7 +415,11 @@ class Scenario:
             gains=_params("gains", table("gains")),
             correction=CorrectionSettings(**switches),
             controller=_params("correction", weights),
-            wind=WindTable(**table("wind")) if "wind" in data else None,
+            disturbances=tuple(
+                (kind, cls(**table(kind)))
+                for kind, cls in sync_disturbances().items()
+                if kind in data
+            ),
             faults=tuple(_fault_table(k, t) for k, t in enumerate(data.get("faults", ()))),
             vehicles=_vehicle_tables(data),
             ground_robot=_params("ground_robot", table("ground_robot")),
@@ -446,6 +454,11 @@ class Scenario:
         """The reference trajectory object."""
         return self._trajectory
 
+    @property
+    def wind(self):
+        """Table ``[wind]`` (a :data:`WindTable`), or None: still air."""
+        return dict(self.disturbances).get("wind")
+
     def formation_kwargs(self) -> dict[str, Any]:
         """Arguments of :func:`formation_blocks.formation_diagram` for this scenario.
 
@@ -458,8 +471,7 @@ class Scenario:
             ``disturbances`` when the scenario has a ``[wind]`` table,
             ``faults`` when it has ``[[faults]]``.
         """
-        wind = {} if self.wind is None else {"disturbances": {"wind": self._wind}}
-        return wind | {
+        return disturbance_kwargs(self._disturbances) | {
             "n": self.n,
             "shape": self._shape,
             "graph": self._graph,
@@ -640,8 +652,10 @@ class Scenario:
         for i, values in self.vehicles:
             for k, v in values:
                 out[_table_of(k)].setdefault(str(i), {})[k] = v
-        if self.wind is not None:
-            out["wind"] = asdict(self.wind) | {"mean": list(self.wind.mean)}
+        for kind, table in self.disturbances:
+            out[kind] = {
+                k: list(v) if isinstance(v, tuple) else v for k, v in asdict(table).items()
+            }
         formation, graph = out["formation"], out["graph"]
         if "positions" in formation:
             formation["positions"] = [list(r) for r in formation["positions"]]

@@ -18,7 +18,6 @@ from pydantic import (
 )
 
 from formation_blocks.blocks.consensus import NetworkedLinks
-from formation_blocks.blocks.disturbances.wind import WindSettings
 from formation_blocks.blocks.governors import GOVERNOR_KINDS
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
 from formation_blocks.blocks.ground_robot import GroundRobotParams
@@ -66,7 +65,6 @@ from formation_blocks.scenario.schema import (
     _only_with,
     _registered,
     _schema,
-    _settings_table,
 )
 
 __all__ = [
@@ -664,14 +662,6 @@ class CorrectionSettings:
         "formation_blocks.blocks.governors.")  # fmt: skip
 
 
-WindTable = _settings_table("wind", WindSettings, """``[wind]`` -- wind on every vehicle (optional; without it the air is still).
-
-    The drag (3.11) acts on the air-relative velocity; the block is
-    ``fb.wind_disturbance`` (the page "Add a block to Figure 4.3"). The keys are
-    the fields of ``WindSettings``, with their defaults, ranges and descriptions.
-    """, __name__)  # fmt: skip
-
-
 _PARAMS: dict[str, type] = {
     "vehicle": QuadrotorParams,
     "gains": VehicleGains,
@@ -695,7 +685,6 @@ _SCHEMAS: dict[str, type] = {
     "links": LinksSettings,
     "trajectory": TrajectorySettings,
     "correction": CorrectionSettings,
-    "wind": WindTable,
 }
 
 TABLES: dict[str, tuple[str, ...]] = {
@@ -709,10 +698,10 @@ TABLES: dict[str, tuple[str, ...]] = {
     "ground_robot": tuple(f.name for f in fields(GroundRobotParams)),
     "correction": tuple(f.name for f in fields(CorrectionSettings))
     + tuple(f.name for f in fields(ReferenceControllerParams)),
-    "wind": tuple(f.name for f in fields(WindTable)),
 }
-"""Every table of a scenario file and its keys, in documentation order."""
-
+"""Every table of a scenario file and its keys, in documentation order; the tables of
+the registered disturbances (``[wind]`` ...) last
+(:func:`formation_blocks.scenario.disturbances.sync_disturbances`)."""
 
 _PER_VEHICLE = ("vehicle", "gains", "ground_robot")
 """Tables that take per-vehicle subtables: ``[vehicle.3]``, ``[gains.3]``; a

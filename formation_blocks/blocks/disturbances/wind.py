@@ -35,6 +35,7 @@ import casadi as ca
 import control as ct
 import numpy as np
 
+from formation_blocks.blocks.disturbances.registry import DisturbanceKind, register_disturbance
 from formation_blocks.core.block import casadi_nlsys, make_function
 
 __all__ = ["WindSettings", "wind_disturbance", "WIND_OUTPUTS"]
@@ -215,3 +216,15 @@ def wind_disturbance(
     param = np.concatenate([settings.mean, omega, amplitude, phase.reshape(-1)])
     output = _wind_function(settings.components)
     return casadi_nlsys(None, output, inputs=(), outputs=WIND_OUTPUTS, name=name, param=param)
+
+
+register_disturbance(
+    DisturbanceKind(
+        "wind",
+        WindSettings,
+        drives="wind",
+        description="Wind on every vehicle (optional; without it the air is still). The drag "
+        "(3.11) acts on the air-relative velocity; the block is ``fb.wind_disturbance`` (the "
+        'page "Add a block to Figure 4.3").',
+    )
+)
