@@ -74,7 +74,12 @@ from formation_blocks.engine.model import (
     linearize,
     simulate,
 )
-from formation_blocks.formation import formation_diagram, formation_initial_state, formation_system
+from formation_blocks.formation import (
+    formation_diagram,
+    formation_initial_state,
+    formation_signals,
+    formation_system,
+)
 from formation_blocks.metrics import (
     consensus_performance,
     formation_performance,
@@ -142,6 +147,7 @@ __all__ = [
     "consensus_performance",
     "formation_diagram",
     "formation_initial_state",
+    "formation_signals",
     "formation_performance",
     "formation_system",
     "grid",

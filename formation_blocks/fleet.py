@@ -349,7 +349,50 @@ def formation_initial_state(diagram: Diagram, params: dict | None = None) -> np.
             slots = [k for label, k in block.state_index.items() if label.startswith("m[")]
             for j, k in enumerate(sorted(slots)):
                 x0[md_start + k] = np.concatenate([r, r])[j % 6]
+    inserted = [where[b] for b in diagram.info.get("inserted", ()) if where[b][0].nstates]
+    if inserted:
+        _inserted_at_rest(diagram, x0, inserted, given)
     return x0
+
+
+def _inserted_at_rest(diagram: Diagram, x0: np.ndarray, inserted: list, params: dict) -> None:
+    """Blocks put on formation signals (``insert=``) at rest with their inputs at t = 0.
+
+    The signals they read are evaluated at t = 0 by the engine on this diagram with
+    those signals as its outputs (their blocks at zero state), then each block's
+    states are solved alone, its inputs held (:func:`~formation_blocks.operating_point`).
+    """
+    from formation_blocks.engine.model import simulate
+
+    reads = {b.name: [] for b, _ in inserted}
+    for dest, *sources in diagram.connections:
+        block = dest.split(".", 1)[0]
+        if block in reads:
+            reads[block].append((dest.split(".", 1)[1], sources[0]))
+    specs = [src for block, _ in inserted for _, src in reads[block.name]]
+    probe = dataclasses.replace(
+        diagram,
+        outlist=[*diagram.outlist, *specs],
+        outputs=[*diagram.outputs, *(f"insert_probe[{k}]" for k in range(len(specs)))],
+        info={},
+    )  # every signal still read, and the inserted blocks' inputs besides
+    response = simulate(probe, [0.0, 1e-3], initial_state=x0, params=params)
+    at_start = response.outputs[len(diagram.outputs) :, 0]
+    k = 0
+    for block, start in inserted:
+        u = np.zeros(block.ninputs)
+        for name, _ in reads[block.name]:
+            u[block.input_index[name]] = at_start[k]
+            k += 1
+        try:
+            op = operating_point(block, np.zeros(block.nstates), u)
+        except ValueError as err:
+            raise ValueError(
+                f"insert: block {block.name!r} has no rest state with its inputs at their "
+                f"values at t = 0 ({np.round(u, 6).tolist()}): {err}; pass initial_state= "
+                "to run_formation or simulate"
+            ) from None
+        x0[start : start + block.nstates] = np.asarray(op.states, dtype=float)
 
 
 _QUADROTOR_STATE_LABELS = frozenset(f"quadrotor_{s}" for s in QUADROTOR_STATES) | frozenset(

@@ -51,11 +51,13 @@ from formation_blocks.blocks.shapes import as_shape, line
 from formation_blocks.blocks.trajectory import SCALE_PARAM, reference_trajectory
 from formation_blocks.blocks.vehicle import LIMIT_PARAMS, VEHICLE_DISTURBANCES, disturbance_inputs
 from formation_blocks.core.diagram import Diagram, merged_params
+from formation_blocks.core.insert import insert_blocks
 from formation_blocks.engine.nogc import without_gc
 from formation_blocks.fleet import build_fleet, formation_initial_state, vehicle_constants
 
 __all__ = [
     "formation_diagram",
+    "formation_signals",
     "formation_system",
     "formation_initial_state",
     "vehicle_constants",
@@ -108,6 +110,7 @@ def formation_diagram(
     vehicle_params: dict | None = None,
     vehicle_insert: dict | None = None,
     vehicle_types: dict | None = None,
+    insert: dict | None = None,
 ) -> Diagram:
     """Blocks and wiring of the complete framework (Figure 4.3).
 
@@ -205,6 +208,15 @@ def formation_diagram(
         have z = 0, or the build is refused). The reference correction's
         corridor is the quadrotors' (3.61)-(3.66): a robot's speed and turn-rate
         limits are checked at the vehicle level (``run_metrics``), not corrected for.
+    insert : dict, optional
+        Blocks on named signals of the formation (:func:`formation_signals`):
+        ``{"rd3": lag}`` puts ``lag`` between consensus 3's desired position
+        rd_3 (4.5) and vehicle 3 (a delay or filter on one command), ``"xi_c"``
+        after the reference controller, ``"zeta"`` after the maximum-distance
+        module, ``"xi<i>"`` on what consensus i broadcasts. A block has as many
+        inputs and outputs as its signal is wide; its states start at rest with
+        the signal's value at t = 0 (:func:`formation_initial_state`). The
+        diagram's outputs still read the signals before the block.
 
     Returns
     -------
@@ -253,6 +265,8 @@ def formation_diagram(
     else:
         zeta_source = _networked_links(blocks, conn, ignore, net)
     conn += stage.wiring(zeta_source)  # trajectory (-> governor) -> controller; zeta -> both
+    before = {b.name for b in blocks}
+    blocks, conn = insert_blocks(blocks, conn, insert, formation_signals(n, zeta_source), name)
     outlist, outputs = _exports(stage, zeta_source, n, extra_outputs)
 
     ignore = [s for s in ignore if s not in set(extra_outputs)]
@@ -275,6 +289,7 @@ def formation_diagram(
         "fleet_limits": fleet.fleet_limits,
         "vehicle_types": fleet.types,
         "vehicle_params": {i: values for i, values in fleet.differ.items() if values},
+        "inserted": tuple(b.name for b in blocks if b.name not in before),
     }
     present = {k for b in blocks for k in b.params}
     base = {k: v for k, v in fleet.fleet_values.items() if k in present}
@@ -434,6 +449,38 @@ def _networked_links(blocks: list, conn: list, ignore: list, net: _Network) -> s
         for k in range(6 * hops)
     ]
     return zeta_source
+
+
+def formation_signals(n: int, zeta_source: str = "max_distance") -> dict[str, tuple[str, ...]]:
+    """The signals of Figure 4.3 that ``formation_diagram(insert=...)`` can put a block on.
+
+    Parameters
+    ----------
+    n : int
+        Number of vehicles.
+    zeta_source : str, optional
+        The block that gives zeta: ``max_distance`` (ideal links), ``max_distance<i>``
+        of the first VL-linked vehicle, or ``zeta_select`` (networked links).
+
+    Returns
+    -------
+    dict of str to tuple of str
+        Each name and the ``"block.signal"`` outputs it stands for: ``xi_r``
+        (the reference trajectory, 6), ``xi_c`` and ``dxi_c`` (the reference
+        controller, 6 each), ``zeta`` (6), and per vehicle i ``rd<i>`` (consensus
+        i's desired position (4.5), the command vehicle i flies, 3) and ``xi<i>``
+        (consensus i's state, which its neighbours read, 6).
+    """
+    signals = {
+        "xi_r": tuple(f"reference_trajectory.xi_r[{k}]" for k in range(6)),
+        "xi_c": tuple(f"reference_controller.xi_c[{k}]" for k in range(6)),
+        "dxi_c": tuple(f"reference_controller.dxi_c[{k}]" for k in range(6)),
+        "zeta": tuple(f"{zeta_source}.zeta[{k}]" for k in range(6)),
+    }
+    for i in range(1, n + 1):
+        signals[f"rd{i}"] = tuple(f"consensus{i}.rd[{k}]" for k in range(3))
+        signals[f"xi{i}"] = tuple(f"consensus{i}.xi[{k}]" for k in range(6))
+    return signals
 
 
 def _exports(stage, zeta_source: str, n: int, extra_outputs: Iterable[str]):

@@ -145,3 +145,69 @@ def test_a_fleet_of_lagged_vehicles_equals_the_hand_wired_one():
     for i in range(1, 7):
         m = 0.5 if i == 3 else p.m
         assert x0[d.state_labels.index(f"vehicle{i}_thrust_lag_f")] == pytest.approx(m * p.g)
+
+
+# --------------------------------------------------------------------------- formation signals
+def _r(response, i):
+    return np.stack([response.outputs[response.output_labels.index(f"r{i}[{k}]")]
+                     for k in range(3)])  # fmt: skip
+
+
+def test_a_lag_on_one_vehicles_command_equals_the_lag_wired_into_that_vehicle():
+    """insert={"rd3": lag} against an independent wiring: vehicle 3 built with the lag in
+    front of its x_des, y_des, z_des inputs (a vehicle_factory and ct.interconnect)."""
+    lag = _lag(0.2, "command_lag", width=3)
+    ours = formation_diagram(correction=True, insert={"rd3": lag})
+    x0 = ours.info["initial_state"]
+    lag_states = [ours.state_labels.index(f"command_lag_f{k}") for k in range(3)]
+    np.testing.assert_allclose(x0[lag_states], ours.info["shape"][2])  # at rest: rd3(0) = r_rel,3
+
+    def factory(i, name):
+        veh = fb.closed_loop_vehicle(name=f"inner{i}")
+        if i != 3:
+            return fb.closed_loop_vehicle(name=name)
+        wrapped = ct.interconnect(
+            [_lag(0.2, "lag", width=3), veh],
+            connections=[[f"inner3.{a}", f"lag.y[{k}]"]
+                         for k, a in enumerate(("x_des", "y_des", "z_des"))],
+            inplist=[[f"lag.u[{k}]"] for k in range(3)] + [["inner3.psi_des"]],
+            inputs=["x_des", "y_des", "z_des", "psi_des"],
+            outlist=[f"inner3.{s}" for s in veh.output_labels],
+            outputs=list(veh.output_labels),
+            name=name,
+        )  # fmt: skip
+        return wrapped
+
+    with warnings.catch_warnings():  # vehicle 3's states are inner3_...: placed by hand below
+        warnings.simplefilter("ignore", UserWarning)
+        theirs = formation_diagram(correction=True, vehicle_factory=factory)
+    start = theirs.info["initial_state"].copy()
+    r3 = ours.info["shape"][2]
+    for k, axis in enumerate("xyz"):  # at rest at r_rel,3, its lag holding r_rel,3
+        start[theirs.state_labels.index(f"vehicle3_inner3_quadrotor_{axis}")] = r3[k]
+        start[theirs.state_labels.index(f"vehicle3_lag_f{k}")] = r3[k]
+    t = np.linspace(0.0, 3.0, 301)
+    a = fb.simulate(ours, t, initial_state=x0)
+    b = fb.simulate(theirs, t, initial_state=start)
+    for i in range(1, 7):
+        np.testing.assert_allclose(_r(a, i), _r(b, i), rtol=0, atol=1e-9)
+    base = formation_diagram(correction=True)
+    plain = fb.simulate(base, t, initial_state=base.info["initial_state"])
+    assert np.abs(_r(a, 3) - _r(plain, 3)).max() > 1e-3  # the lag is felt ...
+    np.testing.assert_allclose(_r(a, 3)[:, 0], _r(plain, 3)[:, 0])  # ... from rest
+
+
+def test_an_identity_on_a_formation_signal_changes_nothing_and_bad_ones_are_named():
+    t = np.linspace(0.0, 1.0, 101)
+    base = formation_diagram(correction=True)
+    plain = fb.simulate(base, t, initial_state=base.info["initial_state"])
+    same = ct.nlsys(None, lambda t, x, u, p: u, inputs=6, outputs=6, name="same")
+    passed = fb.simulate(formation_diagram(correction=True, insert={"xi_c": same}), t,
+                         initial_state=base.info["initial_state"])  # fmt: skip
+    np.testing.assert_allclose(passed.outputs, plain.outputs, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match=r"no signal 'rd7'.*rd6, xi6"):
+        formation_diagram(insert={"rd7": same})
+    with pytest.raises(ValueError, match=r"has 6 inputs.*'rd2'.*3 wide"):
+        formation_diagram(insert={"rd2": same})
+    assert set(fb.formation_signals(2)) == {"xi_r", "xi_c", "dxi_c", "zeta", "rd1", "xi1",
+                                            "rd2", "xi2"}  # fmt: skip
