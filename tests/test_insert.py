@@ -211,3 +211,27 @@ def test_an_identity_on_a_formation_signal_changes_nothing_and_bad_ones_are_name
         formation_diagram(insert={"rd2": same})
     assert set(fb.formation_signals(2)) == {"xi_r", "xi_c", "dxi_c", "zeta", "rd1", "xi1",
                                             "rd2", "xi2"}  # fmt: skip
+
+
+def test_a_diagram_linearizes_at_its_equilibrium_when_asked_and_refuses_unknown_keywords():
+    """fb.linearize(diagram, ..., equilibrium=True) is the system path's answer, not x0's."""
+    veh = fb.closed_loop_vehicle(insert={"f_t": _lag()})
+    heading = ct.nlsys(None, lambda t, x, u, p: [0.0], inputs=0, outputs=1, name="heading")
+    commands = [s for s in veh.input_labels if s != "psi_des"]
+    diagram = fb.Diagram(
+        blocks=[veh, heading], connections=[["vehicle.psi_des", "heading.y[0]"]],
+        inplist=[[f"vehicle.{s}"] for s in commands], inputs=commands,
+        outlist=[f"vehicle.{s}" for s in veh.output_labels], outputs=list(veh.output_labels),
+        name="one",
+    )  # fmt: skip
+    x0 = np.zeros(veh.nstates)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fb.OperatingPointWarning)
+        want = fb.linearize(veh, x0, equilibrium=True)
+        away = fb.linearize(diagram, x0[: veh.nstates], np.zeros(3))
+    got = fb.linearize(diagram, x0, np.zeros(3), equilibrium=True)
+    np.testing.assert_allclose(_sorted(np.linalg.eigvals(got.A)),
+                               _sorted(np.linalg.eigvals(want.A)), atol=1e-8)  # fmt: skip
+    assert not np.allclose(_sorted(np.linalg.eigvals(away.A)), _sorted(np.linalg.eigvals(got.A)))
+    with pytest.raises(TypeError, match=r"unexpected keyword arguments \['equilibirum'\]"):
+        fb.linearize(diagram, x0, equilibirum=True)

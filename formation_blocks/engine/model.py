@@ -30,7 +30,7 @@ from formation_blocks.core.adapt import symbolic_block, system_key, system_objec
 from formation_blocks.core.block import SymbolicBlock, pack_params
 from formation_blocks.core.compose import compose
 from formation_blocks.core.diagram import Diagram, sparse_wiring
-from formation_blocks.core.linearization import ct_vector, linearize_block
+from formation_blocks.core.linearization import ct_vector, linearize_block, operating_point
 from formation_blocks.core.linearization import linearize as _linearize_system
 from formation_blocks.core.purity import impure_system
 from formation_blocks.core.resolve import resolve_params
@@ -666,7 +666,10 @@ def linearize(sys, x0, u0=None, t: float = 0.0, params=None, **kwargs) -> ct.Sta
     params : dict, optional
         Parameter values at call time (python-control's precedence).
     **kwargs
-        ``name``, ``copy_names`` and the other keywords of ``ct.linearize``.
+        ``name``, ``copy_names``, ``equilibrium`` and the other keywords of
+        ``ct.linearize``; a Diagram takes ``name``, ``copy_names`` and
+        ``equilibrium`` (at the rest point nearest ``x0``, found on
+        ``sys.interconnect()``), and refuses any other.
 
     Returns
     -------
@@ -674,5 +677,14 @@ def linearize(sys, x0, u0=None, t: float = 0.0, params=None, **kwargs) -> ct.Sta
         The linearization, with python-control's signal names and time base.
     """
     if isinstance(sys, Diagram):
+        unknown = sorted(set(kwargs) - {"name", "copy_names", "equilibrium"})
+        if unknown:
+            raise TypeError(
+                f"linearize() of a Diagram got unexpected keyword arguments {unknown}: it takes "
+                "name, copy_names and equilibrium (a Diagram's names are always its own)"
+            )
+        if kwargs.get("equilibrium"):  # at the rest point nearest x0, found on its ct system
+            op = operating_point(sys.interconnect(), x0, u0, t=t, params=params)
+            x0, u0 = op.states, op.inputs
         return compile_model(sys).linearize(x0, u0, t=t, name=kwargs.get("name"), params=params)
     return _linearize_system(sys, x0, u0, t, params=params, **kwargs)
