@@ -8,7 +8,8 @@ by pip, notebooks executed in real kernels) then use the other one instead of ad
 time to the session's.
 
 ``job`` receives a fresh folder and ``run``, a :func:`subprocess.run` that is stopped with
-the session. Jobs run one after another, in the order of their tests.
+the session. Jobs run one after another, in the order of their tests; tests that mark
+the same job share its one run.
 """
 
 from __future__ import annotations
@@ -38,9 +39,12 @@ class BackgroundJobs:
             return
         self._folder = Path(tempfile.mkdtemp(prefix="fb-background-"))
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fb-background")
-        for index, (nodeid, job) in enumerate(jobs):
-            folder = self._folder / f"job{index}"
-            self._futures[nodeid] = self._executor.submit(self._one, job, folder)
+        started: dict[int, Future] = {}  # tests that mark the same job share one run of it
+        for nodeid, job in jobs:
+            if id(job) not in started:
+                folder = self._folder / f"job{len(started)}"
+                started[id(job)] = self._executor.submit(self._one, job, folder)
+            self._futures[nodeid] = started[id(job)]
 
     def _one(self, job, folder: Path):
         if self._stopping.is_set():
@@ -48,7 +52,7 @@ class BackgroundJobs:
         folder.mkdir()
         return job(folder, self.run)
 
-    def run(self, args, *, check=False, capture_output=False, text=None, **kwargs):
+    def run(self, args, *, check=False, capture_output=False, text=None, timeout=None, **kwargs):
         """:func:`subprocess.run`, stopped (SIGKILL) when the session ends."""
         if capture_output:
             kwargs.update(stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -58,7 +62,12 @@ class BackgroundJobs:
             proc = subprocess.Popen(args, text=text, **kwargs)
             self._procs.add(proc)
         try:
-            out, err = proc.communicate()
+            try:
+                out, err = proc.communicate(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
+                raise
         finally:
             with self._lock:
                 self._procs.discard(proc)

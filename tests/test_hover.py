@@ -6,7 +6,6 @@ import json
 import math
 import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -126,10 +125,9 @@ def test_bad_step_is_an_input_error(hover):
 # ---------------------------------------------------------------- end to end
 
 
-@pytest.fixture(scope="module")
-def cli_run(tmp_path_factory):
+def hover_from_the_command_line(folder, run):
     """``formation-blocks hover --out DIR`` in a subprocess, as a user runs it."""
-    out = tmp_path_factory.mktemp("hover") / "results"
+    out = folder / "results"
     script = Path(sys.executable).with_name("formation-blocks")
     command = (
         [str(script)]
@@ -137,7 +135,7 @@ def cli_run(tmp_path_factory):
         else [sys.executable, "-m", "formation_blocks.analysis.cli"]
     )
     env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.run(
+    proc = run(
         [*command, "hover", "--out", str(out)],
         capture_output=True,
         text=True,
@@ -147,7 +145,14 @@ def cli_run(tmp_path_factory):
     return proc, out
 
 
+@pytest.fixture
+def cli_run(background):
+    """The command's run, made in the background while the rest of the suite runs."""
+    return background
+
+
 @pytest.mark.slow
+@pytest.mark.background(job=hover_from_the_command_line)
 def test_cli_writes_every_product(cli_run):
     proc, out = cli_run
     assert proc.returncode == 0, proc.stderr
@@ -162,6 +167,7 @@ def test_cli_writes_every_product(cli_run):
 
 
 @pytest.mark.slow
+@pytest.mark.background(job=hover_from_the_command_line)
 def test_cli_summary_has_every_key(cli_run):
     _, out = cli_run
     summary = json.loads((out / "summary.json").read_text())
