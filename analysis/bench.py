@@ -56,6 +56,23 @@ from .bench_checks import (
     format_ct_parity,
     format_error_check,
 )
+from .bench_floor import (  # noqa: F401  (_floor_beside: tests reach it from here)
+    TARGETS,
+    _floor_beside,
+    floor_benchmark,
+    floor_targets,
+    format_floor_report,
+)
+from .bench_reuse import params_reuse_benchmark, user_block_speed_benchmark
+from .bench_run import format_run_cost, run_cost_benchmark
+from .bench_sweep import (
+    SWEEP_RSS_RUNS,
+    SWEEP_RUNS,
+    format_sweep,
+    sweep_benchmark,
+    sweep_breakdown,
+    sweep_rss_point,
+)
 
 __all__ = [
     "add_arguments",
@@ -65,14 +82,22 @@ __all__ = [
     "floor_benchmark",
     "run",
     "governors_benchmark",
+    # the parts that live in their own modules, importable from here as before
+    "TARGETS",
+    "floor_targets",
+    "format_floor_report",
+    "params_reuse_benchmark",
+    "user_block_speed_benchmark",
+    "sweep_benchmark",
+    "sweep_breakdown",
+    "sweep_rss_point",
+    "format_sweep",
 ]
 
 SIZES = (10, 100, 1000, 3000)
 SWARM_REPEATS = 3
 """Warm runs of each swarm size and of its floor; the best counts (best of 3).
 A single run at n = 1000 or 3000 moves by 20-30 % on a 2-core machine between runs."""
-SWEEP_RUNS = 1000
-SWEEP_RSS_RUNS = 10000
 
 
 def _machine() -> dict:
@@ -225,148 +250,6 @@ def swarm_point(n: int, seed: int = 1, dt: float | None = None, floor: str | Non
     return point
 
 
-def params_reuse_benchmark(sets: int = 50, duration: float = 12.0) -> dict:
-    """``sets`` gain sets on one compiled thesis model (correction on).
-
-    Per-run CPU time with new parameter values against a repeated run with
-    the same values, and how many compiles the new values caused (0 after
-    the first: the parameters are inputs of the compiled functions).
-    """
-    import formation_blocks as fb
-    from formation_blocks.engine.model import compile_model, compile_stats
-
-    diagram = fb.formation_diagram(correction=True)
-    x0 = diagram.info["initial_state"]
-    timepts = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
-    before = compile_stats()
-    model = compile_model(diagram)
-    model.simulate(timepts, initial_state=x0)
-    rng = np.random.default_rng(9)
-    gain_sets = [
-        {"k1z": float(k1z), "kp": float(kp), "kd": float(kd), "kappa": float(kappa)}
-        for k1z, kp, kd, kappa in zip(
-            rng.uniform(60, 140, sets), rng.uniform(60, 140, sets), rng.uniform(10, 20, sets),
-            rng.uniform(50, 150, sets), strict=True,
-        )
-    ]  # fmt: skip
-    new, same, j_total = [], [], []
-    for params in gain_sets:  # interleaved, so machine load hits both alike
-        start = time.process_time()
-        resp = model.simulate(timepts, initial_state=x0, params=params)
-        new.append(time.process_time() - start)
-        start = time.process_time()
-        model.simulate(timepts, initial_state=x0)
-        same.append(time.process_time() - start)
-        j_total.append(float(fb.run_metrics(resp, warn=False)["J_total"]))
-    after = compile_stats()
-    return {
-        "sets": sets,
-        "per_run_new_params_s": float(np.mean(new)),
-        "per_run_same_params_s": float(np.mean(same)),
-        "ratio_new_over_same": float(np.mean(new) / np.mean(same)),
-        "models_compiled": after["models"] - before["models"],
-        "integrators_compiled": after["integrators"] - before["integrators"],
-        "J_total_range": [min(j_total), max(j_total)],
-        "target_ratio_max": 1.10,
-    }
-
-
-def _steering():
-    """python-control examples/steering-gainsched.py, the kinematic car in closed loop."""
-    import control as ct
-
-    def vehicle_update(t, x, u, params):
-        a, b, maxsteer = 1.5, 3.0, 0.5
-        delta = np.clip(u[1], -maxsteer, maxsteer)
-        alpha = np.arctan2(a * np.tan(delta), b)
-        return np.array(
-            [u[0] * np.cos(x[2] + alpha), u[0] * np.sin(x[2] + alpha), (u[0] / a) * np.sin(alpha)]
-        )
-
-    vehicle = ct.nlsys(vehicle_update, None, states=3, inputs=("v", "delta"),
-                       outputs=("x", "y", "theta"), name="vehicle")  # fmt: skip
-
-    def control_output(t, x, u, params):
-        longpole, latpole = -2.0, -1.0
-        xd, yd, thetad, vd, phid, xp, yp, thetap = u
-        if vd != 0:  # the example's gain schedule: a branch on a signal value
-            K = np.array([[-2 * longpole, 0, 0], [0, latpole**2 / vd, -2 * latpole]])
-        else:
-            K = np.array([[-2 * longpole, 0, 0], [0, 0, 0]])
-        return np.array([vd, phid]) - K @ np.array([xp - xd, yp - yd, thetap - thetad])
-
-    controller = ct.nlsys(None, control_output, name="controller",
-                          inputs=("xd", "yd", "thetad", "vd", "phid", "x", "y", "theta"),
-                          outputs=("v", "delta"))  # fmt: skip
-    sys_ = ct.interconnect(
-        (vehicle, controller),
-        inplist=["controller.xd", "controller.yd", "controller.thetad", "controller.vd",
-                 "controller.phid"],
-        inputs=["xd", "yd", "thetad", "vd", "phid"],
-        outlist=["vehicle.x", "vehicle.y", "vehicle.theta"],
-        name="steering",
-    )  # fmt: skip
-    T = np.linspace(0, 5, 51)
-    return sys_, T, np.vstack([10 * T, 0 * T, 0 * T, 10 + 0 * T, 0 * T]), [0.0, 1.0, 0.1]
-
-
-def _cruise_pi():
-    """python-control examples/cruise-control.py: vehicle and PI controller, both nlsys."""
-    import control as ct
-
-    def veh_update(t, x, u, params):
-        v, throttle = x[0], np.clip(u[0], 0, 1)
-        return [(320.0 * throttle - 0.5 * 1.3 * 0.32 * 2.4 * v * abs(v) - 156.8) / 1600.0]
-
-    vehicle = ct.nlsys(veh_update, None, inputs=["u"], outputs=["v"], states=["v"],
-                       name="vehicle")  # fmt: skip
-    control = ct.nlsys(lambda t, x, u, p: [u[0] - u[1]],
-                       lambda t, x, u, p: [0.5 * (u[0] - u[1]) + 0.1 * x[0]],
-                       inputs=["v_ref", "v"], outputs=["u"], states=["z"], name="control")  # fmt: skip
-    sys_ = ct.interconnect([vehicle, control], inplist="control.v_ref",
-                           outlist=["vehicle.v", "control.u"], outputs=["v", "u"],
-                           name="cruise_pi")  # fmt: skip
-    T = np.linspace(0, 30, 301)
-    return sys_, T, 20 + 0 * T, [19.5, 0.0]
-
-
-def user_block_speed_benchmark(repeat: int = 3) -> dict:
-    """Plain-nlsys loops, engine vs ``ct.input_output_response`` (ratio >= 1 wanted).
-
-    Both get the same time points, inputs and start; python-control with its
-    default solver settings, the engine with its default step. CPU time,
-    best of ``repeat``; ``max_output_difference`` says how far apart they are.
-    """
-    import warnings
-
-    import control as ct
-
-    import formation_blocks as fb
-
-    out = {}
-    for name, build in (("steering", _steering), ("cruise_pi", _cruise_pi)):
-        sys_, T, U, x0 = build()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # "not CasADi-backed" notice
-            fb.simulate(sys_, T, U, initial_state=x0)  # compile once
-            t_eng, t_ct = [], []
-            for _ in range(repeat):
-                start = time.process_time()
-                eng = fb.simulate(sys_, T, U, initial_state=x0)
-                t_eng.append(time.process_time() - start)
-                start = time.process_time()
-                ref = ct.input_output_response(sys_, T, U, x0)
-                t_ct.append(time.process_time() - start)
-        out[name] = {
-            "engine_s": min(t_eng),
-            "ct_input_output_response_s": min(t_ct),
-            "ratio_ct_over_engine": min(t_ct) / min(t_eng),
-            "max_output_difference": float(np.max(np.abs(eng.outputs - ref.outputs))),
-        }
-    out["target_ratio_min"] = 1.0
-    return out
-
-
 def _swarm(n: int, dt: float | None, floor: str | None = None) -> dict:
     cmd = [sys.executable, "-m", "formation_blocks.analysis.bench", "--swarm-point", str(n)]
     if dt:
@@ -408,10 +291,12 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     return out
 
 
-KEY_GROUPS = ("engine", "error_check", "ct_parity", "all")
+KEY_GROUPS = ("engine", "error_check", "ct_parity", "run_cost", "all")
 """``--keys``: ``engine`` measures only the engine keys (thesis, floor, swarm,
 targets); ``error_check`` only the error check's cost; ``ct_parity`` only fb against
-python-control on the peer systems; ``all`` (default) every item."""
+python-control on the peer systems; ``run_cost`` only one ``run_formation`` against its
+integration alone (:mod:`formation_blocks.analysis.bench_run`); ``all`` (default) every
+item."""
 
 
 def run(
@@ -436,11 +321,14 @@ def run(
     if keys not in KEY_GROUPS:
         raise InputError(f"keys = {keys!r}: choose one of {', '.join(KEY_GROUPS)}")
     with atomic_output_dir(out_dir, products=("bench.json", "bench.md")) as tmp:
-        if keys in ("error_check", "ct_parity"):
+        if keys in ("error_check", "ct_parity", "run_cost"):
             result = {"machine": _machine(), "swarm": []}
             if keys == "error_check":
                 result["error_check"] = _error_points()
                 text = format_error_check(result["error_check"])
+            elif keys == "run_cost":
+                result["run_cost"] = run_cost_benchmark()
+                text = format_run_cost(result["run_cost"])
             else:
                 result["ct_parity"] = ct_parity_benchmark()
                 text = format_ct_parity(result["ct_parity"])
@@ -469,6 +357,7 @@ def run(
         result["qp_us_per_solve"] = qp_benchmark(cases=300, repeat=3)
         result["governors"] = governors_benchmark()
         result["error_check"] = _error_points()
+        result["run_cost"] = run_cost_benchmark()
         try:
             result["ct_parity"] = ct_parity_benchmark()
         except InputError:  # an installed package without the source checkout's tests
@@ -477,6 +366,7 @@ def run(
         text += "\n\n" + format_table(result["qp_us_per_solve"])
         text += "\n\n" + format_governors(result["governors"])
         text += "\n\n" + format_error_check(result["error_check"])
+        text += "\n\n" + format_run_cost(result["run_cost"])
         if result["ct_parity"]:
             text += "\n\n" + format_ct_parity(result["ct_parity"])
         if sweep_runs[0] > 0:
@@ -486,480 +376,6 @@ def run(
         (Path(tmp) / "bench.md").write_text(text + "\n")
     print(text)
     return result
-
-
-def _sweep_spec(runs: int, duration: float = 12.0) -> dict:
-    """The thesis scenario (n = 6, correction on) with random gains: ``runs`` runs."""
-    return {
-        "name": f"bench-{runs}",
-        "base": "thesis",
-        "fixed": {"run.duration": duration},
-        "random": {
-            "samples": runs,
-            "seed": 1,
-            "gains.k1x": {"uniform": [0.2, 0.4]},
-            "gains.k2x": {"uniform": [0.3, 0.6]},
-            "gains.k1y": {"uniform": [0.2, 0.4]},
-            "gains.k2y": {"uniform": [0.3, 0.6]},
-            "correction.kp": {"loguniform": [30.0, 300.0]},
-        },
-    }
-
-
-def sweep_breakdown(duration: float = 12.0, repeat: int = 3) -> dict:
-    """Where the CPU time of one thesis run goes (n = 6, correction on and off).
-
-    Per setting, best of ``repeat``: building and compiling the model; the
-    integration alone (``CompiledModel.integrator``: RK4, four right-hand
-    sides a step, each solving the correction QP when it is on); the outputs
-    at the output instants (one more QP each); the metrics (``measure_run``);
-    the step check that every run makes before its first step
-    (``CompiledModel.check_step``: the Jacobian at the start, and the proof
-    that the step is within RK4's stability region).
-
-    Parameters
-    ----------
-    duration : float
-        Simulated time [s].
-    repeat : int
-        Measurements per part (the best is kept).
-
-    Returns
-    -------
-    dict
-        ``correction_on`` / ``correction_off`` (CPU seconds per part),
-        ``qp_solves_per_run``, ``qp_us_per_solve_in_run``, ``qp_share_of_simulate``.
-    """
-    import formation_blocks as fb
-    from formation_blocks.engine.model import compile_model
-    from formation_blocks.run import measure_run
-
-    def best(fun):
-        times = []
-        for _ in range(repeat):
-            start = time.process_time()
-            fun()
-            times.append(time.process_time() - start)
-        return min(times)
-
-    timepts = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
-    steps = timepts.size - 1
-    out: dict = {"duration_s": duration, "output_instants": timepts.size}
-    for correction in (True, False):
-        diagram = fb.formation_diagram(correction=correction)
-        model = compile_model(diagram)
-        x0 = diagram.info["initial_state"]
-        trajectory = model.integrator(timepts)
-        U, P = np.zeros((model.ninputs, timepts.size)), model.param_vector()
-        trajectory(x0, U, P)
-        response = model.simulate(timepts, initial_state=x0)
-        entry = {
-            "build_compile_cpu_s": best(
-                lambda c=correction: compile_model(fb.formation_diagram(correction=c))
-            ),
-            "integrate_cpu_s": best(lambda f=trajectory, x=x0, u=U, p=P: f(x, u, p)),
-            "simulate_cpu_s": best(lambda m=model, x=x0: m.simulate(timepts, initial_state=x)),
-            "metrics_cpu_s": best(lambda r=response, d=diagram: measure_run(r, d, warn=False)),
-            "step_check_cpu_s": best(lambda m=model, x=x0, p=P: m.check_step(timepts, p, x)),
-        }
-        entry["outputs_cpu_s"] = entry["simulate_cpu_s"] - entry["integrate_cpu_s"]
-        out["correction_on" if correction else "correction_off"] = entry
-    on, off = out["correction_on"], out["correction_off"]
-    # the RK4 stages; an instant's outputs reuse its step's first stage, the last one solves
-    out["qp_solves_per_run"] = 4 * steps + 1
-    qp = (on["simulate_cpu_s"] - off["simulate_cpu_s"]) / out["qp_solves_per_run"]
-    out["qp_us_per_solve_in_run"] = 1e6 * qp
-    out["qp_share_of_simulate"] = 1.0 - off["simulate_cpu_s"] / on["simulate_cpu_s"]
-    return out
-
-
-def sweep_benchmark(
-    runs: int = SWEEP_RUNS, rss_runs: int = SWEEP_RSS_RUNS, scheduler: bool = True
-) -> dict:
-    """Key ``sweep``: a sweep of the thesis run with random gains.
-
-    Measures, in one bench run: one ``run_formation`` (best of three, wall and
-    CPU); where a run's CPU goes (:func:`sweep_breakdown`); a ``runs``-run
-    sweep on the default local cluster (wall, CPU of the workers and of this
-    process, store writes); the same sweep through ``--scheduler`` against a
-    real ``dask scheduler`` with as many ``dask worker`` processes, and
-    whether it gives the identical dataset; and, in a fresh process, the peak
-    RSS of a ``rss_runs``-run sweep (its runs shortened to 1 s so that it fits
-    a bench run; the store streams either way; 0 skips it). The machine may be
-    shared: the CPU ratios are the robust numbers.
-    """
-    import tempfile
-
-    import xarray as xr
-
-    import formation_blocks as fb
-    from formation_blocks.sweeps.runner import sweep
-
-    from .sweep import dask_processes
-
-    single, single_cpu = [], []
-    for _ in range(3):
-        w, c = time.perf_counter(), time.process_time()
-        fb.run_formation(correction=True)
-        single.append(time.perf_counter() - w)
-        single_cpu.append(time.process_time() - c)
-    out: dict = {"run_formation_s": min(single), "run_formation_cpu_s": min(single_cpu)}
-    out["breakdown"] = sweep_breakdown()
-    with tempfile.TemporaryDirectory() as tmp:
-        w, c = time.perf_counter(), time.process_time()
-        sweep(_sweep_spec(runs), Path(tmp) / "s", progress=False)
-        wall, driver_cpu = time.perf_counter() - w, time.process_time() - c
-        info = json.loads((Path(tmp) / "s" / "sweep.json").read_text())["calls"][-1]
-        if scheduler:
-            with dask_processes(info.get("workers", 1)) as (address, _):
-                w = time.perf_counter()
-                sweep(_sweep_spec(runs), Path(tmp) / "d", scheduler=address, progress=False)
-                out["scheduler_wall_s"] = time.perf_counter() - w
-            local = xr.open_zarr(Path(tmp) / "s" / "results.zarr").load()
-            remote = xr.open_zarr(Path(tmp) / "d" / "results.zarr").load()
-            out["scheduler_identical"] = bool(local.identical(remote))
-    out.update(
-        runs=runs,
-        wall_s=wall,
-        workers=info.get("workers", 1),
-        mode=info["mode"],
-        chunk_size=info["chunk_size"],
-        worker_cpu_s=info["worker_cpu_seconds"],
-        driver_cpu_s=driver_cpu,
-        store_write_s=info["store_write_seconds"],
-        store_share=info["store_write_seconds"] / wall,
-        per_run_wall_s=wall / runs,
-        per_run_cpu_s=(info["worker_cpu_seconds"] + driver_cpu) / runs,
-        per_run_worker_cpu_s=info["worker_cpu_seconds"] / runs,
-        load_average=os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
-        target_wall_s=30.0,
-        target_per_run_share=0.2,
-        target_store_share=0.1,
-    )
-    out["per_run_wall_over_run_formation"] = out["per_run_wall_s"] / out["run_formation_s"]
-    out["per_run_cpu_over_run_formation"] = out["per_run_cpu_s"] / out["run_formation_cpu_s"]
-    if rss_runs > 0:
-        cmd = [
-            sys.executable, "-m", "formation_blocks.analysis.bench", "--sweep-rss", str(rss_runs)
-        ]  # fmt: skip
-        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if done.returncode == 0:
-            out["rss"] = json.loads(done.stdout.strip().splitlines()[-1])
-        else:
-            out["rss"] = {"error": (done.stderr.strip().splitlines() or ["failed"])[-1]}
-    return out
-
-
-def sweep_rss_point(runs: int) -> dict:
-    """Peak RSS of a ``runs``-run sweep (1 s runs), this process and its largest worker."""
-    import tempfile
-
-    from formation_blocks.sweeps.runner import sweep
-
-    with tempfile.TemporaryDirectory() as tmp:
-        w = time.perf_counter()
-        sweep(_sweep_spec(runs, duration=1.0), Path(tmp) / "s", progress=False)
-        wall = time.perf_counter() - w
-        size = sum(f.stat().st_size for f in (Path(tmp) / "s").rglob("*") if f.is_file())
-    return {
-        "runs": runs,
-        "duration_s": 1.0,
-        "wall_s": wall,
-        "driver_peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "largest_worker_peak_rss_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        / 1024,
-        "store_mib": size / 2**20,
-        "target_peak_rss_mib": 2048,
-    }
-
-
-def format_sweep(s: dict) -> str:
-    """The ``sweep`` key as markdown."""
-    load = s.get("load_average")
-    lines = [
-        f"Sweep of the thesis run with random gains ({s['runs']} runs, n = 6, 12 s, "
-        f"correction on; {s['mode']}, {s['workers']} workers"
-        + (f"; load average {load:.1f} at the end" if load is not None else "")
-        + "):",
-        "",
-        "| measure | value | target |",
-        "|---|---|---|",
-        f"| wall | {s['wall_s']:.1f} s | <= {s['target_wall_s']:g} s |",
-        f"| one run_formation (wall / CPU) | {s['run_formation_s']:.3f} s / "
-        f"{s['run_formation_cpu_s']:.3f} s | |",
-        f"| per run in the sweep, CPU (workers + driver) | {1e3 * s['per_run_cpu_s']:.1f} ms "
-        f"({1e3 * s['per_run_worker_cpu_s']:.1f} + "
-        f"{1e3 * s['driver_cpu_s'] / s['runs']:.1f}) | |",
-        f"| per run in the sweep, CPU / run_formation CPU | "
-        f"{s['per_run_cpu_over_run_formation']:.2f} | <= {s['target_per_run_share']:g} |",
-        f"| per run in the sweep, wall / run_formation wall | "
-        f"{s['per_run_wall_over_run_formation']:.2f} | |",
-        f"| store writes / wall | {100 * s['store_share']:.1f} % | < "
-        f"{100 * s['target_store_share']:.0f} % |",
-    ]
-    if "scheduler_identical" in s:
-        lines.append(
-            f"| same sweep via --scheduler (real dask scheduler + workers) | "
-            f"{s['scheduler_wall_s']:.1f} s, dataset "
-            f"{'identical' if s['scheduler_identical'] else 'DIFFERENT'} | identical |"
-        )
-    rss = s.get("rss", {})
-    if "error" in rss:
-        lines.append(f"| peak RSS, big sweep | failed: {rss['error']} | |")
-    elif rss:
-        lines.append(
-            f"| peak RSS, {rss['runs']}-run sweep of {rss['duration_s']:g} s runs (driver / "
-            f"largest worker) | {rss['driver_peak_rss_mib']:.0f} / "
-            f"{rss['largest_worker_peak_rss_mib']:.0f} MiB (store {rss['store_mib']:.0f} MiB, "
-            f"{rss['wall_s']:.0f} s) | < 2048 MiB |"
-        )
-    b = s.get("breakdown")
-    if b:
-        on, off = b["correction_on"], b["correction_off"]
-        lines += [
-            "",
-            f"Where one thesis run's CPU goes (correction on / off; {b['qp_solves_per_run']} "
-            f"QP solves a run: 4 per RK4 step, whose first also gives the outputs, + 1 for the "
-            f"last instant, "
-            f"{b['qp_us_per_solve_in_run']:.1f} us each; the QP is "
-            f"{100 * b['qp_share_of_simulate']:.0f} % of the simulation):",
-            "",
-            "| part | correction on | correction off |",
-            "|---|---|---|",
-        ]
-        for key, label in (
-            ("build_compile_cpu_s", "build + compile the model"),
-            ("step_check_cpu_s", "step check (CompiledModel.check_step)"),
-            ("integrate_cpu_s", "integration (RK4)"),
-            ("outputs_cpu_s", "outputs at the output instants"),
-            ("metrics_cpu_s", "metrics (measure_run)"),
-        ):
-            if key in on:
-                lines.append(f"| {label} | {1e3 * on[key]:.1f} ms | {1e3 * off[key]:.1f} ms |")
-        lines.append(
-            f"| per run in the sweep (worker CPU) | {1e3 * s['per_run_worker_cpu_s']:.1f} ms | |"
-        )
-    return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------- item 4: the C floor
-
-
-def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dict:
-    """Build the C floors and time them on the thesis run (n = 6, 1201 output points).
-
-    The scalar and the vectorised floor run interleaved, ``repeat`` times
-    each; the engine runs ``repeat`` times on the same run without correction
-    (the floors have no QP). Checks that the trajectories agree and, given
-    the thesis item's result, adds ``floor_cpu_s``, ``engine_over_floor``
-    and ``engine_over_simd_floor`` to it. Returns ``{"available": False,
-    "reason": ...}`` without a C compiler; the vectorised keys are absent if
-    only the scalar floor builds.
-    """
-    import formation_blocks as fb
-
-    from . import cfloor
-
-    try:
-        built = cfloor.build(workdir)
-    except cfloor.FloorUnavailable as err:
-        return {"available": False, "reason": str(err)}
-    try:
-        simd = cfloor.build(workdir, "simd")
-    except cfloor.FloorUnavailable:
-        simd = None
-    timepts = np.linspace(0.0, 12.0, 1201)
-    diagram = fb.formation_diagram(correction=False)
-    case = cfloor.floor_case(diagram)
-    runs = {"scalar": [], "simd": []}
-    for _ in range(repeat):  # the two floors interleaved, so load hits both alike
-        for key, exe in (("scalar", built), ("simd", simd)):
-            if exe is not None:
-                runs[key].append(cfloor.run(exe, case, steps=1200, every=1, repeats=5))
-    floor = min(runs["scalar"], key=lambda r: r.cpu_s)
-    x0 = diagram.info["initial_state"]
-    fb.simulate(diagram, timepts, initial_state=x0)  # compile and warm up
-    cpus = []
-    for _ in range(repeat):
-        cpu = time.process_time()
-        resp = fb.simulate(diagram, timepts, initial_state=x0)
-        cpus.append(time.process_time() - cpu)
-    diff = float(np.abs(floor.states_in(diagram) - resp.states).max())
-    out = {
-        "available": True,
-        "exe": built["exe"],
-        "compiler": built["compiler"],
-        "flags": built["flags"],
-        "thesis_floor_cpu_s": floor.cpu_s,
-        "thesis_floor_wall_s": floor.wall_s,
-        "thesis_floor_repeats": floor.repeats,
-        "thesis_no_correction_engine_cpu_s": min(cpus),
-        "thesis_no_correction_over_floor": min(cpus) / floor.cpu_s,
-        "thesis_no_correction_max_state_difference": diff,
-    }
-    if runs["simd"]:
-        vec = min(runs["simd"], key=lambda r: r.cpu_s)
-        out.update(
-            simd_flags=simd["flags"],
-            simd_vector_calls=simd["vector_calls"],
-            thesis_simd_floor_cpu_s=vec.cpu_s,
-            thesis_no_correction_over_simd_floor=min(cpus) / vec.cpu_s,
-            thesis_simd_max_state_difference_vs_floor=float(
-                np.abs(vec.states - floor.states).max()
-            ),
-        )
-    if thesis is not None and "engine_cpu_s" in thesis:
-        thesis["floor_cpu_s"] = floor.cpu_s
-        thesis["engine_over_floor"] = thesis["engine_cpu_s"] / floor.cpu_s
-        if runs["simd"]:
-            thesis["engine_over_simd_floor"] = (
-                thesis["engine_cpu_s"] / out["thesis_simd_floor_cpu_s"]
-            )
-    return out
-
-
-def _floor_beside(exe: str, diagram, resp, engine_cpu: float, steps: int, nout: int) -> dict:
-    """The floors on a swarm point's own diagram, with the same step and output instants.
-
-    The vectorised floor, when :func:`floor_benchmark` built it beside ``exe``,
-    runs interleaved with the scalar one.
-    """
-    from . import cfloor
-
-    case = cfloor.floor_case(diagram)
-    builds = {"floor": {"exe": exe}}
-    simd = Path(exe).with_name(Path(cfloor.SIMD_SOURCE).stem)
-    if simd.exists():
-        builds["simd_floor"] = {"exe": str(simd)}
-    runs = {key: [] for key in builds}
-    for _ in range(2):  # interleaved; in each process the best of 2 (the first touches pages)
-        for key, built in builds.items():
-            runs[key].append(cfloor.run(built, case, steps=steps, every=steps // nout, repeats=2))
-    floor = min(runs["floor"], key=lambda r: r.cpu_s)
-    c_a = [k for k, label in enumerate(resp.output_labels) if label.startswith("c_a[")]
-    out = {
-        "floor_cpu_s": floor.cpu_s,
-        "floor_wall_s": floor.wall_s,
-        "simulate_over_floor": engine_cpu / floor.cpu_s,
-        # equal to rounding while the QP stays inactive (c_a = 0 exactly, the floor's model)
-        "qp_active": bool(np.any(resp.outputs[c_a] != 0)),
-        "max_state_difference_vs_floor": float(
-            np.abs(floor.states_in(diagram) - resp.states).max()
-        ),
-    }
-    if runs.get("simd_floor"):
-        vec = min(runs["simd_floor"], key=lambda r: r.cpu_s)
-        out.update(
-            simd_floor_cpu_s=vec.cpu_s,
-            simulate_over_simd_floor=engine_cpu / vec.cpu_s,
-            simd_max_state_difference_vs_floor=float(np.abs(vec.states - floor.states).max()),
-        )
-    return out
-
-
-TARGETS = {  # (what, limit)
-    "thesis_engine_over_floor": ("thesis run (n = 6, correction) CPU / floor", 30.0),
-    "n1000_simulate_over_floor": ("n = 1000 simulate CPU / floor", 3.0),
-    "n3000_simulate_over_floor": ("n = 3000 simulate CPU / floor", 3.5),
-    "exponent_1000_3000": ("simulate CPU exponent, n = 1000 -> 3000", 1.1),
-    "n1000_setup_cpu_s": ("n = 1000 build + compile + integrator, CPU [s]", 1.0),
-    "n3000_setup_cpu_s": ("n = 3000 build + compile + integrator, CPU [s]", 3.0),
-    "n3000_peak_rss_mib": ("n = 3000 peak RSS [MiB]", 1024.0),
-}
-
-
-def floor_targets(result: dict) -> dict:
-    """Each target beside what this run measured (absent when not measured)."""
-    good = {p["n"]: p for p in result.get("swarm", []) if "error" not in p}
-    measured = {}
-    if "engine_over_floor" in result.get("thesis", {}):
-        measured["thesis_engine_over_floor"] = result["thesis"]["engine_over_floor"]
-    for n in (1000, 3000):
-        if n in good:
-            p = good[n]
-            if "simulate_over_floor" in p:
-                measured[f"n{n}_simulate_over_floor"] = p["simulate_over_floor"]
-            measured[f"n{n}_setup_cpu_s"] = p["setup_cpu_s"]
-            if n == 3000:
-                measured["n3000_peak_rss_mib"] = p["peak_rss_mib"]
-    if 1000 in good and 3000 in good:
-        ratio = good[3000]["simulate_cpu_s"] / good[1000]["simulate_cpu_s"]
-        measured["exponent_1000_3000"] = float(np.log(ratio) / np.log(3.0))
-        if "floor_cpu_s" in good[1000] and "floor_cpu_s" in good[3000]:
-            floor_ratio = good[3000]["floor_cpu_s"] / good[1000]["floor_cpu_s"]
-            result.setdefault("floor", {})["exponent_1000_3000"] = float(
-                np.log(floor_ratio) / np.log(3.0)
-            )
-    return {
-        key: {"what": what, "target": limit, "measured": measured[key],
-              "met": bool(measured[key] <= limit)}
-        for key, (what, limit) in TARGETS.items()
-        if key in measured
-    }  # fmt: skip
-
-
-def format_floor_report(result: dict) -> str:
-    """The engine beside the C floor, and the targets, as markdown."""
-    floor = result.get("floor", {})
-    if not floor.get("available"):
-        return f"C floor: not measured ({floor.get('reason', 'no C compiler')})."
-    t = result["thesis"]
-    lines = [
-        f"C floor (`analysis/floor/formation_floor.c`, ideal links, no QP, RK4 at the engine's "
-        f"step), {floor['compiler']} `{floor['flags']}`; CPU times, same run:",
-        "",
-        "| run | engine CPU [s] | C floor CPU [s] | engine / floor | state difference |",
-        "|---|---|---|---|---|",
-        f"| thesis n = 6, correction | {t['engine_cpu_s']:.4f} | "
-        f"{floor['thesis_floor_cpu_s']:.5f} | {t['engine_over_floor']:.0f}x | (QP active) |",
-        f"| thesis n = 6, no correction | {floor['thesis_no_correction_engine_cpu_s']:.4f} | "
-        f"{floor['thesis_floor_cpu_s']:.5f} | {floor['thesis_no_correction_over_floor']:.0f}x | "
-        f"{floor['thesis_no_correction_max_state_difference']:.1e} |",
-    ]
-    if "thesis_simd_floor_cpu_s" in floor:
-        vec = floor["thesis_simd_floor_cpu_s"]
-        lines += [
-            f"| thesis n = 6, correction, vectorised floor | {t['engine_cpu_s']:.4f} | "
-            f"{vec:.5f} | {t['engine_over_simd_floor']:.0f}x | (QP active) |",
-            f"| thesis n = 6, no correction, vectorised floor | "
-            f"{floor['thesis_no_correction_engine_cpu_s']:.4f} | {vec:.5f} | "
-            f"{floor['thesis_no_correction_over_simd_floor']:.0f}x | "
-            f"{floor['thesis_simd_max_state_difference_vs_floor']:.1e} vs scalar floor |",
-        ]
-    for p in result["swarm"]:
-        if "floor_cpu_s" not in p:
-            continue
-        diff = p["max_state_difference_vs_floor"]
-        note = f"{diff:.1e}" + (" (QP active)" if p["qp_active"] else "")
-        lines.append(
-            f"| swarm n = {p['n']}, correction | {p['simulate_cpu_s']:.3f} | "
-            f"{p['floor_cpu_s']:.4f} | {p['simulate_over_floor']:.1f}x | {note} |"
-        )
-        if "simd_floor_cpu_s" in p:
-            lines.append(
-                f"| swarm n = {p['n']}, correction, vectorised floor | "
-                f"{p['simulate_cpu_s']:.3f} | {p['simd_floor_cpu_s']:.4f} | "
-                f"{p['simulate_over_simd_floor']:.1f}x | "
-                f"{p['simd_max_state_difference_vs_floor']:.1e} vs scalar floor |"
-            )
-    if "thesis_simd_floor_cpu_s" in floor:
-        calls = ", ".join(floor["simd_vector_calls"]) or "none: the loop stayed scalar"
-        lines += [
-            "",
-            f"Vectorised floor (`analysis/floor/formation_floor_simd.c`, `{floor['simd_flags']}`, "
-            f"vector calls: {calls}): {floor['thesis_floor_cpu_s'] / vec:.2f}x faster than the "
-            "scalar floor on the thesis run, same run.",
-        ]
-    if "exponent_1000_3000" in floor:
-        lines += ["", f"Floor exponent n = 1000 -> 3000: {floor['exponent_1000_3000']:.2f}."]
-    if result.get("targets"):
-        lines += ["", "| target | limit | measured | met |", "|---|---|---|---|"]
-        for v in result["targets"].values():
-            lines.append(
-                f"| {v['what']} | {v['target']:g} | {v['measured']:.3g} | "
-                f"{'yes' if v['met'] else 'no'} |"
-            )
-    return "\n".join(lines)
 
 
 def format_report(result: dict) -> str:
@@ -1058,7 +474,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="all",
         help="engine: only the engine keys (thesis, floor, swarm, targets); error_check: "
         "the integration-error check's cost; ct_parity: fb against python-control on the "
-        "peer systems; all: every item",
+        "peer systems; run_cost: one run_formation against its integration alone; all: "
+        "every item",
     )
     parser.add_argument(
         "--sweep-runs",
