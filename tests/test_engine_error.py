@@ -67,3 +67,32 @@ def test_a_loop_that_becomes_stiff_after_the_start_is_caught_where_it_does(gain,
         mild = fb.simulate(_saturated_loop(200.0), T, initial_state=[0.0])  # not stiff: passes
     assert good.states[0, -1] == pytest.approx(1.0, abs=1e-9)
     assert mild.states[0, -1] == pytest.approx(1.0, abs=1e-9)
+
+
+def _tanh_with_gain():
+    """dx/dt = -k tanh(x), the gain a parameter: k = 1000 is stiff near 0, k = 10 is not."""
+    upd = fb.make_function("tanhk_update", lambda t, x, u, q: -q.k * ca.tanh(x), 1, 0,
+                           params=["k"])  # fmt: skip
+    out = fb.make_function("tanhk_output", lambda t, x, u, q: x, 1, 0, params=["k"])
+    return fb.casadi_nlsys(upd, out, inputs=[], outputs=["y"], states=["x"], name="tanhk",
+                           params={"k": 10.0})  # fmt: skip
+
+
+@pytest.mark.parametrize("uneven", [False, True])
+def test_a_batch_watches_each_runs_error_and_names_the_run(uneven):
+    """simulate_batch checks every run as simulate does (both kinds of grid); the run
+    that settles spuriously is named, the mild one passes, and the switch turns it off."""
+    T = np.linspace(0.0, 1.0, 101)
+    if uneven:
+        T = np.sort(np.r_[T, T[1:-1:7] + 0.003])
+    model = fb.compile_model(_tanh_with_gain())
+    sets = [{"k": 10.0}, {"k": 1000.0}]
+    with pytest.raises(fb.SimulationError, match="inaccurate") as info:
+        model.simulate_batch(T, sets, initial_state=[5.0])
+    assert info.value.run == 1 and info.value.state == "x"
+    alone = model.simulate(T, initial_state=[5.0], params=sets[1], check_error=False)
+    off = model.simulate_batch(T, sets, initial_state=[5.0], check_error=False)
+    np.testing.assert_array_equal(off[1].states, alone.states)  # the numbers are the same
+    mild = model.simulate_batch(T, sets[:1] * 2, initial_state=[5.0])
+    fine = model.simulate(T, initial_state=[5.0], params=sets[0], dt=0.001)
+    np.testing.assert_allclose(mild[1].states, fine.states, atol=1e-6)  # accurate: accepted

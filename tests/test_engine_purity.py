@@ -202,3 +202,37 @@ def test_an_edit_that_adds_a_side_effect_is_followed():
         second = fb.simulate(sys, T, 1.0, [0.0])
     assert "called as python-control" in second.message and log
     np.testing.assert_allclose(second.outputs, first.outputs, rtol=1e-12, atol=1e-14)
+
+
+def test_a_batch_of_a_counting_block_sees_python_controls_calls_run_by_run():
+    """``compile_model(...).simulate_batch`` follows the same rule as ``simulate``: each
+    run is python-control's loop, with that run's params, and nothing else calls."""
+
+    def make():
+        seen = []
+
+        def update(t, x, u, params):
+            seen.append(round(t, 9))
+            return params.get("a", 0.5) * x + u
+
+        return ct.nlsys(update, None, states=1, inputs=1, outputs=1, dt=0.1, name="c"), seen
+
+    T = np.arange(8) * 0.1
+    sets = [{"a": 0.5}, {"a": -0.9}]
+    refs, seen_ct = [], []
+    for p in sets:
+        sys_ct, seen = make()
+        refs.append(ct.input_output_response(sys_ct, T, np.sin(T), [1.0], params=p))
+        seen_ct += seen
+    sys_fb, seen_fb = make()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = fb.compile_model(sys_fb)
+        assert seen_fb == []  # compiling called nothing
+        runs = model.simulate_batch(T, sets, inputs=np.sin(T), initial_state=[1.0])
+    for ref, got in zip(refs, runs, strict=True):
+        np.testing.assert_array_equal(got.outputs, ref.outputs)
+        assert "called as python-control" in got.message
+    assert seen_fb == seen_ct
+    with pytest.raises(TypeError, match="one dict of name -> value per run"):
+        model.simulate_batch(T, np.ones((model.nparams, 2)))

@@ -33,6 +33,7 @@ class _Batch:
         method: str = "rk4",
         dt: float | None = None,
         check_finite: bool = True,
+        check_error: bool = True,
     ) -> list[ct.TimeResponseData]:
         """Simulate many parameter sets of this compiled model in one CasADi call.
 
@@ -43,8 +44,15 @@ class _Batch:
         params : sequence of dict, or array (nparams, runs)
             One python-control params dict per run (each resolved as
             :meth:`param_vector` does), or the parameter vectors as columns.
+            A system whose Python functions have side effects (see
+            :func:`~formation_blocks.core.purity.impure_system`) is not compiled:
+            each run is python-control's own evaluation in a NumPy loop, as
+            :meth:`simulate` runs it, and takes only dicts.
         initial_state : array_like, optional
             (nstates,) for every run, or (nstates, runs).
+        check_error : bool
+            Watch each run's integration error over the whole run, as
+            :meth:`simulate` does (with ``check_finite``); False switches it off.
 
         Returns
         -------
@@ -55,6 +63,10 @@ class _Batch:
             (runs, n, len(timepts)) array, handed to the response without a copy.
         """
         check_method(method, METHODS)
+        impure = self._cache.get("impure")
+        if impure and self.system is not None:  # its functions called only as ct calls them
+            return self._batch_python(timepts, params, inputs, initial_state, method, dt,
+                                      check_finite, impure)  # fmt: skip
         if isinstance(params, np.ndarray) and params.dtype != object:
             Pm = np.asarray(params, dtype=float)
             if Pm.ndim != 2 or Pm.shape[0] != self.nparams or not np.all(np.isfinite(Pm)):
@@ -68,22 +80,13 @@ class _Batch:
         timepts, grid = self._time_grid(timepts, dt, method, runs=runs)
         dt = grid.step
         U = _inputs(inputs, self.ninputs, timepts.size)
-        if initial_state is None:
-            X0 = np.zeros((self.nstates, runs))
-        else:
-            X0 = np.asarray(initial_state, dtype=float)
-            X0 = X0.reshape(-1, 1) if X0.ndim == 1 else X0
-            X0 = np.broadcast_to(X0, (self.nstates, runs)) if X0.shape[1] == 1 else X0
-            if X0.shape != (self.nstates, runs) or not np.all(np.isfinite(X0)):
-                raise ValueError(
-                    f"initial_state must be {self.nstates} finite values or "
-                    f"({self.nstates}, {runs}), got shape {np.shape(initial_state)}"
-                )
+        X0 = self._batch_starts(initial_state, runs)
         if check_finite:
             for r in range(runs):
                 self._check_step(float(timepts[0]), X0[:, r], U[:, 0], Pm[:, r], dt, method)
         if grid.fun is None:  # the general grid: one run after the other
-            return self._batch_one_by_one(timepts, Pm, U, X0, method, dt, check_finite)
+            return self._batch_one_by_one(timepts, Pm, U, X0, method, dt, check_finite,
+                                          check_error)  # fmt: skip
         X, Ys = self._batch_intervals(grid.fun, timepts, U, Pm, X0)
         for r in range(runs):
             bad = ~np.all(np.isfinite(X[r]), axis=0)
@@ -100,10 +103,59 @@ class _Batch:
         last = self._cache[("outputs_batch", runs)](timepts[-1], X[:, :, -1].T, U[:, -1], Pm)
         Ys[:, :, -1] = np.asarray(last).T  # the last instant is the start of no step
         message = run_message(self, method, dt)
-        return [
+        results = [
             response(self, timepts, Ys[r], X[r], U, message + f" (batch run {r})")
             for r in range(runs)  # run r's own block of this call's result
         ]
+        if check_finite and check_error:  # each run's error over the whole run, as simulate
+            for r in range(runs):
+                err = self._check_error(timepts, X[r], U, Pm[:, r], dt, method, grid.fast)
+                if err is not None:
+                    raise SimulationError(f"run {r} of the batch: {err}", response=results[r],
+                                          time=err.time, state=err.state, run=r)  # fmt: skip
+        return results
+
+    def _batch_starts(self, initial_state, runs: int) -> np.ndarray:
+        """The initial states as (nstates, runs): one for every run, or one per run."""
+        if initial_state is None:
+            return np.zeros((self.nstates, runs))
+        X0 = np.asarray(initial_state, dtype=float)
+        X0 = X0.reshape(-1, 1) if X0.ndim == 1 else X0
+        X0 = np.broadcast_to(X0, (self.nstates, runs)) if X0.shape[1] == 1 else X0
+        if X0.shape != (self.nstates, runs) or not np.all(np.isfinite(X0)):
+            raise ValueError(
+                f"initial_state must be {self.nstates} finite values or "
+                f"({self.nstates}, {runs}), got shape {np.shape(initial_state)}"
+            )
+        return X0
+
+    def _batch_python(self, timepts, params, inputs, initial_state, method, dt, check_finite,
+                      impure) -> list[ct.TimeResponseData]:  # fmt: skip
+        """:meth:`simulate_batch` of a system with side effects: each run python-control's
+        own evaluation in a NumPy loop (:class:`~formation_blocks.engine.pyloop.PythonLoop`),
+        one after the other, its functions called only as python-control calls them."""
+        from formation_blocks.engine.pyloop import PythonLoop
+
+        if isinstance(params, np.ndarray) or not all(isinstance(p, dict) for p in params):
+            raise TypeError(
+                f"params of {self.name}: give one dict of name -> value per run (its Python "
+                f"functions have a side effect, {impure}, so they are called directly and a "
+                "parameter vector cannot reach them)"
+            )
+        sets = list(params)
+        X0 = self._batch_starts(initial_state, len(sets))
+        loop = PythonLoop(self.system, impure)
+        responses = []
+        for r, p in enumerate(sets):
+            try:
+                resp = loop.simulate(timepts, inputs, X0[:, r], method=method, dt=dt,
+                                     check_finite=check_finite, params=p)  # fmt: skip
+            except SimulationError as err:
+                err.run = r
+                raise
+            resp.message += f" (batch run {r})"
+            responses.append(resp)
+        return responses
 
     def _batch_intervals(self, fun, timepts, U, Pm, X0) -> tuple[np.ndarray, np.ndarray]:
         """States and outputs of ``runs`` runs, ``CHUNK`` output intervals per call.
@@ -156,14 +208,14 @@ class _Batch:
             _Buffered.give_back(self._cache, taken.values())
         return Xr, Yr
 
-    def _batch_one_by_one(self, timepts, Pm, U, X0, method, dt, check_finite):
+    def _batch_one_by_one(self, timepts, Pm, U, X0, method, dt, check_finite, check_error):
         """:meth:`simulate_batch` on the general grid: the runs one after the other."""
         responses = []
         for r in range(Pm.shape[1]):
             try:
                 resp = self.simulate(timepts, U, X0[:, r], method=method, dt=dt,
                                      check_finite=check_finite, params=Pm[:, r],
-                                     check_step=False)  # fmt: skip
+                                     check_step=False, check_error=check_error)  # fmt: skip
             except SimulationError as err:
                 err.run = r  # the run's own error, named by its index in the batch
                 raise
