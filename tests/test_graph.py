@@ -380,3 +380,54 @@ def test_erdos_renyi_tree_is_the_full_procedures_tree_and_leaves_the_rng_alike(
     assert graph.is_tree() and graph.sparse_adjacency.nnz == 2 * (n - 1)
     assert (graph.sparse_adjacency != want).nnz == 0
     assert ours.random() == theirs.random()  # the same draws were taken
+
+
+def test_a_large_sample_draws_only_its_light_edges_with_the_same_distribution(monkeypatch):
+    """Past SPARSE_EDGES only the edges up to the light weight are drawn, band after
+    band while they do not connect; the trees' distribution is the full procedure's.
+    n = 4 has 16 spanning trees; with a light weight of 0.2 most samples take the
+    bands up to weight 1, and some are redrawn (p = 0.6: 11 % are disconnected)."""
+    from formation_blocks.blocks import random_graph
+
+    monkeypatch.setattr(random_graph, "_light_threshold", lambda n, p: 0.2)
+    drawn = random_graph._gnp_pairs
+    calls = []
+    monkeypatch.setattr(
+        random_graph, "_gnp_pairs", lambda n, q, rng: calls.append(q) or drawn(n, q, rng)
+    )
+    samples, n, p = 1500, 4, 0.6
+
+    def count(trees):
+        out = {}
+        for tree in trees:
+            key = tuple(sorted((int(min(i, j)), int(max(i, j)))
+                               for i, j in zip(tree.row, tree.col, strict=True)))  # fmt: skip
+            out[key] = out.get(key, 0) + 1
+        return out
+
+    rng, ref = np.random.default_rng(1), np.random.default_rng(2)
+    ours = count(random_graph.sparse_tree(n, p, rng, 100) for _ in range(samples))
+    assert min(calls) == pytest.approx(p * 0.2) and max(calls) < 1.0  # never all pairs
+    monkeypatch.setattr(random_graph, "_gnp_pairs", drawn)
+    theirs = count(_full_procedure_tree(n, p, ref).tocoo() for _ in range(samples))
+    assert set(ours) == set(theirs) and len(ours) == 16  # Cayley: 4^(4-2) trees
+    for key, seen in theirs.items():  # each tree about 1/16: binomial sd about 9 draws
+        assert abs(ours[key] - seen) < 5 * np.sqrt(2 * seen), (key, ours[key], seen)
+    monkeypatch.setattr(random_graph, "SPARSE_EDGES", 0)  # the public constructor takes it
+    graph = CommunicationGraph.erdos_renyi_tree(n, p=p, rng=np.random.default_rng(1))
+    first = random_graph.sparse_tree(n, p, np.random.default_rng(1), 1000)
+    assert sorted(graph.edges) == sorted((int(i) + 1, int(j) + 1) for i, j in zip(
+        np.minimum(first.row, first.col), np.maximum(first.row, first.col), strict=True))  # fmt: skip
+
+
+def test_a_large_sample_is_reproducible_and_refuses_when_never_connected(monkeypatch):
+    from formation_blocks.blocks import random_graph
+
+    monkeypatch.setattr(random_graph, "SPARSE_EDGES", 0)
+    a = CommunicationGraph.erdos_renyi_tree(500, p=0.6, rng=3)
+    assert a.is_tree() and len(a.edges) == 499
+    assert a == CommunicationGraph.erdos_renyi_tree(500, p=0.6, rng=3)
+    assert a != CommunicationGraph.erdos_renyi_tree(500, p=0.6, rng=4)
+    monkeypatch.setattr(random_graph, "_light_threshold", lambda n, p: 0.5)  # drawn in bands
+    with pytest.raises(ValueError, match=r"no connected Erdős–Rényi graph G\(60, 0.001\) in 3"):
+        CommunicationGraph.erdos_renyi_tree(60, p=0.001, rng=0, max_tries=3)

@@ -298,7 +298,12 @@ class CommunicationGraph:
            that of the light edges once they connect the graph (which then
            proves the sample connected without a search over all its edges);
            the tree, and the generator's state after it, are those of the
-           full procedure, bit for bit.
+           full procedure, bit for bit. A sample of more than
+           :data:`~formation_blocks.blocks.random_graph.SPARSE_EDGES` expected
+           edges (n > 3651 at p = 0.6) is never drawn whole: only its edges up
+           to the light weight are (a G(n, p t) sample, ``random_graph.sparse_tree``),
+           the same distribution of trees from other draws, in memory and time
+           growing like n log n.
         3. The result has unit weights on the n - 1 tree edges.
 
         Parameters
@@ -332,7 +337,9 @@ class CommunicationGraph:
         rng = np.random.default_rng(rng)
         p = float(p)
         threshold = random_graph._light_threshold(n, p)
-        for _ in range(max_tries):
+        sparse = threshold < 1.0 and p * n * (n - 1) / 2 > random_graph.SPARSE_EDGES
+        tree = random_graph.sparse_tree(n, p, rng, max_tries) if sparse else None
+        for _ in range(0 if sparse else max_tries):
             index = random_graph._gnp_pairs(n, p, rng)  # G(n, p), as pair numbers
             if threshold < 1.0:  # light edges that span: the sample is connected, no full check
                 before = rng.bit_generator.state
@@ -353,7 +360,7 @@ class CommunicationGraph:
                 weights = 1.0 - rng.random(er.nnz)
                 tree = random_graph._minimum_spanning_tree(er.row, er.col, weights, n, p)
                 break
-        else:
+        if tree is None:
             raise ValueError(
                 f"no connected Erdős–Rényi graph G({n}, {p}) in {max_tries} tries: "
                 "increase p or max_tries"

@@ -2,7 +2,10 @@
 
 G(n, p) is drawn by geometric skipping over the n(n-1)/2 pairs (no n x n
 object), and the minimum spanning tree of the weighted sample is found from its
-light edges alone when they span it. :meth:`CommunicationGraph.erdos_renyi_tree
+light edges alone when they span it. A sample of more than :data:`SPARSE_EDGES`
+expected edges is not drawn at all: only its light edges are, a G(n, p t) sample
+(:func:`sparse_tree`), so memory and time grow like n log n, not like p n^2.
+:meth:`CommunicationGraph.erdos_renyi_tree
 <formation_blocks.blocks.graph.CommunicationGraph.erdos_renyi_tree>` uses these;
 ``tests/test_graph.py`` checks them against the full procedure.
 """
@@ -14,6 +17,11 @@ import math
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+
+SPARSE_EDGES = 4_000_000
+"""Expected edges p n(n-1)/2 of G(n, p) past which only the light edges are drawn
+(:func:`sparse_tree`; at p = 0.6, n > 3651). Up to it the whole sample is drawn, and
+a seed gives the tree it gave before this limit existed."""
 
 
 def _light_threshold(n: int, p: float) -> float:
@@ -94,3 +102,45 @@ def _pair_rows_cols(n: int, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     i[under] += 1
     start = i * (2 * n - i - 1) // 2
     return i, index - start + i + 1
+
+
+def sparse_tree(
+    n: int, p: float, rng: np.random.Generator, max_tries: int
+) -> sp.coo_matrix | None:
+    """The minimum spanning tree of Section 5.2.1, drawing only the edges it can use.
+
+    Each pair is an edge of the weighted G(n, p) sample with weight in (a, b] with
+    probability p (b - a), independently, its weight uniform there. The edges of
+    weight <= t (:func:`_light_threshold`) are therefore a G(n, p t) sample with
+    uniform weights in (0, t], drawn directly; when they connect the n vertices,
+    every cut is crossed by one of them, so they hold the whole sample's minimum
+    spanning tree, and no heavier edge need exist. Otherwise the band (t, 2t] is
+    added, each pair not drawn yet being in it with probability p t / (1 - p t), and
+    so on up to weight 1: the whole sample, which when still disconnected is drawn
+    again (at most ``max_tries`` samples, as the full procedure). The tree has the
+    full procedure's distribution; the draws differ, so a seed gives another tree
+    than :meth:`~formation_blocks.blocks.graph.CommunicationGraph.erdos_renyi_tree`
+    gives below :data:`SPARSE_EDGES`. None when no sample was connected.
+    """
+    start = _light_threshold(n, p)
+    for _ in range(max_tries):
+        low, high = 0.0, start
+        index = np.zeros(0, dtype=np.int64)
+        weights = np.zeros(0)
+        while True:
+            q = p * (high - low) / (1.0 - p * low)  # a pair not drawn yet is in (low, high]
+            band = _gnp_pairs(n, min(q, 1.0), rng)
+            if index.size:  # pairs drawn in a lighter band are not drawn again
+                at = np.minimum(np.searchsorted(index, band), index.size - 1)
+                band = band[index[at] != band]
+            w = high - (high - low) * rng.random(band.size)  # uniform in (low, high]
+            order = np.argsort(np.concatenate([index, band]), kind="stable")
+            index = np.concatenate([index, band])[order]
+            weights = np.concatenate([weights, w])[order]
+            graph = sp.coo_matrix((weights, _pair_rows_cols(n, index)), shape=(n, n))
+            if connected_components(graph, directed=False)[0] == 1:
+                return minimum_spanning_tree(graph).tocoo()
+            if high >= 1.0:
+                break  # the whole sample, disconnected: draw another
+            low, high = high, min(1.0, 2.0 * high)
+    return None
