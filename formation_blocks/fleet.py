@@ -202,6 +202,7 @@ def vehicle_constants(diagram: Diagram, params: dict | None = None) -> list:
     base = diagram.info.get("quad_params") or QuadrotorParams()
     levels = [d for d in (params or {}, diagram.params) if d]
     out = []
+    made: dict = {}  # vehicles with equal values share one (checked) instance
     types = diagram.info.get("vehicle_types") or ()
     for i in range(1, diagram.info["n"] + 1):
         robot = len(types) >= i and types[i - 1] == "ground_robot"
@@ -212,7 +213,12 @@ def vehicle_constants(diagram: Diagram, params: dict | None = None) -> list:
                 if scoped in level or name in level:
                     values[name] = float(level[scoped] if scoped in level else level[name])
                     break
-        out.append(GroundRobotParams(**values) if robot else dataclasses.replace(base, **values))
+        key = (robot, tuple(values.items()))
+        if key not in made and robot:
+            made[key] = GroundRobotParams(**values)
+        elif key not in made:
+            made[key] = dataclasses.replace(base, **values) if values else base
+        out.append(made[key])
     return out
 
 

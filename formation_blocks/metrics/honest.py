@@ -77,13 +77,12 @@ def shape_error(response, start: float = J_START, shape=None) -> dict:
     Pc = P - P.mean(axis=1, keepdims=True)
     Qc = Q - Q.mean(axis=1, keepdims=True)
     U, _, Vt = np.linalg.svd(np.einsum("tni,tnj->tij", Qc, Pc))  # Kabsch: H = Qc' Pc
-    sign = np.sign(np.linalg.det(np.einsum("tij,tjk->tik", U, Vt)))
+    sign = np.sign(np.linalg.det(U @ Vt))
     sign[sign == 0] = 1.0
-    D = np.zeros((len(time), 3, 3))
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = sign
-    R = np.einsum("tji,tjk,tlk->til", Vt, D, U)  # R = V D U', no reflection
-    fitted = np.einsum("tij,tnj->tni", R, Qc)
+    D = np.ones((len(time), 1, 3))
+    D[:, 0, 2] = sign
+    R = (Vt.transpose(0, 2, 1) * D) @ U.transpose(0, 2, 1)  # R = V D U', no reflection
+    fitted = Qc @ R.transpose(0, 2, 1)  # R r_rel,i (centred), per sample
     dist = np.linalg.norm(fitted - Pc, axis=2)  # (N, n)
     rms = np.sqrt(np.mean(dist**2, axis=1))
     after = time >= start - 1e-12

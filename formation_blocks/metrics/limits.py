@@ -66,7 +66,8 @@ def vehicle_limit_violation(
     # (4.10) and the point velocity (C6) are affine in the offset d: their values at
     # d = 0, e1, e2, e3 (one CasADi evaluation per sample and point) give every vehicle's
     a0, A, v0, B = _affine_kinematics(xi, dxi, ddxi)
-    R = np.asarray(_rotation_map(npts)(xi[3:6])).reshape(3, 3, npts, order="F")
+    (R,) = _evaluate(_rotation_map(npts), (xi[3:6],), (9,))
+    R = R.reshape(3, 3, npts, order="F")
     d = np.einsum("ijt,nj->nit", R, shape)  # W_R_R(delta_c) r_rel,i, (4.5)
     a = a0[None] + np.einsum("ikt,nkt->nit", A, d)
     v = v0[None] + np.einsum("ikt,nkt->nit", B, d)
@@ -100,19 +101,43 @@ def _affine_kinematics(xi, dxi, ddxi):
     """(4.10) and the point velocity as ``a = a0 + A d``, ``v = v0 + B d`` per sample.
 
     Both are affine in the world-frame offset d (a = r_c'' + omega' x d + omega x
-    (omega x d), v = r_c' + omega x d), so the one definition evaluated at d = 0
-    and at the unit vectors gives a0, v0 (3, N) and A, B (3, 3, N) exactly.
+    (omega x d), v = r_c' + omega x d): the one definition evaluated once per sample at
+    d = 0 gives a0, v0 and the omega, omega' it uses, and A = [omega']_x + [omega]_x^2,
+    B = [omega]_x (3, 3, N) are those cross products as matrices.
     """
     npts = xi.shape[1]
-    basis = np.concatenate([np.zeros((3, 1)), np.eye(3)], axis=1)  # d = 0, e1, e2, e3
-    kin = _kinematics_map(4 * npts)
-    a, v, _, _ = kin(np.repeat(xi, 4, axis=1), np.repeat(dxi, 4, axis=1),
-                     np.repeat(ddxi, 4, axis=1), np.tile(basis, npts))  # fmt: skip
-    a = np.asarray(a).reshape(3, npts, 4)
-    v = np.asarray(v).reshape(3, npts, 4)
-    A = (a[:, :, 1:] - a[:, :, :1]).transpose(0, 2, 1)  # (3, 3, N): column k = a(e_k) - a0
-    B = (v[:, :, 1:] - v[:, :, :1]).transpose(0, 2, 1)
-    return a[:, :, 0], A, v[:, :, 0], B
+    a0, v0, omega, omega_dot = _evaluate(
+        _kinematics_map(npts), (xi, dxi, ddxi, np.zeros((3, npts))), (3, 3, 3, 3)
+    )
+    B = _cross_matrices(omega)
+    A = _cross_matrices(omega_dot) + np.einsum("ijt,jkt->ikt", B, B)
+    return a0, A, v0, B
+
+
+def _cross_matrices(w: np.ndarray) -> np.ndarray:
+    """[w]_x per column of ``w`` (3, N): ``[w]_x d = w x d``, shaped (3, 3, N)."""
+    out = np.zeros((3, 3, w.shape[1]))
+    out[0, 1], out[0, 2], out[1, 2] = -w[2], w[1], -w[0]
+    out[1, 0], out[2, 0], out[2, 1] = w[2], -w[1], w[0]
+    return out
+
+
+def _evaluate(fun: ca.Function, args, rows) -> list[np.ndarray]:
+    """``fun`` (a map over N columns) on numpy arrays through a CasADi buffer: no DM.
+
+    ``args`` are (rows, N) arrays; the outputs come back as (rows[k], N) arrays.
+    """
+    buffer, evaluate = fun.buffer()
+    ins = [np.asfortranarray(a, dtype=float) for a in args]  # each column after the other
+    outs = [np.empty((r, fun.size2_out(k)), order="F") for k, r in enumerate(rows)]
+    for k, a in enumerate(ins):
+        buffer.set_arg(k, memoryview(a.reshape(-1, order="F")))
+    for k, o in enumerate(outs):
+        buffer.set_res(k, memoryview(o.reshape(-1, order="F")))
+    evaluate()
+    if buffer.ret():
+        raise RuntimeError(f"evaluating {fun.name()} failed")
+    return outs
 
 
 @lru_cache(maxsize=8)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 from scipy.integrate import cumulative_trapezoid, trapezoid
 
@@ -23,11 +25,44 @@ def signal(response, name: str, size: int | None = None) -> np.ndarray:
     numpy.ndarray
         (len(time),), or (size, len(time)).
     """
-    labels = response.output_labels
+    outputs, rows = _outputs(response)
     if size is None:
-        return np.asarray(response.outputs[labels.index(name)])
-    outputs = np.asarray(response.outputs)  # the property builds a new array on every call
-    return outputs[[labels.index(f"{name}[{k}]") for k in range(size)]]
+        return np.asarray(outputs[_row(response, rows, name)])
+    return outputs[[_row(response, rows, f"{name}[{k}]") for k in range(size)]]
+
+
+def _row(response, rows: dict, label: str) -> int:
+    """The row of ``label``; a missing one raises the ValueError of ``list.index``."""
+    return rows[label] if label in rows else list(response.output_labels).index(label)
+
+
+_SEEN: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _outputs(response) -> tuple[np.ndarray, dict]:
+    """The outputs array of a response and each label's row, read once per response.
+
+    ``response.outputs`` builds a new array on every access, and a label's row is a
+    search of the labels; the metrics of a run read some 90 signals. Kept while the
+    response lives, and read again when its data, labels or squeezing change.
+    """
+    labels = response.output_labels
+    state = (response.y, response.squeeze, response.transpose, response.issiso)
+    try:
+        seen = _SEEN.get(response)
+    except TypeError:  # not weakly referable: read it now
+        seen = None
+    if seen is not None:
+        (y, *rest), seen_labels, outputs, rows = seen
+        if y is state[0] and rest == list(state[1:]) and seen_labels == labels:
+            return outputs, rows
+    outputs = np.asarray(response.outputs)
+    rows = {label: k for k, label in reversed(list(enumerate(labels)))}  # the first of equals
+    try:
+        _SEEN[response] = (state, list(labels), outputs, rows)
+    except TypeError:
+        pass
+    return outputs, rows
 
 
 def vehicle_count(response, require: bool = True) -> int:
