@@ -17,7 +17,7 @@ import numpy as np
 __all__ = ["floor_benchmark", "floor_targets", "format_floor_report", "TARGETS"]
 
 
-def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dict:
+def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3, qp: bool = True) -> dict:
     """Build the C floors and time them on the thesis run (n = 6, 1201 output points).
 
     The scalar and the vectorised floor run interleaved, ``repeat`` times
@@ -27,6 +27,8 @@ def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dic
     and ``engine_over_simd_floor`` to it. Returns ``{"available": False,
     "reason": ...}`` without a C compiler; the vectorised keys are absent if
     only the scalar floor builds.
+    ``qp``: also the QP floor of the run with correction
+    (:func:`qp_floor_benchmark`).
     """
     import formation_blocks as fb
 
@@ -87,7 +89,50 @@ def floor_benchmark(workdir, thesis: dict | None = None, repeat: int = 3) -> dic
             thesis["engine_over_simd_floor"] = (
                 thesis["engine_cpu_s"] / out["thesis_simd_floor_cpu_s"]
             )
+    if qp:  # the QP floor of the run with correction
+        out.update(qp_floor_benchmark(workdir, repeat=repeat))
     return out
+
+
+def qp_floor_benchmark(workdir, repeat: int = 3) -> dict:
+    """The thesis run with correction against its QP floor (:mod:`~formation_blocks.analysis.qpfloor`).
+
+    ``fb.simulate`` with the compiled step loaded (built first if need be, as a warm
+    cache has it) and the floor's chained C intervals, interleaved ``repeat`` times,
+    CPU; their trajectories must agree (``qp_floor_max_state_difference``, 0 when
+    the floor is the engine's step bit for bit). ``{"qp_floor_available": False,
+    "qp_floor_reason": ...}`` without a compiler or CasADi's DAQP.
+    """
+    import formation_blocks as fb
+    from formation_blocks.engine.model import compile_model
+
+    from . import qpfloor
+
+    timepts = np.linspace(0.0, 12.0, 1201)
+    diagram = fb.formation_diagram(correction=True)
+    x0 = diagram.info["initial_state"]
+    try:
+        built = qpfloor.build(Path(workdir) / "qp_floor", diagram, timepts)
+    except qpfloor.QPFloorUnavailable as err:
+        return {"qp_floor_available": False, "qp_floor_reason": str(err)}
+    compile_model(diagram, simd=True).simulate(timepts, initial_state=x0)  # the step's library
+    fb.simulate(diagram, timepts, initial_state=x0)
+    floors, engine = [], []
+    for _ in range(repeat):
+        floors.append(qpfloor.run(built, diagram, timepts, x0, repeats=5))
+        cpu = time.process_time()
+        resp = fb.simulate(diagram, timepts, initial_state=x0)
+        engine.append(time.process_time() - cpu)
+    floor = min(floors, key=lambda r: r.cpu_s)
+    return {
+        "qp_floor_available": True,
+        "qp_floor_flags": built["flags"],
+        "thesis_qp_floor_cpu_s": floor.cpu_s,
+        "thesis_correction_simulate_cpu_s": min(engine),
+        "thesis_simulate_over_qp_floor": min(engine) / floor.cpu_s,
+        "qp_floor_max_state_difference": float(np.abs(floor.states - resp.states).max()),
+        "target_simulate_over_qp_floor": 2.0,
+    }
 
 
 def _floor_beside(exe: str, diagram, resp, engine_cpu: float, steps: int, nout: int) -> dict:
@@ -131,6 +176,10 @@ def _floor_beside(exe: str, diagram, resp, engine_cpu: float, steps: int, nout: 
 
 TARGETS = {  # (what, limit)
     "thesis_engine_over_floor": ("thesis run (n = 6, correction) CPU / floor", 30.0),
+    "thesis_simulate_over_qp_floor": (
+        "thesis fb.simulate (n = 6, correction, warm cache) CPU / QP floor",
+        2.0,
+    ),
     "n1000_simulate_over_floor": ("n = 1000 simulate CPU / floor", 3.0),
     "n3000_simulate_over_floor": ("n = 3000 simulate CPU / floor", 3.5),
     "exponent_1000_3000": ("simulate CPU exponent, n = 1000 -> 3000", 1.1),
@@ -146,6 +195,10 @@ def floor_targets(result: dict) -> dict:
     measured = {}
     if "engine_over_floor" in result.get("thesis", {}):
         measured["thesis_engine_over_floor"] = result["thesis"]["engine_over_floor"]
+    if result.get("floor", {}).get("qp_floor_available"):
+        measured["thesis_simulate_over_qp_floor"] = result["floor"][
+            "thesis_simulate_over_qp_floor"
+        ]
     for n in (1000, 3000):
         if n in good:
             p = good[n]
@@ -222,6 +275,19 @@ def format_floor_report(result: dict) -> str:
             f"vector calls: {calls}): {floor['thesis_floor_cpu_s'] / vec:.2f}x faster than the "
             "scalar floor on the thesis run, same run.",
         ]
+    if floor.get("qp_floor_available"):
+        lines += [
+            "",
+            f"QP floor (`analysis/qpfloor.py`: the engine's own output interval, correction "
+            f"QPs through DAQP's C library, chained in one C loop, `{floor['qp_floor_flags']}`): "
+            f"thesis n = 6 with correction, fb.simulate {floor['thesis_correction_simulate_cpu_s']:.4f} s "
+            f"CPU against {floor['thesis_qp_floor_cpu_s']:.4f} s, "
+            f"{floor['thesis_simulate_over_qp_floor']:.2f}x (target <= "
+            f"{floor['target_simulate_over_qp_floor']:g}); state difference "
+            f"{floor['qp_floor_max_state_difference']:.1e}.",
+        ]
+    elif "qp_floor_reason" in floor:
+        lines += ["", f"QP floor: not measured ({floor['qp_floor_reason']})."]
     if "exponent_1000_3000" in floor:
         lines += ["", f"Floor exponent n = 1000 -> 3000: {floor['exponent_1000_3000']:.2f}."]
     if result.get("targets"):

@@ -183,7 +183,7 @@ def test_bench_reports_the_engine_beside_the_floor(floor, tmp_path):
     from formation_blocks.analysis import bench
 
     thesis = {"engine_cpu_s": 0.05}
-    out = bench.floor_benchmark(tmp_path, thesis, repeat=1)
+    out = bench.floor_benchmark(tmp_path, thesis, repeat=1, qp=False)
     assert out["available"] and out["flags"] == " ".join(cfloor.FLAGS)
     assert out["thesis_no_correction_max_state_difference"] < TOL
     assert thesis["engine_over_floor"] == pytest.approx(0.05 / out["thesis_floor_cpu_s"])
@@ -216,3 +216,26 @@ def test_bench_reports_the_engine_beside_the_floor(floor, tmp_path):
     assert targets["exponent_1000_3000"]["measured"] == pytest.approx(1.05)
     assert not targets["n1000_setup_cpu_s"]["met"] and targets["n3000_setup_cpu_s"]["met"]
     assert result["floor"]["exponent_1000_3000"] == pytest.approx(1.0)
+
+
+def test_the_qp_floor_is_the_engines_step_in_a_c_loop(tmp_path):
+    """The QP floor chains the engine's own output interval (correction QPs through DAQP's
+    C library) in C: the trajectory and the outputs are fb.simulate's bit for bit, and
+    its time is the chained intervals' alone."""
+    from formation_blocks.analysis import qpfloor
+
+    diagram = fb.formation_diagram(correction=True)
+    timepts = np.linspace(0.0, 1.5, 151)  # the QP acts from the start of the manoeuvre
+    try:
+        built = qpfloor.build(tmp_path, diagram, timepts)
+    except qpfloor.QPFloorUnavailable as err:
+        pytest.skip(str(err))
+    result = qpfloor.run(built, diagram, timepts, repeats=2)
+    resp = fb.simulate(diagram, timepts, initial_state=diagram.info["initial_state"], simd=False)
+    c_a = [k for k, label in enumerate(resp.output_labels) if label.startswith("c_a[")]
+    assert np.any(resp.outputs[c_a] != 0)  # the correction acted: the QP is in the loop
+    assert np.array_equal(result.states, resp.states)
+    assert np.array_equal(result.outputs, resp.outputs[:, :-1])
+    assert result.cpu_s > 0
+    moved = qpfloor.run(built, diagram, timepts, diagram.info["initial_state"] + 0.01, repeats=1)
+    assert not np.array_equal(moved.states, result.states)  # it follows its start
