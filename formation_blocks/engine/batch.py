@@ -17,6 +17,7 @@ from formation_blocks.engine.ctforms import _inputs
 from formation_blocks.engine.grid import METHODS
 from formation_blocks.engine.integrator import CHUNK
 from formation_blocks.engine.outcome import SimulationError, check_method, response, run_message
+from formation_blocks.engine.pacing import Pace
 
 __all__: list[str] = []
 
@@ -176,9 +177,11 @@ class _Batch:
         P_in = np.ascontiguousarray(Pm.T)  # the buffers hold column after column
         x_in = np.ascontiguousarray(X0.T)
         taken: dict = {}  # this call's buffers (a buffer is not shared between threads)
+        pace = Pace(self._cache, ("batch", fun, runs), CHUNK)  # bounded calls: signals heard
+        k0 = 0
         try:
-            for k0 in range(0, n_int, CHUNK):
-                count = min(CHUNK, n_int - k0)
+            while k0 < n_int:
+                count = pace.size(n_int - k0)
                 key = ("batch", fun, count, runs)
                 if key not in self._cache:
                     x, p = ca.MX.sym("x", nx), ca.MX.sym("P", npar)
@@ -196,14 +199,17 @@ class _Batch:
                 ua_in = np.ascontiguousarray(U[:, k0 : k0 + count].T)
                 ub_in = np.ascontiguousarray(U[:, k0 + 1 : k0 + count + 1].T)
                 x_out, y_out = np.empty((runs, count, nx)), np.empty((runs, count, ny))
+                pace.start()
                 try:
                     call((x_in, t_in, ua_in, ub_in, P_in), (x_out.reshape(-1), y_out.reshape(-1)))
                 except RuntimeError as err:
                     raise RuntimeError(f"{self.name}: the batch failed in t = "
                                        f"[{timepts[k0]:g}, {timepts[k0 + count]:g}] s") from err  # fmt: skip
+                pace.done(count)
                 Xr[:, :, k0 + 1 : k0 + count + 1] = x_out.transpose(0, 2, 1)
                 Yr[:, :, k0 : k0 + count] = y_out.transpose(0, 2, 1)
                 x_in = np.ascontiguousarray(x_out[:, -1])
+                k0 += count
         finally:
             _Buffered.give_back(self._cache, taken.values())
         return Xr, Yr

@@ -16,6 +16,7 @@ from formation_blocks.engine import memory as _memory
 from formation_blocks.engine.buffers import _Buffered, give_back_scratch, take_scratch
 from formation_blocks.engine.integrator import CHUNK
 from formation_blocks.engine.outcome import _first_line, model_raised
+from formation_blocks.engine.pacing import Pace
 from formation_blocks.engine.stability import _diverged
 
 __all__: list[str] = []
@@ -74,14 +75,18 @@ class _Runs:
                             plan["sample"][:-1], plan["sample"][1:])  # fmt: skip
         bad_step, reason = None, ""
         state = ca.DM(Z[:, 0])
-        for j0 in range(0, nsteps, CHUNK):
-            count = min(CHUNK, nsteps - j0)
+        pace = Pace(self._cache, fun, CHUNK)  # calls of bounded wall time: signals are heard
+        j0 = 0
+        while j0 < nsteps:
+            count = pace.size(nsteps - j0)
+            pace.start()
             try:
                 block = np.asarray(self._chunk(fun, count)(state, D[:, j0 : j0 + count], P))
             except RuntimeError as err:
                 bad_step, reason = j0 + 1, model_raised(err, check_finite)
                 Z[:, j0 + 1 :] = np.nan
                 break
+            pace.done(count)
             block = block.reshape(nz, count)
             Z[:, j0 + 1 : j0 + count + 1] = block
             state = ca.DM(block[:, -1])
@@ -91,6 +96,7 @@ class _Runs:
                     bad_step, reason = j0 + 1 + bad, why
                     Z[:, bad_step + 1 :] = np.nan
                     break
+            j0 += count
         idx, branch = plan["idx"], plan["branch"]
         X = Z[:nx, idx].copy()
         usable = branch & (idx < (nsteps + 1 if bad_step is None else bad_step))
@@ -146,9 +152,11 @@ class _Runs:
         XS, YS = scratch  # row j = x(t_k0+j+1), y(t_k0+j) of the chunk at k0
         x_start = np.array(x0, dtype=float)  # a chunk's start, apart from what it writes
         bad_at, reason = None, ""
+        pace = Pace(self._cache, fun, CHUNK)  # calls of bounded wall time: signals are heard
+        k0 = 0
         try:
-            for k0 in range(0, n_int, CHUNK):
-                count = min(CHUNK, n_int - k0)
+            while k0 < n_int:
+                count = pace.size(n_int - k0)
                 if count not in calls and unrolled:
                     calls[count] = (
                         _Buffered.take(self._cache, self._chunk_unrolled(fun, count)),
@@ -164,6 +172,7 @@ class _Runs:
                     outs = (*XS[:count], *YS[:count])
                 else:
                     outs = (XS[:count].reshape(-1), YS[:count].reshape(-1))
+                pace.start()
                 try:
                     call(ins, outs)
                 except RuntimeError as err:  # e.g. inf reaching the bounds of the correction QP
@@ -174,6 +183,7 @@ class _Runs:
                     )
                     reason = reason or _first_line(err)
                     break
+                pace.done(count)
                 X[:, k0 + 1 : k0 + count + 1] = XS[:count].T
                 Y[:, k0 : k0 + count] = YS[:count].T
                 x_start[:] = XS[count - 1]
@@ -182,6 +192,7 @@ class _Runs:
                     if bad is not None:
                         bad_at, reason = k0 + 1 + bad, why
                         break
+                k0 += count
         finally:  # the buffers and the scratch back to the model, also after an error
             _Buffered.give_back(self._cache, [call for call, _ in calls.values()])
             give_back_scratch(self._cache, scratch)  # one kept: the largest
