@@ -3,7 +3,8 @@
 ``hover``
     One closed-loop vehicle about hover: equilibrium, exact linearization,
     loop poles, the step responses of Figures 5.1-5.3 and the acceleration
-    limits of Table 5.1 (``formation-blocks hover``).
+    limits of Table 5.1 (``formation-blocks hover``); its linear part in
+    ``hover_loops``, its simulations in ``hover_runs``.
 ``chapter5``
     The Chapter 5 experiment with and without correction, Figures 5.1-5.20,
     J (``formation-blocks thesis``); its figure list in ``chapter5_spec``, its

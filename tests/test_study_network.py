@@ -19,7 +19,7 @@ def test_the_sweeps_cover_the_issue():
         load_sweep(spec)  # every part is a valid sweep
     delay = specs["delay"]["grid"]
     assert set(delay["graph"]) == {"thesis tree", "random tree 1", "random tree 2"}
-    latency = [study_network._x("delay", d) for d in delay["links.delay"]]
+    latency = [study_network.figure_x("delay", d) for d in delay["links.delay"]]
     assert latency[0] == pytest.approx(10.0) and latency[-1] == pytest.approx(100.0)
     assert max(specs["loss"]["grid"]["links.loss"]) == 0.5
     assert specs["period"]["grid"]["links.send_every"] == list(study_network.PERIODS)
@@ -69,7 +69,9 @@ def test_quick_study_runs_through_the_sweep_layer(tmp_path):
     assert ideal_off["J_total"] == pytest.approx(338.7, abs=0.05)  # the thesis number
     assert ideal_off["J_xi"] == 0.0  # ideal links: no lag behind xi_c
     # the network's cost: the lag behind xi_c grows with the latency
-    d0, d4 = (study_network._get(rows, "thesis tree", False, "delay", x=x) for x in (10.0, 50.0))
+    d0, d4 = (
+        study_network.find_row(rows, "thesis tree", False, "delay", x=x) for x in (10.0, 50.0)
+    )
     assert d4["J_xi"] > 2 * d0["J_xi"] > 0
     # a lost VL link cuts every vehicle off the leader, for the rest of the run
     lost = next(r for r in rows if r["label"] == "VL link lost at 6 s" and r["correction"])
