@@ -53,6 +53,7 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
+from formation_blocks.blocks.disturbances import DISTURBANCE_KINDS
 from formation_blocks.core.tables import markdown_table
 from formation_blocks.engine.model import SimulationError
 from formation_blocks.metrics import (
@@ -178,6 +179,12 @@ def _setup_rows(summary: dict) -> list[tuple[str, str]]:
         else "off"
     )
     run = s["run"]
+    # every registered kind, the ones of a module of the user's too (absent: still air)
+    disturbances = "; ".join(
+        f"[{name}] " + ", ".join(f"{k} = {v}" for k, v in s[name].items())
+        for name in DISTURBANCE_KINDS
+        if name in s
+    )
     return [
         ("vehicles", str(formation["n"])),
         ("shape", shape + (f" ({shape_args})" if shape_args else "")),
@@ -185,6 +192,7 @@ def _setup_rows(summary: dict) -> list[tuple[str, str]]:
         ("links", links_text),
         ("trajectory", trajectory_text),
         ("correction", correction_text),
+        ("disturbances", disturbances or "none"),
         ("duration", f"{run['duration']:g} s, output every {run['output_step']:g} s"),
     ]
 

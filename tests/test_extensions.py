@@ -1,9 +1,10 @@
-"""Extensions flow through everything: a governor written in a module of its own.
+"""Extensions flow through everything: a governor and a disturbance, each a module of its own.
 
-The recipe of ``docs/add_a_block.md``: one file that builds the blocks and
+The recipes of ``docs/add_a_block.md``: one file that builds the blocks and
 registers them. Nothing else in the library is edited, and the new kind runs
-through ``fb.run_formation``, a scenario file, a sweep, the generated key
-reference and the governors study's figure.
+through ``fb.run_formation`` or a scenario file, a sweep, the generated key
+reference and the studies (the governors study's figure; the ``simulate``
+command's summary).
 """
 
 from __future__ import annotations
@@ -172,6 +173,28 @@ def test_a_registered_disturbance_runs_in_a_sweep_and_leaves_with_its_module(cro
     DISTURBANCE_KINDS.pop("crosswind")
     with pytest.raises(ScenarioError, match="unknown table"):
         Scenario.from_dict({"crosswind": {}})
+
+
+def test_a_registered_disturbance_is_reported_by_the_simulate_command(crosswind, tmp_path):
+    import json
+
+    from formation_blocks.analysis import simulate
+    from formation_blocks.scenario import Scenario
+
+    path = tmp_path / "windy.toml"
+    path.write_text("[run]\nduration = 0.5\n[crosswind]\nspeed = 2.0\n")
+    assert simulate.main([str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["scenario"]["crosswind"] == {"speed": 2.0}
+    alone = Scenario.from_dict({"run": {"duration": 0.5}, "crosswind": {"speed": 2.0}})
+    assert summary["metrics"]["J_total"] == pytest.approx(
+        alone.run(warn=False).metrics["J_total"], rel=1e-12
+    )
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "| disturbances | [crosswind] speed = 2.0 |" in text
+    assert "| disturbances | none |" in simulate.format_summary(
+        {**summary, "scenario": {k: v for k, v in summary["scenario"].items() if k != "crosswind"}}
+    )
 
 
 def test_a_disturbance_kind_is_checked():
