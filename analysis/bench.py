@@ -274,7 +274,7 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     timepts = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
     out: dict = {"duration_s": duration, "kinds": {}}
     for kind in GOVERNOR_KINDS:
-        diagram = fb.formation_diagram(reference=kind)
+        diagram = fb.formation_diagram(correction=kind)
         start = time.process_time()
         fb.simulate(diagram, timepts, initial_state=diagram.info["initial_state"])
         first = time.process_time() - start

@@ -207,7 +207,7 @@ def floor_case(diagram, trajectory=None) -> FloorCase:
             "the C floor evaluates piecewise-constant trajectories only, got "
             f"{type(trajectory).__name__}"
         )
-    q, g, c = info["quad_params"], info["gains"], info["controller"]
+    q, g, c = info["vehicle"], info["gains"], info["controller"]
     numbers = (
         q.m, q.g, q.k_aer_x, q.k_aer_y, q.k_aer_z, q.theta_max, q.phi_max, q.ft_max,
         g.k1z, g.k2z, g.k1psi, g.k2psi, g.k1theta, g.k2theta, g.k1phi, g.k2phi,

@@ -169,7 +169,7 @@ def thesis_runs(
     **overrides
         Arguments of :func:`formation_blocks.formation.formation_diagram`
         applied to every run (``n``, ``shape``, ``graph``, ``kappa``,
-        ``limits_velocity``, ``solver``, ``quad_params`` ...); ``network`` only
+        ``limits_velocity``, ``solver``, ``vehicle`` ...); ``network`` only
         to the networked run. ``links`` and ``correction`` are the study's.
 
     Returns
@@ -536,7 +536,7 @@ def run_chapter5(
         Figures for slides: 16:9 at 200 dpi in slide type (``--slides``),
         instead of the print figures at 120 dpi.
     **overrides
-        Formation options for every run (see :func:`thesis_runs`); ``quad_params``
+        Formation options for every run (see :func:`thesis_runs`); ``vehicle``
         and ``gains`` also go to the hover study.
 
     Returns
@@ -572,7 +572,7 @@ def run_chapter5(
     try:
         with atomic_output_dir(out_dir) as tmp:
             hover_job = _HoverJob(
-                overrides.get("quad_params"), overrides.get("gains"), parallel, slides
+                overrides.get("vehicle"), overrides.get("gains"), parallel, slides
             )
             try:
                 runs = thesis_runs(

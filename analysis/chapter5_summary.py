@@ -134,7 +134,7 @@ def _conventions(runs: Chapter5Runs, overrides: dict) -> dict:
     info = runs.with_correction.diagram.info
     net_info = runs.networked.diagram.info
     quad, gains, ctrl, graph = (
-        info["quad_params"],
+        info["vehicle"],
         info["gains"],
         info["controller"],
         info["graph"],

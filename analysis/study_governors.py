@@ -156,7 +156,7 @@ def run_one(kind: str, name: str) -> dict:
     """One governor (a kind, or a label of :data:`VARIANTS`) on one manoeuvre: its metrics."""
     label = kind
     kind, settings = VARIANTS.get(kind, (kind, None))
-    diagram = fb.formation_diagram(reference=kind, governor=settings, **manoeuvre(name))
+    diagram = fb.formation_diagram(correction=kind, governor=settings, **manoeuvre(name))
     duration = window_end(name)
     timepts = np.linspace(0.0, duration, int(round(duration / 0.01)) + 1)
     fb.simulate(diagram, timepts[:3], initial_state=diagram.info["initial_state"])  # compile
@@ -185,7 +185,7 @@ def run_one(kind: str, name: str) -> dict:
         "max_limit_violation": m["max_limit_violation"],
         "max_limit_violation_box": m["max_limit_violation_box"],
         "max_vehicle_limit_violation": vehicle_limit_violation(
-            r, info["quad_params"], info["limits_velocity"]
+            r, info["vehicle"], info["limits_velocity"]
         )["max"],
         "J_cmd": m["J_cmd"],
         "J_axes": m["J_axes"],

@@ -73,7 +73,7 @@ def _controller(name: str) -> dict:
         "none": {"correction": False},
         "thesis_nominal": {"fleet_limits": False},
         "thesis_own": {"fleet_limits": True},
-        "mpc": {"reference": "mpc", "fleet_limits": True},
+        "mpc": {"correction": "mpc", "fleet_limits": True},
     }[name]
 
 

@@ -27,6 +27,7 @@ from formation_blocks.blocks.params import QuadrotorParams, VehicleGains
 from formation_blocks.blocks.vehicle import LIMIT_PARAMS, QUADROTOR_STATES
 from formation_blocks.core.diagram import Diagram
 from formation_blocks.core.linearization import operating_point
+from formation_blocks.core.renames import renamed_keywords
 from formation_blocks.core.resolve import leaf_systems
 
 __all__ = ["FormationFleet", "build_fleet", "vehicle_constants", "formation_initial_state"]
@@ -50,10 +51,11 @@ class FormationFleet:
     """Each vehicle's QuadrotorParams for the correction (``fleet_limits``), else None."""
 
 
+@renamed_keywords(quad_params="vehicle")
 def build_fleet(
     n: int,
     shape: np.ndarray,
-    quad_params: QuadrotorParams,
+    vehicle: QuadrotorParams,
     gains: VehicleGains,
     disturbances: dict,
     extra_inputs: tuple,
@@ -71,7 +73,7 @@ def build_fleet(
         Number of vehicles.
     shape : ndarray (n, 3)
         Offsets r_rel,i [m] (a ground robot's must lie in the plane z = 0).
-    quad_params, gains : QuadrotorParams, VehicleGains
+    vehicle, gains : QuadrotorParams, VehicleGains
         The fleet's values.
     disturbances : dict
         The formation's disturbances (each vehicle takes their inputs).
@@ -98,7 +100,7 @@ def build_fleet(
             "its vehicles itself (it may call closed_loop_vehicle(insert=...))"
         )
     if vehicle_factory is None:  # closed_loop_vehicle(quad_params, gains, ...), checked once
-        stamp = vehicle_stamper(quad_params, gains, disturbances, vehicle_insert)
+        stamp = vehicle_stamper(vehicle, gains, disturbances, vehicle_insert)
 
         def vehicle_factory(i, name):
             if i in robots:  # a ground robot, from its own values over GroundRobotParams()
@@ -112,7 +114,7 @@ def build_fleet(
                 return stamp(name)
             values = own_values[i]
             try:
-                quad = dataclasses.replace(quad_params, **{k: v for k, v in values.items()
+                quad = dataclasses.replace(vehicle, **{k: v for k, v in values.items()
                                                            if k in _QUAD_FIELDS})  # fmt: skip
                 own_gains = dataclasses.replace(gains, **{k: v for k, v in values.items()
                                                           if k not in _QUAD_FIELDS})  # fmt: skip
@@ -137,7 +139,7 @@ def build_fleet(
                 + "".join(f", {s}" for s in extra_inputs)
                 + " and give outputs x, y, z"
             )
-    fleet_values = {**dataclasses.asdict(quad_params), **dataclasses.asdict(gains)}
+    fleet_values = {**dataclasses.asdict(vehicle), **dataclasses.asdict(gains)}
     if "ground_robot" in types:
         fleet_values |= dataclasses.asdict(GroundRobotParams())
     own = {i: _vehicle_values(i, veh) for i, veh in zip(vehicles, fleet, strict=True)}
@@ -150,7 +152,7 @@ def build_fleet(
     limits_of = None
     if fleet_limits:
         limits_of = tuple(
-            dataclasses.replace(quad_params, **{k: float(v) for k, v in differ[i].items()
+            dataclasses.replace(vehicle, **{k: float(v) for k, v in differ[i].items()
                                                 if k in _QUAD_FIELDS})
             for i in vehicles
         )  # fmt: skip
@@ -184,8 +186,8 @@ def vehicle_constants(diagram: Diagram, params: dict | None = None) -> list:
     """Each vehicle's QuadrotorParams in a run of ``diagram`` with call-time ``params``.
 
     Resolved as the run resolves them (docs/params.md): at call time, then in
-    the diagram's params, ``vehicle<i>.m`` before ``m``; the fleet's
-    ``quad_params`` for a name neither gives.
+    the diagram's params, ``vehicle<i>.m`` before ``m``; the fleet's constants
+    (``diagram.info["vehicle"]``) for a name neither gives.
 
     Parameters
     ----------
@@ -199,7 +201,7 @@ def vehicle_constants(diagram: Diagram, params: dict | None = None) -> list:
     list of QuadrotorParams
         Vehicle 1 first; a ground robot's entry is its GroundRobotParams.
     """
-    base = diagram.info.get("quad_params") or QuadrotorParams()
+    base = diagram.info.get("vehicle") or QuadrotorParams()
     levels = [d for d in (params or {}, diagram.params) if d]
     out = []
     made: dict = {}  # vehicles with equal values share one (checked) instance

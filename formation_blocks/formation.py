@@ -43,7 +43,12 @@ from formation_blocks.blocks.consensus import (
     max_distance_consensus,
     reference_consensus,
 )
-from formation_blocks.blocks.governors import GovernorSettings, build_reads, reference_stage
+from formation_blocks.blocks.governors import (
+    GOVERNOR_KINDS,
+    GovernorSettings,
+    build_reads,
+    reference_stage,
+)
 from formation_blocks.blocks.graph import THESIS_TREE, CommunicationGraph
 from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams, VehicleGains
 from formation_blocks.blocks.reference import REFERENCE_CONTROLLER_OUTPUTS
@@ -52,6 +57,7 @@ from formation_blocks.blocks.trajectory import SCALE_PARAM, reference_trajectory
 from formation_blocks.blocks.vehicle import LIMIT_PARAMS, VEHICLE_DISTURBANCES, disturbance_inputs
 from formation_blocks.core.diagram import Diagram, merged_params
 from formation_blocks.core.insert import insert_blocks
+from formation_blocks.core.renames import renamed_keywords
 from formation_blocks.engine.nogc import without_gc
 from formation_blocks.fleet import build_fleet, formation_initial_state, vehicle_constants
 
@@ -84,15 +90,61 @@ def _resolve_graph(graph, n: int | None) -> CommunicationGraph:
     return graph
 
 
+def _reference_as_correction(reference, correction):
+    """The old ``reference=kind`` as ``correction=``: the kind, or off when it was off."""
+    if correction is inspect.Parameter.empty or correction is True:
+        return reference
+    if correction is False or correction is None:
+        return False  # as before: the pure PD (4.16) whatever the kind
+    raise TypeError(
+        f"formation_diagram() got correction={correction!r} and its old name "
+        f"reference={reference!r}: give correction={reference!r} only"
+    )
+
+
+def correction_kind(correction) -> str | None:
+    """The reference controller ``correction=`` names (a kind of ``GOVERNOR_KINDS``), or None.
+
+    Parameters
+    ----------
+    correction : str or bool or None
+        A registered kind; ``True`` is ``"thesis"``; ``False`` or None: no
+        correction (the pure PD (4.16), c_a = 0).
+
+    Returns
+    -------
+    str or None
+        The kind, or None for no correction.
+
+    Raises
+    ------
+    ValueError
+        If ``correction`` is a string that names no registered kind.
+    """
+    if correction is None or correction is False:
+        return None
+    if correction is True:
+        return "thesis"
+    if not isinstance(correction, str) or correction not in GOVERNOR_KINDS:
+        raise ValueError(
+            f"correction = {correction!r} is not a known reference controller: choose one "
+            f"of {', '.join(repr(k) for k in GOVERNOR_KINDS)}, or False for none"
+        )
+    return correction
+
+
+@renamed_keywords(
+    quad_params="vehicle", reference="correction", merge={"reference": _reference_as_correction}
+)
 @without_gc
 def formation_diagram(
     n: int | None = None,
     shape=None,
     graph: CommunicationGraph | None = None,
     links: str = "ideal",
-    correction: bool = True,
+    correction: str | bool = "thesis",
     trajectory=None,
-    quad_params: QuadrotorParams | None = None,
+    vehicle: QuadrotorParams | None = None,
     gains: VehicleGains | None = None,
     controller: ReferenceControllerParams | None = None,
     kappa: float = 100.0,
@@ -103,7 +155,6 @@ def formation_diagram(
     vehicle_factory=None,
     extra_outputs=(),
     name: str = "formation",
-    reference: str = "thesis",
     governor: GovernorSettings | None = None,
     disturbances: dict | None = None,
     fleet_limits: bool | None = None,
@@ -128,11 +179,18 @@ def formation_diagram(
         ERRATA C4). ``networked``: sampled links with one period of delay and
         the maximum-distance broadcast one hop per round; such a diagram is
         simulated with :func:`formation_blocks.simulate`.
-    correction : bool
-        Reference correction QP on (True) or off (c_a = 0).
+    correction : str or bool
+        The reference controller, as ``[correction] kind`` names it in a
+        scenario file: ``"thesis"`` (Figure 4.7, the correction QP (4.19)-(4.38),
+        default) or a governor of :data:`formation_blocks.blocks.governors.GOVERNOR_KINDS`
+        (``"mpc"`` adds a sampled block, so its diagram is simulated with
+        :func:`formation_blocks.simulate`). False: no correction, the pure PD
+        (4.16) with c_a = 0 (``[correction] enabled = false``). True is
+        ``"thesis"``. (Formerly ``correction: bool`` with ``reference=kind``;
+        ``reference=`` still works, with a DeprecationWarning.)
     trajectory : Trajectory or str, optional
         Reference trajectory; (5.5)-(5.10) by default.
-    quad_params, gains, controller : optional
+    vehicle, gains, controller : optional
         Tables 5.2 and 5.3 by default.
     kappa : float
         Consensus gain of (4.4) (Section 5.3: 100).
@@ -163,13 +221,8 @@ def formation_diagram(
         ``block.signal`` with the dot replaced by ``_``.
     name : str
         Name of the system.
-    reference : str
-        Reference controller kind, one of
-        :data:`formation_blocks.blocks.governors.GOVERNORS`: ``thesis`` (Figure 4.7,
-        default) or a governor. ``mpc`` adds a sampled block,
-        so its diagram is simulated with :func:`formation_blocks.simulate`.
     governor : GovernorSettings, optional
-        Settings of the governors (ignored by ``thesis``).
+        Settings of the governor that ``correction`` names (ignored by ``thesis``).
     disturbances : dict, optional
         Disturbances acting on every vehicle, by name of
         :data:`~formation_blocks.blocks.vehicle.VEHICLE_DISTURBANCES`: each
@@ -230,17 +283,18 @@ def formation_diagram(
     net = _network_stage(_resolve_graph(graph, n), links, tuple(faults or ()), network)
     graph, n = net.graph, net.graph.n
     shape = line(n) if shape is None else as_shape(shape, n=n)
-    quad_params = quad_params or QuadrotorParams()
+    vehicle = vehicle or QuadrotorParams()
+    kind = correction_kind(correction)
     gains = gains or VehicleGains()
     controller = controller or ReferenceControllerParams()
     disturbances = dict(disturbances or {})
     extra_inputs = disturbance_inputs(tuple(disturbances))  # checks the names
     fleet = build_fleet(
-        n, shape, quad_params, gains, disturbances, extra_inputs,
+        n, shape, vehicle, gains, disturbances, extra_inputs,
         vehicle_factory, vehicle_params, vehicle_insert, vehicle_types, fleet_limits,
     )  # fmt: skip
     stage = reference_stage(
-        reference, quad_params, controller, correction, limits_velocity, solver,
+        kind or "thesis", vehicle, controller, kind is not None, limits_velocity, solver,
         shape=shape, trajectory=trajectory, settings=governor, fleet=fleet.limits_of,
     )  # fmt: skip
     vehicles = range(1, n + 1)
@@ -277,12 +331,11 @@ def formation_diagram(
         "links": links,
         "network": net.network.as_dict() if links == "networked" else None,
         "faults": net.faults,
-        "correction": bool(correction),
-        "reference": stage.kind,
+        "correction": kind or False,
         "kappa": float(kappa),
         "limits_velocity": limits_velocity,
         "solver": solver,
-        "quad_params": quad_params,
+        "vehicle": vehicle,
         "gains": gains,
         "controller": controller,
         "disturbances": disturbances,

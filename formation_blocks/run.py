@@ -325,7 +325,7 @@ def measure_run(
     with warnings.catch_warnings():
         if not warn:
             warnings.simplefilter("ignore", RuntimeWarning)
-        fleet = vehicle_constants(diagram, params) if "quad_params" in diagram.info else None
+        fleet = vehicle_constants(diagram, params) if "vehicle" in diagram.info else None
         metrics = run_metrics(response, warn=warn, fleet=fleet)
     metrics["J_alpha"] = consensus_performance(response)
     if diagram.info.get("links") == "networked":  # what the network costs

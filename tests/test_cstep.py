@@ -249,7 +249,7 @@ def test_a_broken_compiler_falls_back_with_its_reason(small, tmp_path):
 
 def test_a_step_too_large_for_the_compiler_stays_interpreted():
     # the MPC governor's plan data alone is 110 000 instructions: gcc takes minutes on it
-    diagram = fb.formation_diagram(correction=True, reference="mpc")
+    diagram = fb.formation_diagram(correction="mpc")
     model = compile_model(diagram, simd=True)
     before = _cstep.step_stats()
     fun = _interval(model)

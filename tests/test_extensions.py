@@ -55,8 +55,8 @@ def test_a_registered_governor_runs_through_run_formation_and_scenarios(toy):
     from formation_blocks.scenario import Scenario
 
     none = fb.run_formation(correction=False, duration=1.0, warn=False).metrics["J_total"]
-    mine = fb.run_formation(reference="toy_pd", duration=1.0, warn=False)
-    assert mine.diagram.info["reference"] == "toy_pd"
+    mine = fb.run_formation(correction="toy_pd", duration=1.0, warn=False)
+    assert mine.diagram.info["correction"] == "toy_pd"
     assert mine.metrics["J_total"] == pytest.approx(none, rel=1e-12)
     scenario = Scenario.from_dict({"run": {"duration": 1.0}, "correction": {"kind": "toy_pd"}})
     assert scenario.run(warn=False).metrics["J_total"] == pytest.approx(none, rel=1e-12)

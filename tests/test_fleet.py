@@ -146,7 +146,7 @@ def test_thesis_qp_keeps_the_weakest_corridor_and_per_vehicle_each_own():
     assert np.max(a_pos) <= expected + 1e-9  # never the stronger vehicles' corridor
     homogeneous = fb.run_formation(duration=1.0)
     assert run.metrics["J_total"] != homogeneous.metrics["J_total"]
-    blocks = fb.formation_diagram(reference="per_vehicle", vehicle_params={4: weak})
+    blocks = fb.formation_diagram(correction="per_vehicle", vehicle_params={4: weak})
     ctrl = blocks.block("reference_controller")
     assert ctrl.params["vehicle4.ft_max"] == 5.0 and ctrl.params["vehicle1.ft_max"] == 5.2245
 
@@ -224,9 +224,9 @@ def test_a_governor_without_fleet_keyword_is_refused_for_a_mixed_fleet():
 
     register_governor(GovernorKind("fleetless", build))
     try:
-        fb.formation_diagram(reference="fleetless")  # a homogeneous fleet: fine
+        fb.formation_diagram(correction="fleetless")  # a homogeneous fleet: fine
         with pytest.raises(ValueError, match=r"'fleetless' does not take each vehicle's limits"):
-            fb.formation_diagram(reference="fleetless", vehicle_params={2: {"ft_max": 5.0}})
+            fb.formation_diagram(correction="fleetless", vehicle_params={2: {"ft_max": 5.0}})
     finally:
         GOVERNOR_KINDS.pop("fleetless")
 

@@ -20,14 +20,14 @@ from formation_blocks.metrics import formation_performance, signal, vehicle_limi
 @pytest.fixture(scope="module")
 def runs_12s():
     return {
-        k: fb.run_formation(reference=k, duration=12.0, warn=False)
+        k: fb.run_formation(correction=k, duration=12.0, warn=False)
         for k in ("thesis", "anti_windup", "regularized", "per_vehicle")
     }
 
 
 def test_thesis_is_the_default_and_unchanged(runs_12s):
     default = fb.run_formation(duration=12.0, warn=False)
-    assert default.diagram.info["reference"] == "thesis"
+    assert default.diagram.info["correction"] == "thesis"
     np.testing.assert_array_equal(default.response.outputs, runs_12s["thesis"].response.outputs)
     assert default.metrics["J_total"] == pytest.approx(79.65, abs=0.01)
     block = default.diagram.block("reference_controller")
@@ -37,7 +37,7 @@ def test_thesis_is_the_default_and_unchanged(runs_12s):
 @pytest.mark.parametrize("kind", ["anti_windup", "regularized", "per_vehicle"])
 def test_governors_hold_the_limits(runs_12s, kind):
     run = runs_12s[kind]
-    assert run.diagram.info["reference"] == kind
+    assert run.diagram.info["correction"] == kind
     assert run.metrics["qp_infeasible_steps"] == 0
     assert vehicle_limit_violation(run.response)["max"] <= 1e-6
     assert run.metrics["max_limit_violation"] <= 1e-6
@@ -98,7 +98,7 @@ def test_regularized_qp_spares_uncommanded_dofs():
 
 def test_anti_windup_bounds_the_pd_error():
     settings = GovernorSettings()
-    run = fb.run_formation(reference="anti_windup", duration=20.0, warn=False)
+    run = fb.run_formation(correction="anti_windup", duration=20.0, warn=False)
     r = run.response
     ctrl = fb.ReferenceControllerParams()
     u_r = signal(r, "ddxi_c", 6) - signal(r, "c_a", 6)
@@ -116,7 +116,7 @@ def test_anti_windup_bounds_the_pd_error():
 
 @pytest.mark.slow
 def test_mpc_flies_the_thesis_manoeuvre_within_the_limits():
-    run = fb.run_formation(reference="mpc", duration=20.0, warn=False)
+    run = fb.run_formation(correction="mpc", duration=20.0, warn=False)
     r, m = run.response, run.metrics
     xi_c = signal(r, "xi_c", 6)
     after = r.time >= 16.0 - 1e-9
@@ -133,7 +133,7 @@ def test_mpc_flies_the_thesis_manoeuvre_within_the_limits():
 def test_mpc_short_horizon_holds_the_limits_and_tracks():
     # a 4 s run with a short horizon: fast, and the governed reference is followed exactly
     settings = GovernorSettings(horizon=4, interval=0.2)
-    diagram = fb.formation_diagram(reference="mpc", governor=settings)
+    diagram = fb.formation_diagram(correction="mpc", governor=settings)
     run = fb.run_formation(diagram=diagram, duration=4.0, warn=False)
     r = run.response
     assert run.metrics["max_limit_violation"] <= 1e-6
@@ -143,8 +143,8 @@ def test_mpc_short_horizon_holds_the_limits_and_tracks():
 
 
 def test_bad_requests_name_the_choice():
-    with pytest.raises(ValueError, match="reference = 'fast'.*'thesis'"):
-        fb.formation_diagram(reference="fast")
+    with pytest.raises(ValueError, match="correction = 'fast'.*'thesis'"):
+        fb.formation_diagram(correction="fast")
     with pytest.raises(ValueError, match="per_vehicle governor needs the formation shape"):
         governor_controller("per_vehicle")
     with pytest.raises(ValueError, match="GovernorSettings.horizon"):
@@ -160,9 +160,9 @@ def test_scenario_key_selects_the_governor():
     from formation_blocks.scenario.model import Scenario, ScenarioError
 
     s = Scenario.from_dict({"correction": {"kind": "anti_windup"}})
-    assert s.formation_kwargs()["reference"] == "anti_windup"
+    assert s.formation_kwargs()["correction"] == "anti_windup"
     assert s.to_dict()["correction"]["kind"] == "anti_windup"
-    assert Scenario.from_dict({}).formation_kwargs()["reference"] == "thesis"
+    assert Scenario.from_dict({}).formation_kwargs()["correction"] == "thesis"
     with pytest.raises(ScenarioError, match=r"correction\.kind.*anti_windup"):
         Scenario.from_dict({"correction": {"kind": "pid"}})
 
@@ -176,7 +176,7 @@ _CALL_TIME = [
     ("regularized", {"uncommanded_weight": 10.0, "h3": 2.0},
      {"governor": GovernorSettings(uncommanded_weight=10.0),
       "controller": fb.ReferenceControllerParams(h3=2.0)}),
-    ("per_vehicle", {"theta_max": 0.2}, {"quad_params": fb.QuadrotorParams(theta_max=0.2)}),
+    ("per_vehicle", {"theta_max": 0.2}, {"vehicle": fb.QuadrotorParams(theta_max=0.2)}),
 ]  # fmt: skip
 
 
@@ -184,10 +184,10 @@ _CALL_TIME = [
 def test_a_call_time_param_equals_a_block_built_with_it(kind, params, built):
     """The governors read their gains, weights, limits and settings as python-control params:
     a value passed at call time gives what a block built with that value gives."""
-    base = fb.formation_diagram(reference=kind)
+    base = fb.formation_diagram(correction=kind)
     assert set(params) <= set(base.block("reference_controller").params)
     called = fb.run_formation(diagram=base, params=params, duration=3.0, warn=False)
-    rebuilt = fb.run_formation(reference=kind, duration=3.0, warn=False, **built)
+    rebuilt = fb.run_formation(correction=kind, duration=3.0, warn=False, **built)
     default = fb.run_formation(diagram=base, duration=3.0, warn=False)
     np.testing.assert_allclose(called.response.outputs, rebuilt.response.outputs,
                                rtol=1e-9, atol=1e-9)  # fmt: skip
@@ -195,13 +195,13 @@ def test_a_call_time_param_equals_a_block_built_with_it(kind, params, built):
 
 
 def test_call_time_governor_values_follow_the_settings_rules():
-    diagram = fb.formation_diagram(reference="regularized")
+    diagram = fb.formation_diagram(correction="regularized")
     with pytest.raises(ValueError, match=r"uncommanded_weight.*must be >= 1"):
         fb.run_formation(diagram=diagram, params={"uncommanded_weight": 0.5}, duration=1.0)
 
 
 def test_a_name_no_block_reads_is_refused():
-    diagram = fb.formation_diagram(reference="anti_windup")
+    diagram = fb.formation_diagram(correction="anti_windup")
     with pytest.raises(ValueError, match=r"'kpp' \(did you mean 'kp'\?\).*no block"):
         fb.run_formation(diagram=diagram, params={"kpp": 30.0}, duration=1.0)
 
@@ -212,7 +212,7 @@ def test_uncommanded_axes_after_a_climb_with_a_half_turn_in_yaw():
     per-vehicle governor holds them, and every vehicle within its own limits."""
     from formation_blocks.analysis.study_governors import manoeuvre
 
-    runs = {k: fb.run_formation(reference=k, duration=20.0, warn=False, **manoeuvre("circle_yaw"))
+    runs = {k: fb.run_formation(correction=k, duration=20.0, warn=False, **manoeuvre("circle_yaw"))
             for k in ("thesis", "per_vehicle")}  # fmt: skip
     thesis, per_vehicle = runs["thesis"].metrics, runs["per_vehicle"].metrics
     assert thesis["uncommanded_rotation_final"] > 1.0  # 2.61 rad

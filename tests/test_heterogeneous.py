@@ -14,7 +14,7 @@ from formation_blocks.analysis import study_heterogeneous as study
 
 def _governed_climb(vehicle_params):
     run = fb.run_formation(
-        reference="mpc", vehicle_params=vehicle_params, duration=3.0, warn=False,
+        correction="mpc", vehicle_params=vehicle_params, duration=3.0, warn=False,
         extra_outputs=("governor.ddxi_r[2]",),
     )  # fmt: skip
     return float(fb.signal(run.response, "governor_ddxi_r[2]").max()), run
@@ -70,7 +70,7 @@ def test_simulate_refuses_a_value_its_build_fixed():
     resp = fb.simulate(own, T, initial_state=own.info["initial_state"], params={"vehicle3.m": 0.5})
     assert np.isfinite(resp.outputs).all()
     with pytest.raises(ValueError, match=r"vehicle_params=\{3: \{'m': value\}\}"):
-        fb.run_formation(reference="mpc", params={"vehicle3.m": 0.5}, duration=1.0)
+        fb.run_formation(correction="mpc", params={"vehicle3.m": 0.5}, duration=1.0)
 
 
 def _frame_response(time, xi_c, dxi_c):

@@ -253,7 +253,7 @@ def test_kkt_conditions_at_random_active_cases(solver):
     params = ReferenceControllerParams(h1=2.0, h3=0.5, h4=3.0, h6=0.7)
     H = np.diag(params.weights)
     for xi, dxi, u_r in random_active_cases(rng, 8):
-        res = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver=solver)
+        res = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, controller=params, solver=solver)
         assert res.active and res.qp_slack <= 1e-9
         A, a_ur = constraint_matrices(xi, dxi, u_r)
         a = a_ur + A @ res.c_a
@@ -294,8 +294,8 @@ def test_daqp_takes_the_qp_without_slack_where_it_is_the_minimiser():
     params = ReferenceControllerParams(h2=0.4, h5=2.5)
     exact = rc._exact_penalty_optimum(ca.Sparsity.dense(6, 6).serialize())
     for xi, dxi, u_r in random_active_cases(rng, 8):
-        ref = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver="qpoases")
-        got = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver="daqp")
+        ref = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, controller=params, solver="qpoases")
+        got = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, controller=params, solver="daqp")
         assert got.active and got.qp_slack == 0.0
         np.testing.assert_allclose(got.c_a, ref.c_a, rtol=0, atol=1e-11)
         np.testing.assert_allclose(got.lam, ref.lam, rtol=0, atol=1e-8)
@@ -324,8 +324,8 @@ def test_daqp_falls_back_to_the_slacked_qp_above_the_penalty_weight():
     params = ReferenceControllerParams(slack_weight=0.05)
     fell_back = 0
     for xi, dxi, u_r in random_active_cases(rng, 6):
-        ref = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver="qpoases")
-        got = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, params=params, solver="daqp")
+        ref = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, controller=params, solver="qpoases")
+        got = rc.solve_correction(xi, dxi, u_r, D_MAX, D_MIN, controller=params, solver="daqp")
         np.testing.assert_allclose(got.c_a, ref.c_a, rtol=0, atol=1e-7)
         assert got.qp_slack == pytest.approx(ref.qp_slack, abs=1e-7)
         fell_back += got.qp_slack > 1e-6
@@ -414,7 +414,7 @@ def test_identical_controllers_share_functions():
     assert symbolic_block(one).update_p is symbolic_block(two).update_p
     assert symbolic_block(one).output_p is symbolic_block(two).output_p
     # parameter values are inputs of the functions, not baked in
-    four = rc.reference_controller(params=ReferenceControllerParams(kp=50.0, h3=2.0))
+    four = rc.reference_controller(controller=ReferenceControllerParams(kp=50.0, h3=2.0))
     assert symbolic_block(four).update_p is symbolic_block(one).update_p
     assert four.params["kp"] == 50.0 and four.params["h3"] == 2.0
     three = rc.reference_controller(limits_velocity="zero")
@@ -510,5 +510,5 @@ def test_bad_options_raise():
         rc.solve_correction(np.zeros(6), np.zeros(6), np.zeros(6), [1, 1], D_MIN)
     with pytest.raises(ValueError, match="u_r must be finite"):
         rc.solve_correction(np.zeros(6), np.zeros(6), [np.nan] * 6, D_MAX, D_MIN)
-    with pytest.raises(TypeError, match="params must be a ReferenceControllerParams"):
-        rc.reference_controller(params={"kp": 1.0})
+    with pytest.raises(TypeError, match="controller must be a ReferenceControllerParams"):
+        rc.reference_controller(controller={"kp": 1.0})

@@ -70,7 +70,7 @@ def test_thesis_scenario_is_the_default_run():
     assert kwargs["graph"] is THESIS_TREE
     assert kwargs["trajectory"] is THESIS_TRAJECTORY
     np.testing.assert_array_equal(kwargs["shape"], line(6))
-    assert kwargs["correction"] is True and kwargs["links"] == "ideal"
+    assert kwargs["correction"] == "thesis" and kwargs["links"] == "ideal"
 
 
 def test_thesis_scenario_gives_the_numbers_of_run_formation():

@@ -77,7 +77,7 @@ def test_a_fleet_stamper_checks_once_and_gives_independent_vehicles():
     for obj in (ref, ref.syslist[0]):
         mine, theirs = _shallow_copy(obj), copy.copy(obj)
         assert type(mine) is type(theirs) and mine.__dict__ == theirs.__dict__ and mine is not obj
-    diagram = fb.formation_diagram(quad_params=params)
+    diagram = fb.formation_diagram(vehicle=params)
     vehicles = [blk for blk in diagram.blocks if blk.name.startswith("vehicle")]
     assert [v.name for v in vehicles] == [f"vehicle{i}" for i in range(1, 7)]
     assert len({id(v.params) for v in vehicles}) == 6

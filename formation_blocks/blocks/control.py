@@ -48,6 +48,7 @@ from formation_blocks.core.block import (
 )
 from formation_blocks.core.ctcompat import current_params, evaluate, set_params, update_params
 from formation_blocks.core.insert import insert_blocks
+from formation_blocks.core.renames import renamed_keywords
 
 __all__ = [
     "altitude_yaw_controller",
@@ -117,8 +118,9 @@ def _altitude_yaw_function() -> ca.Function:
     return make_function("altitude_yaw_controller", law, 0, 8, params=ALTITUDE_YAW_PARAMS)
 
 
+@renamed_keywords(params="vehicle")
 def altitude_yaw_controller(
-    params: QuadrotorParams | None = None,
+    vehicle: QuadrotorParams | None = None,
     gains: VehicleGains | None = None,
     name: str = "altitude_yaw_controller",
 ) -> ct.NonlinearIOSystem:
@@ -129,7 +131,7 @@ def altitude_yaw_controller(
 
     Parameters
     ----------
-    params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
     gains : VehicleGains, optional
     name : str, optional
 
@@ -139,7 +141,7 @@ def altitude_yaw_controller(
         Static block, inputs ``z_des, psi_des, z, zdot, psi, psidot, phi,
         theta``, outputs ``u1`` [N] and ``u4`` [rad/s^2].
     """
-    params = check_params(params, QuadrotorParams, "params")
+    vehicle = check_params(vehicle, QuadrotorParams, "vehicle")
     gains = check_params(gains, VehicleGains, "gains")
     return casadi_nlsys(
         None,
@@ -147,7 +149,7 @@ def altitude_yaw_controller(
         inputs=["z_des", "psi_des", "z", "zdot", "psi", "psidot", "phi", "theta"],
         outputs=["u1", "u4"],
         name=name,
-        params=_values(params, gains, ALTITUDE_YAW_PARAMS),
+        params=_values(vehicle, gains, ALTITUDE_YAW_PARAMS),
     )
 
 
@@ -204,8 +206,9 @@ def _position_function() -> ca.Function:
     return make_function("position_controller", law, 0, 6, params=POSITION_PARAMS)
 
 
+@renamed_keywords(params="vehicle")
 def position_controller(
-    params: QuadrotorParams | None = None,
+    vehicle: QuadrotorParams | None = None,
     gains: VehicleGains | None = None,
     name: str = "position_controller",
 ) -> ct.NonlinearIOSystem:
@@ -213,7 +216,7 @@ def position_controller(
 
     Parameters
     ----------
-    params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Table 5.2 by default (the tilt limits).
     gains : VehicleGains, optional
         Table 5.2 by default.
@@ -227,7 +230,7 @@ def position_controller(
         ``theta_des`` in [-theta_max, theta_max] and ``phi_des`` in
         [-phi_max, phi_max] [rad].
     """
-    params = check_params(params, QuadrotorParams, "params")
+    vehicle = check_params(vehicle, QuadrotorParams, "vehicle")
     gains = check_params(gains, VehicleGains, "gains")
     return casadi_nlsys(
         None,
@@ -235,7 +238,7 @@ def position_controller(
         inputs=["x_des", "y_des", "x", "y", "xdot", "ydot"],
         outputs=["theta_des", "phi_des"],
         name=name,
-        params=_values(params, gains, POSITION_PARAMS),
+        params=_values(vehicle, gains, POSITION_PARAMS),
     )
 
 
@@ -300,8 +303,9 @@ def _vehicle_block(params: QuadrotorParams | None = None, gains: VehicleGains | 
     return dataclasses.replace(template, param_default=default)
 
 
+@renamed_keywords(params="vehicle")
 def closed_loop_vehicle(
-    params: QuadrotorParams | None = None,
+    vehicle: QuadrotorParams | None = None,
     gains: VehicleGains | None = None,
     name: str = "vehicle",
     disturbances=(),
@@ -311,7 +315,7 @@ def closed_loop_vehicle(
 
     Parameters
     ----------
-    params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Physical constants; Table 5.2 by default.
     gains : VehicleGains, optional
         Controller gains; Table 5.2 by default.
@@ -370,18 +374,19 @@ def closed_loop_vehicle(
     """
     if not isinstance(name, str):
         raise TypeError(f"name must be a str, got {type(name).__name__} {name!r}")
-    return vehicle_stamper(params, gains, disturbances, insert)(name)
+    return vehicle_stamper(vehicle, gains, disturbances, insert)(name)
 
 
-def vehicle_stamper(params=None, gains=None, disturbances=(), insert=None):
-    """``name -> closed_loop_vehicle(params, gains, name, disturbances, insert)``, checked once.
+@renamed_keywords(params="vehicle")
+def vehicle_stamper(vehicle=None, gains=None, disturbances=(), insert=None):
+    """``name -> closed_loop_vehicle(vehicle, gains, name, disturbances, insert)``, checked once.
 
     A fleet of n vehicles checks the parameters and finds the wired prototype once,
     then stamps each vehicle from it (:func:`formation_blocks.formation_diagram`).
 
     Parameters
     ----------
-    params, gains, disturbances, insert : optional
+    vehicle, gains, disturbances, insert : optional
         As for :func:`closed_loop_vehicle`.
 
     Returns
@@ -389,15 +394,15 @@ def vehicle_stamper(params=None, gains=None, disturbances=(), insert=None):
     callable
         ``stamp(name)``, the vehicle called ``name``: a new system each call.
     """
-    params = check_params(params, QuadrotorParams, "params")
+    vehicle = check_params(vehicle, QuadrotorParams, "vehicle")
     gains = check_params(gains, VehicleGains, "gains")
     disturbances = _check_disturbances(disturbances)
     if insert:  # wired per vehicle (the blocks are the caller's); checked now, once
         insert = dict(insert)
-        _wire_vehicle(params, gains, "vehicle", disturbances, insert)
-        return functools.partial(_wire_vehicle, params, gains, disturbances=disturbances,
+        _wire_vehicle(vehicle, gains, "vehicle", disturbances, insert)
+        return functools.partial(_wire_vehicle, vehicle, gains, disturbances=disturbances,
                                  insert=insert)  # fmt: skip
-    proto = _vehicle_prototype(params, gains, disturbances)
+    proto = _vehicle_prototype(vehicle, gains, disturbances)
     return functools.partial(_stamp, proto)
 
 

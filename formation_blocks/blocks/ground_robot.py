@@ -55,6 +55,7 @@ import numpy as np
 
 from formation_blocks.core.block import casadi_nlsys, make_function
 from formation_blocks.core.params import _RULES, _check_rules, _each, check_params, param_values
+from formation_blocks.core.renames import renamed_keywords
 
 __all__ = [
     "GroundRobotParams",
@@ -135,14 +136,15 @@ def _plant_functions():
     return update, output
 
 
+@renamed_keywords(params="vehicle")
 def ground_robot(
-    params: GroundRobotParams | None = None, name: str = "ground_robot"
+    vehicle: GroundRobotParams | None = None, name: str = "ground_robot"
 ) -> ct.NonlinearIOSystem:
     """The unicycle kinematics of the robot's point P, (U1), as an I/O system.
 
     Parameters
     ----------
-    params : GroundRobotParams, optional
+    vehicle : GroundRobotParams, optional
         The robot's constants (``l_ahead`` is read here); defaults by default.
     name : str, optional
         System name.
@@ -159,7 +161,7 @@ def ground_robot(
     >>> fb.ground_robot().state_labels
     ['x', 'y', 'z', 'theta']
     """
-    params = check_params(params, GroundRobotParams, "params")
+    vehicle = check_params(vehicle, GroundRobotParams, "vehicle")
     update, output = _plant_functions()
     return casadi_nlsys(
         update,
@@ -168,7 +170,7 @@ def ground_robot(
         outputs=GROUND_ROBOT_STATES,
         states=GROUND_ROBOT_STATES,
         name=name,
-        params=param_values(params, _PLANT_PARAMS),
+        params=param_values(vehicle, _PLANT_PARAMS),
     )
 
 
@@ -185,14 +187,15 @@ def _controller_function():
     return make_function("ground_robot_controller", law, 0, 7, params=_CONTROLLER_PARAMS)
 
 
+@renamed_keywords(params="vehicle")
 def ground_robot_controller(
-    params: GroundRobotParams | None = None, name: str = "ground_robot_controller"
+    vehicle: GroundRobotParams | None = None, name: str = "ground_robot_controller"
 ) -> ct.NonlinearIOSystem:
     """Input/output linearisation of the point P with speed and turn-rate limits.
 
     Parameters
     ----------
-    params : GroundRobotParams, optional
+    vehicle : GroundRobotParams, optional
         Limits, offset and gain; defaults by default.
     name : str, optional
         System name.
@@ -204,25 +207,26 @@ def ground_robot_controller(
         (``z_des``, ``psi_des`` unused: see the module docstring), outputs
         ``v`` in [-v_max, v_max] and ``omega`` in [-omega_max, omega_max].
     """
-    params = check_params(params, GroundRobotParams, "params")
+    vehicle = check_params(vehicle, GroundRobotParams, "vehicle")
     return casadi_nlsys(
         None,
         _controller_function(),
         inputs=("x_des", "y_des", "z_des", "psi_des", "x", "y", "theta"),
         outputs=GROUND_ROBOT_INPUTS,
         name=name,
-        params=param_values(params, _CONTROLLER_PARAMS),
+        params=param_values(vehicle, _CONTROLLER_PARAMS),
     )
 
 
+@renamed_keywords(params="vehicle")
 def ground_robot_vehicle(
-    params: GroundRobotParams | None = None, name: str = "vehicle"
+    vehicle: GroundRobotParams | None = None, name: str = "vehicle"
 ) -> ct.InterconnectedSystem:
     """The closed-loop ground robot, with the interface of every formation vehicle.
 
     Parameters
     ----------
-    params : GroundRobotParams, optional
+    vehicle : GroundRobotParams, optional
         The robot's constants; defaults by default.
     name : str, optional
         System name (a formation names it ``vehicle<i>``).
@@ -241,9 +245,9 @@ def ground_robot_vehicle(
     """
     if not isinstance(name, str):
         raise TypeError(f"name must be a str, got {type(name).__name__} {name!r}")
-    params = check_params(params, GroundRobotParams, "params")
-    plant = ground_robot(params)
-    control = ground_robot_controller(params)
+    vehicle = check_params(vehicle, GroundRobotParams, "vehicle")
+    plant = ground_robot(vehicle)
+    control = ground_robot_controller(vehicle)
     connections = [[f"ground_robot.{s}", f"ground_robot_controller.{s}"]
                    for s in GROUND_ROBOT_INPUTS]  # fmt: skip
     connections += [[f"ground_robot_controller.{s}", f"ground_robot.{s}"]
@@ -260,7 +264,8 @@ def ground_robot_vehicle(
     )
 
 
-def ground_robot_limit_violation(params: GroundRobotParams, velocity, acceleration) -> dict:
+@renamed_keywords(params="vehicle")
+def ground_robot_limit_violation(vehicle: GroundRobotParams, velocity, acceleration) -> dict:
     """How far a reference leaves what the robot can follow, per sample.
 
     The robot's point can be kept on a reference whose horizontal speed is at
@@ -273,7 +278,7 @@ def ground_robot_limit_violation(params: GroundRobotParams, velocity, accelerati
 
     Parameters
     ----------
-    params : GroundRobotParams
+    vehicle : GroundRobotParams
         The robot's limits.
     velocity, acceleration : array_like, shape (3, N)
         The reference point's velocity [m/s] and acceleration [m/s^2], world frame.
@@ -284,15 +289,15 @@ def ground_robot_limit_violation(params: GroundRobotParams, velocity, accelerati
         ``speed`` (N,) [m/s]: the larger of |v_xy| - v_max and |v_z|, at least 0;
         ``turn_rate`` (N,) [rad/s]: |turn rate| - omega_max, at least 0.
     """
-    params = check_params(params, GroundRobotParams, "params")
+    vehicle = check_params(vehicle, GroundRobotParams, "vehicle")
     v = np.asarray(velocity, dtype=float)
     a = np.asarray(acceleration, dtype=float)
     speed = np.hypot(v[0], v[1])
-    over_speed = np.maximum(np.maximum(speed - params.v_max, np.abs(v[2])), 0.0)
-    moving = speed > params.l_ahead * params.omega_max
+    over_speed = np.maximum(np.maximum(speed - vehicle.v_max, np.abs(v[2])), 0.0)
+    moving = speed > vehicle.l_ahead * vehicle.omega_max
     turn = np.zeros_like(speed)
     turn[moving] = (v[0] * a[1] - v[1] * a[0])[moving] / speed[moving] ** 2
-    return {"speed": over_speed, "turn_rate": np.maximum(np.abs(turn) - params.omega_max, 0.0)}
+    return {"speed": over_speed, "turn_rate": np.maximum(np.abs(turn) - vehicle.omega_max, 0.0)}
 
 
 VEHICLE_TYPES = ("quadrotor", "ground_robot")

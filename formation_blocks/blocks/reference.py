@@ -103,6 +103,7 @@ from formation_blocks.blocks.reference_qp import (  # noqa: F401 - also importab
     slacked_constraints,
     solve_correction,
 )
+from formation_blocks.core.renames import renamed_keywords
 
 # --------------------------------------------------------------------------- block
 
@@ -171,9 +172,10 @@ def _controller_functions(
     return update, output
 
 
+@renamed_keywords(quad_params="vehicle", params="controller")
 def reference_controller(
-    quad_params: QuadrotorParams | None = None,
-    params: ReferenceControllerParams | None = None,
+    vehicle: QuadrotorParams | None = None,
+    controller: ReferenceControllerParams | None = None,
     correction: bool = True,
     limits_velocity: str = "point",
     solver: str = "daqp",
@@ -191,9 +193,9 @@ def reference_controller(
 
     Parameters
     ----------
-    quad_params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Physical limits; Table 5.2 by default.
-    params : ReferenceControllerParams, optional
+    controller : ReferenceControllerParams, optional
         Gains and QP weights; Table 5.3 by default.
     correction : bool, optional
         False: pure PD (c_a = 0); the required accelerations and the corridor
@@ -211,7 +213,7 @@ def reference_controller(
         a_pos, the largest a_neg, each at the point's velocity), and the block
         reads the limit constants of vehicle i as ``vehicle<i>.m`` ...
         (:func:`fleet_limit_names`) instead of ``m`` ...: the conservative
-        reading of the thesis's single corridor. None: ``quad_params`` for all.
+        reading of the thesis's single corridor. None: ``vehicle`` for all.
 
     Returns
     -------
@@ -236,7 +238,7 @@ def reference_controller(
     array([-7.5-6.614j, -7.5+6.614j])
     """
     _check_options(limits_velocity, solver)
-    quad_params, params = _check_params(quad_params, params)
+    vehicle, controller = _check_params(vehicle, controller)
     fleet = check_fleet(fleet)
     update, output = _controller_functions(limits_velocity, solver, bool(correction), len(fleet))
     return casadi_nlsys(
@@ -247,8 +249,8 @@ def reference_controller(
         states=REFERENCE_CONTROLLER_STATES,
         name=name,
         params=ParamValues(
-            _param_values(quad_params, params, ("kp", "kd"))
-            | fleet_param_values(fleet, quad_params, params)
+            _param_values(vehicle, controller, ("kp", "kd"))
+            | fleet_param_values(fleet, vehicle, controller)
         ),
     )
 
@@ -265,16 +267,17 @@ def check_fleet(fleet) -> tuple:
     return fleet
 
 
-def fleet_param_values(fleet: tuple, quad_params, params) -> dict:
+@renamed_keywords(quad_params="vehicle", params="controller")
+def fleet_param_values(fleet: tuple, vehicle, controller) -> dict:
     """The correction's params (:func:`correction_param_names`) of ``fleet`` (or the fleet's)."""
     if not fleet:
-        return _param_values(quad_params, params, CORRECTION_PARAMS)
+        return _param_values(vehicle, controller, CORRECTION_PARAMS)
     values = {
         f"vehicle{i}.{k}": float(getattr(q, k))
         for i, q in enumerate(fleet, start=1)
         for k in LIMIT_PARAMS
     }
-    return values | _param_values(quad_params, params, CORRECTION_PARAMS[len(LIMIT_PARAMS) :])
+    return values | _param_values(vehicle, controller, CORRECTION_PARAMS[len(LIMIT_PARAMS) :])
 
 
 # --------------------------------------------------------------------------- Figure 4.7 models
@@ -326,10 +329,11 @@ def reference_controller_structure(
     )
 
 
+@renamed_keywords(quad_params="vehicle", params="controller")
 def reference_controller_internals(
     name: str = "reference_controller_internals",
-    quad_params: QuadrotorParams | None = None,
-    params: ReferenceControllerParams | None = None,
+    vehicle: QuadrotorParams | None = None,
+    controller: ReferenceControllerParams | None = None,
     limits_velocity: str = "point",
     solver: str = "daqp",
 ) -> ct.InterconnectedSystem:
@@ -356,8 +360,8 @@ def reference_controller_internals(
     ----------
     name : str
         Name of the interconnection.
-    quad_params, params, limits_velocity, solver
-        As for :func:`formation_blocks.reference_controller` (``params`` is its
+    vehicle, controller, limits_velocity, solver
+        As for :func:`formation_blocks.reference_controller` (``controller`` is its
         :class:`ReferenceControllerParams`).
 
     Returns
@@ -367,8 +371,8 @@ def reference_controller_internals(
     from formation_blocks.blocks.trajectory import reference_trajectory
     from formation_blocks.blocks.vehicle import acceleration_limits
 
-    quad = check_params(quad_params, QuadrotorParams, "quad_params")
-    gains = check_params(params, ReferenceControllerParams, "params")
+    quad = check_params(vehicle, QuadrotorParams, "vehicle")
+    gains = check_params(controller, ReferenceControllerParams, "controller")
     vec = _labels
     trajectory = reference_trajectory()
     pd = ct.nlsys(
@@ -424,8 +428,8 @@ def reference_controller_internals(
                 u[0:6],
                 u[18:21],
                 u[21:24],
-                quad_params=quad,
-                params=gains,
+                vehicle=quad,
+                controller=gains,
                 **options,
             ).c_a
         ),  # (4.19)-(4.38); it evaluates the corridor itself from the same velocities

@@ -60,6 +60,7 @@ from formation_blocks.blocks.reference_kinematics import (
     _vector,
     acceleration_constraint_function,
 )
+from formation_blocks.core.renames import renamed_keywords
 
 # --------------------------------------------------------------------------- correction QP
 
@@ -78,14 +79,16 @@ def _check_options(limits_velocity: str, solver: str) -> None:
         )
 
 
-def _check_params(quad_params, params) -> tuple[QuadrotorParams, ReferenceControllerParams]:
-    quad_params = QuadrotorParams() if quad_params is None else quad_params
-    params = ReferenceControllerParams() if params is None else params
-    if not isinstance(quad_params, QuadrotorParams):
-        raise TypeError(f"quad_params must be a QuadrotorParams, got {type(quad_params).__name__}")
-    if not isinstance(params, ReferenceControllerParams):
-        raise TypeError(f"params must be a ReferenceControllerParams, got {type(params).__name__}")
-    return quad_params, params
+def _check_params(vehicle, controller) -> tuple[QuadrotorParams, ReferenceControllerParams]:
+    vehicle = QuadrotorParams() if vehicle is None else vehicle
+    controller = ReferenceControllerParams() if controller is None else controller
+    if not isinstance(vehicle, QuadrotorParams):
+        raise TypeError(f"vehicle must be a QuadrotorParams, got {type(vehicle).__name__}")
+    if not isinstance(controller, ReferenceControllerParams):
+        raise TypeError(
+            f"controller must be a ReferenceControllerParams, got {type(controller).__name__}"
+        )
+    return vehicle, controller
 
 
 @lru_cache(maxsize=64)
@@ -252,9 +255,10 @@ def _drop_qpoases_banner() -> None:
         sys.stdout = _WithoutBanner(sys.stdout)
 
 
+@renamed_keywords(quad_params="vehicle", params="controller")
 def correction_function(
-    quad_params: QuadrotorParams | None = None,
-    params: ReferenceControllerParams | None = None,
+    vehicle: QuadrotorParams | None = None,
+    controller: ReferenceControllerParams | None = None,
     limits_velocity: str = "point",
     solver: str = "daqp",
     correction: bool = True,
@@ -276,9 +280,9 @@ def correction_function(
 
     Parameters
     ----------
-    quad_params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Limits (3.61)-(3.66); Table 5.2 by default.
-    params : ReferenceControllerParams, optional
+    controller : ReferenceControllerParams, optional
         Weights h1..h6 and slack_weight; Table 5.3 by default.
     limits_velocity : {"point", "origin", "zero"}
         See :data:`LIMITS_VELOCITY_OPTIONS` (ERRATA C6).
@@ -292,8 +296,8 @@ def correction_function(
     casadi.Function
     """
     _check_options(limits_velocity, solver)
-    quad_params, params = _check_params(quad_params, params)
-    return _bound_correction(quad_params, params, limits_velocity, solver, bool(correction))
+    vehicle, controller = _check_params(vehicle, controller)
+    return _bound_correction(vehicle, controller, limits_velocity, solver, bool(correction))
 
 
 CORRECTION_PARAMS = LIMIT_PARAMS + ("h1", "h2", "h3", "h4", "h5", "h6", "slack_weight")
@@ -553,6 +557,7 @@ class CorrectionResult:
     """True when c = 0 violated the limits and the QP was solved."""
 
 
+@renamed_keywords(quad_params="vehicle", params="controller")
 def solve_correction(
     xi_c,
     dxi_c,
@@ -560,8 +565,8 @@ def solve_correction(
     d_max,
     d_min,
     *,
-    quad_params: QuadrotorParams | None = None,
-    params: ReferenceControllerParams | None = None,
+    vehicle: QuadrotorParams | None = None,
+    controller: ReferenceControllerParams | None = None,
     limits_velocity: str = "point",
     solver: str = "daqp",
 ) -> CorrectionResult:
@@ -578,7 +583,7 @@ def solve_correction(
         Requested acceleration, the PD output (4.16).
     d_max, d_min : array_like, shape (3,)
         Extreme offsets (4.9) in the world frame [m].
-    quad_params, params, limits_velocity, solver
+    vehicle, controller, limits_velocity, solver
         As for :func:`reference_controller`.
 
     Returns
@@ -592,7 +597,7 @@ def solve_correction(
     >>> res.active, round(float(res.c_a[2]), 3)
     (True, -3.2)
     """
-    fcn = correction_function(quad_params, params, limits_velocity, solver, True)
+    fcn = correction_function(vehicle, controller, limits_velocity, solver, True)
     out = fcn(
         _vector(xi_c, 6, "xi_c"),
         _vector(dxi_c, 6, "dxi_c"),

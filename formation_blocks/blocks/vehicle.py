@@ -28,6 +28,7 @@ import numpy as np
 
 from formation_blocks.blocks.params import QuadrotorParams, check_params, param_values
 from formation_blocks.core.block import casadi_nlsys, make_function
+from formation_blocks.core.renames import renamed_keywords
 
 __all__ = [
     "QUADROTOR_STATES",
@@ -161,14 +162,15 @@ def _quadrotor_functions(disturbances: tuple[str, ...] = ()):
     return update, output
 
 
+@renamed_keywords(params="vehicle")
 def quadrotor(
-    params: QuadrotorParams | None = None, name: str = "quadrotor", disturbances=()
+    vehicle: QuadrotorParams | None = None, name: str = "quadrotor", disturbances=()
 ) -> ct.NonlinearIOSystem:
     """The quadrotor model (3.29)-(3.34) as an I/O system.
 
     Parameters
     ----------
-    params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Physical constants; Table 5.2 by default.
     name : str, optional
         System name.
@@ -190,7 +192,7 @@ def quadrotor(
     >>> quad.input_labels
     ['u1', 'u2', 'u3', 'u4']
     """
-    params = check_params(params, QuadrotorParams, "params")
+    vehicle = check_params(vehicle, QuadrotorParams, "vehicle")
     disturbances = _check_disturbances(disturbances)
     update, output = _quadrotor_functions(disturbances)
     return casadi_nlsys(
@@ -200,7 +202,7 @@ def quadrotor(
         outputs=QUADROTOR_STATES,
         states=QUADROTOR_STATES,
         name=name,
-        params=param_values(params, QUADROTOR_PARAMS),
+        params=param_values(vehicle, QUADROTOR_PARAMS),
     )
 
 
@@ -228,12 +230,13 @@ def acceleration_limits_function(params: QuadrotorParams) -> ca.Function:
     return ca.Function("acceleration_limits", [v], [a_pos, a_neg], ["v"], ["a_pos", "a_neg"])
 
 
-def acceleration_limits(params: QuadrotorParams | None = None, velocity=(0.0, 0.0, 0.0)):
+@renamed_keywords(params="vehicle")
+def acceleration_limits(vehicle: QuadrotorParams | None = None, velocity=(0.0, 0.0, 0.0)):
     """Acceleration corridor of a quadrotor, (3.61)-(3.66).
 
     Parameters
     ----------
-    params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Physical constants; Table 5.2 by default.
     velocity : array_like, shape (3,) or (3, N)
         World-frame velocity [m/s]; zero gives the constant limits of Table 5.1.
@@ -244,20 +247,21 @@ def acceleration_limits(params: QuadrotorParams | None = None, velocity=(0.0, 0.
         Largest and smallest achievable acceleration per axis [m/s^2], same
         shape as ``velocity``.
     """
-    params = check_params(params, QuadrotorParams, "params")
+    vehicle = check_params(vehicle, QuadrotorParams, "vehicle")
     v = np.asarray(velocity, dtype=float)
-    f = acceleration_limits_function(params)
+    f = acceleration_limits_function(vehicle)
     flat = v.reshape(3, -1)
     a_pos, a_neg = f.map(flat.shape[1])(flat)
     return np.asarray(a_pos).reshape(v.shape), np.asarray(a_neg).reshape(v.shape)
 
 
-def terminal_velocities(params: QuadrotorParams | None = None) -> dict[str, float]:
+@renamed_keywords(params="vehicle")
+def terminal_velocities(vehicle: QuadrotorParams | None = None) -> dict[str, float]:
     """Speeds at which drag cancels the largest acceleration, from (3.61)-(3.64).
 
     Parameters
     ----------
-    params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Table 5.2 by default.
 
     Returns
@@ -266,12 +270,12 @@ def terminal_velocities(params: QuadrotorParams | None = None) -> dict[str, floa
         ``x``, ``y`` (full tilt), ``z_up`` (full thrust), ``z_down`` (no
         thrust), in m/s, all positive.
     """
-    params = check_params(params, QuadrotorParams, "params")
-    a_pos, a_neg = acceleration_limits(params)
-    k = (params.k_aer_x, params.k_aer_y, params.k_aer_z)
+    vehicle = check_params(vehicle, QuadrotorParams, "vehicle")
+    a_pos, a_neg = acceleration_limits(vehicle)
+    k = (vehicle.k_aer_x, vehicle.k_aer_y, vehicle.k_aer_z)
 
     def speed(accel, kk):
-        return float(np.sqrt(abs(accel) * params.m / kk)) if kk > 0 else float("inf")
+        return float(np.sqrt(abs(accel) * vehicle.m / kk)) if kk > 0 else float("inf")
 
     return {
         "x": speed(a_pos[0], k[0]),

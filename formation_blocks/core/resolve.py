@@ -167,7 +167,7 @@ def _build_argument(name: str) -> str:
         return "shape=..."
     if name.startswith("trajectory") or "scale" in name:
         return "trajectory=..."
-    return f"quad_params=QuadrotorParams({name}=value)"
+    return f"vehicle=QuadrotorParams({name}=value)"
 
 
 def _check_declared(system, block: SymbolicBlock, params: dict, cache: dict) -> None:

@@ -7,12 +7,14 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from formation_blocks.core.renames import renamed_keywords
 from formation_blocks.metrics.desired import formation_shape
 from formation_blocks.metrics.signals import signal
 
 
+@renamed_keywords(quad_params="vehicle")
 def vehicle_limit_violation(
-    response, quad_params=None, limits_velocity: str = "point", shape=None, fleet=None
+    response, vehicle=None, limits_velocity: str = "point", shape=None, fleet=None
 ) -> dict:
     """How far each *vehicle's* required acceleration leaves its own corridor [m/s^2].
 
@@ -28,14 +30,14 @@ def vehicle_limit_violation(
     ----------
     response : control.TimeResponseData
         A formation run with the signals ``xi_c``, ``dxi_c`` and ``ddxi_c``.
-    quad_params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Vehicle constants of the limits, for every vehicle; Table 5.2 when None.
     limits_velocity : {"point", "origin", "zero"}
         Velocity at which the limits are evaluated (ERRATA C6).
     shape : array_like (n, 3), optional
         The offsets r_rel,i; read from ``response`` when None.
     fleet : sequence of QuadrotorParams or GroundRobotParams, optional
-        Each vehicle's own constants (a mixed fleet); overrides ``quad_params``.
+        Each vehicle's own constants (a mixed fleet); overrides ``vehicle``.
         A ground robot is held to its own limits model instead
         (:func:`~formation_blocks.blocks.ground_robot.ground_robot_limit_violation`:
         the speed [m/s] and turn rate [rad/s] its point's reference asks for).
@@ -57,7 +59,7 @@ def vehicle_limit_violation(
 
     shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
     n = len(shape)
-    fleet = list(fleet) if fleet else [quad_params or QuadrotorParams()] * n
+    fleet = list(fleet) if fleet else [vehicle or QuadrotorParams()] * n
     if len(fleet) != n:
         raise ValueError(f"fleet has {len(fleet)} vehicles, the response {n}: one per vehicle")
     xi, dxi = signal(response, "xi_c", 6), signal(response, "dxi_c", 6)

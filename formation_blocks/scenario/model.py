@@ -465,8 +465,9 @@ class Scenario:
         Returns
         -------
         dict
-            ``n``, ``shape``, ``graph``, ``links``, ``correction``,
-            ``trajectory``, ``quad_params``, ``gains``, ``controller``,
+            ``n``, ``shape``, ``graph``, ``links``, ``correction`` (``[correction]
+            kind``, or False when ``enabled = false``), ``trajectory``,
+            ``vehicle``, ``gains``, ``controller``,
             ``kappa``, ``limits_velocity``, ``solver``, ``network``, and
             ``disturbances`` when the scenario has a ``[wind]`` table,
             ``faults`` when it has ``[[faults]]``.
@@ -476,16 +477,15 @@ class Scenario:
             "shape": self._shape,
             "graph": self._graph,
             "links": self.links.mode,
-            "correction": self.correction.enabled,
+            "correction": self.correction.enabled and self.correction.kind,
             "trajectory": self._trajectory,
-            "quad_params": self.vehicle,
+            "vehicle": self.vehicle,
             "gains": self.gains,
             "controller": self.controller,
             "kappa": self.links.kappa,
             "limits_velocity": self.correction.limits_velocity,
             "solver": self.correction.solver,
             "network": self.links.network,
-            "reference": self.correction.kind,
             **({"faults": self._faults} if self._faults else {}),
             **({"vehicle_params": self.vehicle_params()} if self.vehicle_params() else {}),
             **(
