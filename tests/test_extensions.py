@@ -26,9 +26,9 @@ TOY = textwrap.dedent(
     from formation_blocks.blocks.reference import reference_controller
 
 
-    def _build(quad_params, params, settings, limits_velocity, solver, shape, trajectory):
+    def _build(vehicle, controller, settings, limits_velocity, solver, shape, trajectory):
         block = reference_controller(
-            quad_params, params, correction=False, limits_velocity=limits_velocity, solver=solver
+            vehicle, controller, correction=False, limits_velocity=limits_velocity, solver=solver
         )
         return [block], None, []
 

@@ -219,8 +219,8 @@ def test_a_governor_without_fleet_keyword_is_refused_for_a_mixed_fleet():
     from formation_blocks.blocks.governors.registry import GOVERNOR_KINDS
     from formation_blocks.blocks.reference import reference_controller
 
-    def build(quad_params, params, settings, limits_velocity, solver, shape, trajectory):
-        return [reference_controller(quad_params, params)], None, []
+    def build(vehicle, controller, settings, limits_velocity, solver, shape, trajectory):
+        return [reference_controller(vehicle, controller)], None, []
 
     register_governor(GovernorKind("fleetless", build))
     try:

@@ -7,7 +7,7 @@ the current acceleration makes the turn feasible, the PD error winds up, and
 J_total (5.14) rewards the refusal. The governors here keep the block's
 signals (states ``xi_c, dxi_c``, inputs ``xi_r, dxi_r, ddxi_r, d_max, d_min``,
 the 43 outputs of :data:`~formation_blocks.blocks.reference.REFERENCE_CONTROLLER_OUTPUTS`),
-so :func:`formation_blocks.formation_diagram` swaps them with ``reference=``:
+so :func:`formation_blocks.formation_diagram` swaps them with ``correction=``:
 
 ``thesis``       the block of Figure 4.7 itself (default; numbers unchanged).
 ``anti_windup``  (4.16) with the position error bounded componentwise

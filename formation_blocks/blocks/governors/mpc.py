@@ -21,6 +21,7 @@ from formation_blocks.blocks.reference import (
 from formation_blocks.blocks.trajectory import REFERENCE_OUTPUTS, Trajectory, _resolve
 from formation_blocks.blocks.vehicle import acceleration_limits_function
 from formation_blocks.core.block import casadi_nlsys
+from formation_blocks.core.renames import renamed_keywords
 from formation_blocks.core.rotations import rotation_matrix
 
 __all__ = ["MPC_OUTPUTS", "mpc_governor"]
@@ -222,9 +223,10 @@ def _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet=())
     return step, output
 
 
+@renamed_keywords(quad_params="vehicle")
 def mpc_governor(
     trajectory=None,
-    quad_params: QuadrotorParams | None = None,
+    vehicle: QuadrotorParams | None = None,
     settings: GovernorSettings | None = None,
     limits_velocity: str = "point",
     name: str = "governor",
@@ -246,13 +248,13 @@ def mpc_governor(
     ----------
     trajectory : Trajectory or str, optional
         Commanded trajectory; (5.5)-(5.10) by default.
-    quad_params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
     settings : GovernorSettings, optional
     limits_velocity : {"point", "origin", "zero"}
     name : str
     fleet : sequence of QuadrotorParams, optional
         Each vehicle's constants: the plan keeps the weakest vehicle's corridor
-        (as the thesis QP does for a mixed fleet); ``quad_params``' by default.
+        (as the thesis QP does for a mixed fleet); ``vehicle``' by default.
         The plan's constants are fixed when it is built.
 
     Returns
@@ -261,14 +263,14 @@ def mpc_governor(
         Discrete time (``dt = settings.tick``); inputs ``d_max[0..2],
         d_min[0..2]``; outputs :data:`MPC_OUTPUTS`.
     """
-    quad_params, _ = _check_params(quad_params, None)
+    vehicle, _ = _check_params(vehicle, None)
     _check_options(limits_velocity, "daqp")
     settings = settings or GovernorSettings()
     trajectory = _resolve(trajectory)
     if not isinstance(trajectory, Trajectory):  # pragma: no cover - _resolve guarantees it
         raise TypeError("trajectory must be a Trajectory")
     fleet = tuple(q for q in (fleet or ()) if isinstance(q, QuadrotorParams))
-    step, output = _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet)
+    step, output = _mpc_functions(vehicle, settings, limits_velocity, trajectory, fleet)
     return casadi_nlsys(
         step,
         output,

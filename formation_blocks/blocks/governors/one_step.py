@@ -44,6 +44,7 @@ from formation_blocks.blocks.reference import (
 from formation_blocks.blocks.vehicle import LIMIT_PARAMS
 from formation_blocks.core.block import casadi_nlsys, param_namespace
 from formation_blocks.core.params import ParamValues
+from formation_blocks.core.renames import renamed_keywords
 from formation_blocks.core.rotations import rotation_matrix
 
 __all__ = ["governor_controller", "governor_correction_function"]
@@ -72,9 +73,10 @@ def _governor_param_values(names, fleet, quad_params, params, settings) -> Param
     return ParamValues({k: fleet_values[k] if k in fleet_values else others[k] for k in names})
 
 
+@renamed_keywords(quad_params="vehicle", params="controller")
 def governor_correction_function(
-    quad_params: QuadrotorParams | None = None,
-    params: ReferenceControllerParams | None = None,
+    vehicle: QuadrotorParams | None = None,
+    controller: ReferenceControllerParams | None = None,
     settings: GovernorSettings | None = None,
     limits_velocity: str = "point",
     solver: str = "daqp",
@@ -96,9 +98,9 @@ def governor_correction_function(
 
     Parameters
     ----------
-    quad_params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Vehicle constants for the limits (3.61)-(3.66); Table 5.2 when None.
-    params : ReferenceControllerParams, optional
+    controller : ReferenceControllerParams, optional
         PD gains (4.16) and QP weights (4.19); the thesis values when None.
     settings : GovernorSettings, optional
         The governors' own settings; the defaults when None.
@@ -117,11 +119,11 @@ def governor_correction_function(
         The QP as one function of the inputs listed above.
     """
     _check_options(limits_velocity, solver)
-    quad_params, params = _check_params(quad_params, params)
+    vehicle, controller = _check_params(vehicle, controller)
     settings = settings or GovernorSettings()
     key = None if shape is None else tuple(map(tuple, np.asarray(shape, dtype=float)))
     fcn = _correction(limits_velocity, solver, key, bool(regularize))
-    values = param_values((quad_params, params, settings), _correction_param_names(regularize))
+    values = param_values((vehicle, controller, settings), _correction_param_names(regularize))
     args = [ca.MX.sym(fcn.name_in(i), fcn.sparsity_in(i)) for i in range(8)]
     return ca.Function(
         "governor_correction", args, fcn(*args, ca.DM(list(values.values()))),
@@ -187,10 +189,11 @@ def _correction(limits_velocity, solver, shape, regularize, nfleet=0):
 # --------------------------------------------------------------------------- QP governors
 
 
+@renamed_keywords(quad_params="vehicle", params="controller")
 def governor_controller(
     kind: str,
-    quad_params: QuadrotorParams | None = None,
-    params: ReferenceControllerParams | None = None,
+    vehicle: QuadrotorParams | None = None,
+    controller: ReferenceControllerParams | None = None,
     settings: GovernorSettings | None = None,
     limits_velocity: str = "point",
     solver: str = "daqp",
@@ -210,9 +213,9 @@ def governor_controller(
     ----------
     kind : str
         ``anti_windup``, ``regularized`` or ``per_vehicle``, or several joined by ``+``.
-    quad_params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Vehicle constants for the limits (3.61)-(3.66); Table 5.2 when None.
-    params : ReferenceControllerParams, optional
+    controller : ReferenceControllerParams, optional
         PD gains (4.16) and QP weights (4.19); the thesis values when None.
     settings : GovernorSettings, optional
         The governors' own settings; the defaults when None.
@@ -250,7 +253,7 @@ def governor_controller(
     if "per_vehicle" in features and shape is None:
         raise ValueError("the per_vehicle governor needs the formation shape r_rel (n, 3)")
     _check_options(limits_velocity, solver)
-    quad_params, params = _check_params(quad_params, params)
+    vehicle, controller = _check_params(vehicle, controller)
     settings = settings or GovernorSettings()
     fleet = check_fleet(fleet)
     key = tuple(map(tuple, np.asarray(shape, dtype=float))) if "per_vehicle" in features else None
@@ -269,7 +272,7 @@ def governor_controller(
         outputs=REFERENCE_CONTROLLER_OUTPUTS,
         states=REFERENCE_CONTROLLER_STATES,
         name=name,
-        params=_governor_param_values(names, fleet, quad_params, params, settings),
+        params=_governor_param_values(names, fleet, vehicle, controller, settings),
     )
 
 

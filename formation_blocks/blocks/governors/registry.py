@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from formation_blocks.blocks.params import QuadrotorParams, ReferenceControllerParams
+from formation_blocks.core.renames import renamed_keywords
 
 if TYPE_CHECKING:
     from formation_blocks.blocks.governors.common import GovernorSettings
@@ -37,9 +38,9 @@ class GovernorKind:
     Attributes
     ----------
     name : str
-        The kind, as ``reference=`` and ``[correction] kind`` name it.
+        The kind, as ``correction=`` and ``[correction] kind`` name it.
     build : callable
-        ``build(quad_params, params, settings, limits_velocity, solver, shape,
+        ``build(vehicle, controller, settings, limits_velocity, solver, shape,
         trajectory) -> (blocks, governed_by, exports)``, and with the keyword
         ``fleet`` (each vehicle's QuadrotorParams) where the kind can keep a
         mixed fleet's limits: the python-control
@@ -138,10 +139,11 @@ class ReferenceStage:
         return conn
 
 
+@renamed_keywords(quad_params="vehicle", params="controller")
 def reference_stage(
     kind: str = "thesis",
-    quad_params: QuadrotorParams | None = None,
-    params: ReferenceControllerParams | None = None,
+    vehicle: QuadrotorParams | None = None,
+    controller: ReferenceControllerParams | None = None,
     correction: bool = True,
     limits_velocity: str = "point",
     solver: str = "daqp",
@@ -159,9 +161,9 @@ def reference_stage(
     ----------
     kind : str
         A registered kind (:data:`GOVERNOR_KINDS`).
-    quad_params : QuadrotorParams, optional
+    vehicle : QuadrotorParams, optional
         Vehicle constants for the limits (3.61)-(3.66); Table 5.2 when None.
-    params : ReferenceControllerParams, optional
+    controller : ReferenceControllerParams, optional
         PD gains (4.16) and QP weights (4.19); the thesis values when None.
     correction : bool
         False gives the pure PD (4.16) whatever ``kind`` is.
@@ -179,7 +181,7 @@ def reference_stage(
         Each vehicle's constants (a fleet whose vehicles differ): the QPs read
         every vehicle's limits, the bounding-box rows at the weakest vehicle's
         and the per-vehicle rows at each vehicle's own. The ``mpc`` plan keeps
-        ``quad_params`` (its inner QP holds each vehicle to its own limits).
+        ``vehicle`` (its inner QP holds each vehicle to its own limits).
 
     Returns
     -------
@@ -194,24 +196,24 @@ def reference_stage(
     known = GOVERNOR_KINDS.get(kind)
     if known is None:
         raise ValueError(
-            f"reference = {kind!r} is not a known reference controller: choose one of "
+            f"correction = {kind!r} is not a known reference controller: choose one of "
             + ", ".join(repr(k) for k in GOVERNOR_KINDS)
         )
     if not correction:  # the pure PD (4.16) whatever the kind
         return ReferenceStage(
-            "thesis", [_pure_pd(quad_params, params, limits_velocity, solver, fleet)]
+            "thesis", [_pure_pd(vehicle, controller, limits_velocity, solver, fleet)]
         )
     extra = {}
     if fleet:
         if "fleet" not in inspect.signature(known.build).parameters:
             raise ValueError(
-                f"reference = {kind!r} does not take each vehicle's limits (its build has no "
+                f"correction = {kind!r} does not take each vehicle's limits (its build has no "
                 "fleet= keyword), but the vehicles differ in a limit constant: give its build "
                 "a fleet argument, or pass fleet_limits=False to keep the fleet's corridor"
             )
         extra["fleet"] = fleet
     blocks, governed_by, exports = known.build(
-        quad_params, params, settings, limits_velocity, solver, shape, trajectory, **extra
+        vehicle, controller, settings, limits_velocity, solver, shape, trajectory, **extra
     )
     return ReferenceStage(known.name, list(blocks), governed_by, list(exports))
 
