@@ -9,6 +9,7 @@ import pytest
 
 import formation_blocks as fb
 from formation_blocks.blocks.governors import (
+    GOVERNOR_KINDS,
     GovernorSettings,
     governor_controller,
     governor_correction_function,
@@ -206,17 +207,54 @@ def test_a_name_no_block_reads_is_refused():
         fb.run_formation(diagram=diagram, params={"kpp": 30.0}, duration=1.0)
 
 
-def test_uncommanded_axes_after_a_climb_with_a_half_turn_in_yaw():
-    """An 8-vehicle circle (r 4 m), the climb and a 180 deg yaw, 20 s: alpha and beta are
-    never commanded. The thesis QP trades them for the limits and the frame tumbles; the
-    per-vehicle governor holds them, and every vehicle within its own limits."""
-    from formation_blocks.analysis.study_governors import manoeuvre
+def _small(label: str, case: str) -> dict:
+    """The cheapest cases that show a turn about an axis never commanded, to 14 s (4 s past
+    the command's end): 4 vehicles on a 4 m circle flying the climb with a 180 deg yaw, and
+    a 2 x 2 grid flying the thesis manoeuvre (its 90 deg turn about x)."""
+    from formation_blocks.analysis.study_governors import VARIANTS, circle_yaw
+    from formation_blocks.blocks.shapes import grid
 
-    runs = {k: fb.run_formation(correction=k, duration=20.0, warn=False, **manoeuvre("circle_yaw"))
-            for k in ("thesis", "per_vehicle")}  # fmt: skip
-    thesis, per_vehicle = runs["thesis"].metrics, runs["per_vehicle"].metrics
-    assert thesis["uncommanded_rotation_final"] > 1.0  # 2.61 rad
-    assert thesis["max_limit_violation"] > 10.0  # 221 m/s^2, while its box ...
-    assert per_vehicle["uncommanded_rotation_max"] <= 0.01
-    assert per_vehicle["max_limit_violation"] <= 1e-6
-    assert per_vehicle["shape_error_max"] < 0.1 < thesis["shape_error_max"]
+    kind, settings = VARIANTS.get(label, (label, None))
+    where = circle_yaw(4) if case == "circle" else {
+        "shape": grid(4), "graph": fb.CommunicationGraph.erdos_renyi_tree(4, rng=1)}  # fmt: skip
+    run = fb.run_formation(correction=kind, governor=settings, duration=14.0, warn=False, **where)
+    return run.metrics
+
+
+_HOLDERS = [k for k, kind in GOVERNOR_KINDS.items() if kind.holds_uncommanded]
+
+
+@pytest.mark.parametrize("label", _HOLDERS)
+def test_a_governor_that_claims_it_holds_the_uncommanded_axes(label):
+    from formation_blocks.analysis.study_governors import UNCOMMANDED_MAX, claims_stability
+
+    assert claims_stability(label)
+    for case in ("circle", "grid"):
+        m = _small(label, case)
+        assert m["uncommanded_rotation_max"] <= UNCOMMANDED_MAX, case  # 0 (to 1e-14) for each
+        assert m["max_limit_violation"] <= 1e-6, case  # rows at every vehicle: its own limits
+
+
+@pytest.mark.parametrize(
+    ("label", "case", "rad"),
+    [("thesis", "circle", 1.0), ("mpc_free", "circle", 0.1), ("anti_windup", "grid", 0.1),
+     ("regularized", "grid", 0.01)],
+)  # fmt: skip
+def test_the_governors_that_turn_about_uncommanded_axes(label, case, rad):
+    """Refuted, with their numbers: the thesis QP tumbles on the circle once the PD error has
+    wound up (2.87 rad, a vehicle 284 m/s^2 outside its limits); the MPC plan free to tilt
+    (hold_uncommanded=False) trades 0.85 rad for the limits of its two bounding-box corners;
+    on the grid the box-corner QPs tilt the frame to keep the corners, which are no
+    vehicles once it turns (anti_windup 0.65 rad, regularized 0.016 rad)."""
+    from formation_blocks.analysis.study_governors import claims_stability
+
+    assert not claims_stability(label)
+    m = _small(label, case)
+    assert m["uncommanded_rotation_max"] > rad
+    if label == "thesis":
+        assert m["uncommanded_rotation_final"] > 1.0 and m["max_limit_violation"] > 10.0
+
+
+def test_hold_uncommanded_is_a_flag():
+    with pytest.raises(ValueError, match=r"hold_uncommanded = 1: give True or False"):
+        GovernorSettings(hold_uncommanded=1)

@@ -26,9 +26,23 @@ def test_mpc_plans_at_the_weakest_vehicles_corridor():
     climb, run = _governed_climb({3: {"m": 0.5}})
     assert climb <= z_max  # the plan itself keeps vehicle 3's corridor
     assert run.metrics["max_limit_violation"] <= 1e-9
-    # the change path: the same fleet with vehicle 3 nominal plans the nominal climb
-    nominal, _ = _governed_climb({3: {"m": 0.45}})
-    assert nominal > 1.5 * z_max
+    # the plan's corridor is python-control params: a call-time vehicle3.m on a model built
+    # with fleet_limits=True flies as the model built with it, and the change path: the same
+    # model with vehicle 3 nominal plans the nominal climb
+    diagram = fb.formation_diagram(correction="mpc", fleet_limits=True,
+                                   extra_outputs=("governor.ddxi_r[2]",))  # fmt: skip
+    assert "vehicle3.m" in diagram.params and "vehicle3.m" not in diagram.info["fixed_params"]
+    called = {}
+    for m in (0.5, 0.45):
+        resp = fb.run_formation(diagram=diagram, params={"vehicle3.m": m}, duration=3.0,
+                                warn=False).response  # fmt: skip
+        called[m] = float(fb.signal(resp, "governor_ddxi_r[2]").max())
+    assert called[0.5] == pytest.approx(climb, abs=1e-9)  # 0.589 m/s^2
+    assert called[0.45] > 1.5 * z_max  # 1.61
+    nominal = fb.formation_diagram(correction="mpc")  # the fleet's corridor: vehicle3.m fixed
+    with pytest.raises(ValueError, match=r"\['vehicle3.m'\].*fleet_limits=True"):
+        fb.simulate(nominal, np.linspace(0.0, 0.1, 11), params={"vehicle3.m": 0.5},
+                    initial_state=nominal.info["initial_state"])  # fmt: skip
 
 
 def test_study_on_the_mixed_fleet(tmp_path):
@@ -69,8 +83,6 @@ def test_simulate_refuses_a_value_its_build_fixed():
     own = fb.formation_diagram(fleet_limits=True)  # the change path: now the corridor reads it
     resp = fb.simulate(own, T, initial_state=own.info["initial_state"], params={"vehicle3.m": 0.5})
     assert np.isfinite(resp.outputs).all()
-    with pytest.raises(ValueError, match=r"vehicle_params=\{3: \{'m': value\}\}"):
-        fb.run_formation(correction="mpc", params={"vehicle3.m": 0.5}, duration=1.0)
 
 
 def _frame_response(time, xi_c, dxi_c):

@@ -253,15 +253,17 @@ def test_a_structural_vehicle_field_is_not_a_batch_column():
 
 
 def test_runs_that_differ_in_a_fixed_value_get_models_of_their_own():
-    """A value the model does not take at call time splits the batch: mpc bakes the mass."""
+    """A value the model does not take at call time splits the batch: the mpc plan bakes
+    the trajectory it previews (its scale), and reads the mass as a param."""
     from formation_blocks.run import execute
 
     base = _base("thesis")
     base["correction"]["kind"] = "mpc"
-    light = build_scenario(base, {"vehicle.m": 0.45})
-    heavy = build_scenario(base, {"vehicle.m": 0.5})
+    light = build_scenario(base, {"trajectory.scale": 1.0})
+    heavy = build_scenario(base, {"trajectory.scale": 1.2})
     plans = [s.run_plan() for s in (light, heavy)]
-    assert "m" not in plans[0].params  # mpc's build reads the vehicle constants: not columns
+    assert "trajectory_scale" not in plans[0].params  # the plan previews it: not a column
+    assert "m" in plans[0].params  # the plan's corridor is a param
     assert plans[0].structure != plans[1].structure
     together = execute(plans, warn=False, models={})
     alone = [s.run(warn=False) for s in (light, heavy)]

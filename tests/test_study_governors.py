@@ -14,12 +14,18 @@ from formation_blocks.analysis import study_governors as study
 def test_study_on_the_thesis_run_writes_products_and_checks_the_goal(tmp_path):
     summary = study.run(tmp_path / "out", manoeuvres=("thesis_20s",), quiet=True)
     out = tmp_path / "out"
-    for name in ("summary.json", "summary.md", "pareto.png", "thesis_20s_reference.png"):
+    for name in (
+        "summary.json",
+        "summary.md",
+        "pareto.png",
+        "thesis_20s_reference.png",
+        "versus_none.png",
+    ):
         assert (out / name).stat().st_size > 1000, name
     saved = json.loads((out / "summary.json").read_text())
     assert {r["governor"] for r in saved["runs"]} == set(study.GOVERNOR_KINDS) | set(
         study.VARIANTS
-    )
+    ) | {study.BASELINE}
     assert all(r["window_s"] == [0.5, 20.0] for r in saved["runs"])  # command end + settling
     blind = next(r for r in saved["runs"] if r["governor"] == "mpc_no_preview")
     assert blind["J_ref"] > next(r for r in saved["runs"] if r["governor"] == "mpc")["J_ref"]
@@ -50,3 +56,37 @@ def test_wired_as_formation_blocks_study_governors(tmp_path, capsys):
     assert "governors" in capsys.readouterr().out
     assert main(["study", "governors", "--out", str(tmp_path), "--manoeuvres", "loop"]) == 2
     assert "unknown ['loop']" in capsys.readouterr().err
+
+
+def _row(governor, manoeuvre, J_cmd, shape, done, rotation, violation=0.0):
+    return {"governor": governor, "manoeuvre": manoeuvre, "J_cmd": J_cmd, "J_ref": 0.0,
+            "shape_error_max": shape, "shape_error_mean": shape / 2, "completion_time": done,
+            "uncommanded_rotation_max": rotation, "uncommanded_rotation_final": rotation / 2,
+            "max_limit_violation": violation}  # fmt: skip
+
+
+def test_the_verdicts_follow_the_numbers():
+    nan = float("nan")
+    rows = [
+        _row("none", "circle_yaw", 100.0, 4.0, 10.0, 0.0, violation=56.0),
+        _row("thesis", "circle_yaw", 180.0, 4.3, nan, 2.6),
+        _row("per_vehicle", "circle_yaw", 150.0, 0.07, nan, 0.0),
+        _row("mpc", "circle_yaw", 170.0, 0.06, 15.0, 0.02),
+    ]
+    held = study.stability(rows)
+    assert held["thesis"]["verdict"] == "refuted" and not held["thesis"]["claims"]
+    assert held["per_vehicle"]["verdict"] == "holds"
+    assert held["mpc"]["verdict"] == "refuted" and held["mpc"]["worst_rad"] == 0.02
+    assert held["mpc"]["claims"] and held["per_vehicle"]["claims"]
+    versus = study.against_no_correction(rows)
+    assert versus["lower_J_cmd"] == []
+    assert [g for _, g, _ in versus["lower_shape_error"]] == ["per_vehicle", "mpc"]
+    assert versus["cases"]["circle_yaw"]["governors"]["mpc"]["completion_delay_s"] == 5.0
+    answer = " ".join(study._answer(versus))
+    assert "No governor lowers J against the commanded frame" in answer
+    assert "mpc +5.00 s (15.00 s)" in answer
+    # the change path: a governor below no correction on J_cmd is named, with its ratio
+    rows[2]["J_cmd"] = 90.0
+    versus = study.against_no_correction(rows)
+    assert versus["lower_J_cmd"] == [["circle_yaw", "per_vehicle", 0.9]]
+    assert "per_vehicle on circle_yaw (x0.900)" in " ".join(study._answer(versus))

@@ -558,9 +558,8 @@ def test_identical_runs_of_a_chunk_run_once():
 
 def test_governor_runs_batch_their_gains_and_limits_and_equal_their_own_runs():
     """The governors declare kp, kd, the QP weights and the limits' vehicle constants as
-    params: runs of one governor differing in them share one compiled model, and each
-    equals its own Scenario.run. The mpc governor's plan reads the vehicle constants
-    when it is built, so a vehicle.theta_max axis splits its runs by value."""
+    params (the mpc plan's corridor too): runs of one governor differing in them share
+    one compiled model, and each equals its own Scenario.run."""
     from formation_blocks.engine.model import compile_stats
     from formation_blocks.sweeps import store as sweeps
     from formation_blocks.sweeps import worker
@@ -583,8 +582,8 @@ def test_governor_runs_batch_their_gains_and_limits_and_equal_their_own_runs():
     before = compile_stats()["models"]
     out = run_chunk(store.task(0, len(spec)))
     assert out["simulated"] == len(spec)
-    # anti_windup and per_vehicle: one model each; mpc: one per theta_max value
-    assert compile_stats()["models"] - before == 4
+    # one model per governor, whatever the values of the columns
+    assert compile_stats()["models"] - before == 3
     for i, text in enumerate(out["scenario"]):
         alone = Scenario.from_dict(tomllib.loads(text)).run(warn=False).metrics
         assert out["status"][i] == alone["status"]

@@ -74,6 +74,14 @@ class GovernorSettings:
     """MPC: the plan tracks the commanded trajectory ahead of time (True), or, without
     preview, the present command xi^r(t), dxi^r(t), ddxi^r(t) extrapolated at its
     present acceleration over the horizon (it does not know the coming segments)."""
+    hold_uncommanded: bool = True
+    """MPC: the plan moves no degree of freedom the command leaves alone. While the
+    plan starts at rest in DOF j (its position and rate 0), its acceleration of DOF j
+    is held at 0 on every interval whose start node has xi^r_j = dxi^r_j = ddxi^r_j = 0
+    (previewed; the present command without preview). With False the plan may trade
+    an uncommanded tilt for the limits of the two bounding-box corners it constrains,
+    which are not vehicles (a circle turning about z), and the inner controller then
+    follows the tilted plan."""
 
     def __post_init__(self) -> None:
         if self.solver not in QP_SOLVERS:
@@ -81,13 +89,18 @@ class GovernorSettings:
                 f"GovernorSettings.solver = {self.solver!r}: choose one of "
                 + ", ".join(QP_SOLVERS)
             )
-        if not isinstance(self.preview, bool):
-            raise ValueError(f"GovernorSettings.preview = {self.preview!r}: give True or False")
+        for flag in ("preview", "hold_uncommanded"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ValueError(
+                    f"GovernorSettings.{flag} = {getattr(self, flag)!r}: give True or False"
+                )
         _check_rules(self, names=_SETTINGS_NUMBERS)
 
 
 _SETTINGS_NUMBERS = tuple(
-    f.name for f in fields(GovernorSettings) if f.name not in ("solver", "preview")
+    f.name
+    for f in fields(GovernorSettings)
+    if f.name not in ("solver", "preview", "hold_uncommanded")
 )
 MAX_HORIZON = 200
 """Most intervals an MPC plan may have (8 by default): a bound before anything is built."""

@@ -10,17 +10,18 @@ import control as ct
 from formation_blocks.blocks.governors.common import _SOLVER_OPTIONS, GovernorSettings
 from formation_blocks.blocks.governors.one_step import governor_controller
 from formation_blocks.blocks.governors.registry import GovernorKind, register_governor
-from formation_blocks.blocks.params import (
-    QuadrotorParams,
-)
+from formation_blocks.blocks.params import QuadrotorParams, param_values
 from formation_blocks.blocks.reference import (
     _check_options,
     _check_params,
     acceleration_constraint_function,
+    check_fleet,
+    fleet_limits,
 )
 from formation_blocks.blocks.trajectory import REFERENCE_OUTPUTS, Trajectory, _resolve
-from formation_blocks.blocks.vehicle import acceleration_limits_function
+from formation_blocks.blocks.vehicle import LIMIT_PARAMS
 from formation_blocks.core.block import casadi_nlsys
+from formation_blocks.core.params import ParamValues
 from formation_blocks.core.renames import renamed_keywords
 from formation_blocks.core.rotations import rotation_matrix
 
@@ -41,39 +42,23 @@ def _mpc_state_labels(settings: GovernorSettings) -> list[str]:
     return labels + ["slack", "failures", "solves"]
 
 
-def _weakest_limits(fleet):
-    """``v -> (a_pos, a_neg)``: the weakest corridor of ``fleet``, componentwise.
-
-    The smallest a_pos and the largest a_neg of the vehicles' (3.65)-(3.66), the
-    conservative reading the thesis QP keeps for a mixed fleet
-    (:func:`~formation_blocks.blocks.reference.fleet_limits`); one vehicle's own
-    corridor for a fleet of one kind.
-    """
-    own = [acceleration_limits_function(q) for q in dict.fromkeys(fleet)]
-
-    def limits(v):
-        a_pos, a_neg = own[0](v)
-        for f in own[1:]:
-            hi, lo = f(v)
-            a_pos, a_neg = ca.fmin(a_pos, hi), ca.fmax(a_neg, lo)
-        return a_pos, a_neg
-
-    return limits
-
-
 @lru_cache(maxsize=16)
-def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet=()):
+def _mpc_plan_data(settings, limits_velocity, trajectory, nfleet=0):
     """The plan QP's data as one SX function of the state and the linearisation point.
 
-    ``(x0, v0, t1, plan, d_max, d_min) -> (H, q, A, lba, uba)`` in z = (plan, s).
+    ``(x0, v0, t1, plan, d_max, d_min, p) -> (H, q, A, lba, uba, lbx, ubx)`` in z =
+    (plan, s); ``p`` the limit constants (:data:`~formation_blocks.blocks.vehicle.LIMIT_PARAMS`,
+    the fleet's, or each of ``nfleet`` vehicles' in turn), symbolic.
     The plan is the acceleration on each interval; the frame moves as a double
     integrator between the nodes (exact); at both ends of every interval the
     required accelerations (4.10)-(4.11) of the two extreme points, rotated
     with the planned attitude, must stay ``margin`` inside the corridor
     (3.65)-(3.66) at their velocity (ERRATA C6), linearised about ``plan``
     (one real-time SQP iteration per solve, warm-started by the last plan).
-    With a ``fleet`` (each vehicle's QuadrotorParams) the corridor is its
-    weakest vehicle's (:func:`_weakest_limits`).
+    ``lbx``, ``ubx`` bound z: with ``settings.hold_uncommanded`` an acceleration
+    of a DOF the command leaves alone, while the plan is at rest in it, is 0.
+    With ``nfleet`` vehicles' constants the corridor is the weakest vehicle's,
+    componentwise (:func:`~formation_blocks.blocks.reference.fleet_limits`).
     """
     n, dt = int(settings.horizon), float(settings.interval)
     x0, v0, t1 = ca.SX.sym("x0", 6), ca.SX.sym("v0", 6), ca.SX.sym("t1")
@@ -83,7 +68,8 @@ def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet=())
     R0t = rotation_matrix(x0[3:6]).T
     lever = ca.fmax(ca.sumsqr(d_max), ca.sumsqr(d_min))  # (m/rad)^2: attitude error as distance
     constraint = acceleration_constraint_function()
-    limits = _weakest_limits(fleet or (quad_params,))
+    p = ca.SX.sym("p", len(LIMIT_PARAMS) * max(1, nfleet))
+    limits = fleet_limits(p, nfleet)[0]  # (3.61)-(3.66) read from p: the weakest vehicle's
     trajectory_fcn = trajectory.casadi_function()
 
     def nodes(u):
@@ -121,6 +107,8 @@ def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet=())
     cost = 0
     prev = None
     now = trajectory_fcn(t1)
+    at_rest = ca.logic_and(x0 == 0, v0 == 0)  # the plan starts still in DOF j
+    lbx, ubx = [], []
     for j in range(n + 1):
         if settings.preview:  # the commanded trajectory, ahead of time
             ref_xi, ref_v, ref_a = trajectory_fcn(t1 + j * dt)
@@ -128,6 +116,13 @@ def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet=())
             tau = j * dt
             ref_xi = now[0] + tau * now[1] + tau**2 / 2 * now[2]
             ref_v, ref_a = now[1] + tau * now[2], now[2]
+        if j < n:  # hold_uncommanded: no acceleration of a DOF the command leaves alone
+            idle = ca.logic_and(ca.fabs(ref_xi) + ca.fabs(ref_v) + ca.fabs(ref_a) == 0, at_rest)
+            free = ca.DM.inf(6) if not settings.hold_uncommanded else ca.if_else(
+                idle, ca.DM.zeros(6), ca.DM.inf(6)
+            )  # fmt: skip
+            lbx.append(-free)
+            ubx.append(free)
         ex, ev = xs[j] - ref_xi, vs[j] - ref_v
         cost += settings.weight_position * ca.sumsqr(
             ex[0:3]
@@ -142,12 +137,14 @@ def _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet=())
     cost = dt * cost + 0.5 * settings.slack_quadratic * s**2 + 1e4 * s
     H, q = ca.hessian(cost, z)
     q = ca.substitute(q, z, ca.DM.zeros(z.size1()))
+    lbx = ca.vertcat(*lbx, 0)  # the slack s >= 0
+    ubx = ca.vertcat(*ubx, ca.inf)
     return ca.Function(
         "mpc_plan_data",
-        [x0, v0, t1, plan_bar, d_max, d_min],
-        [ca.densify(H), q, ca.densify(A), lba, uba],
-        ["x0", "v0", "t1", "plan", "d_max", "d_min"],
-        ["H", "q", "A", "lba", "uba"],
+        [x0, v0, t1, plan_bar, d_max, d_min, p],
+        [ca.densify(H), q, ca.densify(A), lba, uba, lbx, ubx],
+        ["x0", "v0", "t1", "plan", "d_max", "d_min", "p"],
+        ["H", "q", "A", "lba", "uba", "lbx", "ubx"],
     )
 
 
@@ -164,11 +161,11 @@ def _accepted(A, z, uba):
 
 
 @lru_cache(maxsize=16)
-def _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet=()):
+def _mpc_functions(settings, limits_velocity, trajectory, nfleet=0):
     n = int(settings.horizon)
     nx = len(_mpc_state_labels(settings))
     T = float(settings.tick)
-    data = _mpc_plan_data(quad_params, settings, limits_velocity, trajectory, fleet)
+    data = _mpc_plan_data(settings, limits_velocity, trajectory, nfleet)
     nz = 6 * n + 1
     nrows = data.size1_out(2)
     qp = ca.conic(
@@ -178,6 +175,7 @@ def _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet=())
         dict(_SOLVER_OPTIONS[settings.solver], error_on_fail=False),
     )
     t, x, u = ca.MX.sym("t"), ca.MX.sym("x", nx), ca.MX.sym("u", 6)
+    p = ca.MX.sym("p", data.size1_in(6))
     xi_g, dxi_g, a_g, t_g, tick = x[0:6], x[6:12], x[12:18], x[18], x[19]
     plan = x[20 : 20 + 6 * n]
     slack, failures, solves = x[20 + 6 * n], x[21 + 6 * n], x[22 + 6 * n]
@@ -189,10 +187,10 @@ def _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet=())
     t1 = t_g + T
 
     def replan():
-        H, q, A, lba, uba = data(x1, v1, t1, plan, d_max, d_min)
+        H, q, A, lba, uba, lbx, ubx = data(x1, v1, t1, plan, d_max, d_min, p)
         sol = qp(h=H, g=q, a=A, lba=lba, uba=uba, x0=ca.vertcat(plan, slack),
-                 lbx=ca.vertcat(-ca.DM.inf(6 * n), 0), ubx=ca.DM.inf(nz))  # fmt: skip
-        zz = sol["x"]
+                 lbx=lbx, ubx=ubx)  # fmt: skip
+        zz = ca.fmin(ca.fmax(sol["x"], lbx), ubx)  # a held DOF exactly 0, not 1e-17
         ok = _accepted(A, zz, uba)
         new_plan = ca.if_else(ok, zz[0 : 6 * n], plan)  # failure: keep the previous plan
         return ca.vertcat(new_plan, ca.if_else(ok, zz[6 * n], slack), 1 - ok)
@@ -204,10 +202,10 @@ def _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet=())
     tick_next = ca.if_else(tick + 1 >= settings.replan_every - 0.5, 0, tick + 1)
     step = ca.Function(
         "mpc_governor_step",
-        [t, x, u],
+        [t, x, u, p],
         [ca.vertcat(x1, v1, a_next, t1, tick_next, new_plan, new_slack,
                     failures + failed, solves + ca.if_else(tick < 0.5, 1, 0))],
-        ["t", "x", "u"],
+        ["t", "x", "u", "p"],
         ["y"],
         # one call node when the engine expands its step to SX: the short-circuit
         # survives, so the QP is solved only every replan_every ticks
@@ -216,9 +214,11 @@ def _mpc_functions(quad_params, settings, limits_velocity, trajectory, fleet=())
     tau = ca.fmax(t - t_g, 0)
     output = ca.Function(
         "mpc_governor_output",
-        [t, x, u],
+        [t, x, u, p],
         [ca.vertcat(xi_g + tau * dxi_g + tau**2 / 2 * a_g, dxi_g + tau * a_g, a_g,
                     slack, failures, solves)],
+        ["t", "x", "u", "p"],
+        ["y"],
     )  # fmt: skip
     return step, output
 
@@ -238,7 +238,8 @@ def mpc_governor(
     ``interval`` s: track the commanded trajectory (previewed: it evaluates
     ``trajectory`` ahead of time; with ``settings.preview=False`` only the present
     command, extrapolated at its present acceleration) subject to the limits (3.61)-(3.66) at both
-    extreme points (4.10)-(4.11), linearised about the previous plan. Between
+    extreme points (4.10)-(4.11), linearised about the previous plan; with
+    ``settings.hold_uncommanded`` (default) it moves no axis the command leaves alone. Between
     solves it plays the plan's first acceleration; its outputs are the
     governed xi^r, dxi^r, ddxi^r, continuous and piecewise quadratic in time.
     A failed solve (NaN or rows violated by more than 1e-6) keeps the
@@ -255,7 +256,9 @@ def mpc_governor(
     fleet : sequence of QuadrotorParams, optional
         Each vehicle's constants: the plan keeps the weakest vehicle's corridor
         (as the thesis QP does for a mixed fleet); ``vehicle``' by default.
-        The plan's constants are fixed when it is built.
+        The block reads the limit constants as python-control ``params``: ``m``,
+        ``ft_max``, ... (the names of the inner controller, so one call-time value
+        moves both), or with a ``fleet`` each vehicle's ``vehicle<i>.m`` ...
 
     Returns
     -------
@@ -269,8 +272,13 @@ def mpc_governor(
     trajectory = _resolve(trajectory)
     if not isinstance(trajectory, Trajectory):  # pragma: no cover - _resolve guarantees it
         raise TypeError("trajectory must be a Trajectory")
-    fleet = tuple(q for q in (fleet or ()) if isinstance(q, QuadrotorParams))
-    step, output = _mpc_functions(vehicle, settings, limits_velocity, trajectory, fleet)
+    fleet = check_fleet(fleet)
+    step, output = _mpc_functions(settings, limits_velocity, trajectory, len(fleet))
+    if fleet:
+        values = {f"vehicle{i}.{k}": float(getattr(q, k))
+                  for i, q in enumerate(fleet, start=1) for k in LIMIT_PARAMS}  # fmt: skip
+    else:
+        values = dict(param_values((vehicle,), LIMIT_PARAMS))
     return casadi_nlsys(
         step,
         output,
@@ -279,6 +287,7 @@ def mpc_governor(
         states=_mpc_state_labels(settings),
         name=name,
         dt=settings.tick,
+        params=ParamValues(values),
     )
 
 
@@ -298,5 +307,6 @@ def _build(quad_params, params, settings, limits_velocity, solver, shape, trajec
     return [governor, inner], "governor", exports
 
 
-register_governor(GovernorKind("mpc", _build, frozenset({"shape", "trajectory", "vehicle"}),
-    marker="v", description="a receding-horizon plan with preview of the trajectory"))  # fmt: skip
+register_governor(GovernorKind("mpc", _build, frozenset({"shape", "trajectory"}),
+    marker="v", description="a receding-horizon plan with preview of the trajectory",
+    holds_uncommanded=True))  # fmt: skip

@@ -324,9 +324,12 @@ def _one_step(features: str):
 
 
 _READS = frozenset({"shape", "trajectory"})
+# anti_windup and regularized constrain the bounding-box corners, which are no vehicles
+# once a grid turns: the QP then tilts the frame about axes never commanded to keep them
 register_governor(GovernorKind("anti_windup", _one_step("anti_windup"), _READS, marker="s",
     description="(4.16) with the position error bounded: nothing winds up"))  # fmt: skip
 register_governor(GovernorKind("regularized", _one_step("regularized"), _READS, marker="D",
     description="a strictly convex QP, heavier on uncommanded degrees of freedom"))  # fmt: skip
 register_governor(GovernorKind("per_vehicle", _one_step("per_vehicle+regularized"), _READS,
-    marker="^", description="exact rows for every vehicle's own limits"))  # fmt: skip
+    marker="^", description="exact rows for every vehicle's own limits",
+    holds_uncommanded=True))  # fmt: skip

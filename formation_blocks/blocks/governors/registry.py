@@ -55,6 +55,11 @@ class GovernorKind:
         The matplotlib marker the studies draw it with.
     description : str
         One line for the documentation.
+    holds_uncommanded : bool
+        Whether the kind claims to keep the frame still about the axes the command
+        never turns (uncommanded rotation at most 0.01 rad, during the command and
+        after it ends) with its default settings; ``formation-blocks study
+        governors`` and the tests check the claim on every kind that makes it.
     """
 
     name: str
@@ -62,6 +67,7 @@ class GovernorKind:
     reads: frozenset = frozenset()
     marker: str = "o"
     description: str = ""
+    holds_uncommanded: bool = False
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
@@ -180,8 +186,8 @@ def reference_stage(
     fleet : sequence of QuadrotorParams, optional
         Each vehicle's constants (a fleet whose vehicles differ): the QPs read
         every vehicle's limits, the bounding-box rows at the weakest vehicle's
-        and the per-vehicle rows at each vehicle's own. The ``mpc`` plan keeps
-        ``vehicle`` (its inner QP holds each vehicle to its own limits).
+        and the per-vehicle rows at each vehicle's own; the ``mpc`` plan keeps
+        the weakest vehicle's corridor (its inner QP each vehicle's own).
 
     Returns
     -------
