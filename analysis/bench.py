@@ -291,12 +291,80 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     return out
 
 
-KEY_GROUPS = ("engine", "error_check", "ct_parity", "run_cost", "all")
+KEY_GROUPS = ("engine", "error_check", "ct_parity", "run_cost", "swarm_large", "all")
 """``--keys``: ``engine`` measures only the engine keys (thesis, floor, swarm,
 targets); ``error_check`` only the error check's cost; ``ct_parity`` only fb against
 python-control on the peer systems; ``run_cost`` only one ``run_formation`` against its
-integration alone (:mod:`formation_blocks.analysis.bench_run`); ``all`` (default) every
-item."""
+integration alone (:mod:`formation_blocks.analysis.bench_run`); ``swarm_large`` only the
+swarm points of :data:`LARGE_SIZES` (each in its own process, beside the C floors; not
+part of ``all``); ``all`` (default) every other item."""
+
+LARGE_SIZES = (10_000, 100_000)
+"""Swarm sizes of the key ``swarm_large`` (``--large-sizes``)."""
+
+
+def large_swarm_benchmark(sizes=LARGE_SIZES, dt: float | None = None) -> dict:
+    """The swarm points of ``sizes``, each in its own process, beside the C floors.
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Numbers of vehicles.
+    dt : float, optional
+        The engine step.
+
+    Returns
+    -------
+    dict
+        ``swarm`` (one :func:`swarm_point` per size, or its error), ``exponents``
+        (simulate CPU between successive sizes) and the load average before each.
+    """
+    from . import cfloor
+
+    points, loads = [], []
+    with tempfile.TemporaryDirectory(prefix="formation_floor_") as floor_dir:
+        try:
+            exe = cfloor.build(floor_dir)["exe"]
+            try:
+                cfloor.build(floor_dir, "simd")
+            except cfloor.FloorUnavailable:
+                pass
+        except cfloor.FloorUnavailable:
+            exe = None
+        for n in sizes:
+            loads.append(os.getloadavg()[0] if hasattr(os, "getloadavg") else None)
+            points.append(_swarm(n, dt, exe))
+    good = [p for p in points if "error" not in p]
+    exponents = {
+        f"{a['n']}->{b['n']}": float(
+            np.log(b["simulate_cpu_s"] / a["simulate_cpu_s"]) / np.log(b["n"] / a["n"])
+        )
+        for a, b in zip(good, good[1:], strict=False)
+    }
+    return {"swarm": points, "exponents": exponents, "load_average_before": loads}
+
+
+def format_large_swarm(result: dict) -> str:
+    """The ``swarm_large`` key as markdown."""
+    lines = [
+        "| n | load before | setup CPU [s] | simulate CPU [s] | floor CPU [s] | simulate / floor "
+        "| peak RSS [MiB] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for p, load in zip(result["swarm"], result["load_average_before"], strict=True):
+        where = f"{load:.2f}" if load is not None else "-"
+        if "error" in p:
+            lines.append(f"| {p['n']} | {where} | failed: {p['error']} | | | | |")
+            continue
+        floor = f"{p['floor_cpu_s']:.3f}" if "floor_cpu_s" in p else "-"
+        ratio = f"{p['simulate_over_floor']:.2f}" if "simulate_over_floor" in p else "-"
+        lines.append(
+            f"| {p['n']} | {where} | {p['setup_cpu_s']:.2f} | {p['simulate_cpu_s']:.3f} | "
+            f"{floor} | {ratio} | {p['peak_rss_mib']:.0f} |"
+        )
+    for span, value in result["exponents"].items():
+        lines.append(f"\nsimulate exponent n = {span}: {value:.3f}")
+    return "\n".join(lines)
 
 
 def run(
@@ -306,6 +374,7 @@ def run(
     dt: float | None = None,
     sweep_runs: tuple[int, int] = (SWEEP_RUNS, SWEEP_RSS_RUNS),
     keys: str = "all",
+    large_sizes=LARGE_SIZES,
 ) -> dict:
     """All items (or only the engine keys); writes ``bench.json`` and ``bench.md``.
 
@@ -321,7 +390,7 @@ def run(
     if keys not in KEY_GROUPS:
         raise InputError(f"keys = {keys!r}: choose one of {', '.join(KEY_GROUPS)}")
     with atomic_output_dir(out_dir, products=("bench.json", "bench.md")) as tmp:
-        if keys in ("error_check", "ct_parity", "run_cost"):
+        if keys in ("error_check", "ct_parity", "run_cost", "swarm_large"):
             result = {"machine": _machine(), "swarm": []}
             if keys == "error_check":
                 result["error_check"] = _error_points()
@@ -329,6 +398,10 @@ def run(
             elif keys == "run_cost":
                 result["run_cost"] = run_cost_benchmark()
                 text = format_run_cost(result["run_cost"])
+            elif keys == "swarm_large":
+                result["swarm_large"] = large_swarm_benchmark(large_sizes, dt)
+                result["swarm"] = result["swarm_large"]["swarm"]
+                text = format_large_swarm(result["swarm_large"])
             else:
                 result["ct_parity"] = ct_parity_benchmark()
                 text = format_ct_parity(result["ct_parity"])
@@ -478,6 +551,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "every item",
     )
     parser.add_argument(
+        "--large-sizes",
+        default=",".join(map(str, LARGE_SIZES)),
+        help="swarm sizes of --keys swarm_large, comma separated (each its own process)",
+    )
+    parser.add_argument(
         "--sweep-runs",
         type=int,
         default=SWEEP_RUNS,
@@ -505,6 +583,16 @@ def main(args: argparse.Namespace) -> int:
             f"--sizes: n = {max(sizes)} is more than the {MAX_VEHICLES} vehicles supported "
             f"(about {0.5 * max(sizes) / 1024:,.0f} GiB to build)"
         )
+    try:
+        large = tuple(
+            int(s) for s in str(getattr(args, "large_sizes", "")).split(",") if s.strip()
+        )
+    except ValueError:
+        raise InputError(
+            f"--large-sizes {args.large_sizes!r}: expected integers like 10000,100000"
+        ) from None
+    if not large or min(large) < 1:
+        raise InputError("--large-sizes: give at least one positive swarm size")
     if not (0 < args.ct_horizon <= 12):
         raise InputError("--ct-horizon must be in (0, 12] s")
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
@@ -516,6 +604,7 @@ def main(args: argparse.Namespace) -> int:
         dt=args.dt,
         sweep_runs=(args.sweep_runs, args.sweep_rss_runs),
         keys=getattr(args, "keys", "all"),
+        large_sizes=large,
     )
     failed = [p["n"] for p in result["swarm"] if "error" in p]
     if failed:
