@@ -179,3 +179,38 @@ def test_step_check_norm_bounds_the_thesis_eigenvalues():
         assert rho <= bound * (1 + 1e-12)
         assert bound * 0.01 <= RK4_STABLE_RADIUS
     assert model._cache.get("step_check_eigs", 0) == 0
+
+
+def test_a_large_jacobian_is_balanced_sparse_and_still_bounds_its_eigenvalues():
+    """Past DENSE_BALANCING states the scaling comes from sparse sweeps: 300 blocks
+    [[-100, 5e4], [-0.01, -2]] (eigenvalues -94.6 and -7.4, ||A||_inf dt = 500) are
+    proved stable at dt = 0.01 without an eigenvalue or a dense matrix, and the bound
+    holds. A block with an eigenvalue -298 (lambda dt outside RK4's region) is refused."""
+    import scipy.sparse as sps
+
+    from formation_blocks.engine import stability
+
+    blocks = (stability.DENSE_BALANCING + 100) // 2
+    n = 2 * blocks
+    for fast, refused in ((-100.0, False), (-300.0, True)):
+        parts = [np.array([[-100.0, 5e4], [-0.01, -2.0]]) for _ in range(blocks)]
+        parts[blocks // 2][0, 0] = fast
+        A = sps.block_diag(parts).toarray()
+        model = compile_model(ct.ss(A, np.zeros((n, 1)), np.zeros((1, n)), 0))
+        check = lambda m=model: m.check_step(  # noqa: E731
+            np.linspace(0, 0.1, 11), initial_state=np.ones(n), dt=0.01
+        )
+        if refused:
+            with pytest.raises(SimulationError, match=r"eigenvalue -298"):
+                check()
+            continue
+        check()
+        assert model._cache.get("step_check_eigs", 0) == 0  # the norm proved it
+        scale = model._cache["step_check_scale"]
+        J = model._cache["jac_x"](0.0, np.ones(n), np.zeros(1), model.param_vector())
+        colind, row = J.sparsity().get_ccs()
+        col = np.repeat(np.arange(n), np.diff(colind))
+        a = np.abs(np.asarray(J.nonzeros()))
+        bound = stability._balanced_norm(a, np.asarray(row), col, scale, n)
+        assert 94.6 <= bound <= stability.RK4_STABLE_RADIUS / 0.01  # >= rho, proves dt
+        assert stability._balanced_norm(a, np.asarray(row), col, np.ones(n), n) > 5e4

@@ -132,6 +132,73 @@ def _fastest_modes(J: ca.DM, n: int, k: int = 8):
         return np.linalg.eig(A.toarray())  # not converged: the dense answer, not a pass
 
 
+DENSE_BALANCING = 500
+"""Largest Jacobian balanced by LAPACK on its dense form; larger ones by sparse sweeps
+(:func:`_balancing`), with no n x n array (n = 100 vehicles: 1812 states, 26 MB dense)."""
+BALANCING_SWEEPS = 50
+"""Most sweeps of the sparse balancing (:func:`_balancing`); it stops when none moves."""
+
+
+def _jacobian_x(blk, nstates: int, ninputs: int, nparams: int) -> ca.Function:
+    """``(t, x, u, p) -> df/dx`` of a block's right-hand side, built once per structure.
+
+    An SX right-hand side (a compiled model's) is differentiated as SX: the sparse
+    Jacobian by CasADi's coloured sweeps over the scalar graph (n = 100 vehicles,
+    1812 states: 0.8 s, against 3.7 s through MX and an expansion); an MX one as MX,
+    expanded when it can be.
+    """
+    rhs = blk.update_p
+    if rhs.is_a("SXFunction"):
+        t, x = ca.SX.sym("t"), ca.SX.sym("x", nstates)
+        u, p = ca.SX.sym("u", ninputs), ca.SX.sym("p", nparams)
+        return ca.Function("jac_x", [t, x, u, p], [ca.jacobian(rhs(t, x, u, p), x)])
+    t, x = ca.MX.sym("t"), ca.MX.sym("x", nstates)
+    u, p = ca.MX.sym("u", ninputs), ca.MX.sym("p", nparams)
+    jac = ca.Function("jac_x", [t, x, u, p], [ca.jacobian(rhs(t, x, u, p), x)])
+    if blk.compiled:
+        try:
+            jac = jac.expand()
+        except RuntimeError:
+            pass
+    return jac
+
+
+def _balancing(J: ca.DM, a, row, col, n: int) -> np.ndarray:
+    """Diagonal scaling D (powers of 2) that balances the rows and columns of ``J``.
+
+    Small Jacobians: LAPACK's (``scipy.linalg.matrix_balance``) on the dense matrix.
+    Larger: sweeps of Osborne's iteration on the nonzeros ``a`` (|values| at ``row``,
+    ``col``), every state at once: d_i times the power of 2 nearest (r_i / c_i)^(1/4),
+    r_i and c_i the off-diagonal sums of row and column i of D^-1 |J| D (half
+    Osborne's sqrt: both ends of a coupling move, so a full step would overshoot),
+    keeping the D of the smallest ||D^-1 J D||_inf seen.
+    Any D > 0 gives a valid bound (:meth:`_StepCheck._within_stable_disc`); a better
+    balanced one only proves more.
+    """
+    if n <= DENSE_BALANCING:
+        import scipy.linalg
+
+        return scipy.linalg.matrix_balance(J.full(), permute=False, separate=True)[1][0]
+    off = row != col
+    scale = np.ones(n)
+    best, best_norm = scale, _balanced_norm(a, row, col, scale, n)
+    a_off, r_off, c_off = a[off], row[off], col[off]
+    for _ in range(BALANCING_SWEEPS):
+        scaled = a_off * scale[c_off] / scale[r_off]
+        r = np.bincount(r_off, scaled, minlength=n)
+        c = np.bincount(c_off, scaled, minlength=n)
+        live = (r > 0) & (c > 0)
+        step = np.ones(n)
+        step[live] = np.exp2(np.round(0.25 * np.log2(r[live] / c[live])))
+        if np.all(step == 1.0):
+            break
+        scale = scale * step
+        norm = _balanced_norm(a, row, col, scale, n)
+        if norm < best_norm:
+            best, best_norm = scale, norm
+    return best
+
+
 def _balanced_norm(a, row, col, scale, n: int) -> float:
     """||D^-1 A D||_inf of a sparse A given as |values| ``a`` at (``row``, ``col``), D = diag(scale)."""
     return float(np.bincount(row, a * scale[col] / scale[row], minlength=n).max())
@@ -257,6 +324,9 @@ class _StepCheck:
     def _state_jacobian(self) -> ca.Function | None:
         """``(t, x, u, p) -> df/dx`` for the step check, None for a model without one.
 
+        Built once per structure (the model's cache is its structure's,
+        :func:`~formation_blocks.engine.model.compile_model`): SX differentiation of
+        the SX right-hand side where the model has one (:func:`_jacobian_x`).
         Compiled C (:mod:`formation_blocks.engine.codegen.cstep`) once the model's step is: loaded
         from the cache while the step is, built when the step is built (thesis run,
         0.94 ms a check interpreted; it is once a run of a sweep).
@@ -267,15 +337,7 @@ class _StepCheck:
             blk = exact() if exact is not None else self.block
             if blk.update_p is None:
                 return None
-            t, x = ca.MX.sym("t"), ca.MX.sym("x", self.nstates)
-            u, p = ca.MX.sym("u", self.ninputs), ca.MX.sym("p", self.nparams)
-            jac = ca.Function("jac_x", [t, x, u, p], [ca.jacobian(blk.update_p(t, x, u, p), x)])
-            if blk.compiled:
-                try:
-                    jac = jac.expand()
-                except RuntimeError:
-                    pass
-            self._cache["jac_x"] = jac
+            self._cache["jac_x"] = jac = _jacobian_x(blk, self.nstates, self.ninputs, self.nparams)
         mode = self._cache.get("cstep", False)
         if not mode:
             return jac
@@ -295,10 +357,10 @@ class _StepCheck:
         """Whether every eigenvalue of ``J`` has |lambda dt| <= :data:`RK4_STABLE_RADIUS`.
 
         The spectral radius is at most ||D^-1 J D||_inf for any diagonal D > 0.
-        D is LAPACK's balancing (powers of 2, so the scaling is exact) of the first
-        Jacobian checked, kept for the model's later checks and computed again for
-        a Jacobian it does not prove (thesis: ||J||_inf dt = 9.3, balanced 1.8, the
-        fastest eigenvalue -1/dt). True proves the check passes; False proves
+        D is a balancing (powers of 2, so the scaling is exact; :func:`_balancing`) of
+        the first Jacobian checked, kept for the model's later checks and computed
+        again for a Jacobian it does not prove (thesis: ||J||_inf dt = 9.3, balanced
+        1.8, the fastest eigenvalue -1/dt). True proves the check passes; False proves
         nothing, and the eigenvalues decide (:meth:`_check_step`).
         """
         n = self.nstates
@@ -312,9 +374,7 @@ class _StepCheck:
         kept = self._cache.get("step_check_scale")
         if kept is not None and _balanced_norm(a, row, col, kept, n) <= limit:
             return True
-        import scipy.linalg
-
-        scale = scipy.linalg.matrix_balance(J.full(), permute=False, separate=True)[1][0]
+        scale = _balancing(J, a, row, col, n)
         if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
             return False  # a scaling that over- or underflowed proves nothing
         self._cache["step_check_scale"] = scale
