@@ -1,7 +1,7 @@
 """Allocations are bounded before they happen: a refusal in one line, never bad_alloc.
 
-Each case runs in a subprocess under ``ulimit -v`` (3 GiB of address space), as a
-user's command would: the clean refusal must come before any large allocation.
+The cases run in one subprocess under ``ulimit -v`` (3 GiB of address space), as a
+user's command would: each clean refusal must come before any large allocation.
 """
 
 from __future__ import annotations
@@ -19,23 +19,11 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_a_huge_run_is_refused_under_a_memory_limit(case, tmp_path):
-    run, says = CASES[case]
-    code = (
-        "import resource, sys\n"
-        "resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))\n"
-        "from formation_blocks.scenario import Scenario\n"
-        f"s = Scenario.from_dict({{'run': {run!r}}})\n"
-        "try:\n"
-        "    s.run()\n"
-        "except ValueError as err:\n"
-        "    print('REFUSED', err)\n"
-        "    sys.exit(3)\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 3, out.stderr[-2000:]
-    assert "REFUSED" in out.stdout and says in out.stdout
-    assert "bad_alloc" not in out.stderr and "MemoryError" not in out.stderr
+def test_a_huge_run_is_refused_under_a_memory_limit(case, limited):
+    _, says = CASES[case]
+    line = next(ln for ln in limited.stdout.splitlines() if ln.startswith(f"{case} | "))
+    assert line.startswith(f"{case} | REFUSED") and says in line, line
+    assert "bad_alloc" not in limited.stderr and "MemoryError" not in limited.stderr
 
 
 NETWORK_CASES = {
@@ -53,11 +41,25 @@ NETWORK_CASES = {
 rounds, a failure schedule of 6e9 outages per link."""
 
 
-def test_network_and_failure_bounds_refuse_before_building_under_a_memory_limit():
+@pytest.fixture(scope="module")
+def limited() -> subprocess.CompletedProcess:
+    """Every case of this module run in one subprocess under the limit, as a user's command.
+
+    A run case prints ``case | REFUSED message`` (or ``| RAN``); a network case
+    ``REFUSED key | message``.
+    """
     code = (
         "import resource, sys\n"
         "resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))\n"
         "from formation_blocks.scenario import Scenario, ScenarioError\n"
+        f"for case, (run, _) in {CASES!r}.items():\n"
+        "    s = Scenario.from_dict({'run': run})\n"
+        "    try:\n"
+        "        s.run()\n"
+        "    except ValueError as err:\n"
+        "        print(case, '| REFUSED', str(err).replace(chr(10), ' '))\n"
+        "    else:\n"
+        "        print(case, '| RAN')\n"
         f"for key, data in {NETWORK_CASES!r}.items():\n"
         "    try:\n"
         "        Scenario.from_dict(data).run()\n"
@@ -66,6 +68,11 @@ def test_network_and_failure_bounds_refuse_before_building_under_a_memory_limit(
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
+    return out
+
+
+def test_network_and_failure_bounds_refuse_before_building_under_a_memory_limit(limited):
+    out = limited
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("REFUSED")]
     assert [ln.split()[1] for ln in lines] == list(NETWORK_CASES), out.stdout
     for line in lines:

@@ -115,6 +115,7 @@ def test_summary_json_has_the_issue_keys(short_run):
     assert summary["duration"] == SHORT
 
 
+@pytest.mark.slow  # the 2-s thesis study of short_run, over 10 s
 def test_summary_lists_every_thesis_claim_with_its_number(short_run):
     _, summary, _ = short_run
     claims = summary["claims"]

@@ -59,6 +59,7 @@ def test_empty_out_is_an_error_for_a_sweep(tmp_path):
         run_sweep(None, "")
 
 
+@pytest.mark.slow  # two commands in fresh processes
 def test_bench_rejects_bad_step_and_unwritable_output_at_once(tmp_path):
     done = run_cli("bench", "--dt", "-1", "--out", str(tmp_path / "b"))
     assert done.returncode == cli.EXIT_USAGE
@@ -102,6 +103,7 @@ def test_diverged_simulation_is_one_line_with_time_and_state(tmp_path):
     assert not out.exists() and [p for p in tmp_path.iterdir() if "partial" in p.name] == []
 
 
+@pytest.mark.slow  # a simulate command in a fresh process, with its figures
 def test_user_text_is_not_mathtext(tmp_path):
     name = r"bad $\undefinedmacro{$ name"
     path = scenario(
@@ -276,9 +278,17 @@ def main(args):
 """
 
 
-@pytest.mark.parametrize("sig,status,word", [("SIGTERM", 143, "terminated"),
-                                             ("SIGINT", 130, "interrupted")])  # fmt: skip
-@pytest.mark.parametrize("wrap", [False, True])
+# each case is a thesis run in a fresh process: two of the four in the fast loop, between them
+# both signals and both ways the exception is lost
+@pytest.mark.parametrize(
+    ("wrap", "sig", "status", "word"),
+    [
+        (False, "SIGTERM", 143, "terminated"),
+        (True, "SIGINT", 130, "interrupted"),
+        pytest.param(False, "SIGINT", 130, "interrupted", marks=pytest.mark.slow),
+        pytest.param(True, "SIGTERM", 143, "terminated", marks=pytest.mark.slow),
+    ],
+)
 def test_a_signal_whose_exception_the_run_lost_still_ends_it(tmp_path, sig, status, word, wrap):
     """CasADi checks signals itself: a SIGTERM landing inside it reached the run as a
     RuntimeError a fallback caught (the run went on and exited 0, outputs written) or as

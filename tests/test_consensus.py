@@ -82,7 +82,15 @@ def _sampled_consensus_map(graph, period, kappa=KAPPA):
     )
 
 
-@pytest.mark.parametrize("period", [0.001, 0.01, 0.05])
+# the thesis's 10 ms in the fast loop; the two other periods are the same property
+@pytest.mark.parametrize(
+    "period",
+    [
+        pytest.param(0.001, marks=pytest.mark.slow),
+        0.01,
+        pytest.param(0.05, marks=pytest.mark.slow),
+    ],
+)
 def test_networked_consensus_is_stable_on_thesis_tree_and_random_trees(period):
     radii = []
     for graph in [THESIS_TREE, *_random_graphs(60, sizes=(2, 4, 6, 10, 20, 40))]:

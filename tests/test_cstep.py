@@ -195,6 +195,7 @@ def small(tmp_path_factory):
     return tmp, cache, states, interpreted
 
 
+@pytest.mark.slow  # fresh processes compiling the small model (the fixture)
 def test_small_model_agrees_and_the_cache_holds_its_private_libraries(small):
     tmp, cache, states, interpreted = small
     np.testing.assert_array_equal(states, interpreted)
@@ -207,6 +208,7 @@ def test_small_model_agrees_and_the_cache_holds_its_private_libraries(small):
     assert all(p.stat().st_mode & 0o077 == 0 for p in [cache, *cache.iterdir()])
 
 
+@pytest.mark.slow  # fresh processes compiling the small model (the fixture)
 def test_tampered_library_is_refused_and_rebuilt(small):
     tmp, cache, states, _ = small
     libs = [cache / f"{entry['name']}.so" for entry in _simd.cache_entries(cache)]
@@ -227,6 +229,7 @@ def test_tampered_library_is_refused_and_rebuilt(small):
     assert [e["verified"] for e in _simd.cache_entries(cache)] == [True, True]
 
 
+@pytest.mark.slow  # fresh processes compiling the small model (the fixture)
 def test_no_compiler_falls_back_and_says_what_it_did(small, tmp_path):
     _, _, states, _ = small
     empty = tmp_path / "bin"
@@ -240,6 +243,7 @@ def test_no_compiler_falls_back_and_says_what_it_did(small, tmp_path):
     assert not (tmp_path / "cache").exists()  # nothing was built
 
 
+@pytest.mark.slow  # fresh processes compiling the small model (the fixture)
 def test_a_broken_compiler_falls_back_with_its_reason(small, tmp_path):
     _, _, states, _ = small
     text, got = _child(tmp_path, tmp_path / "cache", "badcc", {"CC": "/nonexistent/gcc"})

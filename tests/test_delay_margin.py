@@ -81,9 +81,10 @@ def test_bad_arguments_are_named():
         lifted_map(fb.THESIS_TREE, T, -1)
 
 
-def test_largest_mode_of_a_swarm_from_the_sparse_matrix_agrees_with_the_dense_one():
+def test_largest_mode_of_a_swarm_from_the_sparse_matrix_agrees_with_the_dense_one(monkeypatch):
     from formation_blocks.network import delay_margin as dm
 
+    monkeypatch.setattr(dm, "_DENSE_MODES", 100)  # the sparse path from 101 vehicles on
     graph = fb.CommunicationGraph.erdos_renyi_tree(dm._DENSE_MODES + 100, rng=3)
     dense = float(np.max(np.abs(dm._modes(graph))))  # eigvalsh of the n x n matrix
     assert dm._largest_mode(graph) == pytest.approx(dense, rel=1e-9)  # ARPACK on the CSR

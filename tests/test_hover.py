@@ -69,7 +69,9 @@ def test_thesis_gains_leave_a_lightly_damped_pair(hover):
 
 @pytest.fixture(scope="module")
 def manoeuvres(hover):
-    return hover_study.limit_manoeuvres(hover)
+    # the same runs (ends and tolerances) as the study's; fewer output samples, since each is
+    # a Python call of the closed loop's dynamics
+    return hover_study.limit_manoeuvres(hover, samples=61)
 
 
 def test_table_5_1_measured(manoeuvres, quad_params):
@@ -104,7 +106,8 @@ def test_terminal_velocities_measured(manoeuvres, quad_params):
 
 
 def test_small_steps_agree_with_the_linearization(hover):
-    steps = hover_study.step_responses(hover, step=0.005, duration=3.0, dt=0.01)
+    # 2 s: past the rise of every axis (altitude 0.4 s, x and y 1.1 s; the rise times compared)
+    steps = hover_study.step_responses(hover, step=0.005, duration=2.0, dt=0.01)
     for name, comparison in steps.items():
         out = comparison.axis.output
         np.testing.assert_allclose(

@@ -168,28 +168,44 @@ def test_the_checker_sees_an_upward_import():
         GRAPH["formation_blocks.core.diagram"].discard("formation_blocks.blocks.vehicle")
 
 
-@pytest.mark.parametrize(
-    "old", ["vehicle_model", "_symbolic", "experiment", "diagram_view.drawing"]
-)
-def test_the_flat_layout_still_imports_with_a_warning(old):
-    import importlib
+FLAT = ("vehicle_model", "_symbolic", "experiment", "diagram_view.drawing")
+
+
+@pytest.fixture(scope="module")
+def fresh_imports() -> dict[str, str]:
+    """Old name -> the warning a fresh process gets importing it (one process for all)."""
     import subprocess
+    import sys
+
+    code = (
+        "import warnings, importlib, sys\n"
+        "warnings.simplefilter('error', DeprecationWarning)\n"
+        "import formation_blocks\n"
+        "before = set(sys.modules)\n"
+        f"for old in {FLAT!r}:\n"
+        "    for name in set(sys.modules) - before:\n"
+        "        del sys.modules[name]  # each import as if first\n"
+        "    try:\n"
+        "        importlib.import_module('formation_blocks.' + old)\n"
+        "    except DeprecationWarning as w:\n"
+        "        print(old, '|', w)\n"
+        "    else:\n"
+        "        print(old, '|')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return dict(line.split(" | ", 1) for line in out.stdout.splitlines() if " | " in line)
+
+
+@pytest.mark.parametrize("old", FLAT)
+def test_the_flat_layout_still_imports_with_a_warning(old, fresh_imports):
+    import importlib
     import sys
 
     from formation_blocks._compat import new_name
 
     new = new_name(f"formation_blocks.{old}")
-    code = (
-        "import warnings, importlib\n"
-        "warnings.simplefilter('error', DeprecationWarning)\n"
-        "import formation_blocks\n"
-        "try:\n"
-        f"    importlib.import_module('formation_blocks.{old}')\n"
-        "except DeprecationWarning as w:\n"
-        "    print(w)\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert new_name(f"formation_blocks.{old.split('.')[0]}") in out.stdout  # the first moved part
+    # the first moved part
+    assert new_name(f"formation_blocks.{old.split('.')[0]}") in fresh_imports[old]
     with pytest.warns(DeprecationWarning, match="is now formation_blocks"):
         sys.modules.pop(f"formation_blocks.{old}", None)
         module = importlib.import_module(f"formation_blocks.{old}")

@@ -21,22 +21,24 @@ def test_no_top_level_analysis_module_is_installed(tmp_path):
     assert _probe("import importlib.util as u; print(u.find_spec('analysis'))", tmp_path) == "None"
 
 
-def test_studies_install_under_the_package_namespace(tmp_path):
+@pytest.fixture(scope="module")
+def fresh_imports(tmp_path_factory) -> list[str]:
+    """One fresh interpreter outside the repository: the library, then the studies."""
     code = (
+        "import sys, formation_blocks as fb;"
+        "print(sorted(m for m in sys.modules if m.startswith('formation_blocks.analysis')));"
         "import formation_blocks.analysis.chapter5 as c, formation_blocks.analysis.cli as k;"
         "print(c.__name__, k.main.__module__)"
     )
-    assert _probe(code, tmp_path) == (
-        "formation_blocks.analysis.chapter5 formation_blocks.analysis.cli"
-    )
+    return _probe(code, tmp_path_factory.mktemp("probe")).splitlines()
 
 
-def test_library_modules_do_not_import_the_studies(tmp_path):
-    code = (
-        "import sys, formation_blocks as fb;"
-        "print(sorted(m for m in sys.modules if m.startswith('formation_blocks.analysis')))"
-    )
-    assert _probe(code, tmp_path) == "[]"
+def test_studies_install_under_the_package_namespace(fresh_imports):
+    assert fresh_imports[1] == "formation_blocks.analysis.chapter5 formation_blocks.analysis.cli"
+
+
+def test_library_modules_do_not_import_the_studies(fresh_imports):
+    assert fresh_imports[0] == "[]"
 
 
 @pytest.mark.slow

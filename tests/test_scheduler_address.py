@@ -58,7 +58,13 @@ def test_a_closed_port_fails_at_once_and_leaves_no_store(tmp_path):
     assert not (tmp_path / "out" / "results.zarr").exists()
 
 
-def test_a_web_server_is_not_taken_for_a_scheduler(tmp_path):
+def test_a_web_server_is_not_taken_for_a_scheduler(tmp_path, monkeypatch):
+    from formation_blocks.sweeps import runner
+
+    # a web server never speaks first: the check waits out its time-out (10 s by default)
+    monkeypatch.setattr(
+        runner, "check_scheduler_address", lambda a: check_scheduler_address(a, timeout=1.0)
+    )
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.BaseHTTPRequestHandler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()

@@ -450,6 +450,7 @@ print(json.dumps({"fell_back": got, "warnings": [str(w.message) for w in caught]
 """
 
 
+@pytest.mark.slow  # a fresh process as another user, compiling
 def test_read_only_cache_falls_back_with_one_warning(other_user):
     folder = Path(other_user.pw_dir) / "cache"
     folder.mkdir(mode=0o500)

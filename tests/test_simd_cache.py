@@ -191,6 +191,7 @@ def test_planted_library_in_own_folder_is_not_loaded_but_rebuilt(cache, tmp_path
     assert [e["verified"] for e in _simd.cache_entries(cache)] == [True]
 
 
+@pytest.mark.slow  # three fresh processes, one compiling
 def test_symbolic_links_are_never_followed(cache, tmp_path):
     cache.mkdir(parents=True, mode=0o700)
     name = expected_name(block())
@@ -219,6 +220,7 @@ def test_symbolic_links_are_never_followed(cache, tmp_path):
         assert f"owned by uid {OTHER_UID}" in done.stderr
 
 
+@pytest.mark.slow  # four fresh processes, each compiling
 def test_damaged_library_is_rebuilt(cache):
     assert run_child(cache).returncode == 0
     name = expected_name(block())

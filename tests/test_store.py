@@ -242,6 +242,9 @@ def _killed(out: Path, patch: str) -> None:
 KILL = "os.kill(os.getpid(), signal.SIGKILL)"
 
 
+# Each real SIGKILL is end to end: a sweep in a fresh process, killed, then the sweep again in
+# this one. One of them, a chunk half written, stays in the fast loop; the others are slow.
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "patch",
     [
@@ -272,7 +275,8 @@ def test_sigkill_during_creation_leaves_nothing_half_made(reference, tmp_path, p
             write_all(arrays, start, stop)
         store._write_all = half
         """,
-        f"""
+        pytest.param(
+            f"""
         append = manifest.append
         def record(store, entry):
             if entry["kind"] == "chunk" and entry["runs"][0] == 2:  # data written, unrecorded
@@ -280,6 +284,8 @@ def test_sigkill_during_creation_leaves_nothing_half_made(reference, tmp_path, p
             append(store, entry)
         manifest.append = record
         """,
+            marks=pytest.mark.slow,
+        ),
     ],
     ids=["half the arrays written", "before its record"],
 )
@@ -293,6 +299,7 @@ def test_sigkill_during_a_chunk_write_resumes_to_the_same_store(reference, tmp_p
     _same(out, reference)
 
 
+@pytest.mark.slow
 def test_sigkill_while_arrays_are_added_is_refused_and_repaired(reference, tmp_path):
     out = tmp_path / "out"
     _killed(out, f"""

@@ -375,6 +375,7 @@ print("ok")
     assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-2000:]
 
 
+@pytest.mark.slow  # a fresh process starting two local clusters
 def test_local_workers_keep_glibcs_malloc_thresholds():
     """Dask spawns workers with MALLOC_TRIM_THRESHOLD_=65536 (a fresh mapping and page
     faults for every array of a batch); a sweep's local cluster does not. A fresh process,

@@ -10,6 +10,7 @@ import pytest
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
+@pytest.mark.slow  # a fresh process and a formation run
 def test_qpoases_prints_no_licence_banner():
     """The banner would land in every notebook cell that picks solver="qpoases"."""
     code = (
