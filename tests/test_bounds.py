@@ -18,14 +18,6 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
-def test_a_huge_run_is_refused_under_a_memory_limit(case, limited):
-    _, says = CASES[case]
-    line = next(ln for ln in limited.stdout.splitlines() if ln.startswith(f"{case} | "))
-    assert line.startswith(f"{case} | REFUSED") and says in line, line
-    assert "bad_alloc" not in limited.stderr and "MemoryError" not in limited.stderr
-
-
 NETWORK_CASES = {
     "links.sample_period": {"links": {"mode": "networked", "sample_period": 1e-7}},
     "links.delay": {"links": {"mode": "networked", "delay": 10**9}},
@@ -41,9 +33,9 @@ NETWORK_CASES = {
 rounds, a failure schedule of 6e9 outages per link."""
 
 
-@pytest.fixture(scope="module")
-def limited() -> subprocess.CompletedProcess:
-    """Every case of this module run in one subprocess under the limit, as a user's command.
+def limited(folder, run) -> subprocess.CompletedProcess:
+    """Every case of this module run in one subprocess under the limit, as a user's command
+    (a background job, tests/background_jobs.py).
 
     A run case prints ``case | REFUSED message`` (or ``| RAN``); a network case
     ``REFUSED key | message``.
@@ -66,13 +58,24 @@ def limited() -> subprocess.CompletedProcess:
         "    except ScenarioError as err:\n"
         "        print('REFUSED', key, '|', err)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    out = run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     return out
 
 
-def test_network_and_failure_bounds_refuse_before_building_under_a_memory_limit(limited):
-    out = limited
+@pytest.mark.background(job=limited)
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_a_huge_run_is_refused_under_a_memory_limit(case, background):
+    limited = background
+    _, says = CASES[case]
+    line = next(ln for ln in limited.stdout.splitlines() if ln.startswith(f"{case} | "))
+    assert line.startswith(f"{case} | REFUSED") and says in line, line
+    assert "bad_alloc" not in limited.stderr and "MemoryError" not in limited.stderr
+
+
+@pytest.mark.background(job=limited)
+def test_network_and_failure_bounds_refuse_before_building_under_a_memory_limit(background):
+    out = background
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("REFUSED")]
     assert [ln.split()[1] for ln in lines] == list(NETWORK_CASES), out.stdout
     for line in lines:

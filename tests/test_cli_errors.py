@@ -1,7 +1,9 @@
 """The command line: one line per error, a status per kind, no traceback; signals.
 
 These run the real ``formation-blocks`` command in a subprocess, and the signal tests send
-real SIGINT/SIGTERM to a real ``formation-blocks thesis`` run.
+real SIGINT/SIGTERM to a real ``formation-blocks thesis`` run. A command that needs nothing
+from the test but its files runs as a background job (``tests/background_jobs.py``): on the
+machine's other core while the suite goes on.
 """
 
 from __future__ import annotations
@@ -35,20 +37,49 @@ def one_line(done: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
-def scenario(tmp_path: Path, **changes: str) -> Path:
+def scenario_text(**changes: str) -> str:
     text = (SCENARIO_DIR / "thesis.toml").read_text()
     for old, new in changes.items():
         text = text.replace(old, new)
+    return text
+
+
+def scenario(tmp_path: Path, **changes: str) -> Path:
     path = tmp_path / "case.toml"
-    path.write_text(text)
+    path.write_text(scenario_text(**changes))
     return path
 
 
-def test_empty_out_is_an_error(tmp_path):
-    done = run_cli("thesis", "--out", "", cwd=tmp_path)
+def process_job(*argv: str, files=None, env=None, timeout: float = 300):
+    """A background job: ``argv`` run in its fresh folder, after writing ``files`` there.
+
+    ``{folder}`` in an argument or an ``env`` value stands for that folder. The job returns the completed
+    process and the folder.
+    """
+
+    def job(folder: Path, run):
+        for name, text in (files or {}).items():
+            (folder / name).write_text(text)
+        args = [a.replace("{folder}", str(folder)) for a in argv]
+        extra = {k: v.replace("{folder}", str(folder)) for k, v in (env or {}).items()}
+        done = run(args, capture_output=True, text=True, timeout=timeout, cwd=folder,
+                   env={**os.environ, "MPLBACKEND": "Agg", **extra})  # fmt: skip
+        return done, folder
+
+    return job
+
+
+def cli_job(*args: str, files=None, timeout: float = 300):
+    """A background job: ``formation-blocks ARGS`` (see :func:`process_job`)."""
+    return process_job(*EXE, *args, files=files, timeout=timeout)
+
+
+@pytest.mark.background(job=cli_job("thesis", "--out", ""))
+def test_empty_out_is_an_error(background):
+    done, folder = background
     assert done.returncode == cli.EXIT_USAGE
     assert "output folder is empty" in one_line(done)
-    assert list(tmp_path.iterdir()) == []
+    assert list(folder.iterdir()) == []
 
 
 def test_empty_out_is_an_error_for_a_sweep(tmp_path):
@@ -59,15 +90,23 @@ def test_empty_out_is_an_error_for_a_sweep(tmp_path):
         run_sweep(None, "")
 
 
-@pytest.mark.slow  # two commands in fresh processes
-def test_bench_rejects_bad_step_and_unwritable_output_at_once(tmp_path):
-    done = run_cli("bench", "--dt", "-1", "--out", str(tmp_path / "b"))
+@pytest.mark.background(job=cli_job("bench", "--dt", "-1", "--out", "{folder}/b"))
+def test_bench_rejects_a_bad_step(background):
+    done, folder = background
     assert done.returncode == cli.EXIT_USAGE
     assert "--dt -1.0" in one_line(done)
-    done = run_cli("bench", "--sizes", "100000", "--out", str(tmp_path / "b"))
+    assert not (folder / "b").exists()
+
+
+@pytest.mark.background(job=cli_job("bench", "--sizes", "100000", "--out", "{folder}/b"))
+def test_bench_rejects_a_huge_size_at_once(background):
+    done, folder = background
     assert done.returncode == cli.EXIT_USAGE
     assert "n = 100000 is more than the 5000 vehicles" in one_line(done)
-    assert not (tmp_path / "b").exists()
+    assert not (folder / "b").exists()
+
+
+def test_bench_rejects_an_unwritable_output_before_measuring(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
     from formation_blocks.analysis import bench
@@ -89,12 +128,18 @@ def cli_input_error():
     return InputError
 
 
-def test_diverged_simulation_is_one_line_with_time_and_state(tmp_path):
-    path = scenario(
-        tmp_path, **{"kappa = 100.0": "kappa = 1.0e6", "duration = 12.0": "duration = 1.0"}
-    )
+DIVERGING = scenario_text(
+    **{"kappa = 100.0": "kappa = 1.0e6", "duration = 12.0": "duration = 1.0"}
+)
+
+
+@pytest.mark.background(
+    job=cli_job("simulate", "{folder}/case.toml", "--out", "{folder}/out",
+                files={"case.toml": DIVERGING})
+)  # fmt: skip
+def test_diverged_simulation_is_one_line_with_time_and_state(background):
+    done, tmp_path = background
     out = tmp_path / "out"
-    done = run_cli("simulate", str(path), "--out", str(out))
     assert done.returncode == cli.EXIT_SIMULATION != cli.EXIT_USAGE
     line = one_line(done)
     # kappa = 1e6 is refused before the first step (the step is past RK4's stability
@@ -103,14 +148,18 @@ def test_diverged_simulation_is_one_line_with_time_and_state(tmp_path):
     assert not out.exists() and [p for p in tmp_path.iterdir() if "partial" in p.name] == []
 
 
-@pytest.mark.slow  # a simulate command in a fresh process, with its figures
-def test_user_text_is_not_mathtext(tmp_path):
-    name = r"bad $\undefinedmacro{$ name"
-    path = scenario(
-        tmp_path, **{'name = "thesis"': f"name = '{name}'", "duration = 12.0": "duration = 1.0"}
-    )
-    out = tmp_path / "out"
-    done = run_cli("simulate", str(path), "--out", str(out), "--quiet")
+MATHTEXT_NAME = r"bad $\undefinedmacro{$ name"
+
+
+@pytest.mark.background(
+    job=cli_job("simulate", "{folder}/case.toml", "--out", "{folder}/out", "--quiet",
+                files={"case.toml": scenario_text(**{'name = "thesis"': f"name = '{MATHTEXT_NAME}'",
+                                                     "duration = 12.0": "duration = 1.0"})})
+)  # fmt: skip
+def test_user_text_is_not_mathtext(background):
+    name = MATHTEXT_NAME
+    done, folder = background
+    out = folder / "out"
     assert done.returncode == 0, done.stderr
     assert (out / "positions.png").stat().st_size > 10_000
     from matplotlib.figure import Figure
@@ -123,18 +172,25 @@ def test_user_text_is_not_mathtext(tmp_path):
     assert not title._preprocess_math(title.get_text())[1]  # drawn as plain text
 
 
-def test_deeply_nested_toml_is_one_line(tmp_path):
-    path = tmp_path / "deep.toml"
-    path.write_text("x = " + "[" * 50_000 + "]" * 50_000 + "\n")
-    done = run_cli("simulate", str(path), "--out", str(tmp_path / "o"))
+@pytest.mark.background(
+    job=cli_job("simulate", "{folder}/deep.toml", "--out", "{folder}/o",
+                files={"deep.toml": "x = " + "[" * 50_000 + "]" * 50_000 + "\n"})
+)  # fmt: skip
+def test_deeply_nested_toml_is_one_line(background):
+    done, _ = background
     assert done.returncode == cli.EXIT_USAGE
     assert "nested too deeply" in one_line(done)
 
 
-def test_huge_swarm_is_refused_up_front(tmp_path):
-    path = tmp_path / "huge.toml"
-    path.write_text('[formation]\nn = 100000\nshape = "grid"\n\n[graph]\nkind = "erdos_renyi"\n')
-    done = run_cli("simulate", str(path), "--out", str(tmp_path / "o"), timeout=120)
+HUGE = '[formation]\nn = 100000\nshape = "grid"\n\n[graph]\nkind = "erdos_renyi"\n'
+
+
+@pytest.mark.background(
+    job=cli_job("simulate", "{folder}/huge.toml", "--out", "{folder}/o",
+                files={"huge.toml": HUGE}, timeout=120)
+)  # fmt: skip
+def test_huge_swarm_is_refused_up_front(background):
+    done, _ = background
     assert done.returncode == cli.EXIT_USAGE  # was: MemoryError after 67 s and 9.9 GB
     line = one_line(done)
     assert "n = 100000 vehicles" in line and "GiB" in line and "at most 5000" in line
@@ -278,32 +334,38 @@ def main(args):
 """
 
 
-# each case is a thesis run in a fresh process: two of the four in the fast loop, between them
-# both signals and both ways the exception is lost
+SWALLOW_MAIN = (
+    "import sys; from formation_blocks.analysis import cli; "
+    "cli.SUBCOMMANDS = (*cli.SUBCOMMANDS, cli.Subcommand('swallow', 'fb_swallow_study', 'x')); "
+    "sys.exit(cli.main(sys.argv[1:]))"
+)
+
+
+def swallow_job(sig: str, wrap: bool):
+    """The swallowing study's command in a fresh process (a background job)."""
+    return process_job(
+        sys.executable, "-c", SWALLOW_MAIN, "swallow", "--out", "{folder}/o", *["--wrap"] * wrap,
+        files={"fb_swallow_study.py": SWALLOWING_STUDY.replace("{sig}", sig)},
+        env={"PYTHONPATH": "{folder}"}, timeout=60,
+    )  # fmt: skip
+
+
 @pytest.mark.parametrize(
     ("wrap", "sig", "status", "word"),
     [
-        (False, "SIGTERM", 143, "terminated"),
-        (True, "SIGINT", 130, "interrupted"),
-        pytest.param(False, "SIGINT", 130, "interrupted", marks=pytest.mark.slow),
-        pytest.param(True, "SIGTERM", 143, "terminated", marks=pytest.mark.slow),
+        pytest.param(wrap, sig, status, word,
+                     marks=pytest.mark.background(job=swallow_job(sig, wrap)))
+        for wrap in (False, True)
+        for sig, status, word in (("SIGTERM", 143, "terminated"), ("SIGINT", 130, "interrupted"))
     ],
-)
-def test_a_signal_whose_exception_the_run_lost_still_ends_it(tmp_path, sig, status, word, wrap):
+)  # fmt: skip
+def test_a_signal_whose_exception_the_run_lost_still_ends_it(background, sig, status, word, wrap):
     """CasADi checks signals itself: a SIGTERM landing inside it reached the run as a
     RuntimeError a fallback caught (the run went on and exited 0, outputs written) or as
     a SystemError ("error: SystemError", exit 1). The handlers record the signal: the run
     ends as terminated / interrupted and writes nothing."""
-    (tmp_path / "fb_swallow_study.py").write_text(SWALLOWING_STUDY.replace("{sig}", sig))
-    code = (
-        "import sys; from formation_blocks.analysis import cli; "
-        "cli.SUBCOMMANDS = (*cli.SUBCOMMANDS, cli.Subcommand('swallow', 'fb_swallow_study', 'x')); "
-        "sys.exit(cli.main(sys.argv[1:]))"
-    )
+    done, tmp_path = background
     out = tmp_path / "o"
-    argv = [sys.executable, "-c", code, "swallow", "--out", str(out)] + ["--wrap"] * wrap
-    done = subprocess.run(argv, capture_output=True, text=True, timeout=60,
-                          env={**os.environ, "PYTHONPATH": str(tmp_path)})  # fmt: skip
     assert done.returncode == status, done.stderr
     assert done.stderr.strip().splitlines()[-1] == f"formation-blocks swallow: {word}"
     assert not out.exists() and not list(tmp_path.glob(".o.partial-*"))

@@ -171,10 +171,9 @@ def test_the_checker_sees_an_upward_import():
 FLAT = ("vehicle_model", "_symbolic", "experiment", "diagram_view.drawing")
 
 
-@pytest.fixture(scope="module")
-def fresh_imports() -> dict[str, str]:
-    """Old name -> the warning a fresh process gets importing it (one process for all)."""
-    import subprocess
+def fresh_imports(folder, run) -> dict[str, str]:
+    """Old name -> the warning a fresh process gets importing it: one process for all, a
+    background job (tests/background_jobs.py)."""
     import sys
 
     code = (
@@ -192,12 +191,13 @@ def fresh_imports() -> dict[str, str]:
         "    else:\n"
         "        print(old, '|')\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return dict(line.split(" | ", 1) for line in out.stdout.splitlines() if " | " in line)
 
 
+@pytest.mark.background(job=fresh_imports)
 @pytest.mark.parametrize("old", FLAT)
-def test_the_flat_layout_still_imports_with_a_warning(old, fresh_imports):
+def test_the_flat_layout_still_imports_with_a_warning(old, background):
     import importlib
     import sys
 
@@ -205,7 +205,7 @@ def test_the_flat_layout_still_imports_with_a_warning(old, fresh_imports):
 
     new = new_name(f"formation_blocks.{old}")
     # the first moved part
-    assert new_name(f"formation_blocks.{old.split('.')[0]}") in fresh_imports[old]
+    assert new_name(f"formation_blocks.{old.split('.')[0]}") in background[old]
     with pytest.warns(DeprecationWarning, match="is now formation_blocks"):
         sys.modules.pop(f"formation_blocks.{old}", None)
         module = importlib.import_module(f"formation_blocks.{old}")

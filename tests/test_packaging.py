@@ -21,24 +21,29 @@ def test_no_top_level_analysis_module_is_installed(tmp_path):
     assert _probe("import importlib.util as u; print(u.find_spec('analysis'))", tmp_path) == "None"
 
 
-@pytest.fixture(scope="module")
-def fresh_imports(tmp_path_factory) -> list[str]:
-    """One fresh interpreter outside the repository: the library, then the studies."""
+def fresh_imports(folder, run) -> list[str]:
+    """One fresh interpreter outside the repository: the library, then the studies (a
+    background job, tests/background_jobs.py)."""
     code = (
         "import sys, formation_blocks as fb;"
         "print(sorted(m for m in sys.modules if m.startswith('formation_blocks.analysis')));"
         "import formation_blocks.analysis.chapter5 as c, formation_blocks.analysis.cli as k;"
         "print(c.__name__, k.main.__module__)"
     )
-    return _probe(code, tmp_path_factory.mktemp("probe")).splitlines()
+    proc = run(
+        [sys.executable, "-c", code], cwd=folder, capture_output=True, text=True, check=True
+    )
+    return proc.stdout.strip().splitlines()
 
 
-def test_studies_install_under_the_package_namespace(fresh_imports):
-    assert fresh_imports[1] == "formation_blocks.analysis.chapter5 formation_blocks.analysis.cli"
+@pytest.mark.background(job=fresh_imports)
+def test_studies_install_under_the_package_namespace(background):
+    assert background[1] == "formation_blocks.analysis.chapter5 formation_blocks.analysis.cli"
 
 
-def test_library_modules_do_not_import_the_studies(fresh_imports):
-    assert fresh_imports[0] == "[]"
+@pytest.mark.background(job=fresh_imports)
+def test_library_modules_do_not_import_the_studies(background):
+    assert background[0] == "[]"
 
 
 @pytest.mark.slow
