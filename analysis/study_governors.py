@@ -64,8 +64,8 @@ from . import InputError, atomic_output_dir, write_json
 
 __all__ = [
     "BASELINE", "GOAL", "MANOEUVRES", "STABILITY_CASES", "UNCOMMANDED_MAX", "VARIANTS",
-    "add_arguments", "against_no_correction", "circle_yaw", "claims_stability", "main", "manoeuvre", "run",
-    "run_one", "stability",
+    "add_arguments", "against_no_correction", "circle_yaw", "claims_stability", "failed_row",
+    "main", "manoeuvre", "run", "run_one", "stability",
 ]  # fmt: skip
 
 SETTLING = 10.0
@@ -281,10 +281,14 @@ def stability(rows: list[dict]) -> dict:
         entry["cases"][r["manoeuvre"]] = {"max": r["uncommanded_rotation_max"],
                                           "final": r["uncommanded_rotation_final"]}  # fmt: skip
     for entry in out.values():
-        worst = max(entry["cases"], key=lambda c: entry["cases"][c]["max"])
+        failed = [c for c, v in entry["cases"].items() if np.isnan(v["max"])]
+        worst = max(entry["cases"], key=lambda c: np.nan_to_num(entry["cases"][c]["max"], nan=-1))
         entry["worst_case"], entry["worst_rad"] = worst, entry["cases"][worst]["max"]
-        entry["holds"] = entry["worst_rad"] <= UNCOMMANDED_MAX
+        entry["holds"] = entry["worst_rad"] <= UNCOMMANDED_MAX and not failed
         entry["verdict"] = "holds" if entry["holds"] else "refuted"
+        if failed:  # a run that failed neither holds nor refutes: it is named
+            entry["verdict"] = "refuted" if entry["worst_rad"] > UNCOMMANDED_MAX else "failed"
+            entry["failed_cases"] = failed
     return out
 
 
@@ -306,9 +310,11 @@ def against_no_correction(rows: list[dict]) -> dict:
     e.g. the shape error of a rigid turn); and ``answer``, the rows and manoeuvres where a governor is below
     ``none`` on J_cmd or on the shape error, with the largest violation beside.
     """
-    out: dict = {"cases": {}, "lower_J_cmd": [], "lower_shape_error": []}
+    out: dict = {"cases": {}, "lower_J_cmd": [], "lower_shape_error": [],
+                 "failed": [[r["manoeuvre"], r["governor"], r["failed"]]
+                            for r in rows if "failed" in r]}  # fmt: skip
     for name in dict.fromkeys(r["manoeuvre"] for r in rows):
-        here = [r for r in rows if r["manoeuvre"] == name]
+        here = [r for r in rows if r["manoeuvre"] == name and "failed" not in r]
         base = next((r for r in here if r["governor"] == BASELINE), None)
         if base is None:
             continue
@@ -371,6 +377,8 @@ def _answer(versus: dict) -> list[str]:
         )
     shape = versus["lower_shape_error"]
     cases = versus["cases"]
+    for name, label, why in versus["failed"]:
+        lines.append(f"{name}: {label} failed, not compared ({why}).")
     for name in cases:
         here = [(g, ratio) for m, g, ratio in shape if m == name]
         none = cases[name]["none"]
@@ -407,6 +415,41 @@ def _answer(versus: dict) -> list[str]:
             lines.append(f"{name}: nothing completes within the window, not even without "
                          "correction.")  # fmt: skip
     return lines
+
+
+_ROW_NUMBERS = (
+    "J_total_12s", "J_total", "J_ref_12s", "J_ref", "completion_time", "completion_time_6dof",
+    "final_turn_rate_error", "final_pose_error", "max_limit_violation",
+    "max_limit_violation_box", "max_vehicle_limit_violation", "J_cmd", "shape_error_max",
+    "shape_error_mean", "uncommanded_rotation_max", "uncommanded_rotation_final", "max_abs_c_a",
+    "cpu_s", "cpu_ms_per_step",
+)  # fmt: skip
+
+
+def failed_row(label: str, name: str, error: Exception) -> dict:
+    """The row of a run whose simulation failed: its numbers NaN, its error in ``failed``.
+
+    A governor that diverges on one manoeuvre is reported, with the engine's one-line
+    reason, and the study goes on with the other rows.
+
+    Parameters
+    ----------
+    label : str
+        The row (a kind, a label of :data:`VARIANTS`, or ``none``).
+    name : str
+        The manoeuvre.
+    error : Exception
+        What the run raised (a :class:`formation_blocks.SimulationError`).
+
+    Returns
+    -------
+    dict
+    """
+    row = dict.fromkeys(_ROW_NUMBERS, float("nan"))
+    row.update(governor=label, manoeuvre=name, n=None, window_s=[J_START, window_end(name)],
+               J_axes=[float("nan")] * 3, turn_and_climb_done_by_16s=False,
+               failed=str(error).strip().splitlines()[0])  # fmt: skip
+    return row
 
 
 def _goal(rows: list[dict]) -> dict:
@@ -597,6 +640,10 @@ def _md(summary: dict) -> str:
         lines.append(
             f"| {label} | {g(e['claims'])} | " + " | ".join(cells) + f" | **{verdict}** |"
         )
+    failed = [r for r in summary["runs"] if "failed" in r]
+    if failed:
+        lines += ["", "## Runs that failed", ""]
+        lines += [f"- {r['manoeuvre']}, {r['governor']}: {r['failed']}" for r in failed]
     lines += ["", "## Every run", "",
               "| manoeuvre | governor | n | window [s] | J_total 0.5-12 s [m s] | "
               "J_total, window [m s] | "
@@ -605,7 +652,7 @@ def _md(summary: dict) -> str:
               "max violation box / vehicles [m/s^2] | uncommanded rotation max / final [rad] | "
               "CPU per step [ms] | MPC solve mean / max [ms], failures |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for r in summary["runs"]:
+    for r in (r for r in summary["runs"] if "failed" not in r):
         mpc = ""
         if "mpc_solve_ms_mean" in r:
             mpc = f"{g(r['mpc_solve_ms_mean'])} / {g(r['mpc_solve_ms_max'])}, {r['mpc_failures']}"
@@ -642,8 +689,13 @@ def run(out_dir, manoeuvres=MANOEUVRES, governors=None, quiet: bool = False) -> 
         labels += (BASELINE,)
         for name in manoeuvres:
             for kind in labels:
-                rows.append(run_one(kind, name))
-                if not quiet:
+                try:
+                    rows.append(run_one(kind, name))
+                except fb.SimulationError as exc:  # reported in its row, the others go on
+                    rows.append(failed_row(kind, name, exc))
+                if not quiet and "failed" in rows[-1]:
+                    print(f"{name:11s} {kind:12s} failed: {rows[-1]['failed']}", flush=True)
+                elif not quiet:
                     r = rows[-1]
                     print(f"{name:11s} {kind:12s} J_total(12 s) {r['J_total_12s']:8.2f}  "
                           f"J_ref {r['J_ref']:8.2f}  done {r['completion_time']:6.2f} s  "

@@ -90,3 +90,30 @@ def test_the_verdicts_follow_the_numbers():
     versus = study.against_no_correction(rows)
     assert versus["lower_J_cmd"] == [["circle_yaw", "per_vehicle", 0.9]]
     assert "per_vehicle on circle_yaw (x0.900)" in " ".join(study._answer(versus))
+
+
+def test_a_run_that_fails_is_reported_and_the_study_goes_on(tmp_path, monkeypatch):
+    import formation_blocks as fb
+
+    real = study.run_one
+
+    def run_one(kind, name):  # the one-step governor diverges; thesis and none fly
+        if kind == "anti_windup":
+            raise fb.SimulationError("formation: the simulation diverged at t = 9.58 s\nmore")
+        return real(kind, name)
+
+    monkeypatch.setattr(study, "run_one", run_one)
+    summary = study.run(tmp_path / "out", manoeuvres=("thesis_20s",),
+                        governors=("thesis", "anti_windup"), quiet=True)  # fmt: skip
+    failed = [r for r in summary["runs"] if "failed" in r]
+    assert [(r["governor"], r["failed"]) for r in failed] == [
+        ("anti_windup", "formation: the simulation diverged at t = 9.58 s")
+    ]
+    assert summary["stability"]["anti_windup"]["verdict"] == "failed"
+    assert summary["stability"]["thesis"]["verdict"] == "holds"  # the line: no tilt
+    assert (
+        "anti_windup" not in summary["against_no_correction"]["cases"]["thesis_20s"]["governors"]
+    )
+    assert any("anti_windup failed" in line for line in summary["answer"])
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "## Runs that failed" in text and "diverged at t = 9.58 s" in text
