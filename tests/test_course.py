@@ -182,6 +182,7 @@ def test_solutions_state_only_checked_numbers_in_the_exercises_that_were_wrong()
             "## Exercise 1",
             "## Exercise 2",
             "## Exercise 3",
+            "## Exercise 4",
         ],
     }
     for name, headings in required.items():
