@@ -8,12 +8,14 @@ by pip, notebooks executed in real kernels) then use the other one instead of ad
 time to the session's.
 
 ``job`` receives a fresh folder and ``run``, a :func:`subprocess.run` that is stopped with
-the session. Jobs run one after another, in the order of their tests; tests that mark
-the same job share its one run.
+the session; without ``env`` its process gets the environment the session started with,
+not whatever a test running at that moment has monkeypatched. Jobs run one after another,
+in the order of their tests; tests that mark the same job share its one run.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import tempfile
@@ -32,6 +34,7 @@ class BackgroundJobs:
         self._stopping = threading.Event()
         self._executor: ThreadPoolExecutor | None = None
         self._folder: Path | None = None
+        self.environ = dict(os.environ)  # the session's, before any test changes it
 
     def start(self, jobs: list[tuple[str, object]]) -> None:
         """Start ``(node id, job)`` pairs, in order, in one background thread."""
@@ -56,6 +59,7 @@ class BackgroundJobs:
         """:func:`subprocess.run`, stopped (SIGKILL) when the session ends."""
         if capture_output:
             kwargs.update(stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        kwargs.setdefault("env", self.environ)
         with self._lock:
             if self._stopping.is_set():
                 raise RuntimeError("the session ended")

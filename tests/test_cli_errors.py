@@ -50,6 +50,10 @@ def scenario(tmp_path: Path, **changes: str) -> Path:
     return path
 
 
+ENVIRON = dict(os.environ)
+"""The environment at collection, before any test monkeypatches it (jobs run beside tests)."""
+
+
 def process_job(*argv: str, files=None, env=None, timeout: float = 300):
     """A background job: ``argv`` run in its fresh folder, after writing ``files`` there.
 
@@ -63,7 +67,7 @@ def process_job(*argv: str, files=None, env=None, timeout: float = 300):
         args = [a.replace("{folder}", str(folder)) for a in argv]
         extra = {k: v.replace("{folder}", str(folder)) for k, v in (env or {}).items()}
         done = run(args, capture_output=True, text=True, timeout=timeout, cwd=folder,
-                   env={**os.environ, "MPLBACKEND": "Agg", **extra})  # fmt: skip
+                   env={**ENVIRON, "MPLBACKEND": "Agg", **extra})  # fmt: skip
         return done, folder
 
     return job
