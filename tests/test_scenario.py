@@ -693,20 +693,29 @@ def test_per_link_may_set_an_added_link():
     assert per[(1, 4)].loss == per[(4, 1)].loss == 0.5
 
 
-def test_metrics_are_undefined_when_nobody_hears_the_reference(tmp_path, capsys):
-    """Every packet lost: J against a reference no vehicle had is NaN and summary.md says so;
-    the same run with its links working is measured as usual."""
-    from formation_blocks.analysis import simulate
+def unheard_runs(folder: Path, run) -> dict[float, str]:
+    """``formation-blocks simulate`` with every packet lost and with none, in fresh processes
+    (a background job, tests/background_jobs.py): loss -> summary.md."""
+    import sys
 
     text = '[run]\nduration = 1.0\n[links]\nmode = "networked"\nloss = {}\n'
     results = {}
     for loss in (1.0, 0.0):
-        path = tmp_path / f"loss{loss}.toml"
+        path = folder / f"loss{loss}.toml"
         path.write_text(text.format(loss))
-        out = tmp_path / f"out{loss}"
-        assert simulate.main([str(path), "--out", str(out), "--quiet"]) == 0
+        out = folder / f"out{loss}"
+        argv = [sys.executable, "-m", "formation_blocks", "simulate", str(path), "--out", str(out)]
+        done = run([*argv, "--quiet"], capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
         results[loss] = (out / "summary.md").read_text(encoding="utf-8")
-    lost, heard = results[1.0], results[0.0]
+    return results
+
+
+@pytest.mark.background(job=unheard_runs)
+def test_metrics_are_undefined_when_nobody_hears_the_reference(background):
+    """Every packet lost: J against a reference no vehicle had is NaN and summary.md says so;
+    the same run with its links working is measured as usual."""
+    lost, heard = background[1.0], background[0.0]
     assert "No vehicle ever heard the virtual leader" in lost
     assert "| J_total (5.14), the thesis's measure | n/a |" in lost
     assert "No vehicle ever heard" not in heard
