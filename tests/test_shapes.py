@@ -123,3 +123,27 @@ def test_as_shape_rejects(positions, n, message):
 def test_constructors_reject(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+def test_coincident_vehicles_are_found_as_all_pairs_would_find_them():
+    """The refusal lists the pairs closer than the tolerance in row order, as a check of
+    all n(n-1)/2 distances does, without holding them (a swarm of 10^5 would need 40 GB)."""
+    from scipy.spatial.distance import pdist
+
+    from formation_blocks.blocks.shapes import _SAME_POSITION_TOL, as_shape
+
+    rng = np.random.default_rng(4)
+    r = rng.uniform(-20, 20, (400, 3))
+    r[17] = r[250] = r[3]  # 3, 17, 250 coincide
+    r[399] = r[120]
+    r[60] = r[59] + 0.4 * _SAME_POSITION_TOL  # closer than the tolerance
+    r[61] = r[59] + 2.0 * _SAME_POSITION_TOL  # farther
+    rows, cols = np.triu_indices(len(r), k=1)
+    close = np.flatnonzero(pdist(r) < _SAME_POSITION_TOL)
+    want = [(int(rows[c]) + 1, int(cols[c]) + 1) for c in close]
+    assert want == [(4, 18), (4, 251), (18, 251), (60, 61), (121, 400)]
+    with pytest.raises(ValueError) as err:
+        as_shape(r)
+    found = [tuple(int(v) for v in pair.split(" are ")[0].split()[1::2])
+             for pair in str(err.value).split(": every")[0].split("; ")]  # fmt: skip
+    assert found == want

@@ -20,7 +20,7 @@ import math
 from types import MappingProxyType
 
 import numpy as np
-from scipy.spatial.distance import pdist
+from scipy.spatial import cKDTree
 
 __all__ = ["line", "circle", "grid", "as_shape", "SHAPES"]
 
@@ -103,11 +103,11 @@ def as_shape(positions, n: int | None = None) -> np.ndarray:
                 f"shape has {r.shape[0]} position{'s' * (r.shape[0] != 1)} but the graph "
                 f"has {n} vehicle{'s' * (n != 1)}"
             )
-    if r.shape[0] > 1:
-        close = np.flatnonzero(pdist(r) < _SAME_POSITION_TOL)
-        if close.size:
-            rows, cols = np.triu_indices(r.shape[0], k=1)
-            pairs = [(int(rows[c]) + 1, int(cols[c]) + 1) for c in close]
+    if r.shape[0] > 1:  # pairs closer than the tolerance, from a k-d tree: no n^2 distances
+        near = cKDTree(r).query_pairs(_SAME_POSITION_TOL, output_type="ndarray")
+        near = near[np.linalg.norm(r[near[:, 0]] - r[near[:, 1]], axis=1) < _SAME_POSITION_TOL]
+        if near.size:
+            pairs = sorted((int(i) + 1, int(j) + 1) for i, j in np.sort(near, axis=1))
             listed = "; ".join(
                 f"vehicles {i} and {j} are both at {r[i - 1].tolist()}" for i, j in pairs[:5]
             )
