@@ -119,8 +119,25 @@ def _raise_interrupt(signum, frame):
     signal.default_int_handler(signum, frame)
 
 
-def build_parser(subcommands: Sequence[Subcommand] = SUBCOMMANDS) -> argparse.ArgumentParser:
-    """The argument parser, with one subparser per entry of ``subcommands``."""
+def build_parser(
+    subcommands: Sequence[Subcommand] = SUBCOMMANDS, argv: Sequence[str] | None = None
+) -> argparse.ArgumentParser:
+    """The argument parser, with one subparser per entry of ``subcommands``.
+
+    Parameters
+    ----------
+    subcommands : sequence of Subcommand
+        The registry.
+    argv : sequence of str, optional
+        The arguments this parser will read. Given, only the module of the
+        subcommand they name is imported (the others get their one line of help,
+        which is all ``formation-blocks --help`` shows); without them every
+        module is imported, so that any subcommand parses.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
     from formation_blocks._version import __version__
 
     parser = argparse.ArgumentParser(
@@ -132,15 +149,29 @@ def build_parser(subcommands: Sequence[Subcommand] = SUBCOMMANDS) -> argparse.Ar
         "--debug", action="store_true", help="print the traceback of an error as well"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for child in add_subcommands(sub, subcommands, "_run"):
+    only = None if argv is None else _named_command(argv)
+    for child in add_subcommands(sub, subcommands, "_run", only=only):
         child.add_argument(
             "--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS
         )
     return parser
 
 
+def _named_command(argv: Sequence[str]) -> str:
+    """The subcommand ``argv`` names (its first word that is not an option), or ""."""
+    for word in argv:
+        if word == "--":
+            break
+        if not word.startswith("-"):
+            return word
+    return ""
+
+
 def add_subcommands(
-    sub: argparse._SubParsersAction, entries: Sequence[Subcommand], run_attr: str
+    sub: argparse._SubParsersAction,
+    entries: Sequence[Subcommand],
+    run_attr: str,
+    only: str | None = None,
 ) -> list[argparse.ArgumentParser]:
     """Add one subparser per entry, its module's options, and its ``main`` as ``run_attr``.
 
@@ -155,6 +186,10 @@ def add_subcommands(
         The registry; each module is imported here.
     run_attr : str
         Attribute of the parsed namespace that receives the module's ``main``.
+    only : str, optional
+        Import the module of this entry only; every other entry gets a subparser
+        with its help line and no options (the command line parses one
+        subcommand, and need not import the others). None: every module.
 
     Returns
     -------
@@ -163,10 +198,11 @@ def add_subcommands(
     """
     children = []
     for entry in entries:
-        module = importlib.import_module(entry.module)
         child = sub.add_parser(entry.name, help=entry.help, description=entry.help)
-        module.add_arguments(child)
-        child.set_defaults(**{run_attr: module.main})
+        if only is None or entry.name == only:
+            module = importlib.import_module(entry.module)
+            module.add_arguments(child)
+            child.set_defaults(**{run_attr: module.main})
         children.append(child)
     return children
 
@@ -222,7 +258,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         from . import InputError
 
-        parser = build_parser(SUBCOMMANDS)
+        parser = build_parser(SUBCOMMANDS, argv)  # the named subcommand's module only
         try:
             args = parser.parse_args(argv)
         except SystemExit as exit_:  # --help, --version, or a usage error (already printed)

@@ -171,7 +171,8 @@ def run_sweep(
         raise InputError(str(err)) from None
     except OSError as err:
         raise InputError(f"cannot run the sweep into {str(out_dir)!r}: {err}") from None
-    if figures:
+    stamp = _figures_stamp(out)
+    if figures and (extra is not None or not _figures_current(out, stamp)):
         with atomic_output_dir(out, products=PRODUCTS) as tmp:
             table = runs_table(ds)
             names = write_figures(ds, table, tmp / "figures")
@@ -179,7 +180,41 @@ def run_sweep(
             if extra is not None:
                 text += "\n\n" + extra(ds, table, tmp)
             (tmp / "summary.md").write_text(text + "\n", encoding="utf-8")
+            if extra is None and stamp is not None:
+                (tmp / "figures").mkdir(exist_ok=True)
+                (tmp / "figures" / FIGURES_STAMP).write_text(stamp + "\n", encoding="utf-8")
     return ds
+
+
+FIGURES_STAMP = ".drawn-from"
+"""File in ``figures/`` holding :func:`_figures_stamp` of the store the figures show."""
+
+
+def _figures_stamp(out: Path) -> str | None:
+    """What the figures and summary are drawn from: the store's manifest (every chunk
+    written, with its checksums) and this version; None if there is no manifest."""
+    import hashlib
+
+    from formation_blocks._version import __version__
+    from formation_blocks.sweeps.manifest import MANIFEST
+    from formation_blocks.sweeps.runner import STORE_NAME
+
+    try:
+        journal = (out / STORE_NAME / MANIFEST).read_bytes()
+    except OSError:
+        return None
+    return hashlib.blake2b(journal + __version__.encode(), digest_size=16).hexdigest()
+
+
+def _figures_current(out: Path, stamp: str | None) -> bool:
+    """Whether ``out``'s figures and ``summary.md`` were drawn from the store as it is now
+    (a ``--resume`` of a finished sweep draws nothing again)."""
+    if stamp is None or not (out / "summary.md").is_file():
+        return False
+    try:
+        return (out / "figures" / FIGURES_STAMP).read_text(encoding="utf-8").strip() == stamp
+    except OSError:
+        return False
 
 
 def main(args: argparse.Namespace) -> int:
@@ -200,17 +235,20 @@ def main(args: argparse.Namespace) -> int:
     ds = run_sweep(
         args.sweep, args.out, args, figures=not args.no_figures, repair=repair is not None
     )
-    report = check_store(args.out)
-    if report.problem is not None:
-        raise InputError(f"{Path(args.out) / 'results.zarr'}: {report.problem}")
-    missing = ds.sizes["run"] - report.runs_stored
+    stored = _runs_stored(Path(args.out))
+    if stored is None:  # no record of this call: check the store itself
+        report = check_store(args.out)
+        if report.problem is not None:
+            raise InputError(f"{Path(args.out) / 'results.zarr'}: {report.problem}")
+        stored = report.runs_stored
+    missing = ds.sizes["run"] - stored
     print(
-        f"{report.runs_stored} of {ds.sizes['run']} runs stored in "
+        f"{stored} of {ds.sizes['run']} runs stored in "
         f"{Path(args.out) / 'results.zarr'}" + (f" ({missing} missing)" if missing else "")
     )
-    status = [str(v) for v in ds["status"].values]
+    status = [str(v) for v in _values(Path(args.out), "status")]
     if status and all(v in ("failed", "diverged") for v in status):  # no run gave a result
-        first = str(ds["error"].values[0]).splitlines() or [""]
+        first = str(_values(Path(args.out), "error")[0]).splitlines() or [""]
         print(
             f"{PROG}: every one of the {len(status)} runs failed (run 0: {status[0]}: "
             f"{first[0][:300]}); the errors are in the store's 'error' variable",
@@ -218,6 +256,24 @@ def main(args: argparse.Namespace) -> int:
         )
         return EXIT_SIMULATION
     return 0
+
+
+def _values(out: Path, name: str) -> np.ndarray:
+    """A variable of ``out``'s store, read with zarr (Dask would import distributed)."""
+    import zarr
+
+    from formation_blocks.sweeps.runner import STORE_NAME
+
+    return np.asarray(zarr.open_group(out / STORE_NAME, mode="r")[name][:])
+
+
+def _runs_stored(out: Path) -> int | None:
+    """The runs this call found stored and checked (its record in ``sweep.json``)."""
+    try:
+        calls = json.loads((out / "sweep.json").read_text())["calls"]
+        return int(calls[-1]["runs_stored"])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return None
 
 
 @contextmanager

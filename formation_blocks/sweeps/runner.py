@@ -80,8 +80,9 @@ def sweep(
         gets an :class:`UnauthenticatedSchedulerWarning`), or a cluster object such
         as a ``LocalCluster`` (connected with its own security). By default a
         ``distributed.LocalCluster`` with one single-threaded worker process per
-        core that only this process can reach (TLS with credentials of its own),
-        or this process alone for at most :data:`SMALL_SWEEP` runs.
+        idle core that only this process can reach (TLS with credentials of its
+        own), or this process alone for at most :data:`SMALL_SWEEP` runs or when no
+        core is idle (:func:`~formation_blocks.sweeps.dask.local_workers`).
     workers : int, optional
         Worker processes of the local cluster (1: run in this process).
     resume : bool
@@ -151,7 +152,10 @@ def sweep(
 
         start = time.perf_counter()
         try:
-            info = _execute(store, todo, scheduler, workers, on_result)
+            if todo:
+                info = _execute(store, todo, scheduler, workers, on_result)
+            else:  # every run stored and checked: no cluster, no model
+                info = {"scheduler": "none", "chunks": 0, "mode": "nothing to run"}
         except BaseException:
             if fresh and stats["runs"] == 0:  # nothing stored (a failed connection): no store
                 shutil.rmtree(store.path, ignore_errors=True)
@@ -171,7 +175,8 @@ def sweep(
             worker_processes=len(stats["pids"]),
             chunk_size=store.chunk,
             runs_damaged=store.damaged,
-            runs_stored=check_store(out).runs_stored,
+            runs_stored=check_store(out).runs_stored if todo else already,  # open() checked
+            cpu_seconds_since_process_start=time.process_time(),  # this process, imports too
         )
         _write_info(out / "sweep.json", info)
     return xr.open_zarr(out / STORE_NAME)
