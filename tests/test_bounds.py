@@ -122,3 +122,62 @@ def test_the_refusals_survive_pickling():
         back = pickle.loads(pickle.dumps(err))
         assert type(back) is type(err) and str(back) == str(err)
         assert vars(back) == vars(err)
+
+
+def _grid(values: int, keys: int) -> dict:
+    names = [f"gains.k{c}{a}" for c in "12" for a in "xyz"]
+    names += [f"vehicle.{k}" for k in ("m", "k_aer_x", "k_aer_y", "k_aer_z", "ft_max", "g")]
+    return {name: [1.0 + i / 100 for i in range(values)] for name in names[:keys]}
+
+
+SIZE_CASES = {
+    # key: (what is called, the fragment the one-line refusal must hold)
+    "formation.n": ("Scenario.from_dict({'formation': {'n': 100000}, "
+                    "'graph': {'kind': 'erdos_renyi'}}).run()", "at most 5000 vehicles"),
+    "wind.components": ("Scenario.from_dict({'wind': {'gust_rms': 1.0, "
+                        "'components': 10**9}}).run()", "at most 1000"),
+    "GovernorSettings.horizon": ("fb.run_formation(duration=1.0, correction='mpc', "
+                                 "governor=fb.GovernorSettings(horizon=10**6))", "at most 200"),
+    "grid": (f"fb.sweep({{'grid': {_grid(10, 12)!r}}}, OUT)", "1e+12 runs"),
+    "random.samples": ("fb.sweep({'random': {'samples': 10**12, "
+                       "'gains.k1x': {'uniform': [0.2, 0.3]}}}, OUT)", "1e+12 runs"),
+    "replicates": ("fb.sweep({'replicates': 10**12}, OUT)", "1e+12 runs"),
+    "trace_step": ("fb.sweep({'trace_step': 1e-9, 'grid': {'gains.k1x': [0.2, 0.3]}}, OUT)",
+                   "trace instants"),
+    "chunk_size": ("fb.sweep({'chunk_size': 10**12, 'random': {'samples': 100, "
+                   "'gains.k1x': {'uniform': [0.2, 0.3]}}}, OUT)", "held whole"),
+}  # fmt: skip
+"""The other keys that size an allocation: the swarm, the gusts' sines, an MPC plan's
+horizon, and a sweep's runs, traces and chunks (the duration, steps, link rounds, delays
+and failure schedules are the cases above)."""
+
+
+def test_every_size_key_is_refused_in_one_line_under_a_memory_limit(tmp_path):
+    """One process under ``ulimit -v`` (3 GiB) runs every case in turn: each must be
+    refused with a ValueError naming its key, before anything is allocated or written."""
+    cases = {key: call for key, (call, _) in SIZE_CASES.items()}
+    code = (
+        "import resource, sys\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))\n"
+        "import formation_blocks as fb\n"
+        "from formation_blocks.scenario import Scenario\n"
+        f"for key, call in {cases!r}.items():\n"
+        f"    OUT = {str(tmp_path)!r} + '/' + key\n"
+        "    try:\n"
+        "        eval(call)\n"
+        "        print('ACCEPTED', key)\n"
+        "    except ValueError as err:\n"
+        "        print('REFUSED', key, '|', str(err).replace(chr(10), ' '))\n"
+        "    except BaseException as err:\n"
+        "        print('CRASHED', key, '|', type(err).__name__, str(err)[:300])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = {ln.split()[1]: ln for ln in out.stdout.splitlines() if ln.split()[:1] != []}
+    for key, (_, says) in SIZE_CASES.items():
+        line = lines.get(key, f"NOTHING {key}")
+        assert line.startswith("REFUSED"), line
+        message = line.split(" | ", 1)[1]
+        assert key.rpartition(".")[2] in message and says in message, line
+    assert "bad_alloc" not in out.stderr and "MemoryError" not in out.stderr
+    assert list(tmp_path.iterdir()) == []  # no sweep made its output folder

@@ -28,7 +28,8 @@ Top-level keys
     ``chunk_size``  integer >= 1: runs per Dask task (and per zarr chunk; the
                     runs of a chunk that share a structure run as one batch);
                     default a sixteenth of the runs, at most 50 and at most
-                    300 vehicles (runs times the largest formation).
+                    300 vehicles (runs times the largest formation); at most
+                    3000 runs times the largest formation when given.
     ``name``, ``description``  strings for the summary.
 ``[fixed]``    dotted keys set in every run (``"links.mode" = "networked"``).
 ``[grid]``     dotted key = array of values; every combination is run.

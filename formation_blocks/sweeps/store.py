@@ -63,6 +63,9 @@ the sweep's largest formation: 50 runs of the thesis's 6, 10 of 30): larger batc
 share more and write the store less often (a chunk's write costs about the same
 whatever its size, ~20 arrays of 1-2 ms), smaller ones lose less to an interruption
 and hold less memory (a batch's result: about 125 MB at the limit)."""
+MAX_CHUNK_MEMORY = 10 * MAX_CHUNK_VEHICLES
+"""Largest ``chunk_size`` times the sweep's largest formation (vehicle-runs a chunk holds
+in a worker's memory, about 4 GB at the limit) that a sweep file may ask for."""
 _STORE_FORMAT = manifest.FORMAT
 
 
@@ -96,7 +99,15 @@ class _Store:
         self.trace_times = np.round(np.arange(0.0, duration + 1e-9, spec.trace_step), 9)
         self.vehicles = self._vehicles()
         limit = min(MAX_CHUNK, MAX_CHUNK_VEHICLES // self.vehicles)
-        self.chunk = spec.chunk_size or max(1, min(limit, math.ceil(self.N / CHUNKS)))
+        if spec.chunk_size is not None and spec.chunk_size * self.vehicles > MAX_CHUNK_MEMORY:
+            raise SweepError(
+                f"chunk_size = {spec.chunk_size:,}: a chunk of that many runs of "
+                f"{self.vehicles} vehicles is held whole in a worker's memory; give at most "
+                f"{max(1, MAX_CHUNK_MEMORY // self.vehicles):,} (runs x vehicles at most "
+                f"{MAX_CHUNK_MEMORY:,})"
+            )
+        chunk = spec.chunk_size or max(1, min(limit, math.ceil(self.N / CHUNKS)))
+        self.chunk = max(1, min(chunk, self.N))  # a zarr chunk no larger than the runs
         self.known: set[str] = set()
 
     # -------------------------------------------------------------- layout

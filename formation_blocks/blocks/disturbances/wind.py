@@ -44,6 +44,10 @@ WIND_OUTPUTS = ("wind[0]", "wind[1]", "wind[2]")
 """The wind block's outputs: the disturbance inputs ``wind`` of the quadrotor."""
 
 
+MAX_COMPONENTS = 1000
+"""Most sines per axis in the gusts (48 by default): each is a term of every vehicle's model."""
+
+
 @dataclass(frozen=True)
 class WindSettings:
     """Constant wind plus gusts (scenario table ``[wind]``).
@@ -89,7 +93,10 @@ class WindSettings:
             "ge": 0,
         },
     )
-    components: int = field(default=48, metadata={"doc": "Sines per axis in the gusts.", "ge": 1})
+    components: int = field(
+        default=48,
+        metadata={"doc": "Sines per axis in the gusts.", "ge": 1, "le": MAX_COMPONENTS},
+    )
     # fmt: skip
 
     def __post_init__(self) -> None:
@@ -119,6 +126,11 @@ class WindSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
                 raise ValueError(f"WindSettings.{name} = {value!r}: must be an integer >= {low}")
+        if self.components > MAX_COMPONENTS:  # every sine is a term of each vehicle's model
+            raise ValueError(
+                f"WindSettings.components = {self.components!r}: must be at most "
+                f"{MAX_COMPONENTS} sines per axis"
+            )
 
     def gusts(self, vehicle: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The sines of vehicle ``vehicle``'s gusts.
