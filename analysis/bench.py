@@ -291,13 +291,15 @@ def governors_benchmark(repeat: int = 3, duration: float = 20.0) -> dict:
     return out
 
 
-KEY_GROUPS = ("engine", "error_check", "ct_parity", "run_cost", "swarm_large", "all")
+KEY_GROUPS = ("engine", "error_check", "ct_parity", "run_cost", "swarm_large", "sweep_cost", "all")
 """``--keys``: ``engine`` measures only the engine keys (thesis, floor, swarm,
 targets); ``error_check`` only the error check's cost; ``ct_parity`` only fb against
 python-control on the peer systems; ``run_cost`` only one ``run_formation`` against its
 integration alone (:mod:`formation_blocks.analysis.bench_run`); ``swarm_large`` only the
 swarm points of :data:`LARGE_SIZES` (each in its own process, beside the C floors; not
-part of ``all``); ``all`` (default) every other item."""
+part of ``all``); ``sweep_cost`` only what a sweep costs beyond its runs, every process
+counted (:mod:`formation_blocks.analysis.bench_sweep_cost`; ``--sweep-runs`` runs, not part
+of ``all``); ``all`` (default) every other item."""
 
 LARGE_SIZES = (10_000, 100_000)
 """Swarm sizes of the key ``swarm_large`` (``--large-sizes``)."""
@@ -367,6 +369,10 @@ def format_large_swarm(result: dict) -> str:
     return "\n".join(lines)
 
 
+SWEEP_COST_RUNS = 200
+"""Runs of the sweeps of key ``sweep_cost`` when ``--sweep-runs`` is 0."""
+
+
 def run(
     out_dir,
     sizes=SIZES,
@@ -390,9 +396,14 @@ def run(
     if keys not in KEY_GROUPS:
         raise InputError(f"keys = {keys!r}: choose one of {', '.join(KEY_GROUPS)}")
     with atomic_output_dir(out_dir, products=("bench.json", "bench.md")) as tmp:
-        if keys in ("error_check", "ct_parity", "run_cost", "swarm_large"):
+        if keys in ("error_check", "ct_parity", "run_cost", "swarm_large", "sweep_cost"):
             result = {"machine": _machine(), "swarm": []}
-            if keys == "error_check":
+            if keys == "sweep_cost":
+                from .bench_sweep_cost import format_sweep_cost, sweep_cost
+
+                result["sweep_cost"] = sweep_cost(sweep_runs[0] or SWEEP_COST_RUNS)
+                text = format_sweep_cost(result["sweep_cost"])
+            elif keys == "error_check":
                 result["error_check"] = _error_points()
                 text = format_error_check(result["error_check"])
             elif keys == "run_cost":
@@ -547,7 +558,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="all",
         help="engine: only the engine keys (thesis, floor, swarm, targets); error_check: "
         "the integration-error check's cost; ct_parity: fb against python-control on the "
-        "peer systems; run_cost: one run_formation against its integration alone; all: "
+        "peer systems; run_cost: one run_formation against its integration alone; "
+        "sweep_cost: a sweep's CPU per run, every process counted (--sweep-runs runs); all: "
         "every item",
     )
     parser.add_argument(
