@@ -235,7 +235,7 @@ def _hover_products(
                 tempfile.TemporaryDirectory(prefix="formation-blocks-hover-")
             )
         folder = Path(scratch) / "hover"
-        summary = hover.run(folder, params=params, gains=gains, quiet=True, slides=slides)
+        summary = hover.run(folder, vehicle=params, gains=gains, quiet=True, slides=slides)
         files = {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file()}
     return summary, files, time.perf_counter() - start
 

@@ -44,6 +44,7 @@ from matplotlib.figure import Figure
 
 import formation_blocks as fb
 from formation_blocks.core.conventions import conventions_summary, summary_entry
+from formation_blocks.core.renames import renamed_keywords
 
 from . import InputError, atomic_output_dir, jsonable, write_json
 from .figures import save_figure
@@ -126,8 +127,9 @@ class HoverStudy:
     manoeuvres: dict[str, ManoeuvreResult]
 
 
+@renamed_keywords(params="vehicle")
 def hover_study(
-    params: fb.QuadrotorParams | None = None,
+    vehicle: fb.QuadrotorParams | None = None,
     gains: fb.VehicleGains | None = None,
     step: float = 1.0,
     altitude: float = 0.0,
@@ -135,14 +137,15 @@ def hover_study(
     """Compute the whole hover study (no files written)."""
     if not (math.isfinite(step) and step != 0):
         raise InputError(f"step = {step!r}: must be a finite, nonzero distance in m")
-    hover = hover_equilibrium(params, gains, altitude)
+    hover = hover_equilibrium(vehicle, gains, altitude)
     return HoverStudy(
         hover, loop_analysis(hover), step_responses(hover, step), limit_manoeuvres(hover)
     )
 
 
+@renamed_keywords(params="vehicle")
 def hover_summary(
-    params: fb.QuadrotorParams | None = None,
+    vehicle: fb.QuadrotorParams | None = None,
     gains: fb.VehicleGains | None = None,
     step: float = 1.0,
     *,
@@ -152,7 +155,7 @@ def hover_summary(
 
     Parameters
     ----------
-    params, gains : optional
+    vehicle, gains : optional
         Table 5.2 by default; ignored when ``study`` is given.
     step : float, optional
         Step size of Figures 5.1-5.3 [m].
@@ -173,7 +176,7 @@ def hover_summary(
         magnitudes), plus the operating point, parameters and conventions.
         Plain Python types only.
     """
-    study = study or hover_study(params, gains, step)
+    study = study or hover_study(vehicle, gains, step)
     hover = study.hover
     p = hover.params
     limits = accel_limits(p)
@@ -439,10 +442,11 @@ def _limits_figure(params: fb.QuadrotorParams, manoeuvres: dict[str, ManoeuvreRe
 # --------------------------------------------------------------------------- run
 
 
+@renamed_keywords(params="vehicle")
 def run(
     out_dir: str | os.PathLike,
     step: float = 1.0,
-    params: fb.QuadrotorParams | None = None,
+    vehicle: fb.QuadrotorParams | None = None,
     gains: fb.VehicleGains | None = None,
     quiet: bool = False,
     slides: bool = False,
@@ -459,7 +463,7 @@ def run(
         Output folder; created if missing, other files in it are kept.
     step : float, optional
         Step size of Figures 5.1-5.3 [m].
-    params, gains : optional
+    vehicle, gains : optional
         Table 5.2 by default.
     quiet : bool, optional
         Do not print the table.
@@ -474,7 +478,7 @@ def run(
     if not (math.isfinite(step) and step != 0):
         raise InputError(f"step = {step!r}: must be a finite, nonzero distance in m")
     with atomic_output_dir(out_dir) as tmp:
-        study = hover_study(params, gains, step)
+        study = hover_study(vehicle, gains, step)
         summary = hover_summary(study=study)
         p = study.hover.params
         with fb.slide_style() if slides else contextlib.nullcontext():

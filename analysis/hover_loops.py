@@ -22,6 +22,7 @@ import numpy as np
 
 import formation_blocks as fb
 from formation_blocks.core.linearization import linearize, loop_coupling, loop_poles
+from formation_blocks.core.renames import renamed_keywords
 
 __all__ = [
     "LOOPS",
@@ -85,8 +86,9 @@ def _state_label(sys: ct.InputOutputSystem, short: str) -> str:
     return matches[0]
 
 
+@renamed_keywords(params="vehicle")
 def hover_equilibrium(
-    params: fb.QuadrotorParams | None = None,
+    vehicle: fb.QuadrotorParams | None = None,
     gains: fb.VehicleGains | None = None,
     altitude: float = 0.0,
 ) -> Hover:
@@ -94,7 +96,7 @@ def hover_equilibrium(
 
     Parameters
     ----------
-    params, gains : optional
+    vehicle, gains : optional
         Table 5.2 by default.
     altitude : float, optional
         Hover altitude z_des [m]; x_des = y_des = psi_des = 0.
@@ -108,8 +110,8 @@ def hover_equilibrium(
     RuntimeError
         If ``ct.find_operating_point`` does not converge.
     """
-    params, gains = params or fb.QuadrotorParams(), gains or fb.VehicleGains()
-    veh = fb.closed_loop_vehicle(params, gains)
+    vehicle, gains = vehicle or fb.QuadrotorParams(), gains or fb.VehicleGains()
+    veh = fb.closed_loop_vehicle(vehicle, gains)
     setpoint = np.zeros(veh.ninputs)
     setpoint[veh.input_index["z_des"]] = altitude
     # the guess must lie within the unsaturated band (|z - z_des| < ~8 mm for Table 5.2):
@@ -120,7 +122,7 @@ def hover_equilibrium(
     if not op.result.success:
         raise RuntimeError(f"no hover equilibrium found: {op.result.message}")
     residual = float(np.max(np.abs(veh.dynamics(0.0, op.states, op.inputs))))
-    return Hover(veh, params, gains, op, linearize(veh, op), residual)
+    return Hover(veh, vehicle, gains, op, linearize(veh, op), residual)
 
 
 # --------------------------------------------------------------------------- poles
@@ -186,9 +188,10 @@ def loop_analysis(hover: Hover) -> dict[str, LoopAnalysis]:
 # --------------------------------------------------------------------------- limits
 
 
-def accel_limits(params: fb.QuadrotorParams, velocity=(0.0, 0.0, 0.0)) -> dict[str, float]:
+@renamed_keywords(params="vehicle")
+def accel_limits(vehicle: fb.QuadrotorParams, velocity=(0.0, 0.0, 0.0)) -> dict[str, float]:
     """(3.61)-(3.66) at one velocity, as ``x_pos ... z_neg`` [m/s^2], signed."""
-    a_pos, a_neg = fb.acceleration_limits(params, velocity)
+    a_pos, a_neg = fb.acceleration_limits(vehicle, velocity)
     return {
         f"{axis}_{side}": float(a[i])
         for i, axis in enumerate("xyz")

@@ -234,7 +234,7 @@ def formation_diagram(
         2 m/s wind in x. None (default): the thesis's still air.
     vehicle_params : dict, optional
         Vehicles that differ from the fleet: ``{3: {"m": 0.5}, 5: {"k1x": 0.8}}``
-        builds vehicle 3 from ``replace(quad_params, m=0.5)`` and vehicle 5 from
+        builds vehicle 3 from ``replace(vehicle, m=0.5)`` and vehicle 5 from
         ``replace(gains, k1x=0.8)`` (fields of QuadrotorParams and VehicleGains).
         The values are the diagram's ``vehicle3.m`` ... params; the same values
         passed as ``params={"vehicle3.m": 0.5}`` at call time give the same run.

@@ -115,7 +115,13 @@ def test_every_kwargs_function_is_checked_or_free():
     unknown = sorted(set(FOUND) - set(CALLS) - set(FREE) - set(WRAPPED))
     assert not unknown, f"add these to CALLS (or FREE, with the reason): {unknown}"
     assert not (set(CALLS) | set(FREE)) - set(FOUND), "stale entries"
-    public = {q for q in RENAMED if not q.split(".")[-1].startswith("_")}
+    public = {
+        q
+        for q in RENAMED
+        if q.startswith("formation_blocks.")
+        and not q.startswith("formation_blocks.analysis.")  # the studies are not walked
+        and not q.split(".")[-1].startswith("_")
+    }
     assert {f"formation_blocks.{q}" for q in WRAPPED} == public, "a wrapper the walk missed"
 
 

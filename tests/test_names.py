@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
+from formation_blocks.analysis import hover_loops
 from formation_blocks.blocks.ground_robot import ground_robot_limit_violation
 from formation_blocks.core.renames import RENAMED, renamed_keywords
 from formation_blocks.scenario import Scenario, list_scenarios, load_scenario
@@ -82,6 +83,8 @@ CASES = {
                              lambda: _system(fb.reference_controller(controller=CONTROLLER)), "params", "controller"),
     "solve_correction": (lambda: fb.solve_correction(*SOLVE, quad_params=QUAD).c_a,
                          lambda: fb.solve_correction(*SOLVE, vehicle=QUAD).c_a, "quad_params", "vehicle"),
+    "hover accel_limits": (lambda: hover_loops.accel_limits(params=QUAD, velocity=V[:, 0]),
+                           lambda: hover_loops.accel_limits(vehicle=QUAD, velocity=V[:, 0]), "params", "vehicle"),
     "formation_diagram": (lambda: fb.formation_diagram(quad_params=QUAD).params,
                           lambda: fb.formation_diagram(vehicle=QUAD).params, "quad_params", "vehicle"),
 }  # fmt: skip
@@ -192,6 +195,12 @@ def test_the_decorator_refuses_a_rename_that_cannot_be():
         @renamed_keywords(params="vehicle")
         def f(gains=None):
             return gains
+
+    with pytest.raises(TypeError, match="with \\*args cannot be wrapped"):
+
+        @renamed_keywords(params="vehicle")
+        def g(*args, vehicle=None):
+            return vehicle
 
 
 # ------------------------------------------------------------------ the project's own code

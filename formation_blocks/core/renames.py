@@ -71,13 +71,15 @@ def renamed_keywords(merge: dict[str, Callable] | None = None, **old_to_new: str
     def wrap(fn):
         signature = inspect.signature(fn)
         names = list(signature.parameters)
+        if any(p.kind is p.VAR_POSITIONAL for p in signature.parameters.values()):
+            raise TypeError(f"{fn.__qualname__}: a function with *args cannot be wrapped")
         for old, new in old_to_new.items():
             if new not in signature.parameters or old in signature.parameters:
                 raise TypeError(f"{fn.__qualname__}: cannot rename {old}= to {new}=")
 
         @functools.wraps(fn)
         def call(*args, **kwargs):
-            positional = names[: len(args)]  # the wrapped functions take no *args
+            positional = names[: len(args)]  # no *args (refused above)
             for old in [k for k in kwargs if k in old_to_new]:
                 new, value = old_to_new[old], kwargs.pop(old)
                 if old in merge:
