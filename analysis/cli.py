@@ -216,6 +216,26 @@ def _one_line(err: BaseException, limit: int = 400) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def _stopped(status: int) -> int:
+    """End the ``formation-blocks`` process at once after a signal was answered.
+
+    By then every ``finally`` has run (no half-written output, the sweep's cluster
+    stopped) and the one line is printed; what is left is the interpreter's teardown,
+    a second or two of freeing the library on a busy machine, and the exit hooks of
+    Dask, which would wait for what was stopped already. In the command's own
+    process the streams are flushed and it exits; called from Python (a test, a
+    notebook), ``status`` is returned.
+    """
+    from formation_blocks._quiet_start import _is_cli
+
+    if not _is_cli() or threading.current_thread() is not threading.main_thread():
+        return status
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(status)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``formation-blocks`` console script.
 
@@ -279,14 +299,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return EXIT_FAILED
     except KeyboardInterrupt:
-        return report("interrupted", EXIT_INTERRUPTED)
+        return _stopped(report("interrupted", EXIT_INTERRUPTED))
     except Terminated:
-        return report("terminated", EXIT_TERMINATED)
+        return _stopped(report("terminated", EXIT_TERMINATED))
     except Exception as err:  # noqa: BLE001 - the one place that turns any error into a line
         if signalled() == signal.SIGTERM:  # e.g. a SystemError around the lost Terminated
-            return report("terminated", EXIT_TERMINATED)
+            return _stopped(report("terminated", EXIT_TERMINATED))
         if signalled() == signal.SIGINT:
-            return report("interrupted", EXIT_INTERRUPTED)
+            return _stopped(report("interrupted", EXIT_INTERRUPTED))
         hint = "" if debug else " (--debug shows the traceback)"
         return report(f"error: {type(err).__name__}: {_one_line(err)}{hint}", EXIT_FAILED)
     finally:

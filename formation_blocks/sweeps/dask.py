@@ -332,10 +332,13 @@ def _kill_new_processes(start: dict[int, float]) -> None:
     (the store is written here), and multiprocessing's resource tracker is spared (it
     removes the cluster's semaphores). Killed, they are not waited for: the server is
     reaped by multiprocessing when a sweep needs it again, and the workers by the
-    system."""
+    system. Dask's own log (logger ``distributed``) says only what is critical from
+    then on: the scheduler and nannies closing around the stopped workers would print
+    a line each after the sweep's one."""
     import psutil
 
     logging.getLogger("asyncio").addFilter(_QUIET_ABORT)  # the nannies' start tasks fail now
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)  # their "closed" lines too
     try:
         found = psutil.Process().children(recursive=True)
     except psutil.Error:  # pragma: no cover - this process is always there
