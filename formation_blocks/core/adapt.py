@@ -344,6 +344,28 @@ class _NumericCallback(ca.Callback):
         u = np.asarray(args[2]).reshape(-1)
         return [_as_vector(self._fcn(t, x, u, current_params(self._sys)))]
 
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
+        """:meth:`eval` on CasADi's own memory: no DM on the way in or out (a DM's
+        conversion to numpy and back is most of a small callback's cost). The user's
+        function gets fresh arrays, as python-control gives it."""
+        t = float(_doubles(arg[0])[0])
+        x, u = _doubles(arg[1]).copy(), _doubles(arg[2]).copy()
+        value = _as_vector(self._fcn(t, x, u, current_params(self._sys)))
+        out = _doubles(res[0])
+        if value.size != out.size:
+            raise ValueError(f"{self.name()}: the function gave {value.size} values, "
+                             f"expected {out.size}")  # fmt: skip
+        out[:] = value
+        return 0
+
+
+def _doubles(view) -> np.ndarray:
+    """A CasADi buffer (a memoryview of doubles) as a numpy array on the same memory."""
+    return np.frombuffer(view, dtype=float) if len(view) else np.zeros(0)
+
 
 def _callback_block(sys: ct.NonlinearIOSystem) -> SymbolicBlock:
     n, m = sys.nstates, sys.ninputs
