@@ -238,7 +238,8 @@ def test_no_compiler_falls_back_and_says_what_it_did(small, tmp_path):
     text, got = _child(tmp_path, tmp_path / "cache", "nocc", env)
     assert "Warning" not in text, text  # no compiler is a normal set-up, not a problem
     assert text.count(f"INFO {_cstep.NO_COMPILER}") == 1, text  # one line per process
-    assert "SXFunction" in text and "'fallbacks': 2" in text  # the step and its Jacobian
+    # the step; its Jacobian is compiled only beside a compiled step, so it is not tried
+    assert "SXFunction" in text and "'fallbacks': 1" in text
     np.testing.assert_array_equal(got, states)
     assert not (tmp_path / "cache").exists()  # nothing was built
 

@@ -181,6 +181,10 @@ class _Grids:
             step, ticks, steps = fast
             total = (timepts.size - 1) * ticks * steps * runs
             compiled = self._compiled_step_mode(total) if integrate else False
+            if compiled == "load" and not self._worth_loading(
+                self._integrator(step, ticks, steps, method), total
+            ):
+                compiled = False  # too little work to pay for looking the library up
             fun = self._integrator(step, ticks, steps, method, compiled)
             external = fun.class_name() == "External"  # a compiled step was loaded or built
             return timepts, _Grid(step, fun, method, (*fast, compiled, external))

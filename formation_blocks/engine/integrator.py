@@ -203,12 +203,17 @@ class _Integrators:
             else:
                 step = compiled_step(fun, self.block.param_default, build=compiled == "build")
                 fun = step or fun
+            if fun.class_name() == "External":  # the step check's df/dx is worth C too
+                self._cache["cstep_used"] = True
             self._cache[key] = fun
             return fun
         nx, nu = self.nstates, self.ninputs
         blk = self.block
         if self._split() is not None and blk.step_p is None and ticks <= UNROLL:
             self._cache[key] = self._split_interval(dt, ticks, steps, method)
+            return self._cache[key]
+        if steps == 1 and blk.step_p is None and 1 < ticks <= UNROLL and nu:
+            self._cache[key] = self._rows_interval(dt, ticks, method)
             return self._cache[key]
         tick = self._tick(dt, method)
         first = self._tick(dt, method, with_output=True)
@@ -264,6 +269,57 @@ class _Integrators:
             fun = _try_expand(fun, cse=False)
         self._cache[key] = fun
         return fun
+
+    def _rows_interval(self, dt: float, ticks: int, method: str) -> ca.Function:
+        """:meth:`_integrator`'s interval of ``ticks`` steps (no sampled blocks), its inputs
+        written as three rows, not three expressions per step.
+
+        Every input value is computed as ``u_at`` of :meth:`_integrator` writes it
+        (``u0 + (t - t0) / span * (u1 - u0)`` with ``t = t0 + j dt`` and its half and
+        whole steps), elementwise on rows, and the steps after the first are one
+        ``mapaccum`` of the same step function: the unrolled interval's numbers, up to
+        the rounding of ``t - t0`` (CasADi folds it to ``j dt`` in the unrolled graph;
+        here it is computed). Built in a few CasADi operations, where the unrolled
+        interval writes five per input value and step.
+        """
+        nx, nu = self.nstates, self.ninputs
+        tick = self._tick(dt, method)
+        first = self._tick(dt, method, with_output=True)
+        x, t0 = ca.MX.sym("x", nx), ca.MX.sym("t0")
+        u0, u1 = ca.MX.sym("u0", nu), ca.MX.sym("u1", nu)
+        P = ca.MX.sym("P", self.nparams)
+        span = dt * ticks
+        tm = t0 + 0 * ticks * dt
+        times = tm + ca.DM([[j * dt for j in range(ticks)]])  # t_j = tm + j dt, elementwise
+        du = ca.repmat(u1 - u0, 1, ticks)
+        rows = [ca.repmat(u0, 1, ticks) + ca.repmat((tq - t0) / span, nu, 1) * du
+                for tq in (times, times + dt / 2, times + dt)]  # fmt: skip
+        xs, y0 = first(x, tm, rows[0][:, 0], rows[1][:, 0], rows[2][:, 0], P)
+        run = tick.mapaccum(ticks - 1)
+        xs = run(xs, times[:, 1:], rows[0][:, 1:], rows[1][:, 1:], rows[2][:, 1:], P)[:, -1]
+        return ca.Function("interval", [x, t0, u0, u1, P], [xs, y0])
+
+    def _check_interval(self, dt: float, ticks: int, method: str) -> ca.Function:
+        """One output interval of ``ticks`` steps for the error check, ``(x, t0, u0, u1, P)
+        -> x(t0 + ticks dt)``: one ``mapaccum`` of the step, no outputs (the check reads
+        none), so it costs one step function to build, not two and a graph per step."""
+        key = ("check_interval", dt, ticks, method)
+        if key not in self._cache:
+            nx, nu = self.nstates, self.ninputs
+            tick = self._tick(dt, method)
+            x, t0 = ca.MX.sym("x", nx), ca.MX.sym("t0")
+            u0, u1 = ca.MX.sym("u0", nu), ca.MX.sym("u1", nu)
+            P = ca.MX.sym("P", self.nparams)
+            times = t0 + ca.DM([[j * dt for j in range(ticks)]])
+            if nu:
+                du = ca.repmat(u1 - u0, 1, ticks)
+                rows = [ca.repmat(u0, 1, ticks) + ca.repmat((tq - t0) / (dt * ticks), nu, 1) * du
+                        for tq in (times, times + dt / 2, times + dt)]  # fmt: skip
+            else:
+                rows = [ca.MX(0, ticks)] * 3
+            end = tick.mapaccum(ticks)(x, times, *rows, P)[:, -1]
+            self._cache[key] = ca.Function("check_interval", [x, t0, u0, u1, P], [end])
+        return self._cache[key]
 
     def _split_interval(self, dt: float, ticks: int, steps: int, method: str) -> ca.Function:
         """:meth:`_integrator`'s interval for a swarm: x and P cut into runs once, not per step.

@@ -100,6 +100,16 @@ CSTEP_MIN_STEPS = 500
 """Fewest fixed steps (over all runs of a call) for which a small model's interval is
 compiled to C (:mod:`formation_blocks.engine.codegen.cstep`) when its library is already in the
 cache (loading it costs about 20-60 ms); a short run is done sooner without it."""
+CSTEP_LOAD_WORK = 1_000_000
+"""Fewest steps times instructions of the interpreted interval (over all runs of a call)
+for which a compiled interval is *looked up* in the cache (``"load"``): finding it
+writes the interval's C source to hash it (about 3 ms for a ten-step interval of a
+3-state model, which a run of 500 such steps would save no more than a tenth of); the
+thesis run is 1200 steps of about 7200 instructions. An interval that calls a solver
+(a QP) is always looked up, and a ``"build"`` is not gated."""
+_PLAIN_CLASSES = frozenset({"SXFunction", "MXFunction", "Map", "Mapaccum"})
+"""Functions whose cost their instructions measure; any other (a QP solver) is looked up
+whatever the work."""
 CSTEP_BUILD_STEPS = 40_000
 """Fixed steps a model integrates in one process (all its calls and runs together)
 before its compiled interval is *built*, by default (``compile_model(simd=None)``).
@@ -327,6 +337,18 @@ class CompiledModel(_Integrators, _Grids, _StepCheck, _Runs, _Batch):
         self._cache["cstep_steps"] = self._cache.get("cstep_steps", 0) + total
         return "build" if self._compiled_step_hot() else "load"
 
+    def _worth_loading(self, fun, total: int) -> bool:
+        """Whether a run of ``total`` steps of the interpreted interval ``fun`` is work
+        enough to look its compiled form up (:data:`CSTEP_LOAD_WORK`)."""
+        from formation_blocks.engine.codegen.cstep import _size
+
+        key = ("interval_size", fun)
+        if key not in self._cache:
+            plain = {g.class_name() for g in fun.find_functions()} <= _PLAIN_CLASSES
+            self._cache[key] = _size(fun) if plain else None  # None: a solver inside
+        size = self._cache[key]
+        return size is None or total * size >= CSTEP_LOAD_WORK
+
     def _compiled_step_hot(self) -> bool:
         """Whether the compiled step is built now (:data:`CSTEP_BUILD_STEPS`), not only loaded."""
         mode = self._cache.get("cstep", False)
@@ -360,7 +382,8 @@ def compile_model(sys, simd: bool | None = None) -> CompiledModel:
         inside, written as C by CasADi; the same numbers bit for bit) for
         runs of :data:`CSTEP_MIN_STEPS` steps or more: ``True`` builds it
         for such runs; by default it is loaded when it was built before on
-        this machine, and built once the model has integrated
+        this machine (and the run is work enough to look it up,
+        :data:`CSTEP_LOAD_WORK`), and built once the model has integrated
         :data:`CSTEP_BUILD_STEPS` steps in this process. Without a C
         compiler the interpreted step runs (the same numbers), with one INFO
         log record and no warning.

@@ -339,7 +339,7 @@ class _StepCheck:
                 return None
             self._cache["jac_x"] = jac = _jacobian_x(blk, self.nstates, self.ninputs, self.nparams)
         mode = self._cache.get("cstep", False)
-        if not mode:
+        if not mode or not self._cache.get("cstep_used"):  # C only beside a compiled step
             return jac
         want = "build" if self._compiled_step_hot() else "load"
         if ("jac_x", want) not in self._cache:
@@ -561,10 +561,13 @@ class _StepCheck:
         step, ticks, steps = fast[:3]
         key = ("error_check_half", step, ticks, steps, method, picks.size)
         if key not in self._cache:  # interpreted: no C library of its own
-            half = self._integrator(step / 2, 2 * ticks, steps, method)
+            plain = steps == 1 and self._split() is None  # a swarm has its own interval
+            half = (self._check_interval(step / 2, 2 * ticks, method) if plain
+                    else self._integrator(step / 2, 2 * ticks, steps, method))  # fmt: skip
             self._cache[key] = half.map(int(picks.size))
         try:
-            end, _ = self._cache[key](X[:, picks], timepts[picks], U[:, picks], U[:, picks + 1], P)
+            end = self._cache[key](X[:, picks], timepts[picks], U[:, picks], U[:, picks + 1], P)
+            end = end[0] if isinstance(end, tuple | list) else end
         except RuntimeError:  # the model raised off the run's own grid: no estimate
             return np.full((self.nstates, picks.size), np.nan)
         end = np.asarray(end).reshape(self.nstates, picks.size)
