@@ -4,8 +4,10 @@ A test marked ``@pytest.mark.background(job=job)`` has its ``job(folder, run)`` 
 background thread as soon as the session's tests are collected, and is itself moved to the
 end of the session; its ``background`` fixture returns what the job returned (or raises
 what it raised). The suite runs on one core; such jobs (a fresh virtual environment filled
-by pip, notebooks executed in real kernels) then use the other one instead of adding their
-time to the session's.
+by pip, notebooks executed in real kernels, ``formation-blocks`` commands and import probes
+in fresh processes) then use the other one instead of adding their time to the session's.
+A job must not touch what the tests in this process share (CasADi objects, the umask,
+``os.environ``): it runs processes and reads and writes files in its own folder.
 
 ``job`` receives a fresh folder and ``run``, a :func:`subprocess.run` that is stopped with
 the session; without ``env`` its process gets the environment the session started with,

@@ -263,6 +263,7 @@ def test_a_step_too_large_for_the_compiler_stays_interpreted():
     assert _cstep.step_stats() == before  # not even generated
 
 
+@pytest.mark.slow  # builds the step library with gcc in a fresh cache
 def test_by_default_the_step_is_loaded_when_built_before_and_built_once_the_model_is_hot(
     tmp_path, monkeypatch
 ):

@@ -32,7 +32,15 @@ def test_zero_extra_delay_is_the_one_period_map():
         np.testing.assert_allclose(lifted_map(graph, T, 0), _sampled_consensus_map(graph, T))
 
 
-@pytest.mark.parametrize("kappa, period", [(100.0, 0.01), (10.0, 0.01), (100.0, 0.001)])
+# the thesis's kappa and period in the fast loop; the other two are the same property
+@pytest.mark.parametrize(
+    "kappa, period",
+    [
+        (100.0, 0.01),
+        pytest.param(10.0, 0.01, marks=pytest.mark.slow),
+        pytest.param(100.0, 0.001, marks=pytest.mark.slow),
+    ],
+)
 def test_full_lifted_map_modal_blocks_and_closed_form_agree(kappa, period):
     for graph in [fb.THESIS_TREE, *_trees(6)]:
         for d in (0, 1, 3, 6):

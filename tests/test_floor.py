@@ -218,6 +218,7 @@ def test_bench_reports_the_engine_beside_the_floor(floor, tmp_path):
     assert result["floor"]["exponent_1000_3000"] == pytest.approx(1.0)
 
 
+@pytest.mark.slow  # compiles the QP floor and runs it beside the engine: a bench run
 def test_the_qp_floor_is_the_engines_step_in_a_c_loop(tmp_path):
     """The QP floor chains the engine's own output interval (correction QPs through DAQP's
     C library) in C: the trajectory and the outputs are fb.simulate's bit for bit, and

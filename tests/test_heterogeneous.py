@@ -45,6 +45,7 @@ def test_mpc_plans_at_the_weakest_vehicles_corridor():
                     initial_state=nominal.info["initial_state"])  # fmt: skip
 
 
+@pytest.mark.slow  # the study end to end: three 16-s runs, figure and summary
 def test_study_on_the_mixed_fleet(tmp_path):
     summary = study.run(tmp_path / "out", fleets=("mixed_types",),
                         controllers=("none", "thesis_own", "mpc"), quiet=True)  # fmt: skip

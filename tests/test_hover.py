@@ -105,6 +105,8 @@ def test_terminal_velocities_measured(manoeuvres, quad_params):
     assert by_terminal["y"].altitude_drift < 1e-6
 
 
+# the same property as test_vehicle_control's small step, through the study's code
+@pytest.mark.slow
 def test_small_steps_agree_with_the_linearization(hover):
     # 2 s: past the rise of every axis (altitude 0.4 s, x and y 1.1 s; the rise times compared)
     steps = hover_study.step_responses(hover, step=0.005, duration=2.0, dt=0.01)
