@@ -120,7 +120,23 @@ def sparse_tree(
     again (at most ``max_tries`` samples, as the full procedure). The tree has the
     full procedure's distribution; the draws differ, so a seed gives another tree
     than :meth:`~formation_blocks.blocks.graph.CommunicationGraph.erdos_renyi_tree`
-    gives below :data:`SPARSE_EDGES`. None when no sample was connected.
+    gives below :data:`SPARSE_EDGES`.
+
+    Parameters
+    ----------
+    n : int
+        Number of vertices.
+    p : float
+        Edge probability of the G(n, p) sample.
+    rng : numpy.random.Generator
+        Source of the draws.
+    max_tries : int
+        Samples drawn at most before giving up on a connected one.
+
+    Returns
+    -------
+    scipy.sparse.coo_matrix or None
+        The minimum spanning tree, weights kept; None when no sample was connected.
     """
     start = _light_threshold(n, p)
     for _ in range(max_tries):
