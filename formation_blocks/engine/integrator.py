@@ -277,10 +277,9 @@ class _Integrators:
         Every input value is computed as ``u_at`` of :meth:`_integrator` writes it
         (``u0 + (t - t0) / span * (u1 - u0)`` with ``t = t0 + j dt`` and its half and
         whole steps), elementwise on rows, and the steps after the first are one
-        ``mapaccum`` of the same step function: the unrolled interval's numbers, up to
-        the rounding of ``t - t0`` (CasADi folds it to ``j dt`` in the unrolled graph;
-        here it is computed). Built in a few CasADi operations, where the unrolled
-        interval writes five per input value and step.
+        ``mapaccum`` of the same step function: the unrolled interval's numbers.
+        Built in a few CasADi operations, where the unrolled interval writes five per
+        input value and step.
         """
         nx, nu = self.nstates, self.ninputs
         tick = self._tick(dt, method)
@@ -290,13 +289,17 @@ class _Integrators:
         P = ca.MX.sym("P", self.nparams)
         span = dt * ticks
         tm = t0 + 0 * ticks * dt
-        times = tm + ca.DM([[j * dt for j in range(ticks)]])  # t_j = tm + j dt, elementwise
-        du = ca.repmat(u1 - u0, 1, ticks)
-        rows = [ca.repmat(u0, 1, ticks) + ca.repmat((tq - t0) / span, nu, 1) * du
-                for tq in (times, times + dt / 2, times + dt)]  # fmt: skip
-        xs, y0 = first(x, tm, rows[0][:, 0], rows[1][:, 0], rows[2][:, 0], P)
-        run = tick.mapaccum(ticks - 1)
-        xs = run(xs, times[:, 1:], rows[0][:, 1:], rows[1][:, 1:], rows[2][:, 1:], P)[:, -1]
+        offsets = ca.DM([[j * dt for j in range(1, ticks)]])
+        times = tm + offsets  # t_j = tm + j dt for the steps after the first, elementwise
+        du = ca.repmat(u1 - u0, 1, ticks - 1)
+        # as the unrolled graph has them: CasADi folds (t0 + c) - t0 to c, not
+        # ((t0 + c) + dt/2) - t0, so the first step's inputs and the steps' starts are
+        # constants over span, the half and whole steps after the first computed
+        fracs = [offsets / span, (times + dt / 2 - t0) / span, (times + dt - t0) / span]
+        rows = [ca.repmat(u0, 1, ticks - 1) + ca.repmat(frac, nu, 1) * du for frac in fracs]
+        u_first = [u0 + shift / span * (u1 - u0) for shift in (0.0, dt / 2, dt)]
+        xs, y0 = first(x, tm, *u_first, P)
+        xs = tick.mapaccum(ticks - 1)(xs, times, *rows, P)[:, -1]
         return ca.Function("interval", [x, t0, u0, u1, P], [xs, y0])
 
     def _check_interval(self, dt: float, ticks: int, method: str) -> ca.Function:
