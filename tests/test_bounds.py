@@ -152,9 +152,13 @@ horizon, and a sweep's runs, traces and chunks (the duration, steps, link rounds
 and failure schedules are the cases above)."""
 
 
-def test_every_size_key_is_refused_in_one_line_under_a_memory_limit(tmp_path):
+def size_refusals(folder, run) -> tuple[subprocess.CompletedProcess, list[str]]:
     """One process under ``ulimit -v`` (3 GiB) runs every case in turn: each must be
-    refused with a ValueError naming its key, before anything is allocated or written."""
+    refused with a ValueError naming its key, before anything is allocated or written (a
+    background job, tests/background_jobs.py). Returns the process and what the sweeps'
+    output folder holds afterwards."""
+    tmp_path = folder / "sweeps"
+    tmp_path.mkdir()
     cases = {key: call for key, (call, _) in SIZE_CASES.items()}
     code = (
         "import resource, sys\n"
@@ -171,7 +175,13 @@ def test_every_size_key_is_refused_in_one_line_under_a_memory_limit(tmp_path):
         "    except BaseException as err:\n"
         "        print('CRASHED', key, '|', type(err).__name__, str(err)[:300])\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    out = run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    return out, sorted(p.name for p in tmp_path.iterdir())
+
+
+@pytest.mark.background(job=size_refusals)
+def test_every_size_key_is_refused_in_one_line_under_a_memory_limit(background):
+    out, written = background
     assert out.returncode == 0, out.stderr[-2000:]
     lines = {ln.split()[1]: ln for ln in out.stdout.splitlines() if ln.split()[:1] != []}
     for key, (_, says) in SIZE_CASES.items():
@@ -180,4 +190,4 @@ def test_every_size_key_is_refused_in_one_line_under_a_memory_limit(tmp_path):
         message = line.split(" | ", 1)[1]
         assert key.rpartition(".")[2] in message and says in message, line
     assert "bad_alloc" not in out.stderr and "MemoryError" not in out.stderr
-    assert list(tmp_path.iterdir()) == []  # no sweep made its output folder
+    assert written == []  # no sweep made its output folder

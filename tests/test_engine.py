@@ -87,7 +87,8 @@ def test_user_block_without_casadi_is_compiled_or_evaluated_numerically(traceabl
             f"quadrotor.{s}" for s in fb.quadrotor().output_labels if s not in ("z", "zdot")
         ],
     )
-    timepts = np.linspace(0, 4, 401)
+    # 2 s: the thrust clip holds until 0.63 s, z is within 3 % of the setpoint at 2 s
+    timepts = np.linspace(0, 2, 201)
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         eng = simulate(sys, timepts, inputs=[1, 0, 0, 0], dt=0.001)
@@ -154,6 +155,9 @@ def test_bad_arguments():
         compile_model("not a system")
 
 
+# a 40-vehicle swarm end to end, two runs and two linearizations: the kernels against
+# Function.map are tests/test_simd_vector.py's, in the fast loop
+@pytest.mark.slow
 def test_simd_runs_agree_with_mapped_runs():
     """A 40-vehicle swarm: vectorised C for the vehicle and consensus runs vs Function.map."""
     from formation_blocks.engine.codegen import simd as _simd

@@ -178,6 +178,7 @@ def test_cache_under_a_folder_others_can_write_is_refused(tmp_path, monkeypatch)
     assert _simd.batched(block(), 40) is not None
 
 
+@pytest.mark.slow  # a fresh process compiling (the planted caches above are refused in this one)
 def test_planted_library_in_own_folder_is_not_loaded_but_rebuilt(cache, tmp_path):
     cache.mkdir(parents=True, mode=0o700)
     name = expected_name(block())

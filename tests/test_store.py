@@ -243,7 +243,7 @@ KILL = "os.kill(os.getpid(), signal.SIGKILL)"
 
 
 # Each real SIGKILL is end to end: a sweep in a fresh process, killed, then the sweep again in
-# this one. One of them, a chunk half written, stays in the fast loop; the others are slow.
+# this one; they are slow. The damaged stores above are the fast loop's cases of the same.
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "patch",
@@ -265,7 +265,8 @@ def test_sigkill_during_creation_leaves_nothing_half_made(reference, tmp_path, p
 @pytest.mark.parametrize(
     "patch",
     [
-        f"""
+        pytest.param(
+            f"""
         write_all, calls = store._write_all, []
         def half(arrays, start, stop):
             calls.append(start)
@@ -275,6 +276,8 @@ def test_sigkill_during_creation_leaves_nothing_half_made(reference, tmp_path, p
             write_all(arrays, start, stop)
         store._write_all = half
         """,
+            marks=pytest.mark.slow,
+        ),
         pytest.param(
             f"""
         append = manifest.append
