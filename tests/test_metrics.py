@@ -278,3 +278,34 @@ def test_vehicle_limit_violation_equals_the_definition_evaluated_directly(thesis
             direct = max(0.0, float(np.max(np.maximum(a - hi, lo - a))))
             assert fast[k] == pytest.approx(direct, abs=1e-11)
     assert vehicle_limit_violation(r)["max"] > 5.0  # the test sees real excesses
+
+
+def test_shared_desired_positions_follow_the_response_and_the_shape():
+    """J_ref, the final pose and J_cmd share r^d per response: a change is never stale."""
+    from formation_blocks.metrics import commanded_performance
+    from formation_blocks.metrics.desired import _desired_positions
+
+    time = np.linspace(0, 2, 201)
+    shape = np.array([[0.0, 1.0, 0.0], [0.0, -2.0, 0.0], [1.0, 0.0, 0.5]])
+    xi_r = np.zeros((6, len(time)))
+    xi_r[3], xi_r[0] = 0.3 * time, 0.2 * time
+    resp = _response(time, xi_r, np.zeros_like(xi_r), shape)
+
+    def direct(response, shape):  # (4.5) per vehicle from the definition, no sharing
+        xi_r, xi_c = (np.asarray(response.outputs)[[list(response.output_labels).index(
+            f"{name}[{k}]") for k in range(6)]] for name in ("xi_r", "xi_c"))  # fmt: skip
+        lag = sum(np.abs(_desired_positions(xi_r, np.tile(r[:, None], len(time)))
+                         - _desired_positions(xi_c, np.tile(r[:, None], len(time)))).sum(0)
+                  for r in shape)  # fmt: skip
+        return np.trapezoid(lag[time >= 0.5], time[time >= 0.5]), lag[-1]
+
+    for response, r_rel in ((resp, shape), (resp, 2 * shape)):  # the same response, new shape
+        j_ref, final = direct(response, r_rel)
+        assert reference_lag(response, shape=r_rel)["J_ref"] == pytest.approx(j_ref, rel=1e-12)
+        assert final_pose_error(response, r_rel)["final_pose_error"] == pytest.approx(final)
+    before = commanded_performance(resp, shape=shape)["J_cmd"]
+    resp.y[list(resp.output_labels).index("xi_r[0]")] += 1.0  # the same response, edited
+    assert reference_lag(resp, shape=shape)["J_ref"] == pytest.approx(
+        direct(resp, shape)[0], rel=1e-12
+    )
+    assert commanded_performance(resp, shape=shape)["J_cmd"] > before + 1.0

@@ -9,7 +9,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from formation_blocks.metrics.signals import signal, vehicle_count
+from formation_blocks.metrics.signals import _derived, signal, vehicle_count
 
 # --------------------------------------------------------------------------- manoeuvre metrics
 # J_total (5.14) measures how well the vehicles track the *controlled* reference
@@ -164,13 +164,29 @@ def _reference_errors(response, shape, samples=slice(None)) -> np.ndarray:
     ``samples`` selects the output instants (all by default).
     """
     shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
-    xi_r = signal(response, "xi_r", 6)[:, samples]
-    xi_c = signal(response, "xi_c", 6)[:, samples]
-    n, N = len(shape), xi_r.shape[1]
-    if n == 0:
-        return np.zeros((0, 3, N))
-    # every vehicle's r^d(xi^r) and r^d(xi_contr) in one evaluation: (6, 2 n N)
-    rd = _desired_positions(
-        np.tile(np.hstack([xi_r, xi_c]), n), np.repeat(shape.T, 2 * N, axis=1)
-    ).reshape(3, n, 2, N)
-    return np.ascontiguousarray(np.abs(rd[:, :, 0] - rd[:, :, 1]).transpose(1, 0, 2))
+    rd_r = _desired_over(response, "xi_r", shape)[..., samples]
+    rd_c = _desired_over(response, "xi_c", shape)[..., samples]
+    return np.ascontiguousarray(np.abs(rd_r - rd_c).transpose(1, 0, 2))
+
+
+def _desired_over(response, name: str, shape: np.ndarray) -> np.ndarray:
+    """r^d_i (4.5) of the frame signal ``name`` for every vehicle and sample, (3, n, N).
+
+    Computed once per response, frame and shape (the lag, the final pose and J_cmd
+    share it), keyed on the frame's values, so a response edited in place is
+    computed again; read-only.
+    """
+    xi = signal(response, name, 6)
+
+    def compute():
+        n, N = len(shape), xi.shape[1]
+        if n == 0:
+            rd = np.zeros((3, 0, N))
+        else:
+            rd = _desired_positions(np.tile(xi, n), np.repeat(shape.T, N, axis=1))
+            rd = rd.reshape(3, n, N)
+        rd.setflags(write=False)
+        return rd
+
+    key = ("desired", name, shape.shape, shape.tobytes(), xi.shape, xi.tobytes())
+    return _derived(response, key, compute)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import trapezoid
 
-from formation_blocks.metrics.desired import _desired_positions, formation_shape
+from formation_blocks.metrics.desired import _desired_over, formation_shape
 from formation_blocks.metrics.signals import J_START, _integral, signal
 
 HONEST_KEYS = (
@@ -73,11 +73,11 @@ def shape_error(response, start: float = J_START, shape=None) -> dict:
     time = np.asarray(response.time)
     n = len(shape)
     P = np.stack([signal(response, f"r{i}", 3) for i in range(1, n + 1)]).transpose(2, 0, 1)
-    Q = np.broadcast_to(shape, P.shape)
     Pc = P - P.mean(axis=1, keepdims=True)
-    Qc = Q - Q.mean(axis=1, keepdims=True)
-    U, _, Vt = np.linalg.svd(np.einsum("tni,tnj->tij", Qc, Pc))  # Kabsch: H = Qc' Pc
-    sign = np.sign(np.linalg.det(U @ Vt))
+    qc = shape - shape.mean(axis=0)  # the shape is the same at every sample
+    Qc = np.broadcast_to(qc, P.shape)
+    U, _, Vt = np.linalg.svd(np.einsum("ni,tnj->tij", qc, Pc))  # Kabsch: H = Qc' Pc
+    sign = np.sign(_det3(U) * _det3(Vt))  # det(U V') of orthogonal U, V': +-1
     sign[sign == 0] = 1.0
     D = np.ones((len(time), 1, 3))
     D[:, 0, 2] = sign
@@ -94,6 +94,15 @@ def shape_error(response, start: float = J_START, shape=None) -> dict:
         "mean": mean,
         "final": float(rms[-1]),
     }
+
+
+def _det3(A: np.ndarray) -> np.ndarray:
+    """Determinants of a stack of 3 x 3 matrices (N, 3, 3), by cofactors."""
+    return (
+        A[:, 0, 0] * (A[:, 1, 1] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 1])
+        - A[:, 0, 1] * (A[:, 1, 0] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 0])
+        + A[:, 0, 2] * (A[:, 1, 0] * A[:, 2, 1] - A[:, 1, 1] * A[:, 2, 0])
+    )
 
 
 def commanded_performance(
@@ -125,9 +134,8 @@ def commanded_performance(
     """
     shape = formation_shape(response) if shape is None else np.asarray(shape, dtype=float)
     time = np.asarray(response.time)
-    xi_r = signal(response, "xi_r", 6)
-    n, N = len(shape), xi_r.shape[1]
-    rd = _desired_positions(np.tile(xi_r, n), np.repeat(shape.T, N, axis=1)).reshape(3, n, N)
+    n = len(shape)
+    rd = _desired_over(response, "xi_r", shape)
     r = np.stack([signal(response, f"r{i}", 3) for i in range(1, n + 1)], axis=1)
     axes = _integral(time, np.abs(rd - r).sum(axis=1), start, end)
     return {"J_cmd": float(axes.sum()), "J_cmd_axes": axes.tolist()}

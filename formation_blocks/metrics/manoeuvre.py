@@ -207,7 +207,9 @@ def final_pose_error(response, shape=None) -> dict:
     }
 
 
-def manoeuvre_metrics(response, start: float = J_START, end: float | None = None) -> dict:
+def manoeuvre_metrics(
+    response, start: float = J_START, end: float | None = None, shape=None
+) -> dict:
     """J_ref, completion_time and final_pose_error of one run (see each function).
 
     Parameters
@@ -218,13 +220,17 @@ def manoeuvre_metrics(response, start: float = J_START, end: float | None = None
         Start of the integral [s] (ERRATA C9: 0.5).
     end : float, optional
         End of the integral [s]; the last sample by default.
+    shape : array_like (n, 3), optional
+        r_rel,i [m]; read back from the response (:func:`formation_shape`) by default.
 
     Returns
     -------
     dict
         The :data:`MANOEUVRE_KEYS`.
     """
-    shape = formation_shape(response)  # read back once for both
+    if shape is None:
+        shape = formation_shape(response)  # read back once for both
+    shape = np.asarray(shape, dtype=float)
     return {
         "J_ref": reference_lag(response, start, end, shape)["J_ref"],
         "completion_time": completion_time(response),

@@ -46,6 +46,12 @@ def _outputs(response) -> tuple[np.ndarray, dict]:
     search of the labels; the metrics of a run read some 90 signals. Kept while the
     response lives, and read again when its data, labels or squeezing change.
     """
+    entry = _entry(response)
+    return entry[2], entry[3]
+
+
+def _entry(response) -> tuple:
+    """``(state, labels, outputs, rows, derived)`` of a response, current (see :func:`_outputs`)."""
     labels = response.output_labels
     state = (response.y, response.squeeze, response.transpose, response.issiso)
     try:
@@ -53,16 +59,31 @@ def _outputs(response) -> tuple[np.ndarray, dict]:
     except TypeError:  # not weakly referable: read it now
         seen = None
     if seen is not None:
-        (y, *rest), seen_labels, outputs, rows = seen
+        (y, *rest), seen_labels = seen[0], seen[1]
         if y is state[0] and rest == list(state[1:]) and seen_labels == labels:
-            return outputs, rows
+            return seen
     outputs = np.asarray(response.outputs)
     rows = {label: k for k, label in reversed(list(enumerate(labels)))}  # the first of equals
+    entry = (state, list(labels), outputs, rows, {})
     try:
-        _SEEN[response] = (state, list(labels), outputs, rows)
+        _SEEN[response] = entry
     except TypeError:
         pass
-    return outputs, rows
+    return entry
+
+
+def _derived(response, key, compute):
+    """``compute()``, kept with the response's outputs under ``key`` while they are current.
+
+    A value several measures share (the desired positions of a trajectory for a
+    shape, say) is computed once per response; it is dropped with the outputs it
+    was computed from when the response's data, labels or squeezing change.
+    ``key`` must name everything the value depends on beyond the outputs.
+    """
+    cache = _entry(response)[4]
+    if key not in cache:
+        cache[key] = compute()
+    return cache[key]
 
 
 def vehicle_count(response, require: bool = True) -> int:

@@ -77,7 +77,7 @@ def run_metrics(response, warn: bool = True, fleet=None) -> dict:
         "max_limit_violation": own["max"],
         **robots,
         "qp_infeasible_steps": steps,
-        **manoeuvre_metrics(response),
+        **manoeuvre_metrics(response, shape=shape),
         "max_limit_violation_box": limit_violation(response)["max"],
         "J_axes": perf["J_axes"],
         "J_cmd": cmd["J_cmd"],
