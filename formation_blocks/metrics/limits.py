@@ -70,9 +70,9 @@ def vehicle_limit_violation(
     a0, A, v0, B = _affine_kinematics(xi, dxi, ddxi)
     (R,) = _evaluate(_rotation_map(npts), (xi[3:6],), (9,))
     R = R.reshape(3, 3, npts, order="F")
-    d = np.einsum("ijt,nj->nit", R, shape)  # W_R_R(delta_c) r_rel,i, (4.5)
-    a = a0[None] + np.einsum("ikt,nkt->nit", A, d)
-    v = v0[None] + np.einsum("ikt,nkt->nit", B, d)
+    d = _apply(R, shape[:, :, None])  # W_R_R(delta_c) r_rel,i, (4.5)
+    a = a0[None] + _apply(A, d)
+    v = v0[None] + _apply(B, d)
     velocity = {"point": v, "origin": np.broadcast_to(dxi[None, 0:3], v.shape),
                 "zero": np.zeros_like(v)}[limits_velocity]  # fmt: skip
     over = np.zeros((n, npts))
@@ -114,6 +114,19 @@ def _affine_kinematics(xi, dxi, ddxi):
     B = _cross_matrices(omega)
     A = _cross_matrices(omega_dot) + np.einsum("ijt,jkt->ikt", B, B)
     return a0, A, v0, B
+
+
+def _apply(M: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``M d`` per vehicle and sample: M (3, 3, N), d (n, 3, N) -> (n, 3, N).
+
+    The three products summed in order, as ``einsum("ikt,nkt->nit")`` sums them,
+    without its general loop; ``d`` may be (n, 3, 1), the same offsets at every sample.
+    """
+    return (
+        M[:, 0][None] * d[:, 0, None]
+        + M[:, 1][None] * d[:, 1, None]
+        + M[:, 2][None] * d[:, 2, None]
+    )
 
 
 def _cross_matrices(w: np.ndarray) -> np.ndarray:
