@@ -96,6 +96,38 @@ def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = DPI, slide: boo
     fig.savefig(path, dpi=dpi)
 
 
+def write_png(fig: Figure, path: str | os.PathLike, dpi: int = DPI) -> None:
+    """Write ``fig`` as ``savefig(path, dpi=dpi)`` would, its pixels unchanged, cheaper.
+
+    The figure is drawn once by Agg (its layout engine run, as ``savefig`` does) and
+    written by PIL: opaque figures as RGB, a quarter less to compress, at zlib level
+    3; the files are about as large as ``savefig``'s RGBA at level 6. A figure with
+    any transparent pixel is written as RGBA. The PNG carries the resolution and
+    matplotlib's Software tag, as ``savefig``'s. The figure is left at ``dpi``.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (any canvas; it is drawn on an Agg canvas).
+    path : str or path-like
+        The PNG to write.
+    dpi : int
+        Dots per inch of the image.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image, PngImagePlugin
+
+    fig.set_dpi(dpi)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    opaque = bool((rgba[..., 3] == 255).all())
+    image = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if opaque else rgba)
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", f"Matplotlib version{mpl.__version__}, https://matplotlib.org/")
+    image.save(path, format="png", compress_level=3, dpi=(dpi, dpi), pnginfo=info)
+
+
 def world_offsets(response) -> np.ndarray:
     """Desired world-frame offsets p_i = r_i^d - xi_i[0:3] (ERRATA C5), shape (n, 3, N).
 

@@ -68,7 +68,7 @@ from formation_blocks.scenario.model import Scenario, ScenarioError, list_scenar
 from formation_blocks.viz.animation import vehicle_colors
 
 from . import EXIT_SIMULATION, InputError, atomic_output_dir, jsonable, write_json
-from .figures import plain_text
+from .figures import plain_text, write_png
 
 __all__ = ["PRODUCTS", "add_arguments", "format_summary", "main", "run", "summarize"]
 
@@ -506,7 +506,7 @@ def run(
             "graph.png": graph_figure(scenario),
         }
         for name, fig in figures.items():
-            fig.savefig(tmp / name, dpi=DPI)
+            write_png(fig, tmp / name, dpi=DPI)
         write_response(tmp / "response.npz", result)
         (tmp / "summary.md").write_text(format_summary(summary), encoding="utf-8")
         write_json(tmp / "summary.json", summary)
