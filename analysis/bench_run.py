@@ -13,6 +13,7 @@ alike, the best of ``repeat`` rounds; the load average is recorded beside them.
 
 from __future__ import annotations
 
+import copy
 import os
 import time
 
@@ -69,7 +70,9 @@ def run_cost_benchmark(repeat: int = 7, correction: bool = True) -> dict:
         "compile_cpu_s": None,  # a fresh diagram of the same structure, built untimed
         "step_check_cpu_s": lambda: model.check_step(timepts, P, x0),
         "simulate_cpu_s": lambda: model.simulate(timepts, initial_state=x0),
-        "metrics_cpu_s": lambda: measure_run(response, diagram, warn=False),
+        # a fresh response object each round, as each run has: the metrics keep values
+        # they share with the response they were computed for
+        "metrics_cpu_s": lambda: measure_run(copy.copy(response), diagram, warn=False),
     }
     best = {key: float("inf") for key in parts}
     for _ in range(repeat):
