@@ -59,6 +59,7 @@ from formation_blocks.engine.model import SimulationError
 from formation_blocks.metrics import (
     HONEST_UNITS,
     MANOEUVRE_UNITS,
+    QP_SLACK_TOL,
     formation_performance,
     position_errors,
     signal,
@@ -377,7 +378,9 @@ def accel_corridor_figure(scenario: Scenario, result: FormationRun) -> Figure:
             ax.plot(t, upper[row], color="C2", lw=0.9)
             ax.plot(t, lower[row], color="C2", lw=0.9)
             ax.plot(t, required[row], color="C0", lw=1.3, label="required (4.10)/(4.11)")
-            outside = (required[row] > upper[row]) | (required[row] < lower[row])
+            # the QP's own tolerance: a 1e-13 rounding excess is not a violation
+            excess = np.maximum(required[row] - upper[row], lower[row] - required[row])
+            outside = excess > QP_SLACK_TOL
             if outside.any():
                 ax.fill_between(
                     t,

@@ -732,3 +732,15 @@ def test_every_vehicle_failed_leaves_j_excluding_failed_undefined():
     assert metrics["failed_vehicles"] == [1, 2, 3, 4, 5, 6]
     assert np.isnan(metrics["J_total_excluding_failed"])
     assert np.isfinite(metrics["J_total"]) and metrics["reference_heard"]
+
+
+@pytest.mark.parametrize(("name", "outside"), [("thesis", False), ("no_correction", True)])
+def test_the_corridor_figure_marks_only_real_violations(name, outside):
+    """With correction the required accelerations touch the corridor to rounding
+    (1e-13 m/s²): that is inside; without it the climb leaves the corridor."""
+    scenario = load_scenario(name)
+    result = scenario.run()
+    fig = simulate.accel_corridor_figure(scenario, result)
+    labels = [text.get_text() for legend in fig.legends for text in legend.get_texts()]
+    assert "required (4.10)/(4.11)" in labels
+    assert ("outside the limits" in labels) is outside
