@@ -360,9 +360,9 @@ class _Integrators:
 
         Gives ``(x_1..x_m)`` at ``t + dt`` (and ``y`` at ``t`` with ``with_output``). The
         interval calls it once per step: its four evaluations of the model are written
-        into it once (inlined), not once per step. Writing them in costs about 2 ms each
-        (their gathers' index lists are copied), so an interval of ten steps with all 40
-        inlined took 0.1 s to build at n = 1000 (0.25 s at n = 3000); called, the steps
+        into it once (inlined), not once per step. Writing them in is costly (their
+        gathers' index lists are copied), so an interval of ten steps with all 40
+        inlined is slow to build for large swarms; called, the steps
         are the same operations in the same order, evaluated as fast (the callee's work
         vector is shared by its calls: half the interval's).
         """

@@ -99,13 +99,14 @@ __all__ = [
 CSTEP_MIN_STEPS = 500
 """Fewest fixed steps (over all runs of a call) for which a small model's interval is
 compiled to C (:mod:`formation_blocks.engine.codegen.cstep`) when its library is already in the
-cache (loading it costs about 20-60 ms); a short run is done sooner without it."""
+cache; a short run is done sooner without it than loading the library takes
+(docs/benchmarks.md)."""
 CSTEP_LOAD_WORK = 1_000_000
 """Fewest steps times instructions of the interpreted interval (over all runs of a call)
 for which a compiled interval is *looked up* in the cache (``"load"``): finding it
-writes the interval's C source to hash it (about 3 ms for a ten-step interval of a
-3-state model, which a run of 500 such steps would save no more than a tenth of); the
-thesis run is 1200 steps of about 7200 instructions. An interval that calls a solver
+writes the interval's C source to hash it, which for a small model costs more than a
+short run saves (docs/benchmarks.md); the thesis run is 1200 steps of about 7200
+instructions. An interval that calls a solver
 (a QP) is always looked up, and a ``"build"`` is not gated."""
 _PLAIN_CLASSES = frozenset({"SXFunction", "MXFunction", "Map", "Mapaccum"})
 """Functions whose cost their instructions measure; any other (a QP solver) is looked up

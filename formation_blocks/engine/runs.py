@@ -129,8 +129,8 @@ class _Runs:
         """Integrate with one compiled function per output interval (see :meth:`_time_grid`).
 
         The chunks are evaluated through CasADi's ``FunctionBuffer`` on numpy arrays: the
-        results land in place, with no DM on the way in or out (``DM.full`` of a 139 x 50
-        block goes through a list of Python floats, about 1 ms; the buffer, 10 us).
+        results land in place, with no DM on the way in or out (``DM.full`` of a block
+        goes through a list of Python floats, the buffer does not).
         A chunk writes its states and outputs row by row into a scratch block kept
         with the model (:func:`~formation_blocks.engine.buffers.take_scratch`), and each block is copied, transposed, into
         the columns of the result: the only fresh memory of a run is the result itself

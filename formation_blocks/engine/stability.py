@@ -328,8 +328,8 @@ class _StepCheck:
         :func:`~formation_blocks.engine.model.compile_model`): SX differentiation of
         the SX right-hand side where the model has one (:func:`_jacobian_x`).
         Compiled C (:mod:`formation_blocks.engine.codegen.cstep`) once the model's step is: loaded
-        from the cache while the step is, built when the step is built (thesis run,
-        0.94 ms a check interpreted; it is once a run of a sweep).
+        from the cache while the step is, built when the step is built (interpreted, it
+        is paid once a run of a sweep).
         """
         jac = self._cache.get("jac_x")
         if jac is None:

@@ -73,9 +73,8 @@ def local_workers(runs: int, chunks: int, workers: int | None = None) -> int:
 _DASK_TRIM = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 """Dask starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536`` (to hand freed memory
 back to the system at once). That also fixes glibc's mmap threshold at 128 KiB, so
-every array of a batch is mapped fresh and faulted in page by page: 3.1 times the page
-faults and 4 ms more CPU a run (27.8 against 23.6 ms, the thesis sweep's chunks in one
-process with and without it). The local cluster's workers keep glibc's own adaptive
+every array of a batch is mapped fresh and faulted in page by page: about three times
+the page faults and a measurable share more CPU a run (docs/benchmarks.md). The local cluster's workers keep glibc's own adaptive
 thresholds; a batch's arrays are bounded (:data:`MAX_CHUNK_VEHICLES`), and so is what a
 worker keeps. Workers started by hand (``--scheduler``) keep their own setting."""
 

@@ -61,7 +61,7 @@ CHUNKS = 16
 of at most :data:`MAX_CHUNK` runs and :data:`MAX_CHUNK_VEHICLES` vehicles (runs times
 the sweep's largest formation: 50 runs of the thesis's 6, 10 of 30): larger batches
 share more and write the store less often (a chunk's write costs about the same
-whatever its size, ~20 arrays of 1-2 ms), smaller ones lose less to an interruption
+whatever its size), smaller ones lose less to an interruption
 and hold less memory (a batch's result: about 125 MB at the limit)."""
 MAX_CHUNK_MEMORY = 10 * MAX_CHUNK_VEHICLES
 """Largest ``chunk_size`` times the sweep's largest formation (vehicle-runs a chunk holds
