@@ -1,9 +1,9 @@
-"""Sizes a reader can hold: no library module over 800 lines, no function over 120 lines of code.
+"""Sizes a reader can hold: no module over 800 lines, no function over 120 lines of code.
 
 A function may be longer only if its docstring says why, in a paragraph that starts
 ``Why this long:``. Lines of code exclude blank lines, comment-only lines and the
-docstring. The studies and the command line (``analysis/``) are held to the function
-rule; the module rule is for the library (``formation_blocks/``).
+docstring. Both rules hold for the library (``formation_blocks/``) and for the studies
+and the command line (``analysis/``).
 """
 
 from __future__ import annotations
@@ -45,10 +45,10 @@ def _python_files(*folders: str) -> list[Path]:
     return sorted(p for folder in folders for p in (ROOT / folder).rglob("*.py"))
 
 
-def test_no_library_module_is_over_800_lines():
+def test_no_module_is_over_800_lines():
     big = {
         str(p.relative_to(ROOT)): n
-        for p in _python_files("formation_blocks")
+        for p in _python_files("formation_blocks", "analysis")
         if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
     }
     assert big == {}, f"split these modules (at most {MAX_MODULE_LINES} lines): {big}"
