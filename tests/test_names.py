@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import formation_blocks as fb
-from formation_blocks.analysis import hover_loops
+from formation_blocks.analysis import hover, hover_loops  # every rename recorded
 from formation_blocks.blocks.ground_robot import ground_robot_limit_violation
 from formation_blocks.core.renames import RENAMED, renamed_keywords
 from formation_blocks.scenario import Scenario, list_scenarios, load_scenario
@@ -245,11 +245,20 @@ def _old_spellings(source: str, old: dict) -> list[str]:
         tree = ast.parse(source)
     except SyntaxError:
         return []  # a shell or TOML block
+    local = {  # a name bound here (``run = simulate``) is not the renamed function
+        target.id
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Assign)
+        for target in node.targets
+        if isinstance(target, ast.Name)
+    }
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Call):
             func = node.func
             name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", None)
+            if isinstance(func, ast.Name) and name in local:
+                continue
             found += [
                 f"line {node.lineno}: {name}({k.arg}=)"
                 for k in node.keywords
@@ -275,6 +284,10 @@ def test_the_source_check_can_fail():
         "line 1: quadrotor(params=)"
     ]
     assert not _old_spellings("fb.simulate(sys, t, params={'m': 1})", old)
+    # the hover study's run(params=) is renamed; a name bound in the source is not it
+    assert f"{hover.run.__module__}.run" in OURS
+    assert _old_spellings("hover.run(out, params=q)", old) == ["line 1: run(params=)"]
+    assert not _old_spellings("run = fb.simulate\nrun(sys, t, params={'m': 1})", old)
 
 
 def test_the_projects_entry_points_raise_no_renamed_keyword_warning():
