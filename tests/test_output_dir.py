@@ -87,6 +87,9 @@ def test_real_sigint_in_the_body(existing):
     with pytest.raises(KeyboardInterrupt), atomic_output_dir(existing) as tmp:
         write_products(tmp, "new")
         signal.raise_signal(signal.SIGINT)
+        # the body runs on until Python handles it: with other threads running (the
+        # suite's background jobs) that can be a few instructions later
+        time.sleep(5)
     assert snapshot(existing) == before
     assert debris(existing.parent) == []
 
