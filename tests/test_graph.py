@@ -382,6 +382,8 @@ def test_erdos_renyi_tree_is_the_full_procedures_tree_and_leaves_the_rng_alike(
     assert ours.random() == theirs.random()  # the same draws were taken
 
 
+# many samples of a large graph
+@pytest.mark.slow
 def test_a_large_sample_draws_only_its_light_edges_with_the_same_distribution(monkeypatch):
     """Past SPARSE_EDGES only the edges up to the light weight are drawn, band after
     band while they do not connect; the trees' distribution is the full procedure's.

@@ -381,6 +381,8 @@ def test_cache_through_another_users_link_in_a_sticky_folder_is_refused(
     assert list(mine.iterdir()) == [] and not marker.exists()
 
 
+# a race run many times by a second account: end to end
+@pytest.mark.slow
 def test_flipping_link_never_gets_the_attackers_library_loaded(sticky, other_user, monkeypatch):
     """The race of the audit: the link flips while the victim opens, builds and loads."""
     shared, mine, theirs, marker = sticky

@@ -128,6 +128,8 @@ def test_worker_processes_only_where_they_pay(monkeypatch):
 SMALL = 'base = "thesis"\n[fixed]\n"run.duration" = 0.6\n[grid]\n"gains.k1x" = [0.2, 0.3]\n'
 
 
+# two real sweeps, the second a resume
+@pytest.mark.slow
 def test_a_finished_resume_checks_the_store_and_starts_nothing(tmp_path, capsys):
     """A resume with nothing to run starts no cluster (even with --workers 2) and draws
     no figure again; damage to a chunk is still found, its runs rerun, the figures
