@@ -37,17 +37,23 @@ print(json.dumps(report))
 """
 
 
-def _clean_env() -> dict:
+def _clean_env(folder: Path) -> dict:
+    """A new user's environment: no source path, no backend, a compile cache of its own.
+
+    A student's or Binder's machine starts with an empty cache; sharing the suite's
+    would also make the job wait on the suite's and the docs build's compiles.
+    """
     env = {
         k: v for k, v in os.environ.items() if k not in ("FORMATION_BLOCKS_SOURCE", "PYTHONPATH")
     }
     env.pop("MPLBACKEND", None)
+    env["FORMATION_BLOCKS_CACHE"] = str(folder / "compile-cache")
     return env
 
 
 def kit_as_a_student_uses_it(folder: Path, run) -> dict:
     """Build a kit, then on a bare Python install only its wheel and run every notebook."""
-    kit, env = folder / "kit", _clean_env()
+    kit, env = folder / "kit", _clean_env(folder)
     built = run(
         [sys.executable, "-m", "formation_blocks.analysis.cli", "course-kit", "--out", str(kit),
          "--no-site"],
@@ -108,7 +114,7 @@ def binder_as_repo2docker_reads_it(folder: Path, run) -> dict | None:
     for name in tracked:
         (repo / name).parent.mkdir(parents=True, exist_ok=True)
         (repo / name).write_bytes((ROOT / name).read_bytes())
-    env = _clean_env()
+    env = _clean_env(folder)
     venv.create(folder / "venv", with_pip=True)
     python = str(folder / "venv" / "bin" / "python")
     pip = [python, "-m", "pip", "install", "-q", "-r", "binder/requirements.txt"]
